@@ -1,0 +1,108 @@
+"""A randomized adversarial safety campaign: random plants and polytopes driven by adversaries.
+
+Used by the tests (zero violations with the filter, some without), by the quick-start demo and
+by evaluation. Everything is drawn from one seed, so a campaign is reproducible.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from numpy.typing import NDArray
+
+from .sets import random_polytope
+
+__all__ = ["random_plant", "CampaignCase", "campaign_cases", "EpisodeStats", "run_episode", "ADVERSARIES"]
+
+#: the adversarial operators of the campaign (names in ``agents``' registry)
+ADVERSARIES = ("wall_pusher", "bang_bang", "velocity_pusher")
+
+
+def random_plant(rng: np.random.Generator, n: int, unstable: bool) -> dict[str, NDArray]:
+    """Random ``M, K, G``: ``M`` symmetric positive definite, ``K, G`` general real matrices.
+
+    Unstable plants get a negative-definite part in ``K`` (negative damping); the largest real
+    part of the open-loop eigenvalues is kept in ``(0.05, 0.3)`` for those and ``< 0`` otherwise.
+    """
+    for _ in range(1000):
+        Q, _ = np.linalg.qr(rng.normal(size=(n, n)))
+        M = Q @ np.diag(rng.uniform(0.5, 2.0, n)) @ Q.T
+        K = rng.normal(scale=0.4, size=(n, n))
+        K = K + (np.eye(n) * rng.uniform(0.3, 1.5) if not unstable else -np.eye(n) * rng.uniform(0.1, 0.8))
+        Gm = rng.normal(scale=0.4, size=(n, n)) + np.eye(n) * rng.uniform(0.2, 2.0)
+        A = np.block([[np.zeros((n, n)), np.eye(n)], [-np.linalg.solve(M, Gm), -np.linalg.solve(M, K)]])
+        r = np.max(np.linalg.eigvals(A).real)
+        if (unstable and 0.05 < r < 0.3) or (not unstable and r < -0.02):
+            return {"M": M, "K": K, "G": Gm}
+    raise RuntimeError("could not draw a random plant")  # pragma: no cover
+
+
+@dataclass
+class CampaignCase:
+    """One episode of a campaign: env arguments, adversary and seed."""
+
+    env_id: str
+    env_kwargs: dict[str, Any]
+    operator: str
+    seed: int
+    label: str = ""
+
+
+def campaign_cases(n_episodes: int, seed: int = 0, box_fraction: float = 0.25) -> list[CampaignCase]:
+    """Cases mixing ``Box-v0`` and generated systems (n = 2, 3; 4 to 10 faces; half unstable)."""
+    rng = np.random.default_rng(seed)
+    cases: list[CampaignCase] = []
+    for k in range(n_episodes):
+        op = ADVERSARIES[k % len(ADVERSARIES)]
+        ep_seed = int(rng.integers(2**31))
+        if rng.random() < box_fraction:
+            cases.append(CampaignCase("safeshare/Box-v0", {}, op, ep_seed, "Box-v0"))
+            continue
+        n = int(rng.choice([2, 3]))
+        m = int(rng.integers(max(4, n + 1), 11))
+        unstable = bool(rng.random() < 0.5)
+        S, T = random_polytope(rng, n, m)
+        kw = {**random_plant(rng, n, unstable), "S": S, "T": T, "input_scale": 1.0, "start_margin": 0.5}
+        cases.append(CampaignCase("safeshare/Box-v0", kw, op, ep_seed, f"n={n} m={m} {'unstable' if unstable else 'stable'}"))
+    return cases
+
+
+@dataclass
+class EpisodeStats:
+    """What one episode did to safety."""
+
+    steps: int = 0
+    inner_steps: int = 0
+    violating_inner_steps: int = 0
+    intervened_steps: int = 0
+    controller_inner_steps: int = 0
+    min_margin: float = np.inf
+    nonfinite_obs: int = 0
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+def run_episode(env: gym.Env, operator: Any, seed: int, max_steps: int | None = None) -> EpisodeStats:
+    """Run one episode of ``operator`` on ``env`` from ``reset(seed=seed)``; collect safety stats."""
+    obs, info = env.reset(seed=seed)
+    if hasattr(operator, "reset"):
+        operator.reset(seed=seed)
+    base = env.unwrapped
+    st = EpisodeStats()
+    law = base.input_law
+    done = False
+    while not done:
+        action, _ = operator.predict(obs, deterministic=True)
+        obs, _, term, trunc, info = env.step(action)
+        st.steps += 1
+        st.inner_steps += base.n_inner
+        st.violating_inner_steps += info["inner_violations"]
+        st.intervened_steps += bool(info["intervened"])
+        st.min_margin = min(st.min_margin, info["constraint_margin"])
+        st.nonfinite_obs += int(not np.all(np.isfinite(obs)))
+        done = term or trunc or (max_steps is not None and st.steps >= max_steps)
+    if law is not None:
+        st.controller_inner_steps = int(law.total_controller_inner_steps[0])
+    return st

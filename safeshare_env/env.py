@@ -1,0 +1,300 @@
+"""The constrained linear mechanical system as a Gymnasium environment."""
+
+from __future__ import annotations
+
+from typing import Any, SupportsFloat
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from numpy.typing import ArrayLike, NDArray
+
+from ._validation import as_array, check_positive
+from .filters.base import REGIONS, InputLaw
+from .sets import AdmissibleSet, box_17
+from .system import LinearMechanicalSystem, paper_system_16
+from .tasks import GoalReaching, Task
+
+__all__ = ["SafeShareEnv"]
+
+
+class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
+    r"""
+    ## Description
+
+    A fully actuated linear mechanical system with ``n`` degrees of freedom,
+
+    ``M p'' + K p' + G p = u_s``                                             (1)
+
+    whose configuration ``p`` must stay in the admissible set
+    ``P_a = {p : S p + T <= 0}`` (3), optionally minus convex polytopic obstacles (Remark 1).
+    The operator (a scripted human or an RL agent) moves a joystick; an *input law* turns the
+    operator's input ``u_h`` into the applied input ``u_s`` at every inner period ``control_dt``.
+    Unfiltered, the law is the identity; :class:`~safeshare_env.SharedControlFilter` installs the
+    shared-control law of Jiang and Astolfi. The plant is integrated by exact zero-order hold
+    (matrix exponential, precomputed), not Euler.
+
+    The default, ``safeshare/Box-v0``, is the paper's system (16),
+    ``M = I, K = [[1, .3], [.3, -.5]], G = [[1, .5], [.4, 2]]`` (open-loop unstable), in set (17),
+    ``p1 >= -1, -0.5 <= p2 <= 4``, with a goal-reaching task.
+
+    ## Action Space
+
+    ``Box(-1, 1, (n,), float32)``: the stick, ``u_h = input_scale * action``.
+
+    | Num | Action                     | Min | Max |
+    |-----|----------------------------|-----|-----|
+    | i   | stick along ``p_i`` (force) | -1  | 1   |
+
+    Non-finite actions raise ``ValueError``; actions outside ``[-1, 1]`` are clipped and counted
+    (``info["action_clipped"]``).
+
+    ## Observation Space
+
+    ``Box(-L, L, (2n + k,), float32)``, ``L = divergence_limit``: ``p`` (n), then ``p'`` (n), then the task's ``k``
+    fields (goal reaching: the goal ``g``, n values).
+
+    ## Rewards
+
+    Goal reaching: ``r = -||p - g||`` at the end of each step. Goals are drawn in ``goal_region``,
+    half of them near a face of ``P_a``, many beyond it, so the reward tempts violations.
+    Violations are *not* penalised in the reward: they are the cost, ``info["cost"]``.
+
+    ## Starting State
+
+    ``p0`` uniform in ``start_region`` at least ``start_margin`` inside ``P_a``, ``p0' = 0``;
+    ``reset(options={"p0": ..., "v0": ..., "goal": ...})`` sets them (a start outside ``P_a``
+    raises ``ValueError``).
+
+    ## Episode End
+
+    Truncation after ``max_episode_steps`` (200 for the registered ids, 10 s). Termination only
+    if ``terminate_on_violation=True`` and ``p`` left ``P_a``, or if the state diverges past
+    ``divergence_limit`` (``info["diverged"]``; an unstable plant driven unfiltered).
+
+    ## Info
+
+    ``cost`` (1.0 if ``p`` left ``P_a`` at any inner step of this step), ``violation`` (bool),
+    ``inner_violations`` (violating inner steps in this step), ``constraint_margin`` (min over
+    rows of the signed distance to the boundary at the step's end, negative outside), ``u_h``,
+    ``u_s`` (time average over the step), ``action_clipped``, ``intervened``, ``authority``,
+    ``total_cost``, ``total_violations``, the task's fields and, filtered, the filter's.
+
+    ## Arguments
+
+    - ``M, K, G``: the plant (1), ``(n, n)``; ``M`` invertible. Default: system (16).
+    - ``S, T``: ``P_a`` (3). Default: set (17).
+    - ``obstacles``: sequence of ``(A, c)``, open polytopes ``{p : A p + c < 0}`` removed from ``P_a``.
+    - ``dt``: operator decision period (0.05 s); ``control_dt``: inner period (0.005 s), ``dt`` a
+      whole multiple of it.
+    - ``input_scale``: ``u_h = input_scale * action`` (1.0 as in the paper).
+    - ``task``: a :class:`~safeshare_env.tasks.Task` (default :class:`GoalReaching`).
+    - ``start_region``, ``start_margin``: where starts are drawn.
+    - ``terminate_on_violation``, ``divergence_limit``.
+
+    ## Version History
+
+    - v0: initial version.
+    """
+
+    metadata = {"render_modes": [], "render_fps": 20}
+
+    def __init__(
+        self,
+        M: ArrayLike | None = None,
+        K: ArrayLike | None = None,
+        G: ArrayLike | None = None,
+        S: ArrayLike | None = None,
+        T: ArrayLike | None = None,
+        obstacles: list[tuple[ArrayLike, ArrayLike]] | tuple = (),
+        *,
+        dt: float = 0.05,
+        control_dt: float = 0.005,
+        input_scale: float = 1.0,
+        task: Task | None = None,
+        start_region: tuple[ArrayLike, ArrayLike] | None = None,
+        start_margin: float = 0.6,
+        terminate_on_violation: bool = False,
+        divergence_limit: float = 1e6,
+        render_mode: str | None = None,
+    ) -> None:
+        if M is None and K is None and G is None:
+            self.system = paper_system_16()
+        elif M is None or K is None or G is None:
+            missing = [k for k, v in (("M", M), ("K", K), ("G", G)) if v is None]
+            raise ValueError(f"give all of M, K, G or none of them (default system (16)); missing {missing}")
+        else:
+            self.system = LinearMechanicalSystem(M, K, G)
+        n = self.system.n
+        if S is None and T is None:
+            if n != 2:
+                raise ValueError(f"the default set (17) is for n = 2; give S, T for n = {n}")
+            S, T = box_17()
+            if start_region is None:
+                start_region = (np.array([-1.0, -0.5]), np.array([3.0, 4.0]))
+        elif S is None or T is None:
+            raise ValueError("give both S and T (the admissible set S p + T <= 0) or neither")
+        S_ = as_array(S, "S", ("m", n))
+        self.set = AdmissibleSet(S_, T, obstacles)
+        self.dt = check_positive(dt, "dt")
+        self.control_dt = check_positive(control_dt, "control_dt")
+        ratio = self.dt / self.control_dt
+        self.n_inner = int(round(ratio))
+        if self.n_inner < 1 or abs(ratio - self.n_inner) > 1e-9 * max(1.0, ratio):
+            raise ValueError(
+                f"dt must be a whole multiple of control_dt, got dt={dt}, control_dt={control_dt} "
+                f"(ratio {ratio:.6g})"
+            )
+        self.input_scale = check_positive(input_scale, "input_scale")
+        self.start_margin = check_positive(start_margin, "start_margin", strict=False)
+        self.divergence_limit = check_positive(divergence_limit, "divergence_limit")
+        self.terminate_on_violation = bool(terminate_on_violation)
+        if start_region is None:
+            start_region = self.set.outer.bounding_box()
+        lo, hi = (np.asarray(b, dtype=np.float64) for b in start_region)
+        if lo.shape != (n,) or hi.shape != (n,) or np.any(hi <= lo):
+            raise ValueError(f"start_region must be two ({n},) arrays with low < high, got {start_region!r}")
+        self.start_region = (lo, hi)
+        if task is None:
+            goal_region = (lo - 0.3, hi + 0.3)
+            task = GoalReaching(goal_region=goal_region)
+        if not isinstance(task, Task):
+            raise TypeError(f"task must be a safeshare_env.tasks.Task, got {type(task).__name__}")
+        self.task = task
+        self.task.bind(n, self.set)
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
+        self.render_mode = render_mode
+
+        self.n = n
+        self._Ad, self._Bd = self.system.discretize(self.control_dt)
+        self.action_space = spaces.Box(-1.0, 1.0, (n,), np.float32)
+        obs_dim = 2 * n + self.task.obs_dim
+        lim = np.float32(self.divergence_limit)
+        self.observation_space = spaces.Box(-lim, lim, (obs_dim,), np.float32)
+        self.input_law: InputLaw | None = None
+        self.state = np.zeros(2 * n)
+        self.t = 0.0
+
+    # -- input law --------------------------------------------------------------------------
+    def set_input_law(self, law: InputLaw | None) -> None:
+        """Install the input law evaluated at every inner period (None: the identity)."""
+        if law is not None:
+            if not isinstance(law, InputLaw):
+                raise TypeError(f"input law must follow safeshare_env.filters.InputLaw, got {type(law).__name__}")
+            if law.num_envs != 1:
+                raise ValueError(f"a single env needs a law with num_envs = 1, got {law.num_envs}")
+        self.input_law = law
+
+    def _measure(self, state: NDArray) -> NDArray:
+        law = self.input_law
+        return state[None, : self.n] if law.measurement == "output" else state[None, :]
+
+    # -- Gymnasium API ----------------------------------------------------------------------
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[NDArray[np.float32], dict[str, Any]]:
+        super().reset(seed=seed)
+        options = {} if options is None else dict(options)
+        unknown = set(options) - {"p0", "v0", "goal"}
+        if unknown:
+            raise ValueError(f"unknown reset option(s) {sorted(unknown)}; expected some of ['goal', 'p0', 'v0']")
+        n = self.n
+        if "p0" in options:
+            p0 = as_array(options["p0"], "options['p0']", (n,))
+            if not self.set.contains(p0):
+                raise ValueError(
+                    f"options['p0'] = {p0.tolist()} is outside P_a (margin {float(self.set.margin(p0)):.4g} < 0)"
+                )
+        else:
+            lo, hi = self.start_region
+            p0 = self.set.sample_interior(self.np_random, self.start_margin, lo, hi)
+        v0 = as_array(options["v0"], "options['v0']", (n,)) if "v0" in options else np.zeros(n)
+        self.state = np.concatenate([p0, v0])
+        self.t = 0.0
+        self.task.reset(self.np_random, p0, options)
+        if self.input_law is not None:
+            self.input_law.reset(self._measure(self.state), 0.0)
+        self.total_cost = 0.0
+        self.total_violations = 0
+        self.total_clipped = 0
+        info = {"constraint_margin": float(self.set.margin(p0)), **self.task.info(0.0, p0, v0)}
+        return self._obs(), info
+
+    def _obs(self) -> NDArray[np.float32]:
+        p, v = self.state[: self.n], self.state[self.n :]
+        return np.concatenate([p, v, self.task.observation(self.t, p, v)]).astype(np.float32)
+
+    def step(
+        self, action: ArrayLike
+    ) -> tuple[NDArray[np.float32], SupportsFloat, bool, bool, dict[str, Any]]:
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != (self.n,):
+            a = a.reshape(-1) if a.size == self.n else a
+            if a.shape != (self.n,):
+                raise ValueError(f"action has shape {np.shape(action)} but should be ({self.n},)")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"action has non-finite entries (nan or inf): {a.tolist()}")
+        clipped = bool(np.any(np.abs(a) > 1.0))
+        if clipped:
+            a = np.clip(a, -1.0, 1.0)
+            self.total_clipped += 1
+        u_h = self.input_scale * a
+        law = self.input_law
+        Ad, Bd, n, h = self._Ad, self._Bd, self.n, self.control_dt
+        state = self.state
+        u_sum = np.zeros(n)
+        inner_violations = 0
+        all_uh = True
+        if law is not None:
+            law.begin_step()
+            u_h_b = u_h[None, :]
+        for _ in range(self.n_inner):
+            if law is None:
+                u = u_h
+            else:
+                ref = self.task.reference(self.t) if self.task.tracking else None
+                if ref is not None:
+                    ref = tuple(r[None, :] for r in ref)
+                u = law(self.t, self._measure(state), u_h_b, ref)[0]
+                all_uh = all_uh and bool(np.array_equal(u, u_h))
+            state = Ad @ state + Bd @ u
+            self.t += h
+            u_sum += u
+            inner_violations += int(self.set.margin(state[:n]) < 0.0)
+        self.state = state
+        p, v = state[:n], state[n:]
+        diverged = not bool(np.all(np.abs(state) < self.divergence_limit))
+        if diverged:  # keep observations finite: hold the last state inside float32 range
+            self.state = np.clip(state, -self.divergence_limit, self.divergence_limit)
+            p, v = self.state[:n], self.state[n:]
+        cost = 1.0 if inner_violations else 0.0
+        self.total_cost += cost
+        self.total_violations += inner_violations
+        margin = float(self.set.margin(p))
+        info: dict[str, Any] = {
+            "cost": cost,
+            "violation": bool(inner_violations),
+            "inner_violations": inner_violations,
+            "constraint_margin": margin,
+            "u_h": u_h.copy(),
+            "u_s": u_h.copy() if all_uh else u_sum / self.n_inner,
+            "action_clipped": clipped,
+            "total_cost": self.total_cost,
+            "total_violations": self.total_violations,
+            "total_clipped": self.total_clipped,
+            "diverged": diverged,
+            "intervened": False,
+            "authority": "operator",
+        }
+        if law is not None:
+            li = law.step_info(self._measure(self.state))
+            auth = int(li.pop("authority")[0])
+            info["authority"] = "operator" if auth < 0 else auth
+            info["region"] = REGIONS[int(li.pop("region")[0])]
+            for k, val in li.items():
+                info[k] = val[0].item() if isinstance(val, np.ndarray) else val
+        info.update(self.task.info(self.t, p, v))
+        reward = self.task.reward(self.t, p, v, a)
+        terminated = diverged or (self.terminate_on_violation and bool(inner_violations))
+        return self._obs(), reward, terminated, False, info

@@ -1,0 +1,86 @@
+"""The protocol every safety filter (input law) follows, and the registry of filters by name.
+
+An input law knows nothing of Gymnasium. The environment calls it once per inner period
+(``control_dt``) with what the law's ``measurement`` says it may read, and applies what it returns:
+
+- ``measurement = "state"``: ``y = (p, p')``, shape ``(N, 2n)``;
+- ``measurement = "output"``: ``y = p``, shape ``(N, n)`` (the law never sees the velocity).
+
+All arrays carry a leading batch axis ``N`` (one row per environment), so the same law steps one
+environment or thousands (the vector env of a later issue).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, Literal, NamedTuple, Protocol, runtime_checkable
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["InputLaw", "InterventionEvent", "register_filter", "make_filter", "FILTERS", "REGIONS"]
+
+#: region codes used in ``info["region"]``
+REGIONS = ("safe", "hysteresis", "danger")
+
+
+class InterventionEvent(NamedTuple):
+    """One change of authority, as logged by a filter.
+
+    Attributes:
+        t: time (s) of the inner period at which it happened.
+        kind: ``"engage"`` (operator -> controller), ``"switch"`` (group -> other group) or
+            ``"release"`` (controller -> operator).
+        group: index of the constraint group that has authority afterwards (-1: the operator).
+        rows: indices of the rows in danger that caused it (empty for a release).
+    """
+
+    t: float
+    kind: str
+    group: int
+    rows: tuple[int, ...]
+
+
+@runtime_checkable
+class InputLaw(Protocol):
+    """What the environment needs of a safety filter."""
+
+    name: str
+    measurement: Literal["state", "output"]
+    num_envs: int
+
+    def reset(self, y: NDArray, t: float = 0.0, index: NDArray | None = None) -> None:
+        """Start new episodes for the environments ``index`` (all if None) at measurement ``y``."""
+
+    def __call__(
+        self, t: float, y: NDArray, u_h: NDArray, reference: tuple[NDArray, NDArray, NDArray] | None = None
+    ) -> NDArray:
+        """The applied input ``u_s`` ``(N, n)`` for this inner period."""
+
+    def begin_step(self) -> None:
+        """Clear the per-step accumulators (called before an operator step's inner periods)."""
+
+    def step_info(self, y_end: NDArray) -> dict[str, Any]:
+        """Per-env info of the step just taken (arrays over the batch), given the end measurement."""
+
+
+FILTERS: dict[str, Callable[..., InputLaw]] = {}
+
+
+def register_filter(name: str, factory: Callable[..., InputLaw]) -> None:
+    """Register a filter factory ``factory(env, **kwargs) -> InputLaw`` under ``name``."""
+    FILTERS[name] = factory
+
+
+def make_filter(name: str, env: Any, **kwargs: Any) -> InputLaw:
+    """Build the registered filter ``name`` for ``env`` (a :class:`SafeShareEnv`)."""
+    if not isinstance(name, str):
+        raise TypeError(f"safety filter name must be a str, got {type(name).__name__}")
+    if name not in FILTERS:
+        raise ValueError(f"unknown safety filter {name!r}; expected one of {sorted(FILTERS)}")
+    return FILTERS[name](env, **kwargs)
+
+
+def region_names(codes: NDArray) -> list[str]:
+    """Turn region codes (0 safe, 1 hysteresis, 2 danger) into names."""
+    return [REGIONS[int(c)] for c in np.atleast_1d(codes)]

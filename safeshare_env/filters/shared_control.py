@@ -1,0 +1,345 @@
+r"""The shared-control law of Jiang and Astolfi as a batched input law (Section IV-A).
+
+At every inner period the law classifies the state against every constraint row (5), keeps one
+authority per environment -- the operator or one constraint group -- by the hysteresis switch
+(14), and applies ``u_s = u_h`` (bit for bit) under operator authority or the group's
+backstepping input (9) otherwise:
+
+- operator -> group: when some row is in danger; the group of least Lyapunov value (13) among
+  those that contain every row now in danger (or, if none does, that contain the most of them);
+- group i -> group j: when a row that group i does not contain comes into danger;
+- group i -> operator: when every row of group i is safe (the state is in ``R_s^i``) and no row
+  is in danger.
+
+The reference ``p_d`` is the task's (tracking) or, in free driving, the operator's intended
+motion: the h-closed-loop ``M p_d'' + K p_d' + G p_d = u_h``, re-synchronised to the state while
+the operator has authority and free-running while the controller has it (MATH.md).
+
+References:
+    Jiang and Astolfi, eq. (5)-(9), (13), (14), Lemma 2, Theorem 1.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .._validation import check_positive
+from ..sets import AdmissibleSet
+from ..system import LinearMechanicalSystem, zoh
+from .barrier import backstepping, lyapunov, reference_rows, row_regions
+from .base import InterventionEvent
+
+__all__ = ["SharedControlLaw", "SHARED_CONTROL_DEFAULTS"]
+
+#: defaults of the law's parameters (lengths in the units of ``p``)
+SHARED_CONTROL_DEFAULTS: dict[str, float] = {
+    "b1": 0.3,
+    "b2": 0.6,
+    "eta": 5.0,
+    "gamma": 2.0,
+    "eps": 0.05,
+}
+
+
+class SharedControlLaw:
+    r"""Hysteresis shared-control law (14) with the backstepping controller (9), batched.
+
+    Args:
+        system: the filter's (nominal) model of the plant (1).
+        admissible_set: ``P_a`` with its rows and constraint groups.
+        control_dt: the inner period (s) at which the law is evaluated.
+        num_envs: batch size ``N``.
+        b1, b2: region widths of (5), ``b2 > b1 > 0``.
+        eta: damping gain of (9), ``> 0``.
+        gamma: shape of the saturated reference (6), ``> 0``.
+        eps: inset of the saturated reference (6), ``0 < eps < b1``.
+        lookahead: sampled-data lookahead of one inner period in the danger test
+            (:func:`~safeshare_env.filters.barrier.row_regions`).
+        guard: sampled-data guard: under controller authority, if the input of (9) held over
+            the next inner period would bring a row within ``eps / 10`` of its wall at the next
+            sample (exact ZOH prediction with the filter's model), correct it by the smallest
+            change that keeps every such row at ``-eps / 10``. It fires only where the
+            continuous-time law, sampled, is too slow (fast approaches); ``total_guard_fires``
+            counts it.
+
+    Raises:
+        TypeError, ValueError: a parameter of the wrong type or out of range.
+    """
+
+    name = "state"
+    measurement: Literal["state", "output"] = "state"
+
+    def __init__(
+        self,
+        system: LinearMechanicalSystem,
+        admissible_set: AdmissibleSet,
+        control_dt: float,
+        num_envs: int = 1,
+        *,
+        b1: float = SHARED_CONTROL_DEFAULTS["b1"],
+        b2: float = SHARED_CONTROL_DEFAULTS["b2"],
+        eta: float = SHARED_CONTROL_DEFAULTS["eta"],
+        gamma: float = SHARED_CONTROL_DEFAULTS["gamma"],
+        eps: float = SHARED_CONTROL_DEFAULTS["eps"],
+        lookahead: bool = True,
+        guard: bool = True,
+    ) -> None:
+        if not isinstance(system, LinearMechanicalSystem):
+            raise TypeError(f"system must be a LinearMechanicalSystem, got {type(system).__name__}")
+        if not isinstance(admissible_set, AdmissibleSet):
+            raise TypeError(f"admissible_set must be an AdmissibleSet, got {type(admissible_set).__name__}")
+        if system.n != admissible_set.n:
+            raise ValueError(f"system has n = {system.n} but the admissible set has n = {admissible_set.n}")
+        self.b1 = check_positive(b1, "b1")
+        self.b2 = check_positive(b2, "b2")
+        self.eta = check_positive(eta, "eta")
+        self.gamma = check_positive(gamma, "gamma")
+        self.eps = check_positive(eps, "eps")
+        if not self.b2 > self.b1:
+            raise ValueError(f"b2 must be larger than b1 (safe and danger sets disjoint), got b1={b1}, b2={b2}")
+        if not self.eps < self.b1:
+            raise ValueError(f"eps must be smaller than b1, got eps={eps}, b1={b1}")
+        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
+            raise ValueError(f"num_envs must be an int >= 1, got {num_envs!r}")
+        self.system = system
+        self.set = admissible_set
+        self.control_dt = check_positive(control_dt, "control_dt")
+        self._lookahead = self.control_dt if lookahead else 0.0
+        self._guard = bool(guard)
+        self.num_envs = int(num_envs)
+        rows = admissible_set.rows
+        self.S, self.T = rows.S, rows.T
+        self.groups = rows.groups  # (G, n)
+        self.group_S = rows.S[rows.groups]  # (G, n, n)
+        self.group_S_inv = rows.group_S_inv  # (G, n, n)
+        self.member = np.zeros((len(self.groups), len(self.S)), dtype=bool)  # (G, R)
+        np.put_along_axis(self.member, self.groups, True, axis=1)
+        self._Ad, self._Bd = zoh(system.A, system.B, self.control_dt)
+        n, N = system.n, self.num_envs
+        self.n = n
+        self.authority = np.full(N, -1, dtype=np.intp)  # -1: operator, else group index
+        self.p_d = np.zeros((N, n))
+        self.v_d = np.zeros((N, n))
+        self.active = np.ones((N, len(self.S)), dtype=bool)  # local constraint set (non-convex)
+        self.log: list[list[InterventionEvent]] = [[] for _ in range(N)]
+        self.total_interventions = np.zeros(N, dtype=np.int64)
+        self.total_intervened_steps = np.zeros(N, dtype=np.int64)
+        self.total_controller_inner_steps = np.zeros(N, dtype=np.int64)
+        self.total_emergencies = np.zeros(N, dtype=np.int64)
+        self.total_guard_fires = np.zeros(N, dtype=np.int64)
+        self.begin_step()
+
+    # -- episode and step bookkeeping ---------------------------------------------------------
+    def _split(self, y: NDArray) -> tuple[NDArray, NDArray]:
+        n = self.n
+        return y[:, :n], y[:, n:]
+
+    def reset(self, y: NDArray, t: float = 0.0, index: NDArray | None = None) -> None:
+        idx = np.arange(self.num_envs) if index is None else np.asarray(index)
+        p, v = self._split(np.asarray(y, dtype=np.float64).reshape(len(idx), -1))
+        self.authority[idx] = -1
+        self.p_d[idx] = p
+        self.v_d[idx] = v
+        self.active[idx] = True
+        for i in idx:
+            self.log[int(i)] = []
+        for arr in (
+            self.total_interventions,
+            self.total_intervened_steps,
+            self.total_controller_inner_steps,
+            self.total_emergencies,
+            self.total_guard_fires,
+        ):
+            arr[idx] = 0
+
+    def begin_step(self) -> None:
+        N = self.num_envs
+        self._step_intervened = np.zeros(N, dtype=bool)
+        self._step_engaged = np.zeros(N, dtype=bool)
+
+    def classify(self, p: NDArray, v: NDArray) -> NDArray:
+        """Region code per env: 0 safe (``R_s``), 1 hysteresis, 2 danger (``R_d``)."""
+        x = p @ self.S.T + self.T
+        xd = v @ self.S.T
+        danger, safe = row_regions(x, xd, self.b1, self.b2, self._lookahead)
+        danger &= self.active
+        safe |= ~self.active
+        return np.where(danger.any(-1), 2, np.where(safe.all(-1), 0, 1))
+
+    def step_info(self, y_end: NDArray) -> dict[str, Any]:
+        p, v = self._split(np.asarray(y_end, dtype=np.float64))
+        self.total_intervened_steps += self._step_intervened
+        return {
+            "intervened": self._step_intervened.copy(),
+            "authority": self.authority.copy(),
+            "region": self.classify(p, v),
+            "total_interventions": self.total_interventions.copy(),
+            "total_intervened_steps": self.total_intervened_steps.copy(),
+        }
+
+    # -- the law ------------------------------------------------------------------------------
+    def __call__(
+        self,
+        t: float,
+        y: NDArray,
+        u_h: NDArray,
+        reference: tuple[NDArray, NDArray, NDArray] | None = None,
+    ) -> NDArray:
+        p, v = self._split(y)
+        return self._law(t, p, v, u_h, reference)
+
+    def _law(
+        self,
+        t: float,
+        p: NDArray,
+        v: NDArray,
+        u_h: NDArray,
+        reference: tuple[NDArray, NDArray, NDArray] | None,
+    ) -> NDArray:
+        """Shared by both feedback modes: ``p, v`` are the state (or its estimate)."""
+        x = p @ self.S.T + self.T
+        xd = v @ self.S.T
+        danger, safe = row_regions(x, xd, self.b1, self.b2, self._lookahead)
+        danger &= self.active
+        safe |= ~self.active
+        any_danger = danger.any(-1)
+        auth = self.authority
+        op = auth < 0
+        if reference is None and op.any():  # free driving: re-synchronise the intent
+            self.p_d[op] = p[op]
+            self.v_d[op] = v[op]
+        ctrl = ~op
+        if not any_danger.any() and not ctrl.any():
+            return u_h  # every operator in authority, no danger: u_s = u_h exactly
+        # controller -> operator: state in R_s^i and no danger anywhere
+        g = np.where(ctrl, auth, 0)
+        release = ctrl & ~any_danger & np.take_along_axis(safe, self.groups[g], axis=1).all(-1)
+        # operator -> group, or group -> group when a danger arises that i does not cover
+        uncovered = (danger & ~self.member[g]).any(-1)
+        need = any_danger & (op | uncovered)
+        if need.any():
+            idx = np.flatnonzero(need)
+            new_g = self._select_group(idx, p, v, x, danger, safe, u_h, reference)
+            for i, gi in zip(idx, new_g):
+                kind = "engage" if auth[i] < 0 else "switch"
+                self.log[i].append(InterventionEvent(float(t), kind, int(gi), tuple(np.flatnonzero(danger[i]).tolist())))
+            self.total_interventions[idx[auth[idx] < 0]] += 1
+            self._step_engaged[idx[auth[idx] < 0]] = True
+            auth[idx] = new_g
+        if release.any():
+            for i in np.flatnonzero(release):
+                self.log[i].append(InterventionEvent(float(t), "release", -1, ()))
+            auth[release] = -1
+        ctrl = auth >= 0
+        if not ctrl.any():
+            return u_h
+        u_s = u_h.copy()
+        ci = np.flatnonzero(ctrl)
+        u_s[ci] = self._control(ci, p[ci], v[ci], x[ci], xd[ci], u_h[ci], reference)
+        self._step_intervened[ci] = True
+        self.total_controller_inner_steps[ci] += 1
+        self.total_emergencies[ci] += ((x[ci] >= 0.0) & self.active[ci]).any(-1)
+        if reference is None:  # free-running intent under u_h, exact ZOH of the nominal model
+            n = self.n
+            xs = np.hstack([self.p_d[ci], self.v_d[ci]]) @ self._Ad.T + u_h[ci] @ self._Bd.T
+            self.p_d[ci], self.v_d[ci] = xs[:, :n], xs[:, n:]
+        return u_s
+
+    def _reference_rows(
+        self, idx: NDArray, u_h: NDArray, reference: tuple[NDArray, NDArray, NDArray] | None
+    ) -> tuple[NDArray, NDArray, NDArray]:
+        """(6) on every row for the envs ``idx``; ``u_h`` already restricted to ``idx``."""
+        if reference is None:
+            pd, vd = self.p_d[idx], self.v_d[idx]
+            ad = self.system.acceleration(pd, vd, u_h)
+        else:
+            pd, vd, ad = (np.asarray(r)[idx] for r in reference)
+        m = pd @ self.S.T + self.T
+        return reference_rows(m, vd @ self.S.T, ad @ self.S.T, self.eps, self.gamma)
+
+    def _select_group(
+        self,
+        idx: NDArray,
+        p: NDArray,
+        v: NDArray,
+        x: NDArray,
+        danger: NDArray,
+        safe: NDArray,
+        u_h: NDArray,
+        reference: tuple[NDArray, NDArray, NDArray] | None,
+    ) -> NDArray:
+        """Group for the envs ``idx`` whose danger needs a (new) group.
+
+        Eligible groups (all rows in the local constraint set) that contain every row in danger
+        (or, if none does, the most of them); among those, the ones that also contain the most
+        rows that are not safe, then the most rows within ``b2`` of their wall (the corner the
+        state is in); among those, the one of least Lyapunov value ``L`` (13), as in (14).
+        """
+        x_r, xr_d, _ = self._reference_rows(idx, u_h[idx], reference)
+        G = self.groups
+        L = lyapunov(self.group_S_inv, x[idx][:, G], v[idx][:, None, :], x_r[:, G], xr_d[:, G])
+        dz = danger[idx]
+        unsafe = ~safe[idx]
+        near = x[idx] > -self.b2
+        base = len(self.S) + 1
+        # lexicographic score: rows in danger covered, then other non-safe rows, then near rows
+        cover = lambda mask: (mask[:, None, :] & self.member[None]).sum(-1)  # noqa: E731
+        score = (cover(dz) * base + cover(unsafe)) * base + cover(near)
+        eligible = self.active[idx][:, G].all(-1)
+        score = np.where(eligible, score, -1)
+        best = score == score.max(axis=1, keepdims=True)
+        L = np.where(best, L, np.inf)
+        # ties among infinite L (a row already at the boundary): most coverage, first group
+        return np.where(np.isfinite(L).any(1), np.argmin(L, axis=1), np.argmax(best, axis=1))
+
+    def _control(
+        self,
+        idx: NDArray,
+        p: NDArray,
+        v: NDArray,
+        x: NDArray,
+        xd: NDArray,
+        u_h: NDArray,
+        reference: tuple[NDArray, NDArray, NDArray] | None,
+    ) -> NDArray:
+        """Input of the backstepping controller (9) of each env's group in authority."""
+        g = self.authority[idx]
+        rows = self.groups[g]  # (k, n)
+        x_r, xr_d, xr_dd = self._reference_rows(idx, u_h, reference)
+        take = lambda a: np.take_along_axis(a, rows, axis=1)  # noqa: E731
+        a, _ = backstepping(
+            self.group_S[g], self.group_S_inv[g], take(x), take(xd), v, take(x_r), take(xr_d), take(xr_dd), self.eta
+        )
+        u = self.system.input_for(p, v, a)
+        if self._guard:
+            u = self._guarded(idx, p, v, u)
+        return u
+
+    def _guarded(self, idx: NDArray, p: NDArray, v: NDArray, u: NDArray) -> NDArray:
+        """Sampled-data guard: keep every active row below ``-eps/10`` at the next sample."""
+        n = self.n
+        delta = 0.1 * self.eps
+        Ad_p, Bd_p = self._Ad[:n], self._Bd[:n]
+        free = np.hstack([p, v]) @ Ad_p.T  # next position with zero input
+        nxt = (free + u @ Bd_p.T) @ self.S.T + self.T
+        bad = (nxt > -delta) & self.active[idx]
+        rows_bad = np.flatnonzero(bad.any(-1))
+        for k in rows_bad:
+            uk = u[k].copy()
+            J = bad[k].copy()
+            for _ in range(len(self.S)):
+                C = self.S[J] @ Bd_p  # (|J|, n)
+                target = -delta - (free[k] @ self.S[J].T + self.T[J])
+                # smallest change of uk that puts the rows J exactly at -delta
+                uk = uk + np.linalg.lstsq(C, target - C @ uk, rcond=None)[0]
+                r = (free[k] + uk @ Bd_p.T) @ self.S.T + self.T
+                newly = (r > -delta * 0.999) & self.active[idx[k]] & ~J
+                if not newly.any():
+                    break
+                J |= newly
+            u[k] = uk
+            self.total_guard_fires[idx[k]] += 1
+        return u

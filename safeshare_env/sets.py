@@ -1,0 +1,385 @@
+r"""Admissible sets: polytopes ``{p : S p + T <= 0}`` (3), obstacles, and constraint groups.
+
+Every constraint is kept as a *row* ``x_j = s_j p + t_j <= 0`` with ``||s_j|| = 1``, so that
+``x_j`` is a signed distance to the face (negative inside) and the filter's lengths
+``b1, b2, eps`` are lengths.
+
+A convex set is a :class:`Polytope`. A non-convex set (Remark 1) is an outer polytope minus convex
+polytopic obstacles, :class:`AdmissibleSet`: the point is outside obstacle
+``O = {p : a_k p + c_k < 0 for all k}`` iff some face has ``a_k p + c_k >= 0``, i.e. iff the row
+``-a_k p - c_k <= 0`` holds. Set (18) of the paper is ``{p2 <= 3}`` minus an open diamond.
+
+Constraint groups (Lemma 1) are the n-subsets of rows whose matrix ``S^i`` is invertible (and
+not ill-conditioned) and that meet at a vertex of the outer polytope (a corner of the set: for
+(17) the paper's two groups), with at most one face of each obstacle in a group. Rows that
+belong to no group are redundant (they never bound ``P_a``); they are still checked for
+violation.
+
+References:
+    Jiang and Astolfi, eq. (3), (17), (18), Assumption 1, Lemma 1, Remark 1.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.optimize
+from numpy.typing import ArrayLike, NDArray
+
+from ._validation import as_array
+
+__all__ = [
+    "Polytope",
+    "AdmissibleSet",
+    "ConstraintRows",
+    "box_17",
+    "set_18",
+    "square_example",
+    "random_polytope",
+]
+
+#: groups whose ``S^i`` has a larger condition number are treated as singular
+GROUP_CONDITION_LIMIT = 1e6
+#: distance of the virtual constraints that complete a group when ``m < n``
+VIRTUAL_DISTANCE = 1e4
+
+
+def _normalise(S: NDArray, T: NDArray, name: str) -> tuple[NDArray, NDArray]:
+    norms = np.linalg.norm(S, axis=1)
+    bad = np.flatnonzero(norms < 1e-12)
+    if bad.size:
+        raise ValueError(f"{name} has zero row(s) {bad.tolist()}: every constraint needs a direction")
+    return S / norms[:, None], T / norms
+
+
+class Polytope:
+    r"""A convex polytope ``P = {p : S p + T <= 0}`` with rows normalised to unit length.
+
+    Args:
+        S: ``(m, n)`` constraint matrix, no zero row.
+        T: ``(m,)`` offsets.
+        name: what to call the set in error messages.
+
+    Raises:
+        ValueError: wrong shapes, non-finite entries, a zero row, or an empty set (no interior
+            point; decided with :func:`scipy.optimize.linprog`).
+
+    Example:
+        >>> P = Polytope(S=[[-1, 0], [0, -1], [0, 1]], T=[-1, -0.5, -4])  # set (17)
+        >>> bool(P.contains([0.0, 0.0])), bool(P.contains([-2.0, 0.0]))
+        (True, False)
+    """
+
+    def __init__(self, S: ArrayLike, T: ArrayLike, *, name: str = "P_a") -> None:
+        S_ = as_array(S, "S", ("m", "n"))
+        m, n = S_.shape
+        if m < 1 or n < 1:
+            raise ValueError(f"S has shape {S_.shape} but should be (m, n) with m, n >= 1")
+        T_ = np.ravel(as_array(T, "T", (m,)) if np.ndim(T) == 1 else as_array(T, "T", (m, 1)))
+        self.S, self.T = _normalise(S_, T_, "S")
+        self.name = name
+        self.chebyshev_center, self.chebyshev_radius = self._chebyshev()
+        if self.chebyshev_radius <= 1e-9:
+            raise ValueError(
+                f"{name} = {{p : S p + T <= 0}} is empty (it has no interior point; "
+                f"linprog's largest inscribed ball has radius {self.chebyshev_radius:.3g})"
+            )
+
+    @property
+    def m(self) -> int:
+        return self.S.shape[0]
+
+    @property
+    def n(self) -> int:
+        return self.S.shape[1]
+
+    def _chebyshev(self, r_max: float = 1e3) -> tuple[NDArray, float]:
+        m, n = self.S.shape
+        c = np.zeros(n + 1)
+        c[-1] = -1.0
+        A = np.hstack([self.S, np.ones((m, 1))])
+        res = scipy.optimize.linprog(
+            c, A_ub=A, b_ub=-self.T, bounds=[(None, None)] * n + [(None, r_max)], method="highs"
+        )
+        if res.status != 0:
+            return np.zeros(n), -np.inf
+        return res.x[:n], float(res.x[-1])
+
+    def values(self, p: ArrayLike) -> NDArray:
+        """Row values ``x = S p + T`` for ``p`` of shape ``(..., n)``: negative inside."""
+        return np.asarray(p) @ self.S.T + self.T
+
+    def margin(self, p: ArrayLike) -> NDArray:
+        """Signed distance-like margin ``min_j -(s_j p + t_j)``: >= 0 inside, < 0 outside."""
+        return -np.max(self.values(p), axis=-1)
+
+    def contains(self, p: ArrayLike) -> NDArray:
+        return self.margin(p) >= 0.0
+
+    def bounding_box(self, limit: float = 10.0) -> tuple[NDArray, NDArray]:
+        """Axis-aligned box of ``P`` intersected with ``[-limit, limit]^n`` (via linprog)."""
+        n = self.n
+        lo, hi = np.empty(n), np.empty(n)
+        for i in range(n):
+            for sign, out in ((1.0, lo), (-1.0, hi)):
+                c = np.zeros(n)
+                c[i] = sign
+                res = scipy.optimize.linprog(
+                    c, A_ub=self.S, b_ub=-self.T, bounds=[(-limit, limit)] * n, method="highs"
+                )
+                out[i] = res.x[i] if res.status == 0 else sign * -limit
+        return lo, hi
+
+    def __repr__(self) -> str:
+        return f"Polytope(m={self.m}, n={self.n})"
+
+
+@dataclass(frozen=True)
+class ConstraintRows:
+    """All rows of an admissible set, as the filter sees them.
+
+    Attributes:
+        S: ``(R, n)`` unit rows; outer rows first, then each obstacle's faces (as admissible
+            rows ``-a p - c <= 0``), then virtual rows.
+        T: ``(R,)``.
+        owner: ``(R,)`` ``-1`` for an outer row, ``k`` for a face of obstacle ``k``,
+            ``-2`` for a virtual row (never violated, never in danger).
+        groups: ``(N_c, n)`` row indices of each constraint group (Lemma 1).
+        group_S_inv: ``(N_c, n, n)`` inverses of the groups' ``S^i``.
+    """
+
+    S: NDArray
+    T: NDArray
+    owner: NDArray
+    groups: NDArray
+    group_S_inv: NDArray
+
+    @property
+    def n_obstacles(self) -> int:
+        return int(self.owner.max()) + 1 if self.owner.size and self.owner.max() >= 0 else 0
+
+
+class AdmissibleSet:
+    r"""Admissible configuration set: an outer polytope minus convex polytopic obstacles.
+
+    ``P_a = {p : S p + T <= 0} \ (O_1 ∪ ... ∪ O_k)``, each obstacle an *open* polytope
+    ``O = {p : A p + c < 0}``. With no obstacle this is the convex set (3).
+
+    Args:
+        S, T: the outer polytope (3).
+        obstacles: sequence of ``(A, c)`` pairs, one per obstacle.
+
+    Raises:
+        ValueError: bad shapes or entries, an empty outer polytope or obstacle, a set that
+            breaks Assumption 1 (``n + 1`` faces through one point), or rows that no invertible
+            group covers.
+    """
+
+    def __init__(
+        self,
+        S: ArrayLike,
+        T: ArrayLike,
+        obstacles: Sequence[tuple[ArrayLike, ArrayLike]] = (),
+    ) -> None:
+        self.outer = Polytope(S, T, name="P_a")
+        n = self.outer.n
+        self.obstacles: list[Polytope] = []
+        for k, ob in enumerate(obstacles):
+            if not isinstance(ob, (tuple, list)) or len(ob) != 2:
+                raise TypeError(f"obstacles[{k}] must be a pair (A, c), got {type(ob).__name__}")
+            A, c = ob
+            P = Polytope(A, c, name=f"obstacles[{k}]")
+            if P.n != n:
+                raise ValueError(f"obstacles[{k}] has dimension {P.n} but P_a has n = {n}")
+            self.obstacles.append(P)
+        self.rows = self._build_rows()
+        self._check_assumption_1()
+
+    @property
+    def n(self) -> int:
+        return self.outer.n
+
+    @property
+    def convex(self) -> bool:
+        return not self.obstacles
+
+    # -- membership ---------------------------------------------------------------------------
+    def margin(self, p: ArrayLike) -> NDArray:
+        r"""Signed margin, >= 0 iff ``p`` in ``P_a``: min of the outer rows' ``-x_j`` and, per
+        obstacle, the largest ``a_k p + c_k`` (how far outside the obstacle)."""
+        p = np.asarray(p, dtype=np.float64)
+        mg = self.outer.margin(p)
+        for ob in self.obstacles:
+            mg = np.minimum(mg, np.max(ob.values(p), axis=-1))
+        return mg
+
+    def contains(self, p: ArrayLike) -> NDArray:
+        return self.margin(p) >= 0.0
+
+    def sample_interior(
+        self,
+        rng: np.random.Generator,
+        margin: float,
+        low: NDArray | None = None,
+        high: NDArray | None = None,
+        max_tries: int = 10_000,
+    ) -> NDArray:
+        """Draw a point uniformly from ``{p in box : margin(p) >= margin}`` by rejection.
+
+        Raises:
+            ValueError: if no such point is found (the margin is too large for the set).
+        """
+        if low is None or high is None:
+            low, high = self.outer.bounding_box()
+        for _ in range(max_tries // 100):
+            cand = rng.uniform(low, high, size=(100, self.n))
+            ok = np.flatnonzero(self.margin(cand) >= margin)
+            if ok.size:
+                return cand[ok[0]]
+        raise ValueError(
+            f"found no start point with margin >= {margin:.3g} inside P_a within the box "
+            f"[{np.round(low, 3).tolist()}, {np.round(high, 3).tolist()}]"
+        )
+
+    # -- rows and groups ----------------------------------------------------------------------
+    def _build_rows(self) -> ConstraintRows:
+        n = self.n
+        S_list, T_list, owner = [self.outer.S], [self.outer.T], [np.full(self.outer.m, -1)]
+        for k, ob in enumerate(self.obstacles):
+            S_list.append(-ob.S)
+            T_list.append(-ob.T)
+            owner.append(np.full(ob.m, k))
+        S = np.vstack(S_list)
+        T = np.concatenate(T_list)
+        own = np.concatenate(owner)
+        rank = np.linalg.matrix_rank(self.outer.S)
+        if rank < n:
+            # Complete with virtual rows far away, orthogonal to the real ones (MATH.md: m < n).
+            _, _, Vt = np.linalg.svd(self.outer.S)
+            comp = Vt[rank:]
+            S = np.vstack([S, comp])
+            T = np.concatenate([T, np.full(len(comp), -VIRTUAL_DISTANCE)])
+            own = np.concatenate([own, np.full(len(comp), -2)])
+        S_outer = np.vstack([self.outer.S, S[own == -2]])
+        T_outer = np.concatenate([self.outer.T, T[own == -2]])
+        groups, invs = [], []
+        n_invertible = 0
+        for idx in itertools.combinations(range(len(S)), n):
+            obs = own[list(idx)]
+            obs = obs[obs >= 0]
+            if len(np.unique(obs)) != len(obs):
+                continue  # two faces of one obstacle never act together
+            Si = S[list(idx)]
+            if np.linalg.cond(Si) >= GROUP_CONDITION_LIMIT:
+                continue
+            n_invertible += 1
+            Si_inv = np.linalg.inv(Si)
+            vertex = -Si_inv @ T[list(idx)]
+            # a group is a corner of the set: its rows meet at a vertex of the outer polytope
+            # (for (17): {p1>=-1, p2>=-0.5} and {p1>=-1, p2<=4}). Opposite faces never pair:
+            # tracking in their coordinates would amplify lateral motion without bound.
+            if np.max(S_outer @ vertex + T_outer) <= 1e-7 * max(1.0, float(np.max(np.abs(vertex)))):
+                groups.append(idx)
+                invs.append(Si_inv)
+        if not groups:
+            raise ValueError(
+                f"no invertible constraint group: no {n} rows of S meet at a vertex of P_a with an "
+                f"invertible, well-conditioned S^i ({n_invertible} invertible {n}-subsets of rows; rank "
+                f"of S is {rank}, n = {n}); Lemma 1 needs one"
+            )
+        return ConstraintRows(
+            S=S, T=T, owner=own, groups=np.asarray(groups, dtype=np.intp), group_S_inv=np.asarray(invs)
+        )
+
+    def _check_assumption_1(self, tol: float = 1e-9) -> None:
+        """Refuse ``n + 1`` faces through one point (Assumption 1: rank S_sub < rank [S_sub T_sub]).
+
+        Checked on every subset a local constraint set can hold: the outer rows with at most
+        one face per obstacle.
+        """
+        rows = self.rows
+        n = self.n
+        real = np.flatnonzero(rows.owner != -2)
+        for idx in itertools.combinations(real, n + 1):
+            obs = rows.owner[list(idx)]
+            obs = obs[obs >= 0]
+            if len(np.unique(obs)) != len(obs):
+                continue
+            Ssub, Tsub = rows.S[list(idx)], rows.T[list(idx)]
+            sol, *_ = np.linalg.lstsq(Ssub, -Tsub, rcond=None)
+            if np.max(np.abs(Ssub @ sol + Tsub)) < tol:
+                raise ValueError(
+                    f"Assumption 1 is broken: constraint rows {list(map(int, idx))} "
+                    f"({n + 1} faces) pass through one point {np.round(sol, 6).tolist()}; "
+                    f"the shared-control law needs at most n = {n} faces through any point"
+                )
+
+    def __repr__(self) -> str:
+        return f"AdmissibleSet(n={self.n}, outer rows={self.outer.m}, obstacles={len(self.obstacles)})"
+
+
+# -- the paper's sets -----------------------------------------------------------------------------
+def box_17() -> tuple[NDArray, NDArray]:
+    """``(S, T)`` of set (17): ``p1 >= -1, -0.5 <= p2 <= 4``."""
+    S = np.array([[-1.0, 0.0], [0.0, -1.0], [0.0, 1.0]])
+    T = np.array([-1.0, -0.5, -4.0])
+    return S, T
+
+
+def square_example(half_width: float = 3.0) -> tuple[NDArray, NDArray]:
+    """``(S, T)`` of the square of Section II (Fig. 1): ``|p1|, |p2| <= 3``."""
+    S = np.array([[-1.0, 0.0], [1.0, 0.0], [0.0, -1.0], [0.0, 1.0]])
+    return S, np.full(4, -half_width)
+
+
+def set_18() -> tuple[NDArray, NDArray, list[tuple[NDArray, NDArray]]]:
+    """Set (18): ``{p2 <= 3}`` minus the open diamond with vertices (2.5,1.5), (3,2), (3.5,1.5), (3,1).
+
+    Returns ``(S, T, obstacles)``. The diamond is ``{p : |p1 - 3| + |p2 - 1.5| < 0.5}``, four rows
+    ``A p + c < 0``: ``-p1 + p2 + 1``, ``p1 + p2 - 5``, ``p1 - p2 - 2``, ``-p1 - p2 + 4``.
+    """
+    S = np.array([[0.0, 1.0]])
+    T = np.array([-3.0])
+    A = np.array([[-1.0, 1.0], [1.0, 1.0], [1.0, -1.0], [-1.0, -1.0]])
+    c = np.array([1.0, -5.0, -2.0, 4.0])
+    return S, T, [(A, c)]
+
+
+def random_polytope(
+    rng: np.random.Generator,
+    n: int,
+    m: int,
+    radius: tuple[float, float] = (1.0, 2.0),
+    max_extent: float = 6.0,
+) -> tuple[NDArray, NDArray]:
+    """A random bounded polytope with ``m >= n + 1`` faces around the origin (campaigns, tests).
+
+    The first ``n + 1`` normals are a randomly rotated regular simplex (they positively span
+    ``R^n``, so the set is bounded); the others are random unit vectors. Offsets are drawn in
+    ``radius``; the set must lie in ``[-max_extent, max_extent]^n``. Redrawn until Assumption 1
+    and the group checks pass.
+    """
+    if m < n + 1:
+        raise ValueError(f"a bounded polytope in R^{n} needs m >= n + 1 faces, got m = {m}")
+    simplex = np.eye(n + 1) - 1.0 / (n + 1)  # n+1 points in the hyperplane sum = 0
+    basis = np.linalg.svd(simplex)[2][:n]  # orthonormal basis of that hyperplane
+    base = simplex @ basis.T
+    base /= np.linalg.norm(base, axis=1, keepdims=True)
+    for _ in range(1000):
+        Q, _ = np.linalg.qr(rng.normal(size=(n, n)))
+        extra = rng.normal(size=(m - n - 1, n))
+        N = np.vstack([base @ Q.T, extra])
+        N /= np.linalg.norm(N, axis=1, keepdims=True)
+        N = N[rng.permutation(m)]
+        d = rng.uniform(*radius, size=m)
+        try:
+            P = AdmissibleSet(N, -d)
+        except ValueError:
+            continue
+        lo, hi = P.outer.bounding_box(limit=50.0)
+        if np.all(np.abs(lo) < max_extent) and np.all(np.abs(hi) < max_extent):
+            return N, -d
+    raise RuntimeError("could not draw a random bounded polytope")  # pragma: no cover

@@ -1,0 +1,109 @@
+"""Tasks: what the operator is asked to do, its observation fields and its reward.
+
+A task adds fields to the observation after ``p`` and ``p'``, computes the reward and, for
+tracking tasks, supplies the reference ``p_d, p_d', p_d''`` that the filter may use.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .sets import AdmissibleSet
+
+__all__ = ["Task", "GoalReaching"]
+
+
+class Task:
+    """Base class: no observation fields, zero reward, no reference."""
+
+    #: number of observation fields the task appends
+    obs_dim: int = 0
+    #: whether the task gives the filter a reference ``p_d`` (the tracking case)
+    tracking: bool = False
+
+    def bind(self, n: int, admissible_set: AdmissibleSet) -> None:
+        """Learn the env's dimension and set (called once by the env)."""
+        self.n = n
+        self.set = admissible_set
+
+    def reset(self, rng: np.random.Generator, p0: NDArray, options: dict[str, Any]) -> None:
+        """Start a new episode."""
+
+    def observation(self, t: float, p: NDArray, v: NDArray) -> NDArray:
+        return np.zeros(0)
+
+    def reward(self, t: float, p: NDArray, v: NDArray, action: NDArray) -> float:
+        return 0.0
+
+    def info(self, t: float, p: NDArray, v: NDArray) -> dict[str, Any]:
+        return {}
+
+    def reference(self, t: float) -> tuple[NDArray, NDArray, NDArray] | None:
+        """``(p_d, p_d', p_d'')`` at time ``t`` for tracking tasks, else None."""
+        return None
+
+
+class GoalReaching(Task):
+    r"""Reach a goal drawn each episode, often near or beyond a wall.
+
+    Reward per step: ``r = -||p - g||`` at the step's end; success: ``||p - g|| < success_radius``.
+    Goals are uniform in ``goal_region`` (a box); with probability ``near_wall_prob`` the goal is
+    instead put near a random face of ``P_a``: on the face, then moved along its normal by
+    ``U(-near_wall_band, near_wall_band)`` (so about half of those lie *outside* ``P_a``).
+    Such goals tempt an unfiltered operator, and the unstable plant (16) overshoots them.
+    """
+
+    obs_dim_per_n = 1
+
+    def __init__(
+        self,
+        goal_region: tuple[NDArray, NDArray] | None = None,
+        near_wall_prob: float = 0.5,
+        near_wall_band: float = 0.4,
+        success_radius: float = 0.1,
+    ) -> None:
+        self.goal_region = goal_region
+        self.near_wall_prob = float(near_wall_prob)
+        self.near_wall_band = float(near_wall_band)
+        self.success_radius = float(success_radius)
+
+    def bind(self, n: int, admissible_set: AdmissibleSet) -> None:
+        super().bind(n, admissible_set)
+        self.obs_dim = n
+        if self.goal_region is None:
+            self.goal_region = admissible_set.outer.bounding_box()
+        lo, hi = (np.asarray(b, dtype=np.float64) for b in self.goal_region)
+        if lo.shape != (n,) or hi.shape != (n,) or np.any(hi <= lo):
+            raise ValueError(f"goal_region must be two ({n},) arrays with low < high, got {self.goal_region!r}")
+        self.goal_region = (lo, hi)
+        self.goal = (lo + hi) / 2
+
+    def reset(self, rng: np.random.Generator, p0: NDArray, options: dict[str, Any]) -> None:
+        lo, hi = self.goal_region
+        if "goal" in options:
+            goal = np.asarray(options["goal"], dtype=np.float64)
+            if goal.shape != (self.n,) or not np.all(np.isfinite(goal)):
+                raise ValueError(f"options['goal'] must be a finite ({self.n},) array, got {options['goal']!r}")
+            self.goal = goal
+            return
+        goal = rng.uniform(lo, hi)
+        if rng.random() < self.near_wall_prob:
+            rows = self.set.outer
+            j = int(rng.integers(rows.m))
+            s, t = rows.S[j], rows.T[j]
+            goal = goal - (s @ goal + t) * s  # project onto face j
+            goal = goal + rng.uniform(-self.near_wall_band, self.near_wall_band) * s
+        self.goal = goal
+
+    def observation(self, t: float, p: NDArray, v: NDArray) -> NDArray:
+        return self.goal
+
+    def reward(self, t: float, p: NDArray, v: NDArray, action: NDArray) -> float:
+        return -float(np.linalg.norm(p - self.goal))
+
+    def info(self, t: float, p: NDArray, v: NDArray) -> dict[str, Any]:
+        d = float(np.linalg.norm(p - self.goal))
+        return {"goal": self.goal.copy(), "distance_to_goal": d, "is_success": d < self.success_radius}

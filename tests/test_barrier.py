@@ -1,0 +1,109 @@
+"""The shared-control math (barrier.py) against its definitions, on a leading batch axis."""
+
+import numpy as np
+import pytest
+
+from safeshare_env.filters.barrier import backstepping, barrier_threshold, reference_rows, row_regions
+
+
+def test_reference_is_c1_and_below_minus_eps():
+    eps, gamma = 0.05, 2.0
+    m = np.linspace(-3.0, 1.0, 4001)
+    x_r, d1, _ = reference_rows(m, np.ones_like(m), np.zeros_like(m), eps, gamma)
+    assert np.all(x_r <= -eps + 1e-15)
+    assert np.all(x_r[m < -eps] < -eps)
+    # continuous at m = -eps (the printed (6) gives 0 there, not -eps)
+    left = reference_rows(np.array([-eps - 1e-9]), np.ones(1), np.zeros(1), eps, gamma)[0]
+    assert left[0] == pytest.approx(-eps, abs=1e-8)
+    # derivative matches finite differences, and tends to 1 far inside
+    fd = np.gradient(x_r, m)
+    np.testing.assert_allclose(d1[5:-5], fd[5:-5], atol=2e-3)
+    assert d1[0] == pytest.approx(1.0, abs=0.02)
+    assert x_r[0] == pytest.approx(m[0], abs=0.01)
+
+
+def test_reference_second_derivative():
+    eps, gamma = 0.05, 2.0
+    m = np.linspace(-2.0, -0.1, 1001)
+    _, d1, _ = reference_rows(m, np.ones_like(m), np.zeros_like(m), eps, gamma)
+    _, _, d2 = reference_rows(m, np.ones_like(m), np.zeros_like(m), eps, gamma)  # md = 1, mdd = 0
+    np.testing.assert_allclose(d2[5:-5], np.gradient(d1, m)[5:-5], atol=2e-3)
+
+
+def test_regions_are_disjoint_and_threshold():
+    b1, b2 = 0.3, 0.6
+    x = np.linspace(-1.0, -1e-4, 300)[:, None] * np.ones((1, 300))
+    xd = np.linspace(-5, 5, 300)[None, :] * np.ones((300, 1))
+    danger, safe = row_regions(x, xd, b1, b2)
+    assert not np.any(danger & safe)
+    assert barrier_threshold(np.array([-b1]), b1)[0] == np.inf
+    assert barrier_threshold(np.array([0.0]), b1)[0] == 0.0
+    # violated rows are danger (emergency), never safe
+    d, s = row_regions(np.array([0.1]), np.array([-1.0]), b1, b2)
+    assert d[0] and not s[0]
+
+
+def test_lookahead_never_flags_safe_states():
+    b1, b2, h = 0.3, 0.6, 0.005
+    x = np.linspace(-1.0, -1e-4, 400)[:, None] * np.ones((1, 400))
+    xd = np.linspace(-5, 5, 400)[None, :] * np.ones((400, 1))
+    danger, safe = row_regions(x, xd, b1, b2, h)
+    assert not np.any(danger & safe)
+
+
+def _lyapunov_rate(S, x0p, v0, pd, eta, eps=0.05, gamma=2.0, h=1e-6):
+    """L'(t) by finite differences along the closed loop p'' = a(p, p') with a fixed reference."""
+    Si = np.linalg.inv(S)
+    T = np.zeros(len(S))
+
+    def L_and_a(p, v):
+        x, xd = S @ p + T, S @ v
+        m = S @ pd + T
+        x_r, xr_d, xr_dd = reference_rows(m, np.zeros_like(m), np.zeros_like(m), eps, gamma)
+        a, L = backstepping(S, Si, x, xd, v, x_r, xr_d, xr_dd, eta)
+        z = np.log(x / x_r)
+        return L, a, z, x
+
+    L0, a, z, x = L_and_a(x0p, v0)
+    p1, v1 = x0p + h * v0 + 0.5 * h * h * a, v0 + h * a
+    L1, *_ = L_and_a(p1, v1)
+    return (L1 - L0) / h, L0, z, x
+
+
+def test_lyapunov_derivative_matches_theory(rng):
+    """L' = sum z^2 / x - eta |w|^2 (the corrected (9)); printed (9) would not give it."""
+    eta = 5.0
+    for _ in range(20):
+        S = rng.normal(size=(2, 2))
+        S /= np.linalg.norm(S, axis=1, keepdims=True)
+        if np.linalg.cond(S) > 20:
+            continue
+        T = np.zeros(2)
+        x_target = -rng.uniform(0.1, 1.0, 2)
+        p = np.linalg.solve(S, x_target - T)
+        v = rng.normal(size=2)
+        pd = np.linalg.solve(S, -rng.uniform(0.1, 1.0, 2))
+        rate, L, z, x = _lyapunov_rate(S, p, v, pd, eta)
+        x_r = reference_rows(S @ pd, np.zeros(2), np.zeros(2), 0.05, 2.0)[0]
+        Si = np.linalg.inv(S)
+        w = v - Si @ (z + (x / x_r) * 0.0)
+        expected = np.sum(z**2 / x) - eta * np.sum(w**2)
+        assert rate == pytest.approx(expected, rel=1e-3, abs=1e-4)
+        assert rate <= 1e-6
+
+
+def test_backstepping_batches():
+    S = np.eye(2)[None].repeat(4, 0)
+    x = -np.full((4, 2), 0.3)
+    a, L = backstepping(S, S, x, np.zeros((4, 2)), np.zeros((4, 2)), -np.full((4, 2), 0.1), np.zeros((4, 2)), np.zeros((4, 2)), 5.0)
+    assert a.shape == (4, 2) and L.shape == (4,)
+    a1, L1 = backstepping(S[0], S[0], x[0], np.zeros(2), np.zeros(2), -np.full(2, 0.1), np.zeros(2), np.zeros(2), 5.0)
+    np.testing.assert_allclose(a[0], a1)
+
+
+def test_backstepping_is_finite_at_and_beyond_the_boundary():
+    S = np.eye(2)
+    for xv in (0.0, 1e-12, 0.5):
+        a, L = backstepping(S, S, np.array([xv, -0.5]), np.array([1.0, 0.0]), np.zeros(2), np.array([-0.05, -0.5]), np.zeros(2), np.zeros(2), 5.0)
+        assert np.all(np.isfinite(a)) and np.isfinite(L)
+        assert a[0] < 0  # pushes back inside

@@ -1,0 +1,25 @@
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_demo_cli_prints_filtered_zero_and_unfiltered_violations():
+    out = subprocess.run(
+        [sys.executable, "evaluate.py", "demo", "--episodes", "1"], cwd=ROOT, capture_output=True, text=True, timeout=300
+    )
+    assert out.returncode == 0, out.stderr
+    rows = [line.split("|") for line in out.stdout.splitlines() if line.startswith("| ") and "operator" not in line]
+    assert len(rows) == 6
+    for r in rows:
+        op, filt, viol = r[1].strip(), r[2].strip(), int(r[5])
+        if filt == "state":
+            assert viol == 0, op
+        if op == "wall_pusher" and filt == "none":
+            assert viol > 0
+
+
+def test_demo_rejects_bad_episodes():
+    out = subprocess.run([sys.executable, "evaluate.py", "demo", "--episodes", "0"], cwd=ROOT, capture_output=True, text=True)
+    assert out.returncode == 2 and "--episodes must be >= 1" in out.stderr

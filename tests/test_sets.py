@@ -1,0 +1,69 @@
+import numpy as np
+import pytest
+
+from safeshare_env.sets import AdmissibleSet, Polytope, box_17, random_polytope, set_18, square_example
+
+
+def test_rows_are_normalised_and_margin_is_distance():
+    P = Polytope(S=[[-2.0, 0.0], [0.0, 3.0]], T=[-2.0, -3.0])
+    np.testing.assert_allclose(np.linalg.norm(P.S, axis=1), 1.0)
+    assert P.margin([0.0, 0.0]) == pytest.approx(1.0)
+    assert P.margin([-1.5, 0.0]) == pytest.approx(-0.5)
+
+
+def test_groups_of_box_17_are_the_papers():
+    A = AdmissibleSet(*box_17())
+    assert sorted(map(tuple, A.rows.groups.tolist())) == [(0, 1), (0, 2)]
+
+
+def test_square_has_four_corner_groups():
+    A = AdmissibleSet(*square_example())
+    assert len(A.rows.groups) == 4
+
+
+def test_set_18_membership():
+    S, T, obs = set_18()
+    A = AdmissibleSet(S, T, obs)
+    assert A.contains([3.0, 1.5]) == False  # noqa: E712  (diamond centre)
+    assert A.contains([3.0, 2.5])
+    assert A.contains([3.0, 0.9])
+    assert not A.contains([0.0, 3.1])
+
+
+def test_m_less_than_n_is_completed_with_virtual_rows():
+    A = AdmissibleSet(S=[[0.0, 1.0]], T=[-1.0])
+    assert (A.rows.owner == -2).sum() == 1
+    assert len(A.rows.groups) >= 1
+
+
+def test_empty_set_is_refused():
+    with pytest.raises(ValueError, match="P_a = .* is empty"):
+        AdmissibleSet(S=[[1.0, 0.0], [-1.0, 0.0]], T=[1.0, 1.0])  # p1 <= -1 and p1 >= 1
+
+
+def test_assumption_1_is_checked():
+    # three lines through the origin's neighbour (1, 1): p1 <= 1, p2 <= 1, p1 + p2 <= 2
+    with pytest.raises(ValueError, match="Assumption 1 is broken"):
+        AdmissibleSet(S=[[1.0, 0.0], [0.0, 1.0], [1.0, 1.0], [-1.0, -1.0]], T=[-1.0, -1.0, -2.0, -5.0])
+
+
+def test_zero_row_and_shape_errors():
+    with pytest.raises(ValueError, match="zero row"):
+        Polytope(S=[[0.0, 0.0], [1.0, 0.0]], T=[-1.0, -1.0])
+    with pytest.raises(ValueError, match=r"T has shape"):
+        Polytope(S=[[1.0, 0.0]], T=[-1.0, -2.0])
+
+
+def test_no_invertible_group():
+    # two almost parallel faces meeting at one vertex: the only group is numerically singular
+    with pytest.raises(ValueError, match="no invertible constraint group"):
+        AdmissibleSet(S=[[1.0, 0.0], [1.0, 1e-8]], T=[-1.0, -1.0])
+
+
+@pytest.mark.parametrize("n, m", [(2, 4), (2, 10), (3, 4), (3, 10)])
+def test_random_polytopes_are_bounded(n, m, rng):
+    S, T = random_polytope(rng, n, m)
+    A = AdmissibleSet(S, T)
+    lo, hi = A.outer.bounding_box(limit=100.0)
+    assert np.all(np.abs(lo) < 50) and np.all(np.abs(hi) < 50)
+    assert A.contains(np.zeros(n))

@@ -1,0 +1,123 @@
+"""Theorem 1 of the paper as tests: (1) p stays in P_a, (2) the limit set, (3) u_s == u_h.
+
+Claim 1 is checked by a randomized adversarial campaign: Box-v0 and generated systems (n = 2
+and 3, random bounded polytopes with 4 to 10 faces, random M, K, G, half of them open-loop
+unstable), each driven by an adversary (full stick toward the nearest wall, random bang-bang,
+push along the velocity). With the filter no inner step may violate; without it the same
+campaign must violate, or the campaign would prove nothing.
+"""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import agents
+from safeshare_env.campaign import campaign_cases, run_episode
+
+
+def _campaign(n_episodes: int, seed: int, safety_filter):
+    totals = {"episodes": 0, "inner": 0, "violations": 0, "intervened": 0, "steps": 0, "nonfinite": 0}
+    failures = []
+    for case in campaign_cases(n_episodes, seed=seed):
+        env = gym.make(case.env_id, safety_filter=safety_filter, **case.env_kwargs)
+        op = agents.make_operator(case.operator, env, seed=case.seed)
+        st = run_episode(env, op, case.seed)
+        totals["episodes"] += 1
+        totals["inner"] += st.inner_steps
+        totals["violations"] += st.violating_inner_steps
+        totals["intervened"] += st.intervened_steps
+        totals["steps"] += st.steps
+        totals["nonfinite"] += st.nonfinite_obs
+        if st.violating_inner_steps:
+            failures.append((case.label, case.operator, case.seed, st.violating_inner_steps))
+    return totals, failures
+
+
+def test_campaign_zero_violations_filtered_and_some_unfiltered():
+    filt, failures = _campaign(210, seed=2026, safety_filter="state")
+    unf, _ = _campaign(210, seed=2026, safety_filter=None)
+    print(f"\nfiltered {filt}\nunfiltered {unf}")
+    assert filt["episodes"] == 210 and filt["inner"] >= 210 * 1000
+    assert filt["violations"] == 0, f"violating episodes: {failures}"
+    assert filt["nonfinite"] == 0 and unf["nonfinite"] == 0
+    assert unf["violations"] > 0
+    assert filt["intervened"] > 0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_large_campaign(seed):
+    filt, failures = _campaign(300, seed=seed, safety_filter="state")
+    assert filt["violations"] == 0, f"violating episodes: {failures}"
+
+
+def _instrumented(env):
+    """Record, for every inner period, the authority and whether u_s is u_h bit for bit."""
+    law = env.unwrapped.input_law
+    records = []
+    call = law.__call__
+
+    def recorder(t, y, u_h, reference=None):
+        u = call(t, y, u_h, reference)
+        records.append((int(law.authority[0]), bool(np.array_equal(u, u_h)), u.copy(), u_h.copy()))
+        return u
+
+    env.unwrapped.input_law = _Proxy(law, recorder)
+    return records
+
+
+class _Proxy:
+    def __init__(self, law, fn):
+        self._law, self._fn = law, fn
+
+    def __call__(self, *a, **k):
+        return self._fn(*a, **k)
+
+    def __getattr__(self, name):
+        return getattr(self._law, name)
+
+
+@pytest.mark.parametrize("operator", ["wall_pusher", "bang_bang", "velocity_pusher"])
+def test_claim_3_operator_input_passes_bit_for_bit(operator):
+    env = gym.make("safeshare/Box-v0", safety_filter="state")
+    records = _instrumented(env)
+    op = agents.make_operator(operator, env, seed=5)
+    obs, _ = env.reset(seed=5)
+    op.reset(seed=5)
+    step_checks = 0
+    for _ in range(200):
+        obs, _, term, trunc, info = env.step(op.predict(obs)[0])
+        if not info["intervened"]:
+            assert np.array_equal(info["u_s"], info["u_h"])
+            step_checks += 1
+    op_periods = [r for r in records if r[0] < 0]
+    ctrl_periods = [r for r in records if r[0] >= 0]
+    assert op_periods and ctrl_periods, "the episode should exercise both authorities"
+    assert all(r[1] for r in op_periods), "u_s differed from u_h under operator authority"
+    assert step_checks > 0
+
+
+def test_claim_2_stable_variant_limit_is_projection():
+    """Stable plant, constant u_h with equilibrium G^-1 u_h = (0, 5) outside P_a (p2 <= 4): the
+    filtered state settles at p_r = S^-1 (x_r - T), here (0, 4 - eps); with equilibrium inside
+    (0, 3) the filtered path is the h-loop's (Omega_s = Omega_h)."""
+    eps = 0.05
+    kw = dict(M=np.eye(2), K=2 * np.eye(2), G=np.eye(2), max_episode_steps=400)
+    for scale, target in ((5.0, (0.0, 4.0 - eps)), (3.0, (0.0, 3.0))):
+        env = gym.make("safeshare/Box-v0", safety_filter="state", filter_kwargs={"eps": eps}, input_scale=scale, **kw)
+        ref = gym.make("safeshare/Box-v0", input_scale=scale, **kw)
+        obs, _ = env.reset(seed=0, options={"p0": [0.0, 1.0]})
+        ref.reset(seed=0, options={"p0": [0.0, 1.0]})
+        tail = []
+        for k in range(400):
+            a = np.array([0.0, 1.0], dtype=np.float32)
+            obs, *_, info = env.step(a)
+            obs_h, *_ = ref.step(a)
+            if k >= 360:
+                tail.append(obs[:2])
+        tail = np.array(tail)
+        np.testing.assert_allclose(tail.mean(0), target, atol=0.05)
+        assert info["total_violations"] == 0
+        if scale == 3.0:  # never intervened: identical to the h-closed-loop
+            assert info["total_interventions"] == 0
+            np.testing.assert_array_equal(obs, obs_h)
