@@ -1,6 +1,6 @@
 """SafeShare: a benchmark of safety filters for learned and scripted operators.
 
-Importing the package registers ``safeshare/Box-v0`` with Gymnasium.
+Importing the package registers ``safeshare/Box-v0`` and ``safeshare/Obstacle-v0`` with Gymnasium.
 """
 
 from __future__ import annotations
@@ -29,3 +29,5 @@ __all__ = [
 
 if "safeshare/Box-v0" not in registry:
     register(id="safeshare/Box-v0", entry_point="safeshare_env.registration:make_box", max_episode_steps=200)
+if "safeshare/Obstacle-v0" not in registry:
+    register(id="safeshare/Obstacle-v0", entry_point="safeshare_env.registration:make_obstacle", max_episode_steps=240)

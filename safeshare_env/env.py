@@ -206,10 +206,17 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
                 raise ValueError(
                     f"options['p0'] = {p0.tolist()} is outside P_a (margin {float(self.set.margin(p0)):.4g} < 0)"
                 )
+            v0 = np.zeros(n)
+        elif hasattr(self.task, "start"):
+            p0, v0 = self.task.start(self.np_random)
+            if not self.set.contains(p0):
+                raise ValueError(f"the task's start {p0.tolist()} is outside P_a")
         else:
             lo, hi = self.start_region
             p0 = self.set.sample_interior(self.np_random, self.start_margin, lo, hi)
-        v0 = as_array(options["v0"], "options['v0']", (n,)) if "v0" in options else np.zeros(n)
+            v0 = np.zeros(n)
+        if "v0" in options:
+            v0 = as_array(options["v0"], "options['v0']", (n,))
         self.state = np.concatenate([p0, v0])
         self.t = 0.0
         self.task.reset(self.np_random, p0, options)

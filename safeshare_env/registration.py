@@ -6,10 +6,14 @@ from typing import Any
 
 import gymnasium as gym
 
+import numpy as np
+
 from .env import SafeShareEnv
+from .sets import set_18
+from .tasks import CircleTracking
 from .filters import SafetyFilter
 
-__all__ = ["make_box"]
+__all__ = ["make_box", "make_obstacle"]
 
 
 def make_box(safety_filter: str | None = None, filter_kwargs: dict[str, Any] | None = None, **env_kwargs: Any) -> gym.Env:
@@ -22,6 +26,26 @@ def make_box(safety_filter: str | None = None, filter_kwargs: dict[str, Any] | N
             one raises ``TypeError``.
     """
     return _wrap(SafeShareEnv(**env_kwargs), safety_filter, filter_kwargs)
+
+
+def make_obstacle(
+    safety_filter: str | None = None, filter_kwargs: dict[str, Any] | None = None, **env_kwargs: Any
+) -> gym.Env:
+    """``safeshare/Obstacle-v0``: system (16), the non-convex set (18), circle tracking (Section V-B).
+
+    ``input_scale = 20`` so that a tracker (feed-forward plus PD) can follow the circle.
+    """
+    S, T, obstacles = set_18()
+    kw: dict[str, Any] = {
+        "S": S,
+        "T": T,
+        "obstacles": obstacles,
+        "task": CircleTracking(),
+        "input_scale": 20.0,
+        "start_region": (np.array([0.0, -1.0]), np.array([6.0, 3.0])),
+    }
+    kw.update(env_kwargs)
+    return _wrap(SafeShareEnv(**kw), safety_filter, filter_kwargs)
 
 
 def _wrap(env: SafeShareEnv, safety_filter: str | None, filter_kwargs: dict[str, Any] | None) -> gym.Env:

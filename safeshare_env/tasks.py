@@ -13,7 +13,7 @@ from numpy.typing import NDArray
 
 from .sets import AdmissibleSet
 
-__all__ = ["Task", "GoalReaching"]
+__all__ = ["Task", "GoalReaching", "CircleTracking"]
 
 
 class Task:
@@ -107,3 +107,65 @@ class GoalReaching(Task):
     def info(self, t: float, p: NDArray, v: NDArray) -> dict[str, Any]:
         d = float(np.linalg.norm(p - self.goal))
         return {"goal": self.goal.copy(), "distance_to_goal": d, "is_success": d < self.success_radius}
+
+
+class CircleTracking(Task):
+    r"""Track a circle: the tracking task of Section V-B of the paper.
+
+    Reference ``p_d(t) = c + r (cos(w t + phi), sin(w t + phi))``, ``w = 2 pi / period``, with
+    centre ``c = (3, 2.3)``, radius ``r = sqrt(1.25)``, ``period = 6 s`` and phase
+    ``phi = -pi/4`` by default. The reference ``(p_d, p_d')`` is in the observation and is given
+    to the filter as the tracking reference. Reward per step: ``r = -||p - p_d||``; the start is
+    ``p_d(0)`` plus a uniform offset of at most ``start_noise`` per axis, at velocity ``p_d'(0)``.
+    """
+
+    tracking = True
+
+    def __init__(
+        self,
+        centre: tuple[float, float] = (3.0, 2.3),
+        radius: float = float(np.sqrt(1.25)),
+        period: float = 6.0,
+        phase: float = -np.pi / 4,
+        start_noise: float = 0.05,
+    ) -> None:
+        self.centre = np.asarray(centre, dtype=np.float64)
+        self.radius = float(radius)
+        self.period = float(period)
+        self.phase = float(phase)
+        self.start_noise = float(start_noise)
+        if self.centre.shape != (2,) or not self.radius > 0 or not self.period > 0:
+            raise ValueError(f"circle needs a (2,) centre, radius > 0 and period > 0, got {centre}, {radius}, {period}")
+
+    def bind(self, n: int, admissible_set: AdmissibleSet) -> None:
+        if n != 2:
+            raise ValueError(f"CircleTracking is a planar task (n = 2), got n = {n}")
+        super().bind(n, admissible_set)
+        self.obs_dim = 2 * n
+
+    def reference(self, t: float) -> tuple[NDArray, NDArray, NDArray]:
+        w = 2.0 * np.pi / self.period
+        th = w * t + self.phase
+        c, s = np.cos(th), np.sin(th)
+        r = self.radius
+        return (
+            self.centre + r * np.array([c, s]),
+            r * w * np.array([-s, c]),
+            -r * w * w * np.array([c, s]),
+        )
+
+    def start(self, rng: np.random.Generator) -> tuple[NDArray, NDArray]:
+        """Default start: on the reference, perturbed."""
+        pd, vd, _ = self.reference(0.0)
+        return pd + rng.uniform(-self.start_noise, self.start_noise, size=2), vd
+
+    def observation(self, t: float, p: NDArray, v: NDArray) -> NDArray:
+        pd, vd, _ = self.reference(t)
+        return np.concatenate([pd, vd])
+
+    def reward(self, t: float, p: NDArray, v: NDArray, action: NDArray) -> float:
+        return -float(np.linalg.norm(p - self.reference(t)[0]))
+
+    def info(self, t: float, p: NDArray, v: NDArray) -> dict[str, Any]:
+        pd = self.reference(t)[0]
+        return {"reference": pd, "tracking_error": float(np.linalg.norm(p - pd))}

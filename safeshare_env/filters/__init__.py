@@ -23,7 +23,7 @@ __all__ = [
 
 
 def _state_filter(env: Any, num_envs: int = 1, **kwargs: Any) -> SharedControlLaw:
-    check_keywords(kwargs, [*SHARED_CONTROL_DEFAULTS, "lookahead", "guard"], "the 'state' filter")
+    check_keywords(kwargs, [*SHARED_CONTROL_DEFAULTS, "lookahead", "guard", "face_hysteresis"], "the 'state' filter")
     return SharedControlLaw(env.system, env.set, env.control_dt, num_envs, **kwargs)
 
 

@@ -108,6 +108,8 @@ def backstepping(
     xr_d: NDArray,
     xr_dd: NDArray,
     eta: float,
+    offset: NDArray | None = None,
+    offset_rate: NDArray | None = None,
 ) -> tuple[NDArray, NDArray]:
     r"""Commanded acceleration of the barrier-Lyapunov backstepping controller (9), corrected.
 
@@ -126,6 +128,10 @@ def backstepping(
     ``- S^T z`` (without the ``1/x``: the cross term of ``L'`` would not cancel) and
     ``(rho_j - 1) v_rj`` in ``v*`` (equal to ``S^-1((rho - 1) xdot_r)`` only for diagonal ``S``).
 
+    Output feedback (12): the rows are the tightened ``x̂ = S p̂ + T + E c`` whose rate is
+    ``x̂' = S v + o`` with a known ``offset`` ``o = -beta E c`` (and ``offset_rate`` ``o'``);
+    then ``v* = S^{-1}(z + rho ∘ xdot_r - o)`` and ``a*`` gains ``- S^{-1} o'`` (the shifts of (11)).
+
     Row values ``x >= -X_FLOOR`` are clamped to ``-X_FLOOR`` (emergency path, never a NaN).
 
     Args:
@@ -142,10 +148,14 @@ def backstepping(
     xs = np.minimum(x, -X_FLOOR)
     rho = xs / x_r
     z = np.log(rho)
-    v_star = np.einsum("...ij,...j->...i", S_inv, z + rho * xr_d)
+    target = z + rho * xr_d if offset is None else z + rho * xr_d - offset
+    v_star = np.einsum("...ij,...j->...i", S_inv, target)
     w = v - v_star
     zd = xd / xs - xr_d / x_r
-    a_star = np.einsum("...ij,...j->...i", S_inv, zd + rho * zd * xr_d + rho * xr_dd)
+    acc = zd + rho * zd * xr_d + rho * xr_dd
+    if offset_rate is not None:
+        acc = acc - offset_rate
+    a_star = np.einsum("...ij,...j->...i", S_inv, acc)
     a = a_star - eta * w - np.einsum("...ji,...j->...i", S_g, z / xs)
     L = 0.5 * (np.sum(z * z, axis=-1) + np.sum(w * w, axis=-1))
     return a, L

@@ -64,6 +64,9 @@ class SharedControlLaw:
             change that keeps every such row at ``-eps / 10``. It fires only where the
             continuous-time law, sampled, is too slow (fast approaches); ``total_guard_fires``
             counts it.
+        face_hysteresis: non-convex sets (Remark 1): per obstacle, the local constraint is the
+            face with the largest margin; another face takes over only when it beats the
+            current one by this length (no chattering at the obstacle's vertices).
 
     Raises:
         TypeError, ValueError: a parameter of the wrong type or out of range.
@@ -86,6 +89,7 @@ class SharedControlLaw:
         eps: float = SHARED_CONTROL_DEFAULTS["eps"],
         lookahead: bool = True,
         guard: bool = True,
+        face_hysteresis: float = 0.02,
     ) -> None:
         if not isinstance(system, LinearMechanicalSystem):
             raise TypeError(f"system must be a LinearMechanicalSystem, got {type(system).__name__}")
@@ -124,6 +128,9 @@ class SharedControlLaw:
         self.p_d = np.zeros((N, n))
         self.v_d = np.zeros((N, n))
         self.active = np.ones((N, len(self.S)), dtype=bool)  # local constraint set (non-convex)
+        self.face_hysteresis = check_positive(face_hysteresis, "face_hysteresis", strict=False)
+        self._obstacle_rows = [np.flatnonzero(rows.owner == k) for k in range(rows.n_obstacles)]
+        self._face = np.zeros((N, len(self._obstacle_rows)), dtype=np.intp)  # chosen row per obstacle
         self.log: list[list[InterventionEvent]] = [[] for _ in range(N)]
         self.total_interventions = np.zeros(N, dtype=np.int64)
         self.total_intervened_steps = np.zeros(N, dtype=np.int64)
@@ -144,6 +151,8 @@ class SharedControlLaw:
         self.p_d[idx] = p
         self.v_d[idx] = v
         self.active[idx] = True
+        if self._obstacle_rows:
+            self._select_faces(p @ self.S.T + self.T, idx, hysteresis=0.0)
         for i in idx:
             self.log[int(i)] = []
         for arr in (
@@ -154,6 +163,22 @@ class SharedControlLaw:
             self.total_guard_fires,
         ):
             arr[idx] = 0
+
+    def _select_faces(self, x: NDArray, idx: NDArray, hysteresis: float) -> None:
+        """Local constraint set (Remark 1, MATH.md): per obstacle keep the face with the largest
+        margin (``-x``), switching only when another face beats it by ``hysteresis``."""
+        ar = np.arange(len(idx))
+        for k, R in enumerate(self._obstacle_rows):
+            xk = x[:, R]
+            best = R[np.argmin(xk, axis=1)]
+            cur = self._face[idx, k]
+            if hysteresis > 0.0:
+                x_cur = x[ar, cur]
+                x_best = x[ar, best]
+                best = np.where(x_best < x_cur - hysteresis, best, cur)
+            self._face[idx, k] = best
+            self.active[np.ix_(idx, R)] = False
+            self.active[idx, best] = True
 
     def begin_step(self) -> None:
         N = self.num_envs
@@ -198,10 +223,16 @@ class SharedControlLaw:
         v: NDArray,
         u_h: NDArray,
         reference: tuple[NDArray, NDArray, NDArray] | None,
+        x: NDArray | None = None,
+        xd: NDArray | None = None,
     ) -> NDArray:
-        """Shared by both feedback modes: ``p, v`` are the state (or its estimate)."""
-        x = p @ self.S.T + self.T
-        xd = v @ self.S.T
+        """Shared by both feedback modes: ``p, v`` are the state (or its estimate); ``x, xd``
+        the row values and rates (default ``S p + T``, ``S v``; tightened for output feedback)."""
+        if x is None:
+            x = p @ self.S.T + self.T
+            xd = v @ self.S.T
+        if self._obstacle_rows:
+            self._select_faces(x, np.arange(self.num_envs), self.face_hysteresis)
         danger, safe = row_regions(x, xd, self.b1, self.b2, self._lookahead)
         danger &= self.active
         safe |= ~self.active
@@ -220,6 +251,10 @@ class SharedControlLaw:
         # operator -> group, or group -> group when a danger arises that i does not cover
         uncovered = (danger & ~self.member[g]).any(-1)
         need = any_danger & (op | uncovered)
+        if self._obstacle_rows:  # the group in authority left the local constraint set
+            stale = ctrl & ~np.take_along_axis(self.active, self.groups[g], axis=1).all(-1)
+            release &= ~stale
+            need |= stale
         if need.any():
             idx = np.flatnonzero(need)
             new_g = self._select_group(idx, p, v, x, danger, safe, u_h, reference)
@@ -310,13 +345,37 @@ class SharedControlLaw:
         rows = self.groups[g]  # (k, n)
         x_r, xr_d, xr_dd = self._reference_rows(idx, u_h, reference)
         take = lambda a: np.take_along_axis(a, rows, axis=1)  # noqa: E731
+        off = self._row_rate_offset(idx)
         a, _ = backstepping(
-            self.group_S[g], self.group_S_inv[g], take(x), take(xd), v, take(x_r), take(xr_d), take(xr_dd), self.eta
+            self.group_S[g],
+            self.group_S_inv[g],
+            take(x),
+            take(xd),
+            v,
+            take(x_r),
+            take(xr_d),
+            take(xr_dd),
+            self.eta,
+            None if off is None else take(off[0]),
+            None if off is None else take(off[1]),
         )
-        u = self.system.input_for(p, v, a)
+        u = self._to_input(idx, p, v, a)
         if self._guard:
             u = self._guarded(idx, p, v, u)
         return u
+
+    # -- hooks that output feedback overrides -----------------------------------------------------
+    def _row_rate_offset(self, idx: NDArray) -> tuple[NDArray, NDArray] | None:
+        """Known part ``o, o'`` of the rows' rate beyond ``S v`` (none for state feedback)."""
+        return None
+
+    def _row_tightening(self, idx: NDArray) -> NDArray | float:
+        """What is added to ``S p + T`` to get the rows the filter guards (0 here)."""
+        return 0.0
+
+    def _to_input(self, idx: NDArray, p: NDArray, v: NDArray, a: NDArray) -> NDArray:
+        """Input that realises the commanded acceleration: ``M a + K p' + G p``."""
+        return self.system.input_for(p, v, a)
 
     def _guarded(self, idx: NDArray, p: NDArray, v: NDArray, u: NDArray) -> NDArray:
         """Sampled-data guard: keep every active row below ``-eps/10`` at the next sample."""
@@ -324,7 +383,8 @@ class SharedControlLaw:
         delta = 0.1 * self.eps
         Ad_p, Bd_p = self._Ad[:n], self._Bd[:n]
         free = np.hstack([p, v]) @ Ad_p.T  # next position with zero input
-        nxt = (free + u @ Bd_p.T) @ self.S.T + self.T
+        T = self.T + self._row_tightening(idx)
+        nxt = (free + u @ Bd_p.T) @ self.S.T + T
         bad = (nxt > -delta) & self.active[idx]
         rows_bad = np.flatnonzero(bad.any(-1))
         for k in rows_bad:
@@ -332,10 +392,11 @@ class SharedControlLaw:
             J = bad[k].copy()
             for _ in range(len(self.S)):
                 C = self.S[J] @ Bd_p  # (|J|, n)
-                target = -delta - (free[k] @ self.S[J].T + self.T[J])
+                Tk = T[k] if np.ndim(T) == 2 else T
+                target = -delta - (free[k] @ self.S[J].T + Tk[J])
                 # smallest change of uk that puts the rows J exactly at -delta
                 uk = uk + np.linalg.lstsq(C, target - C @ uk, rcond=None)[0]
-                r = (free[k] + uk @ Bd_p.T) @ self.S.T + self.T
+                r = (free[k] + uk @ Bd_p.T) @ self.S.T + Tk
                 newly = (r > -delta * 0.999) & self.active[idx[k]] & ~J
                 if not newly.any():
                     break
