@@ -1,5 +1,6 @@
 """SafeShare evaluation: filtered vs unfiltered operation of adversarial and scripted operators.
 
+``python evaluate.py paper --out DIR`` reproduces the paper's figures 1-3 with ``paper.md``.
 ``python evaluate.py`` runs the quick demo: ``safeshare/Box-v0`` driven by adversarial
 operators, unfiltered and with the shared-control filter, same seeds and starts, and prints
 violating inner steps and interventions. ``python evaluate.py demo --help`` lists the options.
@@ -69,7 +70,17 @@ def main(argv: list[str] | None = None) -> int:
     p_demo.add_argument("--env", default=d.env, help="environment id (default %(default)s)")
     p_demo.add_argument("--episodes", type=int, default=d.episodes, help="episodes per row (default %(default)s)")
     p_demo.add_argument("--seed", type=int, default=d.seed, help="base seed (default %(default)s)")
+    p_paper = sub.add_parser("paper", help="reproduce the paper's Fig. 1-3 and write paper.md")
+    p_paper.add_argument("--out", required=True, help="output directory")
     ns = parser.parse_args(argv)
+    if ns.command == "paper":
+        from pathlib import Path
+
+        from safeshare_env.evaluation.paper import write_paper_report
+
+        report = write_paper_report(Path(ns.out))
+        print(report.read_text())
+        return 0
     if ns.command in (None, "demo"):
         if ns.command is None:
             ns = p_demo.parse_args([])

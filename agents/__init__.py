@@ -2,6 +2,8 @@
 
 from .adversaries import BangBang, VelocityPusher, WallPusher
 from .base import OPERATORS, Operator, ScriptedOperator, make_operator, register_operator
+from .sb3_loader import load_operator, resolve_operator
+from .scripted import CircleTracker, GoalReacher, NoisyOperator, RandomJoystick, noisy
 
 __all__ = [
     "OPERATORS",
@@ -12,4 +14,11 @@ __all__ = [
     "BangBang",
     "VelocityPusher",
     "WallPusher",
+    "CircleTracker",
+    "GoalReacher",
+    "NoisyOperator",
+    "RandomJoystick",
+    "noisy",
+    "load_operator",
+    "resolve_operator",
 ]

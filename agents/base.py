@@ -66,7 +66,7 @@ class ScriptedOperator:
     ) -> tuple[NDArray, Any]:
         obs = np.asarray(observation, dtype=np.float64)
         if obs.ndim == 2:  # a batch from a VecEnv
-            return np.stack([self.act(o) for o in obs]).astype(np.float32), state
+            return np.clip(np.stack([self.act(o) for o in obs]), -1.0, 1.0).astype(np.float32), state
         a = np.clip(self.act(obs), -1.0, 1.0)
         return a.astype(np.float32), state
 

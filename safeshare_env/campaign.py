@@ -51,8 +51,13 @@ class CampaignCase:
     label: str = ""
 
 
-def campaign_cases(n_episodes: int, seed: int = 0, box_fraction: float = 0.25) -> list[CampaignCase]:
-    """Cases mixing ``Box-v0`` and generated systems (n = 2, 3; 4 to 10 faces; half unstable)."""
+def campaign_cases(
+    n_episodes: int, seed: int = 0, box_fraction: float = 0.25, input_scale: float = 1.0
+) -> list[CampaignCase]:
+    """Cases mixing ``Box-v0`` and generated systems (n = 2, 3; 4 to 10 faces; half unstable).
+
+    ``input_scale`` of the generated systems: 1.0 is the paper's joystick ``|u_h| <= 1``.
+    """
     rng = np.random.default_rng(seed)
     cases: list[CampaignCase] = []
     for k in range(n_episodes):
@@ -65,7 +70,7 @@ def campaign_cases(n_episodes: int, seed: int = 0, box_fraction: float = 0.25) -
         m = int(rng.integers(max(4, n + 1), 11))
         unstable = bool(rng.random() < 0.5)
         S, T = random_polytope(rng, n, m)
-        kw = {**random_plant(rng, n, unstable), "S": S, "T": T, "input_scale": 1.0, "start_margin": 0.5}
+        kw = {**random_plant(rng, n, unstable), "S": S, "T": T, "input_scale": input_scale, "start_margin": 0.5}
         cases.append(CampaignCase("safeshare/Box-v0", kw, op, ep_seed, f"n={n} m={m} {'unstable' if unstable else 'stable'}"))
     return cases
 
@@ -84,9 +89,17 @@ class EpisodeStats:
     extra: dict[str, Any] = field(default_factory=dict)
 
 
-def run_episode(env: gym.Env, operator: Any, seed: int, max_steps: int | None = None) -> EpisodeStats:
-    """Run one episode of ``operator`` on ``env`` from ``reset(seed=seed)``; collect safety stats."""
-    obs, info = env.reset(seed=seed)
+def run_episode(
+    env: gym.Env,
+    operator: Any,
+    seed: int,
+    max_steps: int | None = None,
+    options: dict[str, Any] | None = None,
+) -> EpisodeStats:
+    """Run one episode of ``operator`` on ``env`` from ``reset(seed=seed, options=options)``;
+    collect safety stats (and, for output feedback, the worst ratio of estimation error to
+    the declared bound ``E(t)`` in ``extra["max_error_ratio"]``)."""
+    obs, info = env.reset(seed=seed, options=options)
     if hasattr(operator, "reset"):
         operator.reset(seed=seed)
     base = env.unwrapped
@@ -102,6 +115,9 @@ def run_episode(env: gym.Env, operator: Any, seed: int, max_steps: int | None = 
         st.intervened_steps += bool(info["intervened"])
         st.min_margin = min(st.min_margin, info["constraint_margin"])
         st.nonfinite_obs += int(not np.all(np.isfinite(obs)))
+        if "estimation_error" in info:
+            ratio = float(np.max(np.abs(info["estimation_error"])) / info["error_bound"])
+            st.extra["max_error_ratio"] = max(st.extra.get("max_error_ratio", 0.0), ratio)
         done = term or trunc or (max_steps is not None and st.steps >= max_steps)
     if law is not None:
         st.controller_inner_steps = int(law.total_controller_inner_steps[0])

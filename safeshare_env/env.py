@@ -91,13 +91,15 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     - ``task``: a :class:`~safeshare_env.tasks.Task` (default :class:`GoalReaching`).
     - ``start_region``, ``start_margin``: where starts are drawn.
     - ``terminate_on_violation``, ``divergence_limit``.
+    - ``render_mode``: ``"rgb_array"`` (n = 2): the plane with ``P_a`` and obstacles, the trail,
+      the position coloured by authority (green: operator, red: controller), goal or reference.
 
     ## Version History
 
     - v0: initial version.
     """
 
-    metadata = {"render_modes": [], "render_fps": 20}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
 
     def __init__(
         self,
@@ -165,6 +167,8 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         self.render_mode = render_mode
+        self._renderer = None
+        self._trail: list[NDArray] = []
 
         self.n = n
         self._Ad, self._Bd = self.system.discretize(self.control_dt)
@@ -221,12 +225,39 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self.t = 0.0
         self.task.reset(self.np_random, p0, options)
         if self.input_law is not None:
-            self.input_law.reset(self._measure(self.state), 0.0)
+            ref = self.task.reference(0.0) if self.task.tracking else None
+            ref = None if ref is None else tuple(r[None, :] for r in ref)
+            self.input_law.reset(self._measure(self.state), 0.0, reference=ref)
+            self._law_state = self.state.copy()
+        self._trail = [p0.copy()]
+        self._last_authority = "operator"
         self.total_cost = 0.0
         self.total_violations = 0
         self.total_clipped = 0
         info = {"constraint_margin": float(self.set.margin(p0)), **self.task.info(0.0, p0, v0)}
         return self._obs(), info
+
+    def render(self) -> NDArray[np.uint8] | None:
+        """An ``(H, W, 3)`` uint8 picture of the plane (``render_mode="rgb_array"``, n = 2)."""
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; use render_mode='rgb_array'")
+            return None
+        if self.n != 2:
+            raise ValueError(f"rgb_array rendering draws the plane: it needs n = 2, got n = {self.n}")
+        if self._renderer is None:
+            from .render import PlaneRenderer
+
+            lo, hi = self.start_region
+            pad = 0.25 * np.max(hi - lo)
+            self._renderer = PlaneRenderer(self.set, lo - pad, hi + pad)
+        info = self.task.info(self.t, self.state[:2], self.state[2:])
+        return self._renderer.draw(
+            np.array(self._trail),
+            self.state[:2],
+            self._last_authority == "operator",
+            goal=info.get("goal"),
+            reference=info.get("reference"),
+        )
 
     def _obs(self) -> NDArray[np.float32]:
         p, v = self.state[: self.n], self.state[self.n :]
@@ -264,12 +295,15 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
                 if ref is not None:
                     ref = tuple(r[None, :] for r in ref)
                 u = law(self.t, self._measure(state), u_h_b, ref)[0]
+                law_state = state
                 all_uh = all_uh and bool(np.array_equal(u, u_h))
             state = Ad @ state + Bd @ u
             self.t += h
             u_sum += u
             inner_violations += int(self.set.margin(state[:n]) < 0.0)
         self.state = state
+        if law is not None:
+            self._law_state = law_state  # the state at the law's last sample (for its estimate)
         p, v = state[:n], state[n:]
         diverged = not bool(np.all(np.abs(state) < self.divergence_limit))
         if diverged:  # keep observations finite: hold the last state inside float32 range
@@ -301,7 +335,13 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             info["region"] = REGIONS[int(li.pop("region")[0])]
             for k, val in li.items():
                 info[k] = val[0].item() if isinstance(val, np.ndarray) else val
+            if hasattr(law, "estimate"):  # output feedback: for evaluation only, never fed back
+                est = law.estimate()[0]
+                info["estimate"] = est
+                info["estimation_error"] = self._law_state - est
         info.update(self.task.info(self.t, p, v))
+        self._trail.append(p.copy())
+        self._last_authority = info["authority"]
         reward = self.task.reward(self.t, p, v, a)
         terminated = diverged or (self.terminate_on_violation and bool(inner_violations))
         return self._obs(), reward, terminated, False, info

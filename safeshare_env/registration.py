@@ -42,7 +42,7 @@ def make_obstacle(
         "obstacles": obstacles,
         "task": CircleTracking(),
         "input_scale": 20.0,
-        "start_region": (np.array([0.0, -1.0]), np.array([6.0, 3.0])),
+        "start_region": (np.array([1.5, 0.5]), np.array([4.5, 3.5])),  # the view of render()
     }
     kw.update(env_kwargs)
     return _wrap(SafeShareEnv(**kw), safety_filter, filter_kwargs)

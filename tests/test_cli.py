@@ -23,3 +23,20 @@ def test_demo_cli_prints_filtered_zero_and_unfiltered_violations():
 def test_demo_rejects_bad_episodes():
     out = subprocess.run([sys.executable, "evaluate.py", "demo", "--episodes", "0"], cwd=ROOT, capture_output=True, text=True)
     assert out.returncode == 2 and "--episodes must be >= 1" in out.stderr
+
+
+def test_paper_cli_writes_figures_and_report(tmp_path):
+    out = subprocess.run(
+        [sys.executable, "evaluate.py", "paper", "--out", str(tmp_path)], cwd=ROOT, capture_output=True, text=True, timeout=300
+    )
+    assert out.returncode == 0, out.stderr
+    for name in ("fig1.png", "fig2.png", "fig3.png", "paper.md"):
+        assert (tmp_path / name).stat().st_size > 1000 or name == "paper.md"
+    import json
+
+    summary = json.loads((tmp_path / "paper.json").read_text())
+    assert summary["fig2/none"]["violating_inner_steps"] > 0
+    assert summary["fig3/none"]["violating_inner_steps"] > 0
+    for key, rec in summary.items():
+        if not key.endswith("/none"):
+            assert rec["violating_inner_steps"] == 0, key

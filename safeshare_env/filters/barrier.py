@@ -110,6 +110,7 @@ def backstepping(
     eta: float,
     offset: NDArray | None = None,
     offset_rate: NDArray | None = None,
+    row_coordinates: bool = True,
 ) -> tuple[NDArray, NDArray]:
     r"""Commanded acceleration of the barrier-Lyapunov backstepping controller (9), corrected.
 
@@ -127,6 +128,15 @@ def backstepping(
     ``L = (|z|^2 + |w|^2) / 2`` has ``L' = sum_j z_j^2 / x_j - eta |w|^2 <= 0``. The paper prints
     ``- S^T z`` (without the ``1/x``: the cross term of ``L'`` would not cancel) and
     ``(rho_j - 1) v_rj`` in ``v*`` (equal to ``S^-1((rho - 1) xdot_r)`` only for diagonal ``S``).
+
+    ``row_coordinates=True`` (the default here) measures the velocity error in row coordinates,
+    ``W = S w``, in (13): ``L = (|z|^2 + |W|^2)/2`` and
+    ``p''_cmd = a* - eta w - S^{-1} (z / x)`` give ``L' = sum_j z_j^2 / x_j - eta |W|^2 <= 0``,
+    the same guarantee, and the closed loop decouples row by row (``x_j'' = (S a*)_j - eta W_j -
+    z_j / x_j``): the barrier force of one wall no longer pushes the group's other rows through
+    ``S S^T``. Sampled at ``control_dt`` that coupling, at acute corners and high speed, threw
+    the state across the set (measured on the adversarial campaign); ``False`` is (9) as corrected
+    in MATH.md.
 
     Output feedback (12): the rows are the tightened ``x̂ = S p̂ + T + E c`` whose rate is
     ``x̂' = S v + o`` with a known ``offset`` ``o = -beta E c`` (and ``offset_rate`` ``o'``);
@@ -156,18 +166,24 @@ def backstepping(
     if offset_rate is not None:
         acc = acc - offset_rate
     a_star = np.einsum("...ij,...j->...i", S_inv, acc)
-    a = a_star - eta * w - np.einsum("...ji,...j->...i", S_g, z / xs)
-    L = 0.5 * (np.sum(z * z, axis=-1) + np.sum(w * w, axis=-1))
+    if row_coordinates:
+        a = a_star - eta * w - np.einsum("...ij,...j->...i", S_inv, z / xs)
+        W = np.einsum("...ij,...j->...i", S_g, w)
+        L = 0.5 * (np.sum(z * z, axis=-1) + np.sum(W * W, axis=-1))
+    else:
+        a = a_star - eta * w - np.einsum("...ji,...j->...i", S_g, z / xs)
+        L = 0.5 * (np.sum(z * z, axis=-1) + np.sum(w * w, axis=-1))
     return a, L
 
 
 def lyapunov(
-    S_inv: NDArray, x: NDArray, v: NDArray, x_r: NDArray, xr_d: NDArray
+    S_inv: NDArray, x: NDArray, v: NDArray, x_r: NDArray, xr_d: NDArray, S_g: NDArray | None = None
 ) -> NDArray:
     """The Lyapunov value (13) ``L = (|z|^2 + |v - v*|^2)/2`` of each group; batch ``(..., n)``.
 
     Used by the switching rule (14) to pick, among the groups that cover the danger, the one of
-    least ``L``. Rows at or outside the boundary give ``L = inf``.
+    least ``L``. Rows at or outside the boundary give ``L = inf``. With ``S_g`` the velocity
+    error is measured in row coordinates, ``W = S_g w`` (see :func:`backstepping`).
     """
     with np.errstate(divide="ignore", invalid="ignore"):
         rho = x / x_r
@@ -175,5 +191,7 @@ def lyapunov(
         z = np.log(np.where(rho > 0.0, rho, 1.0))
     v_star = np.einsum("...ij,...j->...i", S_inv, z + rho * xr_d)
     w = v - v_star
+    if S_g is not None:
+        w = np.einsum("...ij,...j->...i", S_g, w)
     L = 0.5 * (np.sum(z * z, axis=-1) + np.sum(w * w, axis=-1))
     return np.where(ok, L, np.inf)

@@ -49,8 +49,15 @@ class InputLaw(Protocol):
     measurement: Literal["state", "output"]
     num_envs: int
 
-    def reset(self, y: NDArray, t: float = 0.0, index: NDArray | None = None) -> None:
-        """Start new episodes for the environments ``index`` (all if None) at measurement ``y``."""
+    def reset(
+        self,
+        y: NDArray,
+        t: float = 0.0,
+        index: NDArray | None = None,
+        reference: tuple[NDArray, NDArray, NDArray] | None = None,
+    ) -> None:
+        """Start new episodes for the environments ``index`` (all if None) at measurement ``y``
+        (with the task's reference at ``t`` in the tracking case)."""
 
     def __call__(
         self, t: float, y: NDArray, u_h: NDArray, reference: tuple[NDArray, NDArray, NDArray] | None = None

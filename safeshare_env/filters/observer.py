@@ -365,8 +365,9 @@ class LuenbergerObserver:
     ``x̂_{k+1} = Phi x̂_k + W B_d u_k + W J_0 y_k + W J_1 y_{k+1}``
 
     makes the error ``e_k = (p - p̂, p' - v̂)`` obey ``e_{k+1} = expm(A_e h) e_k`` exactly, so
-    ``max_i |e_i(t_k)| <= E(t_k) = alpha exp(-beta t_k) e0_bound`` at every sample whenever
-    ``||e(0)||_inf <= e0_bound`` (the bound after (10), used by (11)-(12)).
+    ``max_i |e_i(t_k)| <= E(t_k) = alpha exp(-beta t_k) e0_bound + floor`` at every sample
+    whenever ``||e(0)||_inf <= e0_bound`` (the bound after (10), used by (11)-(12); ``floor``
+    absorbs round-off).
 
     Parameters
     ----------
@@ -383,6 +384,11 @@ class LuenbergerObserver:
     e0_bound : float or array_like of shape (N,)
         Declared bound on ``||e(0)||_inf``. After :meth:`reset` with ``p̂ = y``, ``v̂ = 0`` the
         initial error is ``(0, p'(0))``, so this is a bound on the initial speed (default 0.05).
+    floor : float
+        Absolute term added to :meth:`E` (default ``1e-9``). In exact arithmetic the error obeys
+        ``alpha exp(-beta t) e0_bound``, which falls below float64 round-off (``~1e-15`` after
+        10 s); the computed error does not (``~1e-11`` after 2000 steps), so a bound used to
+        tighten constraints needs a floor. ``floor = 0`` gives the paper's ``E`` exactly.
 
     Attributes
     ----------
@@ -410,6 +416,7 @@ class LuenbergerObserver:
         beta: float | None = None,
         margin: float = 1.02,
         e0_bound: float | ArrayLike = 0.05,
+        floor: float = 1e-9,
     ) -> None:
         self.system = _check_system(system)
         self.h = check_positive(h, "h")
@@ -423,6 +430,7 @@ class LuenbergerObserver:
         self.A_e = error_matrix(system, self.L1, self.L2)
         self.alpha, self.beta = error_bound(self.A_e, beta=beta, margin=margin)
         self.e0_bound = self._check_e0(e0_bound)
+        self.floor = check_positive(floor, "floor", strict=False)
 
         Ad, Bd = system.discretize(self.h)
         Phi = scipy.linalg.expm(self.A_e * self.h)
@@ -546,14 +554,15 @@ class LuenbergerObserver:
         self.t += self.h
 
     def E(self, t: ArrayLike | None = None) -> NDArray[np.float64]:
-        r"""Error bound ``E(t) = alpha exp(-beta t) e0_bound`` (III-B), shape ``(N,)`` (or broadcast).
+        r"""Error bound ``E(t) = alpha exp(-beta t) e0_bound + floor`` (III-B), shape ``(N,)``.
 
-        ``t`` defaults to each row's time since its reset.
+        ``t`` defaults to each row's time since its reset (array ``t`` broadcasts against
+        ``e0_bound``). ``floor`` covers float64 round-off (see the class docstring).
         """
         tt = self.t if t is None else np.asarray(t, dtype=np.float64)
         if np.any(tt < 0):
             raise ValueError("E(t) is defined for t >= 0")
-        return self.alpha * np.exp(-self.beta * tt) * self.e0_bound
+        return self.alpha * np.exp(-self.beta * tt) * self.e0_bound + self.floor
 
     def __repr__(self) -> str:
         return (

@@ -64,6 +64,8 @@ class SharedControlLaw:
             change that keeps every such row at ``-eps / 10``. It fires only where the
             continuous-time law, sampled, is too slow (fast approaches); ``total_guard_fires``
             counts it.
+        row_coordinates: velocity error of (13) in row coordinates (decoupled rows; see
+            :func:`~safeshare_env.filters.barrier.backstepping`); False: (9) as corrected in MATH.md.
         face_hysteresis: non-convex sets (Remark 1): per obstacle, the local constraint is the
             face with the largest margin; another face takes over only when it beats the
             current one by this length (no chattering at the obstacle's vertices).
@@ -90,6 +92,7 @@ class SharedControlLaw:
         lookahead: bool = True,
         guard: bool = True,
         face_hysteresis: float = 0.02,
+        row_coordinates: bool = True,
     ) -> None:
         if not isinstance(system, LinearMechanicalSystem):
             raise TypeError(f"system must be a LinearMechanicalSystem, got {type(system).__name__}")
@@ -113,6 +116,7 @@ class SharedControlLaw:
         self.control_dt = check_positive(control_dt, "control_dt")
         self._lookahead = self.control_dt if lookahead else 0.0
         self._guard = bool(guard)
+        self.row_coordinates = bool(row_coordinates)
         self.num_envs = int(num_envs)
         rows = admissible_set.rows
         self.S, self.T = rows.S, rows.T
@@ -144,7 +148,13 @@ class SharedControlLaw:
         n = self.n
         return y[:, :n], y[:, n:]
 
-    def reset(self, y: NDArray, t: float = 0.0, index: NDArray | None = None) -> None:
+    def reset(
+        self,
+        y: NDArray,
+        t: float = 0.0,
+        index: NDArray | None = None,
+        reference: tuple[NDArray, NDArray, NDArray] | None = None,
+    ) -> None:
         idx = np.arange(self.num_envs) if index is None else np.asarray(index)
         p, v = self._split(np.asarray(y, dtype=np.float64).reshape(len(idx), -1))
         self.authority[idx] = -1
@@ -315,7 +325,10 @@ class SharedControlLaw:
         """
         x_r, xr_d, _ = self._reference_rows(idx, u_h[idx], reference)
         G = self.groups
-        L = lyapunov(self.group_S_inv, x[idx][:, G], v[idx][:, None, :], x_r[:, G], xr_d[:, G])
+        L = lyapunov(
+            self.group_S_inv, x[idx][:, G], v[idx][:, None, :], x_r[:, G], xr_d[:, G],
+            self.group_S if self.row_coordinates else None,
+        )
         dz = danger[idx]
         unsafe = ~safe[idx]
         near = x[idx] > -self.b2
@@ -358,6 +371,7 @@ class SharedControlLaw:
             self.eta,
             None if off is None else take(off[0]),
             None if off is None else take(off[1]),
+            self.row_coordinates,
         )
         u = self._to_input(idx, p, v, a)
         if self._guard:

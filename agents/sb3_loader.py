@@ -1,0 +1,120 @@
+"""Learned operators: load a saved stable-baselines3 model as an operator.
+
+SB3 models already have ``predict(obs, state, episode_start, deterministic)``, so a loaded model
+is an operator as it is. :func:`resolve_operator` gives one entry point for both kinds: a
+registered scripted operator's name or the path of a saved model (``.zip``).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import zipfile
+from pathlib import Path
+from typing import Any
+
+from .base import OPERATORS, make_operator
+
+__all__ = ["SB3_ALGOS", "detect_algo", "load_operator", "resolve_operator"]
+
+#: algorithms tried, in this order, when the zip does not say which one saved it
+SB3_ALGOS = ("PPO", "SAC", "TD3", "A2C", "DDPG", "DQN")
+
+
+def _algo_class(name: str) -> Any:
+    import stable_baselines3 as sb3
+
+    return getattr(sb3, name)
+
+
+def detect_algo(path: str | os.PathLike) -> str | None:
+    """Guess which SB3 algorithm saved the model zip at ``path`` from its ``data`` entry.
+
+    Reads the hyperparameters stored with the model (no torch load): ``clip_range`` means PPO,
+    ``target_policy_noise`` TD3 (DDPG with ``policy_delay == 1`` and zero noise), ``ent_coef``
+    with a target entropy SAC, ``exploration_rate`` DQN, ``gae_lambda`` without clipping A2C.
+    Returns None if the zip has no readable ``data``.
+    """
+    try:
+        with zipfile.ZipFile(path) as zf:
+            data = json.loads(zf.read("data").decode("utf-8"))
+    except (OSError, KeyError, ValueError, zipfile.BadZipFile):
+        return None
+    if not isinstance(data, dict):
+        return None
+    if "clip_range" in data:
+        return "PPO"
+    if "target_policy_noise" in data:
+        ddpg = data.get("policy_delay") == 1 and data.get("target_policy_noise") == 0.0
+        return "DDPG" if ddpg else "TD3"
+    if "target_entropy" in data or "ent_coef" in data and "tau" in data:
+        return "SAC"
+    if "exploration_rate" in data or "exploration_final_eps" in data:
+        return "DQN"
+    if "gae_lambda" in data:
+        return "A2C"
+    return None
+
+
+def load_operator(path: str | os.PathLike, env: Any = None, device: str = "cpu") -> Any:
+    """Load the SB3 model saved at ``path`` (a ``.zip``) and return it as an operator.
+
+    The algorithm is read from the zip (:func:`detect_algo`); if that fails, each of
+    :data:`SB3_ALGOS` is tried in turn.
+
+    Args:
+        path: the model zip written by ``model.save`` (``train.py`` writes ``DIR/model.zip``).
+        env: optional env to attach (checked against the model's spaces by SB3).
+        device: torch device (``"cpu"`` by default).
+
+    Raises:
+        TypeError: ``path`` is not a str or path.
+        ValueError: the file does not exist or no SB3 algorithm can load it.
+    """
+    if not isinstance(path, (str, os.PathLike)):
+        raise TypeError(f"path must be a str or os.PathLike to a model .zip, got {type(path).__name__}")
+    p = Path(path)
+    if not p.is_file():
+        raise ValueError(f"path {str(p)!r} is not an existing file (expected a saved SB3 model .zip)")
+    algo = detect_algo(p)
+    order = ([algo] if algo else []) + [a for a in SB3_ALGOS if a != algo]
+    errors: list[str] = []
+    for name in order:
+        try:
+            return _algo_class(name).load(p, env=env, device=device)
+        except Exception as exc:  # noqa: BLE001 - try the next algorithm, report all at the end
+            errors.append(f"{name}: {type(exc).__name__}: {exc}")
+    raise ValueError(f"could not load {str(p)!r} as an SB3 model; tried " + "; ".join(errors))
+
+
+def resolve_operator(name_or_path: str | os.PathLike, env: Any, seed: int | None = None, **kwargs: Any) -> Any:
+    """An operator from a registered name (scripted) or the path of a saved SB3 model.
+
+    Args:
+        name_or_path: a name in :data:`agents.OPERATORS` (built with :func:`make_operator`) or an
+            existing file ending in ``.zip`` (loaded with :func:`load_operator`).
+        env: the env the operator drives.
+        seed: seed of a scripted operator (ignored for a learned one).
+        **kwargs: further arguments of the scripted operator's factory.
+
+    Raises:
+        TypeError: ``name_or_path`` is not a str or path.
+        ValueError: it is neither a registered name nor an existing ``.zip``.
+    """
+    if not isinstance(name_or_path, (str, os.PathLike)):
+        raise TypeError(
+            f"name_or_path must be an operator name or a model .zip path, got {type(name_or_path).__name__}"
+        )
+    key = os.fspath(name_or_path)
+    if isinstance(name_or_path, str) and key in OPERATORS:
+        return make_operator(key, env, seed=seed, **kwargs)
+    p = Path(key)
+    if p.suffix == ".zip" and p.is_file():
+        if kwargs:
+            raise ValueError(f"operator kwargs {sorted(kwargs)} apply to scripted operators, not to a saved model")
+        return load_operator(p, env=env)
+    hint = "the file does not exist" if p.suffix == ".zip" else "not a registered name nor a .zip path"
+    raise ValueError(
+        f"name_or_path {key!r}: {hint}; expected a registered operator ({sorted(OPERATORS)}) "
+        "or an existing SB3 model file ending in .zip"
+    )

@@ -1,0 +1,1 @@
+"""Evaluation: episode runners, the paper's figures, reports."""
