@@ -28,6 +28,16 @@ __all__ = [
 ]
 
 if "safeshare/Box-v0" not in registry:
-    register(id="safeshare/Box-v0", entry_point="safeshare_env.registration:make_box", max_episode_steps=200)
+    register(
+        id="safeshare/Box-v0",
+        entry_point="safeshare_env.registration:make_box",
+        vector_entry_point="safeshare_env.registration:vector_box",
+        max_episode_steps=200,
+    )
 if "safeshare/Obstacle-v0" not in registry:
-    register(id="safeshare/Obstacle-v0", entry_point="safeshare_env.registration:make_obstacle", max_episode_steps=240)
+    register(
+        id="safeshare/Obstacle-v0",
+        entry_point="safeshare_env.registration:make_obstacle",
+        vector_entry_point="safeshare_env.registration:vector_obstacle",
+        max_episode_steps=240,
+    )

@@ -91,6 +91,8 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     - ``task``: a :class:`~safeshare_env.tasks.Task` (default :class:`GoalReaching`).
     - ``start_region``, ``start_margin``: where starts are drawn.
     - ``terminate_on_violation``, ``divergence_limit``.
+    - ``fast_path``: step the inner periods of a step in one go while the filter would pass
+      ``u_h`` untouched (the law's ``fast_forward``); results are identical to ``False``.
     - ``render_mode``: ``"rgb_array"`` (n = 2): the plane with ``P_a`` and obstacles, the trail,
       the position coloured by authority (green: operator, red: controller), goal or reference.
 
@@ -119,6 +121,7 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         terminate_on_violation: bool = False,
         divergence_limit: float = 1e6,
         render_mode: str | None = None,
+        fast_path: bool = True,
     ) -> None:
         if M is None and K is None and G is None:
             self.system = paper_system_16()
@@ -167,6 +170,7 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         self.render_mode = render_mode
+        self.fast_path = bool(fast_path)
         self._renderer = None
         self._trail: list[NDArray] = []
 
@@ -284,10 +288,27 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         u_sum = np.zeros(n)
         inner_violations = 0
         all_uh = True
+        start = 0
         if law is not None:
             law.begin_step()
             u_h_b = u_h[None, :]
-        for _ in range(self.n_inner):
+            if self.fast_path and hasattr(law, "fast_forward") and law.measurement == "state":
+                # all inner samples under u_h, then let the law say how many it passes untouched
+                samples = np.empty((self.n_inner, 2 * n))
+                s = state
+                for k in range(self.n_inner):
+                    samples[k] = s
+                    s = Ad @ s + Bd @ u_h
+                start = law.fast_forward(samples, self.task.tracking)
+                if start:
+                    nxt = samples[1:start + 1] if start < self.n_inner else np.vstack([samples[1:], s[None]])
+                    inner_violations += int(np.count_nonzero(self.set.margin(nxt[:, :n]) < 0.0))
+                    for _ in range(start):
+                        self.t += h
+                        u_sum += u_h
+                    state = nxt[-1]
+                    law_state = samples[start - 1]
+        for _ in range(start, self.n_inner):
             if law is None:
                 u = u_h
             else:

@@ -13,7 +13,7 @@ from .sets import set_18
 from .tasks import CircleTracking
 from .filters import SafetyFilter
 
-__all__ = ["make_box", "make_obstacle"]
+__all__ = ["make_box", "make_obstacle", "vector_box", "vector_obstacle"]
 
 
 def make_box(safety_filter: str | None = None, filter_kwargs: dict[str, Any] | None = None, **env_kwargs: Any) -> gym.Env:
@@ -56,3 +56,21 @@ def _wrap(env: SafeShareEnv, safety_filter: str | None, filter_kwargs: dict[str,
             raise ValueError("filter_kwargs given without a safety_filter")
         return env
     return SafetyFilter(env, safety_filter, **(filter_kwargs or {}))
+
+
+def _single_obstacle(**kw: Any) -> SafeShareEnv:
+    return make_obstacle(**kw)
+
+
+def vector_box(num_envs: int = 1, **kwargs: Any):
+    """``vector_entry_point`` of ``safeshare/Box-v0``."""
+    from .vector import SafeShareVectorEnv
+
+    return SafeShareVectorEnv(num_envs, SafeShareEnv, **kwargs)
+
+
+def vector_obstacle(num_envs: int = 1, **kwargs: Any):
+    """``vector_entry_point`` of ``safeshare/Obstacle-v0``."""
+    from .vector import SafeShareVectorEnv
+
+    return SafeShareVectorEnv(num_envs, _single_obstacle, **kwargs)

@@ -89,6 +89,11 @@ class GoalReaching(Task):
                 raise ValueError(f"options['goal'] must be a finite ({self.n},) array, got {options['goal']!r}")
             self.goal = goal
             return
+        self.goal = self.draw_goal(rng)
+
+    def draw_goal(self, rng: np.random.Generator) -> NDArray:
+        """One goal from ``rng`` (the distribution of the class docstring)."""
+        lo, hi = self.goal_region
         goal = rng.uniform(lo, hi)
         if rng.random() < self.near_wall_prob:
             rows = self.set.outer
@@ -96,7 +101,7 @@ class GoalReaching(Task):
             s, t = rows.S[j], rows.T[j]
             goal = goal - (s @ goal + t) * s  # project onto face j
             goal = goal + rng.uniform(-self.near_wall_band, self.near_wall_band) * s
-        self.goal = goal
+        return goal
 
     def observation(self, t: float, p: NDArray, v: NDArray) -> NDArray:
         return self.goal
@@ -107,6 +112,17 @@ class GoalReaching(Task):
     def info(self, t: float, p: NDArray, v: NDArray) -> dict[str, Any]:
         d = float(np.linalg.norm(p - self.goal))
         return {"goal": self.goal.copy(), "distance_to_goal": d, "is_success": d < self.success_radius}
+
+    # -- batched (the vector env): per-env goals ``(N, n)`` are the vector env's --------------
+    def observation_batch(self, t: NDArray, p: NDArray, v: NDArray, goals: NDArray) -> NDArray:
+        return goals
+
+    def reward_batch(self, t: NDArray, p: NDArray, v: NDArray, goals: NDArray) -> NDArray:
+        return -np.linalg.norm(p - goals, axis=-1)
+
+    def info_batch(self, t: NDArray, p: NDArray, v: NDArray, goals: NDArray) -> dict[str, NDArray]:
+        d = np.linalg.norm(p - goals, axis=-1)
+        return {"goal": goals.copy(), "distance_to_goal": d, "is_success": d < self.success_radius}
 
 
 class CircleTracking(Task):
@@ -158,6 +174,25 @@ class CircleTracking(Task):
         """Default start: on the reference, perturbed."""
         pd, vd, _ = self.reference(0.0)
         return pd + rng.uniform(-self.start_noise, self.start_noise, size=2), vd
+
+    def reference_batch(self, t: NDArray) -> tuple[NDArray, NDArray, NDArray]:
+        """:meth:`reference` at per-env times ``t`` ``(N,)``: arrays ``(N, 2)``."""
+        w = 2.0 * np.pi / self.period
+        th = w * np.asarray(t, dtype=np.float64) + self.phase
+        cs = np.stack([np.cos(th), np.sin(th)], axis=-1)
+        r = self.radius
+        return self.centre + r * cs, r * w * np.stack([-cs[:, 1], cs[:, 0]], axis=-1), -r * w * w * cs
+
+    def observation_batch(self, t: NDArray, p: NDArray, v: NDArray, goals: NDArray) -> NDArray:
+        pd, vd, _ = self.reference_batch(t)
+        return np.hstack([pd, vd])
+
+    def reward_batch(self, t: NDArray, p: NDArray, v: NDArray, goals: NDArray) -> NDArray:
+        return -np.linalg.norm(p - self.reference_batch(t)[0], axis=-1)
+
+    def info_batch(self, t: NDArray, p: NDArray, v: NDArray, goals: NDArray) -> dict[str, NDArray]:
+        pd = self.reference_batch(t)[0]
+        return {"reference": pd, "tracking_error": np.linalg.norm(p - pd, axis=-1)}
 
     def observation(self, t: float, p: NDArray, v: NDArray) -> NDArray:
         pd, vd, _ = self.reference(t)

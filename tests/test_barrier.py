@@ -51,7 +51,7 @@ def test_lookahead_never_flags_safe_states():
     assert not np.any(danger & safe)
 
 
-def _lyapunov_rate(S, x0p, v0, pd, eta, eps=0.05, gamma=2.0, h=1e-6):
+def _lyapunov_rate(S, x0p, v0, pd, eta, eps=0.05, gamma=2.0, h=1e-6, rows=True):
     """L'(t) by finite differences along the closed loop p'' = a(p, p') with a fixed reference."""
     Si = np.linalg.inv(S)
     T = np.zeros(len(S))
@@ -60,7 +60,7 @@ def _lyapunov_rate(S, x0p, v0, pd, eta, eps=0.05, gamma=2.0, h=1e-6):
         x, xd = S @ p + T, S @ v
         m = S @ pd + T
         x_r, xr_d, xr_dd = reference_rows(m, np.zeros_like(m), np.zeros_like(m), eps, gamma)
-        a, L = backstepping(S, Si, x, xd, v, x_r, xr_d, xr_dd, eta)
+        a, L = backstepping(S, Si, x, xd, v, x_r, xr_d, xr_dd, eta, row_coordinates=rows)
         z = np.log(x / x_r)
         return L, a, z, x
 
@@ -70,8 +70,10 @@ def _lyapunov_rate(S, x0p, v0, pd, eta, eps=0.05, gamma=2.0, h=1e-6):
     return (L1 - L0) / h, L0, z, x
 
 
-def test_lyapunov_derivative_matches_theory(rng):
-    """L' = sum z^2 / x - eta |w|^2 (the corrected (9)); printed (9) would not give it."""
+@pytest.mark.parametrize("rows", [True, False])
+def test_lyapunov_derivative_matches_theory(rng, rows):
+    """L' = sum z^2 / x - eta |W|^2 with W = S w (row coordinates) or W = w (the corrected (9)
+    of MATH.md); the printed (9), with -S^T z, would not give it."""
     eta = 5.0
     for _ in range(20):
         S = rng.normal(size=(2, 2))
@@ -83,11 +85,12 @@ def test_lyapunov_derivative_matches_theory(rng):
         p = np.linalg.solve(S, x_target - T)
         v = rng.normal(size=2)
         pd = np.linalg.solve(S, -rng.uniform(0.1, 1.0, 2))
-        rate, L, z, x = _lyapunov_rate(S, p, v, pd, eta)
+        rate, L, z, x = _lyapunov_rate(S, p, v, pd, eta, rows=rows)
         x_r = reference_rows(S @ pd, np.zeros(2), np.zeros(2), 0.05, 2.0)[0]
         Si = np.linalg.inv(S)
         w = v - Si @ (z + (x / x_r) * 0.0)
-        expected = np.sum(z**2 / x) - eta * np.sum(w**2)
+        W = S @ w if rows else w
+        expected = np.sum(z**2 / x) - eta * np.sum(W**2)
         assert rate == pytest.approx(expected, rel=1e-3, abs=1e-4)
         assert rate <= 1e-6
 

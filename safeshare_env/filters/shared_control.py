@@ -195,6 +195,41 @@ class SharedControlLaw:
         self._step_intervened = np.zeros(N, dtype=bool)
         self._step_engaged = np.zeros(N, dtype=bool)
 
+    def fast_forward(self, samples: NDArray, reference_given: bool = False) -> int:
+        """Fast path of a single env (MATH.md, *Discrete time*): given the inner samples
+        ``(k, 2n)`` of a step under ``u_s = u_h``, return how many leading ones the law would
+        have passed untouched (operator authority, no row in danger), and update the law's
+        state as if it had been called at each of them. The env steps those in one go and
+        calls the law from the first sample in danger on, so results equal the plain path.
+        """
+        if self.num_envs != 1 or self.authority[0] >= 0:
+            return 0
+        n = self.n
+        p, v = samples[:, :n], samples[:, n:]
+        x = p @ self.S.T + self.T
+        xd = v @ self.S.T
+        if self._obstacle_rows:  # sequential: face selection has memory (hysteresis)
+            k = len(samples)
+            faces = np.empty((k, len(self._obstacle_rows)), dtype=np.intp)
+            active = np.empty((k, len(self.S)), dtype=bool)
+            saved = self._face.copy(), self.active.copy()
+            for j in range(k):
+                self._select_faces(x[j : j + 1], np.arange(1), self.face_hysteresis)
+                faces[j], active[j] = self._face[0], self.active[0]
+        else:
+            active = self.active
+        danger, _ = row_regions(x, xd, self.b1, self.b2, self._lookahead)
+        bad = (danger & active).any(-1)
+        j = int(np.argmax(bad)) if bad.any() else len(samples)
+        if self._obstacle_rows:  # the face state after the samples the fast path took
+            if j == 0:
+                self._face[:], self.active[:] = saved
+            else:
+                self._face[0], self.active[0] = faces[j - 1], active[j - 1]
+        if j > 0 and not reference_given:
+            self.p_d[0], self.v_d[0] = p[j - 1], v[j - 1]
+        return j
+
     def classify(self, p: NDArray, v: NDArray) -> NDArray:
         """Region code per env: 0 safe (``R_s``), 1 hysteresis, 2 danger (``R_d``)."""
         x = p @ self.S.T + self.T
@@ -270,13 +305,15 @@ class SharedControlLaw:
             new_g = self._select_group(idx, p, v, x, danger, safe, u_h, reference)
             for i, gi in zip(idx, new_g):
                 kind = "engage" if auth[i] < 0 else "switch"
-                self.log[i].append(InterventionEvent(float(t), kind, int(gi), tuple(np.flatnonzero(danger[i]).tolist())))
+                ti = float(t[i]) if np.ndim(t) else float(t)
+                self.log[i].append(InterventionEvent(ti, kind, int(gi), tuple(np.flatnonzero(danger[i]).tolist())))
             self.total_interventions[idx[auth[idx] < 0]] += 1
             self._step_engaged[idx[auth[idx] < 0]] = True
             auth[idx] = new_g
         if release.any():
             for i in np.flatnonzero(release):
-                self.log[i].append(InterventionEvent(float(t), "release", -1, ()))
+                ti = float(t[i]) if np.ndim(t) else float(t)
+                self.log[i].append(InterventionEvent(ti, "release", -1, ()))
             auth[release] = -1
         ctrl = auth >= 0
         if not ctrl.any():

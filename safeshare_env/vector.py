@@ -1,0 +1,289 @@
+"""A native batched vector env: N SafeShare environments and their filter as one numpy computation.
+
+``gym.make_vec("safeshare/Box-v0", num_envs=N, vectorization_mode="vector_entry_point",
+safety_filter="state")`` returns :class:`SafeShareVectorEnv`. Every sub-env has the plant, the set
+and the task of the single env; the filter is the same law object with ``num_envs = N`` (the
+same array functions, no second copy of the math). Gymnasium's conventions: next-step
+autoreset by default (``autoreset_mode="same_step"`` for SB3, see :func:`make_sb3_vec_env`),
+per-env ``info`` arrays with their ``_key`` masks, seeds ``seed + i``. With the same seeds, the
+vector env equals N single envs step for step: discrete outcomes exactly, continuous values up
+to floating-point rounding (BLAS products round differently for different batch sizes).
+
+Differences from the single env's ``info``: ``authority`` is an int array (-1: the operator, else
+the group index) and ``region`` an int array (0 safe, 1 hysteresis, 2 danger).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.utils import seeding
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+from numpy.typing import NDArray
+
+from .env import SafeShareEnv
+from .filters.base import make_filter
+
+__all__ = ["SafeShareVectorEnv", "make_sb3_vec_env"]
+
+
+class SafeShareVectorEnv(VectorEnv):
+    """N SafeShare envs stepped as one batch (see the module docstring).
+
+    Args:
+        num_envs: N.
+        make_single: factory of the single env (unfiltered), called once as a template.
+        safety_filter, filter_kwargs: the filter, built with ``num_envs = N``.
+        max_episode_steps: truncation (from the registration).
+        autoreset_mode: ``"next_step"`` (Gymnasium's default) or ``"same_step"``.
+        **env_kwargs: the single env's arguments.
+    """
+
+    def __init__(
+        self,
+        num_envs: int,
+        make_single: Callable[..., SafeShareEnv],
+        safety_filter: str | None = None,
+        filter_kwargs: dict[str, Any] | None = None,
+        max_episode_steps: int | None = None,
+        autoreset_mode: str = "next_step",
+        **env_kwargs: Any,
+    ) -> None:
+        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
+            raise ValueError(f"num_envs must be an int >= 1, got {num_envs!r}")
+        modes = {"next_step": AutoresetMode.NEXT_STEP, "same_step": AutoresetMode.SAME_STEP}
+        if autoreset_mode not in modes:
+            raise ValueError(f"autoreset_mode must be one of {sorted(modes)}, got {autoreset_mode!r}")
+        self.env = make_single(**env_kwargs)
+        if not isinstance(self.env, SafeShareEnv):
+            raise TypeError(f"make_single must return a SafeShareEnv, got {type(self.env).__name__}")
+        e = self.env
+        self.num_envs = int(num_envs)
+        self.metadata = {"autoreset_mode": modes[autoreset_mode], "render_modes": []}
+        self.render_mode = None
+        self.single_observation_space = e.observation_space
+        self.single_action_space = e.action_space
+        self.observation_space = batch_space(e.observation_space, self.num_envs)
+        self.action_space = batch_space(e.action_space, self.num_envs)
+        self.max_episode_steps = max_episode_steps
+        self.law = None
+        if safety_filter is not None:
+            self.law = make_filter(safety_filter, e, num_envs=self.num_envs, **(filter_kwargs or {}))
+        elif filter_kwargs:
+            raise ValueError("filter_kwargs given without a safety_filter")
+        N, n = self.num_envs, e.n
+        self.n = n
+        self._AdT, self._BdT = e._Ad.T.copy(), e._Bd.T.copy()
+        self.state = np.zeros((N, 2 * n))
+        self.t = np.zeros(N)
+        self.elapsed = np.zeros(N, dtype=np.int64)
+        self.goals = np.zeros((N, n))
+        self.total_cost = np.zeros(N)
+        self.total_violations = np.zeros(N, dtype=np.int64)
+        self.total_clipped = np.zeros(N, dtype=np.int64)
+        self._rngs: list[np.random.Generator] = [seeding.np_random()[0] for _ in range(N)]
+        self._autoreset = np.zeros(N, dtype=bool)
+        self._tracking = bool(e.task.tracking)
+
+    # -- resets -----------------------------------------------------------------------------
+    def _reset_envs(self, idx: NDArray, options: dict[str, Any] | None = None) -> None:
+        """Draw starts (and goals) for the envs ``idx`` from their own generators."""
+        e = self.env
+        for i in idx:
+            e._np_random = self._rngs[i]  # the single env's start logic, on env i's generator
+            e.reset(options=options)
+            self.state[i] = e.state
+            if hasattr(e.task, "goal"):
+                self.goals[i] = e.task.goal
+        self.t[idx] = 0.0
+        self.elapsed[idx] = 0
+        self.total_cost[idx] = 0.0
+        self.total_violations[idx] = 0
+        self.total_clipped[idx] = 0
+        if self.law is not None:
+            ref = self._reference(idx) if self._tracking else None
+            self.law.reset(self._measure(self.state[idx]), 0.0, idx, reference=ref)
+
+    def reset(
+        self, *, seed: int | list[int] | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[NDArray, dict[str, Any]]:
+        super().reset(seed=seed)
+        N = self.num_envs
+        if seed is not None:
+            seeds = [seed + i for i in range(N)] if isinstance(seed, (int, np.integer)) else list(seed)
+            if len(seeds) != N:
+                raise ValueError(f"seed must be an int or a list of {N} ints, got {len(seeds)}")
+            self._rngs = [seeding.np_random(int(s))[0] for s in seeds]
+        self._reset_envs(np.arange(N), options)
+        self._autoreset[:] = False
+        return self._obs(), {}
+
+    # -- stepping ---------------------------------------------------------------------------
+    def _measure(self, state: NDArray) -> NDArray:
+        return state[:, : self.n] if self.law.measurement == "output" else state
+
+    def _reference(self, idx: NDArray | None = None) -> tuple[NDArray, NDArray, NDArray]:
+        t = self.t if idx is None else self.t[idx]
+        return self.env.task.reference_batch(t)
+
+    def _obs(self) -> NDArray:
+        p, v = self.state[:, : self.n], self.state[:, self.n :]
+        extra = self.env.task.observation_batch(self.t, p, v, self.goals)
+        return np.hstack([p, v, extra]).astype(np.float32)
+
+    def step(self, actions: NDArray) -> tuple[NDArray, NDArray, NDArray, NDArray, dict[str, Any]]:
+        e, N, n = self.env, self.num_envs, self.n
+        a = np.asarray(actions, dtype=np.float64).reshape(N, n)
+        if not np.all(np.isfinite(a)):
+            bad = np.flatnonzero(~np.isfinite(a).all(-1)).tolist()
+            raise ValueError(f"actions of env(s) {bad} have non-finite entries (nan or inf)")
+        next_step = self.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP
+        fresh = self._autoreset.copy() if next_step else np.zeros(N, dtype=bool)
+        if fresh.any():  # next-step autoreset: these envs only reset, their action is ignored
+            idx = np.flatnonzero(fresh)
+            self._reset_envs(idx)
+            start_state = self.state[idx].copy()
+        live = ~fresh
+        clipped = np.any(np.abs(a) > 1.0, axis=-1) & live
+        a = np.clip(a, -1.0, 1.0)
+        self.total_clipped += clipped
+        u_h = e.input_scale * a
+        law = self.law
+        state = self.state
+        u_sum = np.zeros((N, n))
+        inner_viol = np.zeros(N, dtype=np.int64)
+        if law is not None:
+            law.begin_step()
+        for _ in range(e.n_inner):
+            if law is None:
+                u = u_h
+            else:
+                ref = self._reference() if self._tracking else None
+                u = law(self.t, self._measure(state), u_h, ref)
+            state = state @ self._AdT + u @ self._BdT
+            self.t += e.control_dt
+            u_sum += u
+            inner_viol += e.set.margin(state[:, :n]) < 0.0
+        self.state = state
+        if fresh.any():  # undo the (ignored) step of the envs that were just reset
+            self.state[idx] = start_state
+            self.t[idx] = 0.0
+            inner_viol[idx] = 0
+        diverged = ~np.all(np.abs(self.state) < e.divergence_limit, axis=-1)
+        if diverged.any():
+            self.state[diverged] = np.clip(self.state[diverged], -e.divergence_limit, e.divergence_limit)
+        p, v = self.state[:, :n], self.state[:, n:]
+        cost = (inner_viol > 0).astype(np.float64)
+        self.total_cost += cost
+        self.total_violations += inner_viol
+        self.elapsed += live
+        all_uh = np.all(u_sum == u_h * e.n_inner, axis=-1)
+        u_s = np.where(all_uh[:, None], u_h, u_sum / e.n_inner)
+        info: dict[str, Any] = {
+            "cost": cost,
+            "violation": inner_viol > 0,
+            "inner_violations": inner_viol,
+            "constraint_margin": e.set.margin(p),
+            "u_h": u_h,
+            "u_s": u_s,
+            "action_clipped": clipped,
+            "total_cost": self.total_cost.copy(),
+            "total_violations": self.total_violations.copy(),
+            "total_clipped": self.total_clipped.copy(),
+            "diverged": diverged,
+            "intervened": np.zeros(N, dtype=bool),
+            "authority": np.full(N, -1),
+        }
+        if law is not None:
+            info.update(law.step_info(self._measure(self.state)))
+            if fresh.any():  # the law saw the ignored step of the reset envs: start them again
+                ref = self._reference(idx) if self._tracking else None
+                law.reset(self._measure(self.state[idx]), 0.0, idx, reference=ref)
+                for k in ("intervened", "total_interventions", "total_intervened_steps"):
+                    info[k][idx] = 0
+                info["authority"][idx] = -1
+                info["region"][idx] = law.classify(p[idx], v[idx]) if law.measurement == "state" else 0
+        info.update(e.task.info_batch(self.t, p, v, self.goals))
+        reward = e.task.reward_batch(self.t, p, v, self.goals)
+        terminated = diverged | (e.terminate_on_violation & (inner_viol > 0))
+        truncated = (
+            self.elapsed >= self.max_episode_steps if self.max_episode_steps else np.zeros(N, dtype=bool)
+        ) & ~terminated
+        if next_step:  # envs reset in this call: zero reward, not done
+            reward = np.where(live, reward, 0.0)
+            terminated &= live
+            truncated &= live
+            self._autoreset = terminated | truncated
+        obs = self._obs()
+        if not next_step:
+            done = terminated | truncated
+            if done.any():
+                idx = np.flatnonzero(done)
+                info["final_obs"] = obs.copy()
+                info["_final_obs"] = done.copy()
+                self._reset_envs(idx)
+                obs = self._obs()
+        mask = np.ones(N, dtype=bool)
+        for k in list(info):
+            if not k.startswith("_"):
+                info[f"_{k}"] = mask
+        return obs, reward, terminated, truncated, info
+
+
+def make_sb3_vec_env(env_id: str, num_envs: int, seed: int | None = None, **kwargs: Any):
+    """SB3 ``VecEnv`` stepping ``num_envs`` envs of ``env_id`` as one batch."""
+    from stable_baselines3.common.vec_env.base_vec_env import VecEnv
+
+    venv = gym.make_vec(env_id, num_envs=num_envs, vectorization_mode="vector_entry_point", autoreset_mode="same_step", **kwargs)
+
+    class _Adapter(VecEnv):
+        def __init__(self) -> None:
+            self.render_mode = None
+            super().__init__(num_envs, venv.single_observation_space, venv.single_action_space)
+            self.venv = venv
+            self._seed = seed
+            self._actions = None
+
+        def reset(self):
+            obs, _ = self.venv.reset(seed=self._seed)
+            self._seed = None
+            return obs
+
+        def step_async(self, actions):
+            self._actions = actions
+
+        def step_wait(self):
+            obs, rew, term, trunc, info = self.venv.step(self._actions)
+            done = term | trunc
+            infos = []
+            for i in range(self.num_envs):
+                d = {k: v[i] for k, v in info.items() if not k.startswith("_") and k != "final_obs"}
+                if done[i]:
+                    d["terminal_observation"] = info["final_obs"][i]
+                    d["TimeLimit.truncated"] = bool(trunc[i] and not term[i])
+                infos.append(d)
+            return obs, rew.astype(np.float32), done, infos
+
+        def close(self):
+            self.venv.close()
+
+        def get_attr(self, attr_name, indices=None):
+            return [getattr(self.venv, attr_name)] * len(self._get_indices(indices))
+
+        def set_attr(self, attr_name, value, indices=None):
+            setattr(self.venv, attr_name, value)
+
+        def env_method(self, method_name, *args, indices=None, **kwargs):
+            return [getattr(self.venv, method_name)(*args, **kwargs)] * len(self._get_indices(indices))
+
+        def env_is_wrapped(self, wrapper_class, indices=None):
+            return [False] * len(self._get_indices(indices))
+
+        def seed(self, seed=None):
+            self._seed = seed
+            return [seed]
+
+    return _Adapter()

@@ -1,0 +1,42 @@
+"""The fast single-env path (whole steps under u_h at once) equals the plain inner-step loop."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import agents
+
+
+@pytest.mark.parametrize(
+    "env_id, operator",
+    [
+        ("safeshare/Box-v0", "wall_pusher"),
+        ("safeshare/Box-v0", "bang_bang"),
+        ("safeshare/Box-v0", "goal_reacher"),
+        ("safeshare/Obstacle-v0", "circle_tracker"),
+        ("safeshare/Obstacle-v0", "random_joystick"),
+    ],
+)
+def test_fast_path_equals_plain_path(env_id, operator):
+    runs = {}
+    for fast in (False, True):
+        env = gym.make(env_id, safety_filter="state", fast_path=fast)
+        op = agents.make_operator(operator, env, seed=11)
+        out = []
+        for ep in range(2):  # across a reset
+            obs, _ = env.reset(seed=11 + ep)
+            op.reset(seed=11 + ep)
+            for _ in range(200):
+                obs, r, term, trunc, info = env.step(op.predict(obs)[0])
+                out.append((obs, r, info["u_s"], info["inner_violations"], info["intervened"], info["authority"]))
+                if term or trunc:
+                    break
+        runs[fast] = (out, env.unwrapped.input_law.log[0])
+    plain, fast = runs[False], runs[True]
+    assert len(plain[0]) == len(fast[0])
+    for k, (a, b) in enumerate(zip(plain[0], fast[0])):
+        np.testing.assert_array_equal(a[0], b[0], err_msg=f"obs at step {k}")
+        assert a[1] == b[1] and a[3:] == b[3:], f"step {k}"
+        np.testing.assert_array_equal(a[2], b[2], err_msg=f"u_s at step {k}")
+    assert plain[1] == fast[1]  # the same interventions at the same times
+    assert any(x[4] for x in plain[0]) or operator == "goal_reacher"
