@@ -176,6 +176,15 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
 
         self.n = n
         self._Ad, self._Bd = self.system.discretize(self.control_dt)
+        # all inner states of a step under a held input in one product (the fast path):
+        # x_k = Ad^k x_0 + sum_{j<k} Ad^j Bd u, k = 1..n_inner, stacked column-wise
+        K, ns = self.n_inner, 2 * n
+        Phi, Gam = [np.eye(ns)], [np.zeros((ns, n))]
+        for _ in range(K):
+            Gam.append(self._Ad @ Gam[-1] + self._Bd)
+            Phi.append(self._Ad @ Phi[-1])
+        self._Phi_T = np.hstack([P.T for P in Phi[1:]])  # (2n, K 2n)
+        self._Gam_T = np.hstack([G_.T for G_ in Gam[1:]])  # (n, K 2n)
         self.action_space = spaces.Box(-1.0, 1.0, (n,), np.float32)
         obs_dim = 2 * n + self.task.obs_dim
         lim = np.float32(self.divergence_limit)
@@ -289,25 +298,25 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         inner_violations = 0
         all_uh = True
         start = 0
+        K = self.n_inner
         if law is not None:
             law.begin_step()
             u_h_b = u_h[None, :]
-            if self.fast_path and hasattr(law, "fast_forward") and law.measurement == "state":
-                # all inner samples under u_h, then let the law say how many it passes untouched
-                samples = np.empty((self.n_inner, 2 * n))
-                s = state
-                for k in range(self.n_inner):
-                    samples[k] = s
-                    s = Ad @ s + Bd @ u_h
-                start = law.fast_forward(samples, self.task.tracking)
-                if start:
-                    nxt = samples[1:start + 1] if start < self.n_inner else np.vstack([samples[1:], s[None]])
-                    inner_violations += int(np.count_nonzero(self.set.margin(nxt[:, :n]) < 0.0))
-                    for _ in range(start):
-                        self.t += h
-                        u_sum += u_h
-                    state = nxt[-1]
-                    law_state = samples[start - 1]
+        if law is None or (self.fast_path and law.measurement == "state" and hasattr(law, "fast_forward")):
+            # every inner state under u_s = u_h in one product; a law says how many it passes
+            traj = (state @ self._Phi_T + u_h @ self._Gam_T).reshape(K, 2 * n)
+            if law is None:
+                start = K
+            else:
+                start = law.fast_forward(np.vstack([state[None], traj]), self.task.tracking)
+            if start:
+                inner_violations += int(np.count_nonzero(self.set.margin(traj[:start, :n]) < 0.0))
+                for _ in range(start):
+                    self.t += h
+                u_sum += start * u_h
+                if law is not None:
+                    law_state = state if start == 1 else traj[start - 2]
+                state = traj[start - 1]
         for _ in range(start, self.n_inner):
             if law is None:
                 u = u_h

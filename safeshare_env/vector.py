@@ -25,6 +25,7 @@ from gymnasium.vector.utils import batch_space
 from numpy.typing import NDArray
 
 from .env import SafeShareEnv
+from .filters.barrier import row_regions
 from .filters.base import make_filter
 
 __all__ = ["SafeShareVectorEnv", "make_sb3_vec_env"]
@@ -77,6 +78,14 @@ class SafeShareVectorEnv(VectorEnv):
         N, n = self.num_envs, e.n
         self.n = n
         self._AdT, self._BdT = e._Ad.T.copy(), e._Bd.T.copy()
+        # fast path (state feedback, convex set): envs whose whole step the law passes untouched
+        self._fast = bool(
+            self.law is not None
+            and self.law.measurement == "state"
+            and hasattr(self.law, "call_subset")
+            and not self.law._obstacle_rows
+            and e.fast_path
+        )
         self.state = np.zeros((N, 2 * n))
         self.t = np.zeros(N)
         self.elapsed = np.zeros(N, dtype=np.int64)
@@ -155,18 +164,58 @@ class SafeShareVectorEnv(VectorEnv):
         state = self.state
         u_sum = np.zeros((N, n))
         inner_viol = np.zeros(N, dtype=np.int64)
+        K = e.n_inner
         if law is not None:
             law.begin_step()
-        for _ in range(e.n_inner):
-            if law is None:
-                u = u_h
-            else:
+        slow = np.arange(N)
+        if law is None:  # unfiltered: every inner state in one product
+            traj = (state @ e._Phi_T + u_h @ e._Gam_T).reshape(N, K, 2 * n)
+            inner_viol += np.count_nonzero(e.set.margin(traj[..., :n]) < 0.0, axis=1)
+            u_sum += K * u_h
+            state = traj[:, -1].copy()
+            slow = np.arange(0)
+            for _ in range(K):
+                self.t += e.control_dt
+        elif self._fast:
+            # every inner state of every env under u_h in one product; envs with operator
+            # authority and no danger at any inner sample skip the law (as the single env)
+            traj = (state @ e._Phi_T + u_h @ e._Gam_T).reshape(N, K, 2 * n)
+            samples = np.concatenate([state[:, None, :], traj[:, :-1]], axis=1)  # (N, K, 2n)
+            x = samples[..., :n] @ law.S.T + law.T
+            xd = samples[..., n:] @ law.S.T
+            danger, _ = row_regions(x, xd, law.b1, law.b2, law._lookahead)
+            fast = (law.authority < 0) & ~danger.any(axis=(1, 2))
+            if fast.any():
+                fi = np.flatnonzero(fast)
+                inner_viol[fi] = np.count_nonzero(e.set.margin(traj[fi, :, :n]) < 0.0, axis=1)
+                u_sum[fi] = K * u_h[fi]
+                if not self._tracking:  # the intent re-synchronised at the last sample
+                    law.p_d[fi] = samples[fi, -1, :n]
+                    law.v_d[fi] = samples[fi, -1, n:]
+                slow = np.flatnonzero(~fast)
+                state = state.copy()
+                state[fi] = traj[fi, -1]
+        if law is None:
+            pass
+        elif len(slow) == N:
+            for _ in range(K):
                 ref = self._reference() if self._tracking else None
                 u = law(self.t, self._measure(state), u_h, ref)
-            state = state @ self._AdT + u @ self._BdT
-            self.t += e.control_dt
-            u_sum += u
-            inner_viol += e.set.margin(state[:, :n]) < 0.0
+                state = state @ self._AdT + u @ self._BdT
+                self.t += e.control_dt
+                u_sum += u
+                inner_viol += e.set.margin(state[:, :n]) < 0.0
+        else:
+            xs, uh_s = state[slow], u_h[slow]
+            for _ in range(K):
+                if len(slow):
+                    ref = self._reference(slow) if self._tracking else None
+                    u = law.call_subset(slow, self.t, self._measure(xs), uh_s, ref)
+                    xs = xs @ self._AdT + u @ self._BdT
+                    u_sum[slow] += u
+                    inner_viol[slow] += e.set.margin(xs[:, :n]) < 0.0
+                self.t += e.control_dt
+            state[slow] = xs
         self.state = state
         if fresh.any():  # undo the (ignored) step of the envs that were just reset
             self.state[idx] = start_state
@@ -241,9 +290,8 @@ def make_sb3_vec_env(env_id: str, num_envs: int, seed: int | None = None, **kwar
 
     class _Adapter(VecEnv):
         def __init__(self) -> None:
-            self.render_mode = None
-            super().__init__(num_envs, venv.single_observation_space, venv.single_action_space)
             self.venv = venv
+            super().__init__(num_envs, venv.single_observation_space, venv.single_action_space)
             self._seed = seed
             self._actions = None
 

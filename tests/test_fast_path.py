@@ -1,4 +1,8 @@
-"""The fast single-env path (whole steps under u_h at once) equals the plain inner-step loop."""
+"""The fast single-env path (whole steps under u_h at once) equals the plain inner-step loop.
+
+Discrete outcomes exactly; continuous values up to floating-point rounding (the fast path
+takes all inner states from one stacked product, the plain path iterates ``Ad x + Bd u``).
+"""
 
 import gymnasium as gym
 import numpy as np
@@ -35,8 +39,10 @@ def test_fast_path_equals_plain_path(env_id, operator):
     plain, fast = runs[False], runs[True]
     assert len(plain[0]) == len(fast[0])
     for k, (a, b) in enumerate(zip(plain[0], fast[0])):
-        np.testing.assert_array_equal(a[0], b[0], err_msg=f"obs at step {k}")
-        assert a[1] == b[1] and a[3:] == b[3:], f"step {k}"
-        np.testing.assert_array_equal(a[2], b[2], err_msg=f"u_s at step {k}")
-    assert plain[1] == fast[1]  # the same interventions at the same times
+        np.testing.assert_allclose(a[0], b[0], rtol=1e-4, atol=1e-4, err_msg=f"obs at step {k}")
+        assert a[1] == pytest.approx(b[1], rel=1e-4, abs=1e-4) and a[3:] == b[3:], f"step {k}"
+        np.testing.assert_allclose(a[2], b[2], rtol=1e-4, atol=1e-4, err_msg=f"u_s at step {k}")
+    # the same interventions at the same times
+    assert [(e.kind, e.group, e.rows) for e in plain[1]] == [(e.kind, e.group, e.rows) for e in fast[1]]
+    np.testing.assert_allclose([e.t for e in plain[1]], [e.t for e in fast[1]])
     assert any(x[4] for x in plain[0]) or operator == "goal_reacher"

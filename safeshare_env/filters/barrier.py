@@ -58,11 +58,13 @@ def row_regions(
     Returns:
         ``(danger, safe)``, boolean arrays shaped like ``x``.
     """
-    danger = (x >= -b1) & ((x >= 0.0) | (xd >= barrier_threshold(x, b1)))
+    # x' >= f_b(x) with x + b > 0  <=>  (x' + 1/b)(x + b) >= 1: no division, no infinities
+    c1, c2 = 1.0 / b1, 1.0 / b2
+    danger = (x >= -b1) & ((x >= 0.0) | ((xd + c1) * (x + b1) >= 1.0))
     if h > 0.0:
         xp = x + h * xd
-        danger |= (xp >= -b1) & ((xp >= 0.0) | (xd >= barrier_threshold(xp, b1)))
-    safe = (x < 0.0) & ((x < -b2) | (xd <= barrier_threshold(x, b2)))
+        danger |= (xp >= -b1) & ((xp >= 0.0) | ((xd + c1) * (xp + b1) >= 1.0))
+    safe = (x < 0.0) & ((x < -b2) | ((xd + c2) * (x + b2) <= 1.0))
     return danger, safe
 
 

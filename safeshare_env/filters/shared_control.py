@@ -191,36 +191,44 @@ class SharedControlLaw:
             self.active[idx, best] = True
 
     def begin_step(self) -> None:
+        self._end_region = None
         N = self.num_envs
         self._step_intervened = np.zeros(N, dtype=bool)
         self._step_engaged = np.zeros(N, dtype=bool)
 
     def fast_forward(self, samples: NDArray, reference_given: bool = False) -> int:
-        """Fast path of a single env (MATH.md, *Discrete time*): given the inner samples
-        ``(k, 2n)`` of a step under ``u_s = u_h``, return how many leading ones the law would
-        have passed untouched (operator authority, no row in danger), and update the law's
-        state as if it had been called at each of them. The env steps those in one go and
-        calls the law from the first sample in danger on, so results equal the plain path.
+        """Fast path of a single env (MATH.md, *Discrete time*).
+
+        Given the ``K + 1`` states ``(K + 1, 2n)`` of a step under ``u_s = u_h`` (the inner
+        samples ``x_0 .. x_{K-1}`` and the end state ``x_K``), return how many leading samples
+        the law would have passed untouched (operator authority, no row in danger), and update
+        the law's state as if it had been called at each of them. The env steps those in one go
+        and calls the law from the first sample in danger on. If all ``K`` pass, the region of
+        ``x_K`` is kept for :meth:`step_info`.
         """
+        self._end_region = None
         if self.num_envs != 1 or self.authority[0] >= 0:
             return 0
-        n = self.n
+        n, K = self.n, len(samples) - 1
         p, v = samples[:, :n], samples[:, n:]
         x = p @ self.S.T + self.T
         xd = v @ self.S.T
         if self._obstacle_rows:  # sequential: face selection has memory (hysteresis)
-            k = len(samples)
-            faces = np.empty((k, len(self._obstacle_rows)), dtype=np.intp)
-            active = np.empty((k, len(self.S)), dtype=bool)
+            faces = np.empty((K + 1, len(self._obstacle_rows)), dtype=np.intp)
+            active = np.empty((K + 1, len(self.S)), dtype=bool)
             saved = self._face.copy(), self.active.copy()
-            for j in range(k):
+            for j in range(K + 1):
                 self._select_faces(x[j : j + 1], np.arange(1), self.face_hysteresis)
                 faces[j], active[j] = self._face[0], self.active[0]
         else:
             active = self.active
-        danger, _ = row_regions(x, xd, self.b1, self.b2, self._lookahead)
-        bad = (danger & active).any(-1)
-        j = int(np.argmax(bad)) if bad.any() else len(samples)
+        danger, safe = row_regions(x, xd, self.b1, self.b2, self._lookahead)
+        danger &= active
+        bad = danger[:K].any(-1)
+        j = int(np.argmax(bad)) if bad.any() else K
+        if j == K:
+            safe_end = (safe[K] | ~(active[K] if self._obstacle_rows else active[0])).all()
+            self._end_region = np.array([2 if danger[K].any() else (0 if safe_end else 1)])
         if self._obstacle_rows:  # the face state after the samples the fast path took
             if j == 0:
                 self._face[:], self.active[:] = saved
@@ -240,12 +248,16 @@ class SharedControlLaw:
         return np.where(danger.any(-1), 2, np.where(safe.all(-1), 0, 1))
 
     def step_info(self, y_end: NDArray) -> dict[str, Any]:
-        p, v = self._split(np.asarray(y_end, dtype=np.float64))
         self.total_intervened_steps += self._step_intervened
+        region = getattr(self, "_end_region", None)
+        if region is None:
+            p, v = self._split(np.asarray(y_end, dtype=np.float64))
+            region = self.classify(p, v)
+        self._end_region = None
         return {
             "intervened": self._step_intervened.copy(),
             "authority": self.authority.copy(),
-            "region": self.classify(p, v),
+            "region": region,
             "total_interventions": self.total_interventions.copy(),
             "total_intervened_steps": self.total_intervened_steps.copy(),
         }
@@ -260,6 +272,46 @@ class SharedControlLaw:
     ) -> NDArray:
         p, v = self._split(y)
         return self._law(t, p, v, u_h, reference)
+
+    #: per-env state, sliced by :meth:`call_subset`
+    _PER_ENV = (
+        "authority",
+        "p_d",
+        "v_d",
+        "active",
+        "_face",
+        "total_interventions",
+        "total_intervened_steps",
+        "total_controller_inner_steps",
+        "total_emergencies",
+        "total_guard_fires",
+        "_step_intervened",
+        "_step_engaged",
+    )
+
+    def call_subset(
+        self,
+        index: NDArray,
+        t: float | NDArray,
+        y: NDArray,
+        u_h: NDArray,
+        reference: tuple[NDArray, NDArray, NDArray] | None = None,
+    ) -> NDArray:
+        """The law for the envs ``index`` only (``y, u_h, reference`` restricted to them): the
+        vector env's fast path calls it for the envs that are not simply passed through."""
+        saved = {k: getattr(self, k) for k in self._PER_ENV}
+        saved_log, saved_n = self.log, self.num_envs
+        for k, arr in saved.items():
+            setattr(self, k, arr[index])
+        self.log = [saved_log[i] for i in index]  # the same lists: appends land in place
+        self.num_envs = len(index)
+        try:
+            return self(t[index] if np.ndim(t) else t, y, u_h, reference)
+        finally:
+            for k, arr in saved.items():
+                arr[index] = getattr(self, k)
+                setattr(self, k, arr)
+            self.log, self.num_envs = saved_log, saved_n
 
     def _law(
         self,
