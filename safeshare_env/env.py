@@ -91,6 +91,15 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     - ``task``: a :class:`~safeshare_env.tasks.Task` (default :class:`GoalReaching`).
     - ``start_region``, ``start_margin``: where starts are drawn.
     - ``terminate_on_violation``, ``divergence_limit``.
+    - Robustness axes (the paper assumes none of them; its guarantee is lost under each):
+      ``model_mismatch`` (relative perturbation ``delta``: the *plant* integrates
+      ``M (1 + delta U)``, ``K (1 + delta U)``, ``G (1 + delta U)`` elementwise, ``U`` uniform in
+      ``[-1, 1]`` from ``mismatch_seed``, while filters and operators keep the nominal
+      ``env.system``); ``measurement_noise`` (std for ``noise="gaussian"`` or bound for
+      ``"bounded"``, added at every inner period to what the filter measures, ``p`` and for state
+      feedback ``p'``); ``u_max`` (actuator saturation ``|u_s|_inf <= u_max``); ``disturbance``
+      (an additive force, uniform in ``[-d, d]^n``, drawn each operator step). All off by default;
+      with all off the results equal the nominal env exactly.
     - ``fast_path``: step the inner periods of a step in one go while the filter would pass
       ``u_h`` untouched (the law's ``fast_forward``); results are identical to ``False``.
     - ``render_mode``: ``"rgb_array"`` (n = 2): the plane with ``P_a`` and obstacles, the trail,
@@ -122,6 +131,12 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         divergence_limit: float = 1e6,
         render_mode: str | None = None,
         fast_path: bool = True,
+        model_mismatch: float = 0.0,
+        mismatch_seed: int = 0,
+        measurement_noise: float = 0.0,
+        noise: str = "gaussian",
+        u_max: float | None = None,
+        disturbance: float = 0.0,
     ) -> None:
         if M is None and K is None and G is None:
             self.system = paper_system_16()
@@ -175,7 +190,21 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._trail: list[NDArray] = []
 
         self.n = n
-        self._Ad, self._Bd = self.system.discretize(self.control_dt)
+        self.model_mismatch = check_positive(model_mismatch, "model_mismatch", strict=False)
+        if self.model_mismatch == 0.0:
+            self.plant = self.system
+        else:
+            rng = np.random.default_rng(mismatch_seed)
+            pert = lambda A: A * (1.0 + self.model_mismatch * rng.uniform(-1.0, 1.0, A.shape))  # noqa: E731
+            self.plant = LinearMechanicalSystem(pert(self.system.M), pert(self.system.K), pert(self.system.G))
+        self.measurement_noise = check_positive(measurement_noise, "measurement_noise", strict=False)
+        if noise not in ("gaussian", "bounded"):
+            raise ValueError(f"noise must be 'gaussian' or 'bounded', got {noise!r}")
+        self.noise = noise
+        self.u_max = None if u_max is None else check_positive(u_max, "u_max")
+        self.disturbance = check_positive(disturbance, "disturbance", strict=False)
+        # the plant's exact ZOH (the nominal model's when there is no mismatch)
+        self._Ad, self._Bd = self.plant.discretize(self.control_dt)
         # all inner states of a step under a held input in one product (the fast path):
         # x_k = Ad^k x_0 + sum_{j<k} Ad^j Bd u, k = 1..n_inner, stacked column-wise
         K, ns = self.n_inner, 2 * n
@@ -204,8 +233,19 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self.input_law = law
 
     def _measure(self, state: NDArray) -> NDArray:
-        law = self.input_law
-        return state[None, : self.n] if law.measurement == "output" else state[None, :]
+        """What the law may read: ``p`` (output feedback) or ``(p, p')``, plus sensor noise."""
+        y = state[None, : self.n] if self.input_law.measurement == "output" else state[None, :]
+        if self.measurement_noise > 0.0:
+            sz = y.shape
+            if self.noise == "gaussian":
+                y = y + self.np_random.normal(0.0, self.measurement_noise, sz)
+            else:
+                y = y + self.np_random.uniform(-self.measurement_noise, self.measurement_noise, sz)
+        return y
+
+    def _actuate(self, u: NDArray) -> NDArray:
+        """The actuator: saturation ``|u|_inf <= u_max`` (if set)."""
+        return u if self.u_max is None else np.clip(u, -self.u_max, self.u_max)
 
     # -- Gymnasium API ----------------------------------------------------------------------
     def reset(
@@ -299,12 +339,19 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         all_uh = True
         start = 0
         K = self.n_inner
+        d = (
+            self.np_random.uniform(-self.disturbance, self.disturbance, n) if self.disturbance > 0.0 else None
+        )
         if law is not None:
             law.begin_step()
             u_h_b = u_h[None, :]
-        if law is None or (self.fast_path and law.measurement == "state" and hasattr(law, "fast_forward")):
+        fast = self.fast_path and self.measurement_noise == 0.0
+        if law is None or (fast and law.measurement == "state" and hasattr(law, "fast_forward")):
             # every inner state under u_s = u_h in one product; a law says how many it passes
-            traj = (state @ self._Phi_T + u_h @ self._Gam_T).reshape(K, 2 * n)
+            u_app = self._actuate(u_h)
+            if d is not None:
+                u_app = u_app + d
+            traj = (state @ self._Phi_T + u_app @ self._Gam_T).reshape(K, 2 * n)
             if law is None:
                 start = K
             else:
@@ -313,7 +360,7 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
                 inner_violations += int(np.count_nonzero(self.set.margin(traj[:start, :n]) < 0.0))
                 for _ in range(start):
                     self.t += h
-                u_sum += start * u_h
+                u_sum += start * self._actuate(u_h)
                 if law is not None:
                     law_state = state if start == 1 else traj[start - 2]
                 state = traj[start - 1]
@@ -327,7 +374,8 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
                 u = law(self.t, self._measure(state), u_h_b, ref)[0]
                 law_state = state
                 all_uh = all_uh and bool(np.array_equal(u, u_h))
-            state = Ad @ state + Bd @ u
+            u = self._actuate(u)
+            state = Ad @ state + Bd @ (u if d is None else u + d)
             self.t += h
             u_sum += u
             inner_violations += int(self.set.margin(state[:n]) < 0.0)
@@ -349,7 +397,7 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             "inner_violations": inner_violations,
             "constraint_margin": margin,
             "u_h": u_h.copy(),
-            "u_s": u_h.copy() if all_uh else u_sum / self.n_inner,
+            "u_s": (u_h.copy() if all_uh else u_sum / self.n_inner) if self.u_max is None else u_sum / self.n_inner,
             "action_clipped": clipped,
             "total_cost": self.total_cost,
             "total_violations": self.total_violations,
@@ -358,6 +406,8 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             "intervened": False,
             "authority": "operator",
         }
+        if d is not None:
+            info["disturbance"] = d
         if law is not None:
             li = law.step_info(self._measure(self.state))
             auth = int(li.pop("authority")[0])

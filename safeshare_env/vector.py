@@ -62,6 +62,11 @@ class SafeShareVectorEnv(VectorEnv):
         if not isinstance(self.env, SafeShareEnv):
             raise TypeError(f"make_single must return a SafeShareEnv, got {type(self.env).__name__}")
         e = self.env
+        if e.measurement_noise > 0.0 or e.disturbance > 0.0:
+            raise ValueError(
+                "the vector env does not draw per-env sensor noise or disturbances; use single envs "
+                f"(got measurement_noise={e.measurement_noise}, disturbance={e.disturbance})"
+            )
         self.num_envs = int(num_envs)
         self.metadata = {"autoreset_mode": modes[autoreset_mode], "render_modes": []}
         self.render_mode = None
@@ -169,9 +174,10 @@ class SafeShareVectorEnv(VectorEnv):
             law.begin_step()
         slow = np.arange(N)
         if law is None:  # unfiltered: every inner state in one product
-            traj = (state @ e._Phi_T + u_h @ e._Gam_T).reshape(N, K, 2 * n)
+            ua = e._actuate(u_h)
+            traj = (state @ e._Phi_T + ua @ e._Gam_T).reshape(N, K, 2 * n)
             inner_viol += np.count_nonzero(e.set.margin(traj[..., :n]) < 0.0, axis=1)
-            u_sum += K * u_h
+            u_sum += K * ua
             state = traj[:, -1].copy()
             slow = np.arange(0)
             for _ in range(K):
@@ -179,7 +185,8 @@ class SafeShareVectorEnv(VectorEnv):
         elif self._fast:
             # every inner state of every env under u_h in one product; envs with operator
             # authority and no danger at any inner sample skip the law (as the single env)
-            traj = (state @ e._Phi_T + u_h @ e._Gam_T).reshape(N, K, 2 * n)
+            ua = e._actuate(u_h)
+            traj = (state @ e._Phi_T + ua @ e._Gam_T).reshape(N, K, 2 * n)
             samples = np.concatenate([state[:, None, :], traj[:, :-1]], axis=1)  # (N, K, 2n)
             x = samples[..., :n] @ law.S.T + law.T
             xd = samples[..., n:] @ law.S.T
@@ -188,7 +195,7 @@ class SafeShareVectorEnv(VectorEnv):
             if fast.any():
                 fi = np.flatnonzero(fast)
                 inner_viol[fi] = np.count_nonzero(e.set.margin(traj[fi, :, :n]) < 0.0, axis=1)
-                u_sum[fi] = K * u_h[fi]
+                u_sum[fi] = K * ua[fi]
                 if not self._tracking:  # the intent re-synchronised at the last sample
                     law.p_d[fi] = samples[fi, -1, :n]
                     law.v_d[fi] = samples[fi, -1, n:]
@@ -201,6 +208,7 @@ class SafeShareVectorEnv(VectorEnv):
             for _ in range(K):
                 ref = self._reference() if self._tracking else None
                 u = law(self.t, self._measure(state), u_h, ref)
+                u = e._actuate(u)
                 state = state @ self._AdT + u @ self._BdT
                 self.t += e.control_dt
                 u_sum += u
@@ -210,7 +218,7 @@ class SafeShareVectorEnv(VectorEnv):
             for _ in range(K):
                 if len(slow):
                     ref = self._reference(slow) if self._tracking else None
-                    u = law.call_subset(slow, self.t, self._measure(xs), uh_s, ref)
+                    u = e._actuate(law.call_subset(slow, self.t, self._measure(xs), uh_s, ref))
                     xs = xs @ self._AdT + u @ self._BdT
                     u_sum[slow] += u
                     inner_viol[slow] += e.set.margin(xs[:, :n]) < 0.0
