@@ -62,7 +62,9 @@ class TrainConfig:
     out: str = "runs/train"
     """Output directory (model.zip, config.json, training_metrics.csv, checkpoints/, logs)."""
     n_envs: int = 1
-    """Number of envs stepped in parallel (a DummyVecEnv)."""
+    """Number of envs stepped in parallel (a DummyVecEnv, or with --batched one batched vector env)."""
+    batched: bool = False
+    """Step the n_envs envs as one batched SafeShare vector env (numpy over the batch) instead of a DummyVecEnv."""
     resume: bool = False
     """Continue from the latest checkpoint in OUT/checkpoints (and its replay buffer for sac/td3)."""
     n_steps: int = 2048
@@ -188,6 +190,18 @@ def make_env(cfg: TrainConfig, n_envs: int | None = None, seed: int | None = Non
                          f"{sorted(k for k in gym.registry if k.startswith('safeshare/'))}")
     gym.make(cfg.env, safety_filter=safety_filter).close()  # fail early and clearly (bad filter name)
     env_id = cfg.env
+    if cfg.batched:
+        from stable_baselines3.common.vec_env import VecMonitor
+
+        from safeshare_env.vector import make_sb3_vec_env
+
+        venv = make_sb3_vec_env(
+            env_id,
+            cfg.n_envs if n_envs is None else n_envs,
+            seed=cfg.seed if seed is None else seed,
+            safety_filter=safety_filter,
+        )
+        return VecMonitor(venv, info_keywords=monitor_keywords(cfg.filter))
 
     def _make(**kwargs: Any) -> gym.Env:
         # a callable, not the id: make_vec_env would add render_mode="rgb_array", which the

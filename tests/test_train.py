@@ -143,3 +143,13 @@ def test_bad_arguments_exit_with_clear_message(tmp_path):
     res = _train(tmp_path, "--filter", "output", "--timesteps", "10")
     if res.returncode != 0:  # the output filter may not be registered yet
         assert res.returncode == 2 and "output" in res.stderr
+
+
+def test_batched_vector_env_training(tmp_path):
+    """--n-envs 4 --batched: one SafeShare vector env behind SB3's VecEnv interface."""
+    _ok(_train(tmp_path, "--algo", "ppo", "--filter", "state", "--timesteps", "1024", "--n-envs", "4", "--batched",
+               "--n-steps", "128", "--seed", "3"))
+    rows = _rows(tmp_path)
+    assert len(rows) >= 4
+    assert all(float(r["ep_cost"]) == 0.0 for r in rows)
+    assert (tmp_path / "model.zip").is_file()
