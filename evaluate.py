@@ -1,9 +1,13 @@
-"""SafeShare evaluation: filtered vs unfiltered operation of adversarial and scripted operators.
+"""SafeShare evaluation: filtered vs unfiltered operation of scripted and learned operators.
 
+``python evaluate.py`` runs the default benchmark (``safeshare/Box-v0`` and
+``safeshare/Obstacle-v0``, their default scripted operators, filters none, state and output,
+paired seeds) and writes ``metrics.json``, ``metrics.csv``, figures and ``report.md`` into
+``reports/<timestamp>/``; ``--env``, ``--operator`` (a name or a saved SB3 ``.zip``), ``--filters``,
+``--episodes``, ``--seed``, ``--workers`` and ``--out`` change it.
+``python evaluate.py demo`` runs the quick demo (adversaries on ``safeshare/Box-v0``, unfiltered
+and filtered, same seeds; it prints violating inner steps and interventions).
 ``python evaluate.py paper --out DIR`` reproduces the paper's figures 1-3 with ``paper.md``.
-``python evaluate.py`` runs the quick demo: ``safeshare/Box-v0`` driven by adversarial
-operators, unfiltered and with the shared-control filter, same seeds and starts, and prints
-violating inner steps and interventions. ``python evaluate.py demo --help`` lists the options.
 """
 
 from __future__ import annotations
@@ -62,10 +66,59 @@ def demo(args: DemoArgs) -> int:
     return 0
 
 
+def _benchmark(ns: argparse.Namespace, parser: argparse.ArgumentParser, argv: list[str]) -> int:
+    """Run the evaluation the options describe and write its report."""
+    from pathlib import Path
+
+    from safeshare_env.evaluation.report import write_report
+    from safeshare_env.evaluation.runner import DEFAULT_ENVS, DEFAULT_OPERATORS, EvalConfig, evaluate, parse_filters, resolve_env_id
+
+    if ns.bench_episodes < 1:
+        parser.error(f"--episodes must be >= 1, got {ns.bench_episodes}")
+    if ns.workers < 1:
+        parser.error(f"--workers must be >= 1, got {ns.workers}")
+    try:
+        envs = [resolve_env_id(e) for e in (ns.envs or DEFAULT_ENVS)]
+        if len(set(envs)) != len(envs):
+            raise ValueError(f"--env repeats an id: {envs}")
+        filters = parse_filters(ns.filters)
+        operators = {e: list(ns.operators) if ns.operators else list(DEFAULT_OPERATORS.get(e, ())) for e in envs}
+        for e, ops in operators.items():
+            if not ops:
+                raise ValueError(f"no default operators for {e}; give --operator")
+            if len(set(ops)) != len(ops):
+                raise ValueError(f"--operator repeats a name: {ops}")
+        config = EvalConfig(envs=envs, operators=operators, filters=filters, episodes=ns.bench_episodes,
+                            seed=ns.bench_seed, workers=ns.workers)
+        out = Path(ns.out) if ns.out else Path("reports") / time.strftime("%Y%m%d-%H%M%S", time.gmtime())
+        ev = evaluate(config)
+    except ValueError as exc:
+        parser.error(str(exc))
+    report = write_report(out, ev, command=" ".join(["python evaluate.py", *argv]))
+    print(f"wrote {report} (and metrics.json, metrics.csv, figures) in {ev.wall_time_s:.1f} s")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
+    """The command line: the benchmark (no subcommand), ``demo`` or ``paper``."""
+    argv = list(sys.argv[1:] if argv is None else argv)
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    sub = parser.add_subparsers(dest="command")
-    p_demo = sub.add_parser("demo", help="adversaries on Box-v0, filtered vs unfiltered (the default)")
+    parser.add_argument("--env", dest="envs", nargs="+", metavar="ID",
+                        help="environment ids (default: safeshare/Box-v0 safeshare/Obstacle-v0)")
+    parser.add_argument("--operator", dest="operators", nargs="+", metavar="NAME_OR_MODEL_PATH",
+                        help="registered operators or saved SB3 .zip models, for every env (default: per env, "
+                             "Box-v0: goal_reacher random_joystick wall_pusher noisy; "
+                             "Obstacle-v0: circle_tracker random_joystick wall_pusher)")
+    parser.add_argument("--filters", default="none,state,output", metavar="LIST",
+                        help="comma-separated filters, 'none' for unfiltered (default %(default)s)")
+    parser.add_argument("--episodes", dest="bench_episodes", type=int, default=None, metavar="N",
+                        help="episodes per (env, operator, filter) (default 20)")
+    parser.add_argument("--seed", dest="bench_seed", type=int, default=0, metavar="S",
+                        help="base seed: episode k uses seed + k under every filter (default %(default)s)")
+    parser.add_argument("--workers", type=int, default=1, metavar="K", help="processes (default %(default)s)")
+    parser.add_argument("--out", default=None, metavar="DIR", help="output directory (default reports/<UTC timestamp>)")
+    sub = parser.add_subparsers(dest="command", metavar="{demo,paper}")
+    p_demo = sub.add_parser("demo", help="adversaries on Box-v0, filtered vs unfiltered, printed table")
     d = DemoArgs()
     p_demo.add_argument("--env", default=d.env, help="environment id (default %(default)s)")
     p_demo.add_argument("--episodes", type=int, default=d.episodes, help="episodes per row (default %(default)s)")
@@ -81,14 +134,15 @@ def main(argv: list[str] | None = None) -> int:
         report = write_paper_report(Path(ns.out))
         print(report.read_text())
         return 0
-    if ns.command in (None, "demo"):
-        if ns.command is None:
-            ns = p_demo.parse_args([])
+    if ns.command == "demo":
         if ns.episodes < 1:
             parser.error(f"--episodes must be >= 1, got {ns.episodes}")
         return demo(DemoArgs(env=ns.env, episodes=ns.episodes, seed=ns.seed))
-    parser.error(f"unknown command {ns.command!r}")  # pragma: no cover
-    return 2
+    if ns.bench_episodes is None:
+        from safeshare_env.evaluation.runner import DEFAULT_EPISODES
+
+        ns.bench_episodes = DEFAULT_EPISODES
+    return _benchmark(ns, parser, argv)
 
 
 if __name__ == "__main__":

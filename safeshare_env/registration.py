@@ -33,7 +33,10 @@ def make_obstacle(
 ) -> gym.Env:
     """``safeshare/Obstacle-v0``: system (16), the non-convex set (18), circle tracking (Section V-B).
 
-    ``input_scale = 20`` so that a tracker (feed-forward plus PD) can follow the circle.
+    ``input_scale = 20`` so that a tracker (feed-forward plus PD) can follow the circle. The
+    start lies 0.2 from the diamond, as in Fig. 3: the ``output`` filter therefore defaults to
+    ``initial_error_bound = 0.01`` here (its estimate starts on the shared reference, so the
+    true initial error is 0), else Theorem 1's start condition fails.
     """
     S, T, obstacles = set_18()
     kw: dict[str, Any] = {
@@ -45,7 +48,13 @@ def make_obstacle(
         "start_region": (np.array([1.5, 0.5]), np.array([4.5, 3.5])),  # the view of render()
     }
     kw.update(env_kwargs)
-    return _wrap(SafeShareEnv(**kw), safety_filter, filter_kwargs)
+    return _wrap(SafeShareEnv(**kw), safety_filter, _obstacle_filter_kwargs(safety_filter, filter_kwargs))
+
+
+def _obstacle_filter_kwargs(safety_filter: str | None, filter_kwargs: dict[str, Any] | None) -> dict[str, Any] | None:
+    if safety_filter == "output" and isinstance(filter_kwargs, (dict, type(None))):
+        return {"initial_error_bound": 0.01, **(filter_kwargs or {})}
+    return filter_kwargs
 
 
 def _wrap(env: SafeShareEnv, safety_filter: str | None, filter_kwargs: dict[str, Any] | None) -> gym.Env:
@@ -73,4 +82,6 @@ def vector_obstacle(num_envs: int = 1, **kwargs: Any):
     """``vector_entry_point`` of ``safeshare/Obstacle-v0``."""
     from .vector import SafeShareVectorEnv
 
+    if "safety_filter" in kwargs:
+        kwargs["filter_kwargs"] = _obstacle_filter_kwargs(kwargs["safety_filter"], kwargs.get("filter_kwargs"))
     return SafeShareVectorEnv(num_envs, _single_obstacle, **kwargs)

@@ -1,0 +1,223 @@
+"""Per-episode results and the metrics of an evaluation report, each defined in one line.
+
+An :class:`EpisodeResult` is what one episode of one (env, operator, filter, seed) job recorded
+(picklable, so it comes back from a worker process). :func:`aggregate` turns all of them into one
+record per (env, operator, filter). The unfiltered episode of the same operator and seed is the
+operator's *intended* path, so :func:`aggregate` needs those episodes too (the runner always runs
+them, reported or not).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = [
+    "EpisodeResult",
+    "METRIC_DEFINITIONS",
+    "TIMING_FIELDS",
+    "aggregate",
+    "path_deviation",
+    "filter_label",
+    "strip_timing",
+]
+
+#: fields that depend on the machine's speed; excluded when comparing runs
+TIMING_FIELDS = ("compute_us_per_inner_step_mean", "compute_us_per_inner_step_std")
+
+#: one-line definitions, written into metrics.json and report.md ("mean ± std" = over episodes, ddof 0)
+METRIC_DEFINITIONS: dict[str, str] = {
+    "episodes": "number of episodes (episode k starts from env.reset(seed=base+k) and operator.reset(seed=base+k) under every filter)",
+    "inner_steps": "inner periods (control_dt) simulated, summed over episodes",
+    "violating_inner_steps": "inner periods whose end state had p outside P_a, summed over episodes",
+    "episodes_violating": "episodes with at least one violating inner period",
+    "failure_rate": "episodes_violating / episodes",
+    "deepest_violation": "how far p went outside P_a at worst: -min(constraint_margin) over step ends, 0 if it never left (step ends only)",
+    "controller_time_fraction": "fraction of inner periods with the controller in authority (filter's total_controller_inner_steps / inner steps), mean ± std",
+    "intervened_step_fraction": "fraction of operator steps (dt) with the controller in authority during some part of the step, mean ± std",
+    "authority_switches_per_min": "engage + release events of the filter's log (changes of the per-step intervened flag if it keeps none) per minute of simulated time (chattering), mean ± std",
+    "intrusiveness": "mean over steps of ||u_s - u_h|| (u_s averaged over the step), mean ± std",
+    "return": "episode return (sum of the task's rewards), mean ± std",
+    "success_rate": "goal task: fraction of episodes whose final step has is_success (null for tracking tasks)",
+    "tracking_rmse": "tracking task: sqrt(mean over steps of tracking_error^2) per episode, mean ± std (null for goal tasks)",
+    "path_deviation": "mean over steps k >= 1 before the unfiltered run (same operator, same seed) first leaves P_a of ||p_filtered(k dt) - p_unfiltered(k dt)||, mean ± std over episodes with such steps",
+    "compute_us_per_inner_step": "wall-clock time of env.step (perf_counter) / inner periods, in microseconds: filter plus integration and bookkeeping (compare with the 'none' row), mean ± std",
+}
+
+
+def filter_label(name: str | None) -> str:
+    """The report's name of a filter: ``"none"`` for unfiltered operation."""
+    return "none" if name is None else name
+
+
+@dataclass
+class EpisodeResult:
+    """What one episode recorded.
+
+    Attributes:
+        env_id, operator, safety_filter, seed, episode: the job (``episode`` = k, ``seed`` = base + k).
+        dt: operator period (s); n_inner: inner periods per step.
+        positions: ``(steps + 1, n)`` configuration ``p`` at reset and at every step end.
+        violations: ``(steps,)`` violating inner periods per step.
+        intervened: ``(steps,)`` whether the controller had authority in some part of the step.
+        margins: ``(steps,)`` ``constraint_margin`` at every step end.
+        intrusion: ``(steps,)`` ``||u_s - u_h||`` per step.
+        rewards: ``(steps,)`` task rewards.
+        tracking_errors: ``(steps,)`` ``tracking_error`` (tracking tasks) or empty.
+        final_success: ``is_success`` of the last step (goal tasks) or None.
+        controller_inner_steps: the filter's count of controller inner periods, None unfiltered.
+        events: the filter's log ``(t, kind, group)`` (empty unfiltered; None if the filter keeps
+            no log: switches are then counted from the per-step ``intervened`` flags).
+        compute_s: summed wall-clock time of the ``env.step`` calls.
+    """
+
+    env_id: str
+    operator: str
+    safety_filter: str | None
+    seed: int
+    episode: int
+    dt: float
+    n_inner: int
+    positions: NDArray
+    violations: NDArray
+    intervened: NDArray
+    margins: NDArray
+    intrusion: NDArray
+    rewards: NDArray
+    tracking_errors: NDArray
+    final_success: bool | None
+    controller_inner_steps: int | None
+    events: list[tuple[float, str, int]] | None = field(default_factory=list)
+    compute_s: float = 0.0
+
+    @property
+    def steps(self) -> int:
+        """Operator steps taken."""
+        return int(len(self.violations))
+
+    @property
+    def inner_steps(self) -> int:
+        """Inner periods simulated."""
+        return self.steps * self.n_inner
+
+    @property
+    def key(self) -> tuple[str, str, str]:
+        """The record this episode belongs to: (env, operator, filter label)."""
+        return (self.env_id, self.operator, filter_label(self.safety_filter))
+
+
+def path_deviation(filtered: EpisodeResult, unfiltered: EpisodeResult) -> float | None:
+    """Mean ``||p_f(k dt) - p_u(k dt)||`` over steps ``k >= 1`` before the unfiltered run first
+    violates (all steps if it never does); None if its very first step already violates."""
+    viol = np.asarray(unfiltered.violations)
+    bad = np.flatnonzero(viol > 0)
+    safe_steps = int(bad[0]) if len(bad) else len(viol)  # steps 1..safe_steps are inside P_a
+    safe_steps = min(safe_steps, len(filtered.positions) - 1, len(unfiltered.positions) - 1)
+    if safe_steps < 1:
+        return None
+    d = filtered.positions[1 : safe_steps + 1] - unfiltered.positions[1 : safe_steps + 1]
+    return float(np.mean(np.linalg.norm(d, axis=1)))
+
+
+def _mean_std(values: Sequence[float]) -> tuple[float | None, float | None]:
+    if len(values) == 0:
+        return None, None
+    a = np.asarray(values, dtype=np.float64)
+    return float(np.mean(a)), float(np.std(a))
+
+
+def _episode_metrics(r: EpisodeResult, intended: EpisodeResult | None) -> dict[str, Any]:
+    minutes = r.steps * r.dt / 60.0
+    if r.events is not None:
+        switches = sum(1 for _, kind, _ in r.events if kind in ("engage", "release"))
+    else:  # no log: operator <-> controller changes of the per-step flags (a coarser count)
+        flags = np.concatenate([[False], np.asarray(r.intervened, dtype=bool)])
+        switches = int(np.count_nonzero(flags[1:] != flags[:-1]))
+    if r.controller_inner_steps is not None:
+        ctrl = r.controller_inner_steps / max(r.inner_steps, 1)
+    else:
+        ctrl = float(np.mean(r.intervened)) if r.steps else 0.0
+    min_margin = float(np.min(r.margins)) if r.steps else 0.0
+    rmse = float(np.sqrt(np.mean(np.square(r.tracking_errors)))) if len(r.tracking_errors) else None
+    return {
+        "violating": int(np.sum(r.violations)),
+        "deepest": max(0.0, -min_margin),
+        "ctrl": ctrl,
+        "intervened": float(np.mean(r.intervened)) if r.steps else 0.0,
+        "switches_per_min": switches / minutes if minutes > 0 else 0.0,
+        "intrusiveness": float(np.mean(r.intrusion)) if r.steps else 0.0,
+        "return": float(np.sum(r.rewards)),
+        "success": r.final_success,
+        "rmse": rmse,
+        "deviation": None if intended is None else path_deviation(r, intended),
+        "compute_us": 1e6 * r.compute_s / max(r.inner_steps, 1),
+    }
+
+
+def aggregate(
+    results: Iterable[EpisodeResult],
+    keys: Sequence[tuple[str, str, str]] | None = None,
+) -> list[dict[str, Any]]:
+    """One record per (env, operator, filter) from the episodes.
+
+    Args:
+        results: all episodes, including the unfiltered ones (the intended paths).
+        keys: the (env, operator, filter label) records to report, in this order (default: every
+            key present, in order of first appearance).
+
+    Raises:
+        ValueError: a requested key has no episodes.
+    """
+    results = list(results)
+    groups: dict[tuple[str, str, str], list[EpisodeResult]] = {}
+    for r in results:
+        groups.setdefault(r.key, []).append(r)
+    intended = {(r.env_id, r.operator, r.seed): r for r in results if r.safety_filter is None}
+    records = []
+    for key in keys if keys is not None else list(groups):
+        if key not in groups:
+            raise ValueError(f"no episodes for {key}; have {sorted(groups)}")
+        eps = sorted(groups[key], key=lambda r: r.episode)
+        per = [_episode_metrics(r, intended.get((r.env_id, r.operator, r.seed))) for r in eps]
+        n_eps = len(eps)
+        bad = sum(1 for m in per if m["violating"] > 0)
+        rec: dict[str, Any] = {
+            "env": key[0],
+            "operator": key[1],
+            "filter": key[2],
+            "episodes": n_eps,
+            "seeds": [int(r.seed) for r in eps],
+            "steps": int(sum(r.steps for r in eps)),
+            "inner_steps": int(sum(r.inner_steps for r in eps)),
+            "violating_inner_steps": int(sum(m["violating"] for m in per)),
+            "episodes_violating": int(bad),
+            "failure_rate": bad / n_eps,
+            "deepest_violation": float(max(m["deepest"] for m in per)),
+        }
+        for name, src in (
+            ("violating_inner_steps_per_episode", "violating"),
+            ("controller_time_fraction", "ctrl"),
+            ("intervened_step_fraction", "intervened"),
+            ("authority_switches_per_min", "switches_per_min"),
+            ("intrusiveness", "intrusiveness"),
+            ("return", "return"),
+            ("tracking_rmse", "rmse"),
+            ("path_deviation", "deviation"),
+            ("compute_us_per_inner_step", "compute_us"),
+        ):
+            vals = [m[src] for m in per if m[src] is not None]
+            rec[f"{name}_mean"], rec[f"{name}_std"] = _mean_std(vals)
+        succ = [float(m["success"]) for m in per if m["success"] is not None]
+        rec["success_rate"], rec["success_std"] = _mean_std(succ)
+        rec["path_deviation_episodes"] = sum(1 for m in per if m["deviation"] is not None)
+        records.append(rec)
+    return records
+
+
+def strip_timing(records: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The records without :data:`TIMING_FIELDS` (for comparing runs)."""
+    return [{k: v for k, v in r.items() if k not in TIMING_FIELDS} for r in records]

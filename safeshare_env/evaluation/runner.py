@@ -1,0 +1,327 @@
+"""Run an evaluation: every (env, operator, filter, episode seed) job, in one or several processes.
+
+Paired comparison: episode ``k`` of every (env, operator) uses ``seed + k`` for ``env.reset`` and
+``operator.reset`` under every filter, so all filters see the same starts, goals and operator
+randomness. The unfiltered episode of the same seed is the operator's *intended* path; it is
+always run (and reported only if ``"none"`` is among the filters).
+
+A job carries only names and numbers; each process builds (and caches) its own envs and
+operators, nothing random is shared, and results are sorted by job, so ``workers=K`` gives the
+same metrics as ``workers=1`` (apart from timing).
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from tqdm import tqdm
+
+import agents
+import safeshare_env  # noqa: F401  (registers the ids)
+
+from ..filters import FILTERS
+from .metrics import EpisodeResult, aggregate, filter_label
+
+__all__ = [
+    "DEFAULT_ENVS",
+    "DEFAULT_OPERATORS",
+    "DEFAULT_FILTERS",
+    "DEFAULT_EPISODES",
+    "DEFAULT_FILTER_KWARGS",
+    "EvalConfig",
+    "Evaluation",
+    "Job",
+    "available_envs",
+    "resolve_env_id",
+    "parse_filters",
+    "check_operator",
+    "make_jobs",
+    "run_job",
+    "run_jobs",
+    "evaluate",
+]
+
+#: the default benchmark's envs
+DEFAULT_ENVS: tuple[str, ...] = ("safeshare/Box-v0", "safeshare/Obstacle-v0")
+#: per env, the scripted operators of the default benchmark (goal_reacher needs a goal: Box only)
+DEFAULT_OPERATORS: dict[str, tuple[str, ...]] = {
+    "safeshare/Box-v0": ("goal_reacher", "random_joystick", "wall_pusher", "noisy"),
+    "safeshare/Obstacle-v0": ("circle_tracker", "random_joystick", "wall_pusher"),
+}
+#: filters of the default benchmark (None: unfiltered)
+DEFAULT_FILTERS: tuple[str | None, ...] = (None, "state", "output")
+#: episodes per (env, operator, filter) of the default benchmark
+DEFAULT_EPISODES = 20
+#: filter kwargs per (env, filter): the Obstacle-v0 starts are 0.2 from the diamond, so the output
+#: filter declares a small initial estimation error (the paper's Fig. 3 setting; see paper.py)
+DEFAULT_FILTER_KWARGS: dict[tuple[str, str], dict[str, Any]] = {
+    ("safeshare/Obstacle-v0", "output"): {"initial_error_bound": 0.01},
+}
+
+
+def available_envs() -> list[str]:
+    """The registered SafeShare ids."""
+    return sorted(k for k in gym.registry if k.startswith("safeshare/"))
+
+
+def resolve_env_id(name: str) -> str:
+    """A registered SafeShare id from ``name`` (``"Box-v0"`` is read as ``"safeshare/Box-v0"``).
+
+    Raises:
+        ValueError: unknown id; the message lists the allowed ones.
+    """
+    allowed = available_envs()
+    for cand in (name, f"safeshare/{name}"):
+        if cand in allowed:
+            return cand
+    raise ValueError(f"unknown env {name!r}; expected one of {allowed}")
+
+
+def parse_filters(spec: str | Sequence[str]) -> list[str | None]:
+    """Filters from ``"none,state,output"`` (or a list of names); ``"none"`` is unfiltered.
+
+    Raises:
+        ValueError: empty, repeated or unknown names; the message lists the registered filters.
+    """
+    names = [s.strip() for s in (spec.split(",") if isinstance(spec, str) else spec)]
+    if not names or any(not s for s in names):
+        raise ValueError(f"--filters needs comma-separated names, got {spec!r}")
+    if len(set(names)) != len(names):
+        raise ValueError(f"--filters repeats a name: {spec!r}")
+    allowed = ["none", *sorted(FILTERS)]
+    bad = [s for s in names if s not in allowed]
+    if bad:
+        raise ValueError(f"unknown filter(s) {bad}; expected names among {allowed}")
+    return [None if s == "none" else s for s in names]
+
+
+def check_operator(spec: str, env_id: str) -> None:
+    """Build ``spec`` (a registered name or a saved SB3 ``.zip``) for ``env_id`` once.
+
+    Raises:
+        ValueError: unknown name or missing/unloadable file (the message lists the names), or a
+            model whose spaces do not fit the env.
+    """
+    env = gym.make(env_id)
+    try:
+        op = agents.resolve_operator(spec, env, seed=0)
+        obs, _ = env.reset(seed=0)
+        action, _ = op.predict(obs, deterministic=True)
+    except ValueError:
+        raise
+    except Exception as exc:  # e.g. SB3's space mismatch
+        raise ValueError(f"operator {spec!r} does not fit {env_id}: {type(exc).__name__}: {exc}") from exc
+    finally:
+        env.close()
+    if np.shape(action) != env.action_space.shape:
+        raise ValueError(f"operator {spec!r} gives actions of shape {np.shape(action)}; {env_id} needs {env.action_space.shape}")
+
+
+@dataclass
+class EvalConfig:
+    """What to evaluate.
+
+    Attributes:
+        envs: Gymnasium ids.
+        operators: per env, operator names or SB3 model paths.
+        filters: filter names, None for unfiltered.
+        episodes: episodes per (env, operator, filter); episode k uses seed ``seed + k``.
+        seed: base seed.
+        workers: processes (1: in this process).
+        filter_kwargs: per (env, filter) kwargs of ``gym.make(..., filter_kwargs=...)``.
+        progress: show a tqdm bar on stderr.
+    """
+
+    envs: list[str] = field(default_factory=lambda: list(DEFAULT_ENVS))
+    operators: dict[str, list[str]] = field(default_factory=lambda: {k: list(v) for k, v in DEFAULT_OPERATORS.items()})
+    filters: list[str | None] = field(default_factory=lambda: list(DEFAULT_FILTERS))
+    episodes: int = DEFAULT_EPISODES
+    seed: int = 0
+    workers: int = 1
+    filter_kwargs: dict[tuple[str, str], dict[str, Any]] = field(default_factory=lambda: dict(DEFAULT_FILTER_KWARGS))
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        if self.episodes < 1:
+            raise ValueError(f"episodes must be >= 1, got {self.episodes}")
+        if self.workers < 1:
+            raise ValueError(f"workers must be >= 1, got {self.workers}")
+        if not self.envs:
+            raise ValueError("give at least one env")
+        missing = [e for e in self.envs if not self.operators.get(e)]
+        if missing:
+            raise ValueError(f"no operators for env(s) {missing}")
+
+    @property
+    def seeds(self) -> list[int]:
+        """The episode seeds, ``seed + k``."""
+        return [self.seed + k for k in range(self.episodes)]
+
+    def record_keys(self) -> list[tuple[str, str, str]]:
+        """(env, operator, filter label) of every reported record, in report order."""
+        return [(e, o, filter_label(f)) for e in self.envs for o in self.operators[e] for f in self.filters]
+
+
+@dataclass(frozen=True)
+class Job:
+    """One episode to run (names and numbers only: picklable, nothing random)."""
+
+    index: int
+    env_id: str
+    operator: str
+    safety_filter: str | None
+    filter_kwargs: tuple[tuple[str, Any], ...]
+    seed: int
+    episode: int
+
+
+def make_jobs(config: EvalConfig) -> list[Job]:
+    """All jobs: every (env, operator, filter, episode), plus the unfiltered ones if not requested."""
+    filters = list(config.filters) if None in config.filters else [None, *config.filters]
+    jobs: list[Job] = []
+    for env_id in config.envs:
+        for op in config.operators[env_id]:
+            for f in filters:
+                kw = tuple(sorted(config.filter_kwargs.get((env_id, f), {}).items())) if f else ()
+                for k, s in enumerate(config.seeds):
+                    jobs.append(Job(len(jobs), env_id, op, f, kw, s, k))
+    return jobs
+
+
+# per-process cache of built envs and operators (a worker runs many episodes of the same pair)
+_CACHE: dict[tuple[Any, ...], tuple[gym.Env, Any]] = {}
+
+
+def _env_and_operator(job: Job) -> tuple[gym.Env, Any]:
+    key = (job.env_id, job.operator, job.safety_filter, job.filter_kwargs)
+    if key not in _CACHE:
+        env = gym.make(job.env_id, safety_filter=job.safety_filter, filter_kwargs=dict(job.filter_kwargs) or None)
+        _CACHE[key] = (env, agents.resolve_operator(job.operator, env, seed=job.seed))
+    return _CACHE[key]
+
+
+def run_job(job: Job) -> EpisodeResult:
+    """Run one episode: ``env.reset(seed)``, ``operator.reset(seed)``, then the operator's
+    deterministic actions until the episode ends; record what :class:`EpisodeResult` holds."""
+    env, op = _env_and_operator(job)
+    obs, info = env.reset(seed=job.seed)
+    if hasattr(op, "reset"):
+        op.reset(seed=job.seed)
+    base = env.unwrapped
+    n = base.n
+    positions = [base.state[:n].copy()]
+    viol, interv, margins, intrusion, rewards, tracking = [], [], [], [], [], []
+    success: bool | None = None
+    compute = 0.0
+    done = False
+    while not done:
+        action, _ = op.predict(obs, deterministic=True)
+        t0 = time.perf_counter()
+        obs, reward, term, trunc, info = env.step(action)
+        compute += time.perf_counter() - t0
+        positions.append(base.state[:n].copy())
+        viol.append(int(info["inner_violations"]))
+        interv.append(bool(info["intervened"]))
+        margins.append(float(info["constraint_margin"]))
+        intrusion.append(float(np.linalg.norm(np.asarray(info["u_s"]) - np.asarray(info["u_h"]))))
+        rewards.append(float(reward))
+        if "tracking_error" in info:
+            tracking.append(float(info["tracking_error"]))
+        if "is_success" in info:
+            success = bool(info["is_success"])
+        done = bool(term or trunc)
+    law = base.input_law
+    return EpisodeResult(
+        env_id=job.env_id,
+        operator=job.operator,
+        safety_filter=job.safety_filter,
+        seed=job.seed,
+        episode=job.episode,
+        dt=float(base.dt),
+        n_inner=int(base.n_inner),
+        positions=np.array(positions),
+        violations=np.array(viol, dtype=np.int64),
+        intervened=np.array(interv, dtype=bool),
+        margins=np.array(margins),
+        intrusion=np.array(intrusion),
+        rewards=np.array(rewards),
+        tracking_errors=np.array(tracking),
+        final_success=success,
+        controller_inner_steps=None if law is None or not hasattr(law, "total_controller_inner_steps")
+        else int(law.total_controller_inner_steps[0]),
+        events=[] if law is None else None if not hasattr(law, "log")
+        else [(float(e.t), str(e.kind), int(e.group)) for e in law.log[0]],
+        compute_s=compute,
+    )
+
+
+def _run_indexed(job: Job) -> tuple[int, EpisodeResult]:
+    return job.index, run_job(job)
+
+
+def _init_worker() -> None:
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    try:  # a learned operator's torch must not spawn threads of its own in every worker
+        import torch
+
+        torch.set_num_threads(1)
+    except Exception:  # pragma: no cover - torch is a dependency
+        pass
+
+
+def run_jobs(jobs: Sequence[Job], workers: int = 1, progress: bool = True) -> list[EpisodeResult]:
+    """Run ``jobs`` in ``workers`` processes (``spawn``); results in job order."""
+    out: dict[int, EpisodeResult] = {}
+    bar = tqdm(total=len(jobs), desc="evaluate", unit="ep", file=sys.stderr, disable=not progress)
+    try:
+        if workers == 1:
+            for job in jobs:
+                out[job.index] = run_job(job)
+                bar.update()
+        else:
+            ctx = mp.get_context("spawn")
+            with ctx.Pool(workers, initializer=_init_worker) as pool:
+                for i, res in pool.imap_unordered(_run_indexed, jobs, chunksize=2):
+                    out[i] = res
+                    bar.update()
+    finally:
+        bar.close()
+    return [out[j.index] for j in jobs]
+
+
+@dataclass
+class Evaluation:
+    """An evaluation's configuration, episodes, records and run settings."""
+
+    config: EvalConfig
+    results: list[EpisodeResult]
+    records: list[dict[str, Any]]
+    wall_time_s: float
+    started_utc: str
+
+
+def evaluate(config: EvalConfig) -> Evaluation:
+    """Check the configuration, run every job and aggregate the records.
+
+    Raises:
+        ValueError: unknown env, filter or operator (checked before anything runs).
+    """
+    config.envs = [resolve_env_id(e) for e in config.envs]
+    config.operators = {resolve_env_id(k): list(v) for k, v in config.operators.items()}
+    parse_filters([filter_label(f) for f in config.filters])
+    for env_id in config.envs:
+        for op in config.operators[env_id]:
+            check_operator(op, env_id)
+    started = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+    t0 = time.perf_counter()
+    results = run_jobs(make_jobs(config), config.workers, config.progress)
+    records = aggregate(results, config.record_keys())
+    return Evaluation(config, results, records, time.perf_counter() - t0, started)

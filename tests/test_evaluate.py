@@ -1,0 +1,155 @@
+"""Evaluation reports: the CLI writes every output, the metrics follow the schema, workers agree."""
+
+from __future__ import annotations
+
+import copy
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from safeshare_env.evaluation.metrics import TIMING_FIELDS, EpisodeResult, path_deviation, strip_timing
+from safeshare_env.evaluation.runner import parse_filters, resolve_env_id
+from safeshare_env.evaluation.schema import SchemaError, validate_metrics
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = ["--env", "safeshare/Box-v0", "--operator", "goal_reacher", "wall_pusher",
+        "--filters", "none,state,output", "--episodes", "2", "--seed", "3"]
+
+
+def _cli(args: list[str], timeout: float = 300) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "evaluate.py", *args], cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("eval") / "w1"
+    r = _cli([*TINY, "--workers", "1", "--out", str(out)])
+    assert r.returncode == 0, r.stderr
+    assert "evaluate" in r.stderr  # the tqdm bar
+    return out
+
+
+def test_cli_writes_every_output(tiny: Path) -> None:
+    for name in ("metrics.json", "metrics.csv", "report.md", "schema.json",
+                 "paths_Box-v0.png", "metrics_Box-v0.png", "authority_Box-v0.png"):
+        assert (tiny / name).stat().st_size > 200, name
+    report = (tiny / "report.md").read_text()
+    for fig in ("paths_Box-v0.png", "metrics_Box-v0.png", "authority_Box-v0.png"):
+        assert f"]({fig})" in report
+    assert "| wall_pusher | none |" in report and "Safety: under `state`, 0 of 4 episodes violated" in report
+    assert "`path_deviation`:" in report  # the definitions
+    rows = list(csv.DictReader((tiny / "metrics.csv").open()))
+    assert len(rows) == 6 and {r["filter"] for r in rows} == {"none", "state", "output"}
+
+
+def test_metrics_follow_schema_and_filters_are_safe(tiny: Path) -> None:
+    doc = json.loads((tiny / "metrics.json").read_text())
+    validate_metrics(doc)
+    assert json.loads((tiny / "schema.json").read_text())["title"] == "SafeShare evaluation metrics"
+    assert doc["settings"]["seeds"] == [3, 4]
+    recs = {(r["operator"], r["filter"]): r for r in doc["records"]}
+    assert len(recs) == 6
+    for (op, filt), r in recs.items():
+        assert r["episodes"] == 2 and r["seeds"] == [3, 4] and r["inner_steps"] == 2 * 200 * 10
+        if filt != "none":
+            assert r["violating_inner_steps"] == 0 and r["episodes_violating"] == 0 and r["deepest_violation"] == 0.0
+            assert r["controller_time_fraction_mean"] > 0 and r["intrusiveness_mean"] > 0
+        else:
+            assert r["controller_time_fraction_mean"] == 0 and r["intrusiveness_mean"] == 0
+            assert r["path_deviation_mean"] in (None, 0.0)
+        assert r["success_rate"] is not None and r["tracking_rmse_mean"] is None  # goal task
+        assert r["compute_us_per_inner_step_mean"] > 0
+    bad = recs[("wall_pusher", "none")]
+    assert bad["violating_inner_steps"] > 0 and bad["failure_rate"] == 1.0 and bad["deepest_violation"] > 0
+
+
+def test_schema_rejects_broken_documents(tiny: Path) -> None:
+    doc = json.loads((tiny / "metrics.json").read_text())
+    for breaks in (
+        lambda d: d["records"][0].pop("failure_rate"),
+        lambda d: d["records"][0].__setitem__("failure_rate", 1.5),
+        lambda d: d["records"][0].__setitem__("episodes", "two"),
+        lambda d: d["records"][0].__setitem__("surprise", 1),
+        lambda d: d.pop("settings"),
+    ):
+        broken = copy.deepcopy(doc)
+        breaks(broken)
+        with pytest.raises(SchemaError):
+            validate_metrics(broken)
+
+
+def test_workers_give_the_same_metrics(tiny: Path, tmp_path: Path) -> None:
+    r = _cli([*TINY, "--workers", "2", "--out", str(tmp_path)])
+    assert r.returncode == 0, r.stderr
+    one = json.loads((tiny / "metrics.json").read_text())["records"]
+    two = json.loads((tmp_path / "metrics.json").read_text())["records"]
+    assert all(f in one[0] for f in TIMING_FIELDS)
+    assert strip_timing(one) == strip_timing(two)
+
+
+def test_saved_sb3_model_is_evaluated(tmp_path: Path) -> None:
+    import gymnasium as gym
+    from stable_baselines3 import PPO
+
+    env = gym.make("safeshare/Box-v0")
+    PPO("MlpPolicy", env, n_steps=64, batch_size=64, seed=0, device="cpu").learn(64).save(tmp_path / "ppo.zip")
+    model = tmp_path / "ppo.zip"
+    r = _cli(["--env", "Box-v0", "--operator", str(model), "--filters", "none,state", "--episodes", "1",
+              "--out", str(tmp_path / "rep")])
+    assert r.returncode == 0, r.stderr
+    doc = json.loads((tmp_path / "rep" / "metrics.json").read_text())
+    validate_metrics(doc)
+    recs = {r["filter"]: r for r in doc["records"]}
+    assert set(recs) == {"none", "state"} and recs["none"]["operator"] == str(model)
+    assert recs["state"]["violating_inner_steps"] == 0 and recs["state"]["inner_steps"] == 2000
+    assert "| ppo.zip | state |" in (tmp_path / "rep" / "report.md").read_text()
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--env", "Nope-v0"], "unknown env 'Nope-v0'; expected one of ['safeshare/Box-v0'"),
+        (["--filters", "none,magic"], "unknown filter(s) ['magic']; expected names among ['none', "),
+        (["--operator", "dancer"], "'dancer': not a registered name nor a .zip path; expected a registered operator"),
+        (["--operator", "missing.zip"], "the file does not exist"),
+        (["--episodes", "0"], "--episodes must be >= 1"),
+        (["--workers", "0"], "--workers must be >= 1"),
+        (["--episodes", "x"], "invalid int value"),
+    ],
+)
+def test_bad_values_exit_2_and_name_the_allowed_ones(args: list[str], message: str, capsys, tmp_path: Path) -> None:
+    sys.path.insert(0, str(ROOT))
+    try:
+        import evaluate
+    finally:
+        sys.path.pop(0)
+    with pytest.raises(SystemExit) as exc:
+        evaluate.main([*args, "--out", str(tmp_path)])
+    assert exc.value.code == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "metrics.json").exists()
+
+
+def test_api_values() -> None:
+    assert parse_filters("none,state") == [None, "state"]
+    with pytest.raises(ValueError, match="repeats"):
+        parse_filters("state,state")
+    assert resolve_env_id("Obstacle-v0") == "safeshare/Obstacle-v0"
+
+
+def _episode(positions: list[list[float]], violations: list[int], flt: str | None) -> EpisodeResult:
+    k = len(violations)
+    return EpisodeResult("e", "o", flt, 0, 0, 0.05, 10, np.array(positions, float), np.array(violations),
+                         np.zeros(k, bool), np.zeros(k), np.zeros(k), np.zeros(k), np.zeros(0), None, None)
+
+
+def test_path_deviation_counts_only_steps_before_the_unfiltered_run_leaves() -> None:
+    unf = _episode([[0, 0], [1, 0], [2, 0], [3, 0]], [0, 0, 4], None)
+    fil = _episode([[0, 0], [1, 1], [2, 3], [9, 9]], [0, 0, 0], "state")
+    assert path_deviation(fil, unf) == pytest.approx((1 + 3) / 2)  # steps 1, 2; step 3 is outside
+    assert path_deviation(fil, _episode([[0, 0], [5, 5], [2, 0], [3, 0]], [1, 0, 0], None)) is None
