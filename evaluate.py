@@ -91,6 +91,15 @@ def _benchmark(ns: argparse.Namespace, parser: argparse.ArgumentParser, argv: li
         config = EvalConfig(envs=envs, operators=operators, filters=filters, episodes=ns.bench_episodes,
                             seed=ns.bench_seed, workers=ns.workers)
         out = Path(ns.out) if ns.out else Path("reports") / time.strftime("%Y%m%d-%H%M%S", time.gmtime())
+        if ns.sweep or ns.values:
+            from safeshare_env.evaluation.sweep import parse_values, run_sweep
+
+            if not (ns.sweep and ns.values):
+                raise ValueError("--sweep AXIS and --values LIST go together")
+            values = parse_values(ns.sweep, ns.values)
+            report = run_sweep(ns.sweep, values, config, out)
+            print(report.read_text())
+            return 0
         ev = evaluate(config)
     except ValueError as exc:
         parser.error(str(exc))
@@ -117,6 +126,12 @@ def main(argv: list[str] | None = None) -> int:
                         help="base seed: episode k uses seed + k under every filter (default %(default)s)")
     parser.add_argument("--workers", type=int, default=1, metavar="K", help="processes (default %(default)s)")
     parser.add_argument("--out", default=None, metavar="DIR", help="output directory (default reports/<UTC timestamp>)")
+    parser.add_argument("--sweep", default=None, metavar="AXIS",
+                        choices=["model_mismatch", "measurement_noise", "u_max", "disturbance"],
+                        help="robustness sweep along an env argument: model_mismatch, measurement_noise, u_max "
+                             "or disturbance (with --values); writes sweep.md, sweep.json, sweep_AXIS.png")
+    parser.add_argument("--values", default=None, metavar="LIST",
+                        help="the sweep's values, comma-separated (u_max: 'inf' for no saturation)")
     sub = parser.add_subparsers(dest="command", metavar="{demo,paper}")
     p_demo = sub.add_parser("demo", help="adversaries on Box-v0, filtered vs unfiltered, printed table")
     d = DemoArgs()

@@ -153,3 +153,26 @@ def test_path_deviation_counts_only_steps_before_the_unfiltered_run_leaves() -> 
     fil = _episode([[0, 0], [1, 1], [2, 3], [9, 9]], [0, 0, 0], "state")
     assert path_deviation(fil, unf) == pytest.approx((1 + 3) / 2)  # steps 1, 2; step 3 is outside
     assert path_deviation(fil, _episode([[0, 0], [5, 5], [2, 0], [3, 0]], [1, 0, 0], None)) is None
+
+
+def test_robustness_sweep_cli(tmp_path):
+    """--sweep writes sweep.md/json/png; the nominal value equals a plain evaluation's numbers."""
+    import json
+    import subprocess
+    import sys
+
+    out = tmp_path / "sweep"
+    res = subprocess.run(
+        [sys.executable, "evaluate.py", "--sweep", "model_mismatch", "--values", "0,0.3", "--env", "Box-v0",
+         "--operator", "wall_pusher", "--filters", "none,state", "--episodes", "1", "--out", str(out)],
+        cwd=ROOT, capture_output=True, text=True, timeout=300,
+    )
+    assert res.returncode == 0, res.stderr[-2000:]
+    doc = json.loads((out / "sweep.json").read_text())
+    assert doc["axis"] == "model_mismatch" and "does not hold" in doc["guarantee"]
+    assert (out / "sweep_model_mismatch.png").stat().st_size > 1000
+    nominal = {r["filter"]: r for r in doc["summary"] if r["value"] == 0.0}
+    assert nominal["state"]["violating_inner_steps"] == 0 and nominal["none"]["violating_inner_steps"] > 0
+    bad = subprocess.run([sys.executable, "evaluate.py", "--sweep", "u_max", "--values", "0"], cwd=ROOT,
+                         capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "u_max values must be" in bad.stderr

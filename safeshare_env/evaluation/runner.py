@@ -138,6 +138,7 @@ class EvalConfig:
         workers: processes (1: in this process).
         filter_kwargs: per (env, filter) kwargs of ``gym.make(..., filter_kwargs=...)``.
         progress: show a tqdm bar on stderr.
+        env_kwargs: extra ``gym.make`` arguments of every env (the robustness axes of a sweep).
     """
 
     envs: list[str] = field(default_factory=lambda: list(DEFAULT_ENVS))
@@ -148,6 +149,7 @@ class EvalConfig:
     workers: int = 1
     filter_kwargs: dict[tuple[str, str], dict[str, Any]] = field(default_factory=lambda: dict(DEFAULT_FILTER_KWARGS))
     progress: bool = True
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if self.episodes < 1:
@@ -181,6 +183,7 @@ class Job:
     filter_kwargs: tuple[tuple[str, Any], ...]
     seed: int
     episode: int
+    env_kwargs: tuple[tuple[str, Any], ...] = ()
 
 
 def make_jobs(config: EvalConfig) -> list[Job]:
@@ -191,8 +194,9 @@ def make_jobs(config: EvalConfig) -> list[Job]:
         for op in config.operators[env_id]:
             for f in filters:
                 kw = tuple(sorted(config.filter_kwargs.get((env_id, f), {}).items())) if f else ()
+                ekw = tuple(sorted(config.env_kwargs.items()))
                 for k, s in enumerate(config.seeds):
-                    jobs.append(Job(len(jobs), env_id, op, f, kw, s, k))
+                    jobs.append(Job(len(jobs), env_id, op, f, kw, s, k, ekw))
     return jobs
 
 
@@ -201,9 +205,14 @@ _CACHE: dict[tuple[Any, ...], tuple[gym.Env, Any]] = {}
 
 
 def _env_and_operator(job: Job) -> tuple[gym.Env, Any]:
-    key = (job.env_id, job.operator, job.safety_filter, job.filter_kwargs)
+    key = (job.env_id, job.operator, job.safety_filter, job.filter_kwargs, job.env_kwargs)
     if key not in _CACHE:
-        env = gym.make(job.env_id, safety_filter=job.safety_filter, filter_kwargs=dict(job.filter_kwargs) or None)
+        env = gym.make(
+            job.env_id,
+            safety_filter=job.safety_filter,
+            filter_kwargs=dict(job.filter_kwargs) or None,
+            **dict(job.env_kwargs),
+        )
         _CACHE[key] = (env, agents.resolve_operator(job.operator, env, seed=job.seed))
     return _CACHE[key]
 

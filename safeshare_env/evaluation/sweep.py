@@ -1,0 +1,155 @@
+"""Robustness sweeps: violations and interventions of every filter along one robustness axis.
+
+``python evaluate.py sweep --axis model_mismatch --values 0,0.1,0.2,0.4 --out DIR`` runs the
+paired evaluation once per value of the axis (an environment argument of
+:class:`~safeshare_env.SafeShareEnv`) and writes ``sweep.json``, ``sweep.md`` and
+``sweep_<axis>.png`` (violating inner steps and controller time against the axis, per filter).
+The shared-control guarantee assumes an exact model, exact measurements, unbounded input and no
+disturbance: along every axis but its zero it is *not* guaranteed, and the report says so.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from .metrics import strip_timing  # noqa: E402
+from .report import FILTER_COLORS, package_versions  # noqa: E402
+from .runner import EvalConfig, evaluate  # noqa: E402
+
+__all__ = ["AXES", "parse_values", "run_sweep"]
+
+#: the robustness axes: env argument -> (what it is, the value that means "nominal")
+AXES: dict[str, tuple[str, Any]] = {
+    "model_mismatch": ("relative perturbation of the plant's M, K, G against the filters' nominal model", 0.0),
+    "measurement_noise": ("std of Gaussian noise on what the filter measures (p, and p' for state feedback)", 0.0),
+    "u_max": ("actuator saturation |u_s|_inf <= u_max ('inf': none)", None),
+    "disturbance": ("bound of an additive force, uniform in [-d, d]^n, drawn each operator step", 0.0),
+}
+
+GUARANTEE = (
+    "The shared-control law's guarantee (Theorem 1) assumes an exact model, exact measurements, "
+    "unbounded input and no disturbance. At every value of this axis other than the nominal one it "
+    "does not hold: the numbers below are measurements, not guarantees."
+)
+
+
+def parse_values(axis: str, spec: str) -> list[Any]:
+    """``"0,0.1,0.2"`` -> ``[0.0, 0.1, 0.2]``; ``inf`` means no saturation for ``u_max``."""
+    if axis not in AXES:
+        raise ValueError(f"unknown axis {axis!r}; expected one of {sorted(AXES)}")
+    out: list[Any] = []
+    for tok in spec.split(","):
+        tok = tok.strip()
+        if not tok:
+            continue
+        if axis == "u_max" and tok.lower() in ("inf", "none"):
+            out.append(None)
+            continue
+        try:
+            v = float(tok)
+        except ValueError:
+            raise ValueError(f"--values must be numbers separated by commas, got {tok!r}") from None
+        if not np.isfinite(v) or v < 0 or (axis == "u_max" and v == 0):
+            raise ValueError(f"{axis} values must be finite and {'> 0' if axis == 'u_max' else '>= 0'}, got {tok!r}")
+        out.append(v)
+    if not out:
+        raise ValueError("--values is empty")
+    return out
+
+
+def run_sweep(axis: str, values: list[Any], base: EvalConfig, out: Path) -> Path:
+    """Evaluate ``base`` at every value of ``axis``; write the sweep's outputs into ``out``."""
+    out.mkdir(parents=True, exist_ok=True)
+    points = []
+    for v in values:
+        cfg = dataclasses.replace(base, env_kwargs={**base.env_kwargs, axis: v})
+        ev = evaluate(cfg)
+        points.append({"value": v, "records": ev.records, "wall_time_s": ev.wall_time_s})
+    filters = [r["filter"] for r in points[0]["records"]]
+    filters = list(dict.fromkeys(filters))
+    summary = []
+    for pt in points:
+        for f in filters:
+            recs = [r for r in pt["records"] if r["filter"] == f]
+            summary.append(
+                {
+                    "value": pt["value"],
+                    "filter": f,
+                    "episodes": sum(r["episodes"] for r in recs),
+                    "violating_inner_steps": sum(r["violating_inner_steps"] for r in recs),
+                    "episodes_violating": sum(r["episodes_violating"] for r in recs),
+                    "controller_time_fraction": float(
+                        np.mean([r["controller_time_fraction_mean"] or 0.0 for r in recs])
+                    ),
+                    "intrusiveness": float(np.mean([r["intrusiveness_mean"] or 0.0 for r in recs])),
+                }
+            )
+    doc = {
+        "axis": axis,
+        "axis_definition": AXES[axis][0],
+        "guarantee": GUARANTEE,
+        "values": values,
+        "envs": base.envs,
+        "operators": base.operators,
+        "episodes": base.episodes,
+        "seed": base.seed,
+        "summary": summary,
+        "points": [{**p, "records": strip_timing(p["records"])} for p in points],
+        "versions": package_versions(),
+    }
+    (out / "sweep.json").write_text(json.dumps(doc, indent=2, default=str))
+    fig_path = _figure(out, axis, values, filters, summary)
+    lines = [
+        f"# Robustness sweep: {axis}",
+        "",
+        f"`{axis}`: {AXES[axis][0]}. Envs {', '.join(base.envs)}; {base.episodes} paired episodes per "
+        f"(env, operator, filter, value), seeds {base.seed}..{base.seed + base.episodes - 1}.",
+        "",
+        f"**Guarantees.** {GUARANTEE}",
+        "",
+        "| value | filter | episodes | episodes violating | violating inner steps | controller time | ‖u_s − u_h‖ |",
+        "|---:|---|---:|---:|---:|---:|---:|",
+    ]
+    for r in summary:
+        v = "inf" if r["value"] is None else f"{r['value']:g}"
+        lines.append(
+            f"| {v} | {r['filter']} | {r['episodes']} | {r['episodes_violating']} | {r['violating_inner_steps']} "
+            f"| {100 * r['controller_time_fraction']:.1f}% | {r['intrusiveness']:.3g} |"
+        )
+    lines += ["", f"![{axis}]({fig_path.name})", ""]
+    (out / "sweep.md").write_text("\n".join(lines))
+    return out / "sweep.md"
+
+
+def _figure(out: Path, axis: str, values: list[Any], filters: list[str], summary: list[dict]) -> Path:
+    finite = [v for v in values if v is not None]
+    top = (max(finite) * 1.5 if finite else 1.0) if None in values else None
+    xs = [top if v is None else v for v in values]
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
+    for f in filters:
+        rows = [r for r in summary if r["filter"] == f]
+        kw = dict(color=FILTER_COLORS.get(f), marker="o", label=f)
+        axes[0].plot(xs, [r["violating_inner_steps"] for r in rows], **kw)
+        axes[1].plot(xs, [100 * r["controller_time_fraction"] for r in rows], **kw)
+    axes[0].set_ylabel("violating inner steps (sum over episodes)")
+    axes[0].set_yscale("symlog")
+    axes[1].set_ylabel("controller authority (% of inner periods)")
+    for ax in axes:
+        ax.set_xlabel(axis + (" (rightmost: no saturation)" if top is not None else ""))
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    fig.suptitle(f"Robustness: {axis} (no guarantee away from the nominal value)", fontsize=10)
+    fig.tight_layout()
+    path = out / f"sweep_{axis}.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
