@@ -40,3 +40,5 @@ def _output_filter(env: Any, num_envs: int = 1, **kwargs: Any) -> OutputFeedback
 
 register_filter("state", _state_filter)
 register_filter("output", _output_filter)
+
+from . import baselines  # noqa: E402,F401  (registers "cbf" and "projection")
