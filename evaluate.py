@@ -118,7 +118,7 @@ def main(argv: list[str] | None = None) -> int:
                         help="registered operators or saved SB3 .zip models, for every env (default: per env, "
                              "Box-v0: goal_reacher random_joystick wall_pusher noisy; "
                              "Obstacle-v0: circle_tracker random_joystick wall_pusher)")
-    parser.add_argument("--filters", default="none,state,output", metavar="LIST",
+    parser.add_argument("--filters", default="none,state,output,cbf,projection", metavar="LIST",
                         help="comma-separated filters, 'none' for unfiltered (default %(default)s)")
     parser.add_argument("--episodes", dest="bench_episodes", type=int, default=None, metavar="N",
                         help="episodes per (env, operator, filter) (default 20)")

@@ -57,7 +57,7 @@ DEFAULT_OPERATORS: dict[str, tuple[str, ...]] = {
     "safeshare/Obstacle-v0": ("circle_tracker", "random_joystick", "wall_pusher"),
 }
 #: filters of the default benchmark (None: unfiltered)
-DEFAULT_FILTERS: tuple[str | None, ...] = (None, "state", "output")
+DEFAULT_FILTERS: tuple[str | None, ...] = (None, "state", "output", "cbf", "projection")
 #: episodes per (env, operator, filter) of the default benchmark
 DEFAULT_EPISODES = 20
 #: filter kwargs per (env, filter): the Obstacle-v0 starts are 0.2 from the diamond, so the output
