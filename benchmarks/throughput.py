@@ -6,7 +6,7 @@ Everything is measured in one run on this machine: Gymnasium's ``Pendulum-v1`` (
 batched vector env at N = 1, 64, 1024, 4096, and the filter's cost per inner step. Every figure
 is printed with its ratio to Pendulum-v1 measured in the same run, and all are written to JSON.
 
-    python benchmarks/throughput.py [--seconds 1.0] [--out throughput.json] [--quick]
+    python benchmarks/throughput.py [--seconds 1.0] [--out reports/throughput.json] [--quick]
 
 Targets (issue 7): filtered single env >= 0.25 x Pendulum-v1 with a random operator; filtered
 vector env >= 1,000,000 env-steps/s at N = 1024; shared control >= 10x cheaper per inner step
@@ -87,7 +87,7 @@ def filter_cost_per_inner_step(env_id: str, filt: str, seconds: float) -> float:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seconds", type=float, default=1.0, help="time per measurement (default 1 s)")
-    ap.add_argument("--out", default="throughput.json", help="JSON output (default throughput.json)")
+    ap.add_argument("--out", default="reports/throughput.json", help="JSON output (default reports/throughput.json)")
     ap.add_argument("--quick", action="store_true", help="skip N = 4096 and the output filter")
     args = ap.parse_args(argv)
     if args.seconds <= 0:
@@ -121,6 +121,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"| {f} | {c:.1f} |")
     if "cbf" in costs and costs.get("state"):
         print(f"\nCBF-QP / shared control cost per inner step: {costs['cbf'] / costs['state']:.1f}x")
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps({"reference_steps_per_s": ref, "rows": rows, "filter_cost_us_per_inner_step": costs}, indent=2))
     print(f"\nwrote {args.out}")
     return 0

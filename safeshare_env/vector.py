@@ -196,9 +196,6 @@ class SafeShareVectorEnv(VectorEnv):
                 fi = np.flatnonzero(fast)
                 inner_viol[fi] = np.count_nonzero(e.set.margin(traj[fi, :, :n]) < 0.0, axis=1)
                 u_sum[fi] = K * ua[fi]
-                if not self._tracking:  # the intent re-synchronised at the last sample
-                    law.p_d[fi] = samples[fi, -1, :n]
-                    law.v_d[fi] = samples[fi, -1, n:]
                 slow = np.flatnonzero(~fast)
                 state = state.copy()
                 state[fi] = traj[fi, -1]

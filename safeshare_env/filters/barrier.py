@@ -20,6 +20,8 @@ from numpy.typing import NDArray
 __all__ = [
     "barrier_threshold",
     "row_regions",
+    "row_danger",
+    "row_safe",
     "reference_rows",
     "backstepping",
     "X_FLOOR",
@@ -58,14 +60,23 @@ def row_regions(
     Returns:
         ``(danger, safe)``, boolean arrays shaped like ``x``.
     """
+    return row_danger(x, xd, b1, h), row_safe(x, xd, b2)
+
+
+def row_danger(x: NDArray, xd: NDArray, b1: float, h: float = 0.0) -> NDArray:
+    """The danger flags of :func:`row_regions` alone (what the operator's authority needs)."""
     # x' >= f_b(x) with x + b > 0  <=>  (x' + 1/b)(x + b) >= 1: no division, no infinities
-    c1, c2 = 1.0 / b1, 1.0 / b2
+    c1 = 1.0 / b1
     danger = (x >= -b1) & ((x >= 0.0) | ((xd + c1) * (x + b1) >= 1.0))
     if h > 0.0:
         xp = x + h * xd
         danger |= (xp >= -b1) & ((xp >= 0.0) | ((xd + c1) * (xp + b1) >= 1.0))
-    safe = (x < 0.0) & ((x < -b2) | ((xd + c2) * (x + b2) <= 1.0))
-    return danger, safe
+    return danger
+
+
+def row_safe(x: NDArray, xd: NDArray, b2: float) -> NDArray:
+    """The safe flags of :func:`row_regions` alone."""
+    return (x < 0.0) & ((x < -b2) | ((xd + 1.0 / b2) * (x + b2) <= 1.0))
 
 
 def reference_rows(

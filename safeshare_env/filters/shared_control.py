@@ -12,8 +12,9 @@ backstepping input (9) otherwise:
   is in danger.
 
 The reference ``p_d`` is the task's (tracking) or, in free driving, the operator's intended
-motion: the h-closed-loop ``M p_d'' + K p_d' + G p_d = u_h``, re-synchronised to the state while
-the operator has authority and free-running while the controller has it (MATH.md).
+motion: the h-closed-loop ``M p_d'' + K p_d' + G p_d = u_h``, equal to the state while the
+operator has authority (it is set from the state when the controller engages) and free-running
+while the controller has it (MATH.md).
 
 References:
     Jiang and Astolfi, eq. (5)-(9), (13), (14), Lemma 2, Theorem 1.
@@ -29,7 +30,7 @@ from numpy.typing import NDArray
 from .._validation import check_positive
 from ..sets import AdmissibleSet
 from ..system import LinearMechanicalSystem, zoh
-from .barrier import backstepping, lyapunov, reference_rows, row_regions
+from .barrier import backstepping, lyapunov, reference_rows, row_danger, row_regions, row_safe
 from .base import InterventionEvent
 
 __all__ = ["SharedControlLaw", "SHARED_CONTROL_DEFAULTS"]
@@ -234,8 +235,6 @@ class SharedControlLaw:
                 self._face[:], self.active[:] = saved
             else:
                 self._face[0], self.active[0] = faces[j - 1], active[j - 1]
-        if j > 0 and not reference_given:
-            self.p_d[0], self.v_d[0] = p[j - 1], v[j - 1]
         return j
 
     def classify(self, p: NDArray, v: NDArray) -> NDArray:
@@ -330,18 +329,14 @@ class SharedControlLaw:
             xd = v @ self.S.T
         if self._obstacle_rows:
             self._select_faces(x, np.arange(self.num_envs), self.face_hysteresis)
-        danger, safe = row_regions(x, xd, self.b1, self.b2, self._lookahead)
-        danger &= self.active
-        safe |= ~self.active
+        danger = row_danger(x, xd, self.b1, self._lookahead) & self.active
         any_danger = danger.any(-1)
         auth = self.authority
         op = auth < 0
-        if reference is None and op.any():  # free driving: re-synchronise the intent
-            self.p_d[op] = p[op]
-            self.v_d[op] = v[op]
         ctrl = ~op
         if not any_danger.any() and not ctrl.any():
             return u_h  # every operator in authority, no danger: u_s = u_h exactly
+        safe = row_safe(x, xd, self.b2) | ~self.active
         # controller -> operator: state in R_s^i and no danger anywhere
         g = np.where(ctrl, auth, 0)
         release = ctrl & ~any_danger & np.take_along_axis(safe, self.groups[g], axis=1).all(-1)
@@ -354,6 +349,10 @@ class SharedControlLaw:
             need |= stale
         if need.any():
             idx = np.flatnonzero(need)
+            if reference is None:  # free driving: the intent starts from the state at engagement
+                eng = idx[auth[idx] < 0]
+                self.p_d[eng] = p[eng]
+                self.v_d[eng] = v[eng]
             new_g = self._select_group(idx, p, v, x, danger, safe, u_h, reference)
             for i, gi in zip(idx, new_g):
                 kind = "engage" if auth[i] < 0 else "switch"
