@@ -18,7 +18,7 @@ from typing import Any, Literal, NamedTuple, Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["InputLaw", "InterventionEvent", "register_filter", "make_filter", "FILTERS", "REGIONS"]
+__all__ = ["InputLaw", "InterventionEvent", "register_filter", "make_filter", "common_step_info", "FILTERS", "REGIONS"]
 
 #: region codes used in ``info["region"]``
 REGIONS = ("safe", "hysteresis", "danger")
@@ -86,6 +86,19 @@ def make_filter(name: str, env: Any, **kwargs: Any) -> InputLaw:
     if name not in FILTERS:
         raise ValueError(f"unknown safety filter {name!r}; expected one of {sorted(FILTERS)}")
     return FILTERS[name](env, **kwargs)
+
+
+def common_step_info(law: Any, region: NDArray) -> dict[str, Any]:
+    """The ``info`` arrays every filter reports for the step just taken (and the step's count
+    into ``total_intervened_steps``): ``intervened``, ``authority``, ``region`` and the totals."""
+    law.total_intervened_steps += law._step_intervened
+    return {
+        "intervened": law._step_intervened.copy(),
+        "authority": law.authority.copy(),
+        "region": region,
+        "total_interventions": law.total_interventions.copy(),
+        "total_intervened_steps": law.total_intervened_steps.copy(),
+    }
 
 
 def region_names(codes: NDArray) -> list[str]:

@@ -77,7 +77,7 @@ from numpy.typing import NDArray
 from .._validation import check_positive
 from ..sets import AdmissibleSet
 from ..system import LinearMechanicalSystem, zoh
-from .base import InterventionEvent
+from .base import InterventionEvent, common_step_info
 from .shared_control import SharedControlLaw
 
 __all__ = ["CBF_DEFAULTS", "CBFFilter", "QPFilter", "solve_qp"]
@@ -269,15 +269,7 @@ class QPFilter:
 
     def step_info(self, y_end: NDArray) -> dict[str, Any]:
         p, v = self._split(y_end)
-        region = self.classify(p, v, self._last_u_h, self._kept)
-        self.total_intervened_steps += self._step_intervened
-        return {
-            "intervened": self._step_intervened.copy(),
-            "authority": self.authority.copy(),
-            "region": region,
-            "total_interventions": self.total_interventions.copy(),
-            "total_intervened_steps": self.total_intervened_steps.copy(),
-        }
+        return common_step_info(self, self.classify(p, v, self._last_u_h, self._kept))
 
     # -- the law ------------------------------------------------------------------------------
     def __call__(

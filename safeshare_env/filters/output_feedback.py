@@ -34,6 +34,8 @@ from numpy.typing import ArrayLike, NDArray
 from .._validation import check_positive
 from ..sets import AdmissibleSet
 from ..system import LinearMechanicalSystem
+from .barrier import row_regions
+from .base import common_step_info
 from .observer import LuenbergerObserver
 from .shared_control import SharedControlLaw
 
@@ -118,21 +120,11 @@ class OutputFeedbackLaw(SharedControlLaw):
         return self.observer.x_hat.copy()
 
     def step_info(self, y_end: NDArray) -> dict[str, Any]:
-        self.total_intervened_steps += self._step_intervened
-        from .barrier import row_regions
-
         danger, safe = row_regions(self._xh, self._xhd, self.b1, self.b2, self._lookahead)
         danger &= self.active
         safe |= ~self.active
         region = np.where(danger.any(-1), 2, np.where(safe.all(-1), 0, 1))
-        return {
-            "intervened": self._step_intervened.copy(),
-            "authority": self.authority.copy(),
-            "region": region,
-            "total_interventions": self.total_interventions.copy(),
-            "total_intervened_steps": self.total_intervened_steps.copy(),
-            "error_bound": self._E.copy(),
-        }
+        return {**common_step_info(self, region), "error_bound": self._E.copy()}
 
     # -- the law ------------------------------------------------------------------------------
     def __call__(

@@ -31,7 +31,7 @@ from .._validation import check_positive
 from ..sets import AdmissibleSet
 from ..system import LinearMechanicalSystem, zoh
 from .barrier import backstepping, lyapunov, reference_rows, row_danger, row_regions, row_safe
-from .base import InterventionEvent
+from .base import InterventionEvent, common_step_info
 
 __all__ = ["SharedControlLaw", "SHARED_CONTROL_DEFAULTS"]
 
@@ -247,19 +247,12 @@ class SharedControlLaw:
         return np.where(danger.any(-1), 2, np.where(safe.all(-1), 0, 1))
 
     def step_info(self, y_end: NDArray) -> dict[str, Any]:
-        self.total_intervened_steps += self._step_intervened
         region = getattr(self, "_end_region", None)
         if region is None:
             p, v = self._split(np.asarray(y_end, dtype=np.float64))
             region = self.classify(p, v)
         self._end_region = None
-        return {
-            "intervened": self._step_intervened.copy(),
-            "authority": self.authority.copy(),
-            "region": region,
-            "total_interventions": self.total_interventions.copy(),
-            "total_intervened_steps": self.total_intervened_steps.copy(),
-        }
+        return common_step_info(self, region)
 
     # -- the law ------------------------------------------------------------------------------
     def __call__(
