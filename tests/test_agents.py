@@ -9,7 +9,8 @@ from agents import make_operator, noisy, resolve_operator
 from agents.base import ScriptedOperator
 from agents.scripted import CircleTracker, GoalReacher, NoisyOperator, RandomJoystick
 
-SCRIPTED = ["goal_reacher", "circle_tracker", "random_joystick", "noisy", "wall_pusher"]
+SCRIPTED = ["goal_reacher", "circle_tracker", "random_joystick", "noisy", "wall_pusher", "bang_bang", "velocity_pusher"]
+ENVS = ["safeshare/Box-v0", "safeshare/Obstacle-v0"]
 
 
 def _rollout(env, op, seed, steps=60, op_seed=None):
@@ -27,12 +28,17 @@ def _rollout(env, op, seed, steps=60, op_seed=None):
     return np.array(actions), costs
 
 
+def test_every_registered_operator_is_covered():
+    assert set(SCRIPTED) == set(agents.OPERATORS)
+
+
+@pytest.mark.parametrize("env_id", ENVS)
 @pytest.mark.parametrize("name", SCRIPTED)
-def test_scripted_operator_actions_valid_and_seeded(name):
-    env = gym.make("safeshare/Box-v0")
+def test_scripted_operator_actions_valid_and_seeded(name, env_id):
+    env = gym.make(env_id)
     op = make_operator(name, env, seed=3)
     acts, _ = _rollout(env, op, seed=3)
-    assert acts.dtype == np.float32 and acts.shape[1:] == (2,)
+    assert acts.dtype == np.float32 and acts.shape[1:] == env.action_space.shape
     assert np.all(np.isfinite(acts))
     assert all(env.action_space.contains(a) for a in acts)
     # the same seed replays the same actions, with a fresh operator or after reset
