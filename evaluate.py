@@ -18,7 +18,6 @@ import time
 from dataclasses import dataclass
 
 import gymnasium as gym
-import numpy as np
 from tqdm import tqdm
 
 import agents
@@ -58,8 +57,8 @@ def demo(args: DemoArgs) -> int:
                 bar.update()
             rows.append((op_name, filt or "none", args.episodes, inner, viol, bad_eps, iv / max(steps, 1)))
     print(f"\n{args.env}: {args.episodes} episodes per row, same seeds and starts in every row\n")
-    print(f"| operator        | filter | episodes | inner steps | violating inner steps | episodes violating | intervened steps |")
-    print(f"|-----------------|--------|---------:|------------:|----------------------:|-------------------:|-----------------:|")
+    print("| operator        | filter | episodes | inner steps | violating inner steps | episodes violating | intervened steps |")
+    print("|-----------------|--------|---------:|------------:|----------------------:|-------------------:|-----------------:|")
     for op_name, f, e, inner, viol, bad, frac in rows:
         print(f"| {op_name:<15} | {f:<6} | {e:>8} | {inner:>11} | {viol:>21} | {bad:>18} | {100 * frac:>15.1f}% |")
     print(f"\n({time.perf_counter() - t0:.1f} s)")

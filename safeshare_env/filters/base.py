@@ -88,6 +88,28 @@ def make_filter(name: str, env: Any, **kwargs: Any) -> InputLaw:
     return FILTERS[name](env, **kwargs)
 
 
+def check_law_arguments(system: Any, admissible_set: Any, control_dt: Any, num_envs: Any) -> tuple[float, int]:
+    """Validate what every input law is built from; return ``(control_dt, num_envs)``.
+
+    Raises:
+        TypeError: ``system`` or ``admissible_set`` of the wrong type.
+        ValueError: dimensions that differ, a bad period or batch size.
+    """
+    from .._validation import check_positive
+    from ..sets import AdmissibleSet
+    from ..system import LinearMechanicalSystem
+
+    if not isinstance(system, LinearMechanicalSystem):
+        raise TypeError(f"system must be a LinearMechanicalSystem, got {type(system).__name__}")
+    if not isinstance(admissible_set, AdmissibleSet):
+        raise TypeError(f"admissible_set must be an AdmissibleSet, got {type(admissible_set).__name__}")
+    if system.n != admissible_set.n:
+        raise ValueError(f"system has n = {system.n} but the admissible set has n = {admissible_set.n}")
+    if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
+        raise ValueError(f"num_envs must be an int >= 1, got {num_envs!r}")
+    return check_positive(control_dt, "control_dt"), int(num_envs)
+
+
 def common_step_info(law: Any, region: NDArray) -> dict[str, Any]:
     """The ``info`` arrays every filter reports for the step just taken (and the step's count
     into ``total_intervened_steps``): ``intervened``, ``authority``, ``region`` and the totals."""

@@ -77,7 +77,7 @@ from numpy.typing import NDArray
 from .._validation import check_positive
 from ..sets import AdmissibleSet
 from ..system import LinearMechanicalSystem, zoh
-from .base import InterventionEvent, common_step_info
+from .base import InterventionEvent, check_law_arguments, common_step_info
 from .shared_control import SharedControlLaw
 
 __all__ = ["CBF_DEFAULTS", "CBFFilter", "QPFilter", "solve_qp"]
@@ -161,17 +161,10 @@ class QPFilter:
         slack_weight: float = 1e6,
         face_hysteresis: float = 0.02,
     ) -> None:
-        if not isinstance(system, LinearMechanicalSystem):
-            raise TypeError(f"system must be a LinearMechanicalSystem, got {type(system).__name__}")
-        if not isinstance(admissible_set, AdmissibleSet):
-            raise TypeError(f"admissible_set must be an AdmissibleSet, got {type(admissible_set).__name__}")
-        if system.n != admissible_set.n:
-            raise ValueError(f"system has n = {system.n} but the admissible set has n = {admissible_set.n}")
-        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
-            raise ValueError(f"num_envs must be an int >= 1, got {num_envs!r}")
+        control_dt, num_envs = check_law_arguments(system, admissible_set, control_dt, num_envs)
         self.system = system
         self.set = admissible_set
-        self.control_dt = check_positive(control_dt, "control_dt")
+        self.control_dt = control_dt
         self.u_max = None if u_max is None else check_positive(u_max, "u_max")
         self.slack_weight = check_positive(slack_weight, "slack_weight")
         self.face_hysteresis = check_positive(face_hysteresis, "face_hysteresis", strict=False)

@@ -31,7 +31,7 @@ from .._validation import check_positive
 from ..sets import AdmissibleSet
 from ..system import LinearMechanicalSystem, zoh
 from .barrier import backstepping, lyapunov, reference_rows, row_danger, row_regions, row_safe
-from .base import InterventionEvent, common_step_info
+from .base import InterventionEvent, check_law_arguments, common_step_info
 
 __all__ = ["SharedControlLaw", "SHARED_CONTROL_DEFAULTS"]
 
@@ -95,12 +95,7 @@ class SharedControlLaw:
         face_hysteresis: float = 0.02,
         row_coordinates: bool = True,
     ) -> None:
-        if not isinstance(system, LinearMechanicalSystem):
-            raise TypeError(f"system must be a LinearMechanicalSystem, got {type(system).__name__}")
-        if not isinstance(admissible_set, AdmissibleSet):
-            raise TypeError(f"admissible_set must be an AdmissibleSet, got {type(admissible_set).__name__}")
-        if system.n != admissible_set.n:
-            raise ValueError(f"system has n = {system.n} but the admissible set has n = {admissible_set.n}")
+        control_dt, num_envs = check_law_arguments(system, admissible_set, control_dt, num_envs)
         self.b1 = check_positive(b1, "b1")
         self.b2 = check_positive(b2, "b2")
         self.eta = check_positive(eta, "eta")
@@ -110,11 +105,9 @@ class SharedControlLaw:
             raise ValueError(f"b2 must be larger than b1 (safe and danger sets disjoint), got b1={b1}, b2={b2}")
         if not self.eps < self.b1:
             raise ValueError(f"eps must be smaller than b1, got eps={eps}, b1={b1}")
-        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
-            raise ValueError(f"num_envs must be an int >= 1, got {num_envs!r}")
         self.system = system
         self.set = admissible_set
-        self.control_dt = check_positive(control_dt, "control_dt")
+        self.control_dt = control_dt
         self._lookahead = self.control_dt if lookahead else 0.0
         self._guard = bool(guard)
         self.row_coordinates = bool(row_coordinates)
