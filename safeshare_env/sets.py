@@ -257,9 +257,10 @@ class AdmissibleSet:
         own = np.concatenate(owner)
         rank = np.linalg.matrix_rank(self.outer.S)
         if rank < n:
-            # Complete with virtual rows far away, orthogonal to the real ones (MATH.md: m < n).
+            # Complete with virtual rows far away, orthogonal to the real ones (MATH.md: m < n),
+            # on both sides so that no direction is favoured.
             _, _, Vt = np.linalg.svd(self.outer.S)
-            comp = Vt[rank:]
+            comp = np.vstack([Vt[rank:], -Vt[rank:]])  # a far box: both sides of each free direction
             S = np.vstack([S, comp])
             T = np.concatenate([T, np.full(len(comp), -VIRTUAL_DISTANCE)])
             own = np.concatenate([own, np.full(len(comp), -2)])

@@ -32,7 +32,7 @@ def test_set_18_membership():
 
 def test_m_less_than_n_is_completed_with_virtual_rows():
     A = AdmissibleSet(S=[[0.0, 1.0]], T=[-1.0])
-    assert (A.rows.owner == -2).sum() == 1
+    assert (A.rows.owner == -2).sum() == 2  # a far pair on both sides of the free direction
     assert len(A.rows.groups) >= 1
 
 
