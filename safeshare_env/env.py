@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any, SupportsFloat
 
 import gymnasium as gym
@@ -324,9 +325,10 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             a = a.reshape(-1) if a.size == self.n else a
             if a.shape != (self.n,):
                 raise ValueError(f"action has shape {np.shape(action)} but should be ({self.n},)")
-        if not np.all(np.isfinite(a)):
-            raise ValueError(f"action has non-finite entries (nan or inf): {a.tolist()}")
-        clipped = bool(np.any(np.abs(a) > 1.0))
+        vals = a.tolist()  # n small floats: Python checks beat numpy calls here
+        if not all(map(math.isfinite, vals)):
+            raise ValueError(f"action has non-finite entries (nan or inf): {vals}")
+        clipped = max(map(abs, vals)) > 1.0
         if clipped:
             a = np.clip(a, -1.0, 1.0)
             self.total_clipped += 1
@@ -383,7 +385,7 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         if law is not None:
             self._law_state = law_state  # the state at the law's last sample (for its estimate)
         p, v = state[:n], state[n:]
-        diverged = not bool(np.all(np.abs(state) < self.divergence_limit))
+        diverged = not max(map(abs, state.tolist())) < self.divergence_limit
         if diverged:  # keep observations finite: hold the last state inside float32 range
             self.state = np.clip(state, -self.divergence_limit, self.divergence_limit)
             p, v = self.state[:n], self.state[n:]

@@ -80,6 +80,7 @@ class Polytope:
             raise ValueError(f"S has shape {S_.shape} but should be (m, n) with m, n >= 1")
         T_ = np.ravel(as_array(T, "T", (m,)) if np.ndim(T) == 1 else as_array(T, "T", (m, 1)))
         self.S, self.T = _normalise(S_, T_, "S")
+        self._ST = np.ascontiguousarray(self.S.T)
         self.name = name
         self.chebyshev_center, self.chebyshev_radius = self._chebyshev()
         if self.chebyshev_radius <= 1e-9:
@@ -114,7 +115,7 @@ class Polytope:
 
     def margin(self, p: ArrayLike) -> NDArray:
         """Signed distance-like margin ``min_j -(s_j p + t_j)``: >= 0 inside, < 0 outside."""
-        return -np.max(self.values(p), axis=-1)
+        return -(p @ self._ST + self.T).max(axis=-1)
 
     def contains(self, p: ArrayLike) -> NDArray:
         return self.margin(p) >= 0.0
@@ -212,6 +213,8 @@ class AdmissibleSet:
         obstacle, the largest ``a_k p + c_k`` (how far outside the obstacle)."""
         p = np.asarray(p, dtype=np.float64)
         mg = self.outer.margin(p)
+        if not self.obstacles:
+            return mg
         for ob in self.obstacles:
             mg = np.minimum(mg, np.max(ob.values(p), axis=-1))
         return mg
