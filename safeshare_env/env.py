@@ -357,7 +357,7 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             if law is None:
                 start = K
             else:
-                start = law.fast_forward(np.vstack([state[None], traj]), self.task.tracking)
+                start = law.fast_forward(np.vstack([state[None], traj]))
             if start:
                 inner_violations += int(np.count_nonzero(self.set.margin(traj[:start, :n]) < 0.0))
                 for _ in range(start):

@@ -190,7 +190,7 @@ class SharedControlLaw:
         self._step_intervened = np.zeros(N, dtype=bool)
         self._step_engaged = np.zeros(N, dtype=bool)
 
-    def fast_forward(self, samples: NDArray, reference_given: bool = False) -> int:
+    def fast_forward(self, samples: NDArray) -> int:
         """Fast path of a single env (MATH.md, *Discrete time*).
 
         Given the ``K + 1`` states ``(K + 1, 2n)`` of a step under ``u_s = u_h`` (the inner
