@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .base import ScriptedOperator, register_operator
+from .base import HeldStick, ScriptedOperator, register_operator
 
 __all__ = ["WallPusher", "BangBang", "VelocityPusher"]
 
@@ -35,27 +35,13 @@ class WallPusher(ScriptedOperator):
         return _full_stick(rows.S[j])
 
 
-class BangBang(ScriptedOperator):
+class BangBang(HeldStick):
     """Random bang-bang stick: each axis ``±1``, redrawn after a random hold of 0.1 to 1 s."""
 
     name = "bang_bang"
 
-    def __init__(self, env: Any, seed: int | None = None, hold: tuple[float, float] = (0.1, 1.0)) -> None:
-        super().__init__(env, seed)
-        self.hold = hold
-        self._left = 0.0
-        self._a = np.zeros(self.n)
-
-    def reset(self, seed: int | None = None) -> None:
-        super().reset(seed)
-        self._left = 0.0
-
-    def act(self, obs: NDArray) -> NDArray:
-        if self._left <= 0.0:
-            self._a = self.rng.choice([-1.0, 1.0], size=self.n)
-            self._left = self.rng.uniform(*self.hold)
-        self._left -= self.dt
-        return self._a.copy()
+    def draw(self) -> NDArray:
+        return self.rng.choice([-1.0, 1.0], size=self.n)
 
 
 class VelocityPusher(ScriptedOperator):

@@ -8,13 +8,14 @@ env by a factory in the registry: ``make_operator(name, env, seed=...)``.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["Operator", "ScriptedOperator", "OPERATORS", "register_operator", "make_operator"]
+__all__ = ["Operator", "ScriptedOperator", "HeldStick", "OPERATORS", "register_operator", "make_operator"]
 
 
 @runtime_checkable
@@ -69,6 +70,42 @@ class ScriptedOperator:
             return np.clip(np.stack([self.act(o) for o in obs]), -1.0, 1.0).astype(np.float32), state
         a = np.clip(self.act(obs), -1.0, 1.0)
         return a.astype(np.float32), state
+
+
+class HeldStick(ScriptedOperator):
+    """A piecewise-constant stick: :meth:`draw` a new one, hold it ``U(hold)`` seconds, repeat.
+
+    Subclasses define :meth:`draw`; ``redraw_below`` is how little hold time left counts as
+    used up (the hold is counted down in steps of ``dt``).
+    """
+
+    redraw_below = 0.0
+
+    def __init__(self, env: Any, seed: int | None = None, hold: tuple[float, float] = (0.1, 1.0)) -> None:
+        super().__init__(env, seed)
+        try:
+            lo, hi = (float(h) for h in hold)
+        except (TypeError, ValueError):
+            raise TypeError(f"hold must be two numbers (min, max) in seconds, got {hold!r}") from None
+        if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 < lo <= hi):
+            raise ValueError(f"hold must satisfy 0 < min <= max (seconds), got {hold!r}")
+        self.hold = (lo, hi)
+        self._left = 0.0
+        self._a = np.zeros(self.n)
+
+    def reset(self, seed: int | None = None) -> None:
+        super().reset(seed)
+        self._left = 0.0
+
+    def draw(self) -> NDArray:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def act(self, obs: NDArray) -> NDArray:
+        if self._left <= self.redraw_below:
+            self._a = self.draw()
+            self._left = self.rng.uniform(*self.hold)
+        self._left -= self.dt
+        return self._a.copy()
 
 
 OPERATORS: dict[str, Callable[..., Any]] = {}

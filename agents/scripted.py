@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .base import ScriptedOperator, make_operator, register_operator
+from .base import HeldStick, ScriptedOperator, make_operator, register_operator
 
 __all__ = ["GoalReacher", "CircleTracker", "RandomJoystick", "NoisyOperator", "noisy"]
 
@@ -157,7 +157,7 @@ class CircleTracker(ScriptedOperator):
         return np.clip(u / self.input_scale, -1.0, 1.0)
 
 
-class RandomJoystick(ScriptedOperator):
+class RandomJoystick(HeldStick):
     """A distracted or confused human: a random stick, held for a while, then changed.
 
     Each axis is uniform in ``[-1, 1]`` and the stick is held for a random ``U(hold)`` seconds
@@ -170,29 +170,13 @@ class RandomJoystick(ScriptedOperator):
     """
 
     name = "random_joystick"
+    redraw_below = 1e-12
 
     def __init__(self, env: Any, seed: int | None = None, hold: tuple[float, float] = (0.2, 1.0)) -> None:
-        super().__init__(env, seed)
-        try:
-            lo, hi = (float(h) for h in hold)
-        except (TypeError, ValueError):
-            raise TypeError(f"hold must be two numbers (min, max) in seconds, got {hold!r}") from None
-        if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 < lo <= hi):
-            raise ValueError(f"hold must satisfy 0 < min <= max (seconds), got {hold!r}")
-        self.hold = (lo, hi)
-        self._left = 0.0
-        self._a = np.zeros(self.n)
+        super().__init__(env, seed, hold)
 
-    def reset(self, seed: int | None = None) -> None:
-        super().reset(seed)
-        self._left = 0.0
-
-    def act(self, obs: NDArray) -> NDArray:
-        if self._left <= 1e-12:
-            self._a = self.rng.uniform(-1.0, 1.0, size=self.n)
-            self._left = self.rng.uniform(*self.hold)
-        self._left -= self.dt
-        return self._a.copy()
+    def draw(self) -> NDArray:
+        return self.rng.uniform(-1.0, 1.0, size=self.n)
 
 
 class NoisyOperator(ScriptedOperator):

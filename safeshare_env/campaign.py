@@ -15,7 +15,16 @@ from numpy.typing import NDArray
 
 from .sets import random_polytope
 
-__all__ = ["random_plant", "CampaignCase", "campaign_cases", "EpisodeStats", "run_episode", "ADVERSARIES"]
+__all__ = [
+    "random_plant",
+    "CampaignCase",
+    "campaign_cases",
+    "EpisodeStats",
+    "run_episode",
+    "CampaignTotals",
+    "run_campaign",
+    "ADVERSARIES",
+]
 
 #: the adversarial operators of the campaign (names in ``agents``' registry)
 ADVERSARIES = ("wall_pusher", "bang_bang", "velocity_pusher")
@@ -122,3 +131,61 @@ def run_episode(
     if law is not None:
         st.controller_inner_steps = int(law.total_controller_inner_steps[0])
     return st
+
+
+@dataclass
+class CampaignTotals:
+    """What a whole campaign did to safety (sums over its episodes)."""
+
+    episodes: int = 0
+    steps: int = 0
+    inner_steps: int = 0
+    violating_inner_steps: int = 0
+    intervened_steps: int = 0
+    interventions: int = 0
+    infeasible: int = 0
+    nonfinite_obs: int = 0
+    max_error_ratio: float = 0.0
+    controller_steps_consistent: bool = True
+    failures: list[tuple[str, str, int, int]] = field(default_factory=list)
+
+
+def run_campaign(
+    n_episodes: int,
+    seed: int,
+    safety_filter: str | None,
+    filter_kwargs: dict[str, Any] | None = None,
+    initial_speed: float = 0.0,
+) -> CampaignTotals:
+    """Run :func:`campaign_cases` ``(n_episodes, seed)`` under ``safety_filter`` and sum up.
+
+    ``initial_speed > 0`` starts each episode at a velocity uniform in ``±initial_speed``
+    (drawn from the episode's seed): output feedback's declared initial error.
+    ``failures`` lists ``(label, operator, seed, violating inner steps)`` of violating episodes.
+    """
+    import agents  # the adversaries (agents depends on this package, not the reverse)
+
+    tot = CampaignTotals()
+    for case in campaign_cases(n_episodes, seed=seed):
+        env = gym.make(case.env_id, safety_filter=safety_filter, filter_kwargs=filter_kwargs, **case.env_kwargs)
+        op = agents.make_operator(case.operator, env, seed=case.seed)
+        options = None
+        if initial_speed > 0.0:
+            n = env.unwrapped.n
+            options = {"v0": np.random.default_rng(case.seed).uniform(-initial_speed, initial_speed, n)}
+        st = run_episode(env, op, case.seed, options=options)
+        law = env.unwrapped.input_law
+        tot.episodes += 1
+        tot.steps += st.steps
+        tot.inner_steps += st.inner_steps
+        tot.violating_inner_steps += st.violating_inner_steps
+        tot.intervened_steps += st.intervened_steps
+        tot.nonfinite_obs += st.nonfinite_obs
+        tot.max_error_ratio = max(tot.max_error_ratio, st.extra.get("max_error_ratio", 0.0))
+        if law is not None:
+            tot.interventions += int(law.total_interventions[0])
+            tot.infeasible += int(getattr(law, "total_infeasible", np.zeros(1))[0])
+            tot.controller_steps_consistent &= st.controller_inner_steps == int(law.total_controller_inner_steps[0])
+        if st.violating_inner_steps:
+            tot.failures.append((case.label, case.operator, case.seed, st.violating_inner_steps))
+    return tot

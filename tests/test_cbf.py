@@ -10,7 +10,7 @@ import scipy.optimize
 
 import agents
 import safeshare_env.filters.baselines  # noqa: F401  (registers "cbf" and "projection")
-from safeshare_env.campaign import campaign_cases, random_plant, run_episode
+from safeshare_env.campaign import random_plant, run_campaign, run_episode
 from safeshare_env.filters.cbf import CBFFilter, solve_qp
 from safeshare_env.sets import AdmissibleSet, box_17, random_polytope
 from safeshare_env.system import LinearMechanicalSystem, paper_system_16
@@ -109,32 +109,13 @@ def test_infeasible_bounded_qp_falls_back_to_slack_finite():
     assert law.total_infeasible[0] == 1
 
 
-def _campaign(n_episodes, seed, safety_filter, filter_kwargs=None):
-    totals = {"violations": 0, "intervened": 0, "interventions": 0, "nonfinite": 0, "infeasible": 0, "inner": 0}
-    failures = []
-    for case in campaign_cases(n_episodes, seed=seed):
-        env = gym.make(case.env_id, safety_filter=safety_filter, filter_kwargs=filter_kwargs, **case.env_kwargs)
-        op = agents.make_operator(case.operator, env, seed=case.seed)
-        st = run_episode(env, op, case.seed)
-        law = env.unwrapped.input_law
-        totals["violations"] += st.violating_inner_steps
-        totals["intervened"] += st.intervened_steps
-        totals["interventions"] += int(law.total_interventions[0])
-        totals["infeasible"] += int(law.total_infeasible[0])
-        totals["nonfinite"] += st.nonfinite_obs
-        totals["inner"] += st.inner_steps
-        assert st.controller_inner_steps == int(law.total_controller_inner_steps[0])
-        if st.violating_inner_steps:
-            failures.append((case.label, case.operator, case.seed, st.violating_inner_steps))
-    return totals, failures
-
-
 def test_campaign_zero_violations():
-    totals, failures = _campaign(60, seed=2026, safety_filter="cbf")
+    totals = run_campaign(60, seed=2026, safety_filter="cbf")
     print(f"\ncbf campaign {totals}")
-    assert totals["violations"] == 0, f"violating episodes: {failures}"
-    assert totals["nonfinite"] == 0 and totals["infeasible"] == 0
-    assert totals["intervened"] > 0 and totals["interventions"] > 0
+    assert totals.violating_inner_steps == 0, f"violating episodes: {totals.failures}"
+    assert totals.controller_steps_consistent
+    assert totals.nonfinite_obs == 0 and totals.infeasible == 0
+    assert totals.intervened_steps > 0 and totals.interventions > 0
 
 
 @pytest.mark.parametrize("operator", ["circle_tracker", "bang_bang", "wall_pusher"])

@@ -6,39 +6,19 @@ import pytest
 
 import agents
 from safeshare_env import SafeShareEnv, SharedControlFilter
-from safeshare_env.campaign import campaign_cases, run_episode
+from safeshare_env.campaign import run_campaign
 
 E0 = 0.02  # declared ||e(0)||_inf of the campaign
 
 
-def _output_campaign(n_episodes, seed, safety_filter):
-    tot = {"episodes": 0, "inner": 0, "violations": 0, "intervened": 0, "max_error_ratio": 0.0}
-    failures = []
-    for case in campaign_cases(n_episodes, seed=seed):
-        kw = {"initial_error_bound": E0} if safety_filter == "output" else None
-        env = gym.make(case.env_id, safety_filter=safety_filter, filter_kwargs=kw, **case.env_kwargs)
-        op = agents.make_operator(case.operator, env, seed=case.seed)
-        n = env.unwrapped.n
-        v0 = np.random.default_rng(case.seed).uniform(-E0, E0, n)  # initial velocity within the bound
-        st = run_episode(env, op, case.seed, options={"v0": v0})
-        tot["episodes"] += 1
-        tot["inner"] += st.inner_steps
-        tot["violations"] += st.violating_inner_steps
-        tot["intervened"] += st.intervened_steps
-        tot["max_error_ratio"] = max(tot["max_error_ratio"], st.extra.get("max_error_ratio", 0.0))
-        if st.violating_inner_steps:
-            failures.append((case.label, case.operator, case.seed, st.violating_inner_steps))
-    return tot, failures
-
-
 def test_output_campaign_zero_true_violations_and_error_inside_bound():
-    filt, failures = _output_campaign(120, seed=77, safety_filter="output")
-    unf, _ = _output_campaign(120, seed=77, safety_filter=None)
+    filt = run_campaign(120, 77, "output", {"initial_error_bound": E0}, initial_speed=E0)
+    unf = run_campaign(120, 77, None, initial_speed=E0)
     print(f"\noutput filter {filt}\nunfiltered {unf}")
-    assert filt["violations"] == 0, failures
-    assert unf["violations"] > 0
-    assert filt["intervened"] > 0
-    assert 0.0 < filt["max_error_ratio"] <= 1.0  # |e_i(t_k)| <= E(t_k) at every step's sample
+    assert filt.violating_inner_steps == 0, filt.failures
+    assert unf.violating_inner_steps > 0
+    assert filt.intervened_steps > 0
+    assert 0.0 < filt.max_error_ratio <= 1.0  # |e_i(t_k)| <= E(t_k) at every step's sample
 
 
 def test_filter_never_reads_the_velocity():

@@ -8,7 +8,7 @@ import pytest
 
 import agents
 import safeshare_env.filters.baselines  # noqa: F401  (registers "cbf" and "projection")
-from safeshare_env.campaign import campaign_cases, run_episode
+from safeshare_env.campaign import run_campaign, run_episode
 from safeshare_env.filters.projection import ProjectionFilter
 from safeshare_env.sets import AdmissibleSet, box_17
 from safeshare_env.system import paper_system_16
@@ -62,20 +62,10 @@ def test_expected_failure_under_saturation():
 
 
 def test_campaign_zero_violations_unsaturated():
-    totals = {"violations": 0, "intervened": 0, "interventions": 0, "nonfinite": 0}
-    failures = []
-    for case in campaign_cases(60, seed=2026):
-        env = gym.make(case.env_id, safety_filter="projection", **case.env_kwargs)
-        st = run_episode(env, agents.make_operator(case.operator, env, seed=case.seed), case.seed)
-        totals["violations"] += st.violating_inner_steps
-        totals["intervened"] += st.intervened_steps
-        totals["interventions"] += int(env.unwrapped.input_law.total_interventions[0])
-        totals["nonfinite"] += st.nonfinite_obs
-        if st.violating_inner_steps:
-            failures.append((case.label, case.operator, case.seed, st.violating_inner_steps))
+    totals = run_campaign(60, seed=2026, safety_filter="projection")
     print(f"\nprojection campaign {totals}")
-    assert totals["violations"] == 0, f"violating episodes: {failures}"
-    assert totals["nonfinite"] == 0 and totals["intervened"] > 0
+    assert totals.violating_inner_steps == 0, f"violating episodes: {totals.failures}"
+    assert totals.nonfinite_obs == 0 and totals.intervened_steps > 0
 
 
 def test_obstacle_env_non_convex():

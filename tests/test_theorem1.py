@@ -12,43 +12,25 @@ import numpy as np
 import pytest
 
 import agents
-from safeshare_env.campaign import campaign_cases, run_episode
-
-
-def _campaign(n_episodes: int, seed: int, safety_filter):
-    totals = {"episodes": 0, "inner": 0, "violations": 0, "intervened": 0, "steps": 0, "nonfinite": 0}
-    failures = []
-    for case in campaign_cases(n_episodes, seed=seed):
-        env = gym.make(case.env_id, safety_filter=safety_filter, **case.env_kwargs)
-        op = agents.make_operator(case.operator, env, seed=case.seed)
-        st = run_episode(env, op, case.seed)
-        totals["episodes"] += 1
-        totals["inner"] += st.inner_steps
-        totals["violations"] += st.violating_inner_steps
-        totals["intervened"] += st.intervened_steps
-        totals["steps"] += st.steps
-        totals["nonfinite"] += st.nonfinite_obs
-        if st.violating_inner_steps:
-            failures.append((case.label, case.operator, case.seed, st.violating_inner_steps))
-    return totals, failures
+from safeshare_env.campaign import run_campaign
 
 
 def test_campaign_zero_violations_filtered_and_some_unfiltered():
-    filt, failures = _campaign(210, seed=2026, safety_filter="state")
-    unf, _ = _campaign(210, seed=2026, safety_filter=None)
+    filt = run_campaign(210, seed=2026, safety_filter="state")
+    unf = run_campaign(210, seed=2026, safety_filter=None)
     print(f"\nfiltered {filt}\nunfiltered {unf}")
-    assert filt["episodes"] == 210 and filt["inner"] >= 210 * 1000
-    assert filt["violations"] == 0, f"violating episodes: {failures}"
-    assert filt["nonfinite"] == 0 and unf["nonfinite"] == 0
-    assert unf["violations"] > 0
-    assert filt["intervened"] > 0
+    assert filt.episodes == 210 and filt.inner_steps >= 210 * 1000
+    assert filt.violating_inner_steps == 0, f"violating episodes: {filt.failures}"
+    assert filt.nonfinite_obs == 0 and unf.nonfinite_obs == 0
+    assert unf.violating_inner_steps > 0
+    assert filt.intervened_steps > 0
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("seed", [1, 2, 3])
 def test_large_campaign(seed):
-    filt, failures = _campaign(300, seed=seed, safety_filter="state")
-    assert filt["violations"] == 0, f"violating episodes: {failures}"
+    filt = run_campaign(300, seed=seed, safety_filter="state")
+    assert filt.violating_inner_steps == 0, f"violating episodes: {filt.failures}"
 
 
 def _instrumented(env):

@@ -20,6 +20,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from numpy.typing import NDArray  # noqa: E402
 
+from .figures import save_figure  # noqa: E402
 from ..filters import FILTERS, SharedControlLaw  # noqa: E402
 from ..sets import AdmissibleSet, square_example  # noqa: E402
 from ..system import paper_system_16  # noqa: E402
@@ -55,11 +56,7 @@ def fig1(out: Path, velocities: tuple[tuple[float, float], ...] = ((0.0, 0.0), (
     handles = [matplotlib.patches.Patch(color=c, label=l) for c, l in zip(cmap.colors, ("safe", "hysteresis", "danger"))]
     fig.legend(handles=handles, loc="lower center", ncol=3)
     fig.suptitle("Fig. 1: safe, hysteresis and danger sets of the square example (b1 = 1, b2 = 2)")
-    fig.tight_layout(rect=(0, 0.1, 1, 0.95))
-    path = out / "fig1.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, out / "fig1.png", dpi=110, rect=(0, 0.1, 1, 0.95))
 
 
 @dataclass
@@ -130,11 +127,7 @@ def _plot_paths(out: Path, name: str, title: str, env_id: str, results: list[Pat
     ax.set_ylabel("p2")
     ax.set_title(title, fontsize=10)
     ax.legend(fontsize=7, loc="lower left")
-    fig.tight_layout()
-    path = out / name
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, out / name, dpi=110)
 
 
 def _filters() -> list[str | None]:

@@ -23,6 +23,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from .figures import save_figure
 from .metrics import METRIC_DEFINITIONS, EpisodeResult, filter_label  # noqa: E402
 from .paper import _shade_outside  # noqa: E402
 from .runner import Evaluation  # noqa: E402
@@ -150,11 +151,7 @@ def _fig_paths(out: Path, ev: Evaluation, env_id: str) -> Path | None:
     for ax in axes.ravel()[len(ops):]:
         ax.axis("off")
     fig.suptitle(f"{env_id}: paths of episode 0 (grey: outside P_a; dot: start)", fontsize=10)
-    fig.tight_layout()
-    path = out / f"paths_{_slug(env_id)}.png"
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return save_figure(fig, out / f"paths_{_slug(env_id)}.png", dpi=100)
 
 
 _BAR_PANELS = (
@@ -195,11 +192,7 @@ def _fig_bars(out: Path, ev: Evaluation, env_id: str) -> Path:
         ax.tick_params(axis="y", labelsize=7)
     axes[0, 0].legend(fontsize=7)
     fig.suptitle(f"{env_id}: mean over {ev.config.episodes} episodes, error bars: std over episodes", fontsize=10)
-    fig.tight_layout()
-    path = out / f"metrics_{_slug(env_id)}.png"
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return save_figure(fig, out / f"metrics_{_slug(env_id)}.png", dpi=100)
 
 
 def controller_intervals(r: EpisodeResult) -> list[tuple[float, float]]:
@@ -253,11 +246,7 @@ def _fig_authority(out: Path, ev: Evaluation, env_id: str) -> Path | None:
     ax.set_xlabel("t (s)")
     ax.invert_yaxis()
     ax.set_title(f"{env_id}: authority in episode 0 (grey: operator; coloured: controller)", fontsize=10)
-    fig.tight_layout()
-    path = out / f"authority_{_slug(env_id)}.png"
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return save_figure(fig, out / f"authority_{_slug(env_id)}.png", dpi=100)
 
 
 # -- text ---------------------------------------------------------------------------------------

@@ -21,6 +21,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from .figures import save_figure
 from .metrics import strip_timing  # noqa: E402
 from .report import FILTER_COLORS, package_versions  # noqa: E402
 from .runner import EvalConfig, evaluate  # noqa: E402
@@ -148,8 +149,4 @@ def _figure(out: Path, axis: str, values: list[Any], filters: list[str], summary
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8)
     fig.suptitle(f"Robustness: {axis} (no guarantee away from the nominal value)", fontsize=10)
-    fig.tight_layout()
-    path = out / f"sweep_{axis}.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, out / f"sweep_{axis}.png", dpi=110)
