@@ -122,7 +122,7 @@ def run_episode(
         st.inner_steps += base.n_inner
         st.violating_inner_steps += info["inner_violations"]
         st.intervened_steps += bool(info["intervened"])
-        st.min_margin = min(st.min_margin, info["constraint_margin"])
+        st.min_margin = min(st.min_margin, info["min_inner_margin"])
         st.nonfinite_obs += int(not np.all(np.isfinite(obs)))
         if "estimation_error" in info:
             ratio = float(np.max(np.abs(info["estimation_error"])) / info["error_bound"])

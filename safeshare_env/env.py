@@ -77,7 +77,9 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
 
     ``cost`` (1.0 if ``p`` left ``P_a`` at any inner step of this step), ``violation`` (bool),
     ``inner_violations`` (violating inner steps in this step), ``constraint_margin`` (min over
-    rows of the signed distance to the boundary at the step's end, negative outside), ``u_h``,
+    rows of the signed distance to the boundary at the step's end, negative outside),
+    ``min_inner_margin`` (the same, minimised over every inner sample of the step: what the
+    safety campaigns bound from below), ``u_h``,
     ``u_s`` (time average over the step), ``action_clipped``, ``intervened``, ``authority``,
     ``total_cost``, ``total_violations``, the task's fields and, filtered, the filter's.
 
@@ -338,6 +340,7 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         state = self.state
         u_sum = np.zeros(n)
         inner_violations = 0
+        min_inner = math.inf
         all_uh = True
         start = 0
         K = self.n_inner
@@ -359,7 +362,9 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             else:
                 start = law.fast_forward(np.vstack([state[None], traj]))
             if start:
-                inner_violations += int(np.count_nonzero(self.set.margin(traj[:start, :n]) < 0.0))
+                margins = self.set.margin(traj[:start, :n])
+                inner_violations += int(np.count_nonzero(margins < 0.0))
+                min_inner = min(min_inner, float(margins.min()))
                 for _ in range(start):
                     self.t += h
                 u_sum += start * self._actuate(u_h)
@@ -380,7 +385,9 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             state = Ad @ state + Bd @ (u if d is None else u + d)
             self.t += h
             u_sum += u
-            inner_violations += int(self.set.margin(state[:n]) < 0.0)
+            mg = float(self.set.margin(state[:n]))
+            inner_violations += mg < 0.0
+            min_inner = min(min_inner, mg)
         self.state = state
         if law is not None:
             self._law_state = law_state  # the state at the law's last sample (for its estimate)
@@ -398,6 +405,7 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             "violation": bool(inner_violations),
             "inner_violations": inner_violations,
             "constraint_margin": margin,
+            "min_inner_margin": min_inner,
             "u_h": u_h.copy(),
             "u_s": (u_h.copy() if all_uh else u_sum / self.n_inner) if self.u_max is None else u_sum / self.n_inner,
             "action_clipped": clipped,

@@ -169,6 +169,7 @@ class SafeShareVectorEnv(VectorEnv):
         state = self.state
         u_sum = np.zeros((N, n))
         inner_viol = np.zeros(N, dtype=np.int64)
+        min_inner = np.full(N, np.inf)
         K = e.n_inner
         if law is not None:
             law.begin_step()
@@ -176,7 +177,9 @@ class SafeShareVectorEnv(VectorEnv):
         if law is None:  # unfiltered: every inner state in one product
             ua = e._actuate(u_h)
             traj = (state @ e._Phi_T + ua @ e._Gam_T).reshape(N, K, 2 * n)
-            inner_viol += np.count_nonzero(e.set.margin(traj[..., :n]) < 0.0, axis=1)
+            mg = e.set.margin(traj[..., :n])
+            inner_viol += np.count_nonzero(mg < 0.0, axis=1)
+            min_inner = mg.min(axis=1)
             u_sum += K * ua
             state = traj[:, -1].copy()
             slow = np.arange(0)
@@ -194,7 +197,9 @@ class SafeShareVectorEnv(VectorEnv):
             fast = (law.authority < 0) & ~danger.any(axis=(1, 2))
             if fast.any():
                 fi = np.flatnonzero(fast)
-                inner_viol[fi] = np.count_nonzero(e.set.margin(traj[fi, :, :n]) < 0.0, axis=1)
+                mg = e.set.margin(traj[fi, :, :n])
+                inner_viol[fi] = np.count_nonzero(mg < 0.0, axis=1)
+                min_inner[fi] = mg.min(axis=1)
                 u_sum[fi] = K * ua[fi]
                 slow = np.flatnonzero(~fast)
                 state = state.copy()
@@ -209,7 +214,9 @@ class SafeShareVectorEnv(VectorEnv):
                 state = state @ self._AdT + u @ self._BdT
                 self.t += e.control_dt
                 u_sum += u
-                inner_viol += e.set.margin(state[:, :n]) < 0.0
+                mg = e.set.margin(state[:, :n])
+                inner_viol += mg < 0.0
+                np.minimum(min_inner, mg, out=min_inner)
         else:
             xs, uh_s = state[slow], u_h[slow]
             for _ in range(K):
@@ -218,7 +225,9 @@ class SafeShareVectorEnv(VectorEnv):
                     u = e._actuate(law.call_subset(slow, self.t, self._measure(xs), uh_s, ref))
                     xs = xs @ self._AdT + u @ self._BdT
                     u_sum[slow] += u
-                    inner_viol[slow] += e.set.margin(xs[:, :n]) < 0.0
+                    mg = e.set.margin(xs[:, :n])
+                    inner_viol[slow] += mg < 0.0
+                    min_inner[slow] = np.minimum(min_inner[slow], mg)
                 self.t += e.control_dt
             state[slow] = xs
         self.state = state
@@ -226,6 +235,7 @@ class SafeShareVectorEnv(VectorEnv):
             self.state[idx] = start_state
             self.t[idx] = 0.0
             inner_viol[idx] = 0
+            min_inner[idx] = e.set.margin(start_state[:, :n])
         diverged = ~np.all(np.abs(self.state) < e.divergence_limit, axis=-1)
         if diverged.any():
             self.state[diverged] = np.clip(self.state[diverged], -e.divergence_limit, e.divergence_limit)
@@ -241,6 +251,7 @@ class SafeShareVectorEnv(VectorEnv):
             "violation": inner_viol > 0,
             "inner_violations": inner_viol,
             "constraint_margin": e.set.margin(p),
+            "min_inner_margin": min_inner,
             "u_h": u_h,
             "u_s": u_s,
             "action_clipped": clipped,
