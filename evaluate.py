@@ -8,6 +8,10 @@ paired seeds) and writes ``metrics.json``, ``metrics.csv``, figures and ``report
 ``python evaluate.py demo`` runs the quick demo (adversaries on ``safeshare/Box-v0``, unfiltered
 and filtered, same seeds; it prints violating inner steps and interventions).
 ``python evaluate.py paper --out DIR`` reproduces the paper's figures 1-3 with ``paper.md``.
+``python evaluate.py campaign --episodes N --out DIR`` runs the randomized adversarial safety
+campaign (random systems and the registered envs, every adversary, filtered vs unfiltered over
+the same seeds) and writes ``metrics.json``, ``report.md``, ``episodes.csv`` and a histogram of
+per-episode worst margins.
 """
 
 from __future__ import annotations
@@ -107,6 +111,55 @@ def _benchmark(ns: argparse.Namespace, parser: argparse.ArgumentParser, argv: li
     return 0
 
 
+CAMPAIGN_HELP = """The randomized adversarial safety campaign.
+
+Cases are drawn from --seed: random systems (n in {2, 3, 4}, 4 to 12 faces, half open-loop
+unstable, input_scale in {1, 2, 5}) plus a share of safeshare/Box-v0 and safeshare/Obstacle-v0;
+each case is one system and one adversary (wall_pusher, bang_bang, velocity_pusher, and
+lookahead_attacker on --lookahead-fraction of the cases if it is registered) and runs
+--episodes-per-case episodes as one vector env. Every case runs filtered (--filter) and
+unfiltered over the same seeds. A configuration the filter refuses (ValueError) is counted as
+a refusal. Writes DIR/metrics.json (with schema.json), report.md, episodes.csv and
+worst_margins.png, and prints the summary table. The numbers do not depend on --workers.
+
+example: python evaluate.py campaign --episodes 400 --out /tmp/camp --workers 2
+"""
+
+
+def _campaign(ns: argparse.Namespace, parser: argparse.ArgumentParser, argv: list[str]) -> int:
+    """Run the safety campaign the options describe, write its report, print the summary."""
+    import json
+    from pathlib import Path
+
+    from safeshare_env.evaluation.safety_campaign import (
+        CampaignConfig,
+        run_safety_campaign,
+        summary_table,
+        write_campaign_report,
+    )
+
+    try:
+        fk = json.loads(ns.camp_filter_kwargs) if ns.camp_filter_kwargs else None
+    except json.JSONDecodeError as exc:
+        parser.error(f"--filter-kwargs must be a JSON object: {exc}")
+    if fk is not None and not isinstance(fk, dict):
+        parser.error(f"--filter-kwargs must be a JSON object, got {ns.camp_filter_kwargs!r}")
+    try:
+        config = CampaignConfig(
+            episodes=ns.camp_episodes, seed=ns.camp_seed, safety_filter=ns.camp_filter, filter_kwargs=fk,
+            episodes_per_case=ns.camp_per_case, workers=ns.camp_workers, box_fraction=ns.camp_box,
+            obstacle_fraction=ns.camp_obstacle, lookahead_fraction=ns.camp_lookahead, max_steps=ns.camp_max_steps,
+        )
+    except ValueError as exc:
+        parser.error(str(exc))
+    camp = run_safety_campaign(config)
+    report, doc = write_campaign_report(Path(ns.camp_out), camp, command=" ".join(["python evaluate.py", *argv]))
+    print("\n".join(summary_table(doc)))
+    print(f"\nwrote {report} (and metrics.json, schema.json, episodes.csv, worst_margins.png) "
+          f"in {camp.wall_time_s:.1f} s")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     """The command line: the benchmark (no subcommand), ``demo`` or ``paper``."""
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -131,7 +184,7 @@ def main(argv: list[str] | None = None) -> int:
                              "or disturbance (with --values); writes sweep.md, sweep.json, sweep_AXIS.png")
     parser.add_argument("--values", default=None, metavar="LIST",
                         help="the sweep's values, comma-separated (u_max: 'inf' for no saturation)")
-    sub = parser.add_subparsers(dest="command", metavar="{demo,paper}")
+    sub = parser.add_subparsers(dest="command", metavar="{demo,paper,campaign}")
     p_demo = sub.add_parser("demo", help="adversaries on Box-v0, filtered vs unfiltered, printed table")
     d = DemoArgs()
     p_demo.add_argument("--env", default=d.env, help="environment id (default %(default)s)")
@@ -139,7 +192,36 @@ def main(argv: list[str] | None = None) -> int:
     p_demo.add_argument("--seed", type=int, default=d.seed, help="base seed (default %(default)s)")
     p_paper = sub.add_parser("paper", help="reproduce the paper's Fig. 1-3 and write paper.md")
     p_paper.add_argument("--out", required=True, help="output directory")
+    from safeshare_env.evaluation.safety_campaign import CampaignConfig
+
+    c = CampaignConfig()
+    p_camp = sub.add_parser("campaign", help="randomized adversarial safety campaign, filtered vs unfiltered",
+                            description=CAMPAIGN_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p_camp.add_argument("--episodes", dest="camp_episodes", type=int, default=c.episodes, metavar="N",
+                        help="episodes per arm (filtered and unfiltered; default %(default)s)")
+    p_camp.add_argument("--out", dest="camp_out", required=True, metavar="DIR", help="output directory")
+    p_camp.add_argument("--seed", dest="camp_seed", type=int, default=c.seed, metavar="S",
+                        help="the seed every case is drawn from (default %(default)s)")
+    p_camp.add_argument("--filter", dest="camp_filter", default=c.safety_filter, metavar="NAME",
+                        help="the filtered arm's safety filter (default %(default)s)")
+    p_camp.add_argument("--filter-kwargs", dest="camp_filter_kwargs", default=None, metavar="JSON",
+                        help='its parameters as a JSON object, e.g. \'{"b1": 0.2, "b2": 0.5}\'')
+    p_camp.add_argument("--workers", dest="camp_workers", type=int, default=c.workers, metavar="W",
+                        help="processes (default %(default)s)")
+    p_camp.add_argument("--episodes-per-case", dest="camp_per_case", type=int, default=c.episodes_per_case,
+                        metavar="K", help="episodes per case, the envs of one vector env (default %(default)s)")
+    p_camp.add_argument("--max-steps", dest="camp_max_steps", type=int, default=None, metavar="T",
+                        help="cut episodes after T steps (default: the registered max_episode_steps)")
+    p_camp.add_argument("--lookahead-fraction", dest="camp_lookahead", type=float, default=c.lookahead_fraction,
+                        metavar="F",
+                        help="share of cases driven by lookahead_attacker, if registered (default %(default)s)")
+    p_camp.add_argument("--box-fraction", dest="camp_box", type=float, default=c.box_fraction, metavar="F",
+                        help="share of safeshare/Box-v0 cases (default %(default)s)")
+    p_camp.add_argument("--obstacle-fraction", dest="camp_obstacle", type=float, default=c.obstacle_fraction,
+                        metavar="F", help="share of safeshare/Obstacle-v0 cases (default %(default)s)")
     ns = parser.parse_args(argv)
+    if ns.command == "campaign":
+        return _campaign(ns, p_camp, argv)
     if ns.command == "paper":
         from pathlib import Path
 

@@ -2,6 +2,7 @@
 
 from .adversaries import BangBang, VelocityPusher, WallPusher
 from .base import OPERATORS, Operator, ScriptedOperator, make_operator, register_operator
+from .lookahead import LookaheadAttacker
 from .sb3_loader import load_operator, resolve_operator
 from .scripted import CircleTracker, GoalReacher, NoisyOperator, RandomJoystick, noisy
 
@@ -14,6 +15,7 @@ __all__ = [
     "BangBang",
     "VelocityPusher",
     "WallPusher",
+    "LookaheadAttacker",
     "CircleTracker",
     "GoalReacher",
     "NoisyOperator",

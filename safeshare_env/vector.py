@@ -25,7 +25,6 @@ from gymnasium.vector.utils import batch_space
 from numpy.typing import NDArray
 
 from .env import SafeShareEnv
-from .filters.barrier import row_regions
 from .filters.base import make_filter
 
 __all__ = ["SafeShareVectorEnv", "make_sb3_vec_env"]
@@ -87,7 +86,7 @@ class SafeShareVectorEnv(VectorEnv):
         self._fast = bool(
             self.law is not None
             and self.law.measurement == "state"
-            and hasattr(self.law, "call_subset")
+            and hasattr(self.law, "held_pass_all")
             and not self.law._obstacle_rows
             and e.fast_path
         )
@@ -190,11 +189,8 @@ class SafeShareVectorEnv(VectorEnv):
             # authority and no danger at any inner sample skip the law (as the single env)
             ua = e._actuate(u_h)
             traj = (state @ e._Phi_T + ua @ e._Gam_T).reshape(N, K, 2 * n)
-            samples = np.concatenate([state[:, None, :], traj[:, :-1]], axis=1)  # (N, K, 2n)
-            x = samples[..., :n] @ law.S.T + law.T
-            xd = samples[..., n:] @ law.S.T
-            danger, _ = row_regions(x, xd, law.b1, law.b2, law._lookahead)
-            fast = (law.authority < 0) & ~danger.any(axis=(1, 2))
+            samples = np.concatenate([state[:, None, :], traj], axis=1)  # (N, K + 1, 2n)
+            fast = law.held_pass_all(samples)
             if fast.any():
                 fi = np.flatnonzero(fast)
                 mg = e.set.margin(traj[fi, :, :n])
@@ -270,7 +266,7 @@ class SafeShareVectorEnv(VectorEnv):
                 for k in ("intervened", "total_interventions", "total_intervened_steps"):
                     info[k][idx] = 0
                 info["authority"][idx] = -1
-                info["region"][idx] = law.classify(p[idx], v[idx]) if law.measurement == "state" else 0
+                info["region"][idx] = law.classify(p[idx], v[idx], index=idx) if law.measurement == "state" else 0
         info.update(e.task.info_batch(self.t, p, v, self.goals))
         reward = e.task.reward_batch(self.t, p, v, self.goals)
         terminated = diverged | (e.terminate_on_violation & (inner_viol > 0))

@@ -9,7 +9,16 @@ from agents import make_operator, noisy, resolve_operator
 from agents.base import ScriptedOperator
 from agents.scripted import CircleTracker, GoalReacher, NoisyOperator, RandomJoystick
 
-SCRIPTED = ["goal_reacher", "circle_tracker", "random_joystick", "noisy", "wall_pusher", "bang_bang", "velocity_pusher"]
+SCRIPTED = [
+    "goal_reacher",
+    "circle_tracker",
+    "random_joystick",
+    "noisy",
+    "wall_pusher",
+    "bang_bang",
+    "velocity_pusher",
+    "lookahead_attacker",
+]
 ENVS = ["safeshare/Box-v0", "safeshare/Obstacle-v0"]
 
 

@@ -44,7 +44,7 @@ def test_filter_never_reads_the_velocity():
 
 def test_infeasible_start_is_refused_with_numbers():
     env = gym.make("safeshare/Box-v0", safety_filter="output", filter_kwargs={"initial_error_bound": 0.2})
-    with pytest.raises(ValueError, match=r"breaks Theorem 1's assumption.*tightening E\(0\) c = "):
+    with pytest.raises(ValueError, match=r"outside the filter's certified set.*estimation-error budget.*initial_error_bound"):
         env.reset(seed=0, options={"p0": [-0.5, 1.0]})
     env.reset(seed=0, options={"p0": [1.5, 2.0]})  # far enough inside: accepted
 

@@ -40,7 +40,7 @@ CURVES = {
 def fig1(out: Path, velocities: tuple[tuple[float, float], ...] = ((0.0, 0.0), (1.0, 0.0), (1.0, 1.0), (-0.5, 2.0))) -> Path:
     """Fig. 1: regions (5) of the square ``|p_i| <= 3`` for several velocities, ``b1 = 1, b2 = 2``."""
     A = AdmissibleSet(*square_example(3.0))
-    law = SharedControlLaw(paper_system_16(), A, 0.005, b1=1.0, b2=2.0, eps=0.05, lookahead=False)
+    law = SharedControlLaw(paper_system_16(), A, 0.005, b1=1.0, b2=2.0, eps=0.05, guard=False)  # (5) as printed
     g = np.linspace(-3.0, 3.0, 301)
     P1, P2 = np.meshgrid(g, g)
     pts = np.stack([P1.ravel(), P2.ravel()], axis=1)
@@ -184,7 +184,7 @@ def write_paper_report(out: Path) -> Path:
         "# The paper's figures, reproduced",
         "",
         "Settings: plant (16); `dt = 0.05 s`, `control_dt = 0.005 s` (exact ZOH); filter "
-        "`b1 = 0.3, b2 = 0.6, eta = 5, gamma = 2, eps = 0.05`, sampled-data lookahead and guard on.",
+        "`b1 = 0.3, b2 = 0.6, eta = 5, gamma = 2, eps = 0.05`, with the sampled-data certificate (delta = eps / 4, brake_rate = 40 1/s).",
         "",
         f"- Fig. 2: set (17); the scripted human holds the joystick at `u_h = {FIG2_HUMAN.tolist()}` "
         f"from `p0 = {FIG2_START['p0']}` at rest for 20 s: on the unstable plant the h-loop spirals out of `P_a`.",

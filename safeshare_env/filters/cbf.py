@@ -244,11 +244,17 @@ class QPFilter:
         self._step_intervened = np.zeros(self.num_envs, dtype=bool)
 
     def classify(
-        self, p: NDArray, v: NDArray, u_h: NDArray | None = None, kept: NDArray | None = None
+        self,
+        p: NDArray,
+        v: NDArray,
+        u_h: NDArray | None = None,
+        kept: NDArray | None = None,
+        index: NDArray | None = None,
     ) -> NDArray:
         """Region code per row of ``p, v`` (any batch): 2 where the QP would modify ``u_h``
         (default 0) on the rows ``kept`` (default: the outer rows and each obstacle's face of
-        largest margin), 0 elsewhere."""
+        largest margin), 0 elsewhere. ``index`` (the envs the rows belong to) is accepted for
+        the common signature; the QP filters keep no per-env region state."""
         p, v = np.asarray(p, dtype=np.float64), np.asarray(v, dtype=np.float64)
         if kept is None:
             kept = np.broadcast_to(self._real, (len(p), len(self.S))).copy()

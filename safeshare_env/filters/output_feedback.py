@@ -20,6 +20,27 @@ dominates it (MATH.md).
 Theorem 1 assumes ``S p̂(0) + T + E(0) c <= 0``: :meth:`OutputFeedbackLaw.reset` refuses a start
 that breaks it, with the numbers.
 
+Sampled-data certificate (:mod:`.certificate`, *Output feedback*): the braking certificate is kept
+on the *true* state with a budget ``κ_j E`` for the error the estimate hides; an input passes a
+row by the absolute test (the estimate's prediction widened by ``a_j E_k + κ_j E_{k+1}``) or the
+relative one (it moves the row no more than the brake, up to ``κ_j (E_k - E_{k+1}) - g_j E_k``).
+The reset check adds the budget: ``S p̂ + T + (c + κ) E(0) <= -delta``, and the same for the
+stopping point.
+
+Declared bound: ``E(t)`` holds only if ``||e(0)||_inf <= initial_error_bound``. The a-priori
+innovation ``ν = y_{k+1} - C (A_d x̂_k + B_d u_k) = C A_d e_k`` is known to the filter and obeys
+``||ν||_inf <= ||C A_d||_inf E_k`` whenever the declaration holds. When it does not, the filter
+says so (``info["error_bound_fallback"]``, ``total_bound_fallbacks``) and falls back to a
+conservative bound: the env's bound is raised to twice the smallest initial error the innovation
+proves (and at least twice the old bound). The raised bound tightens the regions (5) and the
+controller (12) -- the law engages earlier and pushes harder -- and is what ``info["error_bound"]``
+reports; the certificate keeps the declared one: with a bound that large no input passes its
+absolute test, and its relative test would pin the input to a brake computed from the very
+estimate that is known to be wrong (measured: 97 to 193 violating inner steps at 40 to 100 times
+the declared error, against 0 this way). Beyond the declaration nothing is guaranteed. Since
+``p̂(0) = y(0)``, the innovation ``k`` periods after a reset is ``C A_d Φ^k (0, e_v(0))``: its
+gain per ``k`` gives the tight test (the ``α`` bound is loose by ``α`` at the start).
+
 References:
     Jiang and Astolfi, eq. (10)-(12), (15), Theorem 1.
 """
@@ -77,12 +98,85 @@ class OutputFeedbackLaw(SharedControlLaw):
         )
         self.c = np.abs(self.S).sum(axis=1)  # row 1-norms (R,)
         N = self.num_envs
+        self.observer.e0_bound = np.broadcast_to(self.observer.e0_bound, (N,)).astype(np.float64).copy()
+        self._setup_certificate_bounds()
+        self.total_bound_fallbacks = np.zeros(N, dtype=np.int64)
+        self._step_fallback = np.zeros(N, dtype=bool)
         self._u_prev = np.zeros((N, self.n))
         self._fresh = np.ones(N, dtype=bool)
         self._E = np.zeros(N)
         self._e_p = np.zeros((N, self.n))
         self._xh = np.zeros((N, len(self.S)))
         self._xhd = np.zeros((N, len(self.S)))
+
+    _PER_ENV = (*SharedControlLaw._PER_ENV, "total_bound_fallbacks", "_step_fallback")
+
+    def _setup_certificate_bounds(self) -> None:
+        """Per-row constants of the output certificate (:mod:`.certificate`): ``c`` (estimate to
+        true), ``a`` (the next sample), ``g`` (drift under the brake), ``κ`` (the budget)."""
+        n, cert, Ad = self.n, self.cert, self._Ad
+        P = np.hstack([np.eye(n), np.zeros((n, n))])
+        Pi = np.hstack([np.eye(n), cert.D])
+        S = self.S
+        norm1 = lambda A: np.abs(A).sum(axis=-1)  # noqa: E731
+        self._c_p, self._c_pi = norm1(S @ P), norm1(S @ Pi)
+        self._a_p, self._a_pi = norm1(S @ P @ Ad), norm1(S @ Pi @ Ad)
+        B_lam = (1.0 - cert.lam) * cert.D
+        self._g_p = norm1(S @ (P @ Ad - np.hstack([np.eye(n), B_lam])))
+        self._g_pi = norm1(S @ Pi @ (Ad - np.eye(2 * n)))
+        q = float(np.exp(-self.observer.beta * self.control_dt))
+        self.kappa = 1.01 * np.maximum(self._g_p, self._g_pi) / (1.0 - q)
+        self._c_sd = norm1(S @ cert.D)
+        self._CAd_norm = float(norm1(Ad[:n]).max())
+        # the innovation of a start error (0, e_v0): nu_k = C A_d Phi^k [0; I] e_v0, k updates after
+        # the reset; its inf-norm gain per k, until the alpha bound is as tight (at most 10 s)
+        Phi = self.observer.Phi
+        X = np.vstack([np.zeros((n, n)), np.eye(n)])
+        gains = []
+        for _ in range(int(10.0 / self.control_dt)):
+            gains.append(float(norm1(Ad[:n] @ X).max()))
+            X = Phi @ X
+        self._nu_gain = np.array(gains)
+
+    def _start_tightening(self, idx: NDArray) -> tuple[NDArray, NDArray]:
+        """At a reset ``p̂ = y`` exactly and ``||v - v̂||_inf <= initial_error_bound``: the true
+        rows differ from the estimate's by at most ``|s D|_1 e0`` (stopping point), 0 (position);
+        the budget ``κ E(0)`` comes on top."""
+        E0 = self.observer.E()[idx][:, None]
+        e0 = self.observer.e0_bound[idx][:, None]
+        return self.kappa * E0, (self._c_sd * e0 + self.kappa * E0)
+
+    def _declared_E(self, t: NDArray) -> NDArray:
+        """``E(t)`` of the *declared* bound (the certificate's; see the module docstring)."""
+        ob = self.observer
+        return ob.alpha * np.exp(-ob.beta * t) * self.initial_error_bound + ob.floor
+
+    def _cert_bounds(self, idx: NDArray) -> tuple[tuple[NDArray, NDArray], tuple[NDArray, NDArray]]:
+        ob = self.observer
+        t = ob.t[idx]
+        Ek = self._declared_E(t)[:, None]
+        En = self._declared_E(t + self.control_dt)[:, None]
+        k = self.kappa
+        tight = (self._a_p * Ek + k * En, self._a_pi * Ek + k * En)
+        relax = (k * (Ek - En) - self._g_p * Ek, k * (Ek - En) - self._g_pi * Ek)
+        return tight, relax
+
+    def _check_innovation(self, y: NDArray) -> None:
+        """The declared bound against the a-priori innovation ``ν = C A_d e_k`` (module docstring)."""
+        ob = self.observer
+        live = ~self._fresh
+        n = self.n
+        pred = ob.x_hat @ self._Ad[:n].T + self._u_prev @ self._Bd[:n].T
+        nu = np.abs(y - pred).max(axis=-1)
+        k = np.minimum(np.rint(ob.t / self.control_dt).astype(np.intp), len(self._nu_gain) - 1)
+        gain = self._nu_gain[k]  # |nu_k| <= gain ||e_v(0)||_inf (p̂(0) = y(0): e_p(0) = 0)
+        bound = np.minimum(self._CAd_norm * ob.E(), gain * ob.e0_bound + ob.floor)
+        bad = live & (nu > bound * (1.0 + 1e-6) + 1e-12)
+        if bad.any():
+            # ||e_v(0)||_inf >= nu / gain: declare twice that (at least twice the old bound)
+            ob.e0_bound[bad] = np.maximum(2.0 * ob.e0_bound[bad], 2.0 * nu[bad] / gain[bad])
+            self.total_bound_fallbacks[bad] += 1
+            self._step_fallback[bad] = True
 
     # -- episodes -----------------------------------------------------------------------------
     def reset(
@@ -94,14 +188,19 @@ class OutputFeedbackLaw(SharedControlLaw):
     ) -> None:
         """Start at ``p̂ = y(0)``, ``v̂ = 0`` -- or ``v̂ = p_d'(0)`` in the tracking case, where the
         filter shares the reference with the operator (Section III-A) -- and check Theorem 1's
-        assumption on the tightened rows."""
+        assumption on the tightened rows, with the certificate's budget (the start must be
+        certified for every true state the declared bound allows).
+
+        Raises:
+            ValueError: a start outside that set, with the numbers.
+        """
         idx = np.arange(self.num_envs) if index is None else np.asarray(index)
         y = np.asarray(y, dtype=np.float64).reshape(len(idx), self.n)
         v0 = np.zeros_like(y) if reference is None else np.asarray(reference[1], dtype=np.float64)[idx]
         self.observer.reset(y, idx, v_hat=v0)
+        self.observer.e0_bound[idx] = self.initial_error_bound
+        self.total_bound_fallbacks[idx] = 0
         super().reset(np.hstack([y, v0]), t, idx)
-        self._fresh[idx] = True
-        self._u_prev[idx] = 0.0
         E0 = self.observer.E()[idx]
         xh = y @ self.S.T + self.T + E0[:, None] * self.c
         bad = (xh > 0.0) & self.active[idx]
@@ -114,17 +213,26 @@ class OutputFeedbackLaw(SharedControlLaw):
                 f"(alpha = {self.observer.alpha:.4g}, initial_error_bound = {self.initial_error_bound:.4g}); "
                 "start farther inside or declare a smaller initial_error_bound"
             )
+        self._fresh[idx] = True
+        self._u_prev[idx] = 0.0
 
     def estimate(self) -> NDArray:
         """``(p̂, v̂)`` per env, shape ``(N, 2n)`` (for ``info``; the law's own estimate)."""
         return self.observer.x_hat.copy()
 
     def step_info(self, y_end: NDArray) -> dict[str, Any]:
-        danger, safe = row_regions(self._xh, self._xhd, self.b1, self.b2, self._lookahead)
+        danger, safe = row_regions(self._xh, self._xhd, self.b1, self.b2)
         danger &= self.active
         safe |= ~self.active
         region = np.where(danger.any(-1), 2, np.where(safe.all(-1), 0, 1))
-        return {**common_step_info(self, region), "error_bound": self._E.copy()}
+        info = {
+            **common_step_info(self, region),
+            "error_bound": self._E.copy(),
+            "error_bound_fallback": self._step_fallback.copy(),
+            "total_bound_fallbacks": self.total_bound_fallbacks.copy(),
+        }
+        self._step_fallback[:] = False
+        return info
 
     # -- the law ------------------------------------------------------------------------------
     def __call__(
@@ -137,6 +245,7 @@ class OutputFeedbackLaw(SharedControlLaw):
         y = np.asarray(y, dtype=np.float64)
         ob = self.observer
         if not self._fresh.all():  # the new sample y_{k+1} closes the previous period
+            self._check_innovation(y)
             keep = self._fresh
             saved_x, saved_y, saved_t = ob.x_hat[keep].copy(), ob._y_prev[keep].copy(), ob.t[keep].copy()
             ob.update(y, self._u_prev)
@@ -151,7 +260,7 @@ class OutputFeedbackLaw(SharedControlLaw):
         xhd = v_c @ self.S.T - ob.beta * Ec
         self._E, self._e_p, self._xh, self._xhd = E, e_p, xh, xhd
         self._Ec = Ec
-        u_s = self._law(t, p_hat, v_c, u_h, reference, xh, xhd)
+        u_s = self._law(t, p_hat, v_c, u_h, reference, xh, xhd, y_cert=ob.x_hat.copy())
         self._u_prev = np.array(u_s, dtype=np.float64, copy=True)
         return u_s
 
@@ -159,9 +268,6 @@ class OutputFeedbackLaw(SharedControlLaw):
         beta = self.observer.beta
         Ec = self._Ec[idx]
         return -beta * Ec, beta * beta * Ec
-
-    def _row_tightening(self, idx: NDArray) -> NDArray:
-        return self._Ec[idx]
 
     def _to_input(self, idx: NDArray, p: NDArray, v: NDArray, a: NDArray) -> NDArray:
         """``u = M (a - L2 e_p) + K v̂ + G p̂`` so that ``v̂' = a``."""

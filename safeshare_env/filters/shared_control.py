@@ -11,6 +11,22 @@ backstepping input (9) otherwise:
 - group i -> operator: when every row of group i is safe (the state is in ``R_s^i``) and no row
   is in danger.
 
+Sampled-data hardening (where and why the law departs from the paper; MATH.md): the law runs
+every ``control_dt`` and keeps the :class:`~safeshare_env.filters.certificate.BrakingCertificate`
+invariant -- every sample's position *and* its braking stopping point at least ``delta`` inside
+the (local) set -- by the exact ZOH map of its model:
+
+- danger (5) also holds for every row that the operator's ``u_h``, held one period, would take
+  out of the certified set (proximity and acceleration included, not the first-order
+  ``x + h x'``); so the controller engages before, never after, the state is out of reach, and
+  releases only when ``u_h`` keeps the state certified for the next period;
+- every input of the controller is limited to the certified set (the largest step from the
+  brake toward (9)): one period's input cannot throw the state, whatever the barrier term;
+- groups whose ``S^i`` is ill-conditioned (``cond > max_group_condition``) are not chosen.
+
+Outside that band (the state certified and ``u_h`` keeping it so) the paper's claims hold as
+stated: in ``R_s`` and away from that band ``u_s = u_h`` bit for bit.
+
 The reference ``p_d`` is the task's (tracking) or, in free driving, the operator's intended
 motion: the h-closed-loop ``M p_d'' + K p_d' + G p_d = u_h``, equal to the state while the
 operator has authority (it is set from the state when the controller engages) and free-running
@@ -30,8 +46,10 @@ from numpy.typing import NDArray
 from .._validation import check_positive
 from ..sets import AdmissibleSet
 from ..system import LinearMechanicalSystem, zoh
-from .barrier import backstepping, lyapunov, reference_rows, row_danger, row_regions, row_safe
+from .barrier import backstepping, lyapunov, reference_rows, row_danger, row_safe
 from .base import InterventionEvent, check_law_arguments, common_step_info
+from .certificate import BrakingCertificate
+from .envelope import check_envelope
 
 __all__ = ["SharedControlLaw", "SHARED_CONTROL_DEFAULTS"]
 
@@ -42,6 +60,8 @@ SHARED_CONTROL_DEFAULTS: dict[str, float] = {
     "eta": 5.0,
     "gamma": 2.0,
     "eps": 0.05,
+    "brake_rate": 40.0,
+    "max_group_condition": 30.0,
 }
 
 
@@ -57,14 +77,16 @@ class SharedControlLaw:
         eta: damping gain of (9), ``> 0``.
         gamma: shape of the saturated reference (6), ``> 0``.
         eps: inset of the saturated reference (6), ``0 < eps < b1``.
-        lookahead: sampled-data lookahead of one inner period in the danger test
-            (:func:`~safeshare_env.filters.barrier.row_regions`).
-        guard: sampled-data guard: under controller authority, if the input of (9) held over
-            the next inner period would bring a row within ``eps / 10`` of its wall at the next
-            sample (exact ZOH prediction with the filter's model), correct it by the smallest
-            change that keeps every such row at ``-eps / 10``. It fires only where the
-            continuous-time law, sampled, is too slow (fast approaches); ``total_guard_fires``
-            counts it.
+        brake_rate: ``k_b`` (1/s) of the certificate's braking backup (``v+ = exp(-k_b h) v``);
+            the stopping point is about ``p + v / k_b``.
+        delta: the certified margin (a length, ``0 < delta < eps``; default ``eps / 4``): every
+            sample keeps ``p`` at least ``delta`` inside the (local) set.
+        max_group_condition: groups whose ``S^i`` has a larger condition number are not chosen
+            (``v* = S^-1 (...)`` scales with it).
+        guard: keep the certificate (default). ``False`` runs the paper's law as sampled, with
+            no certificate (for tests and comparisons: it is not safe in general).
+            ``total_guard_fires`` counts the inner periods at which the certificate limited the
+            controller's input.
         row_coordinates: velocity error of (13) in row coordinates (decoupled rows; see
             :func:`~safeshare_env.filters.barrier.backstepping`); False: (9) as corrected in MATH.md.
         face_hysteresis: non-convex sets (Remark 1): per obstacle, the local constraint is the
@@ -72,7 +94,9 @@ class SharedControlLaw:
             current one by this length (no chattering at the obstacle's vertices).
 
     Raises:
-        TypeError, ValueError: a parameter of the wrong type or out of range.
+        TypeError, ValueError: a parameter of the wrong type or out of range; a configuration
+            outside the sampled-data envelope (:func:`~safeshare_env.filters.envelope.check_envelope`),
+            with the numbers and the nearest admissible values.
     """
 
     name = "state"
@@ -90,7 +114,9 @@ class SharedControlLaw:
         eta: float = SHARED_CONTROL_DEFAULTS["eta"],
         gamma: float = SHARED_CONTROL_DEFAULTS["gamma"],
         eps: float = SHARED_CONTROL_DEFAULTS["eps"],
-        lookahead: bool = True,
+        brake_rate: float = SHARED_CONTROL_DEFAULTS["brake_rate"],
+        delta: float | None = None,
+        max_group_condition: float = SHARED_CONTROL_DEFAULTS["max_group_condition"],
         guard: bool = True,
         face_hysteresis: float = 0.02,
         row_coordinates: bool = True,
@@ -105,10 +131,14 @@ class SharedControlLaw:
             raise ValueError(f"b2 must be larger than b1 (safe and danger sets disjoint), got b1={b1}, b2={b2}")
         if not self.eps < self.b1:
             raise ValueError(f"eps must be smaller than b1, got eps={eps}, b1={b1}")
+        self.brake_rate = check_positive(brake_rate, "brake_rate")
+        self.delta = 0.25 * self.eps if delta is None else check_positive(delta, "delta")
+        if not self.delta < self.eps:
+            raise ValueError(f"delta must be smaller than eps (the reference's inset), got delta={delta}, eps={eps}")
+        self.max_group_condition = check_positive(max_group_condition, "max_group_condition")
         self.system = system
         self.set = admissible_set
         self.control_dt = control_dt
-        self._lookahead = self.control_dt if lookahead else 0.0
         self._guard = bool(guard)
         self.row_coordinates = bool(row_coordinates)
         self.num_envs = int(num_envs)
@@ -120,8 +150,17 @@ class SharedControlLaw:
         self.member = np.zeros((len(self.groups), len(self.S)), dtype=bool)  # (G, R)
         np.put_along_axis(self.member, self.groups, True, axis=1)
         self._Ad, self._Bd = zoh(system.A, system.B, self.control_dt)
+        self.cert = BrakingCertificate(self._Ad, self._Bd, self.S, self.T, self.control_dt, self.brake_rate, self.delta)
+        self.envelope = check_envelope(self, admissible_set)
+        self.group_condition = np.linalg.cond(self.group_S)  # (G,)
+        ok = self.group_condition <= self.max_group_condition
+        self.group_ok = ok if ok.any() else np.ones_like(ok)  # a set of only ill-conditioned corners: use them
         n, N = system.n, self.num_envs
         self.n = n
+        lo, hi = admissible_set.outer.bounding_box()
+        size = float(np.max(hi - lo))
+        self._intent_lo, self._intent_hi = lo - size, hi + size
+        self._intent_speed = 10.0 * self.brake_rate * size
         self.authority = np.full(N, -1, dtype=np.intp)  # -1: operator, else group index
         self.p_d = np.zeros((N, n))
         self.v_d = np.zeros((N, n))
@@ -149,14 +188,22 @@ class SharedControlLaw:
         index: NDArray | None = None,
         reference: tuple[NDArray, NDArray, NDArray] | None = None,
     ) -> None:
+        """Start new episodes for the envs ``index`` at ``y = (p, p')``.
+
+        Raises:
+            ValueError: a start outside the certified set (its braking stopping point, or the
+                position itself, closer than ``delta`` to a wall), with the numbers and the
+                largest admissible speed along the start's velocity.
+        """
         idx = np.arange(self.num_envs) if index is None else np.asarray(index)
-        p, v = self._split(np.asarray(y, dtype=np.float64).reshape(len(idx), -1))
+        y = np.asarray(y, dtype=np.float64).reshape(len(idx), -1)
+        p, v = self._split(y)
         self.authority[idx] = -1
         self.p_d[idx] = p
         self.v_d[idx] = v
         self.active[idx] = True
         if self._obstacle_rows:
-            self._select_faces(p @ self.S.T + self.T, idx, hysteresis=0.0)
+            self._select_faces(self._scores(y), idx, hysteresis=0.0)
         for i in idx:
             self.log[int(i)] = []
         for arr in (
@@ -167,19 +214,64 @@ class SharedControlLaw:
             self.total_guard_fires,
         ):
             arr[idx] = 0
+        if self._guard:
+            self._check_start(idx, y)
 
-    def _select_faces(self, x: NDArray, idx: NDArray, hysteresis: float) -> None:
-        """Local constraint set (Remark 1, MATH.md): per obstacle keep the face with the largest
-        margin (``-x``), switching only when another face beats it by ``hysteresis``."""
+    def _check_start(self, idx: NDArray, y: NDArray) -> None:
+        """Refuse a start that is not certified (the induction of the certificate needs it)."""
+        tp, tpi = self._start_tightening(idx)
+        xp, xpi = self.cert.rows(y)
+        xp, xpi = xp + tp, xpi + tpi
+        act = self.active[idx]
+        bad = ((xp > -self.delta) | (xpi > -self.delta)) & act
+        if not bad.any():
+            return
+        k, j = (int(a) for a in np.argwhere(bad)[0])
+        n = self.n
+        v = y[k, n:]
+        t_p, t_pi = (float(np.broadcast_to(a, xp.shape)[k, j]) for a in (tp, tpi))
+        d_p, d_pi = float(xp[k, j] - t_p), float(xpi[k, j] - t_pi)
+        budget = "" if t_p == t_pi == 0.0 else f" plus the estimation-error budget ({t_p:.4g} and {t_pi:.4g})"
+        if xp[k, j] > -self.delta:
+            fix = f"start at least {self.delta + t_p:.4g} inside that face" + (
+                " or declare a smaller initial_error_bound" if budget else ""
+            )
+        else:
+            rate = v @ self.cert.SD.T  # how far the stopping point lies beyond p, per row
+            with np.errstate(divide="ignore", invalid="ignore"):
+                room = np.where(act[k] & (rate > 0), (-self.delta - xp[k] - (tpi - tp if np.ndim(tp) else 0.0)) / rate, np.inf)
+            speed = float(np.linalg.norm(v))
+            fix = (
+                f"start with |p'| <= {float(np.clip(np.min(room), 0.0, 1.0)) * speed:.4g} along this direction "
+                f"(now {speed:.4g}), or farther inside"
+            )
+        raise ValueError(
+            f"the start is outside the filter's certified set: at row {j}, s p + t = {d_p:.4g} and its braking "
+            f"stopping point s (p + D p') + t = {d_pi:.4g} must both be <= -delta = {-self.delta:.4g}{budget} "
+            f"(brake_rate = {self.brake_rate:g} 1/s, control_dt = {self.control_dt:g} s): the certificate cannot "
+            f"guarantee safety from there; {fix}"
+        )
+
+    def _start_tightening(self, idx: NDArray) -> tuple[NDArray | float, NDArray | float]:
+        """What the start check adds to the rows of ``p`` and of the stopping point (0 here)."""
+        return 0.0, 0.0
+
+    def _scores(self, y: NDArray) -> NDArray:
+        """Per row, the larger of ``s p + t`` and ``s π + t`` (the certificate's measure), or
+        ``s p + t`` without the certificate: what the face choice of obstacles minimises."""
+        xp, xpi = self.cert.rows(y)
+        return np.maximum(xp, xpi) if self._guard else xp
+
+    def _select_faces(self, score: NDArray, idx: NDArray, hysteresis: float) -> None:
+        """Local constraint set (Remark 1, MATH.md): per obstacle keep the face of least
+        ``score`` (largest certified margin), switching only when another face beats the current
+        one by ``hysteresis``. So a certified state stays certified across a switch of faces."""
         ar = np.arange(len(idx))
         for k, R in enumerate(self._obstacle_rows):
-            xk = x[:, R]
-            best = R[np.argmin(xk, axis=1)]
+            best = R[np.argmin(score[:, R], axis=1)]
             cur = self._face[idx, k]
             if hysteresis > 0.0:
-                x_cur = x[ar, cur]
-                x_best = x[ar, best]
-                best = np.where(x_best < x_cur - hysteresis, best, cur)
+                best = np.where(score[ar, best] < score[ar, cur] - hysteresis, best, cur)
             self._face[idx, k] = best
             self.active[np.ix_(idx, R)] = False
             self.active[idx, best] = True
@@ -190,54 +282,83 @@ class SharedControlLaw:
         self._step_intervened = np.zeros(N, dtype=bool)
         self._step_engaged = np.zeros(N, dtype=bool)
 
+    def _held_pass(self, samples: NDArray, active: NDArray) -> NDArray:
+        """Whether the law passes a held ``u_h`` at each of the samples ``x_0 .. x_{K-1}`` of
+        ``samples`` ``(..., K + 1, 2n)`` (the states under ``u_s = u_h``, ``x_K`` the step's end):
+        no row of ``x_i`` in danger (5) and ``x_{i+1}`` certified -- the test of :meth:`_law`
+        under operator authority, on precomputed samples. ``active`` broadcasts as ``(..., K, R)``."""
+        n = self.n
+        x = samples[..., :-1, :n] @ self.S.T + self.T
+        xd = samples[..., :-1, n:] @ self.S.T
+        ok = ~(row_danger(x, xd, self.b1) & active).any(-1)
+        if self._guard:
+            xp, xpi = self.cert.rows(samples[..., 1:, :])
+            worst = np.where(active, np.maximum(xp, xpi), -np.inf).max(-1)
+            ok &= worst <= -self.delta
+        return ok
+
+    def held_pass_all(self, samples: NDArray) -> NDArray:
+        """Vector env's fast path (convex sets): per env ``(N,)``, whether the law would pass a
+        held ``u_h`` through the whole step (operator authority, every sample passing)."""
+        ok = self._held_pass(samples, self.active[:, None, :]).all(-1)
+        return ok & (self.authority < 0)
+
     def fast_forward(self, samples: NDArray) -> int:
         """Fast path of a single env (MATH.md, *Discrete time*).
 
         Given the ``K + 1`` states ``(K + 1, 2n)`` of a step under ``u_s = u_h`` (the inner
         samples ``x_0 .. x_{K-1}`` and the end state ``x_K``), return how many leading samples
-        the law would have passed untouched (operator authority, no row in danger), and update
+        the law would have passed untouched (operator authority, :meth:`_held_pass`), and update
         the law's state as if it had been called at each of them. The env steps those in one go
-        and calls the law from the first sample in danger on. If all ``K`` pass, the region of
-        ``x_K`` is kept for :meth:`step_info`.
+        and calls the law from the first sample that does not pass on. If all ``K`` pass, the
+        region of ``x_K`` is kept for :meth:`step_info`.
         """
         self._end_region = None
         if self.num_envs != 1 or self.authority[0] >= 0:
             return 0
-        n, K = self.n, len(samples) - 1
-        p, v = samples[:, :n], samples[:, n:]
-        x = p @ self.S.T + self.T
-        xd = v @ self.S.T
+        K = len(samples) - 1
         if self._obstacle_rows:  # sequential: face selection has memory (hysteresis)
-            faces = np.empty((K + 1, len(self._obstacle_rows)), dtype=np.intp)
             active = np.empty((K + 1, len(self.S)), dtype=bool)
+            faces = np.empty((K + 1, len(self._obstacle_rows)), dtype=np.intp)
             saved = self._face.copy(), self.active.copy()
+            scores = self._scores(samples)
             for j in range(K + 1):
-                self._select_faces(x[j : j + 1], np.arange(1), self.face_hysteresis)
+                self._select_faces(scores[j : j + 1], np.arange(1), self.face_hysteresis)
                 faces[j], active[j] = self._face[0], self.active[0]
+            ok = self._held_pass(samples, active[:K])
         else:
-            active = self.active
-        danger, safe = row_regions(x, xd, self.b1, self.b2, self._lookahead)
-        danger &= active
-        bad = danger[:K].any(-1)
-        j = int(np.argmax(bad)) if bad.any() else K
-        if j == K:
-            safe_end = (safe[K] | ~(active[K] if self._obstacle_rows else active[0])).all()
-            self._end_region = np.array([2 if danger[K].any() else (0 if safe_end else 1)])
-        if self._obstacle_rows:  # the face state after the samples the fast path took
-            if j == 0:
-                self._face[:], self.active[:] = saved
-            else:
-                self._face[0], self.active[0] = faces[j - 1], active[j - 1]
+            ok = self._held_pass(samples, self.active[0])
+        j = int(np.argmin(ok)) if not ok.all() else K
+        end = samples[K : K + 1]
+        if not self._obstacle_rows:
+            if j == K:
+                self._end_region = self.classify(end[:, : self.n], end[:, self.n :])
+            return j
+        if j == K:  # the region of x_K on the faces x_K selects
+            self._face[0], self.active[0] = faces[K], active[K]
+            self._end_region = self.classify(end[:, : self.n], end[:, self.n :])
+        if j == 0:  # the face state after the samples the fast path took
+            self._face[:], self.active[:] = saved
+        else:
+            self._face[0], self.active[0] = faces[j - 1], active[j - 1]
         return j
 
-    def classify(self, p: NDArray, v: NDArray) -> NDArray:
-        """Region code per env: 0 safe (``R_s``), 1 hysteresis, 2 danger (``R_d``)."""
+    def classify(self, p: NDArray, v: NDArray, index: NDArray | None = None) -> NDArray:
+        """Region code per env (or per env of ``index``): 0 safe, 1 hysteresis, 2 danger.
+
+        Danger: some active row in danger (5) or, with the certificate, the state outside the
+        certified set; safe: every active row safe (5) and the state certified.
+        """
+        active = self.active if index is None else self.active[index]
         x = p @ self.S.T + self.T
         xd = v @ self.S.T
-        danger, safe = row_regions(x, xd, self.b1, self.b2, self._lookahead)
-        danger &= self.active
-        safe |= ~self.active
-        return np.where(danger.any(-1), 2, np.where(safe.all(-1), 0, 1))
+        danger = (row_danger(x, xd, self.b1) & active).any(-1)
+        safe = (row_safe(x, xd, self.b2) | ~active).all(-1)
+        if self._guard:
+            cert = self.cert.margin(np.concatenate([p, v], axis=-1), active) >= self.delta
+            danger |= ~cert
+            safe &= cert
+        return np.where(danger, 2, np.where(safe, 0, 1))
 
     def step_info(self, y_end: NDArray) -> dict[str, Any]:
         region = getattr(self, "_end_region", None)
@@ -255,8 +376,9 @@ class SharedControlLaw:
         u_h: NDArray,
         reference: tuple[NDArray, NDArray, NDArray] | None = None,
     ) -> NDArray:
+        y = np.asarray(y, dtype=np.float64)
         p, v = self._split(y)
-        return self._law(t, p, v, u_h, reference)
+        return self._law(t, p, v, u_h, reference, y_cert=y)
 
     #: per-env state, sliced by :meth:`call_subset`
     _PER_ENV = (
@@ -298,6 +420,15 @@ class SharedControlLaw:
                 setattr(self, k, arr)
             self.log, self.num_envs = saved_log, saved_n
 
+    def _certify(self, idx: NDArray, y: NDArray, u_nom: NDArray) -> tuple[NDArray, NDArray, NDArray]:
+        """The certificate's limit of ``u_nom`` for the envs ``idx`` (state or estimate ``y``)."""
+        tight, relax = self._cert_bounds(idx)
+        return self.cert.limit(y, u_nom, self.active[idx], tight, relax)
+
+    def _cert_bounds(self, idx: NDArray) -> tuple[tuple[Any, Any], tuple[Any, Any] | None]:
+        """Tightening of the absolute test and allowance of the relative one (output feedback)."""
+        return (0.0, 0.0), None
+
     def _law(
         self,
         t: float,
@@ -307,15 +438,22 @@ class SharedControlLaw:
         reference: tuple[NDArray, NDArray, NDArray] | None,
         x: NDArray | None = None,
         xd: NDArray | None = None,
+        y_cert: NDArray | None = None,
     ) -> NDArray:
         """Shared by both feedback modes: ``p, v`` are the state (or its estimate); ``x, xd``
-        the row values and rates (default ``S p + T``, ``S v``; tightened for output feedback)."""
+        the row values and rates (default ``S p + T``, ``S v``; tightened for output feedback);
+        ``y_cert`` the state the certificate predicts from (the state, or the estimate)."""
         if x is None:
             x = p @ self.S.T + self.T
             xd = v @ self.S.T
+        N = self.num_envs
+        all_idx = np.arange(N)
         if self._obstacle_rows:
-            self._select_faces(x, np.arange(self.num_envs), self.face_hysteresis)
-        danger = row_danger(x, xd, self.b1, self._lookahead) & self.active
+            self._select_faces(self._scores(y_cert) if self._guard else x, all_idx, self.face_hysteresis)
+        danger = row_danger(x, xd, self.b1) & self.active
+        if self._guard:  # the rows that u_h, held one period, would take out of the certified set
+            _, _, blocked = self._certify(all_idx, y_cert, u_h)
+            danger |= blocked & self.active
         any_danger = danger.any(-1)
         auth = self.authority
         op = auth < 0
@@ -323,7 +461,7 @@ class SharedControlLaw:
         if not any_danger.any() and not ctrl.any():
             return u_h  # every operator in authority, no danger: u_s = u_h exactly
         safe = row_safe(x, xd, self.b2) | ~self.active
-        # controller -> operator: state in R_s^i and no danger anywhere
+        # controller -> operator: state in R_s^i and no danger anywhere (u_h keeps it certified)
         g = np.where(ctrl, auth, 0)
         release = ctrl & ~any_danger & np.take_along_axis(safe, self.groups[g], axis=1).all(-1)
         # operator -> group, or group -> group when a danger arises that i does not cover
@@ -357,14 +495,21 @@ class SharedControlLaw:
             return u_h
         u_s = u_h.copy()
         ci = np.flatnonzero(ctrl)
-        u_s[ci] = self._control(ci, p[ci], v[ci], x[ci], xd[ci], u_h[ci], reference)
+        u = self._control(ci, p[ci], v[ci], x[ci], xd[ci], u_h[ci], reference)
+        if self._guard:  # the largest step from the brake toward (9) that stays certified
+            theta, u, _ = self._certify(ci, y_cert[ci], u)
+            self.total_guard_fires[ci] += theta < 1.0
+        u_s[ci] = u
         self._step_intervened[ci] = True
         self.total_controller_inner_steps[ci] += 1
         self.total_emergencies[ci] += ((x[ci] >= 0.0) & self.active[ci]).any(-1)
         if reference is None:  # free-running intent under u_h, exact ZOH of the nominal model
             n = self.n
             xs = np.hstack([self.p_d[ci], self.v_d[ci]]) @ self._Ad.T + u_h[ci] @ self._Bd.T
-            self.p_d[ci], self.v_d[ci] = xs[:, :n], xs[:, n:]
+            # kept in a box around P_a: beyond it (6) is saturated on every near row, and an
+            # unstable model's intent would otherwise overflow
+            self.p_d[ci] = np.clip(xs[:, :n], self._intent_lo, self._intent_hi)
+            self.v_d[ci] = np.clip(xs[:, n:], -self._intent_speed, self._intent_speed)
         return u_s
 
     def _reference_rows(
@@ -395,7 +540,10 @@ class SharedControlLaw:
         Eligible groups (all rows in the local constraint set) that contain every row in danger
         (or, if none does, the most of them); among those, the ones that also contain the most
         rows that are not safe, then the most rows within ``b2`` of their wall (the corner the
-        state is in); among those, the one of least Lyapunov value ``L`` (13), as in (14).
+        state is in); among those, the one of least Lyapunov value ``L`` (13), as in (14). Groups
+        with ``cond(S^i) > max_group_condition`` are never chosen: two faces a few degrees apart
+        make ``v* = S^-1 (z + ρ∘ẋ_r)`` as large as the condition number (the other faces of
+        such a corner keep it covered, and the certificate every row).
         """
         x_r, xr_d, _ = self._reference_rows(idx, u_h[idx], reference)
         G = self.groups
@@ -410,7 +558,7 @@ class SharedControlLaw:
         # lexicographic score: rows in danger covered, then other non-safe rows, then near rows
         cover = lambda mask: (mask[:, None, :] & self.member[None]).sum(-1)  # noqa: E731
         score = (cover(dz) * base + cover(unsafe)) * base + cover(near)
-        eligible = self.active[idx][:, G].all(-1)
+        eligible = self.active[idx][:, G].all(-1) & self.group_ok
         score = np.where(eligible, score, -1)
         best = score == score.max(axis=1, keepdims=True)
         L = np.where(best, L, np.inf)
@@ -427,7 +575,8 @@ class SharedControlLaw:
         u_h: NDArray,
         reference: tuple[NDArray, NDArray, NDArray] | None,
     ) -> NDArray:
-        """Input of the backstepping controller (9) of each env's group in authority."""
+        """Input of the backstepping controller (9) of each env's group in authority (before
+        the certificate)."""
         g = self.authority[idx]
         rows = self.groups[g]  # (k, n)
         x_r, xr_d, xr_dd = self._reference_rows(idx, u_h, reference)
@@ -447,48 +596,13 @@ class SharedControlLaw:
             None if off is None else take(off[1]),
             self.row_coordinates,
         )
-        u = self._to_input(idx, p, v, a)
-        if self._guard:
-            u = self._guarded(idx, p, v, u)
-        return u
+        return self._to_input(idx, p, v, a)
 
     # -- hooks that output feedback overrides -----------------------------------------------------
     def _row_rate_offset(self, idx: NDArray) -> tuple[NDArray, NDArray] | None:
         """Known part ``o, o'`` of the rows' rate beyond ``S v`` (none for state feedback)."""
         return None
 
-    def _row_tightening(self, idx: NDArray) -> NDArray | float:
-        """What is added to ``S p + T`` to get the rows the filter guards (0 here)."""
-        return 0.0
-
     def _to_input(self, idx: NDArray, p: NDArray, v: NDArray, a: NDArray) -> NDArray:
         """Input that realises the commanded acceleration: ``M a + K p' + G p``."""
         return self.system.input_for(p, v, a)
-
-    def _guarded(self, idx: NDArray, p: NDArray, v: NDArray, u: NDArray) -> NDArray:
-        """Sampled-data guard: keep every active row below ``-eps/10`` at the next sample."""
-        n = self.n
-        delta = 0.1 * self.eps
-        Ad_p, Bd_p = self._Ad[:n], self._Bd[:n]
-        free = np.hstack([p, v]) @ Ad_p.T  # next position with zero input
-        T = self.T + self._row_tightening(idx)
-        nxt = (free + u @ Bd_p.T) @ self.S.T + T
-        bad = (nxt > -delta) & self.active[idx]
-        rows_bad = np.flatnonzero(bad.any(-1))
-        for k in rows_bad:
-            uk = u[k].copy()
-            J = bad[k].copy()
-            for _ in range(len(self.S)):
-                C = self.S[J] @ Bd_p  # (|J|, n)
-                Tk = T[k] if np.ndim(T) == 2 else T
-                target = -delta - (free[k] @ self.S[J].T + Tk[J])
-                # smallest change of uk that puts the rows J exactly at -delta
-                uk = uk + np.linalg.lstsq(C, target - C @ uk, rcond=None)[0]
-                r = (free[k] + uk @ Bd_p.T) @ self.S.T + Tk
-                newly = (r > -delta * 0.999) & self.active[idx[k]] & ~J
-                if not newly.any():
-                    break
-                J |= newly
-            u[k] = uk
-            self.total_guard_fires[idx[k]] += 1
-        return u
