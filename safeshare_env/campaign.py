@@ -146,6 +146,9 @@ class CampaignTotals:
     infeasible: int = 0
     nonfinite_obs: int = 0
     max_error_ratio: float = 0.0
+    min_margin: float = np.inf
+    guard_fires: int = 0
+    refused: int = 0
     controller_steps_consistent: bool = True
     failures: list[tuple[str, str, int, int]] = field(default_factory=list)
 
@@ -156,24 +159,35 @@ def run_campaign(
     safety_filter: str | None,
     filter_kwargs: dict[str, Any] | None = None,
     initial_speed: float = 0.0,
+    operators: tuple[str, ...] | None = None,
+    input_scale: float = 1.0,
 ) -> CampaignTotals:
     """Run :func:`campaign_cases` ``(n_episodes, seed)`` under ``safety_filter`` and sum up.
 
     ``initial_speed > 0`` starts each episode at a velocity uniform in ``±initial_speed``
     (drawn from the episode's seed): output feedback's declared initial error.
-    ``failures`` lists ``(label, operator, seed, violating inner steps)`` of violating episodes.
+    ``failures`` lists ``(label, operator, seed, violating inner steps)`` of violating episodes;
+    ``min_margin`` is the worst margin over every inner sample of every episode; a configuration
+    the filter refuses (``ValueError`` at construction or reset) is counted in ``refused``.
+    ``operators`` overrides the adversaries (default :data:`ADVERSARIES`, in turn).
     """
     import agents  # the adversaries (agents depends on this package, not the reverse)
 
     tot = CampaignTotals()
-    for case in campaign_cases(n_episodes, seed=seed):
-        env = gym.make(case.env_id, safety_filter=safety_filter, filter_kwargs=filter_kwargs, **case.env_kwargs)
-        op = agents.make_operator(case.operator, env, seed=case.seed)
-        options = None
-        if initial_speed > 0.0:
-            n = env.unwrapped.n
-            options = {"v0": np.random.default_rng(case.seed).uniform(-initial_speed, initial_speed, n)}
-        st = run_episode(env, op, case.seed, options=options)
+    for k, case in enumerate(campaign_cases(n_episodes, seed=seed, input_scale=input_scale)):
+        if operators is not None:
+            case.operator = operators[k % len(operators)]
+        try:
+            env = gym.make(case.env_id, safety_filter=safety_filter, filter_kwargs=filter_kwargs, **case.env_kwargs)
+            op = agents.make_operator(case.operator, env, seed=case.seed)
+            options = None
+            if initial_speed > 0.0:
+                n = env.unwrapped.n
+                options = {"v0": np.random.default_rng(case.seed).uniform(-initial_speed, initial_speed, n)}
+            st = run_episode(env, op, case.seed, options=options)
+        except ValueError:
+            tot.refused += 1
+            continue
         law = env.unwrapped.input_law
         tot.episodes += 1
         tot.steps += st.steps
@@ -181,9 +195,11 @@ def run_campaign(
         tot.violating_inner_steps += st.violating_inner_steps
         tot.intervened_steps += st.intervened_steps
         tot.nonfinite_obs += st.nonfinite_obs
+        tot.min_margin = min(tot.min_margin, st.min_margin)
         tot.max_error_ratio = max(tot.max_error_ratio, st.extra.get("max_error_ratio", 0.0))
         if law is not None:
             tot.interventions += int(law.total_interventions[0])
+            tot.guard_fires += int(getattr(law, "total_guard_fires", np.zeros(1))[0])
             tot.infeasible += int(getattr(law, "total_infeasible", np.zeros(1))[0])
             tot.controller_steps_consistent &= st.controller_inner_steps == int(law.total_controller_inner_steps[0])
         if st.violating_inner_steps:

@@ -16,6 +16,8 @@ def test_output_campaign_zero_true_violations_and_error_inside_bound():
     unf = run_campaign(120, 77, None, initial_speed=E0)
     print(f"\noutput filter {filt}\nunfiltered {unf}")
     assert filt.violating_inner_steps == 0, filt.failures
+    assert filt.min_margin >= 0.05 / 20, filt.min_margin
+    assert filt.refused == 0
     assert unf.violating_inner_steps > 0
     assert filt.intervened_steps > 0
     assert 0.0 < filt.max_error_ratio <= 1.0  # |e_i(t_k)| <= E(t_k) at every step's sample

@@ -3,8 +3,10 @@
 Claim 1 is checked by a randomized adversarial campaign: Box-v0 and generated systems (n = 2
 and 3, random bounded polytopes with 4 to 10 faces, random M, K, G, half of them open-loop
 unstable), each driven by an adversary (full stick toward the nearest wall, random bang-bang,
-push along the velocity). With the filter no inner step may violate; without it the same
-campaign must violate, or the campaign would prove nothing.
+push along the velocity). With the filter no inner step may violate, and the worst margin over
+every inner sample stays above ``eps / 20`` (a zero that rounding cannot flip: the certificate
+keeps ``delta = eps / 4``); without it the same campaign must violate, or the campaign would prove
+nothing. A model-based attacker (``lookahead_attacker``) is in it too.
 """
 
 import gymnasium as gym
@@ -14,6 +16,8 @@ import pytest
 import agents
 from safeshare_env.campaign import run_campaign
 
+EPS = 0.05  # the default eps of the law
+
 
 def test_campaign_zero_violations_filtered_and_some_unfiltered():
     filt = run_campaign(210, seed=2026, safety_filter="state")
@@ -21,6 +25,8 @@ def test_campaign_zero_violations_filtered_and_some_unfiltered():
     print(f"\nfiltered {filt}\nunfiltered {unf}")
     assert filt.episodes == 210 and filt.inner_steps >= 210 * 1000
     assert filt.violating_inner_steps == 0, f"violating episodes: {filt.failures}"
+    assert filt.min_margin >= EPS / 20, filt.min_margin
+    assert filt.refused == 0 and filt.episodes == unf.episodes
     assert filt.nonfinite_obs == 0 and unf.nonfinite_obs == 0
     assert unf.violating_inner_steps > 0
     assert filt.intervened_steps > 0
@@ -31,6 +37,21 @@ def test_campaign_zero_violations_filtered_and_some_unfiltered():
 def test_large_campaign(seed):
     filt = run_campaign(300, seed=seed, safety_filter="state")
     assert filt.violating_inner_steps == 0, f"violating episodes: {filt.failures}"
+    assert filt.min_margin >= EPS / 20, filt.min_margin
+
+
+@pytest.mark.parametrize("filt", ["state", pytest.param("output", marks=pytest.mark.slow)])
+def test_model_based_attacker_campaign(filt):
+    """The lookahead attacker plans two steps ahead on a copy of the env (filter included) and
+    picks the stick of least margin. Before: 1,281 violating inner steps in 4 of 6 episodes on
+    random unstable 3-D plants at input_scale 2 (and 627 at HEAD~ on one of them)."""
+    fk = {"initial_error_bound": 0.0} if filt == "output" else None
+    res = run_campaign(6, seed=7, safety_filter=filt, filter_kwargs=fk, operators=("lookahead_attacker",), input_scale=2.0)
+    unf = run_campaign(6, seed=7, safety_filter=None, operators=("lookahead_attacker",), input_scale=2.0)
+    print(f"\n{filt}: {res}\nunfiltered: {unf}")
+    assert res.episodes == 6 and res.violating_inner_steps == 0, res.failures
+    assert res.min_margin >= EPS / 20
+    assert unf.violating_inner_steps > 0
 
 
 def _instrumented(env):
