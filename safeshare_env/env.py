@@ -104,7 +104,9 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
       (an additive force, uniform in ``[-d, d]^n``, drawn each operator step). All off by default;
       with all off the results equal the nominal env exactly.
     - ``fast_path``: step the inner periods of a step in one go while the filter would pass
-      ``u_h`` untouched (the law's ``fast_forward``); results are identical to ``False``.
+      ``u_h`` untouched (the law's ``fast_forward``); the same law, so the same decisions, with
+      states equal to ``False``'s up to floating-point rounding (the stacked products round
+      differently; the certificate keeps its decisions away from rounding-level ties).
     - ``render_mode``: ``"rgb_array"`` (n = 2): the plane with ``P_a`` and obstacles, the trail,
       the position coloured by authority (green: operator, red: controller), goal or reference.
 

@@ -41,7 +41,8 @@ __all__ = [
     "random_polytope",
 ]
 
-#: groups whose ``S^i`` has a larger condition number are treated as singular
+#: groups whose ``S^i`` has a larger condition number are treated as singular (a numerical
+#: cutoff; the law's control limit is its ``max_group_condition``, 30 by default)
 GROUP_CONDITION_LIMIT = 1e6
 #: distance of the virtual constraints that complete a group when ``m < n``
 VIRTUAL_DISTANCE = 1e4

@@ -43,14 +43,6 @@ def test_regions_are_disjoint_and_threshold():
     assert d[0] and not s[0]
 
 
-def test_lookahead_never_flags_safe_states():
-    b1, b2, h = 0.3, 0.6, 0.005
-    x = np.linspace(-1.0, -1e-4, 400)[:, None] * np.ones((1, 400))
-    xd = np.linspace(-5, 5, 400)[None, :] * np.ones((400, 1))
-    danger, safe = row_regions(x, xd, b1, b2, h)
-    assert not np.any(danger & safe)
-
-
 def _lyapunov_rate(S, x0p, v0, pd, eta, eps=0.05, gamma=2.0, h=1e-6, rows=True):
     """L'(t) by finite differences along the closed loop p'' = a(p, p') with a fixed reference."""
     Si = np.linalg.inv(S)

@@ -39,9 +39,7 @@ def barrier_threshold(x: NDArray, b: float) -> NDArray:
         return np.where(den > 0.0, 1.0 / np.where(den > 0.0, den, 1.0) - 1.0 / b, np.inf)
 
 
-def row_regions(
-    x: NDArray, xd: NDArray, b1: float, b2: float, h: float = 0.0
-) -> tuple[NDArray, NDArray]:
+def row_regions(x: NDArray, xd: NDArray, b1: float, b2: float) -> tuple[NDArray, NDArray]:
     r"""Per-row danger and safe flags of (5), ``b2 > b1 > 0``.
 
     - danger: ``-b1 <= x_j < 0`` and ``x'_j >= f_{b1}(x_j)``; a row already violated
@@ -52,26 +50,21 @@ def row_regions(
     "every row of the group safe"; the hysteresis set ``R_h^i`` is neither. Overall
     ``R_d = ∪ R_d^i`` (some row in danger), ``R_s = ∩ R_s^i`` (every row safe).
 
-    Sampled-data lookahead (``h > 0``, the inner period): a row is also in danger if the
-    state one period ahead at the current rate, ``(x_j + h x'_j, x'_j)``, is. The law is
-    continuous-time; evaluated every ``h`` it would otherwise notice a fast approach up to one
-    period late. Safe states are never flagged by it (for ``h < b2^2 - b1^2``, see MATH notes).
+    These are (5) as printed. The sampled law adds to danger every row that the operator's input,
+    held one period, would take out of the certified set (:mod:`.certificate`): proximity and
+    acceleration are both in that test, which replaces the earlier first-order ``x + h x'``.
 
     Returns:
         ``(danger, safe)``, boolean arrays shaped like ``x``.
     """
-    return row_danger(x, xd, b1, h), row_safe(x, xd, b2)
+    return row_danger(x, xd, b1), row_safe(x, xd, b2)
 
 
-def row_danger(x: NDArray, xd: NDArray, b1: float, h: float = 0.0) -> NDArray:
+def row_danger(x: NDArray, xd: NDArray, b1: float) -> NDArray:
     """The danger flags of :func:`row_regions` alone (what the operator's authority needs)."""
     # x' >= f_b(x) with x + b > 0  <=>  (x' + 1/b)(x + b) >= 1: no division, no infinities
     c1 = 1.0 / b1
-    danger = (x >= -b1) & ((x >= 0.0) | ((xd + c1) * (x + b1) >= 1.0))
-    if h > 0.0:
-        xp = x + h * xd
-        danger |= (xp >= -b1) & ((xp >= 0.0) | ((xd + c1) * (xp + b1) >= 1.0))
-    return danger
+    return (x >= -b1) & ((x >= 0.0) | ((xd + c1) * (x + b1) >= 1.0))
 
 
 def row_safe(x: NDArray, xd: NDArray, b2: float) -> NDArray:

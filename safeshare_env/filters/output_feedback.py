@@ -227,6 +227,7 @@ class OutputFeedbackLaw(SharedControlLaw):
         region = np.where(danger.any(-1), 2, np.where(safe.all(-1), 0, 1))
         info = {
             **common_step_info(self, region),
+            "total_guard_fires": self.total_guard_fires.copy(),
             "error_bound": self._E.copy(),
             "error_bound_fallback": self._step_fallback.copy(),
             "total_bound_fallbacks": self.total_bound_fallbacks.copy(),

@@ -239,7 +239,7 @@ class SharedControlLaw:
         else:
             rate = v @ self.cert.SD.T  # how far the stopping point lies beyond p, per row
             with np.errstate(divide="ignore", invalid="ignore"):
-                room = np.where(act[k] & (rate > 0), (-self.delta - xp[k] - (tpi - tp if np.ndim(tp) else 0.0)) / rate, np.inf)
+                room = np.where(act[k] & (rate > 0), (-self.delta - xp[k] + t_p - t_pi) / rate, np.inf)
             speed = float(np.linalg.norm(v))
             fix = (
                 f"start with |p'| <= {float(np.clip(np.min(room), 0.0, 1.0)) * speed:.4g} along this direction "
@@ -366,7 +366,7 @@ class SharedControlLaw:
             p, v = self._split(np.asarray(y_end, dtype=np.float64))
             region = self.classify(p, v)
         self._end_region = None
-        return common_step_info(self, region)
+        return {**common_step_info(self, region), "total_guard_fires": self.total_guard_fires.copy()}
 
     # -- the law ------------------------------------------------------------------------------
     def __call__(
