@@ -137,6 +137,8 @@ class OutputFeedbackLaw(SharedControlLaw):
             gains.append(float(norm1(Ad[:n] @ X).max()))
             X = Phi @ X
         self._nu_gain = np.array(gains)
+        lo, hi = self.set.outer.bounding_box()
+        self._e0_cap = max(float(np.max(hi - lo)), self.initial_error_bound)
 
     def _start_tightening(self, idx: NDArray) -> tuple[NDArray, NDArray]:
         """At a reset ``p̂ = y`` exactly and ``||v - v̂||_inf <= initial_error_bound``: the true
@@ -174,7 +176,8 @@ class OutputFeedbackLaw(SharedControlLaw):
         bad = live & (nu > bound * (1.0 + 1e-6) + 1e-12)
         if bad.any():
             # ||e_v(0)||_inf >= nu / gain: declare twice that (at least twice the old bound)
-            ob.e0_bound[bad] = np.maximum(2.0 * ob.e0_bound[bad], 2.0 * nu[bad] / gain[bad])
+            raised = np.maximum(2.0 * ob.e0_bound[bad], 2.0 * nu[bad] / gain[bad])
+            ob.e0_bound[bad] = np.minimum(raised, self._e0_cap)  # beyond the set's size it means nothing
             self.total_bound_fallbacks[bad] += 1
             self._step_fallback[bad] = True
 
