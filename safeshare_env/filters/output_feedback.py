@@ -24,8 +24,9 @@ Sampled-data certificate (:mod:`.certificate`, *Output feedback*): the braking c
 on the *true* state with a budget ``κ_j E`` for the error the estimate hides; an input passes a
 row by the absolute test (the estimate's prediction widened by ``a_j E_k + κ_j E_{k+1}``) or the
 relative one (it moves the row no more than the brake, up to ``κ_j (E_k - E_{k+1}) - g_j E_k``).
-The reset check adds the budget: ``S p̂ + T + (c + κ) E(0) <= -delta``, and the same for the
-stopping point.
+The reset check adds the budget: ``S p̂ + T + κ E(0) <= -delta`` (``p̂(0) = y(0)`` exactly) and
+``S π̂ + T + |S D|_1 e0 + κ E(0) <= -delta`` for the stopping point, on top of Theorem 1's
+``S p̂(0) + T + E(0) c <= 0``.
 
 Declared bound: ``E(t)`` holds only if ``||e(0)||_inf <= initial_error_bound``. The a-priori
 innovation ``ν = y_{k+1} - C (A_d x̂_k + B_d u_k) = C A_d e_k`` is known to the filter and obeys
