@@ -7,7 +7,6 @@ import pytest
 from safeshare_env.campaign import random_plant
 from safeshare_env.filters import SharedControlLaw
 from safeshare_env.filters.barrier import backstepping, reference_rows, row_safe
-from safeshare_env.filters.certificate import BrakingCertificate
 from safeshare_env.sets import AdmissibleSet, box_17, random_polytope, square_example
 from safeshare_env.system import LinearMechanicalSystem, paper_system_16
 

@@ -921,7 +921,7 @@ def write_campaign_report(out: Path, camp: SafetyCampaign, command: str | None =
         f"{cfg['episodes']} episodes per arm in {cfg['cases']} cases (one system and one adversary each, "
         f"{cfg['episodes_per_case']} episodes per case), seed {cfg['seed']}; filtered arm: `{cfg['filter']}`"
         + (f" with `{cfg['filter_kwargs']}`" if cfg["filter_kwargs"] else "")
-        + f"; unfiltered arm: the same cases and seeds without a filter. Adversaries: "
+        + "; unfiltered arm: the same cases and seeds without a filter. Adversaries: "
         + ", ".join(f"`{a}`" for a in cfg["adversaries"])
         + f". Random systems: n in {cfg['dimensions']}, {cfg['max_faces']} faces at most, half unstable, "
         f"input_scale in {cfg['input_scales']}; Box-v0 share {cfg['box_fraction']}, Obstacle-v0 share "
