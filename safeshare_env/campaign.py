@@ -177,17 +177,18 @@ def run_campaign(
     for k, case in enumerate(campaign_cases(n_episodes, seed=seed, input_scale=input_scale)):
         if operators is not None:
             case.operator = operators[k % len(operators)]
-        try:
+        try:  # a refusal comes from the constructor or the reset; anything later is a bug
             env = gym.make(case.env_id, safety_filter=safety_filter, filter_kwargs=filter_kwargs, **case.env_kwargs)
-            op = agents.make_operator(case.operator, env, seed=case.seed)
             options = None
             if initial_speed > 0.0:
                 n = env.unwrapped.n
                 options = {"v0": np.random.default_rng(case.seed).uniform(-initial_speed, initial_speed, n)}
-            st = run_episode(env, op, case.seed, options=options)
+            env.reset(seed=case.seed, options=options)
         except ValueError:
             tot.refused += 1
             continue
+        op = agents.make_operator(case.operator, env, seed=case.seed)
+        st = run_episode(env, op, case.seed, options=options)
         law = env.unwrapped.input_law
         tot.episodes += 1
         tot.steps += st.steps

@@ -166,8 +166,15 @@ class BrakingCertificate:
             ``(theta, u, blocked)``: ``θ`` ``(N,)``, the certified input ``(N, n)`` and ``(N, R)``
             the rows that limit ``θ`` below 1 (the rows "in danger" of the sampled-data law).
         """
-        u_b = self.brake(y)
         finite = np.isfinite(u_nom).all(-1)
+        if finite.all():  # the common case first: u_nom itself certified, with room to spare
+            xp, xpi = self.rows(y @ self.Ad.T + u_nom @ self.Bd.T)
+            worst = np.maximum(xp + tighten[0], xpi + tighten[1])
+            # 1e-6 delta beyond the test below: far more than the two products' rounding apart,
+            # so this shortcut never decides differently from the full computation
+            if (worst[active] <= -self.delta * (1.0 + 1e-6)).all():
+                return np.ones(len(y)), u_nom, np.zeros(active.shape, dtype=bool)
+        u_b = self.brake(y)
         du = np.where(finite[:, None], u_nom - u_b, 0.0)  # a non-finite nominal input: the brake
         # aim a hair inside -delta: a state the limit produced then passes every later test by
         # far more than rounding (the fast paths predict the same state by other products)
@@ -195,7 +202,7 @@ class BrakingCertificate:
         u = u_b + theta[:, None] * du
         return theta, np.where((theta >= 1.0)[:, None], u_nom, u), blocked | ~finite[:, None]
 
-    def passes(self, y_next: NDArray, active: NDArray | None = None) -> NDArray:
-        """Whether the next states ``y_next`` ``(..., 2n)`` are certified (state feedback): the
-        fast paths' test, where the next sample under the held ``u_h`` is already computed."""
-        return self.margin(y_next, active) >= self.delta
+    def passes(self, y: NDArray, active: NDArray | None = None) -> NDArray:
+        """Whether the states ``y`` ``(..., 2n)`` are certified (state feedback): the region test
+        and the fast paths', where the next samples under a held ``u_h`` are already computed."""
+        return self.margin(y, active) >= self.delta

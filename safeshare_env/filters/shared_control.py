@@ -292,9 +292,7 @@ class SharedControlLaw:
         xd = samples[..., :-1, n:] @ self.S.T
         ok = ~(row_danger(x, xd, self.b1) & active).any(-1)
         if self._guard:
-            xp, xpi = self.cert.rows(samples[..., 1:, :])
-            worst = np.where(active, np.maximum(xp, xpi), -np.inf).max(-1)
-            ok &= worst <= -self.delta
+            ok &= self.cert.passes(samples[..., 1:, :], active)
         return ok
 
     def held_pass_all(self, samples: NDArray) -> NDArray:
@@ -355,7 +353,7 @@ class SharedControlLaw:
         danger = (row_danger(x, xd, self.b1) & active).any(-1)
         safe = (row_safe(x, xd, self.b2) | ~active).all(-1)
         if self._guard:
-            cert = self.cert.margin(np.concatenate([p, v], axis=-1), active) >= self.delta
+            cert = self.cert.passes(np.concatenate([p, v], axis=-1), active)
             danger |= ~cert
             safe &= cert
         return np.where(danger, 2, np.where(safe, 0, 1))
