@@ -11,7 +11,7 @@ from gymnasium import spaces
 from numpy.typing import ArrayLike, NDArray
 
 from ._validation import as_array, check_positive
-from .filters.base import REGIONS, InputLaw
+from .filters.base import InputLaw
 from .sets import AdmissibleSet, box_17
 from .system import LinearMechanicalSystem, paper_system_16
 from .tasks import GoalReaching, Task
@@ -80,7 +80,9 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     rows of the signed distance to the boundary at the step's end, negative outside),
     ``min_inner_margin`` (the same, minimised over every inner sample of the step: what the
     safety campaigns bound from below), ``u_h``,
-    ``u_s`` (time average over the step), ``action_clipped``, ``intervened``, ``authority``,
+    ``u_s`` (time average over the step), ``action_clipped``, ``intervened``, ``authority`` (int: -1 the operator, else the
+    constraint group in authority at the step's end), ``region`` (int, filtered: 0 safe, 1 hysteresis,
+    2 danger, names in ``safeshare_env.filters.REGIONS``),
     ``total_cost``, ``total_violations``, the task's fields and, filtered, the filter's.
 
     ## Arguments
@@ -288,7 +290,7 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             self.input_law.reset(self._measure(self.state), 0.0, reference=ref)
             self._law_state = self.state.copy()
         self._trail = [p0.copy()]
-        self._last_authority = "operator"
+        self._last_authority = -1
         self.total_cost = 0.0
         self.total_violations = 0
         self.total_clipped = 0
@@ -312,7 +314,7 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         return self._renderer.draw(
             np.array(self._trail),
             self.state[:2],
-            self._last_authority == "operator",
+            self._last_authority < 0,
             goal=info.get("goal"),
             reference=info.get("reference"),
         )
@@ -416,15 +418,14 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             "total_clipped": self.total_clipped,
             "diverged": diverged,
             "intervened": False,
-            "authority": "operator",
+            "authority": -1,
         }
         if d is not None:
             info["disturbance"] = d
         if law is not None:
             li = law.step_info(self._measure(self.state))
-            auth = int(li.pop("authority")[0])
-            info["authority"] = "operator" if auth < 0 else auth
-            info["region"] = REGIONS[int(li.pop("region")[0])]
+            info["authority"] = int(li.pop("authority")[0])
+            info["region"] = int(li.pop("region")[0])
             for k, val in li.items():
                 info[k] = val[0].item() if isinstance(val, np.ndarray) else val
             if hasattr(law, "estimate"):  # output feedback: for evaluation only, never fed back

@@ -75,11 +75,11 @@ def test_info_keys_and_types():
     assert isinstance(term, bool) and isinstance(trunc, bool)
     assert info["cost"] in (0.0, 1.0) and isinstance(info["violation"], bool)
     assert info["u_h"].shape == (2,) and info["u_s"].shape == (2,)
-    assert info["region"] in ("safe", "hysteresis", "danger")
+    assert info["region"] in (0, 1, 2) and type(info["region"]) is int
     env_unf = gym.make("safeshare/Box-v0")
     env_unf.reset(seed=0)
     info = env_unf.step(env_unf.action_space.sample())[-1]
-    assert INFO_KEYS <= set(info) and info["authority"] == "operator"
+    assert INFO_KEYS <= set(info) and info["authority"] == -1 and type(info["authority"]) is int
 
 
 def test_episode_truncates_at_200():

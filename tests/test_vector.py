@@ -46,7 +46,7 @@ def test_vector_env_equals_single_envs(env_id, filt, fk):
                 o, r, te, tr, info = e.step(a[i])
                 assert info["inner_violations"] == info_v["inner_violations"][i], (k, i)
                 assert info["intervened"] == info_v["intervened"][i], (k, i)
-                auth = -1 if info["authority"] == "operator" else info["authority"]
+                auth = info["authority"]
                 assert auth == info_v["authority"][i], (k, i)
                 np.testing.assert_allclose(info["u_s"], info_v["u_s"][i], rtol=1e-4, atol=1e-4, err_msg=f"{k}")
                 np.testing.assert_allclose(info["constraint_margin"], info_v["constraint_margin"][i], rtol=1e-4, atol=1e-4)

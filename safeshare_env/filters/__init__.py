@@ -5,13 +5,14 @@ from __future__ import annotations
 from typing import Any
 
 from .._validation import check_keywords
-from .base import FILTERS, InputLaw, InterventionEvent, make_filter, register_filter
+from .base import FILTERS, REGIONS, InputLaw, InterventionEvent, make_filter, register_filter
 from .output_feedback import OutputFeedbackLaw
 from .shared_control import SHARED_CONTROL_DEFAULTS, SharedControlLaw
 from .wrapper import SafetyFilter, SharedControlFilter
 
 __all__ = [
     "FILTERS",
+    "REGIONS",
     "InputLaw",
     "InterventionEvent",
     "SafetyFilter",

@@ -56,8 +56,8 @@ class SharedControlFilter(SafetyFilter):
         >>> env = SharedControlFilter(gym.make("safeshare/Box-v0"), feedback="state", b1=0.3, b2=0.6)
         >>> obs, info = env.reset(seed=0)
         >>> obs, r, term, trunc, info = env.step(env.action_space.sample())
-        >>> info["authority"]
-        'operator'
+        >>> info["authority"]  # -1: the operator; else the constraint group in authority
+        -1
 
     Args:
         env: an env whose ``unwrapped`` is a :class:`~safeshare_env.SafeShareEnv`.
