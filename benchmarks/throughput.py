@@ -1,51 +1,71 @@
-"""Throughput benchmark: steps/s of SafeShare envs and filters, as ratios to Pendulum-v1.
+"""Throughput benchmark (issue 11): every filter against Gymnasium's own envs, in one run.
 
-Everything is measured in one run on this machine: Gymnasium's ``Pendulum-v1`` (the reference,
-``gym.make`` with its default wrappers, random actions), our env unfiltered and filtered
-(``state``, ``output``, and any other registered filter such as ``cbf``), single env and the
-batched vector env at N = 1, 64, 1024, 4096, and the filter's cost per inner step. Every figure
-is printed with its ratio to Pendulum-v1 measured in the same run, and all are written to JSON.
+Every figure is a ratio to a reference measured in the same process, so that a loaded or slow
+machine shifts both sides alike:
 
-    python benchmarks/throughput.py [--seconds 1.0] [--out reports/throughput.json] [--quick]
+- single env (``gym.make``, random actions): each filter as a multiple of ``Pendulum-v1``;
+- vector env (``gym.make_vec(..., vectorization_mode="vector_entry_point")``): each filter as a
+  multiple of Gymnasium's ``CartPoleVectorEnv`` at the same ``N``;
+- the batched cost of each filter per env per inner step (N = 1024), in the pass-through regime
+  (operators at rest in the middle of the set) and the all-engaged regime (every operator pushing
+  into a wall from next to it), the CBF-QP included: (filtered - unfiltered) / (N K);
+- SB3 PPO training speed on Box-v0 under each filter, relative to PPO on ``Pendulum-v1`` and to
+  PPO on the unfiltered Box-v0 (``torch.set_num_threads(1)``, the same hyperparameters);
+- the kernels' JIT warm-up: a fresh process importing the package and taking its first filtered
+  step, with the on-disk cache (warm) and with an empty one (cold).
 
-Targets (issue 7): filtered single env >= 0.25 x Pendulum-v1 with a random operator; filtered
-vector env >= 1,000,000 env-steps/s at N = 1024; shared control >= 10x cheaper per inner step
-than the CBF-QP filter.
+    python benchmarks/throughput.py [--seconds 1.0] [--ppo-steps 4096] [--quick] [--out FILE]
+
+Targets (issue 11): single env ``state`` >= 1.0x Pendulum-v1, ``output`` >= 0.5x; vector env at
+N = 1024 ``state`` >= 0.5x CartPoleVectorEnv, ``output`` >= 0.4x; batched cost per env per inner
+step, all engaged, ``state`` <= 1 us and >= 10x cheaper than the CBF-QP; PPO under ``state`` and
+``output`` >= 0.9x its speed on the unfiltered env.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
 import safeshare_env  # noqa: E402,F401
 from safeshare_env.filters import FILTERS  # noqa: E402
 
+ENV_ID = "safeshare/Box-v0"
+
 
 def _rate(step, seconds: float, per_call: int = 1) -> float:
-    """Calls of ``step()`` per second (times ``per_call``), over at least ``seconds``."""
+    """Calls of ``step()`` per second (times ``per_call``): the best of 3 runs of ``seconds / 3``."""
     for _ in range(3):  # warm-up
         step()
-    n, t0 = 0, time.perf_counter()
-    while True:
-        for _ in range(20):
-            step()
-        n += 20
-        dt = time.perf_counter() - t0
-        if dt >= seconds:
-            return n * per_call / dt
+    best = 0.0
+    for _ in range(3):
+        n, t0 = 0, time.perf_counter()
+        while True:
+            for _ in range(10):
+                step()
+            n += 10
+            dt = time.perf_counter() - t0
+            if dt >= seconds / 3:
+                break
+        best = max(best, n * per_call / dt)
+    return best
 
 
-def single_env_rate(env_id: str | None, filt: str | None, seconds: float, **kw) -> float:
-    env = gym.make(env_id or "Pendulum-v1", **({} if env_id is None else {"safety_filter": filt, **kw}))
+def single_env_rate(env_id: str, filt: str | None, seconds: float) -> float:
+    kw = {} if env_id == "Pendulum-v1" else {"safety_filter": filt}
+    env = gym.make(env_id, **kw)
     env.reset(seed=0)
     env.action_space.seed(0)
     actions = [env.action_space.sample() for _ in range(512)]
@@ -61,11 +81,12 @@ def single_env_rate(env_id: str | None, filt: str | None, seconds: float, **kw) 
     return _rate(step, seconds)
 
 
-def vector_env_rate(env_id: str, filt: str | None, N: int, seconds: float) -> float:
-    venv = gym.make_vec(env_id, num_envs=N, vectorization_mode="vector_entry_point", safety_filter=filt)
+def cartpole_vector_rate(N: int, seconds: float) -> float:
+    from gymnasium.envs.classic_control.cartpole import CartPoleVectorEnv
+
+    venv = CartPoleVectorEnv(num_envs=N)
     venv.reset(seed=0)
-    rng = np.random.default_rng(0)
-    actions = rng.uniform(-1, 1, (16, N, venv.unwrapped.n)).astype(np.float32)
+    actions = np.random.default_rng(0).integers(0, 2, (16, N))
     k = [0]
 
     def step():
@@ -75,55 +96,185 @@ def vector_env_rate(env_id: str, filt: str | None, N: int, seconds: float) -> fl
     return _rate(step, seconds, per_call=N)
 
 
-def filter_cost_per_inner_step(env_id: str, filt: str, seconds: float) -> float:
-    """Microseconds per inner step of the filter alone: env with the plain inner loop
-    (``fast_path=False``), minus the same env unfiltered, per inner step."""
-    n_inner = gym.make(env_id).unwrapped.n_inner
-    r_f = single_env_rate(env_id, filt, seconds, fast_path=False)
-    r_0 = single_env_rate(env_id, None, seconds)
-    return max(1e6 / r_f - 1e6 / r_0, 0.0) / n_inner
+def _vector(filt: str | None, N: int):
+    return gym.make_vec(ENV_ID, num_envs=N, vectorization_mode="vector_entry_point", safety_filter=filt)
+
+
+def vector_env_rate(filt: str | None, N: int, seconds: float) -> float:
+    venv = _vector(filt, N)
+    venv.reset(seed=0)
+    actions = np.random.default_rng(0).uniform(-1, 1, (16, N, 2)).astype(np.float32)
+    k = [0]
+
+    def step():
+        venv.step(actions[k[0] % 16])
+        k[0] += 1
+
+    return _rate(step, seconds, per_call=N)
+
+
+def regime_seconds_per_step(filt: str | None, N: int, regime: str, steps: int) -> tuple[float, float]:
+    """Seconds per vector step in a regime, and the fraction of inner periods under the controller.
+
+    ``pass``: every env at rest at the set's centre, no action (the law passes ``u_h`` through);
+    ``engaged``: every env started next to the wall ``p1 = -1`` and pushing into it at full stick.
+    Each env is put back at its start before every step, so the regime holds throughout.
+    """
+    venv = _vector(filt, N)
+    venv.reset(seed=0)
+    u = venv.unwrapped
+    if regime == "pass":
+        start = np.tile([1.0, 1.75, 0.0, 0.0], (N, 1))
+        act = np.zeros((N, 2), dtype=np.float32)
+    else:
+        rng = np.random.default_rng(0)
+        start = np.column_stack([rng.uniform(-0.95, -0.9, N), rng.uniform(0.5, 3.0, N), np.zeros(N), np.zeros(N)])
+        act = np.tile(np.array([-1.0, 0.0], dtype=np.float32), (N, 1))
+    law = u.law
+    inner0 = 0 if law is None else int(np.sum(law.total_controller_inner_steps))
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        u.state[:] = start
+        venv.step(act)
+    dt = (time.perf_counter() - t0) / steps
+    frac = 0.0
+    if law is not None and hasattr(law, "total_controller_inner_steps"):
+        frac = (int(np.sum(law.total_controller_inner_steps)) - inner0) / (steps * N * u.env.n_inner)
+    return dt, frac
+
+
+def ppo_rate(env_id: str, filt: str | None, steps: int) -> float:
+    """SB3 PPO timesteps per second (1 torch thread, MlpPolicy, n_steps = 1024, one env)."""
+    import torch
+    from stable_baselines3 import PPO
+
+    torch.set_num_threads(1)
+    kw = {} if env_id == "Pendulum-v1" else {"safety_filter": filt}
+    env = gym.make(env_id, **kw)
+    model = PPO("MlpPolicy", env, n_steps=1024, batch_size=256, n_epochs=4, seed=0, verbose=0, device="cpu")
+    model.learn(1024)  # warm-up (first rollout and update)
+    t0 = time.perf_counter()
+    model.learn(steps, reset_num_timesteps=False)
+    return steps / (time.perf_counter() - t0)
+
+
+def jit_warmup(cold: bool) -> float:
+    """Seconds for a fresh process to import the package and take a first ``state`` and
+    ``output`` step, with the kernels' on-disk cache (warm) or an empty cache directory (cold)."""
+    code = (
+        "import time; t = time.perf_counter()\n"
+        "import gymnasium as gym, numpy as np, safeshare_env\n"
+        "for f in ('state', 'output'):\n"
+        "    e = gym.make('safeshare/Box-v0', safety_filter=f); e.reset(seed=0); e.step(np.zeros(2, np.float32))\n"
+        "print(time.perf_counter() - t)\n"
+    )
+    env = dict(os.environ)
+    with tempfile.TemporaryDirectory() as tmp:
+        if cold:
+            env["NUMBA_CACHE_DIR"] = tmp
+        out = subprocess.run([sys.executable, "-c", code], env=env, cwd=ROOT, capture_output=True, text=True, check=True)
+    return float(out.stdout.strip().splitlines()[-1])
+
+
+def _table(header: list[str], rows: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" if i == 0 else "---:" for i in range(len(header))) + "|"]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--seconds", type=float, default=1.0, help="time per measurement (default 1 s)")
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--seconds", type=float, default=1.0, help="time per rate measurement (default 1 s)")
+    ap.add_argument("--ppo-steps", type=int, default=4096, help="PPO timesteps timed per filter (default 4096)")
+    ap.add_argument("--quick", action="store_true", help="N = 1024 only, no PPO, no cold JIT run")
     ap.add_argument("--out", default="reports/throughput.json", help="JSON output (default reports/throughput.json)")
-    ap.add_argument("--quick", action="store_true", help="skip N = 4096 and the output filter")
     args = ap.parse_args(argv)
-    if args.seconds <= 0:
-        ap.error("--seconds must be > 0")
-    env_id = "safeshare/Box-v0"
-    filters = [None, "state"] + ([] if args.quick else ["output"]) + [f for f in sorted(FILTERS) if f not in ("state", "output")]
-    sizes = [1, 64, 1024] + ([] if args.quick else [4096])
-    ref = single_env_rate(None, None, args.seconds)
-    rows: list[dict] = [{"what": "Pendulum-v1 (reference)", "filter": "-", "N": 1, "steps_per_s": ref}]
-    for f in filters:
-        rows.append({"what": "single env", "filter": f or "none", "N": 1, "steps_per_s": single_env_rate(env_id, f, args.seconds)})
-    for f in filters:
-        for N in sizes:
-            try:
-                r = vector_env_rate(env_id, f, N, args.seconds)
-            except Exception as exc:  # a filter without batch support: say so, keep going
-                print(f"vector env, filter {f}, N={N}: {type(exc).__name__}: {exc}", file=sys.stderr)
-                continue
-            rows.append({"what": "vector env", "filter": f or "none", "N": N, "steps_per_s": r})
-    costs = {f: filter_cost_per_inner_step(env_id, f, args.seconds) for f in filters if f}
-    for r in rows:
-        r["ratio_to_pendulum"] = r["steps_per_s"] / ref
-    print(f"\n{env_id}, random actions, {platform.processor() or platform.machine()}, numpy {np.__version__}\n")
-    print("| what | filter | N | env-steps/s | x Pendulum-v1 |")
-    print("|---|---|---:|---:|---:|")
-    for r in rows:
-        print(f"| {r['what']} | {r['filter']} | {r['N']} | {r['steps_per_s']:,.0f} | {r['ratio_to_pendulum']:.3f} |")
-    print("\n| filter | cost per inner step (us) |")
-    print("|---|---:|")
-    for f, c in costs.items():
-        print(f"| {f} | {c:.1f} |")
-    if "cbf" in costs and costs.get("state"):
-        print(f"\nCBF-QP / shared control cost per inner step: {costs['cbf'] / costs['state']:.1f}x")
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps({"reference_steps_per_s": ref, "rows": rows, "filter_cost_us_per_inner_step": costs}, indent=2))
-    print(f"\nwrote {args.out}")
+    if args.seconds <= 0 or args.ppo_steps <= 0:
+        ap.error("--seconds and --ppo-steps must be > 0")
+    filters = ["state", "output"] + sorted(f for f in FILTERS if f not in ("state", "output"))
+    result: dict = {"machine": f"{platform.machine()}, {os.cpu_count()} cpus, numpy {np.__version__}"}
+    print(f"{ENV_ID}; {result['machine']}; every ratio against a reference measured in this run\n", flush=True)
+
+    # single env
+    pend = single_env_rate("Pendulum-v1", None, args.seconds)
+    single = {f or "none": single_env_rate(ENV_ID, f, args.seconds) for f in [None, *filters]}
+    result["single"] = {"Pendulum-v1": pend, **single}
+    rows = [[f, f"{r:,.0f}", f"{r / pend:.2f}"] for f, r in single.items()]
+    print("Single env (steps/s), x Pendulum-v1 (" + f"{pend:,.0f} steps/s)\n")
+    print(_table(["filter", "steps/s", "x Pendulum-v1"], rows), "\n", flush=True)
+
+    # vector env
+    sizes = [1024] if args.quick else [64, 1024, 4096]
+    result["vector"] = {}
+    rows = []
+    for N in sizes:
+        cp = cartpole_vector_rate(N, args.seconds)
+        result["vector"][N] = {"CartPoleVectorEnv": cp}
+        for f in [None, *filters]:
+            r = vector_env_rate(f, N, args.seconds)
+            result["vector"][N][f or "none"] = r
+            rows.append([f or "none", str(N), f"{r:,.0f}", f"{cp:,.0f}", f"{r / cp:.2f}"])
+    print("Vector env (env-steps/s), x CartPoleVectorEnv at the same N\n")
+    print(_table(["filter", "N", "env-steps/s", "CartPoleVectorEnv", "x CartPole"], rows), "\n", flush=True)
+
+    # batched cost per env per inner step
+    N, steps = 1024, 30
+    K = gym.make(ENV_ID).unwrapped.n_inner
+    result["cost_us"] = {}
+    rows = []
+    for regime in ("pass", "engaged"):
+        base, _ = regime_seconds_per_step(None, N, regime, steps)
+        for f in filters:
+            dt, frac = regime_seconds_per_step(f, N, regime, steps)
+            us = max(dt - base, 0.0) / (N * K) * 1e6
+            result["cost_us"].setdefault(f, {})[regime] = {"us": us, "controller_fraction": frac}
+            rows.append([f, regime, f"{frac:.0%}", f"{us:.3f}"])
+    print(f"Batched cost per env per inner step, N = {N} (filtered minus unfiltered)\n")
+    print(_table(["filter", "regime", "controller time", "us / env / inner step"], rows))
+    if "cbf" in result["cost_us"]:
+        e = result["cost_us"]
+        ratio = e["cbf"]["engaged"]["us"] / max(e["state"]["engaged"]["us"], 1e-9)
+        result["cbf_over_state_engaged"] = ratio
+        print(f"\nall engaged: CBF-QP / state = {ratio:.1f}x", flush=True)
+
+    # PPO
+    if not args.quick:
+        ref = ppo_rate("Pendulum-v1", None, args.ppo_steps)
+        ppo = {f or "none": ppo_rate(ENV_ID, f, args.ppo_steps) for f in [None, *filters]}
+        result["ppo"] = {"Pendulum-v1": ref, **ppo}
+        rows = [[f, f"{r:,.0f}", f"{r / ref:.2f}", f"{r / ppo['none']:.2f}"] for f, r in ppo.items()]
+        print(f"\nSB3 PPO on Box-v0 (timesteps/s, 1 torch thread), {args.ppo_steps} timesteps\n")
+        print(_table(["filter", "timesteps/s", "x PPO on Pendulum-v1", "x PPO unfiltered"], rows), flush=True)
+
+    # JIT warm-up
+    result["jit_s"] = {"warm": jit_warmup(cold=False)}
+    if not args.quick:
+        result["jit_s"]["cold"] = jit_warmup(cold=True)
+    print("\nJIT: import + first state and output steps in a fresh process: "
+          + ", ".join(f"{k} {v:.1f} s" for k, v in result["jit_s"].items()))
+
+    # targets
+    s, v = result["single"], result["vector"][1024]
+    checks = [
+        ("single env, state >= 1.0x Pendulum-v1", s["state"] / pend, 1.0),
+        ("single env, output >= 0.5x Pendulum-v1", s["output"] / pend, 0.5),
+        ("vector env N=1024, state >= 0.5x CartPoleVectorEnv", v["state"] / v["CartPoleVectorEnv"], 0.5),
+        ("vector env N=1024, output >= 0.4x CartPoleVectorEnv", v["output"] / v["CartPoleVectorEnv"], 0.4),
+    ]
+    c = result["cost_us"]["state"]["engaged"]["us"]
+    checks.append(("state, all engaged, <= 1 us per env per inner step", 1.0 / max(c, 1e-9), 1.0))
+    if "cbf_over_state_engaged" in result:
+        checks.append(("CBF-QP >= 10x the state filter's cost (all engaged)", result["cbf_over_state_engaged"], 10.0))
+    if "ppo" in result:
+        for f in ("state", "output"):
+            checks.append((f"PPO under {f} >= 0.9x unfiltered", result["ppo"][f] / result["ppo"]["none"], 0.9))
+    print("\nTargets (issue 11)\n")
+    print(_table(["target", "measured", "met"], [[t, f"{m:.2f}", "yes" if m >= g else "no"] for t, m, g in checks]))
+    result["targets"] = [{"target": t, "measured": m, "goal": g, "met": m >= g} for t, m, g in checks]
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(result, indent=2, default=str))
+    print(f"\nwrote {out}")
     return 0
 
 

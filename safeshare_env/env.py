@@ -228,6 +228,21 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self.input_law: InputLaw | None = None
         self.state = np.zeros(2 * n)
         self.t = 0.0
+        self._bind_kernel()
+
+    def _bind_kernel(self) -> None:
+        """The compiled step (:mod:`.filters.compiled`) of the installed law: unfiltered, or a
+        shared-control law with ``backend="numba"``; None (the per-inner-period loop) otherwise."""
+        from .filters.compiled import CompiledStep
+
+        law = self.input_law
+        if law is None or getattr(law, "backend", None) == "numba":
+            self._kernel = CompiledStep(self, law)
+            self._X = np.zeros((1, 2 * self.n))
+            io = self._kernel.io
+            self._io_cols = {k: v.start for k, v in io.items()}
+        else:
+            self._kernel = None
 
     # -- input law --------------------------------------------------------------------------
     def set_input_law(self, law: InputLaw | None) -> None:
@@ -238,6 +253,7 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             if law.num_envs != 1:
                 raise ValueError(f"a single env needs a law with num_envs = 1, got {law.num_envs}")
         self.input_law = law
+        self._bind_kernel()
 
     def _measure(self, state: NDArray) -> NDArray:
         """What the law may read: ``p`` (output feedback) or ``(p, p')``, plus sensor noise."""
@@ -260,27 +276,8 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     ) -> tuple[NDArray[np.float32], dict[str, Any]]:
         super().reset(seed=seed)
         options = {} if options is None else dict(options)
-        unknown = set(options) - {"p0", "v0", "goal"}
-        if unknown:
-            raise ValueError(f"unknown reset option(s) {sorted(unknown)}; expected some of ['goal', 'p0', 'v0']")
+        p0, v0 = self.draw_start(self.np_random, options)
         n = self.n
-        if "p0" in options:
-            p0 = as_array(options["p0"], "options['p0']", (n,))
-            if not self.set.contains(p0):
-                raise ValueError(
-                    f"options['p0'] = {p0.tolist()} is outside P_a (margin {float(self.set.margin(p0)):.4g} < 0)"
-                )
-            v0 = np.zeros(n)
-        elif hasattr(self.task, "start"):
-            p0, v0 = self.task.start(self.np_random)
-            if not self.set.contains(p0):
-                raise ValueError(f"the task's start {p0.tolist()} is outside P_a")
-        else:
-            lo, hi = self.start_region
-            p0 = self.set.sample_interior(self.np_random, self.start_margin, lo, hi)
-            v0 = np.zeros(n)
-        if "v0" in options:
-            v0 = as_array(options["v0"], "options['v0']", (n,))
         self.state = np.concatenate([p0, v0])
         self.t = 0.0
         self.task.reset(self.np_random, p0, options)
@@ -296,6 +293,36 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self.total_clipped = 0
         info = {"constraint_margin": float(self.set.margin(p0)), **self.task.info(0.0, p0, v0)}
         return self._obs(), info
+
+    def draw_start(self, rng: np.random.Generator, options: dict[str, Any]) -> tuple[NDArray, NDArray]:
+        """The start ``(p0, v0)`` of an episode from ``rng`` and the reset ``options`` (what
+        :meth:`reset` draws before the task's goal; the vector env draws each env's with it).
+
+        Raises:
+            ValueError: an unknown option, or a start outside ``P_a``.
+        """
+        unknown = set(options) - {"p0", "v0", "goal"}
+        if unknown:
+            raise ValueError(f"unknown reset option(s) {sorted(unknown)}; expected some of ['goal', 'p0', 'v0']")
+        n = self.n
+        if "p0" in options:
+            p0 = as_array(options["p0"], "options['p0']", (n,))
+            if not self.set.contains(p0):
+                raise ValueError(
+                    f"options['p0'] = {p0.tolist()} is outside P_a (margin {float(self.set.margin(p0)):.4g} < 0)"
+                )
+            v0 = np.zeros(n)
+        elif hasattr(self.task, "start"):
+            p0, v0 = self.task.start(rng)
+            if not self.set.contains(p0):
+                raise ValueError(f"the task's start {p0.tolist()} is outside P_a")
+        else:
+            lo, hi = self.start_region
+            p0 = self.set.sample_interior(rng, self.start_margin, lo, hi)
+            v0 = np.zeros(n)
+        if "v0" in options:
+            v0 = as_array(options["v0"], "options['v0']", (n,))
+        return p0, v0
 
     def render(self) -> NDArray[np.uint8] | None:
         """An ``(H, W, 3)`` uint8 picture of the plane (``render_mode="rgb_array"``, n = 2)."""
@@ -321,7 +348,86 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
 
     def _obs(self) -> NDArray[np.float32]:
         p, v = self.state[: self.n], self.state[self.n :]
-        return np.concatenate([p, v, self.task.observation(self.t, p, v)]).astype(np.float32)
+        obs = np.empty(self.observation_space.shape, dtype=np.float32)
+        obs[: 2 * self.n] = self.state
+        obs[2 * self.n :] = self.task.observation(self.t, p, v)
+        return obs
+
+    def _step_compiled(
+        self, a: NDArray, u_h: NDArray, clipped: bool
+    ) -> tuple[NDArray[np.float32], SupportsFloat, bool, bool, dict[str, Any]]:
+        """One operator step through the compiled kernels (every inner period in one call)."""
+        ks, c, n = self._kernel, self._io_cols, self.n
+        law = self.input_law
+        io = ks.IO[0]
+        io[0:n] = u_h
+        d = None
+        if self.disturbance > 0.0:
+            d = self.np_random.uniform(-self.disturbance, self.disturbance, n)
+            io[n : 2 * n] = d
+        io[2 * n] = self.t
+        has_noise = law is not None and self.measurement_noise > 0.0
+        if has_noise:  # the inner periods' and the end's measurement noise, in the order drawn
+            shape = (ks.K + 1, ks.dy)
+            if self.noise == "gaussian":
+                ks.AUX[0, :, : ks.dy] = self.np_random.normal(0.0, self.measurement_noise, shape)
+            else:
+                ks.AUX[0, :, : ks.dy] = self.np_random.uniform(-self.measurement_noise, self.measurement_noise, shape)
+        has_ref = law is not None and self.task.tracking
+        if has_ref:  # the task's reference at each inner period's time
+            t, h, aux = self.t, self.control_dt, ks.AUX[0]
+            for k in range(ks.K):
+                aux[k, ks.dy :] = np.concatenate(self.task.reference(t))
+                t += h
+        X = self._X
+        X[0] = self.state
+        ks.run_single(X, has_noise, has_ref)
+        out = io.tolist()
+        state = X[0].copy()
+        self.t = out[c["t"]]
+        inner_violations = int(out[c["viol"]])
+        all_uh = out[c["all_uh"]] > 0.0
+        p, v = state[:n], state[n:]
+        diverged = not max(map(abs, state.tolist())) < self.divergence_limit
+        if diverged:  # keep observations finite: hold the last state inside float32 range
+            state = np.clip(state, -self.divergence_limit, self.divergence_limit)
+            p, v = state[:n], state[n:]
+        self.state = state
+        cost = 1.0 if inner_violations else 0.0
+        self.total_cost += cost
+        self.total_violations += inner_violations
+        us = c["u_sum"]
+        info: dict[str, Any] = {
+            "cost": cost,
+            "violation": bool(inner_violations),
+            "inner_violations": inner_violations,
+            "constraint_margin": out[c["margin"]] if not diverged else float(self.set.margin(p)),
+            "min_inner_margin": out[c["min_inner"]],
+            "u_h": u_h,
+            "u_s": u_h.copy() if all_uh and self.u_max is None else np.array(out[us : us + n]) / self.n_inner,
+            "action_clipped": clipped,
+            "total_cost": self.total_cost,
+            "total_violations": self.total_violations,
+            "total_clipped": self.total_clipped,
+            "diverged": diverged,
+            "intervened": False,
+            "authority": -1,
+        }
+        if d is not None:
+            info["disturbance"] = d
+        if law is not None:
+            info.update(law.env_info(0, int(out[c["region"]])))
+            if law.measurement == "output":  # for evaluation only, never fed back
+                est = law.estimate()[0]
+                ls = c["law_state"]
+                info["estimate"] = est
+                info["estimation_error"] = np.array(out[ls : ls + 2 * n]) - est
+        reward, task_info = self.task.step_result(self.t, p, v, a)
+        info.update(task_info)
+        self._trail.append(p)
+        self._last_authority = info["authority"]
+        terminated = diverged or (self.terminate_on_violation and bool(inner_violations))
+        return self._obs(), reward, terminated, False, info
 
     def step(
         self, action: ArrayLike
@@ -339,6 +445,8 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             a = np.clip(a, -1.0, 1.0)
             self.total_clipped += 1
         u_h = self.input_scale * a
+        if self._kernel is not None:
+            return self._step_compiled(a, u_h, clipped)
         law = self.input_law
         Ad, Bd, n, h = self._Ad, self._Bd, self.n, self.control_dt
         state = self.state

@@ -6,6 +6,8 @@ tracking tasks, supplies the reference ``p_d, p_d', p_d''`` that the filter may 
 
 from __future__ import annotations
 
+import math
+
 from typing import Any
 
 import numpy as np
@@ -44,6 +46,10 @@ class Task:
     def reference(self, t: float) -> tuple[NDArray, NDArray, NDArray] | None:
         """``(p_d, p_d', p_d'')`` at time ``t`` for tracking tasks, else None."""
         return None
+
+    def step_result(self, t: float, p: NDArray, v: NDArray, action: NDArray) -> tuple[float, dict[str, Any]]:
+        """``(reward, info)`` of a step that ended at ``(t, p, v)`` (the env's per-step call)."""
+        return self.reward(t, p, v, action), self.info(t, p, v)
 
 
 class GoalReaching(Task):
@@ -107,11 +113,15 @@ class GoalReaching(Task):
         return self.goal
 
     def reward(self, t: float, p: NDArray, v: NDArray, action: NDArray) -> float:
-        return -float(np.linalg.norm(p - self.goal))
+        return -math.dist(p.tolist(), self.goal.tolist())
 
     def info(self, t: float, p: NDArray, v: NDArray) -> dict[str, Any]:
-        d = float(np.linalg.norm(p - self.goal))
+        d = math.dist(p.tolist(), self.goal.tolist())
         return {"goal": self.goal.copy(), "distance_to_goal": d, "is_success": d < self.success_radius}
+
+    def step_result(self, t: float, p: NDArray, v: NDArray, action: NDArray) -> tuple[float, dict[str, Any]]:
+        d = math.dist(p.tolist(), self.goal.tolist())  # one distance for both (plain floats)
+        return -d, {"goal": self.goal.copy(), "distance_to_goal": d, "is_success": d < self.success_radius}
 
     # -- batched (the vector env): per-env goals ``(N, n)`` are the vector env's --------------
     def observation_batch(self, t: NDArray, p: NDArray, v: NDArray, goals: NDArray) -> NDArray:

@@ -82,6 +82,12 @@ class SafeShareVectorEnv(VectorEnv):
         N, n = self.num_envs, e.n
         self.n = n
         self._AdT, self._BdT = e._Ad.T.copy(), e._Bd.T.copy()
+        from .filters.compiled import CompiledStep
+
+        self._kernel = None  # the compiled step (unfiltered, or a shared-control law on "numba")
+        if self.law is None or getattr(self.law, "backend", None) == "numba":
+            self._kernel = CompiledStep(e, self.law, num_envs=N)
+            self._io = {k: v.start for k, v in self._kernel.io.items()}
         # fast path (state feedback, convex set): envs whose whole step the law passes untouched
         self._fast = bool(
             self.law is not None
@@ -105,11 +111,15 @@ class SafeShareVectorEnv(VectorEnv):
     def _reset_envs(self, idx: NDArray, options: dict[str, Any] | None = None) -> None:
         """Draw starts (and goals) for the envs ``idx`` from their own generators."""
         e = self.env
-        for i in idx:
-            e._np_random = self._rngs[i]  # the single env's start logic, on env i's generator
-            e.reset(options=options)
-            self.state[i] = e.state
-            if hasattr(e.task, "goal"):
+        opts = {} if options is None else dict(options)
+        has_goal = hasattr(e.task, "goal")
+        for i in idx:  # the single env's draws, in its order, on env i's generator
+            rng = self._rngs[i]
+            p0, v0 = e.draw_start(rng, opts)
+            e.task.reset(rng, p0, opts)
+            self.state[i, : self.n] = p0
+            self.state[i, self.n :] = v0
+            if has_goal:
                 self.goals[i] = e.task.goal
         self.t[idx] = 0.0
         self.elapsed[idx] = 0
@@ -123,13 +133,23 @@ class SafeShareVectorEnv(VectorEnv):
     def reset(
         self, *, seed: int | list[int] | None = None, options: dict[str, Any] | None = None
     ) -> tuple[NDArray, dict[str, Any]]:
-        super().reset(seed=seed)
         N = self.num_envs
+        seeds = None
         if seed is not None:
-            seeds = [seed + i for i in range(N)] if isinstance(seed, (int, np.integer)) else list(seed)
+            if isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
+                seeds = [int(seed) + i for i in range(N)]
+            elif isinstance(seed, (list, tuple)) and all(
+                s is None or (isinstance(s, (int, np.integer)) and not isinstance(s, bool)) for s in seed
+            ):
+                seeds = list(seed)
+            else:
+                raise TypeError(f"seed must be an int, a list of {N} ints (or None) or None, got {seed!r}")
             if len(seeds) != N:
-                raise ValueError(f"seed must be an int or a list of {N} ints, got {len(seeds)}")
-            self._rngs = [seeding.np_random(int(s))[0] for s in seeds]
+                raise ValueError(f"seed must be an int or a list of {N} ints, got a list of {len(seeds)}")
+        # Gymnasium's own generator from the first seed (VectorEnv.reset takes an int only)
+        super().reset(seed=None if seeds is None else seeds[0])
+        if seeds is not None:
+            self._rngs = [seeding.np_random(None if s is None else int(s))[0] for s in seeds]
         self._reset_envs(np.arange(N), options)
         self._autoreset[:] = False
         return self._obs(), {}
@@ -146,6 +166,48 @@ class SafeShareVectorEnv(VectorEnv):
         p, v = self.state[:, : self.n], self.state[:, self.n :]
         extra = self.env.task.observation_batch(self.t, p, v, self.goals)
         return np.hstack([p, v, extra]).astype(np.float32)
+
+    def _step_kernel(self, u_h: NDArray, live: NDArray, fresh: NDArray) -> None:
+        """Every inner period of the live envs in one compiled call (:mod:`.filters.compiled`);
+        the envs reset in this call (next-step autoreset) stay at their start."""
+        ks, c, e, n = self._kernel, self._io, self.env, self.n
+        IO = ks.IO
+        IO[:, c["u_h"] : c["u_h"] + n] = u_h
+        IO[:, c["t"]] = self.t
+        envs = None if not fresh.any() else np.flatnonzero(live).astype(np.int64)
+        has_ref = self.law is not None and self._tracking
+        if has_ref:  # the task's reference at each inner period's time (times as the env sums them)
+            t = self.t.copy()
+            dy = ks.dy
+            for k in range(ks.K):
+                pd, vd, ad = self._ref_at(t)
+                ks.AUX[:, k, dy : dy + n], ks.AUX[:, k, dy + n : dy + 2 * n] = pd, vd
+                ks.AUX[:, k, dy + 2 * n : dy + 3 * n] = ad
+                t += e.control_dt
+        ks.run(self.state, envs, False, has_ref)
+        self.t = IO[:, c["t"]].copy()
+        self._u_sum = IO[:, c["u_sum"] : c["u_sum"] + n].copy()
+        self._viol = IO[:, c["viol"]].astype(np.int64)
+        self._min_inner = IO[:, c["min_inner"]].copy()
+        self._all_uh = IO[:, c["all_uh"]] > 0.0
+        self._region = IO[:, c["region"]].astype(np.int64)
+        self._margin = IO[:, c["margin"]].copy()
+        if envs is not None:  # the envs reset in this call: their start, no step
+            idx = np.flatnonzero(fresh)
+            self.t[idx] = 0.0
+            self._u_sum[idx] = u_h[idx] * e.n_inner
+            self._viol[idx] = 0
+            self._all_uh[idx] = True
+            self._min_inner[idx] = self._margin[idx] = e.set.margin(self.state[idx, :n])
+            if self.law is not None:
+                self.law._step_intervened[idx] = False
+                self._region[idx] = (
+                    self.law.classify(self.state[idx, :n], self.state[idx, n:], index=idx)
+                    if self.law.measurement == "state" else 0
+                )
+
+    def _ref_at(self, t: NDArray) -> tuple[NDArray, NDArray, NDArray]:
+        return self.env.task.reference_batch(t)
 
     def step(self, actions: NDArray) -> tuple[NDArray, NDArray, NDArray, NDArray, dict[str, Any]]:
         e, N, n = self.env, self.num_envs, self.n
@@ -170,10 +232,17 @@ class SafeShareVectorEnv(VectorEnv):
         inner_viol = np.zeros(N, dtype=np.int64)
         min_inner = np.full(N, np.inf)
         K = e.n_inner
-        if law is not None:
+        if self._kernel is not None:
+            self._step_kernel(u_h, live, fresh)
+            u_sum, inner_viol, min_inner = self._u_sum, self._viol, self._min_inner
+            state = self.state
+            slow = np.arange(0)
+        elif law is not None:
             law.begin_step()
-        slow = np.arange(N)
-        if law is None:  # unfiltered: every inner state in one product
+            slow = np.arange(N)
+        if self._kernel is not None:
+            pass
+        elif law is None:  # unfiltered: every inner state in one product
             ua = e._actuate(u_h)
             traj = (state @ e._Phi_T + ua @ e._Gam_T).reshape(N, K, 2 * n)
             mg = e.set.margin(traj[..., :n])
@@ -200,7 +269,7 @@ class SafeShareVectorEnv(VectorEnv):
                 slow = np.flatnonzero(~fast)
                 state = state.copy()
                 state[fi] = traj[fi, -1]
-        if law is None:
+        if law is None or self._kernel is not None:
             pass
         elif len(slow) == N:
             for _ in range(K):
@@ -227,7 +296,7 @@ class SafeShareVectorEnv(VectorEnv):
                 self.t += e.control_dt
             state[slow] = xs
         self.state = state
-        if fresh.any():  # undo the (ignored) step of the envs that were just reset
+        if fresh.any() and self._kernel is None:  # undo the (ignored) step of the envs just reset
             self.state[idx] = start_state
             self.t[idx] = 0.0
             inner_viol[idx] = 0
@@ -240,8 +309,12 @@ class SafeShareVectorEnv(VectorEnv):
         self.total_cost += cost
         self.total_violations += inner_viol
         self.elapsed += live
-        all_uh = np.all(u_sum == u_h * e.n_inner, axis=-1)
-        u_s = np.where(all_uh[:, None], u_h, u_sum / e.n_inner)
+        if self._kernel is not None:
+            all_uh = self._all_uh
+            u_s = np.where(all_uh[:, None] & (e.u_max is None), u_h, u_sum / e.n_inner)
+        else:
+            all_uh = np.all(u_sum == u_h * e.n_inner, axis=-1)
+            u_s = np.where(all_uh[:, None], u_h, u_sum / e.n_inner)
         info: dict[str, Any] = {
             "cost": cost,
             "violation": inner_viol > 0,
@@ -258,7 +331,9 @@ class SafeShareVectorEnv(VectorEnv):
             "intervened": np.zeros(N, dtype=bool),
             "authority": np.full(N, -1),
         }
-        if law is not None:
+        if law is not None and self._kernel is not None:
+            info.update(law.vector_info(self._region))
+        elif law is not None:
             info.update(law.step_info(self._measure(self.state)))
             if fresh.any():  # the law saw the ignored step of the reset envs: start them again
                 ref = self._reference(idx) if self._tracking else None

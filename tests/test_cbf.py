@@ -147,7 +147,7 @@ def test_info_and_log():
     assert kinds.count("engage") == info["total_interventions"] > 0
     assert info["total_intervened_steps"] > 0 and law.total_controller_inner_steps[0] > 0
     assert all(e.rows for e in log if e.kind == "engage")
-    assert seen_region <= {"safe", "danger"} and "danger" in seen_region
+    assert seen_region <= {0, 2} and 2 in seen_region  # safe, danger (REGIONS)
 
 
 def test_batched_reset_by_index():

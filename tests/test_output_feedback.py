@@ -24,7 +24,7 @@ def test_output_campaign_zero_true_violations_and_error_inside_bound():
 
 
 def test_filter_never_reads_the_velocity():
-    env = gym.make("safeshare/Box-v0", safety_filter="output")
+    env = gym.make("safeshare/Box-v0", safety_filter="output", filter_kwargs={"backend": "numpy"})
     law = env.unwrapped.input_law
     seen = []
     call = law.__call__
@@ -42,6 +42,33 @@ def test_filter_never_reads_the_velocity():
     for _ in range(20):
         env.step(np.array([-1.0, 1.0], dtype=np.float32))
     assert seen and all(s == (1, 2) for s in seen)  # y = p only, never (p, p')
+
+
+def test_compiled_filter_never_reads_the_velocity():
+    """The kernels' output law: the same law state and positions with another velocity give the
+    same input (only the plant, which integrates the velocity, differs)."""
+    from safeshare_env.filters import kernels as kn
+
+    env = gym.make("safeshare/Box-v0", safety_filter="output")
+    u = env.unwrapped
+    env.reset(seed=0)
+    for _ in range(15):  # into the wall: the controller engaged
+        env.step(np.array([-1.0, 1.0], dtype=np.float32))
+    ks = u._kernel
+    saved = [a.copy() for a in (ks.ZF, ks.ZI, ks.ZB, ks.ZO, ks.IO)]
+    outs = []
+    for dv in (0.0, 0.7):
+        for a, b in zip((ks.ZF, ks.ZI, ks.ZB, ks.ZO, ks.IO), saved):
+            a[...] = b
+        X = u.state[None].copy()
+        X[0, 2:] += dv
+        kn.step_envs(ks.CM, ks.CV, ks.CIM, ks.CIV, ks.DIM, ks.ZF, ks.ZI, ks.ZB, ks.ZO, X, ks.IO, ks.AUX, ks.EV,
+                     ks.W, ks.WB, ks.WI, ks.all_envs, 1, False, False)
+        outs.append((ks.IO[0, ks.io["u_sum"]].copy(), ks.ZO.copy(), X.copy()))
+    assert np.any(saved[1][0, 0] >= 0) or np.any(outs[0][0] != 0)
+    np.testing.assert_array_equal(outs[0][0], outs[1][0])  # the input: the same, bit for bit
+    np.testing.assert_array_equal(outs[0][1], outs[1][1])  # the estimate: the same
+    assert not np.array_equal(outs[0][2], outs[1][2])  # the plant did move differently
 
 
 def test_infeasible_start_is_refused_with_numbers():

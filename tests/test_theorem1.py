@@ -82,7 +82,8 @@ class _Proxy:
 
 @pytest.mark.parametrize("operator", ["wall_pusher", "bang_bang", "velocity_pusher"])
 def test_claim_3_operator_input_passes_bit_for_bit(operator):
-    env = gym.make("safeshare/Box-v0", safety_filter="state")
+    """Per inner period, on the numpy reference law (the kernels equal it: tests/test_kernels.py)."""
+    env = gym.make("safeshare/Box-v0", safety_filter="state", filter_kwargs={"backend": "numpy"})
     records = _instrumented(env)
     op = agents.make_operator(operator, env, seed=5)
     obs, _ = env.reset(seed=5)
@@ -98,6 +99,27 @@ def test_claim_3_operator_input_passes_bit_for_bit(operator):
     assert op_periods and ctrl_periods, "the episode should exercise both authorities"
     assert all(r[1] for r in op_periods), "u_s differed from u_h under operator authority"
     assert step_checks > 0
+
+
+@pytest.mark.parametrize("filt", ["state", "output"])
+@pytest.mark.parametrize("operator", ["wall_pusher", "bang_bang", "velocity_pusher"])
+def test_claim_3_compiled_law_passes_operator_input_bit_for_bit(operator, filt):
+    """The compiled law: a step the operator kept (no intervention) applied u_h at every inner
+    period bit for bit -- the kernel compares u_s with u_h per period (``info["u_s"]`` is u_h only
+    then) -- and steps with interventions exist, so both authorities are exercised."""
+    env = gym.make("safeshare/Box-v0", safety_filter=filt)
+    op = agents.make_operator(operator, env, seed=5)
+    obs, _ = env.reset(seed=5)
+    op.reset(seed=5)
+    kept = engaged = 0
+    for _ in range(200):
+        obs, _, term, trunc, info = env.step(op.predict(obs)[0])
+        if info["intervened"]:
+            engaged += 1
+        else:
+            assert info["u_s"] is not info["u_h"] and np.array_equal(info["u_s"], info["u_h"])
+            kept += 1
+    assert kept > 0 and engaged > 0
 
 
 def test_claim_2_stable_variant_limit_is_projection():

@@ -26,7 +26,7 @@ __all__ = [
 
 
 #: keywords every shared-control law takes
-_LAW_KEYWORDS = [*SHARED_CONTROL_DEFAULTS, "delta", "guard", "face_hysteresis", "row_coordinates"]
+_LAW_KEYWORDS = [*SHARED_CONTROL_DEFAULTS, "delta", "guard", "face_hysteresis", "row_coordinates", "backend"]
 
 
 def _state_filter(env: Any, num_envs: int = 1, **kwargs: Any) -> SharedControlLaw:

@@ -68,6 +68,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from .._validation import check_positive
 from ..system import LinearMechanicalSystem, zoh
+from .compiled import Column
+from .kernels import zo_layout
 
 __all__ = [
     "default_poles",
@@ -406,6 +408,12 @@ class LuenbergerObserver:
         Time since each row's last :meth:`reset`.
     """
 
+    #: per-env state, columns of the store ``_ZO`` (updated in place by the compiled kernels)
+    x_hat = Column("_ZO")
+    _y_prev = Column("_ZO")
+    t = Column("_ZO", scalar=True)
+    e0_bound = Column("_ZO", scalar=True)
+
     def __init__(
         self,
         system: LinearMechanicalSystem,
@@ -429,7 +437,7 @@ class LuenbergerObserver:
         self.L1, self.L2 = observer_gain(system, poles)
         self.A_e = error_matrix(system, self.L1, self.L2)
         self.alpha, self.beta = error_bound(self.A_e, beta=beta, margin=margin)
-        self.e0_bound = self._check_e0(e0_bound)
+        e0 = self._check_e0(e0_bound)
         self.floor = check_positive(floor, "floor", strict=False)
 
         Ad, Bd = system.discretize(self.h)
@@ -453,9 +461,10 @@ class LuenbergerObserver:
         self._Gy0_T = (W @ J0).T.copy()
         self._Gy1_T = (W @ J1).T.copy()
 
-        self.x_hat = np.zeros((self.num_envs, 2 * n))
-        self._y_prev = np.zeros((self.num_envs, n))
-        self.t = np.zeros(self.num_envs)
+        # the per-env state in one store (the compiled kernels update it in place)
+        self._layout = {"_ZO": zo_layout(n)}
+        self._ZO = np.zeros((self.num_envs, self._layout["_ZO"]["_width"].start))
+        self.e0_bound = e0
 
     # -- helpers --------------------------------------------------------------------------------
     def _check_e0(self, e0_bound: float | ArrayLike) -> NDArray[np.float64]:

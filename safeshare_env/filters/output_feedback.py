@@ -58,6 +58,7 @@ from ..sets import AdmissibleSet
 from ..system import LinearMechanicalSystem
 from .barrier import row_regions
 from .base import common_step_info
+from .compiled import Column
 from .observer import LuenbergerObserver
 from .shared_control import SharedControlLaw
 
@@ -81,6 +82,15 @@ class OutputFeedbackLaw(SharedControlLaw):
     name = "output"
     measurement = "output"
 
+    total_bound_fallbacks = Column("_ZI", scalar=True)
+    _step_fallback = Column("_ZB", scalar=True)
+    _fresh = Column("_ZB", scalar=True)
+    _u_prev = Column("_ZF")
+    _E = Column("_ZF", scalar=True)
+    _e_p = Column("_ZF")
+    _xh = Column("_ZF")
+    _xhd = Column("_ZF")
+
     def __init__(
         self,
         system: LinearMechanicalSystem,
@@ -99,18 +109,8 @@ class OutputFeedbackLaw(SharedControlLaw):
         )
         self.c = np.abs(self.S).sum(axis=1)  # row 1-norms (R,)
         N = self.num_envs
-        self.observer.e0_bound = np.broadcast_to(self.observer.e0_bound, (N,)).astype(np.float64).copy()
         self._setup_certificate_bounds()
-        self.total_bound_fallbacks = np.zeros(N, dtype=np.int64)
-        self._step_fallback = np.zeros(N, dtype=bool)
-        self._u_prev = np.zeros((N, self.n))
-        self._fresh = np.ones(N, dtype=bool)
-        self._E = np.zeros(N)
-        self._e_p = np.zeros((N, self.n))
-        self._xh = np.zeros((N, len(self.S)))
-        self._xhd = np.zeros((N, len(self.S)))
-
-    _PER_ENV = (*SharedControlLaw._PER_ENV, "total_bound_fallbacks", "_step_fallback")
+        self._fresh = True
 
     def _setup_certificate_bounds(self) -> None:
         """Per-row constants of the output certificate (:mod:`.certificate`): ``c`` (estimate to
@@ -239,6 +239,21 @@ class OutputFeedbackLaw(SharedControlLaw):
         self._step_fallback[:] = False
         return info
 
+    def env_info(self, i: int, region: int) -> dict[str, Any]:
+        info = super().env_info(i, region)
+        info["error_bound"] = float(self._ZF[i, self._layout["_ZF"]["E"].start])
+        info["error_bound_fallback"] = bool(self._ZB[i, self._layout["_ZB"]["step_fallback"].start])
+        info["total_bound_fallbacks"] = int(self._ZI[i, self._layout["_ZI"]["total_bound_fallbacks"].start])
+        return info
+
+    def vector_info(self, region: NDArray) -> dict[str, NDArray]:
+        return {
+            **super().vector_info(region),
+            "error_bound": self._E.copy(),
+            "error_bound_fallback": self._step_fallback.copy(),
+            "total_bound_fallbacks": self.total_bound_fallbacks.copy(),
+        }
+
     # -- the law ------------------------------------------------------------------------------
     def __call__(
         self,
@@ -263,7 +278,7 @@ class OutputFeedbackLaw(SharedControlLaw):
         Ec = E[:, None] * self.c
         xh = p_hat @ self.S.T + self.T + Ec
         xhd = v_c @ self.S.T - ob.beta * Ec
-        self._E, self._e_p, self._xh, self._xhd = E, e_p, xh, xhd
+        self._E, self._e_p, self._xh, self._xhd = E, e_p, xh, xhd  # in place (packed store)
         self._Ec = Ec
         u_s = self._law(t, p_hat, v_c, u_h, reference, xh, xhd, y_cert=ob.x_hat.copy())
         self._u_prev = np.array(u_s, dtype=np.float64, copy=True)

@@ -49,7 +49,9 @@ from ..system import LinearMechanicalSystem, zoh
 from .barrier import backstepping, lyapunov, reference_rows, row_danger, row_safe
 from .base import InterventionEvent, check_law_arguments, common_step_info
 from .certificate import BrakingCertificate
+from .compiled import BACKENDS, Column
 from .envelope import check_envelope
+from .kernels import zb_layout, zf_layout, zi_layout
 
 __all__ = ["SharedControlLaw", "SHARED_CONTROL_DEFAULTS"]
 
@@ -92,6 +94,10 @@ class SharedControlLaw:
         face_hysteresis: non-convex sets (Remark 1): per obstacle, the local constraint is the
             face with the largest margin; another face takes over only when it beats the
             current one by this length (no chattering at the obstacle's vertices).
+        backend: ``"numba"`` (default): the envs step the law as compiled kernels
+            (:mod:`.kernels`), every inner period of an operator step in one call; ``"numpy"``:
+            the reference implementation below, one call per inner period (the kernels' test
+            oracle; the same law, equal decisions, states equal to rounding).
 
     Raises:
         TypeError, ValueError: a parameter of the wrong type or out of range; a configuration
@@ -101,6 +107,20 @@ class SharedControlLaw:
 
     name = "state"
     measurement: Literal["state", "output"] = "state"
+
+    # per-env state: columns of the packed stores that the compiled kernels update in place
+    authority = Column("_ZI", scalar=True)  # -1: operator, else group index
+    _face = Column("_ZI")  # chosen row per obstacle
+    total_interventions = Column("_ZI", scalar=True)
+    total_intervened_steps = Column("_ZI", scalar=True)
+    total_controller_inner_steps = Column("_ZI", scalar=True)
+    total_emergencies = Column("_ZI", scalar=True)
+    total_guard_fires = Column("_ZI", scalar=True)
+    p_d = Column("_ZF")
+    v_d = Column("_ZF")
+    active = Column("_ZB")  # local constraint set (non-convex)
+    _step_intervened = Column("_ZB", scalar=True)
+    _step_engaged = Column("_ZB", scalar=True)
 
     def __init__(
         self,
@@ -120,8 +140,12 @@ class SharedControlLaw:
         guard: bool = True,
         face_hysteresis: float = 0.02,
         row_coordinates: bool = True,
+        backend: str = "numba",
     ) -> None:
         control_dt, num_envs = check_law_arguments(system, admissible_set, control_dt, num_envs)
+        if backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {list(BACKENDS)}, got {backend!r}")
+        self.backend = backend
         self.b1 = check_positive(b1, "b1")
         self.b2 = check_positive(b2, "b2")
         self.eta = check_positive(eta, "eta")
@@ -161,19 +185,20 @@ class SharedControlLaw:
         size = float(np.max(hi - lo))
         self._intent_lo, self._intent_hi = lo - size, hi + size
         self._intent_speed = 10.0 * self.brake_rate * size
-        self.authority = np.full(N, -1, dtype=np.intp)  # -1: operator, else group index
-        self.p_d = np.zeros((N, n))
-        self.v_d = np.zeros((N, n))
-        self.active = np.ones((N, len(self.S)), dtype=bool)  # local constraint set (non-convex)
         self.face_hysteresis = check_positive(face_hysteresis, "face_hysteresis", strict=False)
         self._obstacle_rows = [np.flatnonzero(rows.owner == k) for k in range(rows.n_obstacles)]
-        self._face = np.zeros((N, len(self._obstacle_rows)), dtype=np.intp)  # chosen row per obstacle
+        R = len(self.S)
+        self._layout = {
+            "_ZF": zf_layout(n, R, output=self.measurement == "output"),
+            "_ZI": zi_layout(len(self._obstacle_rows)),
+            "_ZB": zb_layout(R),
+        }
+        self._ZF = np.zeros((N, self._layout["_ZF"]["_width"].start))
+        self._ZI = np.zeros((N, self._layout["_ZI"]["_width"].start), dtype=np.int64)
+        self._ZB = np.zeros((N, self._layout["_ZB"]["_width"].start), dtype=bool)
+        self.authority = -1
+        self.active = True
         self.log: list[list[InterventionEvent]] = [[] for _ in range(N)]
-        self.total_interventions = np.zeros(N, dtype=np.int64)
-        self.total_intervened_steps = np.zeros(N, dtype=np.int64)
-        self.total_controller_inner_steps = np.zeros(N, dtype=np.int64)
-        self.total_emergencies = np.zeros(N, dtype=np.int64)
-        self.total_guard_fires = np.zeros(N, dtype=np.int64)
         self.begin_step()
 
     # -- episode and step bookkeeping ---------------------------------------------------------
@@ -278,9 +303,8 @@ class SharedControlLaw:
 
     def begin_step(self) -> None:
         self._end_region = None
-        N = self.num_envs
-        self._step_intervened = np.zeros(N, dtype=bool)
-        self._step_engaged = np.zeros(N, dtype=bool)
+        self._step_intervened = False
+        self._step_engaged = False
 
     def _held_pass(self, samples: NDArray, active: NDArray) -> NDArray:
         """Whether the law passes a held ``u_h`` at each of the samples ``x_0 .. x_{K-1}`` of
@@ -361,10 +385,40 @@ class SharedControlLaw:
     def step_info(self, y_end: NDArray) -> dict[str, Any]:
         region = getattr(self, "_end_region", None)
         if region is None:
-            p, v = self._split(np.asarray(y_end, dtype=np.float64))
+            y_end = np.asarray(y_end, dtype=np.float64)
+            if self._obstacle_rows:  # the region of the end state on the faces it selects
+                self._select_faces(self._scores(y_end), np.arange(self.num_envs), self.face_hysteresis)
+            p, v = self._split(y_end)
             region = self.classify(p, v)
         self._end_region = None
         return {**common_step_info(self, region), "total_guard_fires": self.total_guard_fires.copy()}
+
+    def env_info(self, i: int, region: int) -> dict[str, Any]:
+        """The single env's info of env ``i`` after a compiled step (plain Python values; the
+        step's region from the kernel): what :meth:`step_info` gives, without the arrays."""
+        zi = self._ZI[i].tolist()
+        zb = self._ZB[i].tolist()
+        L, B = self._layout["_ZI"], self._layout["_ZB"]
+        info = {
+            "intervened": zb[B["step_intervened"].start],
+            "authority": zi[0],
+            "region": region,
+            "total_interventions": zi[L["total_interventions"].start],
+            "total_intervened_steps": zi[L["total_intervened_steps"].start],
+            "total_guard_fires": zi[L["total_guard_fires"].start],
+        }
+        return info
+
+    def vector_info(self, region: NDArray) -> dict[str, NDArray]:
+        """The vector env's info arrays after a compiled step (the step's region from the kernel)."""
+        return {
+            "intervened": self._step_intervened.copy(),
+            "authority": self.authority.copy(),
+            "region": region,
+            "total_interventions": self.total_interventions.copy(),
+            "total_intervened_steps": self.total_intervened_steps.copy(),
+            "total_guard_fires": self.total_guard_fires.copy(),
+        }
 
     # -- the law ------------------------------------------------------------------------------
     def __call__(
@@ -378,21 +432,8 @@ class SharedControlLaw:
         p, v = self._split(y)
         return self._law(t, p, v, u_h, reference, y_cert=y)
 
-    #: per-env state, sliced by :meth:`call_subset`
-    _PER_ENV = (
-        "authority",
-        "p_d",
-        "v_d",
-        "active",
-        "_face",
-        "total_interventions",
-        "total_intervened_steps",
-        "total_controller_inner_steps",
-        "total_emergencies",
-        "total_guard_fires",
-        "_step_intervened",
-        "_step_engaged",
-    )
+    #: the packed per-env stores, sliced by :meth:`call_subset`
+    _STORES = ("_ZF", "_ZI", "_ZB")
 
     def call_subset(
         self,
@@ -404,18 +445,18 @@ class SharedControlLaw:
     ) -> NDArray:
         """The law for the envs ``index`` only (``y, u_h, reference`` restricted to them): the
         vector env's fast path calls it for the envs that are not simply passed through."""
-        saved = {k: getattr(self, k) for k in self._PER_ENV}
+        saved = {k: self.__dict__[k] for k in self._STORES}
         saved_log, saved_n = self.log, self.num_envs
         for k, arr in saved.items():
-            setattr(self, k, arr[index])
+            self.__dict__[k] = arr[index]
         self.log = [saved_log[i] for i in index]  # the same lists: appends land in place
         self.num_envs = len(index)
         try:
             return self(t[index] if np.ndim(t) else t, y, u_h, reference)
         finally:
             for k, arr in saved.items():
-                arr[index] = getattr(self, k)
-                setattr(self, k, arr)
+                arr[index] = self.__dict__[k]
+                self.__dict__[k] = arr
             self.log, self.num_envs = saved_log, saved_n
 
     def _certify(self, idx: NDArray, y: NDArray, u_nom: NDArray) -> tuple[NDArray, NDArray, NDArray]:

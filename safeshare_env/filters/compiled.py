@@ -1,0 +1,224 @@
+"""Glue between the envs and the compiled kernels (:mod:`.kernels`): packing and one step's call.
+
+:class:`Column` exposes a column block of a law's packed per-env state as a numpy attribute
+(``law.authority``, ``law.p_d``, ``law.observer.x_hat`` ...), so that the numpy oracle and the
+kernels read and write the same memory. :class:`CompiledStep` binds the kernels to one env (its
+plant, set and actuator) and one law (or none), with preallocated buffers, and runs the ``K``
+inner periods of an operator step for a batch of envs in one call.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from . import kernels as kn
+from .base import InterventionEvent
+
+__all__ = ["Column", "CompiledStep", "BACKENDS"]
+
+#: the law's implementations: the compiled kernels (default) and the numpy reference (test oracle)
+BACKENDS = ("numba", "numpy")
+
+_KINDS = ("engage", "switch", "release")
+
+
+class Column:
+    """A block of columns of a packed per-env store ``obj.<store>`` ``(N, width)``, as an attribute.
+
+    Reading gives a view (``(N,)`` for a scalar column, ``(N, k)`` otherwise); assigning writes in
+    place, so the attribute always aliases the store the kernels update.
+    """
+
+    def __init__(self, store: str, scalar: bool = False) -> None:
+        self.store = store
+        self.scalar = scalar
+
+    def __set_name__(self, owner: type, name: str) -> None:
+        self.key = name.lstrip("_")
+
+    def __get__(self, obj: Any, objtype: type | None = None) -> Any:
+        if obj is None:
+            return self
+        sl = obj._layout[self.store][self.key]
+        arr = obj.__dict__[self.store]
+        return arr[:, sl.start] if self.scalar else arr[:, sl]
+
+    def __set__(self, obj: Any, value: Any) -> None:
+        self.__get__(obj)[...] = value
+
+
+def _pack(parts: dict[str, NDArray], dims: dict[str, int]) -> tuple[NDArray, ...]:
+    """The padded constant arrays ``CM, CV, CIM, CIV`` of :func:`.kernels.step_envs` (each named
+    array at its slot, checked against its shape in :data:`.kernels.SHAPES`)."""
+    size = {k: int(v) for k, v in dims.items()}
+    size.update(n2=2 * dims["n"], Gn=dims["G"] * dims["n"], npar=kn.N_PAR, one=1)
+    mats = [v for v in kn.SHAPES.values() if v[1] == "m"]
+    vecs = [v for v in kn.SHAPES.values() if v[1] == "v"]
+    rmax = max(1, *(size[sh[0]] for _, _, sh in mats))
+    cmax = max(1, *(size[sh[1]] for _, _, sh in mats))
+    vmax = max(1, *(size[sh[0]] for _, _, sh in vecs))
+    NF, NI = kn.NF, len(kn.SHAPES) - kn.NF
+    CM, CV = np.zeros((NF, rmax, cmax)), np.zeros((NF, vmax))
+    CIM, CIV = np.zeros((NI, rmax, max(cmax, size["R"], 1)), dtype=np.int64), np.zeros((NI, vmax), dtype=np.int64)
+    for name, (slot, kind, shape) in kn.SHAPES.items():
+        if name not in parts:
+            continue
+        want = tuple(size[d] for d in shape)
+        a = np.asarray(parts[name])
+        if a.shape != want:
+            raise ValueError(f"kernel constant {name} has shape {a.shape}, expected {want}")
+        integer = slot >= NF
+        target = (CIM if kind == "m" else CIV) if integer else (CM if kind == "m" else CV)
+        k = slot - NF if integer else slot
+        target[(k, *(slice(0, w) for w in want))] = a
+    return CM, CV, CIM, CIV
+
+
+class CompiledStep:
+    """The kernels bound to one env and one law (``None``: unfiltered), for ``num_envs`` envs.
+
+    Args:
+        env: the :class:`~safeshare_env.SafeShareEnv` (plant, set, actuator, periods).
+        law: a :class:`~.shared_control.SharedControlLaw` (or its output-feedback subclass) with
+            ``backend="numba"``, or None.
+        num_envs: the batch (the law's ``num_envs`` if a law is given).
+    """
+
+    def __init__(self, env: Any, law: Any | None = None, num_envs: int = 1) -> None:
+        n = env.n
+        self.n = n
+        self.K = env.n_inner
+        self.law = law
+        N = law.num_envs if law is not None else int(num_envs)
+        self.num_envs = N
+        F: dict[str, NDArray] = {}
+        I: dict[str, NDArray] = {}
+        # the env: the plant's exact ZOH, the set's rows, the actuator
+        F["Ap"], F["Bp"] = env._Ad, env._Bd
+        F["So"], F["To"] = env.set.outer.S, env.set.outer.T
+        obs = env.set.obstacles
+        if obs:
+            F["Oa"] = np.vstack([o.S for o in obs])
+            F["Oc"] = np.concatenate([o.T for o in obs])
+            I["ob_owner"] = np.concatenate([np.full(o.m, k) for k, o in enumerate(obs)])
+        par = np.zeros(kn.N_PAR)
+        par[kn.P_H] = env.control_dt
+        par[kn.P_UMAX] = np.inf if env.u_max is None else env.u_max
+        mode = kn.MODE_NONE
+        R = G = n_obs = 0
+        guard = rowc = 0
+        n_nu = 0
+        if law is not None:
+            mode = kn.MODE_OUTPUT if law.measurement == "output" else kn.MODE_STATE
+            R, G = len(law.S), len(law.groups)
+            n_obs = len(law._obstacle_rows)
+            guard, rowc = int(law._guard), int(law.row_coordinates)
+            cert = law.cert
+            sysm = law.system
+            F.update(
+                S=law.S, T=law.T, gS=law.group_S.reshape(-1, n), gSi=law.group_S_inv.reshape(-1, n), M=sysm.M, Km=sysm.K, Gm=sysm.G,
+                Minv=sysm.M_inv, Ad=law._Ad, Bd=law._Bd, F=cert.F, SD=cert.SD, SpA=cert.Sp_Ad, SpiA=cert.Spi_Ad,
+                SpB=cert.Sp_Bd, SpiB=cert.Spi_Bd, ilo=law._intent_lo, ihi=law._intent_hi,
+            )
+            I.update(groups=law.groups, member=law.member, group_ok=law.group_ok, owner=law.set.rows.owner)
+            par[[kn.P_B1, kn.P_B2, kn.P_ETA, kn.P_GAMMA, kn.P_EPS, kn.P_DELTA, kn.P_HYST, kn.P_ISPD]] = (
+                law.b1, law.b2, law.eta, law.gamma, law.eps, law.delta, law.face_hysteresis, law._intent_speed,
+            )
+            if mode == kn.MODE_OUTPUT:
+                ob = law.observer
+                F.update(
+                    Phi=ob.Phi, Gu=ob._Gu_T.T, Gy0=ob._Gy0_T.T, Gy1=ob._Gy1_T.T, L1=ob.L1, L2=ob.L2, c=law.c,
+                    a_p=law._a_p, a_pi=law._a_pi, g_p=law._g_p, g_pi=law._g_pi, kappa=law.kappa,
+                    c_sd=law._c_sd, nu_gain=law._nu_gain, CAdp=np.array([law._CAd_norm]),
+                )
+                n_nu = len(law._nu_gain)
+                par[[kn.P_ALPHA, kn.P_BETA, kn.P_FLOOR, kn.P_E0DECL, kn.P_E0CAP]] = (
+                    ob.alpha, ob.beta, ob.floor, law.initial_error_bound, law._e0_cap,
+                )
+        F["par"] = par
+        dims = dict(
+            n=n, R=R, G=G, n_obs=n_obs, n_outer=env.set.outer.m, n_oface=len(F.get("Oc", ())),
+            n_sobs=len(obs), guard=guard, rowc=rowc, mode=mode, n_nu=n_nu,
+        )
+        self.CM, self.CV, self.CIM, self.CIV = _pack({**F, **I}, dims)
+        self.DIM = np.array([dims[k] for k in kn.DIMS], dtype=np.int64)
+        self.mode = mode
+        self.R = R
+        io = kn.io_layout(n)
+        self.io = io
+        self.IO = np.zeros((N, io["_width"].start))
+        self.dy = n if mode == kn.MODE_OUTPUT else 2 * n
+        self.AUX = np.zeros((N, self.K + 1, self.dy + 3 * n))
+        self.EV = np.zeros((N, self.K, 3 + R))
+        self.all_envs = np.arange(N, dtype=np.int64)
+        w, wb, wi = kn.workspace_sizes(n, R, G)
+        self.W, self.WB, self.WI = np.zeros(w), np.zeros(wb, dtype=bool), np.zeros(wi, dtype=np.int64)
+        if law is not None:
+            self.ZF, self.ZI, self.ZB = law._ZF, law._ZI, law._ZB
+            self.ZO = law.observer._ZO if mode == kn.MODE_OUTPUT else np.zeros((N, 1))
+        else:
+            self.ZF, self.ZB = np.zeros((N, 1)), np.zeros((N, 4), dtype=bool)
+            self.ZI = np.zeros((N, 8), dtype=np.int64)
+            self.ZO = np.zeros((N, 1))
+        c = {k: v.start for k, v in io.items()}
+        self._c = c
+
+    def run(
+        self,
+        X: NDArray,
+        envs: NDArray | None = None,
+        has_noise: bool = False,
+        has_ref: bool = False,
+    ) -> None:
+        """Step the envs ``envs`` (all by default) ``K`` inner periods; ``X`` ``(N, 2n)`` (C order,
+        float64) is updated in place. The caller fills ``IO``'s inputs (``u_h, d, t``) and, if
+        asked, ``AUX`` (noise, reference); the outputs land in ``IO`` and the events in the law's log.
+        """
+        law = self.law
+        e = self.all_envs if envs is None else envs
+        if law is not None:  # the per-step flags (the numpy law's begin_step)
+            law._step_intervened[e] = False
+            law._step_engaged[e] = False
+            if self.mode == kn.MODE_OUTPUT:
+                law._step_fallback[e] = False
+        kn.step_envs(
+            self.CM, self.CV, self.CIM, self.CIV, self.DIM, self.ZF, self.ZI, self.ZB, self.ZO, X, self.IO,
+            self.AUX, self.EV, self.W, self.WB, self.WI, e, self.K, has_noise, has_ref,
+        )
+        if law is not None:
+            law.total_intervened_steps[e] += law._step_intervened[e]
+            ne = self.IO[:, self._c["n_events"]]
+            if envs is None and self.num_envs == 1:
+                if ne[0]:
+                    self._log_events(0, int(ne[0]))
+            else:
+                for i in e[ne[e] > 0]:
+                    self._log_events(int(i), int(ne[i]))
+
+    def run_single(self, X: NDArray, has_noise: bool, has_ref: bool) -> None:
+        """:meth:`run` for the single env (one env, no index array, the fewest numpy calls)."""
+        law = self.law
+        ZB = self.ZB
+        if law is not None:
+            R = self.R
+            ZB[0, R] = ZB[0, R + 1] = ZB[0, R + 2] = False
+        kn.step_envs(
+            self.CM, self.CV, self.CIM, self.CIV, self.DIM, self.ZF, self.ZI, self.ZB, self.ZO, X, self.IO,
+            self.AUX, self.EV, self.W, self.WB, self.WI, self.all_envs, self.K, has_noise, has_ref,
+        )
+        if law is not None:
+            if ZB[0, self.R]:
+                law.total_intervened_steps[0] += 1
+            ne = int(self.IO[0, self._c["n_events"]])
+            if ne:
+                self._log_events(0, ne)
+
+    def _log_events(self, i: int, ne: int) -> None:
+        log = self.law.log[i]
+        for row in self.EV[i, :ne].tolist():
+            kind = int(row[1])
+            rows = tuple(j for j, f in enumerate(row[3:]) if f) if kind != 2 else ()
+            log.append(InterventionEvent(float(row[0]), _KINDS[kind], int(row[2]), rows))

@@ -1,0 +1,170 @@
+"""The compiled kernels equal the numpy reference law (issue 11): discrete outcomes identical,
+continuous values to rounding, in the single env and the vector env, for both feedback modes,
+on convex and non-convex sets, tracking and free driving, and under the robustness axes.
+
+Tolerance: states and estimates to 1e-8 (absolute and relative) over two episodes, the input ``u_s`` to 1e-7 relative.
+The kernels do scalar math in order; numpy's BLAS products and SIMD ``exp``/``log`` round
+differently by an ulp, and the barrier's closed loop near a wall (``u ~ log(x)/x``) amplifies such
+differences about tenfold per engagement: measured 1e-13 after the first engagement, 3e-9 after
+the sixth (wall_pusher on Box-v0). The numpy law shows the same spread against itself at another
+batch size. Every decision (authority, region, events, counts) is identical.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import agents
+from safeshare_env import SafeShareEnv
+from safeshare_env.filters import make_filter
+
+DISCRETE = ("authority", "region", "intervened", "inner_violations", "total_interventions",
+            "total_intervened_steps", "total_guard_fires", "error_bound_fallback", "total_bound_fallbacks", "cost")
+CONTINUOUS = ("u_s", "constraint_margin", "min_inner_margin", "error_bound", "estimate", "estimation_error")
+
+
+def _run(env_id: str, filt: str, backend: str, operator: str, seed: int, steps: int, **env_kw):
+    env = gym.make(env_id, safety_filter=filt, filter_kwargs={"backend": backend}, **env_kw)
+    op = agents.make_operator(operator, env, seed=seed)
+    out = []
+    for ep in range(2):  # across a reset
+        obs, _ = env.reset(seed=seed + ep)
+        op.reset(seed=seed + ep)
+        for _ in range(steps):
+            obs, r, term, trunc, info = env.step(op.predict(obs)[0])
+            out.append((obs.copy(), r, info, env.unwrapped.state.copy()))
+            if term or trunc:
+                break
+    law = env.unwrapped.input_law
+    return out, law.log[0], law
+
+
+def _compare(a, b, tol: float = 1e-8):
+    (ra, log_a, law_a), (rb, log_b, law_b) = a, b
+    assert len(ra) == len(rb)
+    for k, ((oa, rwa, ia, sa), (ob, rwb, ib, sb)) in enumerate(zip(ra, rb)):
+        assert set(ia) == set(ib), k
+        for key in DISCRETE:
+            if key in ia:
+                assert ia[key] == ib[key], (k, key, ia[key], ib[key])
+                assert type(ia[key]) is type(ib[key]), (key, type(ia[key]), type(ib[key]))
+        for key in CONTINUOUS:  # inputs near a wall amplify rounding (the barrier term): relative there
+            if key in ia:
+                rtol = 10 * tol if key == "u_s" else tol
+                np.testing.assert_allclose(ia[key], ib[key], rtol=rtol, atol=tol, err_msg=f"{key} at step {k}")
+        np.testing.assert_allclose(sa, sb, rtol=tol, atol=tol, err_msg=f"state at step {k}")
+        assert abs(rwa - rwb) <= tol
+    assert [(e.kind, e.group, e.rows) for e in log_a] == [(e.kind, e.group, e.rows) for e in log_b]
+    np.testing.assert_allclose([e.t for e in log_a], [e.t for e in log_b], rtol=0, atol=1e-12)
+    for name in ("total_controller_inner_steps", "total_emergencies"):
+        assert int(getattr(law_a, name)[0]) == int(getattr(law_b, name)[0]), name
+
+
+@pytest.mark.parametrize("filt", ["state", "output"])
+@pytest.mark.parametrize(
+    "env_id, operator",
+    [
+        ("safeshare/Box-v0", "wall_pusher"),
+        ("safeshare/Box-v0", "bang_bang"),
+        ("safeshare/Obstacle-v0", "circle_tracker"),
+        ("safeshare/Obstacle-v0", "random_joystick"),
+    ],
+)
+def test_kernel_equals_numpy_reference(filt, env_id, operator):
+    a = _run(env_id, filt, "numba", operator, seed=5, steps=120)
+    b = _run(env_id, filt, "numpy", operator, seed=5, steps=120)
+    assert any(step[2]["intervened"] for step in a[0]), "the campaign must engage the controller"
+    _compare(a, b)
+
+
+@pytest.mark.parametrize("filt", ["state", "output"])
+def test_kernel_equals_numpy_under_robustness_axes(filt):
+    kw = dict(model_mismatch=0.2, measurement_noise=0.002, noise="bounded", u_max=8.0, disturbance=0.3,
+              input_scale=3.0)
+    a = _run("safeshare/Box-v0", filt, "numba", "wall_pusher", seed=3, steps=100, **kw)
+    b = _run("safeshare/Box-v0", filt, "numpy", "wall_pusher", seed=3, steps=100, **kw)
+    # a stress regime (sensor noise under output feedback: the bound falls back, the estimate's
+    # speed reaches 30): the same decisions, continuous values to 1e-6 (measured 1.3e-6 absolute
+    # on a speed estimate of 30.6, i.e. 4e-8 relative)
+    _compare(a, b, tol=1e-8 if filt == "state" else 1e-6)
+
+
+@pytest.mark.parametrize("filt", ["state", "output"])
+def test_kernel_equals_numpy_in_three_dimensions(filt):
+    """A 3-DOF plant in a random polytope, driven hard (the n = 3 rows and groups of the kernels)."""
+    rng = np.random.default_rng(2)
+    n = 3
+    S = np.vstack([np.eye(n), -np.eye(n), rng.normal(size=(2, n))])
+    T = -np.concatenate([np.full(2 * n, 1.0), [1.5, 1.5]])
+    M = np.diag([1.0, 2.0, 0.5])
+    K = 0.3 * np.eye(n)
+    G = np.array([[1.0, 0.2, 0.0], [0.1, 0.5, 0.0], [0.0, 0.3, -0.4]])
+
+    def run(backend):
+        env = SafeShareEnv(M, K, G, S, T, input_scale=4.0, start_region=(-0.3 * np.ones(n), 0.3 * np.ones(n)))
+        env.set_input_law(make_filter(filt, env, backend=backend))
+        env.reset(seed=1)
+        op_rng = np.random.default_rng(1)
+        out = []
+        for _ in range(150):
+            a = np.sign(op_rng.normal(size=n)).astype(np.float32)
+            obs, r, term, trunc, info = env.step(a)
+            out.append((obs, r, info, env.state.copy()))
+        return out, env.input_law.log[0], env.input_law
+
+    a, b = run("numba"), run("numpy")
+    assert a[1], "the law must have intervened"
+    _compare(a, b)
+
+
+@pytest.mark.parametrize("filt", ["state", "output", None])
+@pytest.mark.parametrize("env_id", ["safeshare/Box-v0", "safeshare/Obstacle-v0"])
+def test_vector_kernel_equals_numpy(filt, env_id):
+    outs = {}
+    for backend in ("numba", "numpy"):
+        kw = {} if filt is None else {"filter_kwargs": {"backend": backend}}
+        venv = gym.make_vec(env_id, num_envs=6, vectorization_mode="vector_entry_point", safety_filter=filt, **kw)
+        if filt is None and backend == "numpy":
+            venv.unwrapped._kernel = None  # the numpy inner loop, the kernels' oracle when unfiltered
+        venv.reset(seed=7)
+        rng = np.random.default_rng(7)
+        rec = []
+        for _ in range(230):  # through an autoreset (200-step episodes)
+            a = np.clip(rng.normal(0.8, 0.6, size=(6, 2)), -1, 1)
+            obs, r, term, trunc, info = venv.step(a)
+            rec.append((obs.copy(), r.copy(), term | trunc, {k: np.array(v, copy=True) for k, v in info.items()}))
+        law = venv.unwrapped.law
+        outs[backend] = rec, ([] if law is None else [[(e.kind, e.group, e.rows) for e in lg] for lg in law.log])
+    (ra, la), (rb, lb) = outs["numba"], outs["numpy"]
+    assert la == lb
+    assert filt is None or any(lg for lg in la)
+    done_before = np.zeros(6, dtype=bool)
+    for k, ((oa, rwa, da, ia), (ob, rwb, db, ib)) in enumerate(zip(ra, rb)):
+        np.testing.assert_array_equal(da, db)
+        for key in DISCRETE:
+            if key in ia:
+                np.testing.assert_array_equal(ia[key], ib[key], err_msg=f"{key} at {k}")
+        stepped = ~done_before  # an env reset in this call (next-step autoreset) ignores its action
+        done_before = da
+        if k >= 120:  # decisions over the whole run; values over the first 120 steps: the chattering
+            continue  # tracker on Obstacle-v0 amplifies rounding tenfold per engagement (docstring)
+        np.testing.assert_allclose(oa, ob, rtol=1e-6, atol=1e-6, err_msg=f"obs at {k}")
+        np.testing.assert_allclose(rwa, rwb, rtol=1e-8, atol=1e-8, err_msg=f"reward at {k}")
+        np.testing.assert_allclose(ia["u_s"][stepped], ib["u_s"][stepped], rtol=1e-6, atol=1e-8, err_msg=f"u_s at {k}")
+        for key in ("constraint_margin", "min_inner_margin"):
+            np.testing.assert_allclose(ia[key], ib[key], rtol=1e-8, atol=1e-8, err_msg=f"{key} at {k}")
+
+
+def test_vector_reset_takes_a_list_of_seeds():
+    venv = gym.make_vec("safeshare/Box-v0", num_envs=3, vectorization_mode="vector_entry_point", safety_filter="state")
+    obs_list, _ = venv.reset(seed=[4, 9, 2])
+    obs_int, _ = venv.reset(seed=4)
+    singles = [gym.make("safeshare/Box-v0", safety_filter="state").reset(seed=s)[0] for s in (4, 9, 2)]
+    np.testing.assert_array_equal(obs_list, np.stack(singles))
+    np.testing.assert_array_equal(obs_int[0], singles[0])
+    with pytest.raises(ValueError, match="list of 3"):
+        venv.reset(seed=[1, 2])
+    with pytest.raises(TypeError, match="seed must be"):
+        venv.reset(seed="7")
