@@ -117,29 +117,23 @@ def regime_seconds_per_step(filt: str | None, N: int, regime: str, steps: int) -
     """Seconds per vector step in a regime, and the fraction of inner periods under the controller.
 
     ``pass``: every env at rest at the set's centre, no action (the law passes ``u_h`` through);
-    ``engaged``: every env started next to the wall ``p1 = -1`` and pushing into it at full stick.
-    Each env is put back at its start before every step, so the regime holds throughout.
+    ``engaged``: every env started at rest 0.1 from the wall ``p1 = -1``, pushing into it at full
+    stick (the controller holds it there). The first steps (the approach) are not timed.
     """
     venv = _vector(filt, N)
-    venv.reset(seed=0)
-    u = venv.unwrapped
-    if regime == "pass":
-        start = np.tile([1.0, 1.75, 0.0, 0.0], (N, 1))
-        act = np.zeros((N, 2), dtype=np.float32)
-    else:
-        rng = np.random.default_rng(0)
-        start = np.column_stack([rng.uniform(-0.95, -0.9, N), rng.uniform(0.5, 3.0, N), np.zeros(N), np.zeros(N)])
-        act = np.tile(np.array([-1.0, 0.0], dtype=np.float32), (N, 1))
-    law = u.law
-    inner0 = 0 if law is None else int(np.sum(law.total_controller_inner_steps))
+    p0 = [1.0, 1.75] if regime == "pass" else [-0.9, 1.75]
+    venv.reset(seed=0, options={"p0": p0})
+    act = np.tile(np.array([0.0, 0.0] if regime == "pass" else [-1.0, 0.0], dtype=np.float32), (N, 1))
+    for _ in range(5):
+        venv.step(act)
+    law = venv.unwrapped.law
+    count = law is not None and hasattr(law, "total_controller_inner_steps")
+    inner0 = int(np.sum(law.total_controller_inner_steps)) if count else 0
     t0 = time.perf_counter()
     for _ in range(steps):
-        u.state[:] = start
         venv.step(act)
     dt = (time.perf_counter() - t0) / steps
-    frac = 0.0
-    if law is not None and hasattr(law, "total_controller_inner_steps"):
-        frac = (int(np.sum(law.total_controller_inner_steps)) - inner0) / (steps * N * u.env.n_inner)
+    frac = (int(np.sum(law.total_controller_inner_steps)) - inner0) / (steps * N * venv.unwrapped.env.n_inner) if count else 0.0
     return dt, frac
 
 
