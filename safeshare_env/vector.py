@@ -9,8 +9,11 @@ per-env ``info`` arrays with their ``_key`` masks, seeds ``seed + i``. With the 
 vector env equals N single envs step for step: discrete outcomes exactly, continuous values up
 to floating-point rounding (BLAS products round differently for different batch sizes).
 
-Differences from the single env's ``info``: ``authority`` is an int array (-1: the operator, else
-the group index) and ``region`` an int array (0 safe, 1 hysteresis, 2 danger).
+``info`` has the single env's keys with the same types, batched: ``authority`` an int array
+(-1: the operator, else the group index), ``region`` an int array (0 safe, 1 hysteresis,
+2 danger), as Gymnasium's ``sync``/``async`` ``make_vec`` of the single env builds them. The
+one difference: output feedback's ``estimate`` and ``estimation_error`` (evaluation-only keys)
+are reported by the single env only.
 """
 
 from __future__ import annotations
