@@ -42,7 +42,9 @@ class SafetyGymnasiumStep(gym.Wrapper):
             raise TypeError(f"SafetyGymnasiumStep wraps a gymnasium.Env, got {type(env).__name__}")
         super().__init__(env)
 
-    def step(self, action: Any) -> tuple[Any, SupportsFloat, float, bool, bool, dict[str, Any]]:  # type: ignore[override]
+    def step(  # type: ignore[override]
+        self, action: Any
+    ) -> tuple[Any, SupportsFloat, float, bool, bool, dict[str, Any]]:
         """Step the wrapped env; return ``(obs, reward, cost, terminated, truncated, info)``."""
         obs, reward, terminated, truncated, info = self.env.step(action)
         if "cost" not in info:
