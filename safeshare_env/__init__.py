@@ -1,13 +1,13 @@
 """SafeShare: a benchmark of safety filters for learned and scripted operators.
 
-Importing the package registers ``safeshare/Box-v0`` and ``safeshare/Obstacle-v0`` with Gymnasium.
+Importing the package registers ``safeshare/Box-v0`` and ``safeshare/Obstacle-v0`` with Gymnasium,
+and ``safeshare/<Env>-<filter>-v0`` (``safeshare/Box-state-v0``, ...) for every registered filter.
 """
 
 from __future__ import annotations
 
-from gymnasium.envs.registration import register, registry
-
 from .env import SafeShareEnv
+from .registration import filtered_id, register_ids
 from .filters import InputLaw, SafetyFilter, SharedControlFilter, SharedControlLaw, make_filter, register_filter
 from .sets import AdmissibleSet, Polytope
 from .system import LinearMechanicalSystem
@@ -23,21 +23,10 @@ __all__ = [
     "SafetyFilter",
     "SharedControlFilter",
     "SharedControlLaw",
+    "filtered_id",
     "make_filter",
     "register_filter",
+    "register_ids",
 ]
 
-if "safeshare/Box-v0" not in registry:
-    register(
-        id="safeshare/Box-v0",
-        entry_point="safeshare_env.registration:make_box",
-        vector_entry_point="safeshare_env.registration:vector_box",
-        max_episode_steps=200,
-    )
-if "safeshare/Obstacle-v0" not in registry:
-    register(
-        id="safeshare/Obstacle-v0",
-        entry_point="safeshare_env.registration:make_obstacle",
-        vector_entry_point="safeshare_env.registration:vector_obstacle",
-        max_episode_steps=240,
-    )
+register_ids()  # the base ids and safeshare/<Env>-<filter>-v0 for every registered filter

@@ -68,8 +68,11 @@ DEFAULT_FILTER_KWARGS: dict[tuple[str, str], dict[str, Any]] = {
 
 
 def available_envs() -> list[str]:
-    """The registered SafeShare ids."""
-    return sorted(k for k in gym.registry if k.startswith("safeshare/"))
+    """The registered SafeShare ids the evaluator runs every filter on: the unfiltered ones (a
+    filtered id, ``safeshare/<Env>-<filter>-v0``, fixes its filter)."""
+    return sorted(
+        k for k, spec in gym.registry.items() if k.startswith("safeshare/") and "fixed_filter" not in spec.kwargs
+    )
 
 
 def resolve_env_id(name: str) -> str:
