@@ -130,3 +130,18 @@ def test_filtered_id_rejects_bad_input_and_new_filters_get_ids():
             FILTERS.pop(name, None)
         for base in BASE_IDS:
             gym.registry.pop(f"{base[:-3]}-state_copy-v0", None)
+
+
+def test_help_documents_how_the_filter_is_passed():
+    import pydoc
+
+    from safeshare_env import SafeShareEnv, SafetyFilter
+
+    text = pydoc.render_doc(SafeShareEnv)
+    args = text[text.index("## Arguments"):text.index("## Version History")]
+    for word in ("safety_filter", "filter_kwargs", "gym.make_vec", "safeshare/<Env>-<filter>-v0", *FILTERS):
+        assert word in args, word
+    # the two documented ways give the same env
+    made = gym.make("safeshare/Box-v0", safety_filter="state", filter_kwargs={"b1": 0.3, "b2": 0.6})
+    wrapped = gym.wrappers.TimeLimit(SafetyFilter(SafeShareEnv(), "state", b1=0.3, b2=0.6), 200)
+    _assert_same(_rollout(made), _rollout(wrapped))
