@@ -145,3 +145,9 @@ def test_help_documents_how_the_filter_is_passed():
     made = gym.make("safeshare/Box-v0", safety_filter="state", filter_kwargs={"b1": 0.3, "b2": 0.6})
     wrapped = gym.wrappers.TimeLimit(SafetyFilter(SafeShareEnv(), "state", b1=0.3, b2=0.6), 200)
     _assert_same(_rollout(made), _rollout(wrapped))
+
+
+def test_module_prefixed_id_for_tools_that_only_call_gym_make():
+    # "safeshare_env:<id>" makes Gymnasium import the package (and register the ids) first
+    env = gym.make("safeshare_env:safeshare/Box-state-v0")
+    assert env.spec.id == "safeshare/Box-state-v0" and env.unwrapped.input_law.name == "state"
