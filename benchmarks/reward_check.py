@@ -26,7 +26,7 @@ if str(ROOT) not in sys.path:
 
 import numpy as np  # noqa: E402
 
-import train as train_mod  # noqa: E402  (the top-level train.py)
+from safeshare_env import training as train_mod  # noqa: E402  (train.py's logic)
 
 
 def evaluate(model_path: Path, filter_name: str, episodes: int, seed: int) -> dict[str, Any]:

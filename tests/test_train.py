@@ -1,4 +1,4 @@
-"""train.py: tiny training runs in subprocesses (PPO, SAC, TD3), metrics, resume, reproducibility."""
+"""train.py / safeshare_env.training: tiny training runs (PPO, SAC, TD3), metrics, curves, resume, reproducibility."""
 
 import csv
 import json
@@ -12,6 +12,18 @@ import numpy as np
 import pytest
 
 from agents import resolve_operator
+from safeshare_env.filters import FILTERS
+from safeshare_env.training import (
+    CURVE_COLUMNS,
+    build_parser,
+    filter_choices,
+    format_summary,
+    plot_training_curves,
+    progress_bar_available,
+    read_training_metrics,
+    train,
+)
+from safeshare_env.training import run as training_run
 
 ROOT = Path(__file__).resolve().parents[1]
 QUIET = ["--no-progress-bar", "--torch-threads", "1"]
@@ -64,8 +76,24 @@ def test_help_lists_every_setting():
     assert "output" in res.stdout and "td3" in res.stdout
 
 
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+def _assert_curves(out, n_episodes):
+    """training_curves.png is a real PNG of three panels' size; its data has one row per episode."""
+    png = Path(out) / "training_curves.png"
+    assert png.read_bytes()[:8] == PNG_MAGIC
+    import matplotlib.image
+
+    img = matplotlib.image.imread(png)
+    assert img.shape[0] >= 600 and img.shape[1] >= 600 and img.std() > 0.01  # drawn, not blank
+    data = read_training_metrics(Path(out) / "training_metrics.csv")
+    assert set(CURVE_COLUMNS) <= set(data)
+    assert len(data["timesteps"]) == n_episodes and np.all(np.diff(data["timesteps"]) > 0)
+
+
 def test_ppo_filtered_writes_outputs_and_no_training_violations(ppo_run):
-    for name in ["model.zip", "config.json", "training_metrics.csv", "progress.csv"]:
+    for name in ["model.zip", "config.json", "training_metrics.csv", "training_curves.png", "progress.csv"]:
         assert (ppo_run / name).is_file(), name
     rows = _rows(ppo_run)
     assert len(rows) == 5  # 1024 steps, 200-step episodes
@@ -79,6 +107,11 @@ def test_ppo_filtered_writes_outputs_and_no_training_violations(ppo_run):
     assert cfg["summary"]["num_timesteps"] == 1024
     progress = (ppo_run / "progress.csv").read_text().splitlines()[0]
     assert "safety/cumulative_cost" in progress and "rollout/ep_return" in progress
+    _assert_curves(ppo_run, 5)
+    s = cfg["summary"]
+    assert s["training_curves"].endswith("training_curves.png") and s["final_episodes"] == 5
+    assert s["final_mean_return"] == pytest.approx(np.mean([float(r["ep_return"]) for r in rows]))
+    assert s["final_mean_cost"] == 0.0 and s["final_mean_interventions"] > 0
 
 
 def test_saved_model_loads_as_operator_and_acts(ppo_run):
@@ -140,9 +173,10 @@ def test_bad_arguments_exit_with_clear_message(tmp_path):
     assert res.returncode == 2 and "--timesteps must be >= 1" in res.stderr
     res = _train(tmp_path, "--resume", "--timesteps", "10")
     assert res.returncode == 2 and "no checkpoint" in res.stderr
-    res = _train(tmp_path, "--filter", "output", "--timesteps", "10")
-    if res.returncode != 0:  # the output filter may not be registered yet
-        assert res.returncode == 2 and "output" in res.stderr
+    res = _train(tmp_path, "--n-steps", "1", "--timesteps", "10")
+    assert res.returncode == 2 and "--n-steps must be >= 2" in res.stderr
+    res = _train(tmp_path, "--env", "safeshare/Nope-v0", "--timesteps", "10")
+    assert res.returncode == 2 and "not a registered Gymnasium id" in res.stderr and "safeshare/Box-v0" in res.stderr
 
 
 def test_batched_vector_env_training(tmp_path):
@@ -153,3 +187,87 @@ def test_batched_vector_env_training(tmp_path):
     assert len(rows) >= 4
     assert all(float(r["ep_cost"]) == 0.0 for r in rows)
     assert (tmp_path / "model.zip").is_file()
+
+
+# -- every registered filter --------------------------------------------------------------------
+def test_filter_choices_are_the_registry():
+    assert filter_choices() == ("none", *sorted(FILTERS))
+    assert {"state", "output", "cbf", "projection"} <= set(filter_choices())
+    action = next(a for a in build_parser()._actions if a.dest == "filter")
+    assert tuple(action.choices) == filter_choices()
+
+
+def test_a_filter_registered_later_is_accepted(monkeypatch):
+    monkeypatch.setitem(FILTERS, "my_filter", FILTERS["state"])
+    assert "my_filter" in filter_choices()
+    assert build_parser().parse_args(["--filter", "my_filter"]).filter == "my_filter"
+
+
+def test_filter_cbf_tiny_run_with_progress_bar_and_summary(tmp_path):
+    """train.py --filter cbf: no training violation, the curves, the bar (rich installed), the summary."""
+    cmd = [sys.executable, "train.py", "--out", str(tmp_path), "--filter", "cbf", "--timesteps", "400",
+           "--n-steps", "200", "--batch-size", "50", "--checkpoint-freq", "400", "--seed", "2"]
+    res = _ok(subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=120))
+    cfg = json.loads((tmp_path / "config.json").read_text())
+    assert cfg["settings"]["filter"] == "cbf"
+    assert cfg["monitor_info_keywords"] == ["total_cost", "total_violations", "total_interventions"]
+    rows = _rows(tmp_path)
+    assert len(rows) == 2 and all(float(r["ep_cost"]) == 0.0 for r in rows)
+    _assert_curves(tmp_path, 2)
+    bar_ok, why_not = progress_bar_available()
+    assert cfg["progress_bar"] is bar_ok
+    if bar_ok:
+        assert "400/400" in res.stdout  # SB3's rich bar (on stdout), finished
+    else:
+        assert why_not in res.stderr
+    assert "trained 400 steps of PPO on safeshare/Box-v0 (filter: cbf)" in res.stdout
+    assert "steps/s" in res.stdout and "mean return" in res.stdout and "training_curves.png" in res.stdout
+    assert str(tmp_path) in res.stdout
+
+
+def test_unknown_filter_is_refused_with_the_registered_names(tmp_path):
+    res = _train(tmp_path / "x", "--filter", "bogus", "--timesteps", "10")
+    assert res.returncode == 2 and "bogus" in res.stderr
+    assert all(name in res.stderr for name in filter_choices())
+    assert not (tmp_path / "x").exists()
+    with pytest.raises(ValueError, match=r"filter must be one of \['none', 'cbf'"):
+        train(filter="bogus", out=str(tmp_path / "y"))
+    with pytest.raises(TypeError, match="unknown training setting.*'filters'.*expected some of"):
+        train(filters="cbf", out=str(tmp_path / "y"))
+    with pytest.raises(TypeError, match="timesteps must be int, got str"):
+        train(timesteps="100", out=str(tmp_path / "y"))
+    with pytest.raises(TypeError, match="config must be a TrainConfig"):
+        train({"filter": "cbf"})
+    assert not (tmp_path / "y").exists()
+
+
+# -- the package API, the progress note, the curves ---------------------------------------------
+def test_train_in_process_without_rich_says_so(tmp_path, monkeypatch, capsys):
+    """train(...) from Python; with rich missing, one clear line on stderr instead of a silent no-bar."""
+    real = training_run._installed
+    monkeypatch.setattr(training_run, "_installed", lambda *n: "rich" not in n and real(*n))
+    ok, why_not = progress_bar_available()
+    assert not ok and "rich" in why_not and "pip install rich" in why_not and "\n" not in why_not
+    summary = train(filter="projection", timesteps=256, n_steps=128, checkpoint_freq=256, out=str(tmp_path),
+                    torch_threads=1)
+    err = capsys.readouterr().err
+    assert why_not in err
+    cfg = json.loads((tmp_path / "config.json").read_text())
+    assert cfg["progress_bar"] is False and cfg["settings"]["progress_bar"] is True
+    assert summary["trained_timesteps"] == 256 and summary["episodes"] == 1
+    assert summary["steps_per_second"] > 0 and summary["wall_seconds"] >= summary["train_seconds"]
+    _assert_curves(tmp_path, 1)
+    text = format_summary(summary)
+    assert "trained 256 steps" in text and "last 1 of 1 episodes" in text and str(tmp_path) in text
+
+
+def test_curves_without_episodes_and_bad_input(tmp_path):
+    csv_path = tmp_path / "m.csv"
+    csv_path.write_text("episode,timesteps,ep_return,ep_cost,ep_interventions\n")
+    png = plot_training_curves(csv_path, tmp_path / "c.png", title="empty")
+    assert png.read_bytes()[:8] == PNG_MAGIC
+    with pytest.raises(ValueError, match="window must be an int >= 1"):
+        plot_training_curves(csv_path, tmp_path / "c.png", window=0)
+    (tmp_path / "bad.csv").write_text("episode,timesteps,ep_return\n1,200,-3.0\n")
+    with pytest.raises(ValueError, match=r"lacks the column\(s\) \['ep_cost', 'ep_interventions'\]"):
+        plot_training_curves(tmp_path / "bad.csv", tmp_path / "c.png")

@@ -1,0 +1,179 @@
+"""Settings of a training run and the command line built from them."""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import dataclasses
+import inspect
+import math
+import textwrap
+from dataclasses import dataclass, field
+from typing import Any, Sequence
+
+__all__ = ["ALGOS", "OFF_POLICY", "TrainConfig", "filter_choices", "build_parser", "parse_args"]
+
+ALGOS = ("ppo", "sac", "td3")
+OFF_POLICY = ("sac", "td3")
+
+
+def filter_choices() -> tuple[str, ...]:
+    """``"none"`` (unfiltered) and every filter in :data:`safeshare_env.filters.FILTERS`, sorted.
+
+    Read from the registry each time, so a filter registered with
+    :func:`safeshare_env.register_filter` before training is accepted too.
+    """
+    from ..filters import FILTERS
+
+    return ("none", *sorted(FILTERS))
+
+
+@dataclass
+class TrainConfig:
+    """Settings of one training run (the command line is built from these fields)."""
+
+    env: str = "safeshare/Box-v0"
+    """Gymnasium id of the environment (``safeshare/...``)."""
+    algo: str = field(default="ppo", metadata={"choices": lambda: ALGOS})
+    """SB3 algorithm: ppo (on-policy), sac or td3 (off-policy)."""
+    filter: str = field(default="none", metadata={"choices": filter_choices})
+    """Safety filter between the agent and the plant: none, or a registered filter name."""
+    timesteps: int = 100_000
+    """Environment steps to train (with --resume: steps to train in addition to the checkpoint's)."""
+    seed: int = 0
+    """Seed of everything: Python, NumPy, torch, the envs (env i gets seed + i) and the algorithm."""
+    out: str = "runs/train"
+    """Output directory (model.zip, config.json, training_metrics.csv, training_curves.png, checkpoints/, logs)."""
+    n_envs: int = 1
+    """Number of envs stepped in parallel (a DummyVecEnv, or with --batched one batched vector env)."""
+    batched: bool = False
+    """Step the n_envs envs as one batched SafeShare vector env (numpy over the batch) instead of a DummyVecEnv."""
+    resume: bool = False
+    """Continue from the latest checkpoint in OUT/checkpoints (and its replay buffer for sac/td3)."""
+    n_steps: int = 2048
+    """PPO: steps per env per rollout (use a small value such as 256 for tiny budgets)."""
+    batch_size: int = 0
+    """Minibatch size; 0 = the algorithm's default (PPO: min(64, n_steps * n_envs); SAC/TD3: 256)."""
+    learning_starts: int = 100
+    """SAC/TD3: steps of random actions collected before the first gradient step."""
+    buffer_size: int = 1_000_000
+    """SAC/TD3: replay buffer capacity (it is pickled with every checkpoint: keep it small for short runs)."""
+    learning_rate: float = 3e-4
+    """Learning rate of the optimiser (SB3's default for all three algorithms)."""
+    checkpoint_freq: int = 10_000
+    """Save a checkpoint every this many environment steps (counted over all envs)."""
+    progress_bar: bool = True
+    """Show SB3's progress bar (it needs tqdm and rich; a one-line note says so if one is missing)."""
+    torch_threads: int = 1
+    """Number of torch CPU threads (1 keeps runs reproducible and fast: this MLP is too small for more)."""
+    verbose: int = 0
+    """SB3 verbosity: 0 quiet, 1 training info."""
+
+    def validate(self) -> None:
+        """Check every field.
+
+        Raises:
+            TypeError: a field of the wrong type (the message names it, the expected and the actual type).
+            ValueError: a value out of range or not among the choices (the message lists them).
+        """
+        for f in dataclasses.fields(self):
+            val = getattr(self, f.name)
+            expected = {"int": int, "float": float, "str": str, "bool": bool}[str(f.type)]
+            if expected is float and isinstance(val, int) and not isinstance(val, bool):
+                continue
+            if not isinstance(val, expected) or (expected is int and isinstance(val, bool)):
+                raise TypeError(f"{f.name} must be {expected.__name__}, got {type(val).__name__} ({val!r})")
+            choices = _choices(f)
+            if choices is not None and val not in choices:
+                raise ValueError(f"{f.name} must be one of {list(choices)}, got {val!r}")
+        for name, low in (("timesteps", 1), ("n_envs", 1), ("n_steps", 2), ("checkpoint_freq", 1),
+                          ("torch_threads", 1), ("buffer_size", 1), ("batch_size", 0), ("learning_starts", 0),
+                          ("seed", 0), ("verbose", 0)):
+            if getattr(self, name) < low:
+                raise ValueError(f"--{name.replace('_', '-')} must be >= {low}, got {getattr(self, name)}")
+        if not (math.isfinite(self.learning_rate) and self.learning_rate > 0):
+            raise ValueError(f"--learning-rate must be finite and > 0, got {self.learning_rate}")
+        if not self.env:
+            raise ValueError("--env must be a non-empty Gymnasium id")
+        if not self.out:
+            raise ValueError("--out must be a non-empty directory path")
+
+    @classmethod
+    def from_settings(cls, base: TrainConfig | None = None, **settings: Any) -> TrainConfig:
+        """``base`` (or the defaults) with ``settings`` replaced, validated.
+
+        Raises:
+            TypeError: an unknown setting (the message lists the known ones) or a wrong type.
+            ValueError: a bad value.
+        """
+        names = [f.name for f in dataclasses.fields(cls)]
+        unknown = sorted(set(settings) - set(names))
+        if unknown:
+            raise TypeError(f"unknown training setting(s) {unknown}; expected some of {names}")
+        cfg = dataclasses.replace(base if base is not None else cls(), **settings)
+        cfg.validate()
+        return cfg
+
+
+def _choices(f: dataclasses.Field) -> tuple[str, ...] | None:
+    choices = f.metadata.get("choices")
+    return None if choices is None else tuple(choices())
+
+
+def _field_docs(cls: type) -> dict[str, str]:
+    """The attribute docstrings (the string right after each field) of a dataclass, from its source."""
+    try:
+        tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
+    except (OSError, TypeError):  # pragma: no cover - source unavailable (frozen app)
+        return {}
+    body = tree.body[0].body  # type: ignore[attr-defined]
+    docs: dict[str, str] = {}
+    for node, nxt in zip(body, body[1:]):
+        if (
+            isinstance(node, ast.AnnAssign)
+            and isinstance(node.target, ast.Name)
+            and isinstance(nxt, ast.Expr)
+            and isinstance(nxt.value, ast.Constant)
+            and isinstance(nxt.value.value, str)
+        ):
+            docs[node.target.id] = " ".join(nxt.value.value.split())
+    return docs
+
+
+def build_parser(prog: str = "train.py") -> argparse.ArgumentParser:
+    """argparse parser with one option per :class:`TrainConfig` field (help = the field's docstring).
+
+    The ``--algo`` and ``--filter`` choices are the algorithms and the registered filters
+    (:func:`filter_choices`) at the time of the call.
+    """
+    parser = argparse.ArgumentParser(
+        prog=prog,
+        description="Train an SB3 operator on a SafeShare env, unfiltered or behind a safety filter. "
+                    "Writes model.zip, config.json, training_metrics.csv and training_curves.png to --out.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    docs = _field_docs(TrainConfig)
+    types = {"int": int, "float": float, "str": str}
+    for f in dataclasses.fields(TrainConfig):
+        flag = "--" + f.name.replace("_", "-")
+        helptext = docs.get(f.name, "").replace("``", "")  # plain text in --help, not RST
+        choices = _choices(f)
+        if str(f.type) == "bool":
+            parser.add_argument(flag, dest=f.name, action=argparse.BooleanOptionalAction, default=f.default,
+                                help=helptext)
+        else:
+            parser.add_argument(flag, dest=f.name, type=types[str(f.type)], default=f.default, choices=choices,
+                                help=helptext)
+    return parser
+
+
+def parse_args(argv: Sequence[str] | None = None, prog: str = "train.py") -> TrainConfig:
+    """Parse the command line into a validated :class:`TrainConfig` (exit 2 with a message if bad)."""
+    parser = build_parser(prog)
+    ns = parser.parse_args(argv)
+    cfg = TrainConfig(**vars(ns))
+    try:
+        cfg.validate()
+    except (TypeError, ValueError) as exc:
+        parser.error(str(exc))
+    return cfg
