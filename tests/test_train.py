@@ -271,3 +271,32 @@ def test_curves_without_episodes_and_bad_input(tmp_path):
     (tmp_path / "bad.csv").write_text("episode,timesteps,ep_return\n1,200,-3.0\n")
     with pytest.raises(ValueError, match=r"lacks the column\(s\) \['ep_cost', 'ep_interventions'\]"):
         plot_training_curves(tmp_path / "bad.csv", tmp_path / "c.png")
+
+
+# -- rl_zoo3's hyperparameter file (checked where PyYAML / rl_zoo3 are installed) ---------------
+def test_rl_zoo3_hyperparams_make_the_monitored_env():
+    yaml = pytest.importorskip("yaml")
+    conf = yaml.safe_load((ROOT / "hyperparams" / "ppo.yml").read_text())
+    assert set(conf) == {"safeshare/Box-v0", "safeshare/Obstacle-v0"}
+    for env_id, hp in conf.items():
+        assert hp["policy"] == "MlpPolicy" and hp["n_timesteps"] > 0
+        keywords = eval(hp["monitor_kwargs"])["info_keywords"]  # rl_zoo3 evals this string too
+        assert "total_cost" in keywords and "total_interventions" in keywords
+        env = gym.make(env_id, **hp["env_kwargs"])
+        env.reset(seed=0)
+        *_, info = env.step(env.action_space.sample())
+        assert all(k in info for k in keywords), (env_id, keywords)
+        env.close()
+
+
+def test_rl_zoo3_trains_with_the_hyperparams(tmp_path):
+    pytest.importorskip("rl_zoo3")
+    cmd = [sys.executable, "-m", "rl_zoo3.train", "--algo", "ppo", "--env", "safeshare/Box-v0",
+           "--gym-packages", "safeshare_env", "--conf-file", "hyperparams/ppo.yml", "--num-threads", "1",
+           "--device", "cpu", "--seed", "0", "-f", str(tmp_path), "-n", "400", "--eval-freq", "-1",
+           "--hyperparams", "n_steps:200", "batch_size:50"]
+    _ok(subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=120))
+    (monitor,) = tmp_path.glob("ppo/safeshare-Box-v0_*/0.monitor.csv")
+    lines = monitor.read_text().splitlines()
+    assert lines[1] == "r,l,t,total_cost,total_violations,total_interventions" and len(lines) == 4
+    assert all(float(line.split(",")[3]) == 0.0 for line in lines[2:])  # behind `state`: no cost
