@@ -1,32 +1,27 @@
 """SafeShare evaluation: filtered vs unfiltered operation of scripted and learned operators.
 
-``python evaluate.py`` runs the default benchmark (``safeshare/Box-v0`` and
-``safeshare/Obstacle-v0``, their default scripted operators, filters none, state and output,
-paired seeds) and writes ``metrics.json``, ``metrics.csv``, figures and ``report.md`` into
-``reports/<timestamp>/``; ``--env``, ``--operator`` (a name or a saved SB3 ``.zip``), ``--filters``,
-``--episodes``, ``--seed``, ``--workers`` and ``--out`` change it.
-``python evaluate.py demo`` runs the quick demo (adversaries on ``safeshare/Box-v0``, unfiltered
-and filtered, same seeds; it prints violating inner steps and interventions).
-``python evaluate.py paper --out DIR`` reproduces the paper's figures 1-3 with ``paper.md``.
-``python evaluate.py campaign --episodes N --out DIR`` runs the randomized adversarial safety
-campaign (random systems and the registered envs, every adversary, filtered vs unfiltered over
-the same seeds) and writes ``metrics.json``, ``report.md``, ``episodes.csv`` and a histogram of
-per-episode worst margins.
+The command line (``python evaluate.py --help`` prints it as plain text, see :func:`description`):
+the benchmark report (no command), ``demo``, ``paper`` and ``campaign``; the report, the
+campaign and the robustness sweeps run their episodes in this process, in ``--workers``
+processes, or as Ray tasks (``--backend ray [--address ADDR]``), and show progress bars
+(``--quiet``: none). The report ends with a summary table per env and filter.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+import textwrap
 import time
 from dataclasses import dataclass
 
 import gymnasium as gym
-from tqdm import tqdm
 
 import agents
 import safeshare_env  # noqa: F401  (registers the ids)
 from safeshare_env.campaign import ADVERSARIES, run_episode
+from safeshare_env.evaluation.backend import BACKENDS, RAY_INSTALL_HINT, Progress
+from safeshare_env.filters import FILTERS
 
 
 @dataclass
@@ -39,6 +34,8 @@ class DemoArgs:
     """episodes per (operator, filter)"""
     seed: int = 0
     """base seed: episode k uses seed + k for the start, the goal and the operator"""
+    progress: bool = True
+    """show a progress bar on stderr"""
 
 
 def demo(args: DemoArgs) -> int:
@@ -46,7 +43,7 @@ def demo(args: DemoArgs) -> int:
     rows = []
     t0 = time.perf_counter()
     jobs = [(op, filt) for op in ADVERSARIES for filt in (None, "state")]
-    with tqdm(total=len(jobs) * args.episodes, desc="demo", unit="ep", file=sys.stderr) as bar:
+    with Progress(len(jobs) * args.episodes, "demo", enabled=args.progress) as bar:
         for op_name, filt in jobs:
             env = gym.make(args.env, safety_filter=filt)
             op = agents.make_operator(op_name, env, seed=args.seed)
@@ -69,17 +66,82 @@ def demo(args: DemoArgs) -> int:
     return 0
 
 
+def filter_names() -> list[str]:
+    """``none`` and the registered filters (:data:`safeshare_env.filters.FILTERS`), in registration order."""
+    return ["none", *FILTERS]
+
+
+def _default_filters() -> str:
+    from safeshare_env.evaluation.runner import DEFAULT_FILTERS
+
+    return ",".join("none" if f is None else f for f in DEFAULT_FILTERS)
+
+
+def description() -> str:
+    """The text of ``evaluate.py --help`` (plain text; the filters come from the registry)."""
+    from safeshare_env.evaluation.runner import DEFAULT_ENVS, DEFAULT_EPISODES, DEFAULT_OPERATORS
+    from safeshare_env.evaluation.sweep import AXES
+
+    ops = "; ".join(f"{e.split('/')[-1]}: {' '.join(o)}" for e, o in DEFAULT_OPERATORS.items())
+    intro = textwrap.fill(
+        "With no command, runs the benchmark report: every env, operator and filter over paired seeds (episode k "
+        "uses seed + k under every filter), writes metrics.json, metrics.csv, figures and report.md into --out "
+        "(default reports/<UTC timestamp>/) and prints a summary table per env and filter. "
+        f"Defaults: envs {' '.join(DEFAULT_ENVS)}; operators {ops}; filters {_default_filters()}; "
+        f"{DEFAULT_EPISODES} episodes.", width=96)
+    return f"""SafeShare evaluation: filtered vs unfiltered operation of scripted and learned operators.
+
+{intro}
+
+filters: {', '.join(filter_names())} ('none': unfiltered; the registered safety filters)
+sweep axes: {', '.join(AXES)}
+backends: local (default; --workers K processes) or ray (Ray tasks on a local Ray, or on the
+  cluster at --address; needs: {RAY_INSTALL_HINT})
+
+commands:
+  demo       adversaries on Box-v0, filtered vs unfiltered, printed table
+  paper      reproduce the paper's Fig. 1-3 and write paper.md
+  campaign   randomized adversarial safety campaign (python evaluate.py campaign --help)
+
+examples:
+  python evaluate.py --workers 2
+  python evaluate.py --env Box-v0 --operator goal_reacher runs/ppo_box_state/model.zip \\
+      --filters none,state,cbf --episodes 50 --seed 100 --workers 2 --out reports/ppo
+  python evaluate.py --sweep model_mismatch --values 0,0.1,0.2 --episodes 5 --out reports/mm
+  python evaluate.py --backend ray                     # a local Ray, every CPU
+  python evaluate.py --backend ray --address auto      # the cluster started by `ray start --head`
+"""
+
+
+def _check_backend_args(ns_backend: str, workers: int | None, address: str | None,
+                        parser: argparse.ArgumentParser) -> int:
+    """The workers to use; exits with status 2 on a backend that cannot run as asked."""
+    from safeshare_env.evaluation.backend import check_backend
+
+    if workers is not None and workers < 1:
+        parser.error(f"--workers must be >= 1, got {workers}")
+    if ns_backend == "ray" and workers is not None:
+        parser.error("--workers is for --backend local; Ray runs on every CPU of the local Ray or of the cluster "
+                     "(to use fewer, start one with `ray start --head --num-cpus K` and pass --address)")
+    if ns_backend == "local" and address is not None:
+        parser.error("--address needs --backend ray")
+    try:
+        check_backend(ns_backend, workers or 1, address)
+    except (ImportError, ValueError) as exc:
+        parser.error(str(exc))
+    return workers or 1
+
+
 def _benchmark(ns: argparse.Namespace, parser: argparse.ArgumentParser, argv: list[str]) -> int:
-    """Run the evaluation the options describe and write its report."""
+    """Run the evaluation the options describe, write its report and print the summary table."""
     from pathlib import Path
 
-    from safeshare_env.evaluation.report import write_report
+    from safeshare_env.evaluation.report import summary_table, write_report
     from safeshare_env.evaluation.runner import DEFAULT_ENVS, DEFAULT_OPERATORS, EvalConfig, evaluate, parse_filters, resolve_env_id
 
     if ns.bench_episodes < 1:
         parser.error(f"--episodes must be >= 1, got {ns.bench_episodes}")
-    if ns.workers < 1:
-        parser.error(f"--workers must be >= 1, got {ns.workers}")
+    workers = _check_backend_args(ns.backend, ns.workers, ns.address, parser)
     try:
         envs = [resolve_env_id(e) for e in (ns.envs or DEFAULT_ENVS)]
         if len(set(envs)) != len(envs):
@@ -92,7 +154,8 @@ def _benchmark(ns: argparse.Namespace, parser: argparse.ArgumentParser, argv: li
             if len(set(ops)) != len(ops):
                 raise ValueError(f"--operator repeats a name: {ops}")
         config = EvalConfig(envs=envs, operators=operators, filters=filters, episodes=ns.bench_episodes,
-                            seed=ns.bench_seed, workers=ns.workers)
+                            seed=ns.bench_seed, workers=workers, progress=not ns.quiet, backend=ns.backend,
+                            address=ns.address)
         out = Path(ns.out) if ns.out else Path("reports") / time.strftime("%Y%m%d-%H%M%S", time.gmtime())
         if ns.sweep or ns.values:
             from safeshare_env.evaluation.sweep import parse_values, run_sweep
@@ -107,6 +170,7 @@ def _benchmark(ns: argparse.Namespace, parser: argparse.ArgumentParser, argv: li
     except ValueError as exc:
         parser.error(str(exc))
     report = write_report(out, ev, command=" ".join(["python evaluate.py", *argv]))
+    print(f"\n{summary_table(ev.records)}\n")
     print(f"wrote {report} (and metrics.json, metrics.csv, figures) in {ev.wall_time_s:.1f} s")
     return 0
 
@@ -120,9 +184,12 @@ lookahead_attacker on --lookahead-fraction of the cases if it is registered) and
 --episodes-per-case episodes as one vector env. Every case runs filtered (--filter) and
 unfiltered over the same seeds. A configuration the filter refuses (ValueError) is counted as
 a refusal. Writes DIR/metrics.json (with schema.json), report.md, episodes.csv and
-worst_margins.png, and prints the summary table. The numbers do not depend on --workers.
+worst_margins.png, and prints the summary table. The numbers depend neither on --workers nor
+on --backend.
 
-example: python evaluate.py campaign --episodes 400 --out /tmp/camp --workers 2
+examples:
+  python evaluate.py campaign --episodes 400 --out /tmp/camp --workers 2
+  python evaluate.py campaign --episodes 10000 --out /tmp/camp --backend ray --address auto
 """
 
 
@@ -144,11 +211,13 @@ def _campaign(ns: argparse.Namespace, parser: argparse.ArgumentParser, argv: lis
         parser.error(f"--filter-kwargs must be a JSON object: {exc}")
     if fk is not None and not isinstance(fk, dict):
         parser.error(f"--filter-kwargs must be a JSON object, got {ns.camp_filter_kwargs!r}")
+    workers = _check_backend_args(ns.camp_backend, ns.camp_workers, ns.camp_address, parser)
     try:
         config = CampaignConfig(
             episodes=ns.camp_episodes, seed=ns.camp_seed, safety_filter=ns.camp_filter, filter_kwargs=fk,
-            episodes_per_case=ns.camp_per_case, workers=ns.camp_workers, box_fraction=ns.camp_box,
+            episodes_per_case=ns.camp_per_case, workers=workers, box_fraction=ns.camp_box,
             obstacle_fraction=ns.camp_obstacle, lookahead_fraction=ns.camp_lookahead, max_steps=ns.camp_max_steps,
+            progress=not ns.camp_quiet, backend=ns.camp_backend, address=ns.camp_address,
         )
     except ValueError as exc:
         parser.error(str(exc))
@@ -160,36 +229,51 @@ def _campaign(ns: argparse.Namespace, parser: argparse.ArgumentParser, argv: lis
     return 0
 
 
+def _add_run_options(p: argparse.ArgumentParser, prefix: str = "", workers_metavar: str = "K") -> None:
+    """--workers, --backend, --address and --quiet (dests prefixed with ``prefix``)."""
+    p.add_argument("--workers", dest=f"{prefix}workers", type=int, default=None, metavar=workers_metavar,
+                   help="local processes (--backend local; default 1)")
+    p.add_argument("--backend", dest=f"{prefix}backend", default="local", choices=BACKENDS,
+                   help="where the episodes run: local processes, or Ray tasks (default %(default)s)")
+    p.add_argument("--address", dest=f"{prefix}address", default=None, metavar="ADDR",
+                   help="--backend ray: a running Ray cluster ('auto' for the one `ray start --head` started "
+                        "here, HOST:6379, ray://HOST:10001); default: start a local Ray")
+    p.add_argument("--quiet", dest=f"{prefix}quiet", action="store_true",
+                   help="no progress bar (off a terminal the bar is one line per tenth of the run)")
+
+
 def main(argv: list[str] | None = None) -> int:
-    """The command line: the benchmark (no subcommand), ``demo`` or ``paper``."""
+    """The command line: the benchmark (no subcommand), ``demo``, ``paper`` or ``campaign``."""
     argv = list(sys.argv[1:] if argv is None else argv)
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(prog="evaluate.py", description=description(),
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--env", dest="envs", nargs="+", metavar="ID",
-                        help="environment ids (default: safeshare/Box-v0 safeshare/Obstacle-v0)")
+                        help="environment ids (Box-v0 is read as safeshare/Box-v0; default: both registered envs)")
     parser.add_argument("--operator", dest="operators", nargs="+", metavar="NAME_OR_MODEL_PATH",
-                        help="registered operators or saved SB3 .zip models, for every env (default: per env, "
-                             "Box-v0: goal_reacher random_joystick wall_pusher noisy; "
-                             "Obstacle-v0: circle_tracker random_joystick wall_pusher)")
-    parser.add_argument("--filters", default="none,state,output,cbf,projection", metavar="LIST",
-                        help="comma-separated filters, 'none' for unfiltered (default %(default)s)")
+                        help="registered operators or saved SB3 .zip models, used on every env (default: per env, "
+                             "see above); a model is labelled by its run directory")
+    parser.add_argument("--filters", default=_default_filters(), metavar="LIST",
+                        help=f"comma-separated, among {', '.join(filter_names())} (default %(default)s)")
     parser.add_argument("--episodes", dest="bench_episodes", type=int, default=None, metavar="N",
                         help="episodes per (env, operator, filter) (default 20)")
     parser.add_argument("--seed", dest="bench_seed", type=int, default=0, metavar="S",
                         help="base seed: episode k uses seed + k under every filter (default %(default)s)")
-    parser.add_argument("--workers", type=int, default=1, metavar="K", help="processes (default %(default)s)")
     parser.add_argument("--out", default=None, metavar="DIR", help="output directory (default reports/<UTC timestamp>)")
-    parser.add_argument("--sweep", default=None, metavar="AXIS",
-                        choices=["model_mismatch", "measurement_noise", "u_max", "disturbance"],
-                        help="robustness sweep along an env argument: model_mismatch, measurement_noise, u_max "
-                             "or disturbance (with --values); writes sweep.md, sweep.json, sweep_AXIS.png")
+    from safeshare_env.evaluation.sweep import AXES
+
+    parser.add_argument("--sweep", default=None, metavar="AXIS", choices=list(AXES),
+                        help=f"robustness sweep along an env argument, one of {', '.join(AXES)} (with --values); "
+                             "writes sweep.md, sweep.json, sweep_AXIS.png")
     parser.add_argument("--values", default=None, metavar="LIST",
                         help="the sweep's values, comma-separated (u_max: 'inf' for no saturation)")
+    _add_run_options(parser)
     sub = parser.add_subparsers(dest="command", metavar="{demo,paper,campaign}")
     p_demo = sub.add_parser("demo", help="adversaries on Box-v0, filtered vs unfiltered, printed table")
     d = DemoArgs()
     p_demo.add_argument("--env", default=d.env, help="environment id (default %(default)s)")
     p_demo.add_argument("--episodes", type=int, default=d.episodes, help="episodes per row (default %(default)s)")
     p_demo.add_argument("--seed", type=int, default=d.seed, help="base seed (default %(default)s)")
+    p_demo.add_argument("--quiet", dest="demo_quiet", action="store_true", help="no progress bar")
     p_paper = sub.add_parser("paper", help="reproduce the paper's Fig. 1-3 and write paper.md")
     p_paper.add_argument("--out", required=True, help="output directory")
     from safeshare_env.evaluation.safety_campaign import CampaignConfig
@@ -203,11 +287,9 @@ def main(argv: list[str] | None = None) -> int:
     p_camp.add_argument("--seed", dest="camp_seed", type=int, default=c.seed, metavar="S",
                         help="the seed every case is drawn from (default %(default)s)")
     p_camp.add_argument("--filter", dest="camp_filter", default=c.safety_filter, metavar="NAME",
-                        help="the filtered arm's safety filter (default %(default)s)")
+                        help=f"the filtered arm's safety filter, one of {', '.join(FILTERS)} (default %(default)s)")
     p_camp.add_argument("--filter-kwargs", dest="camp_filter_kwargs", default=None, metavar="JSON",
                         help='its parameters as a JSON object, e.g. \'{"b1": 0.2, "b2": 0.5}\'')
-    p_camp.add_argument("--workers", dest="camp_workers", type=int, default=c.workers, metavar="W",
-                        help="processes (default %(default)s)")
     p_camp.add_argument("--episodes-per-case", dest="camp_per_case", type=int, default=c.episodes_per_case,
                         metavar="K", help="episodes per case, the envs of one vector env (default %(default)s)")
     p_camp.add_argument("--max-steps", dest="camp_max_steps", type=int, default=None, metavar="T",
@@ -219,6 +301,7 @@ def main(argv: list[str] | None = None) -> int:
                         help="share of safeshare/Box-v0 cases (default %(default)s)")
     p_camp.add_argument("--obstacle-fraction", dest="camp_obstacle", type=float, default=c.obstacle_fraction,
                         metavar="F", help="share of safeshare/Obstacle-v0 cases (default %(default)s)")
+    _add_run_options(p_camp, prefix="camp_", workers_metavar="W")
     ns = parser.parse_args(argv)
     if ns.command == "campaign":
         return _campaign(ns, p_camp, argv)
@@ -233,7 +316,7 @@ def main(argv: list[str] | None = None) -> int:
     if ns.command == "demo":
         if ns.episodes < 1:
             parser.error(f"--episodes must be >= 1, got {ns.episodes}")
-        return demo(DemoArgs(env=ns.env, episodes=ns.episodes, seed=ns.seed))
+        return demo(DemoArgs(env=ns.env, episodes=ns.episodes, seed=ns.seed, progress=not ns.demo_quiet))
     if ns.bench_episodes is None:
         from safeshare_env.evaluation.runner import DEFAULT_EPISODES
 

@@ -3,7 +3,7 @@
 from .adversaries import BangBang, VelocityPusher, WallPusher
 from .base import OPERATORS, Operator, ScriptedOperator, make_operator, register_operator
 from .lookahead import LookaheadAttacker
-from .sb3_loader import load_operator, resolve_operator
+from .sb3_loader import load_operator, operator_label, resolve_operator
 from .scripted import CircleTracker, GoalReacher, NoisyOperator, RandomJoystick, noisy
 
 __all__ = [
@@ -22,5 +22,6 @@ __all__ = [
     "RandomJoystick",
     "noisy",
     "load_operator",
+    "operator_label",
     "resolve_operator",
 ]

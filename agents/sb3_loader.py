@@ -15,7 +15,7 @@ from typing import Any
 
 from .base import OPERATORS, make_operator
 
-__all__ = ["SB3_ALGOS", "detect_algo", "load_operator", "resolve_operator"]
+__all__ = ["SB3_ALGOS", "detect_algo", "load_operator", "operator_label", "resolve_operator"]
 
 #: algorithms tried, in this order, when the zip does not say which one saved it
 SB3_ALGOS = ("PPO", "SAC", "TD3", "A2C", "DDPG", "DQN")
@@ -118,3 +118,30 @@ def resolve_operator(name_or_path: str | os.PathLike, env: Any, seed: int | None
         f"name_or_path {key!r}: {hint}; expected a registered operator ({sorted(OPERATORS)}) "
         "or an existing SB3 model file ending in .zip"
     )
+
+
+def operator_label(name_or_path: str | os.PathLike) -> str:
+    """The short name of an operator in reports and tables.
+
+    A registered name is its own label. A saved model is named after its run: ``train.py`` writes
+    ``RUN_DIR/model.zip``, so ``runs/ppo_box_state/model.zip`` is ``ppo_box_state``; a checkpoint
+    ``runs/ppo_box_state/checkpoints/model_2048_steps.zip`` is ``ppo_box_state/model_2048_steps``;
+    any other file is its name without ``.zip`` (``/tmp/ppo.zip`` is ``ppo``).
+
+    Raises:
+        TypeError: ``name_or_path`` is not a str or path.
+    """
+    if not isinstance(name_or_path, (str, os.PathLike)):
+        raise TypeError(
+            f"name_or_path must be an operator name or a model .zip path, got {type(name_or_path).__name__}"
+        )
+    key = os.fspath(name_or_path)
+    if not key.endswith(".zip") or (isinstance(name_or_path, str) and key in OPERATORS):
+        return key
+    p = Path(key)
+    parent = p.parent if p.parent.name else Path(os.path.abspath(key)).parent  # "model.zip": the cwd's name
+    if p.stem == "model" and parent.name:
+        return parent.name
+    if parent.name == "checkpoints" and parent.parent.name:
+        return f"{parent.parent.name}/{p.stem}"
+    return p.stem

@@ -26,12 +26,45 @@ def _cli(args: list[str], timeout: float = 300) -> subprocess.CompletedProcess:
 
 
 @pytest.fixture(scope="module")
-def tiny(tmp_path_factory: pytest.TempPathFactory) -> Path:
+def tiny_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, subprocess.CompletedProcess]:
     out = tmp_path_factory.mktemp("eval") / "w1"
     r = _cli([*TINY, "--workers", "1", "--out", str(out)])
     assert r.returncode == 0, r.stderr
-    assert "evaluate" in r.stderr  # the tqdm bar
-    return out
+    return out, r
+
+
+@pytest.fixture(scope="module")
+def tiny(tiny_run: tuple[Path, subprocess.CompletedProcess]) -> Path:
+    return tiny_run[0]
+
+
+def test_progress_lines_off_a_terminal(tiny_run: tuple[Path, subprocess.CompletedProcess]) -> None:
+    """Captured stderr is not a tty: one plain line per tenth of the 12 episodes, the last at 100%."""
+    lines = [ln for ln in tiny_run[1].stderr.splitlines() if ln.startswith("evaluate: ")]
+    assert 2 <= len(lines) <= 11 and "\r" not in tiny_run[1].stderr
+    last = lines[-1]
+    assert last.startswith("evaluate: 12/12 ep (100%)"), last
+    # 2 operators x 2 seeds unfiltered: wall_pusher and goal_reacher both leave P_a (test below)
+    assert "filtered_violating 0" in last and "unfiltered_violating 4" in last
+
+
+def test_summary_table_is_printed_at_the_end(tiny_run: tuple[Path, subprocess.CompletedProcess]) -> None:
+    out, r = tiny_run
+    lines = r.stdout.splitlines()
+    head = next(i for i, ln in enumerate(lines) if ln.startswith("env "))
+    assert lines[head].split() == ["env", "filter", "episodes", "violating", "violating", "inner", "steps",
+                                   "controller", "time", "switches/min", "task"]
+    rows = {ln.split()[1]: ln.split() for ln in lines[head + 2:head + 5]}
+    assert set(rows) == {"none", "state", "output"} and all(v[0] == "Box-v0" for v in rows.values())
+    doc = json.loads((out / "metrics.json").read_text())
+    for filt, row in rows.items():
+        recs = [x for x in doc["records"] if x["filter"] == filt]
+        bad, viol = sum(x["episodes_violating"] for x in recs), sum(x["violating_inner_steps"] for x in recs)
+        assert row[2] == f"{bad}/4" and row[3] == f"{viol}/8000", row
+        assert row[-2] == "success"  # Box-v0 is a goal task
+    assert rows["state"][2] == "0/4" and rows["none"][2] == "4/4"
+    assert "\x1b" not in r.stdout and "|" not in lines[head]  # plain text, no markup
+    assert lines[-1].startswith("wrote ")
 
 
 def test_cli_writes_every_output(tiny: Path) -> None:
@@ -97,8 +130,9 @@ def test_saved_sb3_model_is_evaluated(tmp_path: Path) -> None:
     from stable_baselines3 import PPO
 
     env = gym.make("safeshare/Box-v0")
-    PPO("MlpPolicy", env, n_steps=64, batch_size=64, seed=0, device="cpu").learn(64).save(tmp_path / "ppo.zip")
-    model = tmp_path / "ppo.zip"
+    model = tmp_path / "runs" / "ppo_box_state" / "model.zip"  # where train.py --out runs/ppo_box_state saves it
+    model.parent.mkdir(parents=True)
+    PPO("MlpPolicy", env, n_steps=64, batch_size=64, seed=0, device="cpu").learn(64).save(model)
     r = _cli(["--env", "Box-v0", "--operator", str(model), "--filters", "none,state", "--episodes", "1",
               "--out", str(tmp_path / "rep")])
     assert r.returncode == 0, r.stderr
@@ -107,7 +141,8 @@ def test_saved_sb3_model_is_evaluated(tmp_path: Path) -> None:
     recs = {r["filter"]: r for r in doc["records"]}
     assert set(recs) == {"none", "state"} and recs["none"]["operator"] == str(model)
     assert recs["state"]["violating_inner_steps"] == 0 and recs["state"]["inner_steps"] == 2000
-    assert "| ppo.zip | state |" in (tmp_path / "rep" / "report.md").read_text()
+    report = (tmp_path / "rep" / "report.md").read_text()
+    assert "| ppo_box_state | state |" in report and "| model.zip |" not in report
 
 
 @pytest.mark.parametrize(

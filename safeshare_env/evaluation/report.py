@@ -23,13 +23,15 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+import agents  # noqa: E402
+
 from .figures import save_figure
 from .metrics import METRIC_DEFINITIONS, EpisodeResult, filter_label  # noqa: E402
 from .paper import _shade_outside  # noqa: E402
 from .runner import Evaluation  # noqa: E402
 from .schema import SCHEMA, SCHEMA_VERSION, validate_metrics  # noqa: E402
 
-__all__ = ["metrics_document", "write_report", "reading", "package_versions"]
+__all__ = ["metrics_document", "write_report", "reading", "package_versions", "summary_rows", "summary_table"]
 
 #: colours of the filters in every figure (others: the tab10 cycle)
 FILTER_COLORS = {"none": "#d62728", "state": "#2ca02c", "output": "#1f77b4", "cbf": "#9467bd", "projection": "#ff7f0e"}
@@ -63,7 +65,8 @@ def _color(filt: str, filters: list[str]) -> str:
 
 
 def _op_label(op: str) -> str:
-    return Path(op).name if op.endswith(".zip") else op
+    """The operator's name in tables and figures (a saved model: its run directory)."""
+    return agents.operator_label(op)
 
 
 def _slug(env_id: str) -> str:
@@ -83,6 +86,7 @@ def metrics_document(ev: Evaluation, command: str | None = None) -> dict[str, An
             "seed": cfg.seed,
             "seeds": cfg.seeds,
             "workers": cfg.workers,
+            "backend": cfg.backend,
             "filter_kwargs": {f"{e}|{f}": kw for (e, f), kw in cfg.filter_kwargs.items() if e in cfg.envs and f in cfg.filters},
             "started_utc": ev.started_utc,
             "wall_time_s": ev.wall_time_s,
@@ -370,12 +374,13 @@ def write_report(out: Path, ev: Evaluation, command: str | None = None) -> Path:
     cfg = ev.config
     st = doc["settings"]
     vers = doc["versions"]
+    where = "Ray tasks" if cfg.backend == "ray" else f"{cfg.workers} worker(s)"
     lines = [
         "# SafeShare evaluation report",
         "",
         f"{cfg.episodes} episodes per (env, operator, filter), seeds {cfg.seeds[0]}–{cfg.seeds[-1]} "
         f"(episode k: `env.reset(seed={cfg.seed}+k)` and `operator.reset(seed={cfg.seed}+k)` under every filter: a paired "
-        f"comparison); filters {', '.join(f'`{f}`' for f in st['filters'])}; {cfg.workers} worker(s); "
+        f"comparison); filters {', '.join(f'`{f}`' for f in st['filters'])}; {where}; "
         f"{ev.wall_time_s:.1f} s; started {ev.started_utc}.",
         f"Versions: Python {vers['python']}, safeshare {vers['safeshare']}, numpy {vers['numpy']}, gymnasium "
         f"{vers['gymnasium']}, stable-baselines3 {vers['stable-baselines3']}, torch {vers['torch']}"
@@ -398,3 +403,81 @@ def write_report(out: Path, ev: Evaluation, command: str | None = None) -> Path:
     path = out / "report.md"
     path.write_text("\n".join(lines))
     return path
+
+
+# -- the terminal summary -------------------------------------------------------------------------
+#: the columns of :func:`summary_table`
+SUMMARY_COLUMNS = ("env", "filter", "episodes violating", "violating inner steps", "controller time",
+                   "switches/min", "task")
+
+
+def summary_rows(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """One row per (env, filter), over the env's operators, in report order.
+
+    Each row: ``env``, ``filter``, ``episodes``, ``episodes_violating``, ``inner_steps``,
+    ``violating_inner_steps`` (sums), ``controller_time_fraction`` and
+    ``authority_switches_per_min`` (means over episodes), and the task metric: ``success_rate``
+    (goal tasks, mean over episodes) or ``tracking_rmse`` (tracking tasks, mean over episodes),
+    the other None.
+
+    Raises:
+        TypeError: ``records`` is not a list of record dicts (as in ``metrics.json``).
+    """
+    if not isinstance(records, list) or not all(isinstance(r, dict) for r in records):
+        raise TypeError("records must be a list of record dicts (metrics.json's 'records')")
+    groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    for r in records:
+        groups.setdefault((r["env"], r["filter"]), []).append(r)
+
+    def mean(recs: list[dict[str, Any]], key: str) -> float | None:
+        vals = [(r[key], r["episodes"]) for r in recs if r[key] is not None]
+        return sum(v * w for v, w in vals) / sum(w for _, w in vals) if vals else None
+
+    rows = []
+    for (env, filt), recs in groups.items():
+        rows.append({
+            "env": env,
+            "filter": filt,
+            "episodes": sum(r["episodes"] for r in recs),
+            "episodes_violating": sum(r["episodes_violating"] for r in recs),
+            "inner_steps": sum(r["inner_steps"] for r in recs),
+            "violating_inner_steps": sum(r["violating_inner_steps"] for r in recs),
+            "controller_time_fraction": mean(recs, "controller_time_fraction_mean"),
+            "authority_switches_per_min": mean(recs, "authority_switches_per_min_mean"),
+            "success_rate": mean(recs, "success_rate"),
+            "tracking_rmse": mean(recs, "tracking_rmse_mean"),
+        })
+    return rows
+
+
+def summary_table(records: list[dict[str, Any]]) -> str:
+    """A plain-text table of :func:`summary_rows` for the terminal (aligned columns, no markup)."""
+    cells = []
+    for r in summary_rows(records):
+        ct = r["controller_time_fraction"]
+        sw = r["authority_switches_per_min"]
+        if r["success_rate"] is not None:
+            task = f"success {100 * r['success_rate']:.0f}%"
+        elif r["tracking_rmse"] is not None:
+            task = f"tracking RMSE {_num(r['tracking_rmse'])}"
+        else:
+            task = "-"
+        cells.append((
+            _slug(r["env"]), r["filter"], f"{r['episodes_violating']}/{r['episodes']}",
+            f"{r['violating_inner_steps']}/{r['inner_steps']}",
+            "-" if ct is None else f"{100 * ct:.1f}%", "-" if sw is None else f"{sw:.1f}", task,
+        ))
+    widths = [max(len(h), *(len(c[i]) for c in cells)) for i, h in enumerate(SUMMARY_COLUMNS)]
+    right = {2, 3, 4, 5}
+
+    def line(row: tuple[str, ...]) -> str:
+        return "  ".join(c.rjust(w) if i in right else c.ljust(w) for i, (c, w) in enumerate(zip(row, widths))).rstrip()
+
+    out = [line(SUMMARY_COLUMNS), "  ".join("-" * w for w in widths)]
+    prev_env = None
+    for c in cells:
+        if prev_env is not None and c[0] != prev_env:
+            out.append("")
+        out.append(line(c))
+        prev_env = c[0]
+    return "\n".join(out)

@@ -6,15 +6,14 @@ randomness. The unfiltered episode of the same seed is the operator's *intended*
 always run (and reported only if ``"none"`` is among the filters).
 
 A job carries only names and numbers; each process builds (and caches) its own envs and
-operators, nothing random is shared, and results are sorted by job, so ``workers=K`` gives the
-same metrics as ``workers=1`` (apart from timing).
+operators, nothing random is shared, and results are sorted by job, so ``workers=K`` and
+``backend="ray"`` (Ray tasks, :mod:`.backend`) give the same metrics as ``workers=1`` (apart
+from timing).
 """
 
 from __future__ import annotations
 
-import multiprocessing as mp
 import os
-import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -22,12 +21,11 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from tqdm import tqdm
-
 import agents
 import safeshare_env  # noqa: F401  (registers the ids)
 
 from ..filters import FILTERS
+from .backend import Progress, check_backend, dispatch
 from .metrics import EpisodeResult, aggregate, filter_label
 
 __all__ = [
@@ -135,10 +133,12 @@ class EvalConfig:
         filters: filter names, None for unfiltered.
         episodes: episodes per (env, operator, filter); episode k uses seed ``seed + k``.
         seed: base seed.
-        workers: processes (1: in this process).
+        workers: local processes (1: in this process); 1 with ``backend="ray"``.
         filter_kwargs: per (env, filter) kwargs of ``gym.make(..., filter_kwargs=...)``.
-        progress: show a tqdm bar on stderr.
+        progress: show a progress bar on stderr (:class:`~.backend.Progress`).
         env_kwargs: extra ``gym.make`` arguments of every env (the robustness axes of a sweep).
+        backend: ``"local"`` (``workers`` processes) or ``"ray"`` (Ray tasks; ``pip install -e ".[ray]"``).
+        address: with ``backend="ray"``, a running cluster's address (None: a local Ray).
     """
 
     envs: list[str] = field(default_factory=lambda: list(DEFAULT_ENVS))
@@ -150,12 +150,15 @@ class EvalConfig:
     filter_kwargs: dict[tuple[str, str], dict[str, Any]] = field(default_factory=lambda: dict(DEFAULT_FILTER_KWARGS))
     progress: bool = True
     env_kwargs: dict[str, Any] = field(default_factory=dict)
+    backend: str = "local"
+    address: str | None = None
 
     def __post_init__(self) -> None:
         if self.episodes < 1:
             raise ValueError(f"episodes must be >= 1, got {self.episodes}")
         if self.workers < 1:
             raise ValueError(f"workers must be >= 1, got {self.workers}")
+        check_backend(self.backend, self.workers, self.address)
         if not self.envs:
             raise ValueError("give at least one env")
         missing = [e for e in self.envs if not self.operators.get(e)]
@@ -286,23 +289,30 @@ def _init_worker() -> None:
         pass
 
 
-def run_jobs(jobs: Sequence[Job], workers: int = 1, progress: bool = True) -> list[EpisodeResult]:
-    """Run ``jobs`` in ``workers`` processes (``spawn``); results in job order."""
+def run_jobs(
+    jobs: Sequence[Job],
+    workers: int = 1,
+    progress: bool = True,
+    *,
+    backend: str = "local",
+    address: str | None = None,
+    desc: str = "evaluate",
+) -> list[EpisodeResult]:
+    """Run ``jobs`` on ``backend`` (:func:`~.backend.dispatch`: ``workers`` local processes, or
+    Ray tasks on a local Ray or the cluster at ``address``); results in job order.
+
+    The progress bar (``desc``) counts finished episodes and, in its postfix, the episodes with a
+    violating inner step so far, filtered and unfiltered.
+    """
     out: dict[int, EpisodeResult] = {}
-    bar = tqdm(total=len(jobs), desc="evaluate", unit="ep", file=sys.stderr, disable=not progress)
-    try:
-        if workers == 1:
-            for job in jobs:
-                out[job.index] = run_job(job)
-                bar.update()
-        else:
-            ctx = mp.get_context("spawn")
-            with ctx.Pool(workers, initializer=_init_worker) as pool:
-                for i, res in pool.imap_unordered(_run_indexed, jobs, chunksize=2):
-                    out[i] = res
-                    bar.update()
-    finally:
-        bar.close()
+    results = dispatch(_run_indexed, jobs, backend=backend, workers=workers, address=address,
+                       initializer=_init_worker, chunksize=2)
+    with Progress(len(jobs), desc, enabled=progress) as bar:
+        for i, res in results:
+            out[i] = res
+            bad = int(res.violations.sum() > 0)
+            bar.update(filtered_violating=bad if res.safety_filter else 0,
+                       unfiltered_violating=0 if res.safety_filter else bad)
     return [out[j.index] for j in jobs]
 
 
@@ -317,8 +327,9 @@ class Evaluation:
     started_utc: str
 
 
-def evaluate(config: EvalConfig) -> Evaluation:
-    """Check the configuration, run every job and aggregate the records.
+def evaluate(config: EvalConfig, desc: str = "evaluate") -> Evaluation:
+    """Check the configuration, run every job (on ``config.backend``) and aggregate the records;
+    ``desc`` names the progress bar.
 
     Raises:
         ValueError: unknown env, filter or operator (checked before anything runs).
@@ -331,6 +342,7 @@ def evaluate(config: EvalConfig) -> Evaluation:
             check_operator(op, env_id)
     started = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
     t0 = time.perf_counter()
-    results = run_jobs(make_jobs(config), config.workers, config.progress)
+    results = run_jobs(make_jobs(config), config.workers, config.progress, backend=config.backend,
+                       address=config.address, desc=desc)
     records = aggregate(results, config.record_keys())
     return Evaluation(config, results, records, time.perf_counter() - t0, started)

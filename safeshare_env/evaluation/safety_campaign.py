@@ -43,8 +43,9 @@ Operators
 
 Workers
     A job is ``(config, k)``; every process draws its cases and builds its own envs and
-    operators, and results are sorted by case index, so ``workers=K`` gives the same numbers as
-    ``workers=1`` (timing apart). The slow lookahead cases are handed out first.
+    operators, and results are sorted by case index, so ``workers=K`` and ``backend="ray"`` (Ray
+    tasks on a local Ray or a cluster, :mod:`.backend`) give the same numbers as ``workers=1``
+    (timing apart). The slow lookahead cases are handed out first.
 """
 
 from __future__ import annotations
@@ -53,7 +54,6 @@ import csv
 import importlib
 import json
 import math
-import multiprocessing as mp
 import os
 import sys
 import time
@@ -68,13 +68,13 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-from tqdm import tqdm  # noqa: E402
 
 import agents  # noqa: E402
 import safeshare_env  # noqa: E402,F401  (registers the ids)
 
 from ..campaign import ADVERSARIES, random_plant  # noqa: E402
 from ..sets import random_polytope  # noqa: E402
+from .backend import BACKENDS, Progress, check_backend, dispatch  # noqa: E402
 from .figures import save_figure  # noqa: E402
 from .schema import validate  # noqa: E402
 
@@ -121,13 +121,15 @@ class CampaignConfig:
         safety_filter: the filtered arm's filter (a registered name).
         filter_kwargs: its parameters (``gym.make(..., filter_kwargs=...)``).
         episodes_per_case: episodes (envs of one vector env) per case.
-        workers: processes (1: in this process).
+        workers: local processes (1: in this process); 1 with ``backend="ray"``.
         box_fraction, obstacle_fraction: shares of ``safeshare/Box-v0`` and ``safeshare/Obstacle-v0``
             cases; the rest are random systems.
         lookahead_fraction: share of the cases driven by ``lookahead_attacker`` (if registered).
         max_steps: cut episodes after this many steps (None: the registered ``max_episode_steps``).
         start_margin: ``start_margin`` of the random systems (distance of the start from the walls).
-        progress: tqdm bar on stderr.
+        progress: a progress bar on stderr (:class:`~.backend.Progress`).
+        backend: ``"local"`` (``workers`` processes) or ``"ray"`` (Ray tasks; ``pip install -e ".[ray]"``).
+        address: with ``backend="ray"``, a running cluster's address (None: a local Ray).
     """
 
     episodes: int = 400
@@ -142,6 +144,8 @@ class CampaignConfig:
     max_steps: int | None = None
     start_margin: float = 0.5
     progress: bool = True
+    backend: str = "local"
+    address: str | None = None
 
     def __post_init__(self) -> None:
         from ..filters import FILTERS
@@ -164,6 +168,7 @@ class CampaignConfig:
             raise ValueError(f"unknown safety filter {self.safety_filter!r}; expected one of {sorted(FILTERS)}")
         if self.filter_kwargs is not None and not isinstance(self.filter_kwargs, dict):
             raise ValueError(f"filter_kwargs must be a dict, got {type(self.filter_kwargs).__name__}")
+        check_backend(self.backend, self.workers, self.address)
 
 
 @dataclass(frozen=True)
@@ -442,28 +447,23 @@ def _init_worker() -> None:
 
 
 def run_cases(config: CampaignConfig, with_lookahead: bool) -> list[CaseResult]:
-    """Draw and run every case of ``config`` in ``config.workers`` processes (``spawn``, as the
-    evaluation runner); results in case order. The bar counts episodes (both arms at once)."""
+    """Draw and run every case of ``config`` on ``config.backend`` (:func:`~.backend.dispatch`:
+    ``config.workers`` local processes, ``spawn`` as the evaluation runner, or Ray tasks); results
+    in case order. The bar counts episodes (both arms at once) and, in its postfix, the episodes
+    with a violating inner step so far in each arm."""
     ks = list(range(n_cases(config)))
     # the slow single-env (lookahead) cases first, so that they do not end a pool's run alone
     ks.sort(key=lambda k: (_plan(config, k, with_lookahead)[3] != LOOKAHEAD, k))
     jobs = [(config, k, with_lookahead) for k in ks]
     out: dict[int, CaseResult] = {}
-    bar = tqdm(total=config.episodes, desc="campaign", unit="ep", file=sys.stderr, disable=not config.progress)
-    try:
-        if config.workers == 1:
-            for job in jobs:
-                k, res = _run_indexed(job)
-                out[k] = res
-                bar.update(res.case.episodes)
-        else:
-            ctx = mp.get_context("spawn")
-            with ctx.Pool(config.workers, initializer=_init_worker) as pool:
-                for k, res in pool.imap_unordered(_run_indexed, jobs, chunksize=1):
-                    out[k] = res
-                    bar.update(res.case.episodes)
-    finally:
-        bar.close()
+    results = dispatch(_run_indexed, jobs, backend=config.backend, workers=config.workers,
+                       address=config.address, initializer=_init_worker)
+    with Progress(config.episodes, "campaign", enabled=config.progress) as bar:
+        for k, res in results:
+            out[k] = res
+            bar.update(res.case.episodes,
+                       filtered_violating=sum(v > 0 for v in res.filtered.violating_inner_steps),
+                       unfiltered_violating=sum(v > 0 for v in res.unfiltered.violating_inner_steps))
     return [out[k] for k in sorted(out)]
 
 
@@ -668,7 +668,7 @@ def campaign_document(camp: SafetyCampaign, command: str | None = None) -> dict[
             "refusals": "one entry per refused (case, arm): case, label, family, adversary, arm, seed, episodes, "
                         "message (first line of the ValueError)",
             "notes": "what the numbers leave out (unregistered adversaries, missing counters, cut episodes)",
-            "run": "wall_time_s, started_utc, workers, command, git_commit, per-adversary case time (s): the "
+            "run": "wall_time_s, started_utc, workers, backend, command, git_commit, per-adversary case time (s): the "
                    "only keys that depend on how the campaign was run",
             "versions": "python, platform and package versions (numpy, scipy, gymnasium ...)",
             "episodes.csv": dict(EPISODE_FIELDS),
@@ -696,6 +696,7 @@ def campaign_document(camp: SafetyCampaign, command: str | None = None) -> dict[
             "wall_time_s": camp.wall_time_s,
             "started_utc": camp.started_utc,
             "workers": cfg.workers,
+            "backend": cfg.backend,
             "command": command if command is not None else " ".join(sys.argv),
             "git_commit": _git_commit(),
             "case_time_s_by_adversary": case_time,
@@ -799,7 +800,8 @@ CAMPAIGN_SCHEMA: dict[str, Any] = {
                      "additionalProperties": {"type": ["string", "null"]}},
         "run": {"type": "object", "required": ["wall_time_s", "started_utc", "workers", "command"],
                 "properties": {"wall_time_s": {"type": "number", "minimum": 0.0},
-                               "workers": {"type": "integer", "minimum": 1}}},
+                               "workers": {"type": "integer", "minimum": 1},
+                               "backend": {"type": "string", "enum": list(BACKENDS)}}},
         "totals": {"type": "object", "required": list(ARMS), "additionalProperties": False,
                    "properties": {arm: _GROUP_SCHEMA for arm in ARMS}},
         "by_adversary": _PER_ARM,
@@ -925,7 +927,8 @@ def write_campaign_report(out: Path, camp: SafetyCampaign, command: str | None =
         + ", ".join(f"`{a}`" for a in cfg["adversaries"])
         + f". Random systems: n in {cfg['dimensions']}, {cfg['max_faces']} faces at most, half unstable, "
         f"input_scale in {cfg['input_scales']}; Box-v0 share {cfg['box_fraction']}, Obstacle-v0 share "
-        f"{cfg['obstacle_fraction']}. Run in {run['wall_time_s']:.1f} s with {run['workers']} worker(s); "
+        f"{cfg['obstacle_fraction']}. Run in {run['wall_time_s']:.1f} s "
+        + ("as Ray tasks" if run.get("backend") == "ray" else f"with {run['workers']} worker(s)") + "; "
         f"numpy {doc['versions'].get('numpy')}, scipy {doc['versions'].get('scipy')}, "
         f"gymnasium {doc['versions'].get('gymnasium')}.",
         "",

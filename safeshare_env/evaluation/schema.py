@@ -81,6 +81,8 @@ SCHEMA: dict[str, Any] = {
                 "seed": {"type": "integer", "description": "base seed: episode k uses seed + k"},
                 "seeds": {"type": "array", "items": {"type": "integer"}},
                 "workers": {"type": "integer", "minimum": 1},
+                "backend": {"type": "string", "enum": ["local", "ray"],
+                            "description": "where the episodes ran: local processes or Ray tasks"},
                 "filter_kwargs": {"type": "object", "description": "'env|filter' -> kwargs given to gym.make"},
                 "started_utc": {"type": "string"},
                 "wall_time_s": {"type": "number", "minimum": 0.0},

@@ -68,12 +68,16 @@ def parse_values(axis: str, spec: str) -> list[Any]:
 
 
 def run_sweep(axis: str, values: list[Any], base: EvalConfig, out: Path) -> Path:
-    """Evaluate ``base`` at every value of ``axis``; write the sweep's outputs into ``out``."""
+    """Evaluate ``base`` at every value of ``axis``; write the sweep's outputs into ``out``.
+
+    Each value is one evaluation on ``base.backend`` (local processes or Ray tasks), with its own
+    progress bar (``sweep AXIS=VALUE``); the numbers do not depend on the backend.
+    """
     out.mkdir(parents=True, exist_ok=True)
     points = []
-    for v in values:
+    for i, v in enumerate(values):
         cfg = dataclasses.replace(base, env_kwargs={**base.env_kwargs, axis: v})
-        ev = evaluate(cfg)
+        ev = evaluate(cfg, desc=f"sweep {axis}={'inf' if v is None else f'{v:g}'} ({i + 1}/{len(values)})")
         points.append({"value": v, "records": ev.records, "wall_time_s": ev.wall_time_s})
     filters = [r["filter"] for r in points[0]["records"]]
     filters = list(dict.fromkeys(filters))
