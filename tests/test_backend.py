@@ -167,3 +167,16 @@ def test_help_is_plain_text_and_lists_the_registered_filters() -> None:
                 "ray start --head"):
         assert opt in text, opt
     assert max(len(line) for line in text.splitlines()) <= 100
+
+
+def test_pool_workers_start_with_one_blas_thread(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The variables reach the spawned workers (numpy reads them at import, before any initializer),
+    and the parent's environment is left as it was."""
+    import os
+
+    for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        monkeypatch.delenv(k, raising=False)
+    monkeypatch.setenv("MKL_NUM_THREADS", "3")  # the user's choice is kept
+    seen = list(dispatch(os.getenv, ["OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"], workers=2))
+    assert sorted(seen) == ["1", "1", "3"]
+    assert "OMP_NUM_THREADS" not in os.environ and os.environ["MKL_NUM_THREADS"] == "3"

@@ -5,7 +5,8 @@ report, a case of the campaign) and one function of a unit, so all of them go th
 :func:`dispatch`:
 
 - ``"local"`` (the default): in this process (``workers=1``) or in ``workers`` processes of a
-  ``multiprocessing`` pool (``spawn``);
+  ``multiprocessing`` pool (``spawn``, one BLAS/OpenMP thread each unless the environment says
+  otherwise);
 - ``"ray"``: as Ray tasks (``ray.remote``), on a local Ray started here (``ray.init()``, every
   CPU of this machine) or on a running cluster (``ray.init(address=...)``); needs
   ``pip install -e ".[ray]"``. A Ray already initialised in this process is used as it is.
@@ -20,7 +21,9 @@ plain line per tenth of the work otherwise (logs, CI), nothing when disabled (``
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing as mp
+import os
 import sys
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
@@ -83,6 +86,27 @@ def check_backend(backend: str, workers: int, address: str | None) -> None:
 
 
 # -- the local backend --------------------------------------------------------------------------
+#: thread pools of numpy's BLAS and OpenMP, one thread each in a worker (the workers are the parallelism)
+_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+@contextlib.contextmanager
+def _one_thread_per_worker() -> Iterator[None]:
+    """Set the thread variables (unless the user set them) while the pool's processes start.
+
+    A ``spawn`` worker imports numpy while it unpickles its initializer, before running it, so
+    the variables must already be in the environment it inherits from this process.
+    """
+    added = [k for k in _THREAD_VARS if k not in os.environ]
+    for k in added:
+        os.environ[k] = "1"
+    try:
+        yield
+    finally:
+        for k in added:
+            os.environ.pop(k, None)
+
+
 def _local(fn: Callable[[U], R], units: Sequence[U], workers: int, initializer: Callable[[], None] | None,
            chunksize: int) -> Iterator[R]:
     if workers == 1:
@@ -90,7 +114,7 @@ def _local(fn: Callable[[U], R], units: Sequence[U], workers: int, initializer: 
             yield fn(u)
         return
     ctx = mp.get_context("spawn")
-    with ctx.Pool(workers, initializer=initializer) as pool:
+    with _one_thread_per_worker(), ctx.Pool(workers, initializer=initializer) as pool:
         yield from pool.imap_unordered(fn, units, chunksize=chunksize)
 
 
