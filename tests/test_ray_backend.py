@@ -38,7 +38,7 @@ TINY_CAMPAIGN = dict(episodes=8, episodes_per_case=2, seed=7, max_steps=30, look
 @pytest.fixture(scope="module")
 def local_ray() -> Iterator[str]:
     """A local Ray of 2 CPUs for this module; yields its address for a CLI to connect to."""
-    ray.init(num_cpus=2, include_dashboard=False, logging_level="WARNING")
+    ray.init(address="local", num_cpus=2, include_dashboard=False, logging_level="WARNING")
     try:
         yield ray.get_runtime_context().gcs_address
     finally:

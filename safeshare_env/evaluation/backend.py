@@ -7,9 +7,10 @@ report, a case of the campaign) and one function of a unit, so all of them go th
 - ``"local"`` (the default): in this process (``workers=1``) or in ``workers`` processes of a
   ``multiprocessing`` pool (``spawn``, one BLAS/OpenMP thread each unless the environment says
   otherwise);
-- ``"ray"``: as Ray tasks (``ray.remote``), on a local Ray started here (``ray.init()``, every
-  CPU of this machine) or on a running cluster (``ray.init(address=...)``); needs
-  ``pip install -e ".[ray]"``. A Ray already initialised in this process is used as it is.
+- ``"ray"``: as Ray tasks (``ray.remote``), on a new local Ray started here
+  (``ray.init(address="local")``, every CPU of this machine) or on a running cluster
+  (``ray.init(address=...)``; ``"auto"`` for one started on this machine with ``ray start``);
+  needs ``pip install -e ".[ray]"``. A Ray already initialised in this process is used as it is.
 
 Units carry only names and numbers and every process builds its own envs and operators, so the
 backend changes when and where a unit runs, never what it computes: the callers sort the
@@ -136,8 +137,10 @@ def _call_in_ray(fn: Callable[[U], R], initializer: Callable[[], None] | None, u
 def _ray_init(address: str | None) -> Any:
     ray = ray_module()
     if not ray.is_initialized():
-        # address None: a local Ray with every CPU of this machine; else the cluster's own resources
-        ray.init(address=address, include_dashboard=False, logging_level="WARNING")
+        # address None: a new local Ray with every CPU of this machine ("local": not whatever
+        # /tmp/ray/ray_current_cluster or RAY_ADDRESS points to, which may be stale and hang);
+        # else the cluster at address, with its own resources
+        ray.init(address=address or "local", include_dashboard=False, logging_level="WARNING")
     if "call" not in _REMOTE:
         _REMOTE["call"] = ray.remote(num_cpus=1, max_retries=0)(_call_in_ray)
     return ray
@@ -185,7 +188,7 @@ def dispatch(
         backend: ``"local"`` (this process or a ``spawn`` pool) or ``"ray"`` (Ray tasks).
         workers: local processes (1: in this process); must be 1 with Ray.
         address: Ray only: a running cluster's address (``"auto"``, ``"HOST:6379"``,
-            ``"ray://HOST:10001"``); None starts a local Ray with every CPU of this machine.
+            ``"ray://HOST:10001"``); None starts a new local Ray with every CPU of this machine.
             An already initialised Ray is used as it is.
         initializer: run once in every worker process before its first unit (threads, env vars).
         chunksize: units per message of the local pool.
