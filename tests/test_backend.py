@@ -53,8 +53,8 @@ def test_ray_missing_says_the_pip_command(monkeypatch: pytest.MonkeyPatch) -> No
 
 
 def test_ray_missing_cli_exits_2_with_the_pip_command() -> None:
-    code = ("import sys; sys.modules['ray'] = None; sys.argv = ['evaluate.py', '--backend', 'ray', '--out', '/nonexistent/x']; "
-            "import evaluate; evaluate.main()")
+    code = ("import sys; sys.modules['ray'] = None; "
+            "sys.argv = ['evaluate.py', '--backend', 'ray', '--out', '/nonexistent/x']; import evaluate; evaluate.main()")
     r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and 'pip install -e ".[ray]"' in r.stderr, r.stderr
 
