@@ -116,15 +116,18 @@ def vector_env_rate(filt: str | None, N: int, seconds: float) -> float:
 def regime_seconds_per_step(filt: str | None, N: int, regime: str, steps: int) -> tuple[float, float]:
     """Seconds per vector step in a regime, and the fraction of inner periods under the controller.
 
-    ``pass``: every env at rest at the set's centre, no action (the law passes ``u_h`` through);
-    ``engaged``: every env started at rest 0.1 from the wall ``p1 = -1``, pushing into it at full
-    stick (the controller holds it there). The first steps (the approach) are not timed.
+    ``pass``: every env at rest inside the set, holding it there (``u_h = G p0``; the law passes
+    ``u_h`` through); ``engaged``: every env started at rest 0.6 from the wall ``p1 = -1`` (far
+    enough for the output filter's error budget), pushing into it at full stick (the controller
+    holds it there). The first 20 steps (the approach) are not timed.
     """
     venv = _vector(filt, N)
-    p0 = [1.0, 1.75] if regime == "pass" else [-0.9, 1.75]
+    e = venv.unwrapped.env
+    p0 = np.array([0.2, 0.3] if regime == "pass" else [-0.4, 1.75])
     venv.reset(seed=0, options={"p0": p0})
-    act = np.tile(np.array([0.0, 0.0] if regime == "pass" else [-1.0, 0.0], dtype=np.float32), (N, 1))
-    for _ in range(5):
+    a = e.system.G @ p0 / e.input_scale if regime == "pass" else np.array([-1.0, 0.0])
+    act = np.tile(a.astype(np.float32), (N, 1))
+    for _ in range(20):
         venv.step(act)
     law = venv.unwrapped.law
     count = law is not None and hasattr(law, "total_controller_inner_steps")

@@ -179,17 +179,11 @@ class CompiledStep:
         """
         law = self.law
         e = self.all_envs if envs is None else envs
-        if law is not None:  # the per-step flags (the numpy law's begin_step)
-            law._step_intervened[e] = False
-            law._step_engaged[e] = False
-            if self.mode == kn.MODE_OUTPUT:
-                law._step_fallback[e] = False
         kn.step_envs(
             self.CM, self.CV, self.CIM, self.CIV, self.DIM, self.ZF, self.ZI, self.ZB, self.ZO, X, self.IO,
             self.AUX, self.EV, self.W, self.WB, self.WI, e, self.K, has_noise, has_ref,
         )
         if law is not None:
-            law.total_intervened_steps[e] += law._step_intervened[e]
             ne = self.IO[:, self._c["n_events"]]
             if envs is None and self.num_envs == 1:
                 if ne[0]:
@@ -200,18 +194,11 @@ class CompiledStep:
 
     def run_single(self, X: NDArray, has_noise: bool, has_ref: bool) -> None:
         """:meth:`run` for the single env (one env, no index array, the fewest numpy calls)."""
-        law = self.law
-        ZB = self.ZB
-        if law is not None:
-            R = self.R
-            ZB[0, R] = ZB[0, R + 1] = ZB[0, R + 2] = False
         kn.step_envs(
             self.CM, self.CV, self.CIM, self.CIV, self.DIM, self.ZF, self.ZI, self.ZB, self.ZO, X, self.IO,
             self.AUX, self.EV, self.W, self.WB, self.WI, self.all_envs, self.K, has_noise, has_ref,
         )
-        if law is not None:
-            if ZB[0, self.R]:
-                law.total_intervened_steps[0] += 1
+        if self.law is not None:
             ne = int(self.IO[0, self._c["n_events"]])
             if ne:
                 self._log_events(0, ne)

@@ -1017,6 +1017,8 @@ def step_envs(CM, CV, CIM, CIV, DIM, ZF, ZI, ZB, ZO, X, IO, AUX, EV, W, WB, WI, 
         ne = 0
         for c in range(n):
             IO[i, c_us + c] = 0.0
+        if mode != MODE_NONE:  # the step's flags: intervened, engaged, bound fallback
+            ZB[i, R] = ZB[i, R + 1] = ZB[i, R + 2] = False
         for k in range(K):
             # what the law may read (plus the sensor noise)
             for c in range(dy):
@@ -1091,6 +1093,8 @@ def step_envs(CM, CV, CIM, CIV, DIM, ZF, ZI, ZB, ZO, X, IO, AUX, EV, W, WB, WI, 
         IO[i, c_mi] = min_inner
         IO[i, c_au] = 1.0 if all_uh else 0.0
         IO[i, c_ne] = ne
+        if mode != MODE_NONE and ZB[i, R]:
+            ZI[i, 2 + n_obs] += 1  # total_intervened_steps
         IO[i, c_mg] = _margin(So, To, Oa, Oc, ob_owner, n_sobs, X[i])
         # the region at the step's end (0 safe, 1 hysteresis, 2 danger)
         if mode == MODE_STATE:
