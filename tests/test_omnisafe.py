@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import csv
 import glob
+import importlib.util
 import os
 import subprocess
 import sys
@@ -63,7 +64,7 @@ def test_adapter_without_omnisafe_raises_import_error_with_the_recipe():
 def test_stub_refuses_omnisafes_own_tasks_with_the_reason():
     from safeshare_env.integrations import _safety_gymnasium_stub as stub
 
-    if "safety_gymnasium" in sys.modules or __import__("importlib").util.find_spec("safety_gymnasium"):
+    if "safety_gymnasium" in sys.modules or importlib.util.find_spec("safety_gymnasium") is not None:
         pytest.skip("a safety_gymnasium module is present; the stand-in is not used")
     try:
         assert stub.install() is True
@@ -192,8 +193,9 @@ def test_vector_env_reports_final_observation_and_episode_totals(so: Any):
     assert info["final_observation"].shape == (3, 6) and info["_final_observation"].tolist() == [True] * 3
     assert not torch.equal(info["final_observation"], o)  # o is already the next episode's start
 
-    class Store:
-        rows: list[dict[str, float]] = []
+    class Store:  # the part of OmniSafe's Logger that spec_log uses
+        def __init__(self) -> None:
+            self.rows: list[dict[str, float]] = []
 
         def store(self, data: dict[str, float]) -> None:
             self.rows.append(data)
