@@ -12,7 +12,8 @@ Usage (in a venv set up as the README's section "OmniSafe" says)::
 Ids: ``safeshare/Box-v0`` and ``safeshare/Obstacle-v0`` (unfiltered) and, for every filter
 registered when this module is imported, ``safeshare/Box-<filter>-v0`` and
 ``safeshare/Obstacle-<filter>-v0`` (``state``, ``output``, ``cbf``, ``projection``): the same env
-behind that safety filter, for tools that take only an id. The base ids also take
+behind that safety filter, for tools that take only an id (the names of Gymnasium's filtered ids,
+``safeshare_env.registration.filtered_id``). The base ids also take
 ``custom_cfgs={"env_cfgs": {"safety_filter": "state", "filter_kwargs": {...}}}``, and any other
 ``env_cfgs`` key is passed to ``gym.make`` (``M, K, G, S, T, input_scale, model_mismatch, ...``);
 an id's filter and an ``env_cfgs`` filter that disagree are refused.
@@ -51,6 +52,7 @@ import gymnasium as gym
 import numpy as np
 
 from ..filters.base import FILTERS
+from ..registration import BASE_IDS, filtered_id
 from . import _safety_gymnasium_stub
 
 __all__ = ["INSTALL_RECIPE", "SAFESHARE_SPEC_KEYS", "SafeShareCMDP", "omnisafe_env_ids", "parse_env_id"]
@@ -80,41 +82,52 @@ except ImportError as exc:  # OmniSafe, or one of its import-time dependencies, 
         name=exc.name,
     ) from exc
 
-#: the unfiltered ids and their Gymnasium registration
-_BASE_IDS = ("safeshare/Box-v0", "safeshare/Obstacle-v0")
-_ID_PATTERN = re.compile(r"^safeshare/(?P<env>Box|Obstacle)(?:-(?P<filter>[A-Za-z0-9_]+))?-v0$")
+#: ``safeshare/<Env>-<name>-v0`` (for the error of a filter name that is not registered)
+_ID_PATTERN = re.compile(r"^safeshare/(?P<env>[A-Za-z]+)(?:-(?P<filter>[A-Za-z0-9_]+))?-v0$")
 
 #: the keys this env adds to OmniSafe's logger (one value per finished episode)
 SAFESHARE_SPEC_KEYS = ("SafeShare/EpIntervenedSteps", "SafeShare/EpInnerViolations")
 
 
+def _id_table() -> dict[str, tuple[str, str | None]]:
+    """``{id: (base id, filter or None)}``: the base ids, then each behind every registered filter
+    (the names of Gymnasium's filtered ids, :func:`safeshare_env.registration.filtered_id`)."""
+    table: dict[str, tuple[str, str | None]] = {base: (base, None) for base in BASE_IDS}
+    for name in sorted(FILTERS):
+        for base in BASE_IDS:
+            try:
+                table[filtered_id(base, name)] = (base, name)
+            except ValueError:  # a filter whose name cannot appear in an id: base id + safety_filter
+                continue
+    return table
+
+
 def omnisafe_env_ids() -> list[str]:
     """The ids registered with OmniSafe: both envs unfiltered, then behind every registered filter."""
-    ids = list(_BASE_IDS)
-    for name in sorted(FILTERS):
-        ids += [base.replace("-v0", f"-{name}-v0") for base in _BASE_IDS]
-    return ids
+    return list(_id_table())
 
 
 def parse_env_id(env_id: str) -> tuple[str, str | None]:
-    """Split an OmniSafe id into the Gymnasium id and the filter it names.
+    """Split an OmniSafe id into the Gymnasium base id and the filter it names.
 
     ``"safeshare/Box-state-v0"`` -> ``("safeshare/Box-v0", "state")``; ``"safeshare/Box-v0"`` ->
     ``("safeshare/Box-v0", None)``.
 
     Raises:
-        ValueError: ``env_id`` is not of that form, or names a filter that is not registered.
+        ValueError: ``env_id`` is not one of :func:`omnisafe_env_ids` (naming the filter if the id
+            names one that is not registered).
     """
+    table = _id_table()
+    if isinstance(env_id, str) and env_id in table:
+        return table[env_id]
     match = _ID_PATTERN.match(env_id) if isinstance(env_id, str) else None
-    if match is None:
+    if match is not None and match["filter"] is not None and f"safeshare/{match['env']}-v0" in BASE_IDS:
         raise ValueError(
-            f"unknown SafeShare id {env_id!r}; expected 'safeshare/<Box|Obstacle>[-<filter>]-v0', "
-            f"one of {omnisafe_env_ids()}"
+            f"{env_id!r} names the filter {match['filter']!r}, which is not registered; expected one of {sorted(FILTERS)}"
         )
-    name = match["filter"]
-    if name is not None and name not in FILTERS:
-        raise ValueError(f"{env_id!r} names the filter {name!r}, which is not registered; expected one of {sorted(FILTERS)}")
-    return f"safeshare/{match['env']}-v0", name
+    raise ValueError(
+        f"unknown SafeShare id {env_id!r}; expected 'safeshare/<Box|Obstacle>[-<filter>]-v0', one of {list(table)}"
+    )
 
 
 def _as_tensor(x: Any, device: torch.device) -> torch.Tensor:
