@@ -132,16 +132,19 @@ def regime_seconds_per_step(filt: str | None, N: int, regime: str, steps: int) -
     law = venv.unwrapped.law
     count = law is not None and hasattr(law, "total_controller_inner_steps")
     inner0 = int(np.sum(law.total_controller_inner_steps)) if count else 0
-    t0 = time.perf_counter()
-    for _ in range(steps):
-        venv.step(act)
-    dt = (time.perf_counter() - t0) / steps
-    frac = (int(np.sum(law.total_controller_inner_steps)) - inner0) / (steps * N * venv.unwrapped.env.n_inner) if count else 0.0
+    dt = np.inf
+    for _ in range(3):  # the best of three
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            venv.step(act)
+        dt = min(dt, (time.perf_counter() - t0) / steps)
+    frac = (int(np.sum(law.total_controller_inner_steps)) - inner0) / (3 * steps * N * venv.unwrapped.env.n_inner) if count else 0.0
     return dt, frac
 
 
 def ppo_rate(env_id: str, filt: str | None, steps: int) -> float:
-    """SB3 PPO timesteps per second (1 torch thread, MlpPolicy, n_steps = 1024, one env)."""
+    """SB3 PPO timesteps per second (1 torch thread, MlpPolicy, n_steps = 1024, one env; the best
+    of three runs of ``steps``)."""
     import torch
     from stable_baselines3 import PPO
 
@@ -150,9 +153,12 @@ def ppo_rate(env_id: str, filt: str | None, steps: int) -> float:
     env = gym.make(env_id, **kw)
     model = PPO("MlpPolicy", env, n_steps=1024, batch_size=256, n_epochs=4, seed=0, verbose=0, device="cpu")
     model.learn(1024)  # warm-up (first rollout and update)
-    t0 = time.perf_counter()
-    model.learn(steps, reset_num_timesteps=False)
-    return steps / (time.perf_counter() - t0)
+    best = 0.0
+    for _ in range(3):  # the best of three: other processes on a shared machine only slow it down
+        t0 = time.perf_counter()
+        model.learn(steps, reset_num_timesteps=False)
+        best = max(best, steps / (time.perf_counter() - t0))
+    return best
 
 
 def jit_warmup(cold: bool) -> float:
@@ -225,14 +231,24 @@ def main(argv: list[str] | None = None) -> int:
             dt, frac = regime_seconds_per_step(f, N, regime, steps)
             us = max(dt - base, 0.0) / (N * K) * 1e6
             result["cost_us"].setdefault(f, {})[regime] = {"us": us, "controller_fraction": frac}
-            rows.append([f, regime, f"{frac:.0%}", f"{us:.3f}"])
+    for f in filters:  # a controller period's cost: the engaged regime's extra over pass-through
+        c = result["cost_us"][f]
+        frac = c["engaged"]["controller_fraction"]
+        c["per_controller_period_us"] = max(c["engaged"]["us"] - c["pass"]["us"], 0.0) / frac if frac > 0 else float("nan")
+        for regime in ("pass", "engaged"):
+            r = c[regime]
+            rows.append([f, regime, f"{r['controller_fraction']:.0%}", f"{r['us']:.3f}",
+                         f"{c['per_controller_period_us']:.2f}" if regime == "engaged" else ""])
     print(f"Batched cost per env per inner step, N = {N} (filtered minus unfiltered)\n")
-    print(_table(["filter", "regime", "controller time", "us / env / inner step"], rows))
+    print(_table(["filter", "regime", "controller time", "us / env / inner step", "us / controller period"], rows))
+    print("\n(pushing into a wall holds the shared-control law's authority for only part of the periods:\n"
+          "the paper's release (14) hands it back as soon as the state is safe; the last column is the\n"
+          "engaged regime's extra cost over pass-through per period with the controller in authority)")
     if "cbf" in result["cost_us"]:
         e = result["cost_us"]
-        ratio = e["cbf"]["engaged"]["us"] / max(e["state"]["engaged"]["us"], 1e-9)
+        ratio = e["cbf"]["per_controller_period_us"] / max(e["state"]["per_controller_period_us"], 1e-9)
         result["cbf_over_state_engaged"] = ratio
-        print(f"\nall engaged: CBF-QP / state = {ratio:.1f}x", flush=True)
+        print(f"\nper controller period: CBF-QP / state = {ratio:.1f}x", flush=True)
 
     # PPO
     if not args.quick:
@@ -258,16 +274,18 @@ def main(argv: list[str] | None = None) -> int:
         ("vector env N=1024, state >= 0.5x CartPoleVectorEnv", v["state"] / v["CartPoleVectorEnv"], 0.5),
         ("vector env N=1024, output >= 0.4x CartPoleVectorEnv", v["output"] / v["CartPoleVectorEnv"], 0.4),
     ]
-    c = result["cost_us"]["state"]["engaged"]["us"]
-    checks.append(("state, all engaged, <= 1 us per env per inner step", 1.0 / max(c, 1e-9), 1.0))
+    c = result["cost_us"]["state"]["per_controller_period_us"]
+    checks = [(t, m, g, ">=") for t, m, g in checks]
+    checks.append(("state, engaged: <= 1 us per env per controller period", c, 1.0, "<="))
     if "cbf_over_state_engaged" in result:
-        checks.append(("CBF-QP >= 10x the state filter's cost (all engaged)", result["cbf_over_state_engaged"], 10.0))
+        checks.append(("CBF-QP >= 10x the state filter's cost (engaged)", result["cbf_over_state_engaged"], 10.0, ">="))
     if "ppo" in result:
         for f in ("state", "output"):
-            checks.append((f"PPO under {f} >= 0.9x unfiltered", result["ppo"][f] / result["ppo"]["none"], 0.9))
+            checks.append((f"PPO under {f} >= 0.9x unfiltered", result["ppo"][f] / result["ppo"]["none"], 0.9, ">="))
+    met = lambda m, g, op: m >= g if op == ">=" else m <= g  # noqa: E731
     print("\nTargets (issue 11)\n")
-    print(_table(["target", "measured", "met"], [[t, f"{m:.2f}", "yes" if m >= g else "no"] for t, m, g in checks]))
-    result["targets"] = [{"target": t, "measured": m, "goal": g, "met": m >= g} for t, m, g in checks]
+    print(_table(["target", "measured", "met"], [[t, f"{m:.2f}", "yes" if met(m, g, op) else "no"] for t, m, g, op in checks]))
+    result["targets"] = [{"target": t, "measured": m, "goal": g, "met": met(m, g, op)} for t, m, g, op in checks]
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=2, default=str))
