@@ -38,10 +38,24 @@ class DemoArgs:
     """show a progress bar on stderr"""
 
 
-def demo(args: DemoArgs) -> int:
-    """Run each adversary filtered and unfiltered over the same seeds; print a table."""
+@dataclass(frozen=True)
+class DemoRow:
+    """One row of the demo's table: an adversary under one filter, summed over the episodes."""
+
+    operator: str
+    filter: str
+    """``"none"`` or the filter's name"""
+    episodes: int
+    inner_steps: int
+    violating_inner_steps: int
+    episodes_violating: int
+    intervened_fraction: float
+    """intervened operator steps / operator steps"""
+
+
+def demo_rows(args: DemoArgs) -> list[DemoRow]:
+    """Run each adversary filtered (``state``) and unfiltered over the same seeds; one row each."""
     rows = []
-    t0 = time.perf_counter()
     jobs = [(op, filt) for op in ADVERSARIES for filt in (None, "state")]
     with Progress(len(jobs) * args.episodes, "demo", enabled=args.progress) as bar:
         for op_name, filt in jobs:
@@ -56,12 +70,28 @@ def demo(args: DemoArgs) -> int:
                 steps += st.steps
                 bad_eps += st.violating_inner_steps > 0
                 bar.update()
-            rows.append((op_name, filt or "none", args.episodes, inner, viol, bad_eps, iv / max(steps, 1)))
+            rows.append(DemoRow(op_name, filt or "none", args.episodes, inner, viol, bad_eps, iv / max(steps, 1)))
+    return rows
+
+
+def demo_table(rows: list[DemoRow]) -> list[str]:
+    """The demo's markdown table (what ``evaluate.py demo`` prints and the README shows)."""
+    lines = [
+        "| operator        | filter | episodes | inner steps | violating inner steps | episodes violating | intervened steps |",
+        "|-----------------|--------|---------:|------------:|----------------------:|-------------------:|-----------------:|",
+    ]
+    for r in rows:
+        lines.append(f"| {r.operator:<15} | {r.filter:<6} | {r.episodes:>8} | {r.inner_steps:>11} | "
+                     f"{r.violating_inner_steps:>21} | {r.episodes_violating:>18} | {100 * r.intervened_fraction:>15.1f}% |")
+    return lines
+
+
+def demo(args: DemoArgs) -> int:
+    """Run each adversary filtered and unfiltered over the same seeds; print a table."""
+    t0 = time.perf_counter()
+    rows = demo_rows(args)
     print(f"\n{args.env}: {args.episodes} episodes per row, same seeds and starts in every row\n")
-    print("| operator        | filter | episodes | inner steps | violating inner steps | episodes violating | intervened steps |")
-    print("|-----------------|--------|---------:|------------:|----------------------:|-------------------:|-----------------:|")
-    for op_name, f, e, inner, viol, bad, frac in rows:
-        print(f"| {op_name:<15} | {f:<6} | {e:>8} | {inner:>11} | {viol:>21} | {bad:>18} | {100 * frac:>15.1f}% |")
+    print("\n".join(demo_table(rows)))
     print(f"\n({time.perf_counter() - t0:.1f} s)")
     return 0
 

@@ -179,6 +179,54 @@ def _table(header: list[str], rows: list[list[str]]) -> str:
     return "\n".join(lines)
 
 
+#: the columns of :func:`readme_table`, in order (the README's Speed table)
+README_FILTERS = ("none", "state", "output", "cbf", "projection")
+#: the vector env size the README's table shows
+README_N = 1024
+
+
+def readme_table(result: dict) -> list[str]:
+    """The README's Speed table (markdown lines) from a result of :func:`main` (or its JSON).
+
+    Rows: single-env steps/s and the ratio to Pendulum-v1; vector-env env-steps/s at
+    ``N = 1024`` and the ratio to CartPoleVectorEnv; the batched cost per env per inner step in
+    both regimes; SB3 PPO's speed relative to the unfiltered env (only if the run timed PPO, i.e.
+    not ``--quick``). The ``state`` and ``output`` ratios are bold (the targets of issue 11).
+
+    Raises:
+        KeyError: ``result`` lacks a section of the benchmark (not a throughput.py output).
+    """
+    cols = README_FILTERS
+    single, pend = result["single"], result["single"]["Pendulum-v1"]
+    vector = result["vector"].get(README_N, result["vector"].get(str(README_N)))
+    if vector is None:
+        raise KeyError(f"vector: no N = {README_N} in the result (sizes: {list(result['vector'])})")
+    cost, cart = result["cost_us"], vector["CartPoleVectorEnv"]
+
+    def bold(f: str, text: str) -> str:
+        return f"**{text}**" if f in ("state", "output") else text
+
+    def row(what: str, cells: list[str], ref: str = "") -> str:
+        return "|" + "|".join(f" {c} " if c else " " for c in [what, *cells, ref]) + "|"
+
+    lines = [
+        "| what | " + " | ".join(f"`{f}`" for f in cols) + " | reference |",
+        "|---|" + "---:|" * len(cols) + "---|",
+        row("single env, steps/s", [f"{single[f]:,.0f}" for f in cols], f"Pendulum-v1 {pend:,.0f}"),
+        row("single env, x Pendulum-v1", [bold(f, f"{single[f] / pend:.2f}") for f in cols]),
+        row(f"vector env N = {README_N}, env-steps/s", [f"{vector[f]:,.0f}" for f in cols], f"CartPoleVectorEnv {cart:,.0f}"),
+        row(f"vector env N = {README_N}, x CartPoleVectorEnv", [bold(f, f"{vector[f] / cart:.2f}") for f in cols]),
+    ]
+    for regime, label in (("pass", "pass-through"), ("engaged", "pushing into a wall")):
+        lines.append(row(f"batched, us per env per inner step, {label}",
+                         [f"{cost[f][regime]['us']:.3g}" if f in cost else "" for f in cols]))
+    if "ppo" in result:
+        ppo = result["ppo"]
+        lines.append(row("SB3 PPO on Box-v0, x unfiltered", [bold(f, f"{ppo[f] / ppo['none']:.2f}") for f in cols],
+                         f"PPO on Pendulum-v1: {ppo['none'] / ppo['Pendulum-v1']:.2f}x of it"))
+    return lines
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seconds", type=float, default=1.0, help="time per rate measurement (default 1 s)")
