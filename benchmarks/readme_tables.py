@@ -442,6 +442,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.episodes is not None and args.episodes <= 0:
         ap.error(f"--episodes must be > 0, got {args.episodes}")
+    if args.workers <= 0:
+        ap.error(f"--workers must be > 0, got {args.workers}")
+    if (args.src is not None or args.saved) and (args.episodes is not None or args.quick):
+        ap.error("--episodes and --quick set how a job runs: they do nothing with --from or --saved")
     try:
         names = expand(args.blocks)
         if not args.readme.is_file():
