@@ -243,10 +243,11 @@ def render_campaign(doc: dict[str, Any]) -> list[str]:
 
     cfg, run, vers = doc["config"], doc["run"], doc.get("versions", {})
     where = "as Ray tasks" if run.get("backend") == "ray" else f"with {run['workers']} worker(s)"
-    minutes = run["wall_time_s"] / 60
+    secs = run["wall_time_s"]
+    took = f"{secs:.0f} s" if secs < 120 else f"{secs / 60:.0f} min"
     command = re.sub(r"--out \S+", "--out DIR", run["command"])  # where it was written: not a result
     head = (f"`{command}`: seed {cfg['seed']}, {cfg['cases']:,} cases of {cfg['episodes_per_case']} episodes; "
-            f"{minutes:.0f} min {where}; numpy {vers.get('numpy')}, scipy {vers.get('scipy')}, "
+            f"{took} {where}; numpy {vers.get('numpy')}, scipy {vers.get('scipy')}, "
             f"gymnasium {vers.get('gymnasium')}.")
     return [head, "", *summary_table(doc)]
 

@@ -141,6 +141,8 @@ def test_campaign_renderer_on_synthetic_totals():
     assert "2 min with 1 worker(s)" in lines[0]
     assert lines[2:] == summary_table(doc)
     assert lines[4].startswith("| filtered | state | 10000 | 20448000 | 7 |")
+    doc["run"]["wall_time_s"] = 3.04
+    assert "; 3 s with 1 worker(s);" in rt.render_campaign(doc)[0]
 
 
 def _speed_result(quick: bool) -> dict:
