@@ -116,7 +116,7 @@ def _run_demo(args: argparse.Namespace, out: Path) -> Path:
 
     demo_args = evaluate.DemoArgs(**({"episodes": args.episodes} if args.episodes else {}), progress=not args.quiet)
     rows = evaluate.demo_rows(demo_args)
-    out = out / "demo.json" if out.is_dir() else out
+    out = out / "demo.json" if out.is_dir() or not out.suffix else out  # a directory, or a .json file
     out.parent.mkdir(parents=True, exist_ok=True)
     doc = {"command": "python evaluate.py demo" + (f" --episodes {args.episodes}" if args.episodes else ""),
            "env": demo_args.env, "episodes": demo_args.episodes, "seed": demo_args.seed,
@@ -171,7 +171,7 @@ def _load_campaign(path: Path) -> dict[str, Any]:
 
 # speed: benchmarks/throughput.py as a subprocess
 def _run_speed(args: argparse.Namespace, out: Path) -> Path:
-    out = out / "throughput.json" if out.is_dir() else out
+    out = out / "throughput.json" if out.is_dir() or not out.suffix else out  # a directory, or a .json file
     _run([sys.executable, "benchmarks/throughput.py", "--out", str(out)] + (["--quick"] if args.quick else []))
     return out
 
