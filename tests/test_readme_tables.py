@@ -56,15 +56,20 @@ def test_readme_blocks_are_up_to_date_with_the_saved_runs(blocks, capsys):
 
 
 def test_check_detects_a_stale_block_and_rewrite_fixes_only_that_block(tmp_path, capsys):
+    import json
+
+    saved = json.loads((rt.RESULTS / "throughput.json").read_text())
+    none, state = (f"{saved['single'][k]:,.0f}" for k in ("none", "state"))
     readme = _readme_copy(tmp_path)
     start, end, _ = rt.find_block(README_TEXT, "speed")
     block = README_TEXT[start:end]
-    assert "62,981" in block
-    stale = README_TEXT[:start] + block.replace("62,981", "99,999") + README_TEXT[end:]
+    assert f"| {none} | {state} |" in block
+    stale = README_TEXT[:start] + block.replace(f"| {none} | {state} |", f"| {none} | 99,999,999 |") + README_TEXT[end:]
     readme.write_text(stale)
     assert rt.main(["speed", "--saved", "--check", "--readme", str(readme)]) == 1
     out = capsys.readouterr()
-    assert "-| single env, steps/s | 82,881 | 99,999" in out.out and "+| single env, steps/s | 82,881 | 62,981" in out.out
+    assert f"-| single env, steps/s | {none} | 99,999,999" in out.out
+    assert f"+| single env, steps/s | {none} | {state}" in out.out
     assert "stale: speed" in out.err
     assert readme.read_text() == stale  # --check writes nothing
     assert rt.main(["speed", "--saved", "--readme", str(readme)]) == 0
