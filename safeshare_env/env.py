@@ -120,10 +120,12 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
       feedback ``p'``); ``u_max`` (actuator saturation ``|u_s|_inf <= u_max``); ``disturbance``
       (an additive force, uniform in ``[-d, d]^n``, drawn each operator step). All off by default;
       with all off the results equal the nominal env exactly.
-    - ``fast_path``: step the inner periods of a step in one go while the filter would pass
-      ``u_h`` untouched (the law's ``fast_forward``); the same law, so the same decisions, with
-      states equal to ``False``'s up to floating-point rounding (the stacked products round
-      differently; the certificate keeps its decisions away from rounding-level ties).
+    - ``fast_path``: for laws stepped per inner period in Python (the numpy reference law,
+      ``filter_kwargs={"backend": "numpy"}``): step the inner periods of a step in one go while
+      the filter would pass ``u_h`` untouched (the law's ``fast_forward``); the same decisions,
+      states equal up to floating-point rounding. The compiled kernels (the default for
+      ``state``, ``output`` and unfiltered) step every inner period of a step in one call and
+      ignore it.
     - ``render_mode``: ``"rgb_array"`` (n = 2): the plane with ``P_a`` and obstacles, the trail,
       the position coloured by authority (green: operator, red: controller), goal or reference.
 
