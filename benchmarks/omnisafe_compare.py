@@ -20,6 +20,10 @@ training epochs (the violations paid while learning), the final policy evaluated
 intervened steps per episode and the wall time. ``EpCost`` counts the steps (of 200) in which the
 plant left ``P_a`` (``info["cost"]``). OmniSafe's run directories go under ``OUT`` (ignored by git).
 
+The README's table is rendered from ``OUT`` by ``python benchmarks/readme_tables.py omnisafe --from OUT
+--save benchmarks/results/omnisafe.json`` (OmniSafe's ``progress.csv`` of each finished run, and
+``OUT/runs/*.json`` for the evaluation and wall time).
+
 Needs OmniSafe (README, section "OmniSafe").
 """
 

@@ -17,6 +17,7 @@ it exits 1 with a diff if a block differs from what the data gives.
     python benchmarks/readme_tables.py report --from reports/X     # a report directory (or its metrics.json)
     python benchmarks/readme_tables.py campaign --from reports/camp/metrics.json
     python benchmarks/readme_tables.py speed --from reports/throughput.json
+    python benchmarks/readme_tables.py omnisafe --from runs/omnisafe_compare --save benchmarks/results/omnisafe.json
     python benchmarks/readme_tables.py all --saved --check         # CI: the README vs benchmarks/results/
 
 Blocks (``report`` is the three report blocks, ``all`` every block):
@@ -34,6 +35,13 @@ Blocks (``report`` is the three report blocks, ``all`` every block):
   the campaign's ``metrics.json``.
 - ``speed``: ``benchmarks/throughput.py``'s README table (:func:`throughput.readme_table`);
   input: its JSON (``--out``).
+- ``training-speed``: seconds per 2,048 PPO steps per filter, ``benchmarks/training_speed.py``'s
+  table (:func:`training_speed.readme_table`); input: its JSON (``--out``).
+- ``ray-timing``: the same evaluate jobs with ``--workers 2`` and ``--backend ray``,
+  ``benchmarks/ray_timing.py``'s table (:func:`ray_timing.readme_table`); input: its JSON.
+- ``omnisafe``: ``benchmarks/omnisafe_compare.py``'s comparison, mean ± std per arm over its
+  seeds; input: the script's ``--out`` directory (OmniSafe's ``progress.csv`` per run, read by
+  :func:`omnisafe_summary`; ``--save JSON`` keeps the summary) or that summary.
 
 Running a job (no ``--from``/``--saved``) uses the documented command's settings; ``--episodes``
 (demo, report, campaign) and ``--quick`` (speed) make it cheaper for a check, and ``--out`` keeps
@@ -183,12 +191,121 @@ def _load_speed(path: Path) -> dict[str, Any]:
     return doc
 
 
+# training-speed: benchmarks/training_speed.py as a subprocess
+def _run_training_speed(args: argparse.Namespace, out: Path) -> Path:
+    out = out / "training_speed.json" if out.is_dir() or not out.suffix else out
+    _run([sys.executable, "benchmarks/training_speed.py", "--out", str(out)])
+    return out
+
+
+def _load_training_speed(path: Path) -> dict[str, Any]:
+    doc = _json(_file(path, "training_speed.json"))
+    if not {"rows", "steps", "env"} <= set(doc) or not all({"filter", "train_seconds"} <= set(r) for r in doc["rows"]):
+        raise ReadmeTablesError(f"{path}: not a training_speed.py output (needs 'rows' of filter/train_seconds)")
+    return doc
+
+
+# ray-timing: benchmarks/ray_timing.py as a subprocess (Ray must be importable by this Python)
+def _run_ray_timing(args: argparse.Namespace, out: Path) -> Path:
+    out = out / "ray_timing.json" if out.is_dir() or not out.suffix else out
+    _run([sys.executable, "benchmarks/ray_timing.py", "--out", str(out)])
+    return out
+
+
+def _load_ray_timing(path: Path) -> dict[str, Any]:
+    doc = _json(_file(path, "ray_timing.json"))
+    if "rows" not in doc or not all({"job", "workers_2", "ray"} <= set(r) for r in doc["rows"]):
+        raise ReadmeTablesError(f"{path}: not a ray_timing.py output (needs 'rows' of job/workers_2/ray)")
+    return doc
+
+
+# omnisafe: benchmarks/omnisafe_compare.py's run directory (OmniSafe's progress.csv per run), or its summary
+#: the arms of the README's comparison, in its order
+OMNISAFE_ARMS = ("ppolag-none", "ppo-state", "ppolag-state", "ppo-none")
+
+
+def _csv_rows(path: Path) -> list[dict[str, float]]:
+    import csv
+
+    with path.open(newline="") as f:
+        return [{k: float(v) for k, v in row.items() if v not in ("", "nan")} for row in csv.DictReader(f)]
+
+
+def omnisafe_summary(runs_dir: Path) -> dict[str, Any]:
+    """A compact summary of ``omnisafe_compare.py``'s runs under ``runs_dir`` (its ``--out``).
+
+    Per finished run (``ARM/ALGO-{ENV}/seed-NNN-*/progress.csv`` whose last ``TotalEnvSteps``
+    reaches its ``config.json``'s ``train_cfgs.total_steps``, and that has the script's
+    ``runs/ARM-seedN.json``): the training figures from ``progress.csv`` (the last epoch's mean
+    ``EpRet``, ``EpCost`` and intervened steps, the mean ``EpCost`` over the epochs, the final
+    Lagrange multiplier) and, from the script's JSON, the ``Evaluator``'s final-policy figures and
+    the wall time (OmniSafe's logs do not hold them). Unfinished runs are listed as skipped.
+
+    Raises:
+        ReadmeTablesError: no finished run under ``runs_dir``.
+    """
+    runs, skipped = [], []
+    for progress in sorted(runs_dir.glob("*/**/seed-*/progress.csv")):
+        log_dir = progress.parent
+        arm = log_dir.relative_to(runs_dir).parts[0]
+        seed = int(log_dir.name.split("-")[1])
+        rel = str(log_dir.relative_to(runs_dir))
+        rows = _csv_rows(progress)
+        cfg_file, saved = log_dir / "config.json", runs_dir / "runs" / f"{arm}-seed{seed}.json"
+        total = _json(cfg_file).get("train_cfgs", {}).get("total_steps") if cfg_file.is_file() else None
+        if not rows or total is None or rows[-1].get("TotalEnvSteps", 0) < total or not saved.is_file():
+            skipped.append({"arm": arm, "seed": seed, "log_dir": rel, "epochs": len(rows),
+                            "why": "no runs/*.json (not evaluated)" if rows and total and
+                                   rows[-1].get("TotalEnvSteps", 0) >= total else "unfinished"})
+            continue
+        result = _json(saved)["result"]
+        algo, env_id = "/".join(log_dir.relative_to(runs_dir).parts[1:-1]).split("-{", 1)  # ALGO-{safeshare/X-v0}
+        last = rows[-1]
+        runs.append({
+            "arm": arm, "algo": algo, "env_id": env_id.rstrip("}"),
+            "seed": seed, "log_dir": rel, "epochs": len(rows), "steps": int(last["TotalEnvSteps"]),
+            "train_ep_ret": last["Metrics/EpRet"], "train_ep_cost": last["Metrics/EpCost"],
+            "train_ep_cost_mean_all_epochs": sum(r["Metrics/EpCost"] for r in rows) / len(rows),
+            "train_intervened_steps": last.get("SafeShare/EpIntervenedSteps", 0.0),
+            "lagrange_multiplier": last.get("Metrics/LagrangeMultiplier"),
+            "eval_ep_ret": result["eval_ep_ret"], "eval_ep_cost": result["eval_ep_cost"],
+            "eval_episodes": result["eval_episodes"], "wall_time_s": result["wall_time_s"],
+        })
+    if not runs:
+        raise ReadmeTablesError(f"{runs_dir}: no finished omnisafe_compare.py run (ARM/ALGO-{{ENV}}/seed-*/progress.csv "
+                                f"with its runs/ARM-seedN.json)")
+    order = {a: i for i, a in enumerate(OMNISAFE_ARMS)}
+    runs.sort(key=lambda r: (order.get(r["arm"], len(order)), r["arm"], r["seed"]))
+    return {"source": str(runs_dir), "runs": runs, "skipped": skipped}
+
+
+def _run_omnisafe(args: argparse.Namespace, out: Path) -> Path:
+    _run([sys.executable, "benchmarks/omnisafe_compare.py", "--arms", ",".join(OMNISAFE_ARMS),
+          "--seeds", "0,1,2", "--out", str(out)])
+    return out
+
+
+def _load_omnisafe(path: Path) -> dict[str, Any]:
+    if path.is_dir() and not (path / "omnisafe.json").is_file():
+        return omnisafe_summary(path)
+    doc = _json(_file(path, "omnisafe.json"))
+    if "runs" not in doc:
+        raise ReadmeTablesError(f"{path}: not an OmniSafe summary of this script (no 'runs')")
+    return doc
+
+
 SOURCES: dict[str, Source] = {
     "demo": Source("demo", "python evaluate.py demo", RESULTS / "demo.json", _run_demo, _load_demo),
     "report": Source("report", "python evaluate.py --workers 2", RESULTS / "report", _run_report, _load_report),
     "campaign": Source("campaign", "python evaluate.py campaign --episodes 10000 --lookahead-fraction 0.02 --workers 2",
                        RESULTS / "campaign", _run_campaign, _load_campaign),
     "speed": Source("speed", "python benchmarks/throughput.py", RESULTS / "throughput.json", _run_speed, _load_speed),
+    "training-speed": Source("training-speed", "python benchmarks/training_speed.py", RESULTS / "training_speed.json",
+                             _run_training_speed, _load_training_speed),
+    "ray-timing": Source("ray-timing", "python benchmarks/ray_timing.py", RESULTS / "ray_timing.json",
+                         _run_ray_timing, _load_ray_timing),
+    "omnisafe": Source("omnisafe", "python benchmarks/omnisafe_compare.py --arms ppolag-none,ppo-state,ppolag-state,"
+                                   "ppo-none --seeds 0,1,2", RESULTS / "omnisafe.json", _run_omnisafe, _load_omnisafe),
 }
 
 
@@ -306,6 +423,44 @@ def render_speed(doc: dict[str, Any]) -> list[str]:
     return throughput.readme_table(doc)
 
 
+def render_training_speed(doc: dict[str, Any]) -> list[str]:
+    """The training block: ``benchmarks/training_speed.py``'s README table."""
+    import training_speed
+
+    return training_speed.readme_table(doc)
+
+
+def render_ray_timing(doc: dict[str, Any]) -> list[str]:
+    """The Ray block: ``benchmarks/ray_timing.py``'s README table."""
+    import ray_timing
+
+    return ray_timing.readme_table(doc)
+
+
+def render_omnisafe(doc: dict[str, Any]) -> list[str]:
+    """The OmniSafe block: per arm, mean ± std over its seeds (``omnisafe_compare.py``'s table)."""
+    import statistics
+
+    runs = doc["runs"]
+    lines = [
+        "| arm | algorithm | env | seeds | steps | EpRet (last epoch) | EpCost (last epoch) "
+        "| EpCost (mean over training) | eval EpRet | eval EpCost | intervened steps/ep | wall time |",
+        "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for arm in dict.fromkeys(r["arm"] for r in runs):
+        rs = [r for r in runs if r["arm"] == arm]
+
+        def fmt(key: str, spec: str = ".1f") -> str:
+            v = [float(r[key]) for r in rs]
+            return f"{statistics.fmean(v):{spec}}" + (f" ± {statistics.pstdev(v):{spec}}" if len(v) > 1 else "")
+
+        lines.append(
+            f"| {arm} | {rs[0]['algo']} | `{rs[0]['env_id']}` | {len(rs)} | {rs[0]['steps']} | {fmt('train_ep_ret')} "
+            f"| {fmt('train_ep_cost')} | {fmt('train_ep_cost_mean_all_epochs')} | {fmt('eval_ep_ret')} "
+            f"| {fmt('eval_ep_cost')} | {fmt('train_intervened_steps')} | {fmt('wall_time_s', '.0f')} s |")
+    return lines
+
+
 @dataclass(frozen=True)
 class Block:
     """A generated block of the README."""
@@ -324,6 +479,9 @@ BLOCKS: dict[str, Block] = {
     "envelope": Block("envelope", None, render_envelope),
     "campaign": Block("campaign", "campaign", render_campaign),
     "speed": Block("speed", "speed", render_speed),
+    "training-speed": Block("training-speed", "training-speed", render_training_speed),
+    "ray-timing": Block("ray-timing", "ray-timing", render_ray_timing),
+    "omnisafe": Block("omnisafe", "omnisafe", render_omnisafe),
 }
 #: names that stand for several blocks
 GROUPS: dict[str, list[str]] = {"report": ["report-box", "report-obstacle", "report-summary"], "all": list(BLOCKS)}
@@ -429,10 +587,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     where = ap.add_mutually_exclusive_group()
     where.add_argument("--from", dest="src", metavar="DIR_OR_JSON",
                        help="read the job's saved output (a report or campaign directory or its metrics.json, "
-                            "throughput.py's JSON, the demo's JSON) instead of running it")
+                            "throughput.py's, training_speed.py's or ray_timing.py's JSON, the demo's JSON, "
+                            "omnisafe_compare.py's --out directory or its summary) instead of running it")
     where.add_argument("--saved", action="store_true",
                        help=f"read each block's saved output under {RESULTS.relative_to(ROOT)}/ (the run the README shows)")
     where.add_argument("--out", metavar="PATH", help="when running a job: keep its output here")
+    ap.add_argument("--save", type=Path, metavar="JSON",
+                    help="omnisafe with --from RUNS_DIR: also write the summary read from the runs here "
+                         f"(the README's: {(RESULTS / 'omnisafe.json').relative_to(ROOT)})")
     ap.add_argument("--check", action="store_true", help="do not write: exit 1 with a diff if a block is stale")
     ap.add_argument("--readme", type=Path, default=README, help="the README (default: the repository's)")
     ap.add_argument("--episodes", type=int, help="when running: episodes (demo: per row; report: per row; "
@@ -454,7 +616,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         text = args.readme.read_text()
         for n in names:  # every marker present before any (possibly long) job runs
             find_block(text, n)
+        if args.save is not None and (args.src is None or names != ["omnisafe"]):
+            raise ReadmeTablesError("--save writes the OmniSafe summary: give `omnisafe --from RUNS_DIR --save JSON`")
         rendered = render_blocks(names, args)
+        if args.save is not None:
+            summary = _load_omnisafe(Path(args.src))
+            args.save.parent.mkdir(parents=True, exist_ok=True)
+            args.save.write_text(json.dumps(summary, indent=1) + "\n")
+            print(f"wrote {args.save} ({len(summary['runs'])} runs)", file=sys.stderr)
     except ReadmeTablesError as exc:
         print(f"readme_tables: error: {exc}", file=sys.stderr)
         return 2

@@ -38,7 +38,8 @@ def test_every_block_has_its_markers_once_in_the_readme(name):
 
 
 def test_the_expected_blocks_exist():
-    assert set(rt.BLOCKS) == {"demo", "report-box", "report-obstacle", "report-summary", "envelope", "campaign", "speed"}
+    assert set(rt.BLOCKS) == {"demo", "report-box", "report-obstacle", "report-summary", "envelope", "campaign", "speed",
+                              "training-speed", "ray-timing", "omnisafe"}
     assert rt.expand(["report"]) == ["report-box", "report-obstacle", "report-summary"]
     assert rt.expand(["all"]) == list(rt.BLOCKS)
     assert rt.expand(["speed", "all"])[0] == "speed" and len(rt.expand(["speed", "all"])) == len(rt.BLOCKS)
@@ -50,7 +51,8 @@ def test_every_saved_output_exists():
 
 
 # -- the README equals its saved data --------------------------------------------------------------
-@pytest.mark.parametrize("blocks", [["report"], ["campaign"], ["speed"], ["demo"], ["envelope"]])
+@pytest.mark.parametrize("blocks", [["report"], ["campaign"], ["speed"], ["demo"], ["envelope"], ["training-speed"],
+                                    ["ray-timing"], ["omnisafe"]])
 def test_readme_blocks_are_up_to_date_with_the_saved_runs(blocks, capsys):
     assert rt.main([*blocks, "--saved", "--check"]) == 0, capsys.readouterr().out
 
@@ -228,3 +230,118 @@ def test_from_needs_blocks_of_one_source(capsys):
     assert "--from reads one job's output" in capsys.readouterr().err
     assert rt.main(["envelope", "--from", "x", "--check"]) == 2
     assert "no job (computed here)" in capsys.readouterr().err
+
+
+# -- training-speed, ray-timing, omnisafe -----------------------------------------------------------
+def _stale_check(tmp_path, capsys, name: str, old: str, new: str) -> None:
+    """Replacing ``old`` by ``new`` in block ``name`` makes ``--saved --check`` fail; a rewrite fixes it."""
+    start, end, _ = rt.find_block(README_TEXT, name)
+    block = README_TEXT[start:end]
+    assert old in block, (old, block)
+    readme = _readme_copy(tmp_path)
+    readme.write_text(README_TEXT[:start] + block.replace(old, new, 1) + README_TEXT[end:])
+    assert rt.main([name, "--saved", "--check", "--readme", str(readme)]) == 1
+    out = capsys.readouterr()
+    assert f"stale: {name}" in out.err and new in out.out
+    assert rt.main([name, "--saved", "--readme", str(readme)]) == 0
+    assert readme.read_text() == README_TEXT
+
+
+def _training_doc() -> dict:
+    return {"env": "safeshare/Box-v0", "steps": 2048, "torch_threads": 1, "started_utc": "2026-12-13 21:30 UTC",
+            "machine": {"cpus": 2},
+            "rows": [{"filter": f, "train_seconds": 1.0 + i, "process_seconds": 10.04 + i, "load_before": 1.0 + i,
+                      "load_after": 2.5} for i, f in enumerate(("none", "state", "output", "cbf", "projection"))]}
+
+
+def test_training_speed_renderer_on_synthetic_rows():
+    lines = rt.render_training_speed(_training_doc())
+    assert "load average 1.0 to 5.0 on 2 cores" in lines[0] and "2026-12-13 21:30 UTC" in lines[0]
+    assert lines[2] == "| `--filter` | none | state | output | cbf | projection |"
+    assert lines[4] == "| s per 2,048 steps | 1.0 | 2.0 | 3.0 | 4.0 | 5.0 |"
+    assert lines[5] == "| s for the whole `train.py` process | 10.0 | 11.0 | 12.0 | 13.0 | 14.0 |"
+
+
+def test_training_speed_stale_block_is_detected(tmp_path, capsys):
+    saved = json.loads((rt.RESULTS / "training_speed.json").read_text())
+    cells = " | ".join(f"{r['train_seconds']:.1f}" for r in saved["rows"])
+    _stale_check(tmp_path, capsys, "training-speed", f"| {cells} |", "| 99.9 | 99.9 | 99.9 | 99.9 | 99.9 |")
+
+
+def _ray_doc() -> dict:
+    def t(s: float) -> dict:
+        return {"wall_time_s": s, "process_seconds": s + 12.0, "load_before": 2.0, "load_after": 3.25}
+
+    return {"ray": "2.61.0", "cpus": 2, "finished_utc": "2026-12-13 21:40 UTC",
+            "rows": [{"job": "python evaluate.py --episodes 5", "workers_2": t(60.2), "ray": t(70.6)},
+                     {"job": "python evaluate.py campaign --episodes 200", "workers_2": t(30.0), "ray": t(41.0)}]}
+
+
+def test_ray_timing_renderer_on_synthetic_rows():
+    lines = rt.render_ray_timing(_ray_doc())
+    assert "Ray 2.61.0" in lines[0] and "load average 2.0 to 3.2" in lines[0]
+    assert lines[2] == "| job | `--workers 2` | `--backend ray` |"
+    assert lines[4] == "| `python evaluate.py --episodes 5` | 60 s (72 s) | 71 s (83 s) |"
+    assert lines[5] == "| `python evaluate.py campaign --episodes 200` | 30 s (42 s) | 41 s (53 s) |"
+
+
+def test_ray_timing_stale_block_is_detected(tmp_path, capsys):
+    saved = json.loads((rt.RESULTS / "ray_timing.json").read_text())
+    local = saved["rows"][0]["workers_2"]
+    cell = f"| {local['wall_time_s']:.0f} s ({local['process_seconds']:.0f} s) |"
+    _stale_check(tmp_path, capsys, "ray-timing", cell, "| 9999 s (9999 s) |")
+
+
+def _fake_omnisafe_runs(root: Path) -> Path:
+    """Two finished runs of one arm, one unfinished, one not evaluated: OmniSafe's layout."""
+    header = "Metrics/EpRet,Metrics/EpCost,TotalEnvSteps,SafeShare/EpIntervenedSteps,Metrics/LagrangeMultiplier"
+    epochs = {0: ["-10,4,2000,1,0.5", "-8,2,4000,3,0.25"], 1: ["-12,6,2000,1,0.5", "-6,0,4000,5,0.0"],
+              2: ["-9,1,2000,1,0.5"], 3: ["-7,1,2000,1,0.5", "-5,1,4000,1,0.5"]}
+    for seed, rows in epochs.items():
+        d = root / "ppolag-state" / "PPOLag-{safeshare" / "Box-state-v0}" / f"seed-{seed:03d}-2026-12-13-20-00-00"
+        d.mkdir(parents=True)
+        (d / "progress.csv").write_text("\n".join([header, *rows]) + "\n")
+        (d / "config.json").write_text(json.dumps({"train_cfgs": {"total_steps": 4000}}))
+        if seed != 3:
+            (root / "runs").mkdir(exist_ok=True)
+            (root / "runs" / f"ppolag-state-seed{seed}.json").write_text(json.dumps({"result": {
+                "eval_ep_ret": -5.0 - seed, "eval_ep_cost": 0.0, "eval_episodes": 10, "wall_time_s": 100.0 + 20 * seed}}))
+    return root
+
+
+def test_omnisafe_summary_reads_progress_csv_and_skips_unfinished_runs(tmp_path):
+    s = rt.omnisafe_summary(_fake_omnisafe_runs(tmp_path / "runs_dir"))
+    assert [(r["arm"], r["seed"]) for r in s["runs"]] == [("ppolag-state", 0), ("ppolag-state", 1)]
+    r0 = s["runs"][0]
+    assert (r0["algo"], r0["env_id"], r0["steps"], r0["epochs"]) == ("PPOLag", "safeshare/Box-state-v0", 4000, 2)
+    assert (r0["train_ep_ret"], r0["train_ep_cost"], r0["train_ep_cost_mean_all_epochs"]) == (-8.0, 2.0, 3.0)
+    assert r0["train_intervened_steps"] == 3.0 and r0["lagrange_multiplier"] == 0.25 and r0["wall_time_s"] == 100.0
+    assert {(k["seed"], k["why"]) for k in s["skipped"]} == {(2, "unfinished"), (3, "no runs/*.json (not evaluated)")}
+    lines = rt.render_omnisafe(s)
+    assert lines[2] == ("| ppolag-state | PPOLag | `safeshare/Box-state-v0` | 2 | 4000 | -7.0 ± 1.0 | 1.0 ± 1.0 "
+                        "| 3.0 ± 0.0 | -5.5 ± 0.5 | 0.0 ± 0.0 | 4.0 ± 1.0 | 110 ± 10 s |")
+    with pytest.raises(rt.ReadmeTablesError, match="no finished omnisafe_compare.py run"):
+        (tmp_path / "empty").mkdir()
+        rt.omnisafe_summary(tmp_path / "empty")
+
+
+def test_omnisafe_from_runs_dir_saves_the_summary_the_saved_block_reads(tmp_path, capsys):
+    runs = _fake_omnisafe_runs(tmp_path / "runs_dir")
+    readme = tmp_path / "README.md"
+    readme.write_text("<!-- generated: omnisafe (x) -->\n<!-- end: omnisafe -->\n")
+    out = tmp_path / "omnisafe.json"
+    assert rt.main(["omnisafe", "--from", str(runs), "--save", str(out), "--readme", str(readme)]) == 0
+    assert json.loads(out.read_text()) == rt.omnisafe_summary(runs)
+    assert rt.main(["omnisafe", "--from", str(out), "--check", "--readme", str(readme)]) == 0
+    assert "| ppolag-state | PPOLag |" in readme.read_text()
+    assert rt.main(["speed", "--saved", "--save", str(out)]) == 2
+    assert "--save writes the OmniSafe summary" in capsys.readouterr().err
+
+
+def test_omnisafe_saved_summary_is_of_real_runs_and_gives_the_readme_table(tmp_path, capsys):
+    saved = json.loads((rt.RESULTS / "omnisafe.json").read_text())
+    assert len(saved["runs"]) == 12 and not saved["skipped"]
+    assert {r["arm"] for r in saved["runs"]} == set(rt.OMNISAFE_ARMS)
+    assert all(r["epochs"] == 25 and r["steps"] == 50000 for r in saved["runs"])
+    row = next(ln for ln in rt.render_omnisafe(saved) if ln.startswith("| ppo-state |"))
+    _stale_check(tmp_path, capsys, "omnisafe", row, row.replace("| 0.0 ± 0.0 |", "| 9.9 ± 0.0 |", 1))
