@@ -42,6 +42,8 @@ Blocks (``report`` is the three report blocks, ``all`` every block):
 - ``omnisafe``: ``benchmarks/omnisafe_compare.py``'s comparison, mean ± std per arm over its
   seeds; input: the script's ``--out`` directory (OmniSafe's ``progress.csv`` per run, read by
   :func:`omnisafe_summary`; ``--save JSON`` keeps the summary) or that summary.
+- ``omnisafe-200k``: the same at four times the budget (``--arms ppolag-none,ppo-state --steps
+  200000``), without the algorithm, env and seeds columns; input: as ``omnisafe``.
 
 Running a job (no ``--from``/``--saved``) uses the documented command's settings; ``--episodes``
 (demo, report, campaign) and ``--quick`` (speed) make it cheaper for a check, and ``--out`` keeps
@@ -285,13 +287,27 @@ def _run_omnisafe(args: argparse.Namespace, out: Path) -> Path:
     return out
 
 
-def _load_omnisafe(path: Path) -> dict[str, Any]:
-    if path.is_dir() and not (path / "omnisafe.json").is_file():
-        return omnisafe_summary(path)
-    doc = _json(_file(path, "omnisafe.json"))
-    if "runs" not in doc:
-        raise ReadmeTablesError(f"{path}: not an OmniSafe summary of this script (no 'runs')")
-    return doc
+def _run_omnisafe_200k(args: argparse.Namespace, out: Path) -> Path:
+    _run([sys.executable, "benchmarks/omnisafe_compare.py", "--arms", "ppolag-none,ppo-state", "--steps", "200000",
+          "--out", str(out)])
+    return out
+
+
+def _omnisafe_loader(name: str) -> Callable[[Path], dict[str, Any]]:
+    """Read an ``omnisafe_compare.py`` ``--out`` directory (its runs), or a summary saved as ``name``."""
+
+    def load(path: Path) -> dict[str, Any]:
+        if path.is_dir() and not (path / name).is_file():
+            return omnisafe_summary(path)
+        doc = _json(_file(path, name))
+        if "runs" not in doc:
+            raise ReadmeTablesError(f"{path}: not an OmniSafe summary of this script (no 'runs')")
+        return doc
+
+    return load
+
+
+_load_omnisafe = _omnisafe_loader("omnisafe.json")
 
 
 SOURCES: dict[str, Source] = {
@@ -306,6 +322,9 @@ SOURCES: dict[str, Source] = {
                          _run_ray_timing, _load_ray_timing),
     "omnisafe": Source("omnisafe", "python benchmarks/omnisafe_compare.py --arms ppolag-none,ppo-state,ppolag-state,"
                                    "ppo-none --seeds 0,1,2", RESULTS / "omnisafe.json", _run_omnisafe, _load_omnisafe),
+    "omnisafe-200k": Source("omnisafe-200k", "python benchmarks/omnisafe_compare.py --arms ppolag-none,ppo-state "
+                                             "--steps 200000", RESULTS / "omnisafe_200k.json", _run_omnisafe_200k,
+                            _omnisafe_loader("omnisafe_200k.json")),
 }
 
 
@@ -437,15 +456,18 @@ def render_ray_timing(doc: dict[str, Any]) -> list[str]:
     return ray_timing.readme_table(doc)
 
 
-def render_omnisafe(doc: dict[str, Any]) -> list[str]:
-    """The OmniSafe block: per arm, mean ± std over its seeds (``omnisafe_compare.py``'s table)."""
+def render_omnisafe(doc: dict[str, Any], compact: bool = False) -> list[str]:
+    """The OmniSafe block: per arm, mean ± std over its seeds (``omnisafe_compare.py``'s table).
+
+    ``compact``: without the algorithm, env and seeds columns (the 200k-step block).
+    """
     import statistics
 
     runs = doc["runs"]
     lines = [
-        "| arm | algorithm | env | seeds | steps | EpRet (last epoch) | EpCost (last epoch) "
+        "| arm | " + ("" if compact else "algorithm | env | seeds | ") + "steps | EpRet (last epoch) | EpCost (last epoch) "
         "| EpCost (mean over training) | eval EpRet | eval EpCost | intervened steps/ep | wall time |",
-        "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "|---|" + ("" if compact else "---|---|---:|") + "---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for arm in dict.fromkeys(r["arm"] for r in runs):
         rs = [r for r in runs if r["arm"] == arm]
@@ -454,8 +476,9 @@ def render_omnisafe(doc: dict[str, Any]) -> list[str]:
             v = [float(r[key]) for r in rs]
             return f"{statistics.fmean(v):{spec}}" + (f" ± {statistics.pstdev(v):{spec}}" if len(v) > 1 else "")
 
+        who = "" if compact else f"{rs[0]['algo']} | `{rs[0]['env_id']}` | {len(rs)} | "
         lines.append(
-            f"| {arm} | {rs[0]['algo']} | `{rs[0]['env_id']}` | {len(rs)} | {rs[0]['steps']} | {fmt('train_ep_ret')} "
+            f"| {arm} | {who}{rs[0]['steps']} | {fmt('train_ep_ret')} "
             f"| {fmt('train_ep_cost')} | {fmt('train_ep_cost_mean_all_epochs')} | {fmt('eval_ep_ret')} "
             f"| {fmt('eval_ep_cost')} | {fmt('train_intervened_steps')} | {fmt('wall_time_s', '.0f')} s |")
     return lines
@@ -482,6 +505,7 @@ BLOCKS: dict[str, Block] = {
     "training-speed": Block("training-speed", "training-speed", render_training_speed),
     "ray-timing": Block("ray-timing", "ray-timing", render_ray_timing),
     "omnisafe": Block("omnisafe", "omnisafe", render_omnisafe),
+    "omnisafe-200k": Block("omnisafe-200k", "omnisafe-200k", lambda doc: render_omnisafe(doc, compact=True)),
 }
 #: names that stand for several blocks
 GROUPS: dict[str, list[str]] = {"report": ["report-box", "report-obstacle", "report-summary"], "all": list(BLOCKS)}
@@ -616,11 +640,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         text = args.readme.read_text()
         for n in names:  # every marker present before any (possibly long) job runs
             find_block(text, n)
-        if args.save is not None and (args.src is None or names != ["omnisafe"]):
-            raise ReadmeTablesError("--save writes the OmniSafe summary: give `omnisafe --from RUNS_DIR --save JSON`")
+        if args.save is not None and (args.src is None or names not in (["omnisafe"], ["omnisafe-200k"])):
+            raise ReadmeTablesError("--save writes the OmniSafe summary: give `omnisafe --from RUNS_DIR --save JSON` "
+                                    "(or omnisafe-200k)")
         rendered = render_blocks(names, args)
         if args.save is not None:
-            summary = _load_omnisafe(Path(args.src))
+            summary = SOURCES[names[0]].load(Path(args.src))
             args.save.parent.mkdir(parents=True, exist_ok=True)
             args.save.write_text(json.dumps(summary, indent=1) + "\n")
             print(f"wrote {args.save} ({len(summary['runs'])} runs)", file=sys.stderr)

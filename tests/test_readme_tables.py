@@ -39,7 +39,7 @@ def test_every_block_has_its_markers_once_in_the_readme(name):
 
 def test_the_expected_blocks_exist():
     assert set(rt.BLOCKS) == {"demo", "report-box", "report-obstacle", "report-summary", "envelope", "campaign", "speed",
-                              "training-speed", "ray-timing", "omnisafe"}
+                              "training-speed", "ray-timing", "omnisafe", "omnisafe-200k"}
     assert rt.expand(["report"]) == ["report-box", "report-obstacle", "report-summary"]
     assert rt.expand(["all"]) == list(rt.BLOCKS)
     assert rt.expand(["speed", "all"])[0] == "speed" and len(rt.expand(["speed", "all"])) == len(rt.BLOCKS)
@@ -52,7 +52,7 @@ def test_every_saved_output_exists():
 
 # -- the README equals its saved data --------------------------------------------------------------
 @pytest.mark.parametrize("blocks", [["report"], ["campaign"], ["speed"], ["demo"], ["envelope"], ["training-speed"],
-                                    ["ray-timing"], ["omnisafe"]])
+                                    ["ray-timing"], ["omnisafe"], ["omnisafe-200k"]])
 def test_readme_blocks_are_up_to_date_with_the_saved_runs(blocks, capsys):
     assert rt.main([*blocks, "--saved", "--check"]) == 0, capsys.readouterr().out
 
@@ -345,3 +345,13 @@ def test_omnisafe_saved_summary_is_of_real_runs_and_gives_the_readme_table(tmp_p
     assert all(r["epochs"] == 25 and r["steps"] == 50000 for r in saved["runs"])
     row = next(ln for ln in rt.render_omnisafe(saved) if ln.startswith("| ppo-state |"))
     _stale_check(tmp_path, capsys, "omnisafe", row, row.replace("| 0.0 ± 0.0 |", "| 9.9 ± 0.0 |", 1))
+
+
+def test_omnisafe_200k_block_is_the_compact_table_of_its_saved_runs(tmp_path, capsys):
+    saved = json.loads((rt.RESULTS / "omnisafe_200k.json").read_text())
+    assert [(r["arm"], r["seed"], r["steps"]) for r in saved["runs"]] == [("ppolag-none", 0, 200000),
+                                                                         ("ppo-state", 0, 200000)]
+    lines = rt.BLOCKS["omnisafe-200k"].render(saved)
+    assert lines[0].startswith("| arm | steps | EpRet (last epoch) |") and "algorithm" not in lines[0]
+    assert all(ln.count("|") == 10 for ln in lines) and "±" not in "".join(lines)  # one seed: no spread
+    _stale_check(tmp_path, capsys, "omnisafe-200k", lines[3], lines[3].replace(" 0.0 |", " 7.7 |", 1))
