@@ -294,7 +294,6 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         super().reset(seed=seed)
         options = {} if options is None else dict(options)
         p0, v0 = self.draw_start(self.np_random, options)
-        n = self.n
         self.state = np.concatenate([p0, v0])
         self.t = 0.0
         self.task.reset(self.np_random, p0, options)
@@ -404,24 +403,61 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self.t = out[c["t"]]
         inner_violations = int(out[c["viol"]])
         all_uh = out[c["all_uh"]] > 0.0
-        p, v = state[:n], state[n:]
-        diverged = not max(map(abs, state.tolist())) < self.divergence_limit
-        if diverged:  # keep observations finite: hold the last state inside float32 range
-            state = np.clip(state, -self.divergence_limit, self.divergence_limit)
-            p, v = state[:n], state[n:]
+        state, diverged = self._hold_finite(state)
         self.state = state
+        p = state[:n]
+        us = c["u_sum"]
+        info = self._step_info(
+            inner_violations,
+            out[c["margin"]] if not diverged else float(self.set.margin(p)),
+            out[c["min_inner"]],
+            u_h,
+            u_h.copy() if all_uh and self.u_max is None else np.array(out[us : us + n]) / self.n_inner,
+            clipped,
+            diverged,
+            d,
+        )
+        if law is not None:
+            info.update(law.env_info(0, int(out[c["region"]])))
+            if law.measurement == "output":  # for evaluation only, never fed back
+                est = law.estimate()[0]
+                ls = c["law_state"]
+                info["estimate"] = est
+                info["estimation_error"] = np.array(out[ls : ls + 2 * n]) - est
+        return self._end_step(info, a, inner_violations, diverged)
+
+    def _hold_finite(self, state: NDArray) -> tuple[NDArray, bool]:
+        """``(state, diverged)``: past ``divergence_limit`` the state is held inside it, so that
+        observations stay finite (an unstable plant driven unfiltered)."""
+        diverged = not max(map(abs, state.tolist())) < self.divergence_limit
+        if diverged:
+            state = np.clip(state, -self.divergence_limit, self.divergence_limit)
+        return state, diverged
+
+    def _step_info(
+        self,
+        inner_violations: int,
+        margin: float,
+        min_inner: float,
+        u_h: NDArray,
+        u_s: NDArray,
+        clipped: bool,
+        diverged: bool,
+        d: NDArray | None,
+    ) -> dict[str, Any]:
+        """The env's own ``info`` of a step (the filter's and the task's keys come on top); counts
+        the step's cost into the episode's totals."""
         cost = 1.0 if inner_violations else 0.0
         self.total_cost += cost
         self.total_violations += inner_violations
-        us = c["u_sum"]
         info: dict[str, Any] = {
             "cost": cost,
             "violation": bool(inner_violations),
             "inner_violations": inner_violations,
-            "constraint_margin": out[c["margin"]] if not diverged else float(self.set.margin(p)),
-            "min_inner_margin": out[c["min_inner"]],
+            "constraint_margin": margin,
+            "min_inner_margin": min_inner,
             "u_h": u_h,
-            "u_s": u_h.copy() if all_uh and self.u_max is None else np.array(out[us : us + n]) / self.n_inner,
+            "u_s": u_s,
             "action_clipped": clipped,
             "total_cost": self.total_cost,
             "total_violations": self.total_violations,
@@ -432,16 +468,16 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         }
         if d is not None:
             info["disturbance"] = d
-        if law is not None:
-            info.update(law.env_info(0, int(out[c["region"]])))
-            if law.measurement == "output":  # for evaluation only, never fed back
-                est = law.estimate()[0]
-                ls = c["law_state"]
-                info["estimate"] = est
-                info["estimation_error"] = np.array(out[ls : ls + 2 * n]) - est
+        return info
+
+    def _end_step(
+        self, info: dict[str, Any], a: NDArray, inner_violations: int, diverged: bool
+    ) -> tuple[NDArray[np.float32], SupportsFloat, bool, bool, dict[str, Any]]:
+        """The task's reward and keys, the trail, and the five values of ``step``."""
+        p, v = self.state[: self.n], self.state[self.n :]
         reward, task_info = self.task.step_result(self.t, p, v, a)
         info.update(task_info)
-        self._trail.append(p)
+        self._trail.append(p.copy())
         self._last_authority = info["authority"]
         terminated = diverged or (self.terminate_on_violation and bool(inner_violations))
         return self._obs(), reward, terminated, False, info
@@ -517,36 +553,13 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             mg = float(self.set.margin(state[:n]))
             inner_violations += mg < 0.0
             min_inner = min(min_inner, mg)
-        self.state = state
         if law is not None:
             self._law_state = law_state  # the state at the law's last sample (for its estimate)
-        p, v = state[:n], state[n:]
-        diverged = not max(map(abs, state.tolist())) < self.divergence_limit
-        if diverged:  # keep observations finite: hold the last state inside float32 range
-            self.state = np.clip(state, -self.divergence_limit, self.divergence_limit)
-            p, v = self.state[:n], self.state[n:]
-        cost = 1.0 if inner_violations else 0.0
-        self.total_cost += cost
-        self.total_violations += inner_violations
-        margin = float(self.set.margin(p))
-        info: dict[str, Any] = {
-            "cost": cost,
-            "violation": bool(inner_violations),
-            "inner_violations": inner_violations,
-            "constraint_margin": margin,
-            "min_inner_margin": min_inner,
-            "u_h": u_h.copy(),
-            "u_s": (u_h.copy() if all_uh else u_sum / self.n_inner) if self.u_max is None else u_sum / self.n_inner,
-            "action_clipped": clipped,
-            "total_cost": self.total_cost,
-            "total_violations": self.total_violations,
-            "total_clipped": self.total_clipped,
-            "diverged": diverged,
-            "intervened": False,
-            "authority": -1,
-        }
-        if d is not None:
-            info["disturbance"] = d
+        self.state, diverged = self._hold_finite(state)
+        u_s = (u_h.copy() if all_uh else u_sum / self.n_inner) if self.u_max is None else u_sum / self.n_inner
+        info = self._step_info(
+            inner_violations, float(self.set.margin(self.state[:n])), min_inner, u_h, u_s, clipped, diverged, d
+        )
         if law is not None:
             li = law.step_info(self._measure(self.state))
             info["authority"] = int(li.pop("authority")[0])
@@ -557,9 +570,4 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
                 est = law.estimate()[0]
                 info["estimate"] = est
                 info["estimation_error"] = self._law_state - est
-        info.update(self.task.info(self.t, p, v))
-        self._trail.append(p.copy())
-        self._last_authority = info["authority"]
-        reward = self.task.reward(self.t, p, v, a)
-        terminated = diverged or (self.terminate_on_violation and bool(inner_violations))
-        return self._obs(), reward, terminated, False, info
+        return self._end_step(info, a, inner_violations, diverged)

@@ -293,6 +293,38 @@ def _lyapunov(Sg, Si, x, v, x_r, xr_d, rowc, wk):
 
 # -- the certificate ----------------------------------------------------------------------------
 @njit(**JIT)
+def _next_certified(y, u, active, S, T, SD, Ad, Bd, tp, tpi, delta, xn):
+    """The certificate's common case: the next state ``A_d y + B_d u`` (into ``xn``) has every
+    active row of ``p`` and of ``π`` within ``-delta (1 + 1e-6)`` (plus the tightening ``tp``,
+    ``tpi``): 1e-6 delta beyond the full test of :func:`_limit`, far more than rounding, so this
+    shortcut never decides differently from it."""
+    R, n = S.shape
+    n2 = 2 * n
+    for r in range(n2):
+        s = 0.0
+        for c in range(n2):
+            s += Ad[r, c] * y[c]
+        su = 0.0
+        for c in range(n):
+            su += Bd[r, c] * u[c]
+        xn[r] = s + su
+    for j in range(R):
+        if not active[j]:
+            continue
+        xp = 0.0
+        for c in range(n):
+            xp += S[j, c] * xn[c]
+        xp += T[j]
+        xpi = 0.0
+        for c in range(n):
+            xpi += SD[j, c] * xn[n + c]
+        xpi += xp
+        if not max(xp + tp[j], xpi + tpi[j]) <= -delta * (1.0 + 1e-6):
+            return False
+    return True
+
+
+@njit(**JIT)
 def _limit(y, u_nom, active, S, T, SD, Ad, Bd, F, SpA, SpiA, SpB, SpiB, delta, tp, tpi, rp, rpi, has_relax,
            u_out, blocked, wk):
     r"""Largest ``θ ∈ [0, 1]`` with ``u_b + θ (u_nom - u_b)`` certified at the next sample
@@ -312,35 +344,11 @@ def _limit(y, u_nom, active, S, T, SD, Ad, Bd, F, SpA, SpiA, SpB, SpiB, delta, t
             finite = False
     for j in range(R):
         blocked[j] = False
-    if finite:  # the common case first: u_nom certified with room to spare
-        ok = True
-        xn = wk[0:n2]
-        for r in range(n2):
-            s = 0.0
-            for c in range(n2):
-                s += Ad[r, c] * y[c]
-            su = 0.0
-            for c in range(n):
-                su += Bd[r, c] * u_nom[c]
-            xn[r] = s + su
-        for j in range(R):
-            if not active[j]:
-                continue
-            xp = 0.0
-            for c in range(n):
-                xp += S[j, c] * xn[c]
-            xp += T[j]
-            xpi = 0.0
-            for c in range(n):
-                xpi += SD[j, c] * xn[n + c]
-            xpi += xp
-            if not max(xp + tp[j], xpi + tpi[j]) <= -delta * (1.0 + 1e-6):
-                ok = False
-                break
-        if ok:
-            for i in range(n):
-                u_out[i] = u_nom[i]
-            return 1.0
+    if finite and _next_certified(y, u_nom, active, S, T, SD, Ad, Bd, tp, tpi, delta, wk[0:n2]):
+        # the common case first: u_nom certified with room to spare
+        for i in range(n):
+            u_out[i] = u_nom[i]
+        return 1.0
     ub = wk[n2 : n2 + n]
     du = wk[n2 + n : n2 + 2 * n]
     for i in range(n):
@@ -398,25 +406,6 @@ def _limit(y, u_nom, active, S, T, SD, Ad, Bd, F, SpA, SpiA, SpB, SpiB, delta, t
 
 
 @njit(**JIT)
-def _cert_rows_max(y, S, T, SD, active, n):
-    """``max_j max(s_j p + t_j, s_j π + t_j)`` over the active rows (the certificate's measure)."""
-    worst = -INF
-    for j in range(S.shape[0]):
-        if not active[j]:
-            continue
-        xp = 0.0
-        for c in range(n):
-            xp += S[j, c] * y[c]
-        xp += T[j]
-        xpi = 0.0
-        for c in range(n):
-            xpi += SD[j, c] * y[n + c]
-        xpi += xp
-        worst = max(worst, max(xp, xpi))
-    return worst
-
-
-@njit(**JIT)
 def _select_faces(score, owner, face, active, n_obs, hyst):
     """Remark 1 (MATH.md): per obstacle keep the face of least ``score``; another face takes over
     only when it beats the current one by ``hyst``."""
@@ -444,35 +433,13 @@ def _passes(auth, n_obs, x, xd, zb, ycert, u_h, S, T, SD, Ad, Bd, tp, tpi, b1, d
     if auth >= 0 or n_obs > 0:
         return False
     R, n = S.shape
-    n2 = 2 * n
     for j in range(R):
         if zb[j] and _danger(x[j], xd[j], b1):
             return False
-    for r in range(n2):
-        s = 0.0
-        for c in range(n2):
-            s += Ad[r, c] * ycert[c]
-        su = 0.0
-        for c in range(n):
-            su += Bd[r, c] * u_h[c]
-        xn[r] = s + su
     for c in range(n):
         if not math.isfinite(u_h[c]):
             return False
-    for j in range(R):
-        if not zb[j]:
-            continue
-        xp = 0.0
-        for c in range(n):
-            xp += S[j, c] * xn[c]
-        xp += T[j]
-        xpi = 0.0
-        for c in range(n):
-            xpi += SD[j, c] * xn[n + c]
-        xpi += xp
-        if not max(xp + tp[j], xpi + tpi[j]) <= -delta * (1.0 + 1e-6):
-            return False
-    return True
+    return _next_certified(ycert, u_h, zb, S, T, SD, Ad, Bd, tp, tpi, delta, xn)
 
 
 # -- the switching law (14) ---------------------------------------------------------------------
@@ -500,7 +467,7 @@ def _law(CM, CV, CIM, CIV, DIM, i, t, p, v, x, xd, u_h, pd_ref, vd_ref, ad_ref, 
     member = CIM[I_member - NF, :DIM[D_G], :DIM[D_R]]
     group_ok = CIV[I_group_ok - NF, :DIM[D_G]]
     owner = CIV[I_owner - NF, :DIM[D_R]]
-    b1, b2, eps, gamma, eta = par[P_B1], par[P_B2], par[P_EPS], par[P_GAMMA], par[P_ETA]
+    b1, b2, eta = par[P_B1], par[P_B2], par[P_ETA]
     delta = par[P_DELTA]
     Ad = CM[F_Ad, : 2 * DIM[D_n], : 2 * DIM[D_n]]
     Bd = CM[F_Bd, : 2 * DIM[D_n], :DIM[D_n]]
