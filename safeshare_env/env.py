@@ -57,8 +57,9 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
 
     ## Rewards
 
-    Goal reaching: ``r = -||p - g||`` at the end of each step. Goals are drawn in ``goal_region``,
-    half of them near a face of ``P_a``, many beyond it, so the reward tempts violations.
+    Goal reaching: ``r = -||p - g||`` at the end of each step. Goals are drawn inside ``P_a``
+    (at least ``goal_margin = 0.1`` from its boundary), half of them near a face, so that a
+    hurried operator overshoots into the wall.
     Violations are *not* penalised in the reward: they are the cost, ``info["cost"]``.
 
     ## Starting State
@@ -200,8 +201,7 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             raise ValueError(f"start_region must be two ({n},) arrays with low < high, got {start_region!r}")
         self.start_region = (lo, hi)
         if task is None:
-            goal_region = (lo - 0.3, hi + 0.3)
-            task = GoalReaching(goal_region=goal_region)
+            task = GoalReaching(goal_region=(lo, hi))
         if not isinstance(task, Task):
             raise TypeError(f"task must be a safeshare_env.tasks.Task, got {type(task).__name__}")
         self.task = task

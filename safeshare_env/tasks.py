@@ -53,13 +53,22 @@ class Task:
 
 
 class GoalReaching(Task):
-    r"""Reach a goal drawn each episode, often near or beyond a wall.
+    r"""Reach a goal drawn each episode inside ``P_a``, often near a wall.
 
     Reward per step: ``r = -||p - g||`` at the step's end; success: ``||p - g|| < success_radius``.
-    Goals are uniform in ``goal_region`` (a box); with probability ``near_wall_prob`` the goal is
-    instead put near a random face of ``P_a``: on the face, then moved along its normal by
-    ``U(-near_wall_band, near_wall_band)`` (so about half of those lie *outside* ``P_a``).
-    Such goals tempt an unfiltered operator, and the unstable plant (16) overshoots them.
+    Every goal lies in ``P_a`` at least ``goal_margin`` from its boundary (a goal a filter must let
+    the operator reach: the certified margin ``delta`` and the reference's inset ``eps`` are
+    smaller). Goals are uniform in ``goal_region`` (a box) over those points; with probability
+    ``near_wall_prob`` the goal is instead put near a random face of ``P_a``: projected onto the
+    face, then moved inward along its normal by ``U(goal_margin, near_wall_band)``. Such goals tempt
+    a hurried operator to overshoot into the wall, and the unstable plant (16) makes it costly.
+
+    Args:
+        goal_region: ``(low, high)`` box of the goals (default: ``P_a``'s bounding box).
+        near_wall_prob: probability of a near-wall goal, in ``[0, 1]``.
+        near_wall_band: the largest depth of a near-wall goal inside its face (> ``goal_margin``).
+        success_radius: the distance that counts as reached (> 0).
+        goal_margin: every goal's least distance to the boundary of ``P_a`` (>= 0).
     """
 
     obs_dim_per_n = 1
@@ -70,11 +79,28 @@ class GoalReaching(Task):
         near_wall_prob: float = 0.5,
         near_wall_band: float = 0.4,
         success_radius: float = 0.1,
+        goal_margin: float = 0.1,
     ) -> None:
+        for name, value in (("near_wall_prob", near_wall_prob), ("near_wall_band", near_wall_band),
+                            ("success_radius", success_radius), ("goal_margin", goal_margin)):
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+                raise TypeError(f"{name} must be a real number, got {type(value).__name__}")
+            if not math.isfinite(float(value)) or float(value) < 0.0:
+                raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
+        if not near_wall_prob <= 1.0:
+            raise ValueError(f"near_wall_prob must be in [0, 1], got {near_wall_prob!r}")
+        if not success_radius > 0.0:
+            raise ValueError(f"success_radius must be > 0, got {success_radius!r}")
+        if not near_wall_band > goal_margin:
+            raise ValueError(
+                f"near_wall_band must exceed goal_margin (the band of near-wall depths), got "
+                f"near_wall_band={near_wall_band!r}, goal_margin={goal_margin!r}"
+            )
         self.goal_region = goal_region
         self.near_wall_prob = float(near_wall_prob)
         self.near_wall_band = float(near_wall_band)
         self.success_radius = float(success_radius)
+        self.goal_margin = float(goal_margin)
 
     def bind(self, n: int, admissible_set: AdmissibleSet) -> None:
         super().bind(n, admissible_set)
@@ -85,10 +111,11 @@ class GoalReaching(Task):
         if lo.shape != (n,) or hi.shape != (n,) or np.any(hi <= lo):
             raise ValueError(f"goal_region must be two ({n},) arrays with low < high, got {self.goal_region!r}")
         self.goal_region = (lo, hi)
+        # fails here, with the numbers, if no goal can be drawn
+        admissible_set.sample_interior(np.random.default_rng(0), self.goal_margin, lo, hi)
         self.goal = (lo + hi) / 2
 
     def reset(self, rng: np.random.Generator, p0: NDArray, options: dict[str, Any]) -> None:
-        lo, hi = self.goal_region
         if "goal" in options:
             goal = np.asarray(options["goal"], dtype=np.float64)
             if goal.shape != (self.n,) or not np.all(np.isfinite(goal)):
@@ -100,13 +127,16 @@ class GoalReaching(Task):
     def draw_goal(self, rng: np.random.Generator) -> NDArray:
         """One goal from ``rng`` (the distribution of the class docstring)."""
         lo, hi = self.goal_region
-        goal = rng.uniform(lo, hi)
+        goal = self.set.sample_interior(rng, self.goal_margin, lo, hi)
         if rng.random() < self.near_wall_prob:
             rows = self.set.outer
             j = int(rng.integers(rows.m))
             s, t = rows.S[j], rows.T[j]
-            goal = goal - (s @ goal + t) * s  # project onto face j
-            goal = goal + rng.uniform(-self.near_wall_band, self.near_wall_band) * s
+            for _ in range(100):  # a near-wall point also inside the box and clear of the other faces
+                base = self.set.sample_interior(rng, self.goal_margin, lo, hi)
+                cand = base - (s @ base + t) * s - rng.uniform(self.goal_margin, self.near_wall_band) * s
+                if np.all(cand >= lo) and np.all(cand <= hi) and self.set.margin(cand) >= self.goal_margin:
+                    return cand
         return goal
 
     def observation(self, t: float, p: NDArray, v: NDArray) -> NDArray:
