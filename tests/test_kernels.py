@@ -25,8 +25,8 @@ DISCRETE = ("authority", "region", "intervened", "inner_violations", "total_inte
 CONTINUOUS = ("u_s", "constraint_margin", "min_inner_margin", "error_bound", "estimate", "estimation_error")
 
 
-def _run(env_id: str, filt: str, backend: str, operator: str, seed: int, steps: int, **env_kw):
-    env = gym.make(env_id, safety_filter=filt, filter_kwargs={"backend": backend}, **env_kw)
+def _run(env_id: str, filt: str, backend: str, operator: str, seed: int, steps: int, law_kw=None, **env_kw):
+    env = gym.make(env_id, safety_filter=filt, filter_kwargs={"backend": backend, **(law_kw or {})}, **env_kw)
     op = agents.make_operator(operator, env, seed=seed)
     out = []
     for ep in range(2):  # across a reset

@@ -539,8 +539,8 @@ def _episode_rows(results: Sequence[CaseResult]) -> list[dict[str, Any]]:
 
 def _refusal_rows(results: Sequence[CaseResult]) -> list[dict[str, Any]]:
     return [
-        {"case": r.case.index, "label": r.case.label, "family": r.case.family, "adversary": r.case.operator,
-         "arm": arm, "seed": r.case.seed, "episodes": r.case.episodes, "message": getattr(r, arm).refused}
+        {"case": r.case.index, "label": r.case.label, "family": r.case.family, "n": r.case.n,
+         "adversary": r.case.operator, "arm": arm, "seed": r.case.seed, "episodes": r.case.episodes, "message": getattr(r, arm).refused}
         for r in results for arm in ARMS if getattr(r, arm).refused is not None
     ]
 

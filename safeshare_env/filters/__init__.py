@@ -26,7 +26,10 @@ __all__ = [
 
 
 #: keywords every shared-control law takes
-_LAW_KEYWORDS = [*SHARED_CONTROL_DEFAULTS, "delta", "guard", "face_hysteresis", "row_coordinates", "backend"]
+_LAW_KEYWORDS = [
+    *SHARED_CONTROL_DEFAULTS, "delta", "guard", "face_hysteresis", "row_coordinates", "release", "release_horizon",
+    "dwell", "backend",
+]
 
 
 def _state_filter(env: Any, num_envs: int = 1, **kwargs: Any) -> SharedControlLaw:

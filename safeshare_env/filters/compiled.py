@@ -127,6 +127,9 @@ class CompiledStep:
             par[[kn.P_B1, kn.P_B2, kn.P_ETA, kn.P_GAMMA, kn.P_EPS, kn.P_DELTA, kn.P_HYST, kn.P_ISPD]] = (
                 law.b1, law.b2, law.eta, law.gamma, law.eps, law.delta, law.face_hysteresis, law._intent_speed,
             )
+            par[[kn.P_RELEASE, kn.P_RPERIODS, kn.P_DWELL]] = (
+                ("paper", "predictive", "dwell").index(law.release), law.release_periods, law.dwell_periods,
+            )
             if mode == kn.MODE_OUTPUT:
                 ob = law.observer
                 F.update(
@@ -161,7 +164,7 @@ class CompiledStep:
             self.ZO = law.observer._ZO if mode == kn.MODE_OUTPUT else np.zeros((N, 1))
         else:
             self.ZF, self.ZB = np.zeros((N, 1)), np.zeros((N, 4), dtype=bool)
-            self.ZI = np.zeros((N, 8), dtype=np.int64)
+            self.ZI = np.zeros((N, 9), dtype=np.int64)
             self.ZO = np.zeros((N, 1))
         c = {k: v.start for k, v in io.items()}
         self._c = c

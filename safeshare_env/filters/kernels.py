@@ -107,7 +107,11 @@ DIMS = {name: k for k, name in enumerate(('n', 'R', 'G', 'n_obs', 'n_outer', 'n_
 # scalar parameters, indices into the "par" block
 P_B1, P_B2, P_ETA, P_GAMMA, P_EPS, P_DELTA, P_HYST, P_ISPD, P_H, P_UMAX = range(10)
 P_ALPHA, P_BETA, P_FLOOR, P_E0DECL, P_E0CAP, P_LIMIT = range(10, 16)
-N_PAR = 16
+P_RELEASE, P_RPERIODS, P_DWELL = range(16, 19)
+N_PAR = 19
+
+#: release rules of the switch (``shared_control.RELEASE_RULES``, in order)
+REL_PAPER, REL_PREDICTIVE, REL_DWELL = 0, 1, 2
 
 #: modes: unfiltered, state feedback, output feedback
 MODE_NONE, MODE_STATE, MODE_OUTPUT = 0, 1, 2
@@ -143,7 +147,7 @@ def zi_layout(n_obs: int) -> dict[str, slice]:
         {
             "authority": 1, "face": n_obs, "total_interventions": 1, "total_intervened_steps": 1,
             "total_controller_inner_steps": 1, "total_emergencies": 1, "total_guard_fires": 1,
-            "total_bound_fallbacks": 1,
+            "total_bound_fallbacks": 1, "held": 1,
         }
     )
 
@@ -442,6 +446,59 @@ def _passes(auth, n_obs, x, xd, zb, ycert, u_h, S, T, SD, Ad, Bd, tp, tpi, b1, d
     return _next_certified(ycert, u_h, zb, S, T, SD, Ad, Bd, tp, tpi, delta, xn)
 
 
+@njit(**JIT)
+def _release_holds(y0, u_h, active, x, xd, S, T, SD, Ad, Bd, tp, tpi, b1, delta, H, wk):
+    r"""The predictive release: holding ``u_h`` for ``H`` periods from ``y0`` (the state, or the
+    estimate), the model's exact ZOH ``y_{k+1} = A_d y_k + B_d u_h`` gives samples ``y_1 .. y_H``
+    with no active row in danger (5) -- the rows shifted as the current ones ``x, xd`` are -- and
+    each certified (``s p + t + tp`` and ``s π + t + tpi`` within ``-delta``)."""
+    R, n = S.shape
+    n2 = 2 * n
+    ya = wk[0:n2]
+    yb = wk[n2 : 2 * n2]
+    drive = wk[2 * n2 : 3 * n2]
+    off = wk[3 * n2 : 3 * n2 + R]
+    off_d = wk[3 * n2 + R : 3 * n2 + 2 * R]
+    for r in range(n2):
+        ya[r] = y0[r]
+        su = 0.0
+        for c in range(n):
+            su += Bd[r, c] * u_h[c]
+        drive[r] = su
+    for j in range(R):
+        xp = 0.0
+        xv = 0.0
+        for c in range(n):
+            xp += S[j, c] * y0[c]
+            xv += S[j, c] * y0[n + c]
+        off[j] = x[j] - (xp + T[j])
+        off_d[j] = xd[j] - xv
+    for _ in range(H):
+        for r in range(n2):
+            s = 0.0
+            for c in range(n2):
+                s += Ad[r, c] * ya[c]
+            yb[r] = s + drive[r]
+        for r in range(n2):
+            ya[r] = yb[r]
+        for j in range(R):
+            if not active[j]:
+                continue
+            xp = 0.0
+            xv = 0.0
+            xpi = 0.0
+            for c in range(n):
+                xp += S[j, c] * ya[c]
+                xv += S[j, c] * ya[n + c]
+                xpi += SD[j, c] * ya[n + c]
+            xp += T[j]
+            if _danger(xp + off[j], xv + off_d[j], b1):
+                return False
+            if not max(xp + tp[j], (xp + xpi) + tpi[j]) <= -delta:
+                return False
+    return True
+
+
 # -- the switching law (14) ---------------------------------------------------------------------
 @njit(**JIT)
 def _law(CM, CV, CIM, CIV, DIM, i, t, p, v, x, xd, u_h, pd_ref, vd_ref, ad_ref, has_ref, ycert, tp, tpi, rp, rpi, output,
@@ -545,6 +602,12 @@ def _law(CM, CV, CIM, CIV, DIM, i, t, p, v, x, xd, u_h, pd_ref, vd_ref, ad_ref, 
             stale = stale or not active[groups[g, c]]
         release = release and not stale
         need = need or stale
+    # the release rule: (14) as published, or a stricter hand-back (shared_control docstring)
+    if release and par[P_RELEASE] == REL_DWELL:
+        release = ZI[i, zi[6]] >= par[P_DWELL]
+    elif release and par[P_RELEASE] == REL_PREDICTIVE:
+        release = _release_holds(ycert, u_h, active, x, xd, S, T, SD, Ad, Bd, tp, tpi, b1, delta,
+                                 int(par[P_RPERIODS]), rest)
     if need:
         if not has_ref and not ctrl:  # free driving: the intent starts from the state at engagement
             for c in range(n):
@@ -561,6 +624,7 @@ def _law(CM, CV, CIM, CIV, DIM, i, t, p, v, x, xd, u_h, pd_ref, vd_ref, ad_ref, 
         ne += 1
         if not ctrl:
             ZI[i, zi[0]] += 1  # total_interventions
+            ZI[i, zi[6]] = 0  # controller periods since the engagement
             ZB[i, zb[1]] = True  # step_engaged
         ZI[i, 0] = new_g
     elif release:
@@ -626,6 +690,7 @@ def _law(CM, CV, CIM, CIV, DIM, i, t, p, v, x, xd, u_h, pd_ref, vd_ref, ad_ref, 
             u_s[c] = unom[c]
     ZB[i, R] = True  # step_intervened
     ZI[i, zi[2]] += 1  # total_controller_inner_steps
+    ZI[i, zi[6]] += 1  # controller periods since the engagement
     emerg = False
     for j in range(R):
         emerg = emerg or (x[j] >= 0.0 and active[j])
@@ -652,9 +717,9 @@ def _law(CM, CV, CIM, CIV, DIM, i, t, p, v, x, xd, u_h, pd_ref, vd_ref, ad_ref, 
 @njit(**JIT_INLINE)
 def zi_cols(n_obs):
     """``ZI`` columns after the faces: interventions, intervened steps, controller inner steps,
-    emergencies, guard fires, bound fallbacks."""
+    emergencies, guard fires, bound fallbacks, controller periods since the engagement."""
     b = 1 + n_obs
-    return (b, b + 1, b + 2, b + 3, b + 4, b + 5)
+    return (b, b + 1, b + 2, b + 3, b + 4, b + 5, b + 6)
 
 
 @njit(**JIT_INLINE)

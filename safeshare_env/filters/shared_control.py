@@ -9,7 +9,18 @@ backstepping input (9) otherwise:
   those that contain every row now in danger (or, if none does, that contain the most of them);
 - group i -> group j: when a row that group i does not contain comes into danger;
 - group i -> operator: when every row of group i is safe (the state is in ``R_s^i``) and no row
-  is in danger.
+  is in danger -- the paper's release, ``release="paper"`` (default). Under a persistent push it
+  hands authority back the moment the state is safe, and the push engages it again: the authority
+  chatters. Two stricter releases keep (14)'s engagement and add a condition to the release:
+
+  - ``release="predictive"``: release only if holding the operator's current ``u_h`` for
+    ``release_horizon`` seconds keeps every sample out of danger (5) and certified, by the exact
+    ZOH prediction of the model (the multi-step check of predictive safety filters);
+  - ``release="dwell"``: release only after the controller has held authority ``dwell`` seconds.
+
+  A release rule only delays the hand-back: the controller's input is certified at every period
+  whoever holds authority, so safety (Theorem 1 as hardened below) and the pass-through claim
+  (``u_s = u_h`` bit for bit under operator authority) hold under every rule.
 
 Sampled-data hardening (where and why the law departs from the paper; MATH.md): the law runs
 every ``control_dt`` and keeps the :class:`~safeshare_env.filters.certificate.BrakingCertificate`
@@ -55,6 +66,9 @@ from .kernels import zb_layout, zf_layout, zi_layout
 
 __all__ = ["SharedControlLaw", "SHARED_CONTROL_DEFAULTS"]
 
+#: the release rules of the switch (module docstring)
+RELEASE_RULES = ("paper", "predictive", "dwell")
+
 #: defaults of the law's parameters (lengths in the units of ``p``)
 SHARED_CONTROL_DEFAULTS: dict[str, float] = {
     "b1": 0.3,
@@ -91,6 +105,12 @@ class SharedControlLaw:
             controller's input.
         row_coordinates: velocity error of (13) in row coordinates (decoupled rows; see
             :func:`~safeshare_env.filters.barrier.backstepping`); False: (9) as corrected in MATH.md.
+        release: when the controller hands authority back (module docstring): ``"paper"``
+            (14) as published, ``"predictive"`` or ``"dwell"``.
+        release_horizon: ``release="predictive"``: how long (s) the operator's held ``u_h`` must
+            keep the state out of danger and certified (rounded up to whole ``control_dt``).
+        dwell: ``release="dwell"``: the least time (s) the controller holds authority (rounded
+            to whole ``control_dt``, at least one period).
         face_hysteresis: non-convex sets (Remark 1): per obstacle, the local constraint is the
             face with the largest margin; another face takes over only when it beats the
             current one by this length (no chattering at the obstacle's vertices).
@@ -116,6 +136,7 @@ class SharedControlLaw:
     total_controller_inner_steps = Column("_ZI", scalar=True)
     total_emergencies = Column("_ZI", scalar=True)
     total_guard_fires = Column("_ZI", scalar=True)
+    _held = Column("_ZI", scalar=True)  # controller periods since the engagement (release="dwell")
     p_d = Column("_ZF")
     v_d = Column("_ZF")
     active = Column("_ZB")  # local constraint set (non-convex)
@@ -140,6 +161,9 @@ class SharedControlLaw:
         guard: bool = True,
         face_hysteresis: float = 0.02,
         row_coordinates: bool = True,
+        release: str = "paper",
+        release_horizon: float = 2.0,
+        dwell: float = 0.2,
         backend: str = "numba",
     ) -> None:
         control_dt, num_envs = check_law_arguments(system, admissible_set, control_dt, num_envs)
@@ -160,6 +184,21 @@ class SharedControlLaw:
         if not self.delta < self.eps:
             raise ValueError(f"delta must be smaller than eps (the reference's inset), got delta={delta}, eps={eps}")
         self.max_group_condition = check_positive(max_group_condition, "max_group_condition")
+        if not isinstance(release, str):
+            raise TypeError(f"release must be a str, one of {list(RELEASE_RULES)}; got {type(release).__name__}")
+        if release not in RELEASE_RULES:
+            raise ValueError(f"release must be one of {list(RELEASE_RULES)}, got {release!r}")
+        self.release = release
+        self.release_horizon = check_positive(release_horizon, "release_horizon")
+        self.dwell = check_positive(dwell, "dwell", strict=False)
+        #: the horizon and the dwell in inner periods
+        self.release_periods = int(np.ceil(self.release_horizon / control_dt - 1e-9))
+        self.dwell_periods = max(1, int(round(self.dwell / control_dt)))
+        if self.release_periods > 20_000:
+            raise ValueError(
+                f"release_horizon = {release_horizon!r} s is {self.release_periods} periods of control_dt = "
+                f"{control_dt:g} s; at most 20000 are predicted (a horizon of a few seconds at most)"
+            )
         self.system = system
         self.set = admissible_set
         self.control_dt = control_dt
@@ -237,6 +276,7 @@ class SharedControlLaw:
             self.total_controller_inner_steps,
             self.total_emergencies,
             self.total_guard_fires,
+            self._held,
         ):
             arr[idx] = 0
         if self._guard:
@@ -510,6 +550,11 @@ class SharedControlLaw:
             stale = ctrl & ~np.take_along_axis(self.active, self.groups[g], axis=1).all(-1)
             release &= ~stale
             need |= stale
+        if self.release == "dwell":
+            release &= self._held >= self.dwell_periods
+        elif self.release == "predictive" and release.any():
+            ri = np.flatnonzero(release)
+            release[ri] = self._release_holds(ri, y_cert, u_h, x, xd)
         if need.any():
             idx = np.flatnonzero(need)
             if reference is None:  # free driving: the intent starts from the state at engagement
@@ -522,6 +567,7 @@ class SharedControlLaw:
                 ti = float(t[i]) if np.ndim(t) else float(t)
                 self.log[i].append(InterventionEvent(ti, kind, int(gi), tuple(np.flatnonzero(danger[i]).tolist())))
             self.total_interventions[idx[auth[idx] < 0]] += 1
+            self._held[idx[auth[idx] < 0]] = 0
             self._step_engaged[idx[auth[idx] < 0]] = True
             auth[idx] = new_g
         if release.any():
@@ -541,6 +587,7 @@ class SharedControlLaw:
         u_s[ci] = u
         self._step_intervened[ci] = True
         self.total_controller_inner_steps[ci] += 1
+        self._held[ci] += 1
         self.total_emergencies[ci] += ((x[ci] >= 0.0) & self.active[ci]).any(-1)
         if reference is None:  # free-running intent under u_h, exact ZOH of the nominal model
             n = self.n
@@ -550,6 +597,34 @@ class SharedControlLaw:
             self.p_d[ci] = np.clip(xs[:, :n], self._intent_lo, self._intent_hi)
             self.v_d[ci] = np.clip(xs[:, n:], -self._intent_speed, self._intent_speed)
         return u_s
+
+    def _release_holds(self, idx: NDArray, y: NDArray, u_h: NDArray, x: NDArray, xd: NDArray) -> NDArray:
+        r"""The predictive release test for the envs ``idx`` ``(len(idx),)``: holding ``u_h`` over
+        ``H = release_periods`` periods from ``y`` (the state, or the estimate), the exact ZOH of
+        the model ``y_{k+1} = A_d y_k + B_d u_h`` gives samples ``y_1 .. y_H`` with no active row
+        in danger (5) and each certified (``s p + t`` and ``s π + t`` within ``-delta``, the
+        absolute test, with the output filter's tightening). The rows of each sample are shifted
+        as the current ones are (``x - (S p_0 + T)``: the output filter's tightened rows)."""
+        n, S, T, SD = self.n, self.S, self.T, self.cert.SD
+        y0 = y[idx]
+        u = u_h[idx]
+        act = self.active[idx]
+        off = x[idx] - (y0[:, :n] @ S.T + T)
+        off_d = xd[idx] - y0[:, n:] @ S.T
+        (tp, tpi), _ = self._cert_bounds(idx)
+        ok = np.ones(len(idx), dtype=bool)
+        yk = y0
+        drive = u @ self._Bd.T
+        for _ in range(self.release_periods):
+            yk = yk @ self._Ad.T + drive
+            xp = yk[:, :n] @ S.T + T
+            xv = yk[:, n:] @ S.T
+            danger = row_danger(xp + off, xv + off_d, self.b1) & act
+            certified = (np.maximum(xp + tp, xp + yk[:, n:] @ SD.T + tpi) <= -self.delta) | ~act
+            ok &= ~danger.any(-1) & certified.all(-1)
+            if not ok.any():
+                break
+        return ok
 
     def _reference_rows(
         self, idx: NDArray, u_h: NDArray, reference: tuple[NDArray, NDArray, NDArray] | None
