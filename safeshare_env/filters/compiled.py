@@ -127,9 +127,10 @@ class CompiledStep:
             par[[kn.P_B1, kn.P_B2, kn.P_ETA, kn.P_GAMMA, kn.P_EPS, kn.P_DELTA, kn.P_HYST, kn.P_ISPD]] = (
                 law.b1, law.b2, law.eta, law.gamma, law.eps, law.delta, law.face_hysteresis, law._intent_speed,
             )
-            par[[kn.P_RELEASE, kn.P_RPERIODS, kn.P_DWELL]] = (
-                ("paper", "predictive", "dwell").index(law.release), law.release_periods, law.dwell_periods,
+            par[[kn.P_RELEASE, kn.P_RSAMPLES, kn.P_DWELL]] = (
+                ("paper", "predictive", "dwell").index(law.release), law.release_samples, law.dwell_periods,
             )
+            F["Ar"], F["Br"] = law._Ad_release, law._Bd_release
             if mode == kn.MODE_OUTPUT:
                 ob = law.observer
                 F.update(

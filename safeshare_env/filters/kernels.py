@@ -80,13 +80,15 @@ SHAPES = {
     "c_sd": (37, "v", ('R',)),
     "nu_gain": (38, "v", ('n_nu',)),
     "CAdp": (39, "v", ('one',)),
-    "groups": (40, "m", ('G', 'n')),
-    "member": (41, "m", ('G', 'R')),
-    "group_ok": (42, "v", ('G',)),
-    "owner": (43, "v", ('R',)),
-    "ob_owner": (44, "v", ('n_oface',)),
+    "Ar": (40, "m", ('n2', 'n2')),
+    "Br": (41, "m", ('n2', 'n')),
+    "groups": (42, "m", ('G', 'n')),
+    "member": (43, "m", ('G', 'R')),
+    "group_ok": (44, "v", ('G',)),
+    "owner": (45, "v", ('R',)),
+    "ob_owner": (46, "v", ('n_oface',)),
 }
-NF = 40  # float slots; int slots follow
+NF = 42  # float slots; int slots follow
 #: dimensions and flags: name -> index in ``DIM``
 DIMS = {name: k for k, name in enumerate(('n', 'R', 'G', 'n_obs', 'n_outer', 'n_oface', 'n_sobs', 'guard', 'rowc', 'mode', 'n_nu'))}
 
@@ -97,8 +99,9 @@ DIMS = {name: k for k, name in enumerate(('n', 'R', 'G', 'n_obs', 'n_outer', 'n_
     F_ilo, F_ihi, F_par, F_Ap, F_Bp, F_So, F_To, F_Oa,
     F_Oc, F_Phi, F_Gu, F_Gy0, F_Gy1, F_L1, F_L2, F_c,
     F_a_p, F_a_pi, F_g_p, F_g_pi, F_kappa, F_c_sd, F_nu_gain, F_CAdp,
-) = range(40)
-(I_groups, I_member, I_group_ok, I_owner, I_ob_owner) = range(40, 45)
+    F_Ar, F_Br,
+) = range(42)
+(I_groups, I_member, I_group_ok, I_owner, I_ob_owner) = range(42, 47)
 (
     D_n, D_R, D_G, D_n_obs, D_n_outer, D_n_oface,
     D_n_sobs, D_guard, D_rowc, D_mode, D_n_nu,
@@ -107,7 +110,7 @@ DIMS = {name: k for k, name in enumerate(('n', 'R', 'G', 'n_obs', 'n_outer', 'n_
 # scalar parameters, indices into the "par" block
 P_B1, P_B2, P_ETA, P_GAMMA, P_EPS, P_DELTA, P_HYST, P_ISPD, P_H, P_UMAX = range(10)
 P_ALPHA, P_BETA, P_FLOOR, P_E0DECL, P_E0CAP, P_LIMIT = range(10, 16)
-P_RELEASE, P_RPERIODS, P_DWELL = range(16, 19)
+P_RELEASE, P_RSAMPLES, P_DWELL = range(16, 19)
 N_PAR = 19
 
 #: release rules of the switch (``shared_control.RELEASE_RULES``, in order)
@@ -448,10 +451,11 @@ def _passes(auth, n_obs, x, xd, zb, ycert, u_h, S, T, SD, Ad, Bd, tp, tpi, b1, d
 
 @njit(**JIT)
 def _release_holds(y0, u_h, active, x, xd, S, T, SD, Ad, Bd, tp, tpi, b1, delta, H, wk):
-    r"""The predictive release: holding ``u_h`` for ``H`` periods from ``y0`` (the state, or the
-    estimate), the model's exact ZOH ``y_{k+1} = A_d y_k + B_d u_h`` gives samples ``y_1 .. y_H``
-    with no active row in danger (5) -- the rows shifted as the current ones ``x, xd`` are -- and
-    each certified (``s p + t + tp`` and ``s π + t + tpi`` within ``-delta``)."""
+    r"""The predictive release: holding ``u_h`` from ``y0`` (the state, or the estimate), the
+    model's exact ZOH over the prediction stride, ``y_{k+1} = A_r y_k + B_r u_h`` (``Ad, Bd`` here),
+    gives samples ``y_1 .. y_H`` with no active row in danger (5) -- the rows shifted as the
+    current ones ``x, xd`` are -- and each certified (``s p + t + tp`` and ``s π + t + tpi`` within
+    ``-delta``)."""
     R, n = S.shape
     n2 = 2 * n
     ya = wk[0:n2]
@@ -606,8 +610,10 @@ def _law(CM, CV, CIM, CIV, DIM, i, t, p, v, x, xd, u_h, pd_ref, vd_ref, ad_ref, 
     if release and par[P_RELEASE] == REL_DWELL:
         release = ZI[i, zi[6]] >= par[P_DWELL]
     elif release and par[P_RELEASE] == REL_PREDICTIVE:
-        release = _release_holds(ycert, u_h, active, x, xd, S, T, SD, Ad, Bd, tp, tpi, b1, delta,
-                                 int(par[P_RPERIODS]), rest)
+        Ar = CM[F_Ar, : 2 * DIM[D_n], : 2 * DIM[D_n]]
+        Br = CM[F_Br, : 2 * DIM[D_n], :DIM[D_n]]
+        release = _release_holds(ycert, u_h, active, x, xd, S, T, SD, Ar, Br, tp, tpi, b1, delta,
+                                 int(par[P_RSAMPLES]), rest)
     if need:
         if not has_ref and not ctrl:  # free driving: the intent starts from the state at engagement
             for c in range(n):

@@ -14,8 +14,10 @@ backstepping input (9) otherwise:
   chatters. Two stricter releases keep (14)'s engagement and add a condition to the release:
 
   - ``release="predictive"``: release only if holding the operator's current ``u_h`` for
-    ``release_horizon`` seconds keeps every sample out of danger (5) and certified, by the exact
-    ZOH prediction of the model (the multi-step check of predictive safety filters);
+    ``release_horizon`` seconds keeps the state out of danger (5) and certified, by the exact
+    ZOH prediction of the model (the multi-step check of predictive safety filters), at
+    ``RELEASE_SAMPLES`` (or fewer) evenly spaced instants over the horizon, a whole number of
+    ``control_dt`` apart (the next period's sample is the engagement test's own);
   - ``release="dwell"``: release only after the controller has held authority ``dwell`` seconds.
 
   A release rule only delays the hand-back: the controller's input is certified at every period
@@ -68,6 +70,8 @@ __all__ = ["SharedControlLaw", "SHARED_CONTROL_DEFAULTS"]
 
 #: the release rules of the switch (module docstring)
 RELEASE_RULES = ("paper", "predictive", "dwell")
+#: the most instants the predictive release checks over its horizon (its cost per check)
+RELEASE_SAMPLES = 50
 
 #: defaults of the law's parameters (lengths in the units of ``p``)
 SHARED_CONTROL_DEFAULTS: dict[str, float] = {
@@ -191,7 +195,7 @@ class SharedControlLaw:
         self.release = release
         self.release_horizon = check_positive(release_horizon, "release_horizon")
         self.dwell = check_positive(dwell, "dwell", strict=False)
-        #: the horizon and the dwell in inner periods
+        #: the horizon and the dwell in inner periods; the prediction's stride and its samples
         self.release_periods = int(np.ceil(self.release_horizon / control_dt - 1e-9))
         self.dwell_periods = max(1, int(round(self.dwell / control_dt)))
         if self.release_periods > 20_000:
@@ -199,6 +203,8 @@ class SharedControlLaw:
                 f"release_horizon = {release_horizon!r} s is {self.release_periods} periods of control_dt = "
                 f"{control_dt:g} s; at most 20000 are predicted (a horizon of a few seconds at most)"
             )
+        self.release_stride = -(-self.release_periods // RELEASE_SAMPLES)
+        self.release_samples = -(-self.release_periods // self.release_stride)
         self.system = system
         self.set = admissible_set
         self.control_dt = control_dt
@@ -213,6 +219,7 @@ class SharedControlLaw:
         self.member = np.zeros((len(self.groups), len(self.S)), dtype=bool)  # (G, R)
         np.put_along_axis(self.member, self.groups, True, axis=1)
         self._Ad, self._Bd = zoh(system.A, system.B, self.control_dt)
+        self._Ad_release, self._Bd_release = zoh(system.A, system.B, self.release_stride * self.control_dt)
         self.cert = BrakingCertificate(self._Ad, self._Bd, self.S, self.T, self.control_dt, self.brake_rate, self.delta)
         self.envelope = check_envelope(self, admissible_set)
         self.group_condition = np.linalg.cond(self.group_S)  # (G,)
@@ -599,10 +606,11 @@ class SharedControlLaw:
         return u_s
 
     def _release_holds(self, idx: NDArray, y: NDArray, u_h: NDArray, x: NDArray, xd: NDArray) -> NDArray:
-        r"""The predictive release test for the envs ``idx`` ``(len(idx),)``: holding ``u_h`` over
-        ``H = release_periods`` periods from ``y`` (the state, or the estimate), the exact ZOH of
-        the model ``y_{k+1} = A_d y_k + B_d u_h`` gives samples ``y_1 .. y_H`` with no active row
-        in danger (5) and each certified (``s p + t`` and ``s π + t`` within ``-delta``, the
+        r"""The predictive release test for the envs ``idx`` ``(len(idx),)``: holding ``u_h`` from
+        ``y`` (the state, or the estimate), the exact ZOH of the model over the stride ``r h``
+        (``r = release_stride``), ``y_{k+1} = A_r y_k + B_r u_h``, gives ``H = release_samples``
+        samples ``y_1 .. y_H`` (to ``H r h >= release_horizon``) with no active row in danger (5)
+        and each certified (``s p + t`` and ``s π + t`` within ``-delta``, the
         absolute test, with the output filter's tightening). The rows of each sample are shifted
         as the current ones are (``x - (S p_0 + T)``: the output filter's tightened rows)."""
         n, S, T, SD = self.n, self.S, self.T, self.cert.SD
@@ -614,9 +622,9 @@ class SharedControlLaw:
         (tp, tpi), _ = self._cert_bounds(idx)
         ok = np.ones(len(idx), dtype=bool)
         yk = y0
-        drive = u @ self._Bd.T
-        for _ in range(self.release_periods):
-            yk = yk @ self._Ad.T + drive
+        drive = u @ self._Bd_release.T
+        for _ in range(self.release_samples):
+            yk = yk @ self._Ad_release.T + drive
             xp = yk[:, :n] @ S.T + T
             xv = yk[:, n:] @ S.T
             danger = row_danger(xp + off, xv + off_d, self.b1) & act
