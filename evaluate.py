@@ -123,7 +123,9 @@ def description() -> str:
 
 {intro}
 
-filters: {', '.join(filter_names())} ('none': unfiltered; the registered safety filters)
+filters: {', '.join(filter_names())} ('none': unfiltered; the registered safety filters);
+  NAME[key=value,...] is that filter with keyword arguments, e.g. 'state[eps=0.04,delta=0.01]'
+  (numbers, strings, true/false), labelled by the spec in tables, records and figures
 sweep axes: {', '.join(AXES)}
 backends: local (default; --workers K processes) or ray (Ray tasks on a local Ray, or on the
   cluster at --address; needs: {RAY_INSTALL_HINT})
@@ -137,6 +139,8 @@ examples:
   python evaluate.py --workers 2
   python evaluate.py --env Box-v0 --operator goal_reacher runs/ppo_box_state/model.zip \\
       --filters none,state,cbf --episodes 50 --seed 100 --workers 2 --out reports/ppo
+  python evaluate.py --env Box-v0 --operator wall_pusher --filters none state "state[eps=0.04]" \\
+      --episodes 5 --out reports/eps
   python evaluate.py --sweep model_mismatch --values 0,0.1,0.2 --episodes 5 --out reports/mm
   python evaluate.py --backend ray                     # a local Ray, every CPU
   python evaluate.py --backend ray --address auto      # the cluster started by `ray start --head`
@@ -176,7 +180,7 @@ def _benchmark(ns: argparse.Namespace, parser: argparse.ArgumentParser, argv: li
         envs = [resolve_env_id(e) for e in (ns.envs or DEFAULT_ENVS)]
         if len(set(envs)) != len(envs):
             raise ValueError(f"--env repeats an id: {envs}")
-        filters = parse_filters(ns.filters)
+        filters = parse_filters(ns.filters or _default_filters())
         operators = {e: list(ns.operators) if ns.operators else list(DEFAULT_OPERATORS.get(e, ())) for e in envs}
         for e, ops in operators.items():
             if not ops:
@@ -282,8 +286,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--operator", dest="operators", nargs="+", metavar="NAME_OR_MODEL_PATH",
                         help="registered operators or saved SB3 .zip models, used on every env (default: per env, "
                              "see above); a model is labelled by its run directory")
-    parser.add_argument("--filters", default=_default_filters(), metavar="LIST",
-                        help=f"comma-separated, among {', '.join(filter_names())} (default %(default)s)")
+    parser.add_argument("--filters", "--filter", dest="filters", nargs="+", default=None,
+                        metavar="SPEC",
+                        help=f"filters, space- or comma-separated, among {', '.join(filter_names())}; a spec "
+                             "NAME[key=value,...] (e.g. 'state[eps=0.04]', quoted for the shell) is that filter with "
+                             f"these keyword arguments, labelled by the spec (default {_default_filters()})")
     parser.add_argument("--episodes", dest="bench_episodes", type=int, default=None, metavar="N",
                         help="episodes per (env, operator, filter) (default 20)")
     parser.add_argument("--seed", dest="bench_seed", type=int, default=0, metavar="S",

@@ -53,7 +53,8 @@ def test_summary_table_is_printed_at_the_end(tiny_run: tuple[Path, subprocess.Co
     lines = r.stdout.splitlines()
     head = next(i for i, ln in enumerate(lines) if ln.startswith("env "))
     assert lines[head].split() == ["env", "filter", "episodes", "violating", "violating", "inner", "steps",
-                                   "controller", "time", "switches/min", "task"]
+                                   "controller", "time", "switches/min", "intervention", "s", "smoothness",
+                                   "intrusiveness", "task"]
     rows = {ln.split()[1]: ln.split() for ln in lines[head + 2:head + 5]}
     assert set(rows) == {"none", "state", "output"} and all(v[0] == "Box-v0" for v in rows.values())
     doc = json.loads((out / "metrics.json").read_text())

@@ -21,6 +21,8 @@ __all__ = [
     "METRIC_DEFINITIONS",
     "TIMING_FIELDS",
     "aggregate",
+    "controller_intervals",
+    "input_smoothness",
     "path_deviation",
     "filter_label",
     "strip_timing",
@@ -41,6 +43,9 @@ METRIC_DEFINITIONS: dict[str, str] = {
     "intervened_step_fraction": "fraction of operator steps (dt) with the controller in authority during some part of the step, mean ± std",
     "authority_switches_per_min": "engage + release events of the filter's log (changes of the per-step intervened flag if it keeps none) per minute of simulated time (chattering), mean ± std",
     "intrusiveness": "mean over steps of ||u_s - u_h|| (u_s averaged over the step), mean ± std",
+    "input_smoothness": "mean over consecutive operator steps of ||u_s(k) - u_s(k-1)|| / dt (u_s averaged over the step), in force units per second: how fast the applied input changes (the 'none' row: the operator's own input), mean ± std",
+    "interventions_per_min": "controller intervals (engage -> release of the filter's log; runs of intervened steps if it keeps none) per minute of simulated time, mean ± std",
+    "mean_intervention_length": "mean duration (s) of a controller interval, engage -> release (an interval open at the episode's end counts until the end; whole steps of the per-step intervened flag if the filter keeps no log), mean ± std over the episodes with at least one interval (their number: mean_intervention_length_episodes)",
     "return": "episode return (sum of the task's rewards), mean ± std",
     "success_rate": "goal task: fraction of episodes whose final step has is_success (null for tracking tasks)",
     "tracking_rmse": "tracking task: sqrt(mean over steps of tracking_error^2) per episode, mean ± std (null for goal tasks)",
@@ -50,7 +55,8 @@ METRIC_DEFINITIONS: dict[str, str] = {
 
 
 def filter_label(name: str | None) -> str:
-    """The report's name of a filter: ``"none"`` for unfiltered operation."""
+    """The report's name of a filter: ``"none"`` for unfiltered operation, else its spec (a
+    registered name, or ``name[key=value,...]``; :func:`~.runner.parse_filter_spec`)."""
     return "none" if name is None else name
 
 
@@ -73,6 +79,8 @@ class EpisodeResult:
         events: the filter's log ``(t, kind, group)`` (empty unfiltered; None if the filter keeps
             no log: switches are then counted from the per-step ``intervened`` flags).
         compute_s: summed wall-clock time of the ``env.step`` calls.
+        u_s: ``(steps, m)`` input applied in every step (``info["u_s"]``, averaged over the step),
+            or None if not recorded (then ``input_smoothness`` is not reported).
     """
 
     env_id: str
@@ -93,6 +101,7 @@ class EpisodeResult:
     controller_inner_steps: int | None
     events: list[tuple[float, str, int]] | None = field(default_factory=list)
     compute_s: float = 0.0
+    u_s: NDArray | None = None
 
     @property
     def steps(self) -> int:
@@ -123,6 +132,53 @@ def path_deviation(filtered: EpisodeResult, unfiltered: EpisodeResult) -> float 
     return float(np.mean(np.linalg.norm(d, axis=1)))
 
 
+def input_smoothness(r: EpisodeResult) -> float | None:
+    """Mean ``||u_s(k) - u_s(k-1)|| / dt`` over consecutive steps; None without ``u_s`` or with
+    fewer than two steps."""
+    if r.u_s is None:
+        return None
+    u = np.asarray(r.u_s, dtype=np.float64)
+    if u.ndim == 1:
+        u = u[:, None]
+    if len(u) < 2:
+        return None
+    return float(np.mean(np.linalg.norm(np.diff(u, axis=0), axis=1)) / r.dt)
+
+
+def controller_intervals(r: EpisodeResult) -> list[tuple[float, float]]:
+    """Intervals ``(start, end)`` (s) of controller authority.
+
+    From the filter's log if it has events (engage opens, release closes, a switch between groups
+    keeps it open; an interval still open at the end closes at ``steps * dt``), else from the
+    per-step ``intervened`` flags (runs of whole steps).
+    """
+    T = r.steps * r.dt
+    spans: list[tuple[float, float]] = []
+    flags = np.asarray(r.intervened, dtype=bool)
+    if r.events is not None and (r.events or not flags.any()):
+        start: float | None = None
+        for t, kind, _ in r.events:
+            if kind == "engage" and start is None:
+                start = float(t)
+            elif kind == "release" and start is not None:
+                spans.append((start, float(t)))
+                start = None
+        if start is not None:
+            spans.append((start, max(T, start)))
+        return spans
+    k = 0
+    while k < len(flags):
+        if flags[k]:
+            j = k
+            while j < len(flags) and flags[j]:
+                j += 1
+            spans.append((k * r.dt, j * r.dt))
+            k = j
+        else:
+            k += 1
+    return spans
+
+
 def _mean_std(values: Sequence[float]) -> tuple[float | None, float | None]:
     if len(values) == 0:
         return None, None
@@ -143,6 +199,7 @@ def _episode_metrics(r: EpisodeResult, intended: EpisodeResult | None) -> dict[s
         ctrl = float(np.mean(r.intervened)) if r.steps else 0.0
     min_margin = float(np.min(r.margins)) if r.steps else 0.0
     rmse = float(np.sqrt(np.mean(np.square(r.tracking_errors)))) if len(r.tracking_errors) else None
+    spans = controller_intervals(r)
     return {
         "violating": int(np.sum(r.violations)),
         "deepest": max(0.0, -min_margin),
@@ -150,6 +207,9 @@ def _episode_metrics(r: EpisodeResult, intended: EpisodeResult | None) -> dict[s
         "intervened": float(np.mean(r.intervened)) if r.steps else 0.0,
         "switches_per_min": switches / minutes if minutes > 0 else 0.0,
         "intrusiveness": float(np.mean(r.intrusion)) if r.steps else 0.0,
+        "smoothness": input_smoothness(r),
+        "interventions_per_min": len(spans) / minutes if minutes > 0 else 0.0,
+        "intervention_length": float(np.mean([b - a for a, b in spans])) if spans else None,
         "return": float(np.sum(r.rewards)),
         "success": r.final_success,
         "rmse": rmse,
@@ -204,6 +264,9 @@ def aggregate(
             ("intervened_step_fraction", "intervened"),
             ("authority_switches_per_min", "switches_per_min"),
             ("intrusiveness", "intrusiveness"),
+            ("input_smoothness", "smoothness"),
+            ("interventions_per_min", "interventions_per_min"),
+            ("mean_intervention_length", "intervention_length"),
             ("return", "return"),
             ("tracking_rmse", "rmse"),
             ("path_deviation", "deviation"),
@@ -214,6 +277,7 @@ def aggregate(
         succ = [float(m["success"]) for m in per if m["success"] is not None]
         rec["success_rate"], rec["success_std"] = _mean_std(succ)
         rec["path_deviation_episodes"] = sum(1 for m in per if m["deviation"] is not None)
+        rec["mean_intervention_length_episodes"] = sum(1 for m in per if m["intervention_length"] is not None)
         records.append(rec)
     return records
 

@@ -26,12 +26,13 @@ import numpy as np  # noqa: E402
 import agents  # noqa: E402
 
 from .figures import save_figure
-from .metrics import METRIC_DEFINITIONS, EpisodeResult, filter_label  # noqa: E402
+from .metrics import METRIC_DEFINITIONS, EpisodeResult, controller_intervals, filter_label  # noqa: E402
 from .paper import _shade_outside  # noqa: E402
 from .runner import Evaluation  # noqa: E402
 from .schema import SCHEMA, SCHEMA_VERSION, validate_metrics  # noqa: E402
 
-__all__ = ["metrics_document", "write_report", "reading", "package_versions", "summary_rows", "summary_table"]
+__all__ = ["controller_intervals", "metrics_document", "write_report", "reading", "package_versions", "summary_rows",
+           "summary_table", "cost_table"]
 
 #: colours of the filters in every figure (others: the tab10 cycle)
 FILTER_COLORS = {"none": "#d62728", "state": "#2ca02c", "output": "#1f77b4", "cbf": "#9467bd", "projection": "#ff7f0e"}
@@ -58,10 +59,14 @@ def _git_commit() -> str | None:
     return r.stdout.strip() or None if r.returncode == 0 else None
 
 
-def _color(filt: str, filters: list[str]) -> str:
+def _color(filt: str, filters: list[str]) -> Any:
+    """A registered filter's colour; any other label (a spec with keyword arguments) takes the
+    tab10 colours the registered ones do not use, in the order of the labels."""
     if filt in FILTER_COLORS:
         return FILTER_COLORS[filt]
-    return plt.get_cmap("tab10")(filters.index(filt) % 10)
+    others = [f for f in filters if f not in FILTER_COLORS]
+    i = others.index(filt) if filt in others else len(others)
+    return plt.get_cmap("tab10")((5 + i) % 10)
 
 
 def _op_label(op: str) -> str:
@@ -87,7 +92,8 @@ def metrics_document(ev: Evaluation, command: str | None = None) -> dict[str, An
             "seeds": cfg.seeds,
             "workers": cfg.workers,
             "backend": cfg.backend,
-            "filter_kwargs": {f"{e}|{f}": kw for (e, f), kw in cfg.filter_kwargs.items() if e in cfg.envs and f in cfg.filters},
+            "filter_kwargs": {f"{e}|{f}": kw for e in cfg.envs for f in cfg.filters
+                              if f is not None and (kw := cfg.effective_filter_kwargs(e, f))},
             "started_utc": ev.started_utc,
             "wall_time_s": ev.wall_time_s,
             "command": command if command is not None else " ".join(sys.argv),
@@ -163,6 +169,8 @@ _BAR_PANELS = (
     ("controller_time_fraction", "controller time fraction"),
     ("authority_switches_per_min", "authority switches / min"),
     ("intrusiveness", "mean ||u_s - u_h||"),
+    ("input_smoothness", "input smoothness: mean |Δu_s| / s"),
+    ("mean_intervention_length", "mean intervention length (s)"),
     ("return", "return"),
     ("task", ""),
     ("path_deviation", "deviation from intended path"),
@@ -175,7 +183,8 @@ def _fig_bars(out: Path, ev: Evaluation, env_id: str) -> Path:
     filters = [filter_label(f) for f in ev.config.filters]
     recs = {(r["operator"], r["filter"]): r for r in ev.records if r["env"] == env_id}
     goal = any(r["success_rate"] is not None for r in recs.values())
-    fig, axes = plt.subplots(2, 4, figsize=(16, 6.5))
+    cols = -(-len(_BAR_PANELS) // 2)
+    fig, axes = plt.subplots(2, cols, figsize=(4 * cols, 6.5))
     x = np.arange(len(ops))
     w = 0.8 / len(filters)
     for ax, (name, title) in zip(axes.ravel(), _BAR_PANELS):
@@ -197,36 +206,6 @@ def _fig_bars(out: Path, ev: Evaluation, env_id: str) -> Path:
     axes[0, 0].legend(fontsize=7)
     fig.suptitle(f"{env_id}: mean over {ev.config.episodes} episodes, error bars: std over episodes", fontsize=10)
     return save_figure(fig, out / f"metrics_{_slug(env_id)}.png", dpi=100)
-
-
-def controller_intervals(r: EpisodeResult) -> list[tuple[float, float]]:
-    """Intervals ``(start, end)`` (s) of controller authority: from the filter's log if it has
-    events, else from the per-step ``intervened`` flags (whole steps)."""
-    T = r.steps * r.dt
-    spans: list[tuple[float, float]] = []
-    if r.events is not None and (r.events or not r.intervened.any()):
-        start: float | None = None
-        for t, kind, _ in r.events:
-            if kind == "engage" and start is None:
-                start = t
-            elif kind == "release" and start is not None:
-                spans.append((start, t))
-                start = None
-        if start is not None:
-            spans.append((start, T))
-        return spans
-    k = 0
-    flags = np.asarray(r.intervened, dtype=bool)
-    while k < len(flags):
-        if flags[k]:
-            j = k
-            while j < len(flags) and flags[j]:
-                j += 1
-            spans.append((k * r.dt, j * r.dt))
-            k = j
-        else:
-            k += 1
-    return spans
 
 
 def _fig_authority(out: Path, ev: Evaluation, env_id: str) -> Path | None:
@@ -282,8 +261,8 @@ def _table(records: list[dict[str, Any]]) -> list[str]:
     task = "success" if goal else "tracking RMSE"
     lines = [
         f"| operator | filter | violating inner steps | episodes violating | deepest | controller time | switches/min "
-        f"| ‖u_s − u_h‖ | return | {task} | path deviation | µs/inner step |",
-        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        f"| mean intervention (s) | ‖u_s − u_h‖ | ‖Δu_s‖ / s | return | {task} | path deviation | µs/inner step |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in records:
         task_val = (f"{r['success_rate']:.2f}" if r["success_rate"] is not None else "–") if goal else _pm(r, "tracking_rmse")
@@ -291,8 +270,41 @@ def _table(records: list[dict[str, Any]]) -> list[str]:
             f"| {_op_label(r['operator'])} | {r['filter']} | {r['violating_inner_steps']} / {r['inner_steps']} "
             f"| {r['episodes_violating']}/{r['episodes']} | {_num(r['deepest_violation'])} "
             f"| {_pct(r, 'controller_time_fraction')} | {_pm(r, 'authority_switches_per_min')} "
-            f"| {_pm(r, 'intrusiveness')} | {_pm(r, 'return', 4)} | {task_val} | {_pm(r, 'path_deviation')} "
+            f"| {_pm(r, 'mean_intervention_length')} | {_pm(r, 'intrusiveness')} | {_pm(r, 'input_smoothness')} "
+            f"| {_pm(r, 'return', 4)} | {task_val} | {_pm(r, 'path_deviation')} "
             f"| {_pm(r, 'compute_us_per_inner_step')} |"
+        )
+    return lines
+
+
+def _task_cell(row: dict[str, Any]) -> str:
+    if row["success_rate"] is not None:
+        return f"success {100 * row['success_rate']:.0f}%"
+    if row["tracking_rmse"] is not None:
+        return f"tracking RMSE {_num(row['tracking_rmse'])}"
+    return "-"
+
+
+def _opt(v: float | None, fmt: str = "{}") -> str:
+    return "-" if v is None else fmt.format(_num(v))
+
+
+def cost_table(records: list[dict[str, Any]]) -> list[str]:
+    """The markdown table "What a filter costs the operator": one row per (env, filter label) of
+    :func:`summary_rows` (means over the env's operators, weighted by their episodes)."""
+    lines = [
+        "| env | filter | episodes violating | violating inner steps | controller time | switches/min "
+        "| interventions/min | mean intervention (s) | ‖u_s − u_h‖ | ‖Δu_s‖ / s | task |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---|",
+    ]
+    for r in summary_rows(records):
+        ct = r["controller_time_fraction"]
+        lines.append(
+            f"| {_slug(r['env'])} | {r['filter']} | {r['episodes_violating']}/{r['episodes']} "
+            f"| {r['violating_inner_steps']}/{r['inner_steps']} | {'-' if ct is None else f'{100 * ct:.1f}%'} "
+            f"| {_opt(r['authority_switches_per_min'])} | {_opt(r['interventions_per_min'])} "
+            f"| {_opt(r['mean_intervention_length'])} | {_opt(r['intrusiveness'])} | {_opt(r['input_smoothness'])} "
+            f"| {_task_cell(r)} |"
         )
     return lines
 
@@ -340,6 +352,14 @@ def reading(ev: Evaluation, env_id: str) -> list[str]:
             f"under `{chat['filter']}` with {_num(chat['authority_switches_per_min_mean'])} switches per minute; the most "
             f"intrusive is {_op_label(intr['operator'])} under `{intr['filter']}` (mean ||u_s - u_h|| = {_num(intr['intrusiveness_mean'])})."
         )
+    rows = summary_rows(recs)
+    smooth = [f"`{r['filter']}` {_num(r['input_smoothness'])}" for r in rows if r["input_smoothness"] is not None]
+    length = [f"`{r['filter']}` {_num(r['mean_intervention_length'])} s" for r in rows
+              if r["filter"] != "none" and r["mean_intervention_length"] is not None]
+    if smooth:
+        out.append("Input (means over operators): ‖Δu_s‖ per second " + ", ".join(smooth)
+                   + ("" if "none" not in filters else " (`none`: the operators' own input)")
+                   + ("; a controller interval lasts " + ", ".join(length) + " on average" if length else "") + ".")
     by = {(r["operator"], r["filter"]): r for r in recs}
     task_parts = []
     for op in ev.config.operators[env_id]:
@@ -389,6 +409,14 @@ def write_report(out: Path, ev: Evaluation, command: str | None = None) -> Path:
     if st["filter_kwargs"]:
         lines.append("Filter settings: " + "; ".join(f"`{k}`: `{v}`" for k, v in st["filter_kwargs"].items()) + ".")
     lines += ["", "Files: `metrics.json` (schema: `schema.json`), `metrics.csv`, the figures below.", ""]
+    lines += [
+        "## What a filter costs the operator", "",
+        "Per env and filter, means over the env's operators (weighted by their episodes): how often and how long "
+        "the controller takes authority, how far and how fast it changes the input (the `none` row is the "
+        "operators' own input, `u_s = u_h`), the task, and the violations it prevents. "
+        "A label `name[key=value,...]` is that filter with these keyword arguments.", "",
+        *cost_table(ev.records), "",
+    ]
     for env_id in cfg.envs:
         recs = [r for r in ev.records if r["env"] == env_id]
         lines += [f"## {env_id}", ""]
@@ -408,17 +436,30 @@ def write_report(out: Path, ev: Evaluation, command: str | None = None) -> Path:
 # -- the terminal summary -------------------------------------------------------------------------
 #: the columns of :func:`summary_table`
 SUMMARY_COLUMNS = ("env", "filter", "episodes violating", "violating inner steps", "controller time",
-                   "switches/min", "task")
+                   "switches/min", "intervention s", "smoothness", "intrusiveness", "task")
+
+#: the means of :func:`summary_rows`: row key -> (record key, the record's weight key)
+_SUMMARY_MEANS = {
+    "controller_time_fraction": ("controller_time_fraction_mean", "episodes"),
+    "authority_switches_per_min": ("authority_switches_per_min_mean", "episodes"),
+    "interventions_per_min": ("interventions_per_min_mean", "episodes"),
+    "mean_intervention_length": ("mean_intervention_length_mean", "mean_intervention_length_episodes"),
+    "intrusiveness": ("intrusiveness_mean", "episodes"),
+    "input_smoothness": ("input_smoothness_mean", "episodes"),
+    "success_rate": ("success_rate", "episodes"),
+    "tracking_rmse": ("tracking_rmse_mean", "episodes"),
+}
 
 
 def summary_rows(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """One row per (env, filter), over the env's operators, in report order.
+    """One row per (env, filter label), over the env's operators, in report order.
 
     Each row: ``env``, ``filter``, ``episodes``, ``episodes_violating``, ``inner_steps``,
-    ``violating_inner_steps`` (sums), ``controller_time_fraction`` and
-    ``authority_switches_per_min`` (means over episodes), and the task metric: ``success_rate``
-    (goal tasks, mean over episodes) or ``tracking_rmse`` (tracking tasks, mean over episodes),
-    the other None.
+    ``violating_inner_steps`` (sums); the means over the operators' records, weighted by their
+    episodes, of ``controller_time_fraction``, ``authority_switches_per_min``,
+    ``interventions_per_min``, ``intrusiveness``, ``input_smoothness`` and the task metric:
+    ``success_rate`` (goal tasks) or ``tracking_rmse`` (tracking tasks), the other None;
+    ``mean_intervention_length`` weighted by the episodes with an interval (None if none had one).
 
     Raises:
         TypeError: ``records`` is not a list of record dicts (as in ``metrics.json``).
@@ -429,24 +470,23 @@ def summary_rows(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
     for r in records:
         groups.setdefault((r["env"], r["filter"]), []).append(r)
 
-    def mean(recs: list[dict[str, Any]], key: str) -> float | None:
-        vals = [(r[key], r["episodes"]) for r in recs if r[key] is not None]
-        return sum(v * w for v, w in vals) / sum(w for _, w in vals) if vals else None
+    def mean(recs: list[dict[str, Any]], key: str, weight: str) -> float | None:
+        vals = [(r[key], r.get(weight, r["episodes"])) for r in recs if r.get(key) is not None]
+        total = sum(w for _, w in vals)
+        return sum(v * w for v, w in vals) / total if vals and total > 0 else None
 
     rows = []
     for (env, filt), recs in groups.items():
-        rows.append({
+        row: dict[str, Any] = {
             "env": env,
             "filter": filt,
             "episodes": sum(r["episodes"] for r in recs),
             "episodes_violating": sum(r["episodes_violating"] for r in recs),
             "inner_steps": sum(r["inner_steps"] for r in recs),
             "violating_inner_steps": sum(r["violating_inner_steps"] for r in recs),
-            "controller_time_fraction": mean(recs, "controller_time_fraction_mean"),
-            "authority_switches_per_min": mean(recs, "authority_switches_per_min_mean"),
-            "success_rate": mean(recs, "success_rate"),
-            "tracking_rmse": mean(recs, "tracking_rmse_mean"),
-        })
+        }
+        row.update({name: mean(recs, key, w) for name, (key, w) in _SUMMARY_MEANS.items()})
+        rows.append(row)
     return rows
 
 
@@ -456,19 +496,15 @@ def summary_table(records: list[dict[str, Any]]) -> str:
     for r in summary_rows(records):
         ct = r["controller_time_fraction"]
         sw = r["authority_switches_per_min"]
-        if r["success_rate"] is not None:
-            task = f"success {100 * r['success_rate']:.0f}%"
-        elif r["tracking_rmse"] is not None:
-            task = f"tracking RMSE {_num(r['tracking_rmse'])}"
-        else:
-            task = "-"
         cells.append((
             _slug(r["env"]), r["filter"], f"{r['episodes_violating']}/{r['episodes']}",
             f"{r['violating_inner_steps']}/{r['inner_steps']}",
-            "-" if ct is None else f"{100 * ct:.1f}%", "-" if sw is None else f"{sw:.1f}", task,
+            "-" if ct is None else f"{100 * ct:.1f}%", "-" if sw is None else f"{sw:.1f}",
+            _opt(r["mean_intervention_length"]), _opt(r["input_smoothness"]), _opt(r["intrusiveness"]),
+            _task_cell(r),
         ))
     widths = [max(len(h), *(len(c[i]) for c in cells)) for i, h in enumerate(SUMMARY_COLUMNS)]
-    right = {2, 3, 4, 5}
+    right = {2, 3, 4, 5, 6, 7, 8}
 
     def line(row: tuple[str, ...]) -> str:
         return "  ".join(c.rjust(w) if i in right else c.ljust(w) for i, (c, w) in enumerate(zip(row, widths))).rstrip()

@@ -13,7 +13,9 @@ from timing).
 
 from __future__ import annotations
 
+import ast
 import os
+import re
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -39,8 +41,11 @@ __all__ = [
     "Job",
     "available_envs",
     "resolve_env_id",
+    "parse_filter_spec",
     "parse_filters",
+    "split_filter_specs",
     "check_operator",
+    "check_filter",
     "make_jobs",
     "run_job",
     "run_jobs",
@@ -54,7 +59,8 @@ DEFAULT_OPERATORS: dict[str, tuple[str, ...]] = {
     "safeshare/Box-v0": ("goal_reacher", "random_joystick", "wall_pusher", "noisy"),
     "safeshare/Obstacle-v0": ("circle_tracker", "random_joystick", "wall_pusher"),
 }
-#: filters of the default benchmark (None: unfiltered)
+#: filters of the default benchmark (None: unfiltered; a spec ``name[key=value,...]`` is that
+#: filter with these keyword arguments, :func:`parse_filter_spec`)
 DEFAULT_FILTERS: tuple[str | None, ...] = (None, "state", "output", "cbf", "projection")
 #: episodes per (env, operator, filter) of the default benchmark
 DEFAULT_EPISODES = 20
@@ -86,22 +92,140 @@ def resolve_env_id(name: str) -> str:
     raise ValueError(f"unknown env {name!r}; expected one of {allowed}")
 
 
-def parse_filters(spec: str | Sequence[str]) -> list[str | None]:
-    """Filters from ``"none,state,output"`` (or a list of names); ``"none"`` is unfiltered.
+_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+_BARE = re.compile(r"[A-Za-z_][A-Za-z0-9_.\-]*")
+_CLOSE = {"[": "]", "(": ")", "{": "}"}
+
+
+def _split_top(text: str, what: str) -> list[str]:
+    """``text`` split at the commas outside brackets and quotes.
 
     Raises:
-        ValueError: empty, repeated or unknown names; the message lists the registered filters.
+        ValueError: unbalanced brackets or quotes (the message starts with ``what``).
     """
-    names = [s.strip() for s in (spec.split(",") if isinstance(spec, str) else spec)]
+    parts, opened, quote, cur = [], [], None, []
+    for ch in text:
+        if quote:
+            quote = None if ch == quote else quote
+        elif ch in "'\"":
+            quote = ch
+        elif ch in _CLOSE:
+            opened.append(ch)
+        elif ch in "])}":
+            if not opened or _CLOSE[opened.pop()] != ch:
+                raise ValueError(f"{what}: unbalanced {ch!r} in {text!r}")
+        elif ch == "," and not opened:
+            parts.append("".join(cur))
+            cur = []
+            continue
+        cur.append(ch)
+    if quote or opened:
+        raise ValueError(f"{what}: unclosed {quote or opened[-1]!r} in {text!r}")
+    parts.append("".join(cur))
+    return parts
+
+
+def _literal(text: str, spec: str) -> Any:
+    """A keyword's value: a Python literal (``0.04``, ``2``, ``'a b'``, ``True``, ``(1, 2)``),
+    ``true``/``false``, ``inf``, or a bare word read as a string (``predictive``)."""
+    try:
+        return ast.literal_eval(text)
+    except (ValueError, SyntaxError, TypeError, MemoryError, RecursionError):
+        pass
+    if text in ("true", "false"):
+        return text == "true"
+    if text in ("inf", "+inf", "-inf"):
+        return float(text)
+    if _BARE.fullmatch(text):
+        return text
+    raise ValueError(f"filter spec {spec!r}: value {text!r} is not a number, string, bool or literal")
+
+
+def parse_filter_spec(spec: str) -> tuple[str | None, dict[str, Any]]:
+    """``(name, kwargs)`` of a filter spec: ``"none"`` (unfiltered), a registered name
+    (``"state"``), or a name with keyword arguments, ``"state[eps=0.04,delta=0.01]"`` or
+    ``"state[release=predictive]"``.
+
+    Values are Python literals (numbers, quoted strings, ``True``/``False``, tuples), ``true`` /
+    ``false``, ``inf``, or bare words read as strings. The kwargs go to the filter over the run's
+    ``filter_kwargs`` for that (env, name) (:meth:`EvalConfig.effective_filter_kwargs`).
+
+    Raises:
+        TypeError: ``spec`` is not a string.
+        ValueError: bad syntax (the message says what), keyword arguments on ``none``, or an
+            unknown filter (the message lists the registered ones).
+    """
+    if not isinstance(spec, str):
+        raise TypeError(f"a filter spec must be a string, got {type(spec).__name__}")
+    text = spec.strip()
+    allowed = ["none", *sorted(FILTERS)]
+    name, sep, rest = text.partition("[")
+    name = name.strip()
+    if not _NAME.fullmatch(name):
+        raise ValueError(f"filter spec {spec!r}: expected NAME or NAME[key=value,...] with NAME among {allowed}")
+    if name not in allowed:
+        raise ValueError(f"unknown filter(s) {[name]}; expected names among {allowed} (spec {spec!r})")
+    if not sep:
+        return (None if name == "none" else name), {}
+    if not rest.endswith("]"):
+        raise ValueError(f"filter spec {spec!r}: expected NAME[key=value,...] ending with ']'")
+    body = rest[:-1]
+    if name == "none":
+        raise ValueError(f"filter spec {spec!r}: 'none' (unfiltered) takes no keyword arguments")
+    if not body.strip():
+        raise ValueError(f"filter spec {spec!r}: empty keyword list (write {name!r} for the defaults)")
+    kwargs: dict[str, Any] = {}
+    for item in _split_top(body, f"filter spec {spec!r}"):
+        key, eq, value = item.partition("=")
+        key, value = key.strip(), value.strip()
+        if not eq or not _NAME.fullmatch(key) or not value:
+            raise ValueError(f"filter spec {spec!r}: expected key=value, got {item.strip()!r}")
+        if key in kwargs:
+            raise ValueError(f"filter spec {spec!r}: keyword {key!r} given twice")
+        kwargs[key] = _literal(value, spec)
+    return name, kwargs
+
+
+def _canonical(spec: str) -> str:
+    """The label of a spec: without blanks around the name, the keys and the values."""
+    name, sep, rest = spec.strip().partition("[")
+    if not sep:
+        return name.strip()
+    items = [i.partition("=") for i in _split_top(rest[:-1], "filter spec")]
+    return f"{name.strip()}[{','.join(f'{k.strip()}={v.strip()}' for k, _, v in items)}]"
+
+
+def split_filter_specs(spec: str | Sequence[str]) -> list[str]:
+    """The specs of ``"none,state,state[eps=0.04,delta=0.01]"`` (commas inside brackets stay) or of a
+    list of such strings (e.g. argparse's ``nargs="+"``), stripped."""
+    items = [spec] if isinstance(spec, str) else list(spec)
+    out: list[str] = []
+    for item in items:
+        if not isinstance(item, str):
+            raise TypeError(f"filters must be strings, got {type(item).__name__} {item!r}")
+        out += [s.strip() for s in _split_top(item, "--filters")]
+    return out
+
+
+def parse_filters(spec: str | Sequence[str]) -> list[str | None]:
+    """Filter labels from ``"none,state,output"`` or a list of specs (:func:`split_filter_specs`);
+    each is ``"none"`` (returned as None), a registered name, or ``name[key=value,...]``
+    (:func:`parse_filter_spec`; returned as its label, without blanks).
+
+    Raises:
+        ValueError: empty or repeated specs, bad syntax, unknown names (the message lists the
+            registered filters).
+    """
+    names = split_filter_specs(spec)
     if not names or any(not s for s in names):
         raise ValueError(f"--filters needs comma-separated names, got {spec!r}")
-    if len(set(names)) != len(names):
+    labels: list[str | None] = []
+    for s in names:
+        name, _ = parse_filter_spec(s)
+        labels.append(None if name is None else _canonical(s))
+    if len(set(labels)) != len(labels):
         raise ValueError(f"--filters repeats a name: {spec!r}")
-    allowed = ["none", *sorted(FILTERS)]
-    bad = [s for s in names if s not in allowed]
-    if bad:
-        raise ValueError(f"unknown filter(s) {bad}; expected names among {allowed}")
-    return [None if s == "none" else s for s in names]
+    return labels
 
 
 def check_operator(spec: str, env_id: str) -> None:
@@ -126,6 +250,19 @@ def check_operator(spec: str, env_id: str) -> None:
         raise ValueError(f"operator {spec!r} gives actions of shape {np.shape(action)}; {env_id} needs {env.action_space.shape}")
 
 
+def check_filter(env_id: str, spec: str, kwargs: dict[str, Any]) -> None:
+    """Build ``env_id`` with the filter of ``spec`` and ``kwargs`` once.
+
+    Raises:
+        ValueError: the filter refuses them (unknown keyword, bad value); the message names the spec.
+    """
+    name, _ = parse_filter_spec(spec)
+    try:
+        gym.make(env_id, safety_filter=name, filter_kwargs=kwargs or None).close()
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"filter {spec!r} on {env_id} (filter_kwargs {kwargs}): {exc}") from exc
+
+
 @dataclass
 class EvalConfig:
     """What to evaluate.
@@ -133,11 +270,13 @@ class EvalConfig:
     Attributes:
         envs: Gymnasium ids.
         operators: per env, operator names or SB3 model paths.
-        filters: filter names, None for unfiltered.
+        filters: filter labels (a registered name or a spec ``name[key=value,...]``,
+            :func:`parse_filter_spec`), None for unfiltered.
         episodes: episodes per (env, operator, filter); episode k uses seed ``seed + k``.
         seed: base seed.
         workers: local processes (1: in this process); 1 with ``backend="ray"``.
-        filter_kwargs: per (env, filter) kwargs of ``gym.make(..., filter_kwargs=...)``.
+        filter_kwargs: per (env, filter name) kwargs of ``gym.make(..., filter_kwargs=...)``; a
+            spec's own kwargs go on top (:meth:`effective_filter_kwargs`).
         progress: show a progress bar on stderr (:class:`~.backend.Progress`).
         env_kwargs: extra ``gym.make`` arguments of every env (the robustness axes of a sweep).
         backend: ``"local"`` (``workers`` processes) or ``"ray"`` (Ray tasks; ``pip install -e ".[ray]"``).
@@ -173,6 +312,16 @@ class EvalConfig:
         """The episode seeds, ``seed + k``."""
         return [self.seed + k for k in range(self.episodes)]
 
+    def effective_filter_kwargs(self, env_id: str, spec: str | None) -> dict[str, Any]:
+        """The ``filter_kwargs`` of ``spec`` on ``env_id``: those of (env, name), then the spec's
+        own on top ({} unfiltered)."""
+        if spec is None:
+            return {}
+        name, kwargs = parse_filter_spec(spec)
+        if name is None:
+            return {}
+        return {**self.filter_kwargs.get((env_id, name), {}), **kwargs}
+
     def record_keys(self) -> list[tuple[str, str, str]]:
         """(env, operator, filter label) of every reported record, in report order."""
         return [(e, o, filter_label(f)) for e in self.envs for o in self.operators[e] for f in self.filters]
@@ -180,7 +329,11 @@ class EvalConfig:
 
 @dataclass(frozen=True)
 class Job:
-    """One episode to run (names and numbers only: picklable, nothing random)."""
+    """One episode to run (names and numbers only: picklable, nothing random).
+
+    ``safety_filter`` is the filter's label (a spec, :func:`parse_filter_spec`); ``filter_kwargs``
+    are the effective kwargs (the spec's included).
+    """
 
     index: int
     env_id: str
@@ -199,7 +352,7 @@ def make_jobs(config: EvalConfig) -> list[Job]:
     for env_id in config.envs:
         for op in config.operators[env_id]:
             for f in filters:
-                kw = tuple(sorted(config.filter_kwargs.get((env_id, f), {}).items())) if f else ()
+                kw = tuple(sorted(config.effective_filter_kwargs(env_id, f).items()))
                 ekw = tuple(sorted(config.env_kwargs.items()))
                 for k, s in enumerate(config.seeds):
                     jobs.append(Job(len(jobs), env_id, op, f, kw, s, k, ekw))
@@ -215,7 +368,7 @@ def _env_and_operator(job: Job) -> tuple[gym.Env, Any]:
     if key not in _CACHE:
         env = gym.make(
             job.env_id,
-            safety_filter=job.safety_filter,
+            safety_filter=None if job.safety_filter is None else parse_filter_spec(job.safety_filter)[0],
             filter_kwargs=dict(job.filter_kwargs) or None,
             **dict(job.env_kwargs),
         )
@@ -233,7 +386,7 @@ def run_job(job: Job) -> EpisodeResult:
     base = env.unwrapped
     n = base.n
     positions = [base.state[:n].copy()]
-    viol, interv, margins, intrusion, rewards, tracking = [], [], [], [], [], []
+    viol, interv, margins, intrusion, rewards, tracking, u_s = [], [], [], [], [], [], []
     success: bool | None = None
     compute = 0.0
     done = False
@@ -246,7 +399,8 @@ def run_job(job: Job) -> EpisodeResult:
         viol.append(int(info["inner_violations"]))
         interv.append(bool(info["intervened"]))
         margins.append(float(info["constraint_margin"]))
-        intrusion.append(float(np.linalg.norm(np.asarray(info["u_s"]) - np.asarray(info["u_h"]))))
+        u_s.append(np.asarray(info["u_s"], dtype=np.float64).ravel())
+        intrusion.append(float(np.linalg.norm(u_s[-1] - np.asarray(info["u_h"]).ravel())))
         rewards.append(float(reward))
         if "tracking_error" in info:
             tracking.append(float(info["tracking_error"]))
@@ -275,6 +429,7 @@ def run_job(job: Job) -> EpisodeResult:
         events=[] if law is None else None if not hasattr(law, "log")
         else [(float(e.t), str(e.kind), int(e.group)) for e in law.log[0]],
         compute_s=compute,
+        u_s=np.array(u_s).reshape(len(u_s), -1),
     )
 
 
@@ -335,11 +490,16 @@ def evaluate(config: EvalConfig, desc: str = "evaluate") -> Evaluation:
     ``desc`` names the progress bar.
 
     Raises:
-        ValueError: unknown env, filter or operator (checked before anything runs).
+        ValueError: unknown env, operator, filter or filter keyword, bad filter spec (checked
+            before anything runs).
     """
     config.envs = [resolve_env_id(e) for e in config.envs]
     config.operators = {resolve_env_id(k): list(v) for k, v in config.operators.items()}
-    parse_filters([filter_label(f) for f in config.filters])
+    config.filters = parse_filters([filter_label(f) for f in config.filters])
+    for env_id in config.envs:
+        for f in config.filters:
+            if f is not None:
+                check_filter(env_id, f, config.effective_filter_kwargs(env_id, f))
     for env_id in config.envs:
         for op in config.operators[env_id]:
             check_operator(op, env_id)

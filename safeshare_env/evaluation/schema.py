@@ -14,7 +14,7 @@ from .metrics import METRIC_DEFINITIONS
 
 __all__ = ["SCHEMA", "SCHEMA_VERSION", "SchemaError", "validate", "validate_metrics"]
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: input_smoothness, interventions_per_min, mean_intervention_length; filter specs
 
 _NUM = {"type": "number"}
 _NUM_OR_NULL = {"type": ["number", "null"]}
@@ -34,7 +34,8 @@ def _stat(kind: dict[str, Any], what: str) -> dict[str, dict[str, Any]]:
 _RECORD_PROPS: dict[str, dict[str, Any]] = {
     "env": {"type": "string", "description": "Gymnasium id"},
     "operator": {"type": "string", "description": "registered operator name or SB3 model path"},
-    "filter": {"type": "string", "description": "registered safety filter name or 'none'"},
+    "filter": {"type": "string", "description": "the filter's label: 'none', a registered safety filter's name, or a "
+               "spec name[key=value,...] (that filter with these keyword arguments over the defaults)"},
     "episodes": {"type": "integer", "minimum": 1, "description": METRIC_DEFINITIONS["episodes"]},
     "seeds": {"type": "array", "items": {"type": "integer"}, "description": "seed of each episode"},
     "steps": {**_COUNT, "description": "operator steps, summed over episodes"},
@@ -48,6 +49,9 @@ _RECORD_PROPS: dict[str, dict[str, Any]] = {
     **_stat(_FRACTION, "intervened_step_fraction"),
     **_stat({"type": "number", "minimum": 0.0}, "authority_switches_per_min"),
     **_stat({"type": "number", "minimum": 0.0}, "intrusiveness"),
+    **_stat(_NONNEG_OR_NULL, "input_smoothness"),
+    **_stat({"type": "number", "minimum": 0.0}, "interventions_per_min"),
+    **_stat(_NONNEG_OR_NULL, "mean_intervention_length"),
     **_stat(_NUM, "return"),
     **_stat(_NONNEG_OR_NULL, "tracking_rmse"),
     **_stat(_NONNEG_OR_NULL, "path_deviation"),
@@ -55,6 +59,8 @@ _RECORD_PROPS: dict[str, dict[str, Any]] = {
     "success_rate": {**_FRACTION_OR_NULL, "description": METRIC_DEFINITIONS["success_rate"]},
     "success_std": {**_NONNEG_OR_NULL, "description": "std over episodes of the 0/1 success"},
     "path_deviation_episodes": {**_COUNT, "description": "episodes entering path_deviation"},
+    "mean_intervention_length_episodes": {**_COUNT, "description": "episodes with at least one controller interval "
+                                          "(those entering mean_intervention_length)"},
 }
 
 #: the schema of metrics.json
