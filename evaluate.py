@@ -247,8 +247,17 @@ def _campaign(ns: argparse.Namespace, parser: argparse.ArgumentParser, argv: lis
         parser.error(f"--filter-kwargs must be a JSON object, got {ns.camp_filter_kwargs!r}")
     workers = _check_backend_args(ns.camp_backend, ns.camp_workers, ns.camp_address, parser)
     try:
+        from safeshare_env.evaluation.runner import parse_filter_spec
+
+        name, spec_kw = parse_filter_spec(ns.camp_filter)  # NAME or NAME[key=value,...]
+        if name is None:
+            raise ValueError("--filter needs a safety filter (the campaign runs the unfiltered arm itself)")
+        both = sorted(set(spec_kw) & set(fk or {}))
+        if both:
+            raise ValueError(f"--filter {ns.camp_filter!r} and --filter-kwargs both set {both}")
+        fk = {**spec_kw, **(fk or {})} or None
         config = CampaignConfig(
-            episodes=ns.camp_episodes, seed=ns.camp_seed, safety_filter=ns.camp_filter, filter_kwargs=fk,
+            episodes=ns.camp_episodes, seed=ns.camp_seed, safety_filter=name, filter_kwargs=fk,
             episodes_per_case=ns.camp_per_case, workers=workers, box_fraction=ns.camp_box,
             obstacle_fraction=ns.camp_obstacle, lookahead_fraction=ns.camp_lookahead, max_steps=ns.camp_max_steps,
             progress=not ns.camp_quiet, backend=ns.camp_backend, address=ns.camp_address,
@@ -324,7 +333,8 @@ def main(argv: list[str] | None = None) -> int:
     p_camp.add_argument("--seed", dest="camp_seed", type=int, default=c.seed, metavar="S",
                         help="the seed every case is drawn from (default %(default)s)")
     p_camp.add_argument("--filter", dest="camp_filter", default=c.safety_filter, metavar="NAME",
-                        help=f"the filtered arm's safety filter, one of {', '.join(FILTERS)} (default %(default)s)")
+                        help=f"the filtered arm's safety filter, one of {', '.join(FILTERS)}, or a spec "
+                             "NAME[key=value,...] (default %(default)s)")
     p_camp.add_argument("--filter-kwargs", dest="camp_filter_kwargs", default=None, metavar="JSON",
                         help='its parameters as a JSON object, e.g. \'{"b1": 0.2, "b2": 0.5}\'')
     p_camp.add_argument("--episodes-per-case", dest="camp_per_case", type=int, default=c.episodes_per_case,

@@ -241,6 +241,12 @@ def test_cli_refuses_a_bad_spec_with_status_2(tmp_path: Path) -> None:
                                          "--episodes", "1", "--quiet", "--out", str(tmp_path)])
         assert code == 2 and message in stderr, stderr
     assert not (tmp_path / "metrics.json").exists()
+    # the campaign's --filter takes a spec too; a keyword set both ways, or 'none', is refused
+    for spec, message in (("state[eps=0.04]", "both set ['eps']"), ("none", "needs a safety filter")):
+        code, _, stderr = _evaluate_cli(["campaign", "--episodes", "2", "--filter", spec, "--filter-kwargs",
+                                         '{"eps": 0.03}', "--quiet", "--out", str(tmp_path)])
+        assert code == 2 and message in stderr, stderr
+    assert not (tmp_path / "metrics.json").exists()
 
 
 def test_report_labels_variants_and_shows_the_new_metrics(tiny_variants: tuple[Path, str]) -> None:
