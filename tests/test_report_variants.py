@@ -59,7 +59,8 @@ def test_input_smoothness_is_the_mean_input_change_per_second() -> None:
     assert input_smoothness(_episode(4, 0.1)) is None  # not recorded
     rec = aggregate([_episode(4, 0.1, u_s=[[0, 0], [3, 4], [3, 4], [0, 0]]),
                      _episode(4, 0.1, u_s=np.zeros((4, 2)), episode=1)])[0]
-    assert rec["input_smoothness_mean"] == pytest.approx(50 / 3) and rec["input_smoothness_std"] == pytest.approx(50 / 3)
+    assert rec["input_smoothness_mean"] == pytest.approx(50 / 3)
+    assert rec["input_smoothness_std"] == pytest.approx(50 / 3)
 
 
 def test_intervention_length_from_the_log_counts_an_open_interval_until_the_end() -> None:

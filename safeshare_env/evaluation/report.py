@@ -1,6 +1,8 @@
 """Write an evaluation's outputs: metrics.json (+ schema.json), metrics.csv, figures and report.md.
 
-``report.md`` has one table per env, the figures (paths of every filter over ``P_a`` for one
+``report.md`` opens with "What a filter costs the operator" (one row per env and filter label:
+authority, intervention length, intrusiveness, input smoothness, task, violations; :func:`cost_table`),
+then has one table per env, the figures (paths of every filter over ``P_a`` for one
 episode per operator, bar charts of the main metrics with std over episodes as error bars, and an
 authority timeline of one episode), a short reading generated from the numbers and the one-line
 definition of each metric.
@@ -261,7 +263,8 @@ def _table(records: list[dict[str, Any]]) -> list[str]:
     task = "success" if goal else "tracking RMSE"
     lines = [
         f"| operator | filter | violating inner steps | episodes violating | deepest | controller time | switches/min "
-        f"| mean intervention (s) | ‖u_s − u_h‖ | ‖Δu_s‖ / s | return | {task} | path deviation | µs/inner step |",
+        f"| mean intervention (s) | ‖u_s − u_h‖ | ‖Δu_s‖ / s | return | {task} | path deviation "
+        f"| µs/inner step |",
         "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in records:
