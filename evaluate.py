@@ -123,7 +123,9 @@ def description() -> str:
 
 {intro}
 
-filters: {', '.join(filter_names())} ('none': unfiltered; the registered safety filters)
+filters: {', '.join(filter_names())} ('none': unfiltered; the registered safety filters);
+  NAME[key=value,...] is that filter with keyword arguments, e.g. 'state[eps=0.04,delta=0.01]'
+  (numbers, strings, true/false), labelled by the spec in tables, records and figures
 sweep axes: {', '.join(AXES)}
 backends: local (default; --workers K processes) or ray (Ray tasks on a local Ray, or on the
   cluster at --address; needs: {RAY_INSTALL_HINT})
@@ -137,6 +139,8 @@ examples:
   python evaluate.py --workers 2
   python evaluate.py --env Box-v0 --operator goal_reacher runs/ppo_box_state/model.zip \\
       --filters none,state,cbf --episodes 50 --seed 100 --workers 2 --out reports/ppo
+  python evaluate.py --env Box-v0 --operator wall_pusher --filters none state "state[eps=0.04]" \\
+      --episodes 5 --out reports/eps
   python evaluate.py --sweep model_mismatch --values 0,0.1,0.2 --episodes 5 --out reports/mm
   python evaluate.py --backend ray                     # a local Ray, every CPU
   python evaluate.py --backend ray --address auto      # the cluster started by `ray start --head`
@@ -176,7 +180,7 @@ def _benchmark(ns: argparse.Namespace, parser: argparse.ArgumentParser, argv: li
         envs = [resolve_env_id(e) for e in (ns.envs or DEFAULT_ENVS)]
         if len(set(envs)) != len(envs):
             raise ValueError(f"--env repeats an id: {envs}")
-        filters = parse_filters(ns.filters)
+        filters = parse_filters(ns.filters or _default_filters())
         operators = {e: list(ns.operators) if ns.operators else list(DEFAULT_OPERATORS.get(e, ())) for e in envs}
         for e, ops in operators.items():
             if not ops:
@@ -243,8 +247,17 @@ def _campaign(ns: argparse.Namespace, parser: argparse.ArgumentParser, argv: lis
         parser.error(f"--filter-kwargs must be a JSON object, got {ns.camp_filter_kwargs!r}")
     workers = _check_backend_args(ns.camp_backend, ns.camp_workers, ns.camp_address, parser)
     try:
+        from safeshare_env.evaluation.runner import parse_filter_spec
+
+        name, spec_kw = parse_filter_spec(ns.camp_filter)  # NAME or NAME[key=value,...]
+        if name is None:
+            raise ValueError("--filter needs a safety filter (the campaign runs the unfiltered arm itself)")
+        both = sorted(set(spec_kw) & set(fk or {}))
+        if both:
+            raise ValueError(f"--filter {ns.camp_filter!r} and --filter-kwargs both set {both}")
+        fk = {**spec_kw, **(fk or {})} or None
         config = CampaignConfig(
-            episodes=ns.camp_episodes, seed=ns.camp_seed, safety_filter=ns.camp_filter, filter_kwargs=fk,
+            episodes=ns.camp_episodes, seed=ns.camp_seed, safety_filter=name, filter_kwargs=fk,
             episodes_per_case=ns.camp_per_case, workers=workers, box_fraction=ns.camp_box,
             obstacle_fraction=ns.camp_obstacle, lookahead_fraction=ns.camp_lookahead, max_steps=ns.camp_max_steps,
             progress=not ns.camp_quiet, backend=ns.camp_backend, address=ns.camp_address,
@@ -282,8 +295,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--operator", dest="operators", nargs="+", metavar="NAME_OR_MODEL_PATH",
                         help="registered operators or saved SB3 .zip models, used on every env (default: per env, "
                              "see above); a model is labelled by its run directory")
-    parser.add_argument("--filters", default=_default_filters(), metavar="LIST",
-                        help=f"comma-separated, among {', '.join(filter_names())} (default %(default)s)")
+    parser.add_argument("--filters", "--filter", dest="filters", nargs="+", default=None,
+                        metavar="SPEC",
+                        help=f"filters, space- or comma-separated, among {', '.join(filter_names())}; a spec "
+                             "NAME[key=value,...] (e.g. 'state[eps=0.04]', quoted for the shell) is that filter with "
+                             f"these keyword arguments, labelled by the spec (default {_default_filters()})")
     parser.add_argument("--episodes", dest="bench_episodes", type=int, default=None, metavar="N",
                         help="episodes per (env, operator, filter) (default 20)")
     parser.add_argument("--seed", dest="bench_seed", type=int, default=0, metavar="S",
@@ -317,7 +333,8 @@ def main(argv: list[str] | None = None) -> int:
     p_camp.add_argument("--seed", dest="camp_seed", type=int, default=c.seed, metavar="S",
                         help="the seed every case is drawn from (default %(default)s)")
     p_camp.add_argument("--filter", dest="camp_filter", default=c.safety_filter, metavar="NAME",
-                        help=f"the filtered arm's safety filter, one of {', '.join(FILTERS)} (default %(default)s)")
+                        help=f"the filtered arm's safety filter, one of {', '.join(FILTERS)}, or a spec "
+                             "NAME[key=value,...] (default %(default)s)")
     p_camp.add_argument("--filter-kwargs", dest="camp_filter_kwargs", default=None, metavar="JSON",
                         help='its parameters as a JSON object, e.g. \'{"b1": 0.2, "b2": 0.5}\'')
     p_camp.add_argument("--episodes-per-case", dest="camp_per_case", type=int, default=c.episodes_per_case,
