@@ -1,7 +1,30 @@
-"""The one way evaluation figures are written (matplotlib, Agg backend)."""
+"""The evaluation's figures, drawn one way (matplotlib, Agg backend).
+
+Conventions of every figure here:
+
+- one colour per filter (:data:`FILTER_COLORS`; a label with keyword arguments, such as
+  ``state[release=predictive]``, takes a tab10 colour the registered filters do not use);
+- legends outside the axes (they never cover a wall or a path);
+- planes fitted to ``P_a`` (:func:`fit_view`): a side where ``P_a`` has a wall shows the wall and
+  a strip of the outside; an open side shows the env's region of play; walls and obstacles are
+  drawn exactly (polygons clipped to the view, :func:`draw_admissible_set`), the goal and the
+  reference are marked, and how far a violating path went outside ``P_a`` is written on its
+  panel (:func:`violation_note`);
+- rates in ``[0, 1]`` with 95% Wilson intervals (:func:`wilson_interval`), fractions with
+  ``mean ± std`` clipped to ``[0, 1]``, non-negative metrics with error bars clipped at 0;
+- a log (or symlog) axis where the values span more than :data:`LOG_SPAN` (:func:`choose_scale`);
+- units on the axes, a title, a tight layout, :data:`DPI` dots per inch.
+
+The builders (:func:`paths_figure`, :func:`metrics_figure`, :func:`authority_figure`,
+:func:`plane_paths_figure`) return the :class:`~matplotlib.figure.Figure` before it is saved,
+so the tests can check what it shows; :func:`save_figure` writes and closes it.
+"""
 
 from __future__ import annotations
 
+import textwrap
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -9,13 +32,603 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
+from matplotlib.lines import Line2D  # noqa: E402
+from matplotlib.patches import Circle, Polygon, Rectangle  # noqa: E402
+from numpy.typing import ArrayLike, NDArray  # noqa: E402
 
-__all__ = ["save_figure"]
+__all__ = [
+    "DPI",
+    "FILTER_COLORS",
+    "LOG_SPAN",
+    "BAR_PANELS",
+    "Panel",
+    "Curve",
+    "filter_color",
+    "filter_linestyle",
+    "save_figure",
+    "wilson_interval",
+    "choose_scale",
+    "clip_polygon",
+    "admissible_polygons",
+    "draw_admissible_set",
+    "fit_view",
+    "violation_depth",
+    "violation_note",
+    "plane_paths_figure",
+    "paths_figure",
+    "metrics_figure",
+    "authority_figure",
+]
+
+#: dots per inch of every saved PNG (a paper's column figure at 150 dpi is sharp in print and light)
+DPI = 150
+#: a metric panel takes a log (symlog) axis when its largest |value| exceeds its smallest non-zero one by this
+LOG_SPAN = 30.0
+#: colours of the filters in every figure (others: the tab10 colours these do not use)
+FILTER_COLORS: dict[str, str] = {
+    "none": "#d62728", "state": "#2ca02c", "output": "#1f77b4", "cbf": "#9467bd", "projection": "#ff7f0e",
+}
+#: colour of the outside of ``P_a`` and of the obstacles
+OUTSIDE_COLOR = "#c9c9c9"
+#: the configuration's coordinates (the model (16) has no physical units)
+P_LABELS = ("position $p_1$", "position $p_2$")
 
 
-def save_figure(fig: Any, path: Path, dpi: int = 100, **layout: Any) -> Path:
-    """``tight_layout(**layout)``, save ``fig`` to ``path`` as PNG, close it; return ``path``."""
-    fig.tight_layout(**layout)
-    fig.savefig(path, dpi=dpi)
+def filter_color(label: str, labels: Sequence[str] = ()) -> Any:
+    """The colour of filter ``label``: :data:`FILTER_COLORS`, else the tab10 colours the
+    registered filters do not use, in the order of the other labels in ``labels``."""
+    if label in FILTER_COLORS:
+        return FILTER_COLORS[label]
+    others = [f for f in labels if f not in FILTER_COLORS]
+    i = others.index(label) if label in others else len(others)
+    return plt.get_cmap("tab10")((5 + i) % 10)
+
+
+def _line_width(j: int, label: str, labels: Sequence[str]) -> float:
+    """Filters drawn first are drawn wider, so a later path on top of an earlier one leaves it
+    visible on both sides (identical paths show as one cased line)."""
+    if label == "none":
+        return 1.2
+    k = [f for f in labels if f != "none"].index(label) if label in labels else 0
+    return max(2.6 - 0.45 * k, 0.9)
+
+
+def filter_linestyle(label: str) -> str:
+    """Dash-dot for the unfiltered run (the paper's h-loop), solid for every filter."""
+    return "-." if label == "none" else "-"
+
+
+def save_figure(fig: Figure, path: Path, dpi: int = DPI, formats: Sequence[str] = ("png",), **layout: Any) -> Path:
+    """Lay ``fig`` out tightly, save it as ``path`` (and as ``path`` with each suffix of
+    ``formats`` after the first, e.g. ``("png", "pdf")``), close it; return ``path``.
+
+    ``layout`` goes to ``tight_layout`` for a figure without a layout engine (a figure made with
+    ``layout="constrained"`` keeps its own). The bounding box is the drawn artists', so a legend
+    outside the axes is kept whole.
+    """
+    path = Path(path)
+    if fig.get_layout_engine() is None:
+        fig.tight_layout(**layout)
+    for i, fmt in enumerate(formats):
+        target = path if i == 0 else path.with_suffix(f".{fmt}")
+        fig.savefig(target, dpi=dpi, bbox_inches="tight", pad_inches=0.04)
     plt.close(fig)
     return path
+
+
+# -- rates and scales ----------------------------------------------------------------------------
+def wilson_interval(successes: float, trials: int, z: float = 1.96) -> tuple[float, float]:
+    """The Wilson score interval of a binomial rate (95% for ``z = 1.96``), inside ``[0, 1]``.
+
+    Unlike ``mean ± std`` it never leaves ``[0, 1]`` and is not empty at 0 or 1 successes.
+
+    Raises:
+        ValueError: ``trials < 0`` or ``successes`` outside ``[0, trials]``.
+    """
+    if trials < 0 or not 0 <= successes <= trials:
+        raise ValueError(f"need 0 <= successes <= trials, got successes={successes}, trials={trials}")
+    if trials == 0:
+        return 0.0, 1.0
+    p = successes / trials
+    z2 = z * z / trials
+    centre = (p + z2 / 2) / (1 + z2)
+    half = z * np.sqrt(p * (1 - p) / trials + z2 / (4 * trials)) / (1 + z2)
+    return max(0.0, float(centre - half)), min(1.0, float(centre + half))
+
+
+def choose_scale(values: ArrayLike, span: float = LOG_SPAN, decades: float = 4.0) -> tuple[str, dict[str, float]]:
+    """``("linear" | "log" | "symlog", kwargs of set_yscale)`` for a panel showing ``values``.
+
+    Linear unless the largest non-zero magnitude exceeds the smallest by more than ``span``; then
+    ``log`` if every value is positive, else ``symlog`` (zeros and negative values stay on the
+    axis), linear within the smallest non-zero magnitude but at most ``decades`` below the
+    largest (round-off such as 1e-15 then sits at 0 instead of stretching the axis).
+    """
+    v = np.asarray(values, dtype=np.float64).ravel()
+    v = v[np.isfinite(v)]
+    mag = np.abs(v[v != 0])
+    if mag.size == 0 or mag.max() <= span * mag.min():
+        return "linear", {}
+    if np.all(v > 0):
+        return "log", {}
+    return "symlog", {"linthresh": float(max(mag.min(), mag.max() * 10.0 ** -decades))}
+
+
+# -- the plane: P_a and the view ---------------------------------------------------------------------
+def clip_polygon(poly: ArrayLike, S: ArrayLike, T: ArrayLike) -> NDArray:
+    """The convex polygon ``poly`` ``(k, 2)`` intersected with ``{p : S p + T <= 0}``
+    (Sutherland-Hodgman); an empty ``(0, 2)`` array if nothing is left."""
+    out = np.asarray(poly, dtype=np.float64)
+    S = np.atleast_2d(np.asarray(S, dtype=np.float64))
+    T = np.ravel(np.asarray(T, dtype=np.float64))
+    for s, t in zip(S, T):
+        if len(out) == 0:
+            break
+        val = out @ s + t
+        new = []
+        for i in range(len(out)):
+            a, b = out[i], out[(i + 1) % len(out)]
+            va, vb = val[i], val[(i + 1) % len(out)]
+            if va <= 0:
+                new.append(a)
+            if (va < 0 < vb) or (vb < 0 < va):
+                new.append(a + (b - a) * (va / (va - vb)))
+        out = np.array(new).reshape(-1, 2)
+    return out
+
+
+def _box(view: Sequence[float]) -> NDArray:
+    x0, x1, y0, y1 = view
+    return np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]], dtype=np.float64)
+
+
+def admissible_polygons(aset: Any, view: Sequence[float]) -> tuple[NDArray, list[NDArray]]:
+    """``(inside, obstacles)``: the outer polytope of ``aset`` (an
+    :class:`~safeshare_env.sets.AdmissibleSet` of the plane) clipped to ``view`` = ``(x0, x1,
+    y0, y1)``, and each obstacle's closure clipped to it (empty ones left out).
+
+    Raises:
+        ValueError: ``aset`` is not planar.
+    """
+    if aset.n != 2:
+        raise ValueError(f"the plane's figures need a planar P_a (n = 2), got n = {aset.n}")
+    box = _box(view)
+    inside = clip_polygon(box, aset.outer.S, aset.outer.T)
+    obstacles = [q for q in (clip_polygon(box, ob.S, ob.T) for ob in aset.obstacles) if len(q) >= 3]
+    return inside, obstacles
+
+
+def _wall_edges(poly: NDArray, S: NDArray, T: NDArray, tol: float = 1e-9) -> list[NDArray]:
+    """The edges of ``poly`` lying on a row of ``S p + T = 0`` (not on the view's border)."""
+    if len(poly) < 2:
+        return []
+    on = np.abs(poly @ S.T + T) <= tol * (1.0 + np.abs(T))  # (k, m): vertex on row
+    edges = []
+    for i in range(len(poly)):
+        j = (i + 1) % len(poly)
+        if np.any(on[i] & on[j]):
+            edges.append(np.array([poly[i], poly[j]]))
+    return edges
+
+
+def draw_admissible_set(ax: Any, aset: Any, view: Sequence[float], wall_width: float = 1.3) -> None:
+    """Shade the outside of ``P_a`` and the obstacles in ``view``, draw their walls in black, and
+    set the axes' limits to ``view`` with an equal aspect."""
+    inside, _ = admissible_polygons(aset, view)
+    x0, x1, y0, y1 = view
+    ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, facecolor=OUTSIDE_COLOR, edgecolor="none", zorder=0))
+    if len(inside) >= 3:
+        ax.add_patch(Polygon(inside, closed=True, facecolor="white", edgecolor="none", zorder=0.1))
+    walls = _wall_edges(inside, aset.outer.S, aset.outer.T)
+    for ob in aset.obstacles:
+        q = clip_polygon(_box(view), ob.S, ob.T)
+        if len(q) >= 3:
+            ax.add_patch(Polygon(q, closed=True, facecolor=OUTSIDE_COLOR, edgecolor="none", zorder=0.2))
+            walls += _wall_edges(q, ob.S, ob.T)
+    for e in walls:
+        ax.plot(e[:, 0], e[:, 1], color="k", lw=wall_width, zorder=1, solid_capstyle="butt")
+    ax.set_xlim(x0, x1)
+    ax.set_ylim(y0, y1)
+    ax.set_aspect("equal", adjustable="box")
+
+
+def fit_view(
+    aset: Any,
+    region: tuple[ArrayLike, ArrayLike],
+    points: ArrayLike | None = None,
+    margin: float = 0.08,
+    min_margin: float = 0.2,
+    reach: float = 0.25,
+) -> tuple[float, float, float, float]:
+    """The view ``(x0, x1, y0, y1)`` of the plane fitted to ``P_a``.
+
+    Per side: where ``P_a`` has a wall (its bounding box is finite there), the wall; where it is
+    open, the farthest of the env's region of play ``region = (low, high)``, the obstacles and
+    the ``points`` inside ``P_a`` (goals, references, filtered paths), but at most ``reach`` times
+    the region's size beyond it. Then ``margin`` of the size (at least ``min_margin``) on every
+    side, so a wall is seen with a strip of the outside. Points outside ``P_a`` (a violating path)
+    do not widen the view: how far they went is written on the panel instead.
+    """
+    far = 1e6
+    lo_pa, hi_pa = aset.outer.bounding_box(limit=far)
+    lo_r, hi_r = (np.asarray(b, dtype=np.float64) for b in region)
+    size_r = hi_r - lo_r
+    pts = [lo_r[None, :], hi_r[None, :]]
+    for ob in aset.obstacles:
+        lo_o, hi_o = ob.bounding_box(limit=far)
+        pts.append(np.array([lo_o, hi_o]))
+    if points is not None:
+        p = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+        p = p[np.all(np.isfinite(p), axis=1)]
+        if len(p):
+            pts.append(p[aset.margin(p) >= 0.0])
+    allp = np.vstack(pts)
+    lo_i = np.maximum(allp.min(axis=0), lo_r - reach * size_r)
+    hi_i = np.minimum(allp.max(axis=0), hi_r + reach * size_r)
+    lo = np.where(lo_pa > -0.5 * far, lo_pa, lo_i)
+    hi = np.where(hi_pa < 0.5 * far, hi_pa, hi_i)
+    pad = np.maximum(margin * np.max(hi - lo), min_margin)
+    return (float(lo[0] - pad), float(hi[0] + pad), float(lo[1] - pad), float(hi[1] + pad))
+
+
+def violation_depth(aset: Any, path: ArrayLike) -> float:
+    """How far ``path`` ``(k, 2)`` went outside ``P_a`` at worst: ``max(0, -min margin)``."""
+    p = np.asarray(path, dtype=np.float64).reshape(-1, aset.n)
+    return max(0.0, -float(np.min(aset.margin(p)))) if len(p) else 0.0
+
+
+def violation_note(label: str, depth: float, violating_inner_steps: int) -> str:
+    """The line written on a panel for a violating curve: ``"none: left $P_a$ by up to 0.83 (874
+    violating inner steps)"``; an empty string for a curve that stayed in ``P_a``."""
+    if violating_inner_steps > 0 or depth > 0:
+        return f"{label}: left $P_a$ by up to {depth:.3g} ({violating_inner_steps} violating inner steps)"
+    return ""
+
+
+def _outside_view(path: NDArray, view: Sequence[float]) -> bool:
+    x0, x1, y0, y1 = view
+    return bool(np.any((path[:, 0] < x0) | (path[:, 0] > x1) | (path[:, 1] < y0) | (path[:, 1] > y1)))
+
+
+# -- paths in the plane ----------------------------------------------------------------------------
+@dataclass
+class Curve:
+    """One path of a plane figure: ``path`` ``(k, 2)``, its legend ``label``, matplotlib ``style``
+    and the violating inner steps the env counted (its depth is measured on ``path``); ``short``
+    names it in the notes on the panel (default: ``label``)."""
+
+    label: str
+    path: NDArray
+    violating_inner_steps: int
+    style: dict[str, Any]
+    short: str | None = None
+
+    @property
+    def name(self) -> str:
+        """The curve's name in the notes on the panel."""
+        return self.short or self.label
+
+
+def _draw_marks(ax: Any, start: NDArray | None, goal: NDArray | None, goal_radius: float | None,
+                reference: NDArray | None) -> None:
+    if reference is not None and len(reference):
+        ax.plot(reference[:, 0], reference[:, 1], color="0.25", ls=(0, (1, 1.5)), lw=1.0, zorder=2)
+    if goal is not None:
+        if goal_radius:
+            ax.add_patch(Circle(goal, goal_radius, facecolor="#ffd70055", edgecolor="#8a6d00", lw=0.6, zorder=2))
+        ax.plot(goal[0], goal[1], marker="*", ms=10, color="#ffd700", mec="k", mew=0.7, ls="none", zorder=6)
+    if start is not None:
+        ax.plot(start[0], start[1], marker="o", ms=7, color="k", mec="white", mew=0.8, ls="none", zorder=6)
+
+
+def _mark_handles(start: bool, goal: bool, reference: bool) -> list[Line2D]:
+    h = []
+    if start:
+        h.append(Line2D([], [], marker="o", ms=7, color="k", mec="white", ls="none", label="start"))
+    if goal:
+        h.append(Line2D([], [], marker="*", ms=12, color="#ffd700", mec="k", ls="none", label="goal (disc: success radius)"))
+    if reference:
+        h.append(Line2D([], [], color="0.25", ls=(0, (1, 1.5)), lw=1.0, label="task reference $p_d(t)$"))
+    return h
+
+
+def _panel(ax: Any, aset: Any, view: Sequence[float], curves: Sequence[Curve], title: str,
+           start: NDArray | None, goal: NDArray | None, goal_radius: float | None,
+           reference: NDArray | None, fontsize: float, wrap: int = 64) -> None:
+    draw_admissible_set(ax, aset, view)
+    notes, clean, away = [], [], []
+    for k, c in enumerate(curves):
+        ax.plot(c.path[:, 0], c.path[:, 1], zorder=3 + 0.01 * k, **c.style)
+        note = violation_note(c.name, violation_depth(aset, c.path), c.violating_inner_steps)
+        if note:
+            notes.append(note)
+        else:
+            clean.append(c.name)
+            if _outside_view(c.path, view):
+                away.append(c.name)
+    if clean:
+        notes.append(f"{', '.join(clean) if len(clean) < len(curves) else 'every path'}: 0 violating inner steps"
+                     + ("; beyond the view they stay inside $P_a$" if away else ""))
+    _draw_marks(ax, start, goal, goal_radius, reference)
+    lines = [title] + [textwrap.fill(n, wrap, subsequent_indent="  ") for n in notes]
+    ax.set_title("\n".join(lines), fontsize=fontsize, loc="left")
+    ax.set_xlabel(P_LABELS[0])
+    ax.set_ylabel(P_LABELS[1])
+
+
+def plane_paths_figure(
+    aset: Any,
+    curves: Sequence[Curve],
+    region: tuple[ArrayLike, ArrayLike],
+    title: str,
+    start: ArrayLike | None = None,
+    goal: ArrayLike | None = None,
+    reference: ArrayLike | None = None,
+    figsize: tuple[float, float] = (5.6, 5.8),
+) -> Figure:
+    """One plane with ``curves`` over ``P_a`` (the paper's Fig. 2 and 3): the view fitted by
+    :func:`fit_view` to ``P_a``, ``region`` and the paths inside it, the start, goal and reference
+    marked, each violating curve's depth on the panel, the legend below the axes."""
+    pts = [c.path for c in curves]
+    if reference is not None:
+        pts.append(np.asarray(reference, dtype=np.float64))
+    view = fit_view(aset, region, np.vstack(pts))
+    fig, ax = plt.subplots(figsize=figsize, layout="constrained")
+    ref = None if reference is None else np.asarray(reference, dtype=np.float64)
+    st = None if start is None else np.asarray(start, dtype=np.float64)
+    gl = None if goal is None else np.asarray(goal, dtype=np.float64)
+    _panel(ax, aset, view, curves, title, st, gl, None, ref, fontsize=9)
+    handles = [Line2D([], [], **c.style, label=c.label) for c in curves]
+    handles += _mark_handles(st is not None, gl is not None, ref is not None)
+    handles.append(Rectangle((0, 0), 1, 1, facecolor=OUTSIDE_COLOR, edgecolor="k", lw=0.8, label="outside $P_a$"))
+    fig.legend(handles=handles, loc="outside lower center", ncol=2, fontsize=8, frameon=False)
+    return fig
+
+
+def paths_figure(
+    env_id: str,
+    episodes: Mapping[str, Mapping[str, Any]],
+    filters: Sequence[str],
+    env_kwargs: Mapping[str, Any] | None = None,
+    label: Callable[[str], str] = str,
+) -> Figure:
+    """The report's paths: one panel per operator, the path of every filter over ``P_a``.
+
+    Args:
+        env_id: a registered planar SafeShare env (its set, region of play, goal and reference
+            are read from a fresh unfiltered instance, reset with each episode's seed).
+        episodes: ``{operator: {filter label: EpisodeResult}}`` (one episode each, same seed).
+        filters: the filter labels, in legend order.
+        env_kwargs: the evaluation's extra ``gym.make`` arguments.
+        label: the operator's name on its panel.
+
+    Raises:
+        ValueError: no operators, a missing (operator, filter) episode, or a non-planar env.
+    """
+    import gymnasium as gym
+
+    if not episodes:
+        raise ValueError("paths_figure needs at least one operator's episodes")
+    base = gym.make(env_id, **dict(env_kwargs or {})).unwrapped
+    if base.n != 2:
+        raise ValueError(f"{env_id} has n = {base.n}: paths are drawn in the plane (n = 2)")
+    aset, task = base.set, base.task
+    marks: dict[str, tuple[NDArray | None, NDArray | None]] = {}
+    pts = []
+    for op, by_f in episodes.items():
+        missing = [f for f in filters if f not in by_f]
+        if missing:
+            raise ValueError(f"no episode of operator {op!r} under filter(s) {missing}")
+        r0 = by_f[filters[0]]
+        _, info = base.reset(seed=int(r0.seed))
+        goal = None if info.get("goal") is None else np.asarray(info["goal"], dtype=np.float64)
+        ref = None
+        if getattr(task, "tracking", False):
+            T = max(by_f[f].steps * by_f[f].dt for f in filters)
+            ref = np.array([task.reference(t)[0] for t in np.linspace(0.0, T, 361)])
+        marks[op] = (goal, ref)
+        pts += [np.asarray(by_f[f].positions, dtype=np.float64) for f in filters if f != "none"]
+        pts += [x[None, :] for x in (goal,) if x is not None] + ([ref] if ref is not None else [])
+    view = fit_view(aset, base.start_region, np.vstack(pts))
+    ops = list(episodes)
+    cols = min(len(ops), 4)
+    rows = -(-len(ops) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.9 * cols, 4.6 * rows), squeeze=False, layout="constrained")
+    radius = getattr(task, "success_radius", None)
+    for ax, op in zip(axes.ravel(), ops):
+        by_f = episodes[op]
+        curves = [
+            Curve(f, np.asarray(by_f[f].positions, dtype=np.float64), int(np.sum(by_f[f].violations)),
+                  dict(color=filter_color(f, filters), ls=filter_linestyle(f), lw=_line_width(j, f, filters)))
+            for j, f in enumerate(filters)
+        ]
+        goal, ref = marks[op]
+        _panel(ax, aset, view, curves, f"{label(op)} (seed {by_f[filters[0]].seed})",
+               curves[0].path[0], goal, radius, ref, fontsize=7.5)
+    for ax in axes.ravel()[len(ops):]:
+        ax.axis("off")
+    handles = [Line2D([], [], color=filter_color(f, filters), ls=filter_linestyle(f), lw=_line_width(j, f, filters), label=f)
+               for j, f in enumerate(filters)]
+    handles += _mark_handles(True, any(g is not None for g, _ in marks.values()), any(r is not None for _, r in marks.values()))
+    handles.append(Rectangle((0, 0), 1, 1, facecolor=OUTSIDE_COLOR, edgecolor="k", lw=0.8, label="outside $P_a$"))
+    fig.legend(handles=handles, loc="outside lower center", ncol=min(len(handles), 9), fontsize=8, frameon=False)
+    fig.suptitle(f"{env_id}: paths of episode 0 per operator and filter (view fitted to $P_a$)", fontsize=10)
+    return fig
+
+
+# -- metric panels -----------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Panel:
+    """A bar panel of :func:`metrics_figure`.
+
+    ``key``: the record's metric (``key + "_mean"`` / ``"_std"``; for ``kind = "rate"`` the
+    record's ``key`` itself); ``kind``: ``"mean"`` (a non-negative mean ± std, error bars clipped
+    at 0), ``"signed"`` (mean ± std), ``"fraction"`` (mean ± std clipped to [0, 1]) or ``"rate"``
+    (a rate over episodes with its Wilson interval); ``mark_zero``: write "0" on zero bars.
+    """
+
+    key: str
+    title: str
+    ylabel: str
+    kind: str = "mean"
+    mark_zero: bool = False
+
+
+#: the panels of :func:`metrics_figure`, in order (a panel whose metric the records lack is left out;
+#: "task" is the success rate of a goal task or the tracking RMSE of a tracking task)
+BAR_PANELS: tuple[Panel, ...] = (
+    Panel("violating_inner_steps_per_episode", "violations", "violating inner steps / episode", mark_zero=True),
+    Panel("failure_rate", "episodes violating (95% Wilson)", "fraction of episodes", "rate", mark_zero=True),
+    Panel("controller_time_fraction", "controller authority", "fraction of time", "fraction"),
+    Panel("authority_switches_per_min", "authority switches (chatter)", "switches / min"),
+    Panel("mean_intervention_length", "intervention length", "mean controller interval (s)"),
+    Panel("intrusiveness", "intrusiveness", "mean $\\|u_s - u_h\\|$ (input units)"),
+    Panel("input_smoothness", "input smoothness", "mean $\\|\\Delta u_s\\|$ / dt (input units / s)"),
+    Panel("return", "return", "sum of rewards", "signed"),
+    Panel("task", "task", ""),
+    Panel("path_deviation", "deviation from intended path", "mean $\\|p - p_{none}\\|$ (position units)"),
+    Panel("compute_us_per_inner_step", "compute (filter + integration)", "µs / inner step"),
+)
+
+_SUCCESS = Panel("success_rate", "task: success (95% Wilson)", "fraction of episodes", "rate", mark_zero=True)
+_RMSE = Panel("tracking_rmse", "task: tracking RMSE", "RMSE of $\\|p - p_d\\|$ (position units)")
+
+
+def _has(rec: Mapping[str, Any], panel: Panel) -> bool:
+    key = panel.key if panel.kind == "rate" else f"{panel.key}_mean"
+    return key in rec
+
+
+def _bar_values(rec: Mapping[str, Any], panel: Panel) -> tuple[float, float, float]:
+    """``(value, low, high)`` of one bar (NaN when the record has none)."""
+    if panel.kind == "rate":
+        rate = rec.get(panel.key)
+        n = int(rec["episodes"])
+        if rate is None or n == 0:
+            return (np.nan,) * 3
+        k = int(rec["episodes_violating"]) if panel.key == "failure_rate" else int(round(rate * n))
+        lo, hi = wilson_interval(k, n)
+        return float(rate), lo, hi
+    m, s = rec.get(f"{panel.key}_mean"), rec.get(f"{panel.key}_std")
+    if m is None:
+        return (np.nan,) * 3
+    s = 0.0 if s is None else float(s)
+    lo, hi = m - s, m + s
+    if panel.kind in ("mean", "fraction"):
+        lo = max(lo, 0.0)
+    if panel.kind == "fraction":
+        lo, hi = min(max(lo, 0.0), 1.0), min(max(hi, 0.0), 1.0)
+    return float(m), float(lo), float(hi)
+
+
+def metrics_figure(
+    records: Sequence[Mapping[str, Any]],
+    env_id: str,
+    operators: Sequence[str],
+    filters: Sequence[str],
+    episodes: int,
+    label: Callable[[str], str] = str,
+    panels: Sequence[Panel] = BAR_PANELS,
+) -> Figure:
+    """Bar panels of ``env_id``'s records: one group per operator, one bar per filter.
+
+    Rates (``kind = "rate"``) have 95% Wilson intervals and an axis ``[0, 1]``; fractions
+    ``mean ± std`` clipped to ``[0, 1]``; other non-negative metrics error bars clipped at 0; a
+    panel whose values span more than :data:`LOG_SPAN` takes a log (symlog) axis.
+
+    Raises:
+        ValueError: a missing (operator, filter) record of ``env_id``.
+    """
+    recs = {(r["operator"], r["filter"]): r for r in records if r["env"] == env_id}
+    missing = [(o, f) for o in operators for f in filters if (o, f) not in recs]
+    if missing:
+        raise ValueError(f"no record of {env_id} for (operator, filter) {missing}")
+    goal = any(r.get("success_rate") is not None for r in recs.values())
+    chosen = []
+    for p in panels:
+        if p.key == "task":
+            p = _SUCCESS if goal else _RMSE
+        if all(_has(recs[(o, f)], p) for o in operators for f in filters):
+            chosen.append(p)
+    cols = 4 if len(chosen) > 9 else 3
+    rows = -(-len(chosen) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.3 * cols, 3.1 * rows), squeeze=False, layout="constrained")
+    x = np.arange(len(operators))
+    w = 0.8 / len(filters)
+    for ax, p in zip(axes.ravel(), chosen):
+        vals = np.array([[_bar_values(recs[(o, f)], p) for o in operators] for f in filters])  # (F, O, 3)
+        m, lo, hi = vals[..., 0], vals[..., 1], vals[..., 2]
+        for j, f in enumerate(filters):
+            xs = x + (j - (len(filters) - 1) / 2) * w
+            err = np.array([m[j] - lo[j], hi[j] - m[j]])
+            err = np.where(np.isfinite(err), err, 0.0)
+            ax.bar(xs, m[j], w, yerr=err, capsize=2, color=filter_color(f, filters), label=f,
+                   error_kw=dict(lw=0.8, ecolor="0.15"))
+            if p.mark_zero:
+                for xi, v in zip(xs, m[j]):
+                    if v == 0:
+                        ax.annotate("0", (xi, 0), xytext=(0, 1.5), textcoords="offset points",
+                                    ha="center", va="bottom", fontsize=5.5, color="0.3")
+        if p.kind in ("rate", "fraction"):
+            ax.set_ylim(0.0, 1.05)
+        else:
+            scale, kw = choose_scale(m)
+            if scale != "linear":
+                ax.set_yscale(scale, **kw)
+            if scale == "log":
+                pos = np.concatenate([m[np.isfinite(m) & (m > 0)], hi[np.isfinite(hi) & (hi > 0)]])
+                low = np.concatenate([m[np.isfinite(m) & (m > 0)], lo[np.isfinite(lo) & (lo > 0)]])
+                ax.set_ylim(low.min() / 2.0, pos.max() * 2.0)
+            if p.kind == "mean" and scale != "log":
+                ax.set_ylim(bottom=0.0)
+        ax.set_xticks(x)
+        ax.set_xticklabels([label(o) for o in operators], rotation=20, ha="right", fontsize=7)
+        ax.set_title(p.title + ("" if ax.get_yscale() == "linear" else f" ({ax.get_yscale()} axis)"), fontsize=9)
+        ax.set_ylabel(p.ylabel, fontsize=7.5)
+        ax.tick_params(axis="y", labelsize=7)
+        ax.grid(axis="y", lw=0.3, alpha=0.6)
+        ax.set_axisbelow(True)
+    for ax in axes.ravel()[len(chosen):]:
+        ax.axis("off")
+    handles = [Rectangle((0, 0), 1, 1, color=filter_color(f, filters), label=f) for f in filters]
+    fig.legend(handles=handles, loc="outside lower center", ncol=len(filters), fontsize=8, frameon=False)
+    fig.suptitle(f"{env_id}: mean over {episodes} episodes; error bars: std over episodes "
+                 "(clipped to the metric's range), rates: 95% Wilson interval", fontsize=10)
+    return fig
+
+
+# -- authority timeline ------------------------------------------------------------------------------
+def authority_figure(
+    rows: Sequence[tuple[str, str, float, float, Sequence[tuple[float, float]]]],
+    filters: Sequence[str],
+    title: str,
+) -> Figure:
+    """The authority timeline: per row ``(label, filter, duration s, shortest visible span s,
+    controller intervals [(start, end)] s)`` a grey bar (operator) with the controller's
+    intervals in the filter's colour.
+
+    Raises:
+        ValueError: no rows.
+    """
+    if not rows:
+        raise ValueError("authority_figure needs at least one row")
+    fig, ax = plt.subplots(figsize=(9.5, 0.32 * len(rows) + 1.3), layout="constrained")
+    T = 0.0
+    for i, (_, f, dur, shortest, spans) in enumerate(rows):
+        T = max(T, dur)
+        ax.broken_barh([(0, dur)], (i - 0.4, 0.8), color="#e6e6e6")
+        ax.broken_barh([(a, max(b - a, shortest)) for a, b in spans], (i - 0.4, 0.8), color=filter_color(f, filters))
+    ax.set_yticks(range(len(rows)))
+    ax.set_yticklabels([r[0] for r in rows], fontsize=7)
+    ax.set_xlim(0, T)
+    ax.set_ylim(len(rows) - 0.5, -0.5)
+    ax.set_xlabel("time t (s)")
+    ax.set_ylabel("operator / filter", fontsize=8)
+    ax.set_title(title, fontsize=10)
+    shown = list(dict.fromkeys(r[1] for r in rows))
+    handles = [Rectangle((0, 0), 1, 1, color="#e6e6e6", label="operator in authority")]
+    handles += [Rectangle((0, 0), 1, 1, color=filter_color(f, filters), label=f"controller ({f})") for f in shown]
+    fig.legend(handles=handles, loc="outside lower center", ncol=min(len(handles), 6), fontsize=8, frameon=False)
+    return fig

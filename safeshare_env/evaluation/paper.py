@@ -1,8 +1,11 @@
 """Reproduction of the paper's figures 1-3 and a ``paper.md`` with each curve's figures.
 
-``python evaluate.py paper --out DIR`` writes ``fig1.png`` (safe, hysteresis and danger sets of
-the square example, ``b1 = 1, b2 = 2``), ``fig2.png`` (paths of (16)+(17)), ``fig3.png`` (paths
-of (16)+(18) with the circle) and ``paper.md``.
+``python evaluate.py paper --out DIR`` writes ``fig1`` (safe, hysteresis and danger sets of the
+square example, ``b1 = 1, b2 = 2``), ``fig2`` (paths of (16)+(17)), ``fig3`` (paths of (16)+(18)
+with the circle), each as ``.png`` and ``.pdf``, and ``paper.md`` / ``paper.json``. The paths are
+drawn by :func:`~.figures.plane_paths_figure`: the view fitted to ``P_a``, the start (and Fig. 3's
+reference circle) marked, how far the h-loop went outside ``P_a`` written on the panel, the
+legend below the axes.
 """
 
 from __future__ import annotations
@@ -18,45 +21,62 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
 from numpy.typing import NDArray  # noqa: E402
 
-from .figures import save_figure  # noqa: E402
+from .figures import FILTER_COLORS, Curve, plane_paths_figure, save_figure, violation_depth  # noqa: E402
 from ..filters import FILTERS, SharedControlLaw  # noqa: E402
 from ..sets import AdmissibleSet, square_example  # noqa: E402
 from ..system import paper_system_16  # noqa: E402
 
-__all__ = ["fig1", "run_path", "fig2", "fig3", "write_paper_report"]
+__all__ = ["fig1", "fig1_figure", "run_path", "paths_figure", "fig2", "fig3", "write_paper_report",
+           "FIG2_HUMAN", "FIG2_START"]
 
 # Fig. 3's human is agents' ``circle_tracker``: feed-forward plus PD(25, 10) on the reference.
 
-#: style of each curve, as in the paper's figures
+#: the paper's legend and line style of each curve (red dash-dotted, green dotted, blue dashed),
+#: in the report's colour of each filter
 CURVES = {
-    None: dict(color="red", ls="-.", label="h-loop, state feedback (unfiltered)"),
-    "state": dict(color="green", ls=":", lw=2.2, label="s-loop, state feedback"),
-    "output": dict(color="blue", ls="--", label="s-loop, output feedback"),
+    None: dict(color=FILTER_COLORS["none"], ls="-.", lw=1.5, label="h-loop, state feedback (unfiltered)"),
+    "state": dict(color=FILTER_COLORS["state"], ls=":", lw=2.6, label="s-loop, state feedback"),
+    "output": dict(color=FILTER_COLORS["output"], ls="--", lw=1.5, label="s-loop, output feedback"),
 }
+#: each curve's name in the notes on the panel
+SHORT = {None: "h-loop", "state": "s-loop (state)", "output": "s-loop (output)"}
+#: the paper's figures are saved in these formats (the report embeds the PNG)
+FORMATS = ("png", "pdf")
+#: Fig. 1's colours of the regions (5)
+REGION_COLORS = ("#59b359", "#f2d94e", "#d9493f")
 
 
-def fig1(out: Path, velocities: tuple[tuple[float, float], ...] = ((0.0, 0.0), (1.0, 0.0), (1.0, 1.0), (-0.5, 2.0))) -> Path:
+def fig1_figure(velocities: tuple[tuple[float, float], ...] = ((0.0, 0.0), (1.0, 0.0), (1.0, 1.0), (-0.5, 2.0))) -> Figure:
     """Fig. 1: regions (5) of the square ``|p_i| <= 3`` for several velocities, ``b1 = 1, b2 = 2``."""
     A = AdmissibleSet(*square_example(3.0))
     law = SharedControlLaw(paper_system_16(), A, 0.005, b1=1.0, b2=2.0, eps=0.05, guard=False)  # (5) as printed
     g = np.linspace(-3.0, 3.0, 301)
     P1, P2 = np.meshgrid(g, g)
     pts = np.stack([P1.ravel(), P2.ravel()], axis=1)
-    cmap = matplotlib.colors.ListedColormap(["#59b359", "#f2d94e", "#d9493f"])
-    fig, axes = plt.subplots(1, len(velocities), figsize=(3.2 * len(velocities), 3.4))
+    cmap = matplotlib.colors.ListedColormap(list(REGION_COLORS))
+    fig, axes = plt.subplots(1, len(velocities), figsize=(2.9 * len(velocities), 3.4), squeeze=False)
+    axes = axes[0]
     for ax, vel in zip(axes, velocities):
         codes = law.classify(pts, np.tile(vel, (len(pts), 1))).reshape(P1.shape)
         ax.imshow(codes, origin="lower", extent=(-3, 3, -3, 3), cmap=cmap, vmin=0, vmax=2, interpolation="nearest")
-        ax.set_title(f"p' = ({vel[0]:g}, {vel[1]:g})")
-        ax.set_xlabel("p1")
+        ax.set_title(f"$\\dot p$ = ({vel[0]:g}, {vel[1]:g})", fontsize=9)
+        ax.set_xlabel("position $p_1$")
         ax.set_aspect("equal")
-    axes[0].set_ylabel("p2")
+    axes[0].set_ylabel("position $p_2$")
     handles = [matplotlib.patches.Patch(color=c, label=l) for c, l in zip(cmap.colors, ("safe", "hysteresis", "danger"))]
-    fig.legend(handles=handles, loc="lower center", ncol=3)
-    fig.suptitle("Fig. 1: safe, hysteresis and danger sets of the square example (b1 = 1, b2 = 2)")
-    return save_figure(fig, out / "fig1.png", dpi=110, rect=(0, 0.1, 1, 0.95))
+    fig.suptitle("Fig. 1: safe, hysteresis and danger sets (5) of the square $|p_i| \\leq 3$ (b1 = 1, b2 = 2)", fontsize=10)
+    fig.tight_layout()
+    # right of the axes (the saved picture's box is the drawn artists': the legend is kept whole)
+    fig.legend(handles=handles, loc="center left", bbox_to_anchor=(1.0, 0.5), fontsize=8, frameon=False)
+    return fig
+
+
+def fig1(out: Path, velocities: tuple[tuple[float, float], ...] = ((0.0, 0.0), (1.0, 0.0), (1.0, 1.0), (-0.5, 2.0))) -> Path:
+    """Fig. 1 (:func:`fig1_figure`) saved as ``out/fig1.png`` (and ``.pdf``)."""
+    return save_figure(fig1_figure(velocities), out / "fig1.png", formats=FORMATS)
 
 
 @dataclass
@@ -86,7 +106,7 @@ def run_path(
     reset_options: dict[str, Any] | None = None,
     **env_kwargs: Any,
 ) -> PathResult:
-    """Run ``human(env, obs, k)`` for ``steps`` steps; record the path at every inner step."""
+    """Run ``human(env, obs, k)`` for ``steps`` steps; record the path at every step end (every dt)."""
     env = gym.make(env_id, safety_filter=safety_filter, filter_kwargs=filter_kwargs, max_episode_steps=steps, **env_kwargs)
     obs, _ = env.reset(seed=seed, options=reset_options)
     base = env.unwrapped
@@ -102,32 +122,16 @@ def run_path(
     return PathResult(safety_filter, np.array(path), (k + 1) * base.n_inner, viol, iv, k + 1)
 
 
-def _shade_outside(ax, env_id: str, lim: tuple[float, float, float, float], **env_kwargs: Any) -> None:
+def paths_figure(env_id: str, results: list[PathResult], title: str, reference: NDArray | None = None,
+                 **env_kwargs: Any) -> Figure:
+    """The paths of ``results`` over ``env_id``'s ``P_a``, each in the paper's style (:data:`CURVES`),
+    the view fitted to ``P_a`` and the env's region of play, the start marked (and ``reference``
+    drawn, if given), each violating curve's depth on the panel."""
     base = gym.make(env_id, **env_kwargs).unwrapped
-    x = np.linspace(lim[0], lim[1], 400)
-    y = np.linspace(lim[2], lim[3], 400)
-    X, Y = np.meshgrid(x, y)
-    inside = base.set.contains(np.stack([X.ravel(), Y.ravel()], 1)).reshape(X.shape)
-    ax.contourf(X, Y, (~inside).astype(float), levels=[0.5, 1.5], colors=["#bbbbbb"], alpha=0.8)
-    ax.contour(X, Y, inside.astype(float), levels=[0.5], colors="k", linewidths=0.8)
-
-
-def _plot_paths(out: Path, name: str, title: str, env_id: str, results: list[PathResult], lim, **env_kwargs: Any) -> Path:
-    fig, ax = plt.subplots(figsize=(6, 5))
-    _shade_outside(ax, env_id, lim, **env_kwargs)
-    for r in results:
-        st = CURVES[r.safety_filter]
-        ax.plot(r.path[:, 0], r.path[:, 1], color=st["color"], ls=st["ls"], lw=st.get("lw", 1.6),
-                label=f"{st['label']}: {r.violating_inner_steps} violating inner steps")
-    p0 = results[0].path[0]
-    ax.plot(p0[0], p0[1], "o", color="green", ms=10, label="start")
-    ax.set_xlim(lim[0], lim[1])
-    ax.set_ylim(lim[2], lim[3])
-    ax.set_xlabel("p1")
-    ax.set_ylabel("p2")
-    ax.set_title(title, fontsize=10)
-    ax.legend(fontsize=7, loc="lower left")
-    return save_figure(fig, out / name, dpi=110)
+    curves = [Curve(CURVES[r.safety_filter]["label"], r.path, r.violating_inner_steps,
+                    {k: v for k, v in CURVES[r.safety_filter].items() if k != "label"}, short=SHORT[r.safety_filter])
+              for r in results]
+    return plane_paths_figure(base.set, curves, base.start_region, title, start=results[0].path[0], reference=reference)
 
 
 def _filters() -> list[str | None]:
@@ -137,7 +141,10 @@ def _filters() -> list[str | None]:
 #: Fig. 2's scripted human: a joystick held up-left, ``u_h = (-0.8, 1)``, from ``p0 = (1, 0)``.
 #: On the unstable plant (16) the h-loop spirals out through the walls ``p1 = -1`` and ``p2 = 4``.
 FIG2_HUMAN = np.array([-0.8, 1.0], dtype=np.float32)
-FIG2_START = {"p0": [1.0, 0.0], "v0": [0.04, -0.04]}  # a small speed the output filter does not know
+#: Fig. 2 starts at rest, as ``paper.md`` and the figure state (the paper gives only the start
+#: position, the green dot): the observer then starts exact, ``e(0) = 0``, and the output-feedback
+#: path differs from the state-feedback one only by the certificate's estimation-error budget
+FIG2_START = {"p0": [1.0, 0.0], "v0": [0.0, 0.0]}
 
 
 def fig2(out: Path, seconds: float = 20.0) -> tuple[Path, list[PathResult]]:
@@ -145,9 +152,12 @@ def fig2(out: Path, seconds: float = 20.0) -> tuple[Path, list[PathResult]]:
     steps = int(round(seconds / 0.05))
     human = lambda env, obs, k: FIG2_HUMAN  # noqa: E731
     res = [run_path("safeshare/Box-v0", f, human, 0, steps, reset_options=FIG2_START) for f in _filters()]
-    path = _plot_paths(out, "fig2.png", "Fig. 2: system (16) in P_a (17), joystick held at (-0.8, 1)",
-                       "safeshare/Box-v0", res, (-2.0, 4.0, -1.5, 5.0))
-    return path, res
+    p0, v0 = FIG2_START["p0"], FIG2_START["v0"]
+    start = "at rest" if not any(v0) else f"$\\dot p(0)$ = ({v0[0]:g}, {v0[1]:g})"
+    title = (f"Fig. 2: system (16) in $P_a$ (17); joystick held at $u_h$ = ({FIG2_HUMAN[0]:g}, {FIG2_HUMAN[1]:g}) "
+             f"for {seconds:g} s,\nfrom $p(0)$ = ({p0[0]:g}, {p0[1]:g}) {start}")
+    fig = paths_figure("safeshare/Box-v0", res, title)
+    return save_figure(fig, out / "fig2.png", formats=FORMATS), res
 
 
 #: Fig. 3 starts 0.2 from the diamond: the output filter declares ``||e(0)||_inf <= 0.01``
@@ -169,9 +179,12 @@ def fig3(out: Path, seconds: float = 12.0) -> tuple[Path, list[PathResult]]:
         run_path("safeshare/Obstacle-v0", f, human, 0, steps, filter_kwargs=FIG3_FILTER_KWARGS.get(f))
         for f in _filters()
     ]
-    path = _plot_paths(out, "fig3.png", "Fig. 3: system (16) in P_a (18), circle centre (3, 2.3), radius sqrt(1.25)",
-                       "safeshare/Obstacle-v0", res, (1.0, 5.0, 0.0, 4.0))
-    return path, res
+    task = gym.make("safeshare/Obstacle-v0").unwrapped.task
+    circle = np.array([task.reference(t)[0] for t in np.linspace(0.0, task.period, 241)])
+    title = (f"Fig. 3: system (16) in $P_a$ (18), tracking the circle of centre ({task.centre[0]:g}, {task.centre[1]:g}),\n"
+             f"radius {task.radius:.3g}, period {task.period:g} s, for {seconds:g} s from the reference's start")
+    fig = paths_figure("safeshare/Obstacle-v0", res, title, reference=circle)
+    return save_figure(fig, out / "fig3.png", formats=FORMATS), res
 
 
 def write_paper_report(out: Path) -> Path:
@@ -186,21 +199,29 @@ def write_paper_report(out: Path) -> Path:
         "Settings: plant (16); `dt = 0.05 s`, `control_dt = 0.005 s` (exact ZOH); filter "
         "`b1 = 0.3, b2 = 0.6, eta = 5, gamma = 2, eps = 0.05`, with the sampled-data certificate (delta = eps / 4, brake_rate = 40 1/s).",
         "",
-        f"- Fig. 2: set (17); the scripted human holds the joystick at `u_h = {FIG2_HUMAN.tolist()}` "
-        f"from `p0 = {FIG2_START['p0']}` at rest for 20 s: on the unstable plant the h-loop spirals out of `P_a`.",
+        f"- Fig. 2: set (17); the scripted human holds the joystick at `u_h = {[float(f'{x:g}') for x in FIG2_HUMAN]}` "
+        f"from `p0 = {FIG2_START['p0']}`, `p0' = {FIG2_START['v0']}` (at rest) for 20 s: on the unstable plant "
+        "the h-loop spirals out of `P_a`.",
         "- Fig. 3: set (18) (`safeshare/Obstacle-v0`, `input_scale = 20`); the human tracks the circle "
         "of centre (3, 2.3), radius sqrt(1.25), period 6 s, with feed-forward plus PD(25, 10), for 12 s.",
         "",
-        "| figure | curve | violating inner steps | inner steps | intervened steps | intervention fraction |",
-        "|---|---|---:|---:|---:|---:|",
+        "Each figure is saved as `.png` and `.pdf`. \"Deepest\" is how far the path went outside `P_a` at worst "
+        "(at the step ends).",
+        "",
+        "| figure | curve | violating inner steps | deepest | inner steps | intervened steps | intervention fraction |",
+        "|---|---|---:|---:|---:|---:|---:|",
     ]
     summary = {}
-    for fig, res in (("fig2", r2), ("fig3", r3)):
+    for fig, env_id, res in (("fig2", "safeshare/Box-v0", r2), ("fig3", "safeshare/Obstacle-v0", r3)):
+        aset = gym.make(env_id).unwrapped.set
         for r in res:
             name = CURVES[r.safety_filter]["label"]
-            lines.append(f"| {fig} | {name} | {r.violating_inner_steps} | {r.inner_steps} | {r.intervened_steps} | {r.intervention_fraction:.3f} |")
+            depth = violation_depth(aset, r.path)
+            lines.append(f"| {fig} | {name} | {r.violating_inner_steps} | {depth:.3g} | {r.inner_steps} "
+                         f"| {r.intervened_steps} | {r.intervention_fraction:.3f} |")
             summary[f"{fig}/{r.safety_filter or 'none'}"] = {
                 "violating_inner_steps": r.violating_inner_steps,
+                "deepest_violation": depth,
                 "inner_steps": r.inner_steps,
                 "intervention_fraction": r.intervention_fraction,
             }

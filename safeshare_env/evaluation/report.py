@@ -17,24 +17,18 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 import agents  # noqa: E402
 
-from .figures import save_figure
+from . import figures
+from .figures import FILTER_COLORS, save_figure  # noqa: F401  (FILTER_COLORS: the sweep's colours)
 from .metrics import METRIC_DEFINITIONS, EpisodeResult, filter_label  # noqa: E402
-from .paper import _shade_outside  # noqa: E402
 from .runner import Evaluation  # noqa: E402
 from .schema import SCHEMA, SCHEMA_VERSION, validate_metrics  # noqa: E402
 
 __all__ = ["metrics_document", "write_report", "reading", "package_versions", "summary_rows", "summary_table"]
 
-#: colours of the filters in every figure (others: the tab10 cycle)
-FILTER_COLORS = {"none": "#d62728", "state": "#2ca02c", "output": "#1f77b4", "cbf": "#9467bd", "projection": "#ff7f0e"}
 _PACKAGES = ("safeshare", "numpy", "scipy", "gymnasium", "stable-baselines3", "torch", "matplotlib", "tqdm")
 
 
@@ -56,12 +50,6 @@ def _git_commit() -> str | None:
     except (OSError, subprocess.SubprocessError):
         return None
     return r.stdout.strip() or None if r.returncode == 0 else None
-
-
-def _color(filt: str, filters: list[str]) -> str:
-    if filt in FILTER_COLORS:
-        return FILTER_COLORS[filt]
-    return plt.get_cmap("tab10")(filters.index(filt) % 10)
 
 
 def _op_label(op: str) -> str:
@@ -110,93 +98,27 @@ def _write_csv(path: Path, records: list[dict[str, Any]]) -> None:
             w.writerow({k: (" ".join(map(str, v)) if isinstance(v, list) else ("" if v is None else v)) for k, v in r.items()})
 
 
-# -- figures ------------------------------------------------------------------------------------
-def _view(env_id: str, results: list[EpisodeResult]) -> tuple[float, float, float, float]:
-    import gymnasium as gym
-
-    base = gym.make(env_id).unwrapped
-    lo, hi = base.start_region
-    pad = 0.25 * float(np.max(hi - lo))
-    return (lo[0] - pad, hi[0] + pad, lo[1] - pad, hi[1] + pad)
-
-
+# -- figures (drawn by .figures) -------------------------------------------------------------------
 def _first_episodes(ev: Evaluation, env_id: str) -> dict[tuple[str, str], EpisodeResult]:
     """Episode 0 of every (operator, filter label) of ``env_id`` (unfiltered included)."""
     return {(r.operator, filter_label(r.safety_filter)): r for r in ev.results if r.env_id == env_id and r.episode == 0}
 
 
 def _fig_paths(out: Path, ev: Evaluation, env_id: str) -> Path | None:
-    ops = ev.config.operators[env_id]
     filters = [filter_label(f) for f in ev.config.filters]
     first = _first_episodes(ev, env_id)
-    sample = next(iter(first.values()))
-    if sample.positions.shape[1] != 2:
+    if next(iter(first.values())).positions.shape[1] != 2:
         return None  # paths are drawn in the plane
-    lim = _view(env_id, list(first.values()))
-    cols = min(len(ops), 4)
-    rows = -(-len(ops) // cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 4.0 * rows), squeeze=False)
-    for ax, op in zip(axes.ravel(), ops):
-        _shade_outside(ax, env_id, lim)
-        for f in filters:
-            r = first[(op, f)]
-            v = int(r.violations.sum())
-            ax.plot(r.positions[:, 0], r.positions[:, 1], color=_color(f, filters), lw=1.4,
-                    ls="-." if f == "none" else "-", label=f"{f}: {v} violating inner steps")
-        p0 = first[(op, filters[0])].positions[0]
-        ax.plot(p0[0], p0[1], "o", color="k", ms=6)
-        ax.set_xlim(lim[0], lim[1])
-        ax.set_ylim(lim[2], lim[3])
-        ax.set_aspect("equal")
-        ax.set_title(f"{_op_label(op)} (seed {sample.seed})", fontsize=9)
-        ax.set_xlabel("p1")
-        ax.set_ylabel("p2")
-        ax.legend(fontsize=6, loc="lower left")
-    for ax in axes.ravel()[len(ops):]:
-        ax.axis("off")
-    fig.suptitle(f"{env_id}: paths of episode 0 (grey: outside P_a; dot: start)", fontsize=10)
-    return save_figure(fig, out / f"paths_{_slug(env_id)}.png", dpi=100)
-
-
-_BAR_PANELS = (
-    ("violating_inner_steps_per_episode", "violating inner steps / episode"),
-    ("controller_time_fraction", "controller time fraction"),
-    ("authority_switches_per_min", "authority switches / min"),
-    ("intrusiveness", "mean ||u_s - u_h||"),
-    ("return", "return"),
-    ("task", ""),
-    ("path_deviation", "deviation from intended path"),
-    ("compute_us_per_inner_step", "µs / inner step"),
-)
+    episodes = {op: {f: first[(op, f)] for f in filters} for op in ev.config.operators[env_id]}
+    fig = figures.paths_figure(env_id, episodes, filters, ev.config.env_kwargs, label=_op_label)
+    return save_figure(fig, out / f"paths_{_slug(env_id)}.png")
 
 
 def _fig_bars(out: Path, ev: Evaluation, env_id: str) -> Path:
-    ops = ev.config.operators[env_id]
     filters = [filter_label(f) for f in ev.config.filters]
-    recs = {(r["operator"], r["filter"]): r for r in ev.records if r["env"] == env_id}
-    goal = any(r["success_rate"] is not None for r in recs.values())
-    fig, axes = plt.subplots(2, 4, figsize=(16, 6.5))
-    x = np.arange(len(ops))
-    w = 0.8 / len(filters)
-    for ax, (name, title) in zip(axes.ravel(), _BAR_PANELS):
-        if name == "task":
-            mean_key, std_key = ("success_rate", "success_std") if goal else ("tracking_rmse_mean", "tracking_rmse_std")
-            title = "success rate" if goal else "tracking RMSE"
-        else:
-            mean_key, std_key = f"{name}_mean", f"{name}_std"
-        for j, f in enumerate(filters):
-            m = [recs[(o, f)][mean_key] for o in ops]
-            s = [recs[(o, f)][std_key] for o in ops]
-            m = [np.nan if v is None else v for v in m]
-            s = [0.0 if v is None else v for v in s]
-            ax.bar(x + (j - (len(filters) - 1) / 2) * w, m, w, yerr=s, capsize=2, color=_color(f, filters), label=f)
-        ax.set_xticks(x)
-        ax.set_xticklabels([_op_label(o) for o in ops], rotation=20, fontsize=7)
-        ax.set_title(title, fontsize=9)
-        ax.tick_params(axis="y", labelsize=7)
-    axes[0, 0].legend(fontsize=7)
-    fig.suptitle(f"{env_id}: mean over {ev.config.episodes} episodes, error bars: std over episodes", fontsize=10)
-    return save_figure(fig, out / f"metrics_{_slug(env_id)}.png", dpi=100)
+    fig = figures.metrics_figure(ev.records, env_id, ev.config.operators[env_id], filters, ev.config.episodes,
+                                 label=_op_label)
+    return save_figure(fig, out / f"metrics_{_slug(env_id)}.png")
 
 
 def controller_intervals(r: EpisodeResult) -> list[tuple[float, float]]:
@@ -233,24 +155,15 @@ def _fig_authority(out: Path, ev: Evaluation, env_id: str) -> Path | None:
     filters = [filter_label(f) for f in ev.config.filters if f is not None]
     if not filters:
         return None
-    ops = ev.config.operators[env_id]
     first = _first_episodes(ev, env_id)
-    rows = [(o, f) for o in ops for f in filters]
-    fig, ax = plt.subplots(figsize=(10, 0.45 * len(rows) + 1.2))
-    T = 0.0
-    for i, (o, f) in enumerate(rows):
-        r = first[(o, f)]
-        T = max(T, r.steps * r.dt)
-        ax.broken_barh([(0, r.steps * r.dt)], (i - 0.4, 0.8), color="#e3e3e3")
-        spans = controller_intervals(r)
-        ax.broken_barh([(a, max(b - a, r.dt / r.n_inner)) for a, b in spans], (i - 0.4, 0.8), color=_color(f, ["none", *filters]))
-    ax.set_yticks(range(len(rows)))
-    ax.set_yticklabels([f"{_op_label(o)} / {f}" for o, f in rows], fontsize=7)
-    ax.set_xlim(0, T)
-    ax.set_xlabel("t (s)")
-    ax.invert_yaxis()
-    ax.set_title(f"{env_id}: authority in episode 0 (grey: operator; coloured: controller)", fontsize=10)
-    return save_figure(fig, out / f"authority_{_slug(env_id)}.png", dpi=100)
+    rows = []
+    for o in ev.config.operators[env_id]:
+        for f in filters:
+            r = first[(o, f)]
+            rows.append((f"{_op_label(o)} / {f}", f, r.steps * r.dt, r.dt / r.n_inner, controller_intervals(r)))
+    fig = figures.authority_figure(rows, ["none", *filters],
+                                   f"{env_id}: who has authority in episode 0 (operator or controller)")
+    return save_figure(fig, out / f"authority_{_slug(env_id)}.png")
 
 
 # -- text ---------------------------------------------------------------------------------------
