@@ -135,7 +135,9 @@ def wilson_interval(successes: float, trials: int, z: float = 1.96) -> tuple[flo
     z2 = z * z / trials
     centre = (p + z2 / 2) / (1 + z2)
     half = z * np.sqrt(p * (1 - p) / trials + z2 / (4 * trials)) / (1 + z2)
-    return max(0.0, float(centre - half)), min(1.0, float(centre + half))
+    lo = 0.0 if successes == 0 else max(0.0, float(centre - half))  # exact ends (no round-off past the rate)
+    hi = 1.0 if successes == trials else min(1.0, float(centre + half))
+    return lo, hi
 
 
 def choose_scale(values: ArrayLike, span: float = LOG_SPAN, decades: float = 4.0) -> tuple[str, dict[str, float]]:

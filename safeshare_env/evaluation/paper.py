@@ -29,7 +29,7 @@ from ..filters import FILTERS, SharedControlLaw  # noqa: E402
 from ..sets import AdmissibleSet, square_example  # noqa: E402
 from ..system import paper_system_16  # noqa: E402
 
-__all__ = ["fig1", "fig1_figure", "run_path", "paths_figure", "fig2", "fig3", "write_paper_report",
+__all__ = ["fig1", "fig1_figure", "run_path", "paths_figure", "fig2", "fig2_title", "fig3", "write_paper_report",
            "FIG2_HUMAN", "FIG2_START"]
 
 # Fig. 3's human is agents' ``circle_tracker``: feed-forward plus PD(25, 10) on the reference.
@@ -147,16 +147,20 @@ FIG2_HUMAN = np.array([-0.8, 1.0], dtype=np.float32)
 FIG2_START = {"p0": [1.0, 0.0], "v0": [0.0, 0.0]}
 
 
+def fig2_title(seconds: float = 20.0) -> str:
+    """Fig. 2's title: the set, the joystick and the start (position and speed) of :data:`FIG2_START`."""
+    p0, v0 = FIG2_START["p0"], FIG2_START["v0"]
+    start = "at rest" if not any(v0) else f"with $\\dot p(0)$ = ({v0[0]:g}, {v0[1]:g})"
+    return (f"Fig. 2: system (16) in $P_a$ (17); joystick held at $u_h$ = ({FIG2_HUMAN[0]:g}, {FIG2_HUMAN[1]:g}) "
+            f"for {seconds:g} s,\nfrom $p(0)$ = ({p0[0]:g}, {p0[1]:g}) {start}")
+
+
 def fig2(out: Path, seconds: float = 20.0) -> tuple[Path, list[PathResult]]:
     """Fig. 2: paths of (16) in (17) under the constant joystick ``FIG2_HUMAN``."""
     steps = int(round(seconds / 0.05))
     human = lambda env, obs, k: FIG2_HUMAN  # noqa: E731
     res = [run_path("safeshare/Box-v0", f, human, 0, steps, reset_options=FIG2_START) for f in _filters()]
-    p0, v0 = FIG2_START["p0"], FIG2_START["v0"]
-    start = "at rest" if not any(v0) else f"$\\dot p(0)$ = ({v0[0]:g}, {v0[1]:g})"
-    title = (f"Fig. 2: system (16) in $P_a$ (17); joystick held at $u_h$ = ({FIG2_HUMAN[0]:g}, {FIG2_HUMAN[1]:g}) "
-             f"for {seconds:g} s,\nfrom $p(0)$ = ({p0[0]:g}, {p0[1]:g}) {start}")
-    fig = paths_figure("safeshare/Box-v0", res, title)
+    fig = paths_figure("safeshare/Box-v0", res, fig2_title(seconds))
     return save_figure(fig, out / "fig2.png", formats=FORMATS), res
 
 
