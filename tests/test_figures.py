@@ -176,7 +176,7 @@ def _records(env_id: str = BOX) -> list[dict]:
                 "intrusiveness": (0.0 if none else 2.0, 3.0),
                 "return": (-500.0, 100.0),
                 "path_deviation": (0.0 if none else 0.1, 0.2),
-                "compute_us_per_inner_step": (20.0, 5.0),
+                "compute_us_per_inner_step": (20.0 if op == "a" else 2000.0, 5.0),
             }
             for k, (m, s) in vals.items():
                 rec[f"{k}_mean"], rec[f"{k}_std"] = m, s
@@ -210,6 +210,9 @@ def test_metrics_figure_clips_rates_and_chooses_log_scales():
         # switches/min from 50 to 2000 with the unfiltered zeros: a symlog axis; ~2 span: linear
         assert _panel(fig, "authority switches").get_yscale() == "symlog"
         assert _panel(fig, "intrusiveness").get_yscale() == "linear"
+        compute = _panel(fig, "compute")  # 20 to 2000 µs, all positive: a log axis holding every bar
+        lo, hi = compute.get_ylim()
+        assert compute.get_yscale() == "log" and lo < 20.0 and hi > 2000.0
         # non-negative metrics: no error bar below 0
         assert _error_bar_ends(_panel(fig, "intrusiveness")).min() >= 0.0
         # zero bars are labelled, the legend is outside every panel, no panel of a metric the records lack

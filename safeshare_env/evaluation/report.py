@@ -1,9 +1,9 @@
 """Write an evaluation's outputs: metrics.json (+ schema.json), metrics.csv, figures and report.md.
 
 ``report.md`` has one table per env, the figures (paths of every filter over ``P_a`` for one
-episode per operator, bar charts of the main metrics with std over episodes as error bars, and an
-authority timeline of one episode), a short reading generated from the numbers and the one-line
-definition of each metric.
+episode per operator, bar charts of the main metrics with std over episodes as error bars and
+Wilson intervals for rates, and an authority timeline of one episode; drawn by :mod:`.figures`),
+a short reading generated from the numbers and the one-line definition of each metric.
 """
 
 from __future__ import annotations
