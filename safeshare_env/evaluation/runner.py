@@ -60,8 +60,12 @@ DEFAULT_OPERATORS: dict[str, tuple[str, ...]] = {
     "safeshare/Obstacle-v0": ("circle_tracker", "random_joystick", "wall_pusher"),
 }
 #: filters of the default benchmark (None: unfiltered; a spec ``name[key=value,...]`` is that
-#: filter with these keyword arguments, :func:`parse_filter_spec`)
-DEFAULT_FILTERS: tuple[str | None, ...] = (None, "state", "output", "cbf", "projection")
+#: filter with these keyword arguments, :func:`parse_filter_spec`): the shared-control law under
+#: the paper's release (14) and the stricter releases (what chatter costs, what holding costs)
+DEFAULT_FILTERS: tuple[str | None, ...] = (
+    None, "state", "state[release=predictive]", "state[release=dwell]", "output", "output[release=predictive]",
+    "cbf", "projection",
+)
 #: episodes per (env, operator, filter) of the default benchmark
 DEFAULT_EPISODES = 20
 #: filter kwargs per (env, filter): the Obstacle-v0 starts are 0.2 from the diamond, so the output
