@@ -96,8 +96,9 @@ def cartpole_vector_rate(N: int, seconds: float) -> float:
     return _rate(step, seconds, per_call=N)
 
 
-def _vector(filt: str | None, N: int):
-    return gym.make_vec(ENV_ID, num_envs=N, vectorization_mode="vector_entry_point", safety_filter=filt)
+def _vector(filt: str | None, N: int, filter_kwargs: dict | None = None):
+    return gym.make_vec(ENV_ID, num_envs=N, vectorization_mode="vector_entry_point", safety_filter=filt,
+                        filter_kwargs=filter_kwargs)
 
 
 def vector_env_rate(filt: str | None, N: int, seconds: float) -> float:
@@ -119,9 +120,12 @@ def regime_seconds_per_step(filt: str | None, N: int, regime: str, steps: int) -
     ``pass``: every env at rest inside the set, holding it there (``u_h = G p0``; the law passes
     ``u_h`` through); ``engaged``: every env started at rest 0.6 from the wall ``p1 = -1`` (far
     enough for the output filter's error budget), pushing into it at full stick (the controller
-    holds it there). The first 20 steps (the approach) are not timed.
+    holds it there). The first 20 steps (the approach) are not timed. In the engaged regime the
+    shared-control filters use ``release="predictive"`` (issue 12), which keeps authority while
+    the push lasts: the paper's release (14) hands it back at once (5% of periods engaged).
     """
-    venv = _vector(filt, N)
+    kw = {"release": "predictive"} if regime == "engaged" and filt in ("state", "output") else None
+    venv = _vector(filt, N, kw)
     e = venv.unwrapped.env
     p0 = np.array([0.2, 0.3] if regime == "pass" else [-0.4, 1.75])
     venv.reset(seed=0, options={"p0": p0})
