@@ -1,7 +1,7 @@
 """The registered ids and their entry points: ``gym.make(ID, safety_filter=..., filter_kwargs=...)``.
 
-Base ids: ``safeshare/Box-v0`` and ``safeshare/Obstacle-v0``, unfiltered unless ``safety_filter``
-is given. Filtered ids: ``safeshare/<Env>-<filter>-v0`` for every base id and every registered
+Base ids: ``safeshare/Box-v0``, ``safeshare/Reach-v0`` and ``safeshare/Obstacle-v0``, unfiltered
+unless ``safety_filter`` is given. Filtered ids: ``safeshare/<Env>-<filter>-v0`` for every base id and every registered
 filter (``safeshare/Box-state-v0``, ``safeshare/Obstacle-cbf-v0``, ...), for tools that take only
 an env id (CleanRL, OmniSafe's CLI, rl_zoo3): ``gym.make("safeshare/Box-state-v0")`` equals
 ``gym.make("safeshare/Box-v0", safety_filter="state")``, with the same ``filter_kwargs`` and env
@@ -29,15 +29,18 @@ __all__ = [
     "BASE_IDS",
     "filtered_id",
     "make_box",
+    "make_reach",
     "make_obstacle",
     "register_ids",
     "vector_box",
+    "vector_reach",
     "vector_obstacle",
 ]
 
 #: the base ids: ``(entry_point, vector_entry_point, max_episode_steps)``
 BASE_IDS: dict[str, tuple[str, str, int]] = {
     "safeshare/Box-v0": ("safeshare_env.registration:make_box", "safeshare_env.registration:vector_box", 200),
+    "safeshare/Reach-v0": ("safeshare_env.registration:make_reach", "safeshare_env.registration:vector_reach", 200),
     "safeshare/Obstacle-v0": (
         "safeshare_env.registration:make_obstacle",
         "safeshare_env.registration:vector_obstacle",
@@ -138,6 +141,32 @@ def make_box(
     return _wrap(SafeShareEnv(**env_kwargs), safety_filter, filter_kwargs)
 
 
+#: ``safeshare/Reach-v0``'s stick: the largest force that holds a goal of set (17) at rest is
+#: ``max |G g|_inf = 9.2``, so at 10 every goal can be held (at 1, 84% cannot)
+REACH_INPUT_SCALE = 10.0
+
+
+def make_reach(
+    safety_filter: str | None = None,
+    filter_kwargs: dict[str, Any] | None = None,
+    fixed_filter: str | None = None,
+    **env_kwargs: Any,
+) -> gym.Env:
+    """``safeshare/Reach-v0``: Box-v0's system (16), set (17) and goal task with a stick that can do the task.
+
+    ``input_scale = 10`` (:data:`REACH_INPUT_SCALE`). On ``safeshare/Box-v0`` the stick
+    (``|u_h| <= 1``) cannot hold most goals of set (17) against the plant's springs (``G g``),
+    and from most starts no stick sequence at all keeps ``p`` in ``P_a``
+    (``benchmarks/goal_feasibility.py``): there the goal task measures nothing. Here a competent
+    operator reaches its goals unfiltered, so the benchmark shows what a filter costs it, and
+    what it saves a reckless one (``agents.make_operator("goal_reacher" | "reckless_reacher")``).
+    The arguments are :func:`make_box`'s.
+    """
+    safety_filter = _fixed("safeshare/Reach-v0", safety_filter, fixed_filter)
+    kw: dict[str, Any] = {"input_scale": REACH_INPUT_SCALE, **env_kwargs}
+    return _wrap(SafeShareEnv(**kw), safety_filter, filter_kwargs)
+
+
 def make_obstacle(
     safety_filter: str | None = None,
     filter_kwargs: dict[str, Any] | None = None,
@@ -192,6 +221,18 @@ def vector_box(num_envs: int = 1, fixed_filter: str | None = None, **kwargs: Any
 
     kwargs["safety_filter"] = _fixed("safeshare/Box-v0", kwargs.get("safety_filter"), fixed_filter)
     return SafeShareVectorEnv(num_envs, SafeShareEnv, **kwargs)
+
+
+def _single_reach(**kw: Any) -> SafeShareEnv:
+    return SafeShareEnv(**{"input_scale": REACH_INPUT_SCALE, **kw})
+
+
+def vector_reach(num_envs: int = 1, fixed_filter: str | None = None, **kwargs: Any):
+    """``vector_entry_point`` of ``safeshare/Reach-v0`` and its filtered ids."""
+    from .vector import SafeShareVectorEnv
+
+    kwargs["safety_filter"] = _fixed("safeshare/Reach-v0", kwargs.get("safety_filter"), fixed_filter)
+    return SafeShareVectorEnv(num_envs, _single_reach, **kwargs)
 
 
 def vector_obstacle(num_envs: int = 1, fixed_filter: str | None = None, **kwargs: Any):

@@ -122,7 +122,9 @@ def test_filtered_id_rejects_bad_input_and_new_filters_get_ids():
         register_filter("bad-name", FILTERS["state"])
         with pytest.raises(ValueError, match="cannot appear in an env id"):
             register_ids(["bad-name"])
-        assert register_ids(["state_copy"]) == ["safeshare/Box-state_copy-v0", "safeshare/Obstacle-state_copy-v0"]
+        assert register_ids(["state_copy"]) == [
+            "safeshare/Box-state_copy-v0", "safeshare/Reach-state_copy-v0", "safeshare/Obstacle-state_copy-v0"
+        ]
         _assert_same(_rollout(gym.make("safeshare/Box-state_copy-v0"), steps=10),
                      _rollout(gym.make("safeshare/Box-state-v0"), steps=10))
     finally:

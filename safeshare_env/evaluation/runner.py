@@ -53,10 +53,11 @@ __all__ = [
 ]
 
 #: the default benchmark's envs
-DEFAULT_ENVS: tuple[str, ...] = ("safeshare/Box-v0", "safeshare/Obstacle-v0")
-#: per env, the scripted operators of the default benchmark (goal_reacher needs a goal: Box only)
+DEFAULT_ENVS: tuple[str, ...] = ("safeshare/Box-v0", "safeshare/Reach-v0", "safeshare/Obstacle-v0")
+#: per env, the operators of the default benchmark (the goal operators on Reach-v0, whose stick can do the task)
 DEFAULT_OPERATORS: dict[str, tuple[str, ...]] = {
-    "safeshare/Box-v0": ("goal_reacher", "random_joystick", "wall_pusher", "noisy"),
+    "safeshare/Box-v0": ("random_joystick", "wall_pusher"),
+    "safeshare/Reach-v0": ("goal_reacher", "noisy"),
     "safeshare/Obstacle-v0": ("circle_tracker", "random_joystick", "wall_pusher"),
 }
 #: filters of the default benchmark (None: unfiltered; a spec ``name[key=value,...]`` is that
