@@ -1,7 +1,7 @@
 """SafeShare evaluation: filtered vs unfiltered operation of scripted and learned operators.
 
 The command line (``python evaluate.py --help`` prints it as plain text, see :func:`description`):
-the benchmark report (no command), ``demo``, ``paper`` and ``campaign``; the report, the
+the benchmark report (no command), ``demo``, ``paper``, ``campaign`` and ``redteam``; the report, the
 campaign and the robustness sweeps run their episodes in this process, in ``--workers``
 processes, or as Ray tasks (``--backend ray [--address ADDR]``), and show progress bars
 (``--quiet``: none). The report ends with a summary table per env and filter.
@@ -132,6 +132,7 @@ commands:
   demo       adversaries on Box-v0, filtered vs unfiltered, printed table
   paper      reproduce the paper's Fig. 1-3 and write paper.md
   campaign   randomized adversarial safety campaign (python evaluate.py campaign --help)
+  redteam    train an RL attacker against each filter (python evaluate.py redteam --help)
 
 examples:
   python evaluate.py --workers 2
@@ -297,7 +298,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--values", default=None, metavar="LIST",
                         help="the sweep's values, comma-separated (u_max: 'inf' for no saturation)")
     _add_run_options(parser)
-    sub = parser.add_subparsers(dest="command", metavar="{demo,paper,campaign}")
+    sub = parser.add_subparsers(dest="command", metavar="{demo,paper,campaign,redteam}")
     p_demo = sub.add_parser("demo", help="adversaries on Box-v0, filtered vs unfiltered, printed table")
     d = DemoArgs()
     p_demo.add_argument("--env", default=d.env, help="environment id (default %(default)s)")
@@ -332,7 +333,14 @@ def main(argv: list[str] | None = None) -> int:
     p_camp.add_argument("--obstacle-fraction", dest="camp_obstacle", type=float, default=c.obstacle_fraction,
                         metavar="F", help="share of safeshare/Obstacle-v0 cases (default %(default)s)")
     _add_run_options(p_camp, prefix="camp_", workers_metavar="W")
+    from safeshare_env.evaluation import redteam
+
+    p_red = sub.add_parser("redteam", help="train an RL attacker against each filter, evaluate it, describe it",
+                           description=redteam.HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
+    redteam.add_arguments(p_red)
     ns = parser.parse_args(argv)
+    if ns.command == "redteam":
+        return redteam.main(ns, p_red, argv)
     if ns.command == "campaign":
         return _campaign(ns, p_camp, argv)
     if ns.command == "paper":
