@@ -274,7 +274,7 @@ def _add_run_options(p: argparse.ArgumentParser, prefix: str = "", workers_metav
 
 
 def main(argv: list[str] | None = None) -> int:
-    """The command line: the benchmark (no subcommand), ``demo``, ``paper`` or ``campaign``."""
+    """The command line: the benchmark (no subcommand), ``demo``, ``paper``, ``campaign`` or ``redteam``."""
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = argparse.ArgumentParser(prog="evaluate.py", description=description(),
                                      formatter_class=argparse.RawDescriptionHelpFormatter)

@@ -592,8 +592,9 @@ def _figures(out: Path, doc: dict[str, Any], results: list[EpisodeResult]) -> li
             c = np.array(doc["training_curves"][f]).reshape(-1, 3)
             if len(c):
                 ax.plot(c[:, 0], c[:, 1], lw=1.0, label=f)
+        ax.set_yscale("symlog", linthresh=10.0)  # the unfiltered control's returns are ~30x the filtered ones
         ax.set_xlabel("training timesteps")
-        ax.set_ylabel("attack return per episode")
+        ax.set_ylabel("attack return per episode (symlog)")
         ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
         figs.append(("training curves", save_figure(fig, out / "redteam_training.png", dpi=100)))
     return figs
