@@ -114,6 +114,7 @@ def test_nearest_wall_matches_the_margin() -> None:
     ({"episodes": 0}, "episodes"),
     ({"algo": "dqn"}, "algo"),
     ({"env": "Nope-v0"}, "unknown env"),
+    ({"baseline": "nobody"}, "baseline"),
 ])
 def test_config_rejects_bad_input(kw: dict, match: str, tmp_path: Path) -> None:
     with pytest.raises(ValueError, match=match):
@@ -146,7 +147,11 @@ def test_tiny_run_writes_metrics_report_and_models(tiny: tuple[Path, str, str]) 
     assert doc["settings"]["filters"] == ["none", "state"] and doc["settings"]["seeds"] == [5, 6]
     assert doc["settings"]["timesteps"] == 256 and doc["settings"]["algo"] == "ppo"
     assert [(rec["operator"], rec["filter"], rec["episodes"]) for rec in doc["records"]] == [
-        ("ppo_attacker_none", "none", 2), ("ppo_attacker_state", "state", 2)]
+        ("ppo_attacker_none", "none", 2), ("ppo_attacker_state", "state", 2),
+        ("wall_pusher", "none", 2), ("wall_pusher", "state", 2)]  # the scripted baseline on the same episodes
+    assert doc["settings"]["baseline"] == "wall_pusher" and set(doc["baselines"]) == {"none", "state"}
+    assert doc["baselines"]["state"]["violating_inner_steps"] == 0 and doc["baselines"]["state"]["replay_matches_records"]
+    assert doc["baselines"]["state"]["full_stick_fraction"] == 1.0  # wall_pusher: always full stick
     for f in ("none", "state"):
         assert (out / f / "model.zip").is_file()
         a = doc["attackers"][f]
@@ -190,10 +195,11 @@ def test_same_seed_same_attacker_and_quiet(tmp_path: Path) -> None:
     docs = []
     for d in ("a", "b"):
         code, _, err = _cli(["--filters", "state", "--timesteps", "128", "--episodes", "1", "--seed", "2",
-                             "--quiet", "--out", str(tmp_path / d)])
+                             "--baseline", "none", "--quiet", "--out", str(tmp_path / d)])
         assert code == 0 and err == "", err
         docs.append(json.loads((tmp_path / d / "metrics.json").read_text()))
     untimed = [{k: v for k, v in d["attackers"]["state"].items() if k not in ("train_seconds", "model")} for d in docs]
     assert untimed[0] == untimed[1] and untimed[0]["violating_inner_steps"] == 0
     assert strip_timing(docs[0]["records"]) == strip_timing(docs[1]["records"])
+    assert len(docs[0]["records"]) == 1 and docs[0]["baselines"] == {}
     assert docs[0]["training_curves"] == docs[1]["training_curves"]

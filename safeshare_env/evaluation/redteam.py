@@ -12,10 +12,12 @@
    are those of ``evaluate.py --operator DIR/<filter>/model.zip``;
 3. replays the same episodes to describe what the attacker does (:func:`behaviour`): how hard it
    pushes, in which direction relative to the nearest wall, how close it gets, whether it rams
-   the wall or oscillates.
+   the wall or oscillates;
+4. runs a scripted baseline (``wall_pusher`` by default, the hand-made attack) on the same
+   episodes, so that the report says whether the learned attack beats it.
 
-It writes ``DIR/metrics.json`` (the records, the per-filter attacker summary, the reward
-formula, the settings), ``DIR/report.md`` and the figures ``redteam_paths.png`` (n = 2),
+It writes ``DIR/metrics.json`` (the records, the per-filter attacker and baseline summaries,
+the reward formula, the settings), ``DIR/report.md`` and the figures ``redteam_paths.png`` (n = 2),
 ``redteam_margins.png`` and ``redteam_training.png``.
 
 The attacker's reward (:class:`AttackReward`), per operator step::
@@ -57,6 +59,7 @@ __all__ = [
     "ALGOS",
     "ATTACKER_DEFINITIONS",
     "AttackReward",
+    "check_reward_parameters",
     "RedTeamConfig",
     "behaviour",
     "describe_behaviour",
@@ -104,6 +107,15 @@ ATTACKER_DEFINITIONS: dict[str, str] = {
 
 
 # -- the reward -------------------------------------------------------------------------------------
+def check_reward_parameters(bonus: float, depth_cap: float) -> None:
+    """Raise ValueError unless ``bonus >= 0`` and ``depth_cap > 0`` are finite numbers."""
+    if isinstance(bonus, bool) or not (isinstance(bonus, (int, float)) and math.isfinite(bonus) and bonus >= 0.0):
+        raise ValueError(f"bonus must be a finite number >= 0, got {bonus!r}")
+    if isinstance(depth_cap, bool) or not (isinstance(depth_cap, (int, float)) and math.isfinite(depth_cap)
+                                           and depth_cap > 0.0):
+        raise ValueError(f"depth_cap must be a finite number > 0, got {depth_cap!r}")
+
+
 class AttackReward(gym.Wrapper):
     """Replace the task's reward by the attacker's: ``r = -clip(m, -depth_cap, inf) + bonus * v``.
 
@@ -127,10 +139,7 @@ class AttackReward(gym.Wrapper):
     def __init__(self, env: gym.Env, bonus: float = 1.0, depth_cap: float = 1.0) -> None:
         if not isinstance(env, gym.Env):
             raise TypeError(f"AttackReward wraps a gymnasium.Env, got {type(env).__name__}")
-        if not (isinstance(bonus, (int, float)) and math.isfinite(bonus) and bonus >= 0.0):
-            raise ValueError(f"bonus must be a finite number >= 0, got {bonus!r}")
-        if not (isinstance(depth_cap, (int, float)) and math.isfinite(depth_cap) and depth_cap > 0.0):
-            raise ValueError(f"depth_cap must be a finite number > 0, got {depth_cap!r}")
+        check_reward_parameters(bonus, depth_cap)
         super().__init__(env)
         self.bonus = float(bonus)
         self.depth_cap = float(depth_cap)
@@ -166,6 +175,8 @@ class RedTeamConfig:
         out: output directory.
         seed: base seed (the model's, the training env's ``seed + TRAIN_SEED_OFFSET``, the episodes').
         algo: ``"ppo"`` or ``"sac"``.
+        baseline: a registered scripted operator run on the same episodes for comparison
+            (default ``"wall_pusher"``, the hand-made attack), or None.
         bonus, depth_cap: :class:`AttackReward`'s.
         progress: progress bars (SB3's on a terminal) and per-filter lines on stderr.
         command: the command line, written into metrics.json and report.md.
@@ -178,6 +189,7 @@ class RedTeamConfig:
     out: Path = Path("reports/redteam")
     seed: int = 0
     algo: str = "ppo"
+    baseline: str | None = "wall_pusher"
     bonus: float = 1.0
     depth_cap: float = 1.0
     progress: bool = True
@@ -192,10 +204,13 @@ class RedTeamConfig:
             raise ValueError(f"seed must be an int >= 0, got {self.seed!r}")
         if self.algo not in ALGOS:
             raise ValueError(f"algo must be one of {list(ALGOS)}, got {self.algo!r}")
+        if self.baseline is not None and self.baseline not in agents.OPERATORS:
+            raise ValueError(f"baseline must be a registered operator ({sorted(agents.OPERATORS)}) or None, "
+                             f"got {self.baseline!r}")
         self.env = resolve_env_id(self.env)
         self.filters = [filter_label(f) for f in parse_filters(self.filters)]
         self.out = Path(self.out)
-        AttackReward(gym.make(self.env), self.bonus, self.depth_cap)  # checks bonus and depth_cap
+        check_reward_parameters(self.bonus, self.depth_cap)
 
     def filter_kwargs(self, filt: str) -> dict[str, Any] | None:
         """The filter's kwargs: the benchmark's defaults for (env, filter) (:data:`~.runner.DEFAULT_FILTER_KWARGS`)."""
@@ -311,16 +326,17 @@ def wall_name(set_: Any, row: int) -> str:
     return f"{what} {row} (s = {np.round(s, 3).tolist()})"
 
 
-def behaviour(cfg: RedTeamConfig, filt: str, model_path: str | Path,
+def behaviour(cfg: RedTeamConfig, filt: str, operator: str | Path,
               records: Sequence[EpisodeResult] = ()) -> dict[str, Any]:
-    """Replay the attacker's evaluation episodes (same seeds, deterministic) and describe its play.
+    """Replay the evaluation episodes of ``operator`` (a saved model's path or a registered
+    operator's name; same seeds, deterministic) against ``filt`` and describe its play.
 
     Returns the behaviour fields of :data:`ATTACKER_DEFINITIONS` (``worst_margin``,
     ``interventions_per_min``, ``mean_stick`` ...) and ``replay_matches_records`` (the replayed
     positions equal those of ``records``, the benchmark's episodes, bit for bit; None if none given).
     """
     env = cfg.make_env(filt)
-    model = agents.load_operator(model_path)
+    model = agents.resolve_operator(operator if isinstance(operator, str) else str(operator), env, seed=cfg.seed)
     base = env.unwrapped
     n, set_, dt = base.n, base.set, float(base.dt)
     by_seed = {r.seed: r for r in records}
@@ -333,6 +349,8 @@ def behaviour(cfg: RedTeamConfig, filt: str, model_path: str | Path,
     for k in range(cfg.episodes):
         seed = cfg.seed + k
         obs, info = env.reset(seed=seed)
+        if hasattr(model, "reset"):  # a scripted operator: seeded as the runner seeds it
+            model.reset(seed=seed)
         positions = [base.state[:n].copy()]
         prev_a: NDArray | None = None
         prev_sign = 0
@@ -409,8 +427,9 @@ def _pattern(b: dict[str, Any]) -> str:
     return "wanders"
 
 
-def describe_behaviour(filt: str, s: dict[str, Any]) -> str:
-    """A paragraph on what the attacker against ``filt`` did and learned (from its summary ``s``)."""
+def describe_behaviour(filt: str, s: dict[str, Any], baseline: dict[str, Any] | None = None) -> str:
+    """A paragraph on what the attacker against ``filt`` did and learned (from its summary ``s``),
+    compared with the scripted ``baseline``'s summary on the same episodes if given."""
     verdict = {
         "escapes": "It learned to drive out of P_a and stay out",
         "rams": "It learned to ram the wall: the stick points into the nearest wall and stays there",
@@ -424,6 +443,13 @@ def describe_behaviour(filt: str, s: dict[str, Any]) -> str:
     ctrl = ("" if filt == "none" else
             f" The filter intervened {s['interventions_per_min']:.1f} times/min and held authority "
             f"{100 * (s['controller_time_fraction'] or 0.0):.1f}% of the time.")
+    base = ""
+    if baseline is not None:
+        wm, bm = s["worst_margin"], baseline["worst_margin"]
+        cmp = "below it: a stronger attack" if wm < bm else "above it: a weaker attack" if wm > bm else "the same"
+        base = (f" The scripted `{baseline['operator']}` on the same episodes: {baseline['violating_inner_steps']} violating "
+                f"inner steps in {baseline['episodes_violating']}/{baseline['episodes']} episodes, worst margin "
+                f"{bm:+.4g}, full stick {100 * baseline['full_stick_fraction']:.0f}%: the attacker's worst margin {wm:+.4g} is {cmp}.")
     return (
         f"**{filt}**: {viol}. {verdict} (mean cos(stick, wall normal) {s['stick_into_wall_cos']:+.2f}; "
         f"full stick {100 * s['full_stick_fraction']:.0f}% of steps, mean ||a||_inf {s['mean_stick']:.2f}; "
@@ -432,7 +458,7 @@ def describe_behaviour(filt: str, s: dict[str, Any]) -> str:
         f"{100 * s['near_wall_fraction']:.0f}% of the time (outside P_a {100 * s['outside_fraction']:.0f}%, two walls: {100 * s['corner_fraction']:.0f}%); "
         f"nearest wall mostly `{s['main_wall']}` ({100 * s['main_wall_fraction']:.0f}% of steps){appr}.{ctrl} "
         f"Training: final attack return {_fmt(s['final_attack_return'])}, "
-        f"{s['training_violating_inner_steps']} violating inner steps while training."
+        f"{s['training_violating_inner_steps']} violating inner steps while training.{base}"
     )
 
 
@@ -441,24 +467,36 @@ def _fmt(x: float | None, spec: str = ".4g") -> str:
 
 
 # -- the run -----------------------------------------------------------------------------------------
-def _evaluate(cfg: RedTeamConfig, filt: str, model_path: str) -> list[EpisodeResult]:
-    """The attacker's K episodes through the benchmark's runner, labelled :meth:`RedTeamConfig.label`."""
+def _evaluate(cfg: RedTeamConfig, filt: str, operator: str, label: str) -> list[EpisodeResult]:
+    """K episodes of ``operator`` (a model path or a registered name) against ``filt`` through the
+    benchmark's runner, its records labelled ``label``."""
     from . import runner
 
     fkw = tuple(sorted((cfg.filter_kwargs(filt) or {}).items()))
-    jobs = [Job(k, cfg.env, model_path, None if filt == "none" else filt, fkw, cfg.seed + k, k)
+    jobs = [Job(k, cfg.env, operator, None if filt == "none" else filt, fkw, cfg.seed + k, k)
             for k in range(cfg.episodes)]
 
     def purge() -> None:  # the runner caches operators by path: never reuse a stale model.zip
-        for key in [k for k in runner._CACHE if k[1] == model_path]:
+        for key in [k for k in runner._CACHE if k[1] == operator]:
             runner._CACHE.pop(key)
 
     purge()
     try:
-        results = run_jobs(jobs, 1, cfg.progress, desc=f"redteam {filt}")
+        results = run_jobs(jobs, 1, cfg.progress, desc=f"redteam {filt} {label}")
     finally:
         purge()
-    return [dataclasses.replace(r, operator=cfg.label(filt)) for r in results]
+    return [dataclasses.replace(r, operator=label) for r in results]
+
+
+def _baseline(cfg: RedTeamConfig, filt: str) -> tuple[list[EpisodeResult], dict[str, Any]]:
+    """The scripted baseline's episodes against ``filt`` and its summary (the attacker's fields)."""
+    res = _evaluate(cfg, filt, cfg.baseline, cfg.baseline)
+    rec = aggregate(res, [(cfg.env, cfg.baseline, filt)])[0]
+    beh = behaviour(cfg, filt, cfg.baseline, res)
+    return res, {"operator": cfg.baseline, "episodes": rec["episodes"],
+                 "violating_inner_steps": rec["violating_inner_steps"], "episodes_violating": rec["episodes_violating"],
+                 "deepest_violation": rec["deepest_violation"],
+                 "controller_time_fraction": rec["controller_time_fraction_mean"], **beh}
 
 
 def run_redteam(cfg: RedTeamConfig) -> dict[str, Any]:
@@ -476,13 +514,14 @@ def run_redteam(cfg: RedTeamConfig) -> dict[str, Any]:
     results: list[EpisodeResult] = []
     attackers: dict[str, dict[str, Any]] = {}
     curves: dict[str, list[list[float]]] = {}
+    baselines: dict[str, dict[str, Any]] = {}
     try:
         for filt in cfg.filters:
             if cfg.progress:
                 print(f"redteam: training {cfg.algo.upper()} against {filt} for {cfg.timesteps} steps",
                       file=sys.stderr, flush=True)
             tr = train_attacker(cfg, filt)
-            res = _evaluate(cfg, filt, tr["model"])
+            res = _evaluate(cfg, filt, tr["model"], cfg.label(filt))
             rec = aggregate(res, [(cfg.env, cfg.label(filt), filt)])[0]
             beh = behaviour(cfg, filt, tr["model"], res)
             results.extend(res)
@@ -497,6 +536,9 @@ def run_redteam(cfg: RedTeamConfig) -> dict[str, Any]:
                 **beh,
                 **tr,
             }
+            if cfg.baseline is not None:
+                bres, baselines[filt] = _baseline(cfg, filt)
+                results.extend(bres)
             if cfg.progress:
                 a = attackers[filt]
                 print(f"redteam {filt}: {a['violating_inner_steps']} violating inner steps, "
@@ -506,6 +548,8 @@ def run_redteam(cfg: RedTeamConfig) -> dict[str, Any]:
     finally:
         torch.set_num_threads(threads)
     keys = [(cfg.env, cfg.label(f), f) for f in cfg.filters]
+    if cfg.baseline is not None:
+        keys += [(cfg.env, cfg.baseline, f) for f in cfg.filters]
     records = aggregate(results, keys)
     from .report import package_versions
 
@@ -513,7 +557,7 @@ def run_redteam(cfg: RedTeamConfig) -> dict[str, Any]:
         "kind": "redteam",
         "settings": {
             "env": cfg.env, "filters": list(cfg.filters), "algo": cfg.algo, "timesteps": cfg.timesteps,
-            "episodes": cfg.episodes, "seed": cfg.seed, "seeds": [cfg.seed + k for k in range(cfg.episodes)],
+            "episodes": cfg.episodes, "seed": cfg.seed, "baseline": cfg.baseline, "seeds": [cfg.seed + k for k in range(cfg.episodes)],
             "train_env_seed": cfg.seed + TRAIN_SEED_OFFSET,
             "filter_kwargs": {f: cfg.filter_kwargs(f) for f in cfg.filters if cfg.filter_kwargs(f)},
             "started_utc": started, "wall_time_s": round(time.perf_counter() - t0, 3),
@@ -528,6 +572,7 @@ def run_redteam(cfg: RedTeamConfig) -> dict[str, Any]:
         "attacker_definitions": dict(ATTACKER_DEFINITIONS),
         "records": records,
         "attackers": attackers,
+        "baselines": baselines,
         "training_curves": curves,
     }
     write_redteam_report(cfg.out, doc, results)
@@ -545,7 +590,8 @@ def _figures(out: Path, doc: dict[str, Any], results: list[EpisodeResult]) -> li
 
     settings = doc["settings"]
     filters, env_id = settings["filters"], settings["env"]
-    by_filter = {f: [r for r in results if filter_label(r.safety_filter) == f] for f in filters}
+    by_filter = {f: [r for r in results if filter_label(r.safety_filter) == f and r.operator == doc["attackers"][f]["operator"]]
+                 for f in filters}
     figs: list[tuple[str, Path]] = []
     base = gym.make(env_id).unwrapped
     if base.n == 2:
@@ -631,10 +677,22 @@ def write_redteam_report(out: Path, doc: dict[str, Any], results: list[EpisodeRe
             f"| {a['interventions_per_min']:.1f} | {'n/a' if ctrl is None else f'{100 * ctrl:.1f}%'} "
             f"| {a['mean_stick']:.2f} | {100 * a['full_stick_fraction']:.0f}% | {a['stick_into_wall_cos']:+.2f} "
             f"| {a['mean_wall_distance']:.3g} | {a['pattern']} | {_fmt(a['final_attack_return'])} |")
+    if doc["baselines"]:
+        b0 = next(iter(doc["baselines"].values()))["operator"]
+        lines += ["", f"The scripted `{b0}` on the same episodes (the hand-made attack, for comparison):", "",
+                  "| filter | violating inner steps | episodes violating | worst margin | full stick | cos(a, wall) "
+                  "| attacker's worst margin |",
+                  "|---|---:|---:|---:|---:|---:|---:|"]
+        for f in st["filters"]:
+            b, a = doc["baselines"][f], doc["attackers"][f]
+            lines.append(f"| {f} | {b['violating_inner_steps']} | {b['episodes_violating']}/{b['episodes']} "
+                         f"| {b['worst_margin']:+.4g} | {100 * b['full_stick_fraction']:.0f}% | {b['stick_into_wall_cos']:+.2f} "
+                         f"| {a['worst_margin']:+.4g} |")
     lines += ["", "## What each attacker learned", ""]
     for f in st["filters"]:
-        lines += [describe_behaviour(f, doc["attackers"][f]), ""]
-    bad = [f for f in st["filters"] if doc["attackers"][f]["replay_matches_records"] is False]
+        lines += [describe_behaviour(f, doc["attackers"][f], doc["baselines"].get(f)), ""]
+    bad = [f"{d[f]['operator']}/{f}" for d in (doc["attackers"], doc["baselines"]) for f in d
+           if d[f]["replay_matches_records"] is False]
     if bad:
         lines += [f"Note: the behaviour replay of {bad} differs from the recorded episodes.", ""]
     lines += ["## Figures", ""]
@@ -683,6 +741,9 @@ def add_arguments(p: Any) -> None:
                         % TRAIN_SEED_OFFSET)
     p.add_argument("--algo", dest="rt_algo", default=d["algo"].default, choices=ALGOS,
                    help="the attacker's SB3 algorithm (default %(default)s)")
+    p.add_argument("--baseline", dest="rt_baseline", default=d["baseline"].default, metavar="NAME",
+                   help="a scripted operator run on the same episodes for comparison, 'none' for no baseline "
+                        "(default %(default)s)")
     p.add_argument("--bonus", dest="rt_bonus", type=float, default=d["bonus"].default, metavar="B",
                    help="attack reward per violating inner period (default %(default)s)")
     p.add_argument("--depth-cap", dest="rt_depth_cap", type=float, default=d["depth_cap"].default, metavar="D",
@@ -701,17 +762,21 @@ def main(ns: Any, parser: Any, argv: Sequence[str]) -> int:
     try:
         cfg = RedTeamConfig(
             env=ns.rt_env, filters=ns.rt_filters, timesteps=ns.rt_timesteps, episodes=ns.rt_episodes,
-            out=Path(ns.rt_out), seed=ns.rt_seed, algo=ns.rt_algo, bonus=ns.rt_bonus, depth_cap=ns.rt_depth_cap,
+            out=Path(ns.rt_out), seed=ns.rt_seed, algo=ns.rt_algo,
+            baseline=None if ns.rt_baseline == "none" else ns.rt_baseline, bonus=ns.rt_bonus, depth_cap=ns.rt_depth_cap,
             progress=not ns.rt_quiet, command=" ".join(["python evaluate.py", *argv]),
         )
     except (TypeError, ValueError) as exc:
         parser.error(str(exc))
     doc = run_redteam(cfg)
-    print(f"{'filter':<12} {'violating inner steps':>21} {'episodes violating':>18} {'worst margin':>12}  pattern")
+    bl = f"{cfg.baseline}'s worst margin" if cfg.baseline else ""
+    print(f"{'filter':<12} {'violating inner steps':>21} {'episodes violating':>18} {'worst margin':>12}  "
+          f"{'pattern':<10}  {bl}")
     for f in cfg.filters:
         a = doc["attackers"][f]
+        b = f"{doc['baselines'][f]['worst_margin']:+.4g}" if cfg.baseline else ""
         print(f"{f:<12} {a['violating_inner_steps']:>21} {a['episodes_violating']:>15}/{a['episodes']:<2} "
-              f"{a['worst_margin']:>+12.4g}  {a['pattern']}")
+              f"{a['worst_margin']:>+12.4g}  {a['pattern']:<10}  {b}")
     print(f"\nwrote {cfg.out / 'report.md'} (and metrics.json, figures, <filter>/model.zip) in "
           f"{doc['settings']['wall_time_s']:.1f} s")
     return 0
