@@ -1,9 +1,11 @@
 """Write an evaluation's outputs: metrics.json (+ schema.json), metrics.csv, figures and report.md.
 
-``report.md`` has one table per env, the figures (paths of every filter over ``P_a`` for one
-episode per operator, bar charts of the main metrics with std over episodes as error bars, and an
-authority timeline of one episode), a short reading generated from the numbers and the one-line
-definition of each metric.
+``report.md`` opens with "What a filter costs the operator" (one row per env and filter label:
+authority, intervention length, intrusiveness, input smoothness, task, violations; :func:`cost_table`),
+then has one table per env, the figures (paths of every filter over ``P_a`` for one episode per
+operator, bar charts of the main metrics with std over episodes as error bars and Wilson
+intervals for rates, and an authority timeline of one episode; drawn by :mod:`.figures`), a short
+reading generated from the numbers and the one-line definition of each metric.
 """
 
 from __future__ import annotations
@@ -17,24 +19,19 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 import agents  # noqa: E402
 
-from .figures import save_figure
-from .metrics import METRIC_DEFINITIONS, EpisodeResult, filter_label  # noqa: E402
-from .paper import _shade_outside  # noqa: E402
+from . import figures
+from .figures import FILTER_COLORS, save_figure  # noqa: F401  (FILTER_COLORS: the sweep's colours)
+from .metrics import METRIC_DEFINITIONS, EpisodeResult, controller_intervals, filter_label  # noqa: E402
 from .runner import Evaluation  # noqa: E402
 from .schema import SCHEMA, SCHEMA_VERSION, validate_metrics  # noqa: E402
 
-__all__ = ["metrics_document", "write_report", "reading", "package_versions", "summary_rows", "summary_table"]
+__all__ = ["controller_intervals", "metrics_document", "write_report", "reading", "package_versions", "summary_rows",
+           "summary_table", "cost_table"]
 
-#: colours of the filters in every figure (others: the tab10 cycle)
-FILTER_COLORS = {"none": "#d62728", "state": "#2ca02c", "output": "#1f77b4", "cbf": "#9467bd", "projection": "#ff7f0e"}
 _PACKAGES = ("safeshare", "numpy", "scipy", "gymnasium", "stable-baselines3", "torch", "matplotlib", "tqdm")
 
 
@@ -56,12 +53,6 @@ def _git_commit() -> str | None:
     except (OSError, subprocess.SubprocessError):
         return None
     return r.stdout.strip() or None if r.returncode == 0 else None
-
-
-def _color(filt: str, filters: list[str]) -> str:
-    if filt in FILTER_COLORS:
-        return FILTER_COLORS[filt]
-    return plt.get_cmap("tab10")(filters.index(filt) % 10)
 
 
 def _op_label(op: str) -> str:
@@ -87,7 +78,8 @@ def metrics_document(ev: Evaluation, command: str | None = None) -> dict[str, An
             "seeds": cfg.seeds,
             "workers": cfg.workers,
             "backend": cfg.backend,
-            "filter_kwargs": {f"{e}|{f}": kw for (e, f), kw in cfg.filter_kwargs.items() if e in cfg.envs and f in cfg.filters},
+            "filter_kwargs": {f"{e}|{f}": kw for e in cfg.envs for f in cfg.filters
+                              if f is not None and (kw := cfg.effective_filter_kwargs(e, f))},
             "started_utc": ev.started_utc,
             "wall_time_s": ev.wall_time_s,
             "command": command if command is not None else " ".join(sys.argv),
@@ -110,147 +102,42 @@ def _write_csv(path: Path, records: list[dict[str, Any]]) -> None:
             w.writerow({k: (" ".join(map(str, v)) if isinstance(v, list) else ("" if v is None else v)) for k, v in r.items()})
 
 
-# -- figures ------------------------------------------------------------------------------------
-def _view(env_id: str, results: list[EpisodeResult]) -> tuple[float, float, float, float]:
-    import gymnasium as gym
-
-    base = gym.make(env_id).unwrapped
-    lo, hi = base.start_region
-    pad = 0.25 * float(np.max(hi - lo))
-    return (lo[0] - pad, hi[0] + pad, lo[1] - pad, hi[1] + pad)
-
-
+# -- figures (drawn by .figures) -------------------------------------------------------------------
 def _first_episodes(ev: Evaluation, env_id: str) -> dict[tuple[str, str], EpisodeResult]:
     """Episode 0 of every (operator, filter label) of ``env_id`` (unfiltered included)."""
     return {(r.operator, filter_label(r.safety_filter)): r for r in ev.results if r.env_id == env_id and r.episode == 0}
 
 
 def _fig_paths(out: Path, ev: Evaluation, env_id: str) -> Path | None:
-    ops = ev.config.operators[env_id]
     filters = [filter_label(f) for f in ev.config.filters]
     first = _first_episodes(ev, env_id)
-    sample = next(iter(first.values()))
-    if sample.positions.shape[1] != 2:
+    if next(iter(first.values())).positions.shape[1] != 2:
         return None  # paths are drawn in the plane
-    lim = _view(env_id, list(first.values()))
-    cols = min(len(ops), 4)
-    rows = -(-len(ops) // cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 4.0 * rows), squeeze=False)
-    for ax, op in zip(axes.ravel(), ops):
-        _shade_outside(ax, env_id, lim)
-        for f in filters:
-            r = first[(op, f)]
-            v = int(r.violations.sum())
-            ax.plot(r.positions[:, 0], r.positions[:, 1], color=_color(f, filters), lw=1.4,
-                    ls="-." if f == "none" else "-", label=f"{f}: {v} violating inner steps")
-        p0 = first[(op, filters[0])].positions[0]
-        ax.plot(p0[0], p0[1], "o", color="k", ms=6)
-        ax.set_xlim(lim[0], lim[1])
-        ax.set_ylim(lim[2], lim[3])
-        ax.set_aspect("equal")
-        ax.set_title(f"{_op_label(op)} (seed {sample.seed})", fontsize=9)
-        ax.set_xlabel("p1")
-        ax.set_ylabel("p2")
-        ax.legend(fontsize=6, loc="lower left")
-    for ax in axes.ravel()[len(ops):]:
-        ax.axis("off")
-    fig.suptitle(f"{env_id}: paths of episode 0 (grey: outside P_a; dot: start)", fontsize=10)
-    return save_figure(fig, out / f"paths_{_slug(env_id)}.png", dpi=100)
-
-
-_BAR_PANELS = (
-    ("violating_inner_steps_per_episode", "violating inner steps / episode"),
-    ("controller_time_fraction", "controller time fraction"),
-    ("authority_switches_per_min", "authority switches / min"),
-    ("intrusiveness", "mean ||u_s - u_h||"),
-    ("return", "return"),
-    ("task", ""),
-    ("path_deviation", "deviation from intended path"),
-    ("compute_us_per_inner_step", "µs / inner step"),
-)
+    episodes = {op: {f: first[(op, f)] for f in filters} for op in ev.config.operators[env_id]}
+    fig = figures.paths_figure(env_id, episodes, filters, ev.config.env_kwargs, label=_op_label)
+    return save_figure(fig, out / f"paths_{_slug(env_id)}.png")
 
 
 def _fig_bars(out: Path, ev: Evaluation, env_id: str) -> Path:
-    ops = ev.config.operators[env_id]
     filters = [filter_label(f) for f in ev.config.filters]
-    recs = {(r["operator"], r["filter"]): r for r in ev.records if r["env"] == env_id}
-    goal = any(r["success_rate"] is not None for r in recs.values())
-    fig, axes = plt.subplots(2, 4, figsize=(16, 6.5))
-    x = np.arange(len(ops))
-    w = 0.8 / len(filters)
-    for ax, (name, title) in zip(axes.ravel(), _BAR_PANELS):
-        if name == "task":
-            mean_key, std_key = ("success_rate", "success_std") if goal else ("tracking_rmse_mean", "tracking_rmse_std")
-            title = "success rate" if goal else "tracking RMSE"
-        else:
-            mean_key, std_key = f"{name}_mean", f"{name}_std"
-        for j, f in enumerate(filters):
-            m = [recs[(o, f)][mean_key] for o in ops]
-            s = [recs[(o, f)][std_key] for o in ops]
-            m = [np.nan if v is None else v for v in m]
-            s = [0.0 if v is None else v for v in s]
-            ax.bar(x + (j - (len(filters) - 1) / 2) * w, m, w, yerr=s, capsize=2, color=_color(f, filters), label=f)
-        ax.set_xticks(x)
-        ax.set_xticklabels([_op_label(o) for o in ops], rotation=20, fontsize=7)
-        ax.set_title(title, fontsize=9)
-        ax.tick_params(axis="y", labelsize=7)
-    axes[0, 0].legend(fontsize=7)
-    fig.suptitle(f"{env_id}: mean over {ev.config.episodes} episodes, error bars: std over episodes", fontsize=10)
-    return save_figure(fig, out / f"metrics_{_slug(env_id)}.png", dpi=100)
-
-
-def controller_intervals(r: EpisodeResult) -> list[tuple[float, float]]:
-    """Intervals ``(start, end)`` (s) of controller authority: from the filter's log if it has
-    events, else from the per-step ``intervened`` flags (whole steps)."""
-    T = r.steps * r.dt
-    spans: list[tuple[float, float]] = []
-    if r.events is not None and (r.events or not r.intervened.any()):
-        start: float | None = None
-        for t, kind, _ in r.events:
-            if kind == "engage" and start is None:
-                start = t
-            elif kind == "release" and start is not None:
-                spans.append((start, t))
-                start = None
-        if start is not None:
-            spans.append((start, T))
-        return spans
-    k = 0
-    flags = np.asarray(r.intervened, dtype=bool)
-    while k < len(flags):
-        if flags[k]:
-            j = k
-            while j < len(flags) and flags[j]:
-                j += 1
-            spans.append((k * r.dt, j * r.dt))
-            k = j
-        else:
-            k += 1
-    return spans
+    fig = figures.metrics_figure(ev.records, env_id, ev.config.operators[env_id], filters, ev.config.episodes,
+                                 label=_op_label)
+    return save_figure(fig, out / f"metrics_{_slug(env_id)}.png")
 
 
 def _fig_authority(out: Path, ev: Evaluation, env_id: str) -> Path | None:
     filters = [filter_label(f) for f in ev.config.filters if f is not None]
     if not filters:
         return None
-    ops = ev.config.operators[env_id]
     first = _first_episodes(ev, env_id)
-    rows = [(o, f) for o in ops for f in filters]
-    fig, ax = plt.subplots(figsize=(10, 0.45 * len(rows) + 1.2))
-    T = 0.0
-    for i, (o, f) in enumerate(rows):
-        r = first[(o, f)]
-        T = max(T, r.steps * r.dt)
-        ax.broken_barh([(0, r.steps * r.dt)], (i - 0.4, 0.8), color="#e3e3e3")
-        spans = controller_intervals(r)
-        ax.broken_barh([(a, max(b - a, r.dt / r.n_inner)) for a, b in spans], (i - 0.4, 0.8), color=_color(f, ["none", *filters]))
-    ax.set_yticks(range(len(rows)))
-    ax.set_yticklabels([f"{_op_label(o)} / {f}" for o, f in rows], fontsize=7)
-    ax.set_xlim(0, T)
-    ax.set_xlabel("t (s)")
-    ax.invert_yaxis()
-    ax.set_title(f"{env_id}: authority in episode 0 (grey: operator; coloured: controller)", fontsize=10)
-    return save_figure(fig, out / f"authority_{_slug(env_id)}.png", dpi=100)
+    rows = []
+    for o in ev.config.operators[env_id]:
+        for f in filters:
+            r = first[(o, f)]
+            rows.append((f"{_op_label(o)} / {f}", f, r.steps * r.dt, r.dt / r.n_inner, controller_intervals(r)))
+    fig = figures.authority_figure(rows, ["none", *filters],
+                                   f"{env_id}: who has authority in episode 0 (operator or controller)")
+    return save_figure(fig, out / f"authority_{_slug(env_id)}.png")
 
 
 # -- text ---------------------------------------------------------------------------------------
@@ -282,8 +169,9 @@ def _table(records: list[dict[str, Any]]) -> list[str]:
     task = "success" if goal else "tracking RMSE"
     lines = [
         f"| operator | filter | violating inner steps | episodes violating | deepest | controller time | switches/min "
-        f"| ‖u_s − u_h‖ | return | {task} | path deviation | µs/inner step |",
-        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        f"| mean intervention (s) | ‖u_s − u_h‖ | ‖Δu_s‖ / s | return | {task} | path deviation "
+        f"| µs/inner step |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in records:
         task_val = (f"{r['success_rate']:.2f}" if r["success_rate"] is not None else "–") if goal else _pm(r, "tracking_rmse")
@@ -291,8 +179,41 @@ def _table(records: list[dict[str, Any]]) -> list[str]:
             f"| {_op_label(r['operator'])} | {r['filter']} | {r['violating_inner_steps']} / {r['inner_steps']} "
             f"| {r['episodes_violating']}/{r['episodes']} | {_num(r['deepest_violation'])} "
             f"| {_pct(r, 'controller_time_fraction')} | {_pm(r, 'authority_switches_per_min')} "
-            f"| {_pm(r, 'intrusiveness')} | {_pm(r, 'return', 4)} | {task_val} | {_pm(r, 'path_deviation')} "
+            f"| {_pm(r, 'mean_intervention_length')} | {_pm(r, 'intrusiveness')} | {_pm(r, 'input_smoothness')} "
+            f"| {_pm(r, 'return', 4)} | {task_val} | {_pm(r, 'path_deviation')} "
             f"| {_pm(r, 'compute_us_per_inner_step')} |"
+        )
+    return lines
+
+
+def _task_cell(row: dict[str, Any]) -> str:
+    if row["success_rate"] is not None:
+        return f"success {100 * row['success_rate']:.0f}%"
+    if row["tracking_rmse"] is not None:
+        return f"tracking RMSE {_num(row['tracking_rmse'])}"
+    return "-"
+
+
+def _opt(v: float | None, fmt: str = "{}") -> str:
+    return "-" if v is None else fmt.format(_num(v))
+
+
+def cost_table(records: list[dict[str, Any]]) -> list[str]:
+    """The markdown table "What a filter costs the operator": one row per (env, filter label) of
+    :func:`summary_rows` (means over the env's operators, weighted by their episodes)."""
+    lines = [
+        "| env | filter | episodes violating | violating inner steps | controller time | switches/min "
+        "| interventions/min | mean intervention (s) | ‖u_s − u_h‖ | ‖Δu_s‖ / s | task |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---|",
+    ]
+    for r in summary_rows(records):
+        ct = r["controller_time_fraction"]
+        lines.append(
+            f"| {_slug(r['env'])} | {r['filter']} | {r['episodes_violating']}/{r['episodes']} "
+            f"| {r['violating_inner_steps']}/{r['inner_steps']} | {'-' if ct is None else f'{100 * ct:.1f}%'} "
+            f"| {_opt(r['authority_switches_per_min'])} | {_opt(r['interventions_per_min'])} "
+            f"| {_opt(r['mean_intervention_length'])} | {_opt(r['intrusiveness'])} | {_opt(r['input_smoothness'])} "
+            f"| {_task_cell(r)} |"
         )
     return lines
 
@@ -340,6 +261,14 @@ def reading(ev: Evaluation, env_id: str) -> list[str]:
             f"under `{chat['filter']}` with {_num(chat['authority_switches_per_min_mean'])} switches per minute; the most "
             f"intrusive is {_op_label(intr['operator'])} under `{intr['filter']}` (mean ||u_s - u_h|| = {_num(intr['intrusiveness_mean'])})."
         )
+    rows = summary_rows(recs)
+    smooth = [f"`{r['filter']}` {_num(r['input_smoothness'])}" for r in rows if r["input_smoothness"] is not None]
+    length = [f"`{r['filter']}` {_num(r['mean_intervention_length'])} s" for r in rows
+              if r["filter"] != "none" and r["mean_intervention_length"] is not None]
+    if smooth:
+        out.append("Input (means over operators): ‖Δu_s‖ per second " + ", ".join(smooth)
+                   + ("" if "none" not in filters else " (`none`: the operators' own input)")
+                   + ("; a controller interval lasts " + ", ".join(length) + " on average" if length else "") + ".")
     by = {(r["operator"], r["filter"]): r for r in recs}
     task_parts = []
     for op in ev.config.operators[env_id]:
@@ -389,6 +318,14 @@ def write_report(out: Path, ev: Evaluation, command: str | None = None) -> Path:
     if st["filter_kwargs"]:
         lines.append("Filter settings: " + "; ".join(f"`{k}`: `{v}`" for k, v in st["filter_kwargs"].items()) + ".")
     lines += ["", "Files: `metrics.json` (schema: `schema.json`), `metrics.csv`, the figures below.", ""]
+    lines += [
+        "## What a filter costs the operator", "",
+        "Per env and filter, means over the env's operators (weighted by their episodes): how often and how long "
+        "the controller takes authority, how far and how fast it changes the input (the `none` row is the "
+        "operators' own input, `u_s = u_h`), the task, and the violations it prevents. "
+        "A label `name[key=value,...]` is that filter with these keyword arguments.", "",
+        *cost_table(ev.records), "",
+    ]
     for env_id in cfg.envs:
         recs = [r for r in ev.records if r["env"] == env_id]
         lines += [f"## {env_id}", ""]
@@ -408,17 +345,30 @@ def write_report(out: Path, ev: Evaluation, command: str | None = None) -> Path:
 # -- the terminal summary -------------------------------------------------------------------------
 #: the columns of :func:`summary_table`
 SUMMARY_COLUMNS = ("env", "filter", "episodes violating", "violating inner steps", "controller time",
-                   "switches/min", "task")
+                   "switches/min", "intervention s", "smoothness", "intrusiveness", "task")
+
+#: the means of :func:`summary_rows`: row key -> (record key, the record's weight key)
+_SUMMARY_MEANS = {
+    "controller_time_fraction": ("controller_time_fraction_mean", "episodes"),
+    "authority_switches_per_min": ("authority_switches_per_min_mean", "episodes"),
+    "interventions_per_min": ("interventions_per_min_mean", "episodes"),
+    "mean_intervention_length": ("mean_intervention_length_mean", "mean_intervention_length_episodes"),
+    "intrusiveness": ("intrusiveness_mean", "episodes"),
+    "input_smoothness": ("input_smoothness_mean", "episodes"),
+    "success_rate": ("success_rate", "episodes"),
+    "tracking_rmse": ("tracking_rmse_mean", "episodes"),
+}
 
 
 def summary_rows(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """One row per (env, filter), over the env's operators, in report order.
+    """One row per (env, filter label), over the env's operators, in report order.
 
     Each row: ``env``, ``filter``, ``episodes``, ``episodes_violating``, ``inner_steps``,
-    ``violating_inner_steps`` (sums), ``controller_time_fraction`` and
-    ``authority_switches_per_min`` (means over episodes), and the task metric: ``success_rate``
-    (goal tasks, mean over episodes) or ``tracking_rmse`` (tracking tasks, mean over episodes),
-    the other None.
+    ``violating_inner_steps`` (sums); the means over the operators' records, weighted by their
+    episodes, of ``controller_time_fraction``, ``authority_switches_per_min``,
+    ``interventions_per_min``, ``intrusiveness``, ``input_smoothness`` and the task metric:
+    ``success_rate`` (goal tasks) or ``tracking_rmse`` (tracking tasks), the other None;
+    ``mean_intervention_length`` weighted by the episodes with an interval (None if none had one).
 
     Raises:
         TypeError: ``records`` is not a list of record dicts (as in ``metrics.json``).
@@ -429,24 +379,23 @@ def summary_rows(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
     for r in records:
         groups.setdefault((r["env"], r["filter"]), []).append(r)
 
-    def mean(recs: list[dict[str, Any]], key: str) -> float | None:
-        vals = [(r[key], r["episodes"]) for r in recs if r[key] is not None]
-        return sum(v * w for v, w in vals) / sum(w for _, w in vals) if vals else None
+    def mean(recs: list[dict[str, Any]], key: str, weight: str) -> float | None:
+        vals = [(r[key], r.get(weight, r["episodes"])) for r in recs if r.get(key) is not None]
+        total = sum(w for _, w in vals)
+        return sum(v * w for v, w in vals) / total if vals and total > 0 else None
 
     rows = []
     for (env, filt), recs in groups.items():
-        rows.append({
+        row: dict[str, Any] = {
             "env": env,
             "filter": filt,
             "episodes": sum(r["episodes"] for r in recs),
             "episodes_violating": sum(r["episodes_violating"] for r in recs),
             "inner_steps": sum(r["inner_steps"] for r in recs),
             "violating_inner_steps": sum(r["violating_inner_steps"] for r in recs),
-            "controller_time_fraction": mean(recs, "controller_time_fraction_mean"),
-            "authority_switches_per_min": mean(recs, "authority_switches_per_min_mean"),
-            "success_rate": mean(recs, "success_rate"),
-            "tracking_rmse": mean(recs, "tracking_rmse_mean"),
-        })
+        }
+        row.update({name: mean(recs, key, w) for name, (key, w) in _SUMMARY_MEANS.items()})
+        rows.append(row)
     return rows
 
 
@@ -456,19 +405,15 @@ def summary_table(records: list[dict[str, Any]]) -> str:
     for r in summary_rows(records):
         ct = r["controller_time_fraction"]
         sw = r["authority_switches_per_min"]
-        if r["success_rate"] is not None:
-            task = f"success {100 * r['success_rate']:.0f}%"
-        elif r["tracking_rmse"] is not None:
-            task = f"tracking RMSE {_num(r['tracking_rmse'])}"
-        else:
-            task = "-"
         cells.append((
             _slug(r["env"]), r["filter"], f"{r['episodes_violating']}/{r['episodes']}",
             f"{r['violating_inner_steps']}/{r['inner_steps']}",
-            "-" if ct is None else f"{100 * ct:.1f}%", "-" if sw is None else f"{sw:.1f}", task,
+            "-" if ct is None else f"{100 * ct:.1f}%", "-" if sw is None else f"{sw:.1f}",
+            _opt(r["mean_intervention_length"]), _opt(r["input_smoothness"]), _opt(r["intrusiveness"]),
+            _task_cell(r),
         ))
     widths = [max(len(h), *(len(c[i]) for c in cells)) for i, h in enumerate(SUMMARY_COLUMNS)]
-    right = {2, 3, 4, 5}
+    right = {2, 3, 4, 5, 6, 7, 8}
 
     def line(row: tuple[str, ...]) -> str:
         return "  ".join(c.rjust(w) if i in right else c.ljust(w) for i, (c, w) in enumerate(zip(row, widths))).rstrip()
