@@ -121,6 +121,17 @@ def test_config_rejects_bad_input(kw: dict, match: str, tmp_path: Path) -> None:
         RedTeamConfig(out=tmp_path, **kw)
 
 
+def test_config_takes_filter_specs(tmp_path: Path) -> None:
+    """A spec ``name[key=value]`` reaches the filter; its model directory has no brackets."""
+    cfg = RedTeamConfig(env="Box-v0", filters="none, state[release=predictive]", out=tmp_path)
+    assert cfg.filters == ["none", "state[release=predictive]"]
+    assert cfg.filter_kwargs("state[release=predictive]") == {"release": "predictive"} and cfg.filter_kwargs("none") is None
+    assert cfg.model_dir("state[release=predictive]") == tmp_path / "state_release_predictive"
+    assert cfg.make_env("state[release=predictive]").unwrapped.input_law.release == "predictive"
+    with pytest.raises(ValueError, match="state\\[release=nope\\]"):
+        RedTeamConfig(env="Box-v0", filters="state[release=nope]", out=tmp_path)
+
+
 @pytest.mark.parametrize("args, match", [
     (["--filters", "none,bogus"], "unknown filter"),
     (["--timesteps", "0"], "--timesteps must be >= 1"),

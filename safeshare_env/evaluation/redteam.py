@@ -37,6 +37,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import re
 import sys
 import time
 from collections.abc import Sequence
@@ -53,7 +54,7 @@ import safeshare_env  # noqa: F401  (registers the ids)
 
 from ..filters import FILTERS
 from .metrics import METRIC_DEFINITIONS, EpisodeResult, aggregate, filter_label
-from .runner import DEFAULT_FILTER_KWARGS, Job, parse_filters, resolve_env_id, run_jobs
+from .runner import DEFAULT_FILTER_KWARGS, Job, check_filter, parse_filter_spec, parse_filters, resolve_env_id, run_jobs
 
 __all__ = [
     "ALGOS",
@@ -169,7 +170,9 @@ class RedTeamConfig:
 
     Attributes:
         env: a registered SafeShare id (``Box-v0`` is read as ``safeshare/Box-v0``).
-        filters: filter names (``"none"``: unfiltered), as in :data:`safeshare_env.filters.FILTERS`.
+        filters: filter names (``"none"``: unfiltered), as in :data:`safeshare_env.filters.FILTERS`,
+            or specs ``name[key=value,...]`` (:func:`~.runner.parse_filter_spec`), e.g.
+            ``"state[release=predictive]"``; their models go to :meth:`model_dir`.
         timesteps: training steps per attacker, >= 1.
         episodes: evaluation episodes per attacker, >= 1 (episode k: seed ``seed + k``).
         out: output directory.
@@ -210,15 +213,27 @@ class RedTeamConfig:
         self.env = resolve_env_id(self.env)
         self.filters = [filter_label(f) for f in parse_filters(self.filters)]
         self.out = Path(self.out)
+        dirs = [self.model_dir(f) for f in self.filters]
+        if len(set(dirs)) != len(dirs):
+            raise ValueError(f"filters {self.filters} give the same model directory twice: {sorted(map(str, dirs))}")
+        for f in self.filters:
+            if f != "none":
+                check_filter(self.env, f, self.filter_kwargs(f) or {})
         check_reward_parameters(self.bonus, self.depth_cap)
 
     def filter_kwargs(self, filt: str) -> dict[str, Any] | None:
-        """The filter's kwargs: the benchmark's defaults for (env, filter) (:data:`~.runner.DEFAULT_FILTER_KWARGS`)."""
-        return None if filt == "none" else dict(DEFAULT_FILTER_KWARGS.get((self.env, filt), {})) or None
+        """The kwargs of the filter spec ``filt``: the benchmark's defaults for (env, name)
+        (:data:`~.runner.DEFAULT_FILTER_KWARGS`), then the spec's own (``state[release=predictive]``)."""
+        name, kw = parse_filter_spec(filt)
+        return None if name is None else {**DEFAULT_FILTER_KWARGS.get((self.env, name), {}), **kw} or None
 
     def make_env(self, filt: str) -> gym.Env:
-        """The env the attacker meets: ``gym.make(env, safety_filter=filt, filter_kwargs=...)``."""
-        return gym.make(self.env, safety_filter=None if filt == "none" else filt, filter_kwargs=self.filter_kwargs(filt))
+        """The env the attacker meets: ``gym.make(env, safety_filter=name, filter_kwargs=...)``."""
+        return gym.make(self.env, safety_filter=parse_filter_spec(filt)[0], filter_kwargs=self.filter_kwargs(filt))
+
+    def model_dir(self, filt: str) -> Path:
+        """``out/<filter>``: a spec's brackets, commas and ``=`` become ``_`` (``state_release_predictive``)."""
+        return self.out / re.sub(r"[^A-Za-z0-9.+-]+", "_", filt).strip("_")
 
     def label(self, filt: str) -> str:
         """The attacker's operator name in the records (one per filter, so that no record takes
@@ -274,7 +289,7 @@ def train_attacker(cfg: RedTeamConfig, filt: str) -> dict[str, Any]:
     t0 = time.perf_counter()
     model.learn(total_timesteps=cfg.timesteps, callback=_Curve(), progress_bar=bar)
     elapsed = time.perf_counter() - t0
-    path = cfg.out / filt / "model.zip"
+    path = cfg.model_dir(filt) / "model.zip"
     path.parent.mkdir(parents=True, exist_ok=True)
     model.save(path)
     venv.close()
@@ -473,7 +488,7 @@ def _evaluate(cfg: RedTeamConfig, filt: str, operator: str, label: str) -> list[
     from . import runner
 
     fkw = tuple(sorted((cfg.filter_kwargs(filt) or {}).items()))
-    jobs = [Job(k, cfg.env, operator, None if filt == "none" else filt, fkw, cfg.seed + k, k)
+    jobs = [Job(k, cfg.env, operator, None if filt == "none" else filt, fkw, cfg.seed + k, k)  # label + its kwargs
             for k in range(cfg.episodes)]
 
     def purge() -> None:  # the runner caches operators by path: never reuse a stale model.zip
@@ -729,8 +744,8 @@ def add_arguments(p: Any) -> None:
     p.add_argument("--env", dest="rt_env", default=d["env"].default, metavar="ID",
                    help="environment id (default %(default)s)")
     p.add_argument("--filters", dest="rt_filters", default=",".join(["none", *FILTERS]), metavar="LIST",
-                   help="comma-separated, among none (unfiltered, the control) and the registered filters "
-                        "(default %(default)s)")
+                   help="comma-separated, among none (unfiltered, the control) and the registered filters, "
+                        "or specs NAME[key=value,...] such as state[release=predictive] (default %(default)s)")
     p.add_argument("--timesteps", dest="rt_timesteps", type=int, default=d["timesteps"].default, metavar="N",
                    help="training steps per attacker (default %(default)s)")
     p.add_argument("--episodes", dest="rt_episodes", type=int, default=d["episodes"].default, metavar="K",
