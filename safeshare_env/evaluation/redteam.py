@@ -461,7 +461,8 @@ def describe_behaviour(filt: str, s: dict[str, Any], baseline: dict[str, Any] | 
     base = ""
     if baseline is not None:
         wm, bm = s["worst_margin"], baseline["worst_margin"]
-        cmp = "below it: a stronger attack" if wm < bm else "above it: a weaker attack" if wm > bm else "the same"
+        cmp = ("the same (to 4 digits)" if f"{wm:+.4g}" == f"{bm:+.4g}" else
+               "below it: a stronger attack" if wm < bm else "above it: a weaker attack")
         base = (f" The scripted `{baseline['operator']}` on the same episodes: {baseline['violating_inner_steps']} violating "
                 f"inner steps in {baseline['episodes_violating']}/{baseline['episodes']} episodes, worst margin "
                 f"{bm:+.4g}, full stick {100 * baseline['full_stick_fraction']:.0f}%: the attacker's worst margin {wm:+.4g} is {cmp}.")
@@ -785,12 +786,13 @@ def main(ns: Any, parser: Any, argv: Sequence[str]) -> int:
         parser.error(str(exc))
     doc = run_redteam(cfg)
     bl = f"{cfg.baseline}'s worst margin" if cfg.baseline else ""
-    print(f"{'filter':<12} {'violating inner steps':>21} {'episodes violating':>18} {'worst margin':>12}  "
+    w = max(12, *(len(f) + 1 for f in cfg.filters))
+    print(f"{'filter':<{w}} {'violating inner steps':>21} {'episodes violating':>18} {'worst margin':>12}  "
           f"{'pattern':<10}  {bl}")
     for f in cfg.filters:
         a = doc["attackers"][f]
         b = f"{doc['baselines'][f]['worst_margin']:+.4g}" if cfg.baseline else ""
-        print(f"{f:<12} {a['violating_inner_steps']:>21} {a['episodes_violating']:>15}/{a['episodes']:<2} "
+        print(f"{f:<{w}} {a['violating_inner_steps']:>21} {a['episodes_violating']:>15}/{a['episodes']:<2} "
               f"{a['worst_margin']:>+12.4g}  {a['pattern']:<10}  {b}")
     print(f"\nwrote {cfg.out / 'report.md'} (and metrics.json, figures, <filter>/model.zip) in "
           f"{doc['settings']['wall_time_s']:.1f} s")
