@@ -243,7 +243,9 @@ class RedTeamConfig:
 
 # -- training --------------------------------------------------------------------------------------
 def _algo_kwargs(algo: str, timesteps: int) -> dict[str, Any]:
-    """Small attackers: two hidden layers of 64; PPO rollouts of 512 steps (fewer for a tiny budget)."""
+    """Small attackers: two hidden layers of 64; PPO rollouts of 512 steps (fewer for a tiny budget),
+    10 epochs of batches of 64; SAC with a buffer of every step and learning from a tenth of the
+    budget (at most 1000 steps) on."""
     kw: dict[str, Any] = {"policy_kwargs": {"net_arch": [64, 64]}, "learning_rate": 3e-4, "gamma": 0.99}
     if algo == "ppo":
         n_steps = min(512, 64 * max(1, -(-timesteps // 64)))
@@ -254,7 +256,7 @@ def _algo_kwargs(algo: str, timesteps: int) -> dict[str, Any]:
 
 
 def train_attacker(cfg: RedTeamConfig, filt: str) -> dict[str, Any]:
-    """Train the attacker against ``filt``; save it as ``cfg.out/<filt>/model.zip``.
+    """Train the attacker against ``filt``; save it as ``cfg.model_dir(filt) / "model.zip"``.
 
     Returns:
         ``model`` (the path), ``algo_kwargs``, ``train_seconds``, ``timesteps`` (trained),
