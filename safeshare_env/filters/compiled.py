@@ -131,6 +131,8 @@ class CompiledStep:
                 ("paper", "predictive", "dwell").index(law.release), law.release_samples, law.dwell_periods,
             )
             F["Ar"], F["Br"] = law._Ad_release, law._Bd_release
+            # the plant is the law's model (no mismatch): a passed period reuses the law's prediction
+            par[kn.P_SAME_MODEL] = float(np.array_equal(env._Ad, law._Ad) and np.array_equal(env._Bd, law._Bd))
             if mode == kn.MODE_OUTPUT:
                 ob = law.observer
                 F.update(

@@ -110,8 +110,8 @@ DIMS = {name: k for k, name in enumerate(('n', 'R', 'G', 'n_obs', 'n_outer', 'n_
 # scalar parameters, indices into the "par" block
 P_B1, P_B2, P_ETA, P_GAMMA, P_EPS, P_DELTA, P_HYST, P_ISPD, P_H, P_UMAX = range(10)
 P_ALPHA, P_BETA, P_FLOOR, P_E0DECL, P_E0CAP, P_LIMIT = range(10, 16)
-P_RELEASE, P_RSAMPLES, P_DWELL = range(16, 19)
-N_PAR = 19
+P_RELEASE, P_RSAMPLES, P_DWELL, P_SAME_MODEL = range(16, 20)
+N_PAR = 20
 
 #: release rules of the switch (``shared_control.RELEASE_RULES``, in order)
 REL_PAPER, REL_PREDICTIVE, REL_DWELL = 0, 1, 2
@@ -1044,6 +1044,9 @@ def step_envs(CM, CV, CIM, CIV, DIM, ZF, ZI, ZB, ZO, X, IO, AUX, EV, W, WB, WI, 
     # the pass-through fast path (:func:`_passes`) on convex sets with the certificate; otherwise
     # the law decides every period
     fast_obs = n_obs if DIM[D_guard] != 0 else 1
+    # the plant is the law's model (no mismatch): a passed period's next state is the certificate's
+    # prediction ``A_d x + B_d u_h`` (the same products in the same order), when nothing else acts
+    same_model = par[P_SAME_MODEL] != 0.0 and not has_noise and not u_max < INF
     So, To, Oa, Oc, ob_owner = CM[F_So, :DIM[D_n_outer], :DIM[D_n]], CV[F_To, :DIM[D_n_outer]], CM[F_Oa, :DIM[D_n_oface], :DIM[D_n]], CV[F_Oc, :DIM[D_n_oface]], CIV[I_ob_owner - NF, :DIM[D_n_oface]]
     n_sobs = DIM[D_n_sobs]
     for ii in range(envs.shape[0]):
@@ -1058,6 +1061,7 @@ def step_envs(CM, CV, CIM, CIV, DIM, ZF, ZI, ZB, ZO, X, IO, AUX, EV, W, WB, WI, 
         if mode != MODE_NONE:  # the step's flags: intervened, engaged, bound fallback
             ZB[i, R] = ZB[i, R + 1] = ZB[i, R + 2] = False
         for k in range(K):
+            predicted = False  # xn holds the next state (a passed period on the law's model)
             # what the law may read (plus the sensor noise)
             for c in range(dy):
                 y[c] = X[i, c] + (AUX[i, k, c] if has_noise else 0.0)
@@ -1082,6 +1086,10 @@ def step_envs(CM, CV, CIM, CIV, DIM, ZF, ZI, ZB, ZO, X, IO, AUX, EV, W, WB, WI, 
                            b1, delta, xn):
                     for c in range(n):
                         u[c] = IO[i, c_uh + c]
+                    if same_model:
+                        predicted = True
+                        for c in range(n):
+                            predicted = predicted and IO[i, c_d + c] == 0.0
                 else:
                     ne = _law(CM, CV, CIM, CIV, DIM, i, t, y[:n], y[n:], x, xd, IO[i, c_uh : c_uh + n], pd_ref,
                               vd_ref, ad_ref, has_ref, y, tp, tpi, rp, rpi, False, off, off_d, v_hat, e_p, ZF, ZI, ZB,
@@ -1107,16 +1115,18 @@ def step_envs(CM, CV, CIM, CIV, DIM, ZF, ZI, ZB, ZO, X, IO, AUX, EV, W, WB, WI, 
                 if u[c] != IO[i, c_uh + c]:
                     all_uh = False
                 ua[c] = min(max(u[c], -u_max), u_max) if u_max < INF else u[c]
-            for r in range(n2):
-                IO[i, c_ls + r] = X[i, r]
-            for r in range(n2):
-                s = 0.0
-                for c in range(n2):
-                    s += Ap[r, c] * X[i, c]
-                su = 0.0
-                for c in range(n):
-                    su += Bp[r, c] * (ua[c] + IO[i, c_d + c])
-                xn[r] = s + su
+            if k == K - 1:
+                for r in range(n2):
+                    IO[i, c_ls + r] = X[i, r]
+            if not predicted:
+                for r in range(n2):
+                    s = 0.0
+                    for c in range(n2):
+                        s += Ap[r, c] * X[i, c]
+                    su = 0.0
+                    for c in range(n):
+                        su += Bp[r, c] * (ua[c] + IO[i, c_d + c])
+                    xn[r] = s + su
             for r in range(n2):
                 X[i, r] = xn[r]
             t += h
