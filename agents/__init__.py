@@ -4,6 +4,7 @@ from .adversaries import BangBang, VelocityPusher, WallPusher
 from .base import OPERATORS, Operator, ScriptedOperator, make_operator, register_operator
 from .lookahead import LookaheadAttacker
 from .sb3_loader import load_operator, operator_label, resolve_operator
+from .sb3_zoo import ZOO, ZooOperator, load_zoo_operator
 from .scripted import CircleTracker, GoalReacher, NoisyOperator, RandomJoystick, noisy
 
 __all__ = [
@@ -24,4 +25,7 @@ __all__ = [
     "load_operator",
     "operator_label",
     "resolve_operator",
+    "ZOO",
+    "ZooOperator",
+    "load_zoo_operator",
 ]

@@ -30,6 +30,7 @@ from .metrics import METRIC_DEFINITIONS, EpisodeResult, filter_label  # noqa: E4
 from .paper import _shade_outside  # noqa: E402
 from .runner import Evaluation  # noqa: E402
 from .schema import SCHEMA, SCHEMA_VERSION, validate_metrics  # noqa: E402
+from .zoo import zoo_section  # noqa: E402
 
 __all__ = ["metrics_document", "write_report", "reading", "package_versions", "summary_rows", "summary_table"]
 
@@ -397,6 +398,7 @@ def write_report(out: Path, ev: Evaluation, command: str | None = None) -> Path:
         for fig in (_fig_paths(out, ev, env_id), _fig_bars(out, ev, env_id), _fig_authority(out, ev, env_id)):
             if fig is not None:
                 lines += [f"![{fig.stem}]({fig.name})", ""]
+    lines += zoo_section(ev)  # the SB3 zoo: trained unfiltered vs trained behind the filter
     lines += ["## Metrics", "", "Mean ± std are over episodes (ddof 0).", ""]
     lines += [f"- `{k}`: {v}" for k, v in METRIC_DEFINITIONS.items()]
     lines.append("")

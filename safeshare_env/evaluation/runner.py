@@ -54,6 +54,10 @@ DEFAULT_OPERATORS: dict[str, tuple[str, ...]] = {
     "safeshare/Box-v0": ("goal_reacher", "random_joystick", "wall_pusher", "noisy"),
     "safeshare/Obstacle-v0": ("circle_tracker", "random_joystick", "wall_pusher"),
 }
+#: and the learned operators: the SB3 zoo's models (agents/zoo/), each on the env it was trained on
+for _name, _model in agents.ZOO.items():
+    DEFAULT_OPERATORS[_model.env_id] = DEFAULT_OPERATORS.get(_model.env_id, ()) + (_name,)
+del _name, _model
 #: filters of the default benchmark (None: unfiltered)
 DEFAULT_FILTERS: tuple[str | None, ...] = (None, "state", "output", "cbf", "projection")
 #: episodes per (env, operator, filter) of the default benchmark

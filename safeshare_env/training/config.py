@@ -11,7 +11,7 @@ import textwrap
 from dataclasses import dataclass, field
 from typing import Any, Sequence
 
-__all__ = ["ALGOS", "OFF_POLICY", "TrainConfig", "filter_choices", "build_parser", "parse_args"]
+__all__ = ["ALGOS", "OFF_POLICY", "TrainConfig", "filter_choices", "net_arch_layers", "build_parser", "parse_args"]
 
 ALGOS = ("ppo", "sac", "td3")
 OFF_POLICY = ("sac", "td3")
@@ -60,6 +60,10 @@ class TrainConfig:
     """SAC/TD3: replay buffer capacity (it is pickled with every checkpoint: keep it small for short runs)."""
     learning_rate: float = 3e-4
     """Learning rate of the optimiser (SB3's default for all three algorithms)."""
+    normalize_reward: bool = False
+    """Scale the rewards the algorithm learns from by a running std of the return (SB3's VecNormalize(norm_obs=False)); observations are untouched, so the saved model acts without any statistics; training_metrics.csv keeps the raw returns; --resume starts the statistics afresh."""
+    net_arch: str = ""
+    """Hidden layer sizes of the actor and critic networks, comma-separated (e.g. 64,64); empty = SB3's default (PPO 64,64; SAC/TD3 256,256)."""
     checkpoint_freq: int = 10_000
     """Save a checkpoint every this many environment steps (counted over all envs)."""
     progress_bar: bool = True
@@ -93,6 +97,7 @@ class TrainConfig:
                 raise ValueError(f"--{name.replace('_', '-')} must be >= {low}, got {getattr(self, name)}")
         if not (math.isfinite(self.learning_rate) and self.learning_rate > 0):
             raise ValueError(f"--learning-rate must be finite and > 0, got {self.learning_rate}")
+        net_arch_layers(self.net_arch)
         if not self.env:
             raise ValueError("--env must be a non-empty Gymnasium id")
         if not self.out:
@@ -113,6 +118,23 @@ class TrainConfig:
         cfg = dataclasses.replace(base if base is not None else cls(), **settings)
         cfg.validate()
         return cfg
+
+
+def net_arch_layers(spec: str) -> list[int] | None:
+    """The hidden layer sizes of ``--net-arch`` (``"64,64"`` is ``[64, 64]``); None for ``""`` (SB3's default).
+
+    Raises:
+        ValueError: not a comma-separated list of positive integers.
+    """
+    if not spec.strip():
+        return None
+    try:
+        layers = [int(s) for s in spec.split(",")]
+    except ValueError:
+        layers = []
+    if not layers or any(k < 1 for k in layers):
+        raise ValueError(f"--net-arch must be comma-separated positive layer sizes such as 64,64, got {spec!r}")
+    return layers
 
 
 def _choices(f: dataclasses.Field) -> tuple[str, ...] | None:

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from .config import OFF_POLICY, TrainConfig
+from .config import OFF_POLICY, TrainConfig, net_arch_layers
 
 __all__ = [
     "CHECKPOINT_PREFIX",
@@ -150,6 +150,9 @@ def algo_kwargs(cfg: TrainConfig) -> dict[str, Any]:
         kw["buffer_size"] = cfg.buffer_size
         if cfg.batch_size:
             kw["batch_size"] = cfg.batch_size
+    layers = net_arch_layers(cfg.net_arch)
+    if layers is not None:
+        kw["policy_kwargs"] = {"net_arch": layers}
     return kw
 
 
@@ -255,6 +258,10 @@ def train(config: TrainConfig | None = None, /, **settings: Any) -> dict[str, An
     torch.set_num_threads(cfg.torch_threads)
     set_random_seed(cfg.seed)
     env = make_env(cfg)
+    if cfg.normalize_reward:  # Monitor sits inside: the metrics and the summary keep the raw returns
+        from stable_baselines3.common.vec_env import VecNormalize
+
+        env = VecNormalize(env, norm_obs=False, norm_reward=True, gamma=0.99)  # SB3 default gamma
     out.mkdir(parents=True, exist_ok=True)
     cls = getattr(sb3, cfg.algo.upper())
     off_policy = cfg.algo in OFF_POLICY
