@@ -17,6 +17,10 @@
   with ``safety/cumulative_cost``, ``safety/interventions`` and ``rollout/ep_return``;
 - ``checkpoints/``: periodic checkpoints (and the replay buffer of SAC/TD3), plus one at the end.
 
+``--normalize-reward`` scales the rewards the algorithm learns from by a running std of the return
+(observations untouched: the saved model acts on raw observations, as every operator does);
+``--net-arch 64,64`` sets the hidden layers (the zoo's SAC models use it to stay small).
+
 ``--resume`` loads the latest checkpoint of ``--out/checkpoints`` (and its replay buffer) and
 trains ``--timesteps`` *more* steps, keeping the step counter (``reset_num_timesteps=False``).
 The same ``--seed`` gives the same run (actions, returns) on the same machine. It ends with a
