@@ -38,7 +38,7 @@ def _rollout(env, op, seed, steps=60, op_seed=None):
 
 
 def test_every_registered_operator_is_covered():
-    assert set(SCRIPTED) == set(agents.OPERATORS)
+    assert set(SCRIPTED) == set(agents.OPERATORS) - set(agents.ZOO)  # the zoo: tests/test_zoo.py
 
 
 @pytest.mark.parametrize("env_id", ENVS)
