@@ -134,19 +134,16 @@ def _space_text(space: Any) -> str:
 
 
 def _check_spaces(spec: ZooModel, model: Any, env: Any) -> None:
-    """Raise ValueError unless ``env``'s observation and action spaces are the model's."""
+    """Raise ValueError unless ``env``'s spaces fit the model's: Box observations of the same shape
+    (their bounds, ``divergence_limit``, may differ) and Box actions of the same shape and bounds."""
     from gymnasium import spaces
 
     env_id = getattr(getattr(env, "spec", None), "id", None) or type(getattr(env, "unwrapped", env)).__name__
     for what, mine, theirs in (("observation", model.observation_space, env.observation_space),
                                ("action", model.action_space, env.action_space)):
-        same = (
-            isinstance(theirs, spaces.Box)
-            and isinstance(mine, spaces.Box)
-            and mine.shape == theirs.shape
-            and np.array_equal(mine.low, theirs.low)
-            and np.array_equal(mine.high, theirs.high)
-        )
+        same = isinstance(theirs, spaces.Box) and isinstance(mine, spaces.Box) and mine.shape == theirs.shape
+        if same and what == "action":
+            same = np.array_equal(mine.low, theirs.low) and np.array_equal(mine.high, theirs.high)
         if not same:
             raise ValueError(
                 f"operator {spec.name!r} was trained on {spec.env_id} ({what} space {_space_text(mine)}) and "

@@ -91,6 +91,18 @@ def test_a_wrong_env_is_refused_with_a_clear_message(name):
     env.close()
 
 
+def test_spaces_are_checked_by_shape_and_action_bounds():
+    # another divergence limit changes the observation bounds only: the model still fits
+    env = gym.make("safeshare/Box-v0", divergence_limit=1e3)
+    op = agents.make_operator("sb3_ppo_box", env)
+    assert op.predict(env.reset(seed=0)[0])[0].shape == (2,)
+    env.close()
+    env = gym.wrappers.RescaleAction(gym.make("safeshare/Box-v0"), np.full(2, -2.0, np.float32), np.full(2, 2.0, np.float32))
+    with pytest.raises(ValueError, match=r"action space Box\(2,\)"):
+        agents.make_operator("sb3_ppo_box", env)
+    env.close()
+
+
 def test_bad_names_and_envs_raise():
     env = gym.make("safeshare/Box-v0")
     with pytest.raises(ValueError, match="unknown zoo model 'sb3_nope'.*sb3_ppo_box"):
@@ -145,11 +157,29 @@ def test_zoo_section_in_a_tiny_report(tmp_path):
         assert r["intrusiveness_mean"] == rec["intrusiveness_mean"]
     assert rows[0]["interventions_per_min_mean"] is None
     assert rows[1]["interventions_per_min_mean"] >= 0.0 and rows[1]["violating_inner_steps"] == 0
+    (ep,) = [r for r in ev.results if r.operator == "sb3_ppo_box" and r.safety_filter == "state"]
+    assert rows[1]["interventions_per_min_mean"] == interventions_per_min(ep)
     report = write_report(tmp_path, ev, command="test").read_text()
     assert "## Learned operators: trained unfiltered vs trained behind the filter" in report
     assert "| PPO | none | none |" in report and "| PPO | none | state |" in report
+    with pytest.raises(TypeError, match="ev must be an Evaluation"):
+        zoo_rows(ev.records, "safeshare/Box-v0")  # type: ignore[arg-type]
     assert report.index("## Learned operators") < report.index("## Metrics")
     json.loads((tmp_path / "metrics.json").read_text())  # the rest of the report is still written
+
+
+def test_the_four_deployments_of_a_pair():
+    ops = ["sb3_sac_box_state", "sb3_sac_box"]
+    cfg = EvalConfig(envs=["safeshare/Box-v0"], operators={"safeshare/Box-v0": ops},
+                     filters=["state", None], episodes=1, progress=False)
+    rows = zoo_rows(evaluate(cfg), "safeshare/Box-v0")
+    assert [(r["operator"], r["trained"], r["deployed"]) for r in rows] == [
+        ("sb3_sac_box", "none", "none"), ("sb3_sac_box", "none", "state"),
+        ("sb3_sac_box_state", "state", "state"), ("sb3_sac_box_state", "state", "none"),
+    ]
+    assert all(r["algorithm"] == "SAC" for r in rows)
+    assert [r["interventions_per_min_mean"] is None for r in rows] == [True, False, False, True]
+    assert rows[1]["violating_inner_steps"] == rows[2]["violating_inner_steps"] == 0
 
 
 def test_no_zoo_section_without_zoo_operators(tmp_path):
