@@ -60,6 +60,10 @@ DEFAULT_OPERATORS: dict[str, tuple[str, ...]] = {
     "safeshare/Reach-v0": ("goal_reacher", "noisy"),
     "safeshare/Obstacle-v0": ("circle_tracker", "random_joystick", "wall_pusher"),
 }
+#: and the learned operators: the SB3 zoo's models (agents/zoo/), each on the env it was trained on
+for _name, _model in agents.ZOO.items():
+    DEFAULT_OPERATORS[_model.env_id] = DEFAULT_OPERATORS.get(_model.env_id, ()) + (_name,)
+del _name, _model
 #: filters of the default benchmark (None: unfiltered; a spec ``name[key=value,...]`` is that
 #: filter with these keyword arguments, :func:`parse_filter_spec`): the shared-control law under
 #: the paper's release (14) and the stricter releases (what chatter costs, what holding costs)
