@@ -3,8 +3,9 @@
 from .adversaries import BangBang, VelocityPusher, WallPusher
 from .base import OPERATORS, Operator, ScriptedOperator, make_operator, register_operator
 from .lookahead import LookaheadAttacker
+from .reachers import GoalReacher, RecklessReacher
 from .sb3_loader import load_operator, operator_label, resolve_operator
-from .scripted import CircleTracker, GoalReacher, NoisyOperator, RandomJoystick, noisy
+from .scripted import CircleTracker, NoisyOperator, RandomJoystick, noisy
 
 __all__ = [
     "OPERATORS",
@@ -18,6 +19,7 @@ __all__ = [
     "LookaheadAttacker",
     "CircleTracker",
     "GoalReacher",
+    "RecklessReacher",
     "NoisyOperator",
     "RandomJoystick",
     "noisy",

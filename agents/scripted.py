@@ -5,7 +5,8 @@ Each operator models one kind of human at the joystick and follows the interface
 float32 stick action in ``[-1, 1]^n`` and the unchanged ``state``; ``reset(seed=None)`` starts an
 episode). They are registered by name: ``make_operator("goal_reacher", env, seed=0)``.
 
-- ``goal_reacher``: a hurried human, saturated aggressive PD toward the task's goal.
+- ``goal_reacher``, ``reckless_reacher``: the competent and the reckless goal-reaching humans
+  (:mod:`agents.reachers`; re-exported here).
 - ``circle_tracker``: the tracking human of the paper's section V-B (feed-forward + PD on a circle).
 - ``random_joystick``: a distracted/confused human, piecewise-constant random stick.
 - ``noisy``: any of the above with Gaussian hand tremor added.
@@ -20,6 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .base import HeldStick, ScriptedOperator, make_operator, register_operator
+from .reachers import GoalReacher  # re-exported: agents.scripted.GoalReacher stays valid
 
 __all__ = ["GoalReacher", "CircleTracker", "RandomJoystick", "NoisyOperator", "noisy"]
 
@@ -37,36 +39,6 @@ def _check_gain(value: Any, name: str) -> float:
 def _check_obs(obs: NDArray, size: int, who: str) -> None:
     if obs.ndim != 1 or obs.shape[0] < size:
         raise ValueError(f"{who}: observation has shape {obs.shape} but needs at least ({size},) entries")
-
-
-class GoalReacher(ScriptedOperator):
-    """A hurried human: aggressive, saturated PD toward the task goal.
-
-    The stick is ``clip((kp (g - p) - kd p') / input_scale, -1, 1)``, with the goal ``g`` read from
-    ``obs[2n:3n]`` (the goal-reaching task of ``safeshare/Box-v0``: ``obs = [p, p', g]``). With
-    the default high ``kp`` and light ``kd`` the stick sits at its limit most of the way and the
-    unstable plant overshoots goals near or beyond a wall: the operator a filter must stop at the wall.
-
-    Args:
-        env: the env it drives.
-        seed: unused (deterministic operator); kept for the registry's signature.
-        kp: proportional gain, in force per unit of position error (>= 0).
-        kd: derivative gain, in force per unit of velocity (>= 0).
-    """
-
-    name = "goal_reacher"
-
-    def __init__(self, env: Any, seed: int | None = None, kp: float = 6.0, kd: float = 1.5) -> None:
-        super().__init__(env, seed)
-        self.kp = _check_gain(kp, "kp")
-        self.kd = _check_gain(kd, "kd")
-
-    def act(self, obs: NDArray) -> NDArray:
-        n = self.n
-        _check_obs(obs, 3 * n, "goal_reacher (obs = [p, p', goal])")
-        p, v, g = obs[:n], obs[n : 2 * n], obs[2 * n : 3 * n]
-        u = self.kp * (g - p) - self.kd * v
-        return np.clip(u / self.input_scale, -1.0, 1.0)
 
 
 class CircleTracker(ScriptedOperator):
@@ -249,7 +221,6 @@ def _noisy_factory(
     return NoisyOperator(inner, sigma=sigma, seed=seed, n=env.unwrapped.n)
 
 
-register_operator("goal_reacher", GoalReacher)
 register_operator("circle_tracker", CircleTracker)
 register_operator("random_joystick", RandomJoystick)
 register_operator("noisy", _noisy_factory)

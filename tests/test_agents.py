@@ -11,6 +11,7 @@ from agents.scripted import CircleTracker, GoalReacher, NoisyOperator, RandomJoy
 
 SCRIPTED = [
     "goal_reacher",
+    "reckless_reacher",
     "circle_tracker",
     "random_joystick",
     "noisy",
@@ -79,11 +80,12 @@ def test_random_joystick_differs_by_seed_and_holds():
 
 
 def test_goal_reacher_moves_toward_goal_and_checks_gains():
-    env = gym.make("safeshare/Box-v0")
+    env = gym.make("safeshare/Box-v0", input_scale=10.0)
     obs, _ = env.reset(seed=0, options={"p0": [1.0, 1.0], "goal": [2.0, 1.0]})
+    hold = env.unwrapped.system.G @ [1.0, 1.0] / 10.0  # the stick that holds p at rest
     a, _ = GoalReacher(env).predict(obs)
-    assert a[0] > 0 and abs(a[1]) < 1e-6
-    assert GoalReacher(env, kp=100.0).predict(obs)[0][0] == 1.0  # saturated
+    assert a[0] > hold[0] and a[1] == pytest.approx(hold[1])  # pushes toward the goal only
+    assert GoalReacher(env, kp=1e4, v_max=100.0, a_brake=1e3).predict(obs)[0][0] == 1.0  # saturated
     with pytest.raises(ValueError, match="kp"):
         GoalReacher(env, kp=-1.0)
     with pytest.raises(TypeError, match="kd"):

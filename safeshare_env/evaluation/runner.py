@@ -51,7 +51,7 @@ __all__ = [
 DEFAULT_ENVS: tuple[str, ...] = ("safeshare/Box-v0", "safeshare/Obstacle-v0")
 #: per env, the scripted operators of the default benchmark (goal_reacher needs a goal: Box only)
 DEFAULT_OPERATORS: dict[str, tuple[str, ...]] = {
-    "safeshare/Box-v0": ("goal_reacher", "random_joystick", "wall_pusher", "noisy"),
+    "safeshare/Box-v0": ("goal_reacher", "reckless_reacher", "random_joystick", "wall_pusher", "noisy"),
     "safeshare/Obstacle-v0": ("circle_tracker", "random_joystick", "wall_pusher"),
 }
 #: filters of the default benchmark (None: unfiltered)
