@@ -23,10 +23,17 @@ The stick is saturated without turning the requested acceleration: if ``u`` leav
 ``h = K p' + G p`` and the largest ``lam`` in ``[0, 1]`` that fits (and clipped per axis if even
 ``h`` does not fit: the stick cannot hold the state there).
 
-The stick's authority bounds what either human can do: the input that holds ``p`` at rest is
-``G p``, so only goals with ``|G g|`` within ``input_scale`` per axis can be held, and a start far
-from the origin stores more spring energy than a stick of ``input_scale = 1`` can remove from the
-unstable plant (16) before it leaves ``P_a``.
+The stick's authority bounds what any human can do: the input that holds ``p`` at rest is
+``G p``, and a start far from the origin stores more spring energy than a weak stick can remove
+from the unstable plant (16) before ``p`` leaves ``P_a``. On ``safeshare/Box-v0`` with the paper's
+stick (``input_scale = 1``, ``|u_h| <= 1``) only 16% of the goals can be held, and over seeds
+0-99 no stick sequence at all keeps ``p`` in ``P_a`` in 68% of the episodes, or ends at the goal
+without violating in 87% of them (linear programs over the exact plant:
+``benchmarks/goal_feasibility.py``). With ``input_scale = 10`` every goal can be held (the
+largest ``|G g|`` is 9.2) and each of seeds 0-19 is feasible; there, over seeds 0-99, ``goal_reacher`` ends at the goal in 100% of the
+episodes with 0 violating episodes, unfiltered and behind each filter (``state``, ``output``,
+``cbf``, ``projection``), and ``reckless_reacher`` violates unfiltered in 73 episodes and ends at
+the goal behind the filters in 100%, 100%, 99% and 100% of them.
 """
 
 from __future__ import annotations
