@@ -30,10 +30,11 @@ stick (``input_scale = 1``, ``|u_h| <= 1``) only 16% of the goals can be held, a
 0-99 no stick sequence at all keeps ``p`` in ``P_a`` in 68% of the episodes, or ends at the goal
 without violating in 87% of them (linear programs over the exact plant:
 ``benchmarks/goal_feasibility.py``). With ``input_scale = 10`` every goal can be held (the
-largest ``|G g|`` is 9.2) and each of seeds 0-19 is feasible; there, over seeds 0-99, ``goal_reacher`` ends at the goal in 100% of the
-episodes with 0 violating episodes, unfiltered and behind each filter (``state``, ``output``,
-``cbf``, ``projection``), and ``reckless_reacher`` violates unfiltered in 73 episodes and ends at
-the goal behind the filters in 100%, 100%, 99% and 100% of them.
+largest ``|G g|`` over the goals is below 9.0) and each of seeds 0-19 is feasible. There, over seeds 0-99,
+``goal_reacher`` ends at the goal in 100% of the episodes with 0 violating episodes, unfiltered
+and behind each filter (``state``, ``output``, ``cbf``, ``projection``); ``reckless_reacher``
+violates unfiltered in 73 episodes and ends at the goal behind the filters in 100%, 100%, 99% and
+100% of them.
 """
 
 from __future__ import annotations
@@ -102,7 +103,10 @@ class _VelocityReferenceReacher(ScriptedOperator):
     def act(self, obs: NDArray) -> NDArray:
         n = self.n
         if obs.ndim != 1 or obs.shape[0] < 3 * n:
-            raise ValueError(f"{self.name}: observation has shape {obs.shape} but needs at least ({3 * n},) entries (obs = [p, p', goal])")
+            raise ValueError(
+                f"{self.name}: observation has shape {obs.shape} but needs at least ({3 * n},) entries "
+                "(obs = [p, p', goal])"
+            )
         p, v, g = obs[:n], obs[n : 2 * n], obs[2 * n : 3 * n]
         e = g - p
         d = float(np.linalg.norm(e))
@@ -223,7 +227,9 @@ class RecklessReacher(GoalReacher):
             rows = np.ones(obs.shape[0], dtype=bool)
         if starts is not None:
             if starts.shape[0] != obs.shape[0]:
-                raise ValueError(f"episode_start has {starts.shape[0]} flags for a batch of {obs.shape[0]} observations")
+                raise ValueError(
+                    f"episode_start has {starts.shape[0]} flags for a batch of {obs.shape[0]} observations"
+                )
             rows = rows | starts
         actions = []
         for i, o in enumerate(obs):

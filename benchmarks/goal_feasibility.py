@@ -95,12 +95,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--episodes", type=int, default=20, help="seeded episodes 0..N-1 (default 20)")
     ap.add_argument("--scales", default="1,5,10", help="input_scale values, comma-separated (default 1,5,10)")
-    ap.add_argument("--radius", type=float, default=0.07, help="per-axis distance to the goal at the end (default 0.07)")
+    ap.add_argument("--radius", type=float, default=0.07,
+                    help="per-axis distance to the goal at the end (default 0.07)")
     ap.add_argument("--check-every", type=int, default=2, help="inner steps between state checks (default 2)")
     ns = ap.parse_args(argv)
     if ns.episodes < 1 or ns.check_every < 1 or not ns.radius > 0:
         ap.error("--episodes and --check-every must be >= 1 and --radius > 0")
-    print("| input_scale | episodes | safe (some stick keeps p in P_a) | reach (and ends at the goal) | goal holdable at rest |")
+    print("| input_scale | episodes | safe (some stick keeps p in P_a) | reach (and ends at the goal) "
+          "| goal holdable at rest |")
     print("|---|---|---|---|---|")
     for scale in (float(s) for s in ns.scales.split(",")):
         env = gym.make("safeshare/Box-v0", input_scale=scale)
