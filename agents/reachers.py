@@ -29,8 +29,8 @@ from the unstable plant (16) before ``p`` leaves ``P_a``. On ``safeshare/Box-v0`
 stick (``input_scale = 1``, ``|u_h| <= 1``) only 16% of the goals can be held, and over seeds
 0-99 no stick sequence at all keeps ``p`` in ``P_a`` in 68% of the episodes, or ends at the goal
 without violating in 87% of them (linear programs over the exact plant:
-``benchmarks/goal_feasibility.py``). With ``input_scale = 10`` every goal can be held (the
-largest ``|G g|`` over the goals is below 9.0) and each of seeds 0-19 is feasible. There, over seeds 0-99,
+``benchmarks/goal_feasibility.py``). With ``input_scale = 10`` every goal can be held
+(``|G g| < 9`` over the goals) and each of seeds 0-19 is feasible. There, over seeds 0-99,
 ``goal_reacher`` ends at the goal in 100% of the episodes with 0 violating episodes, unfiltered
 and behind each filter (``state``, ``output``, ``cbf``, ``projection``); ``reckless_reacher``
 violates unfiltered in 73 episodes and ends at the goal behind the filters in 100%, 100%, 99% and
