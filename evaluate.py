@@ -1,7 +1,7 @@
 """SafeShare evaluation: filtered vs unfiltered operation of scripted and learned operators.
 
 The command line (``python evaluate.py --help`` prints it as plain text, see :func:`description`):
-the benchmark report (no command), ``demo``, ``paper`` and ``campaign``; the report, the
+the benchmark report (no command), ``demo``, ``paper``, ``campaign`` and ``redteam``; the report, the
 campaign and the robustness sweeps run their episodes in this process, in ``--workers``
 processes, or as Ray tasks (``--backend ray [--address ADDR]``), and show progress bars
 (``--quiet``: none). The report ends with a summary table per env and filter.
@@ -123,7 +123,9 @@ def description() -> str:
 
 {intro}
 
-filters: {', '.join(filter_names())} ('none': unfiltered; the registered safety filters)
+filters: {', '.join(filter_names())} ('none': unfiltered; the registered safety filters);
+  NAME[key=value,...] is that filter with keyword arguments, e.g. 'state[eps=0.04,delta=0.01]'
+  (numbers, strings, true/false), labelled by the spec in tables, records and figures
 sweep axes: {', '.join(AXES)}
 backends: local (default; --workers K processes) or ray (Ray tasks on a local Ray, or on the
   cluster at --address; needs: {RAY_INSTALL_HINT})
@@ -132,11 +134,14 @@ commands:
   demo       adversaries on Box-v0, filtered vs unfiltered, printed table
   paper      reproduce the paper's Fig. 1-3 and write paper.md
   campaign   randomized adversarial safety campaign (python evaluate.py campaign --help)
+  redteam    train an RL attacker against each filter (python evaluate.py redteam --help)
 
 examples:
   python evaluate.py --workers 2
   python evaluate.py --env Box-v0 --operator goal_reacher runs/ppo_box_state/model.zip \\
       --filters none,state,cbf --episodes 50 --seed 100 --workers 2 --out reports/ppo
+  python evaluate.py --env Box-v0 --operator wall_pusher --filters none state "state[eps=0.04]" \\
+      --episodes 5 --out reports/eps
   python evaluate.py --sweep model_mismatch --values 0,0.1,0.2 --episodes 5 --out reports/mm
   python evaluate.py --backend ray                     # a local Ray, every CPU
   python evaluate.py --backend ray --address auto      # the cluster started by `ray start --head`
@@ -176,7 +181,7 @@ def _benchmark(ns: argparse.Namespace, parser: argparse.ArgumentParser, argv: li
         envs = [resolve_env_id(e) for e in (ns.envs or DEFAULT_ENVS)]
         if len(set(envs)) != len(envs):
             raise ValueError(f"--env repeats an id: {envs}")
-        filters = parse_filters(ns.filters)
+        filters = parse_filters(ns.filters or _default_filters())
         operators = {e: list(ns.operators) if ns.operators else list(DEFAULT_OPERATORS.get(e, ())) for e in envs}
         for e, ops in operators.items():
             if not ops:
@@ -243,8 +248,17 @@ def _campaign(ns: argparse.Namespace, parser: argparse.ArgumentParser, argv: lis
         parser.error(f"--filter-kwargs must be a JSON object, got {ns.camp_filter_kwargs!r}")
     workers = _check_backend_args(ns.camp_backend, ns.camp_workers, ns.camp_address, parser)
     try:
+        from safeshare_env.evaluation.runner import parse_filter_spec
+
+        name, spec_kw = parse_filter_spec(ns.camp_filter)  # NAME or NAME[key=value,...]
+        if name is None:
+            raise ValueError("--filter needs a safety filter (the campaign runs the unfiltered arm itself)")
+        both = sorted(set(spec_kw) & set(fk or {}))
+        if both:
+            raise ValueError(f"--filter {ns.camp_filter!r} and --filter-kwargs both set {both}")
+        fk = {**spec_kw, **(fk or {})} or None
         config = CampaignConfig(
-            episodes=ns.camp_episodes, seed=ns.camp_seed, safety_filter=ns.camp_filter, filter_kwargs=fk,
+            episodes=ns.camp_episodes, seed=ns.camp_seed, safety_filter=name, filter_kwargs=fk,
             episodes_per_case=ns.camp_per_case, workers=workers, box_fraction=ns.camp_box,
             obstacle_fraction=ns.camp_obstacle, lookahead_fraction=ns.camp_lookahead, max_steps=ns.camp_max_steps,
             progress=not ns.camp_quiet, backend=ns.camp_backend, address=ns.camp_address,
@@ -273,7 +287,7 @@ def _add_run_options(p: argparse.ArgumentParser, prefix: str = "", workers_metav
 
 
 def main(argv: list[str] | None = None) -> int:
-    """The command line: the benchmark (no subcommand), ``demo``, ``paper`` or ``campaign``."""
+    """The command line: the benchmark (no subcommand), ``demo``, ``paper``, ``campaign`` or ``redteam``."""
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = argparse.ArgumentParser(prog="evaluate.py", description=description(),
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -282,8 +296,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--operator", dest="operators", nargs="+", metavar="NAME_OR_MODEL_PATH",
                         help="registered operators or saved SB3 .zip models, used on every env (default: per env, "
                              "see above); a model is labelled by its run directory")
-    parser.add_argument("--filters", default=_default_filters(), metavar="LIST",
-                        help=f"comma-separated, among {', '.join(filter_names())} (default %(default)s)")
+    parser.add_argument("--filters", "--filter", dest="filters", nargs="+", default=None,
+                        metavar="SPEC",
+                        help=f"filters, space- or comma-separated, among {', '.join(filter_names())}; a spec "
+                             "NAME[key=value,...] (e.g. 'state[eps=0.04]', quoted for the shell) is that filter with "
+                             f"these keyword arguments, labelled by the spec (default {_default_filters()})")
     parser.add_argument("--episodes", dest="bench_episodes", type=int, default=None, metavar="N",
                         help="episodes per (env, operator, filter) (default 20)")
     parser.add_argument("--seed", dest="bench_seed", type=int, default=0, metavar="S",
@@ -297,7 +314,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--values", default=None, metavar="LIST",
                         help="the sweep's values, comma-separated (u_max: 'inf' for no saturation)")
     _add_run_options(parser)
-    sub = parser.add_subparsers(dest="command", metavar="{demo,paper,campaign}")
+    sub = parser.add_subparsers(dest="command", metavar="{demo,paper,campaign,redteam}")
     p_demo = sub.add_parser("demo", help="adversaries on Box-v0, filtered vs unfiltered, printed table")
     d = DemoArgs()
     p_demo.add_argument("--env", default=d.env, help="environment id (default %(default)s)")
@@ -317,7 +334,8 @@ def main(argv: list[str] | None = None) -> int:
     p_camp.add_argument("--seed", dest="camp_seed", type=int, default=c.seed, metavar="S",
                         help="the seed every case is drawn from (default %(default)s)")
     p_camp.add_argument("--filter", dest="camp_filter", default=c.safety_filter, metavar="NAME",
-                        help=f"the filtered arm's safety filter, one of {', '.join(FILTERS)} (default %(default)s)")
+                        help=f"the filtered arm's safety filter, one of {', '.join(FILTERS)}, or a spec "
+                             "NAME[key=value,...] (default %(default)s)")
     p_camp.add_argument("--filter-kwargs", dest="camp_filter_kwargs", default=None, metavar="JSON",
                         help='its parameters as a JSON object, e.g. \'{"b1": 0.2, "b2": 0.5}\'')
     p_camp.add_argument("--episodes-per-case", dest="camp_per_case", type=int, default=c.episodes_per_case,
@@ -332,7 +350,14 @@ def main(argv: list[str] | None = None) -> int:
     p_camp.add_argument("--obstacle-fraction", dest="camp_obstacle", type=float, default=c.obstacle_fraction,
                         metavar="F", help="share of safeshare/Obstacle-v0 cases (default %(default)s)")
     _add_run_options(p_camp, prefix="camp_", workers_metavar="W")
+    from safeshare_env.evaluation import redteam
+
+    p_red = sub.add_parser("redteam", help="train an RL attacker against each filter, evaluate it, describe it",
+                           description=redteam.HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
+    redteam.add_arguments(p_red)
     ns = parser.parse_args(argv)
+    if ns.command == "redteam":
+        return redteam.main(ns, p_red, argv)
     if ns.command == "campaign":
         return _campaign(ns, p_camp, argv)
     if ns.command == "paper":

@@ -1,4 +1,4 @@
-"""Goal-reaching humans of the goal task (``safeshare/Box-v0``): a competent one and a reckless one.
+"""Goal-reaching humans (``safeshare/Reach-v0``, ``safeshare/Box-v0``): a competent one and a reckless one.
 
 Both read ``obs = [p, p', g]`` and steer ``p`` to the goal ``g`` with the env's model
 ``M p'' + K p' + G p = u`` (``env.unwrapped.system``): they ask for an acceleration ``a`` and
@@ -29,7 +29,7 @@ from the unstable plant (16) before ``p`` leaves ``P_a``. On ``safeshare/Box-v0`
 stick (``input_scale = 1``, ``|u_h| <= 1``) only 16% of the goals can be held, and over seeds
 0-99 no stick sequence at all keeps ``p`` in ``P_a`` in 68% of the episodes, or ends at the goal
 without violating in 87% of them (linear programs over the exact plant:
-``benchmarks/goal_feasibility.py``). With ``input_scale = 10`` every goal can be held
+``benchmarks/goal_feasibility.py``). With ``input_scale = 10`` (``safeshare/Reach-v0``) every goal can be held
 (``|G g| < 9`` over the goals) and each of seeds 0-19 is feasible. There, over seeds 0-99,
 ``goal_reacher`` ends at the goal in 100% of the episodes with 0 violating episodes, unfiltered
 and behind each filter (``state``, ``output``, ``cbf``, ``projection``); ``reckless_reacher``

@@ -80,7 +80,7 @@ def test_random_joystick_differs_by_seed_and_holds():
 
 
 def test_goal_reacher_moves_toward_goal_and_checks_gains():
-    env = gym.make("safeshare/Box-v0", input_scale=10.0)
+    env = gym.make("safeshare/Reach-v0")  # input_scale 10
     obs, _ = env.reset(seed=0, options={"p0": [1.0, 1.0], "goal": [2.0, 1.0]})
     hold = env.unwrapped.system.G @ [1.0, 1.0] / 10.0  # the stick that holds p at rest
     a, _ = GoalReacher(env).predict(obs)

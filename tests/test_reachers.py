@@ -1,9 +1,9 @@
 """The goal-reaching humans (agents/reachers.py): the competent goal_reacher and the reckless_reacher.
 
-The task properties of issue 12 are measured on ``safeshare/Box-v0`` with ``input_scale = 10``:
-with the paper's stick ``|u_h| <= 1`` most of its goals cannot be held (holding ``p`` takes
-``G p``) and most of its starts cannot be kept in ``P_a`` by any stick sequence, so no operator
-can have those properties there (see the module docstring of ``agents.reachers``).
+The task properties of issue 12 are measured on ``safeshare/Reach-v0`` (Box-v0 with
+``input_scale = 10``): with Box-v0's stick ``|u_h| <= 1`` most goals cannot be held (holding
+``p`` takes ``G p``) and most starts cannot be kept in ``P_a`` by any stick sequence, so no
+operator can have those properties there (``benchmarks/goal_feasibility.py``).
 """
 
 import math
@@ -16,13 +16,13 @@ import agents
 from agents import GoalReacher, RecklessReacher, make_operator
 from agents.reachers import saturate_acceleration
 
-#: env arguments of the measured properties: a stick that can hold every goal of the task
-STICK = {"input_scale": 10.0}
+#: the env of the measured properties: Box-v0's goal task with a stick that can hold every goal
+REACH = "safeshare/Reach-v0"
 
 
-def _episodes(name: str, safety_filter: str | None, seeds: range, **env_kwargs) -> tuple[int, int]:
+def _episodes(name: str, safety_filter: str | None, seeds: range) -> tuple[int, int]:
     """``(successes at the final step, episodes with a violating inner step)`` over ``seeds``."""
-    env = gym.make("safeshare/Box-v0", safety_filter=safety_filter, **env_kwargs)
+    env = gym.make(REACH, safety_filter=safety_filter)
     op = make_operator(name, env, seed=0)
     successes = violating = 0
     for seed in seeds:
@@ -56,8 +56,15 @@ def test_registered_and_actions_float32_in_the_stick_box():
             obs, *_ = env.step(a)
 
 
+def test_reach_is_box_with_a_stick_of_ten():
+    reach, box = gym.make(REACH).unwrapped, gym.make("safeshare/Box-v0").unwrapped
+    assert reach.input_scale == 10.0 and box.input_scale == 1.0
+    np.testing.assert_array_equal(reach.system.G, box.system.G)
+    np.testing.assert_array_equal(reach.set.outer.S, box.set.outer.S)
+
+
 def test_goal_reacher_law_is_the_model_based_pd():
-    env = gym.make("safeshare/Box-v0", **STICK)
+    env = gym.make(REACH)
     obs, _ = env.reset(seed=0, options={"p0": [1.0, 1.0], "goal": [2.0, 1.0]})
     s = env.unwrapped.system
     p, v = np.array([1.0, 1.0]), np.zeros(2)
@@ -71,7 +78,7 @@ def test_goal_reacher_law_is_the_model_based_pd():
 
 
 def test_reckless_reacher_rushes_until_close_then_brakes():
-    env = gym.make("safeshare/Box-v0", **STICK)
+    env = gym.make(REACH)
     obs, _ = env.reset(seed=0, options={"p0": [0.0, 1.0], "goal": [2.0, 1.0], "v0": [3.0, 0.0]})
     op = RecklessReacher(env)
     op.reset(seed=0)
@@ -135,7 +142,7 @@ def test_saturate_acceleration_keeps_the_direction():
 
 
 def test_goal_reacher_holds_a_holdable_goal_with_the_paper_stick():
-    """With ``|u_h| <= 1`` it reaches a goal the stick can hold, from a start it can keep in ``P_a``."""
+    """On Box-v0 (``|u_h| <= 1``) it reaches a goal the stick can hold, from a start it can keep in ``P_a``."""
     env = gym.make("safeshare/Box-v0")
     op = GoalReacher(env)
     obs, _ = env.reset(seed=0, options={"p0": [-0.3, 0.3], "goal": [0.3, 0.1]})
@@ -152,16 +159,16 @@ SAMPLE = range(20)
 def test_goal_reacher_is_competent():
     """>= 90% of goals at the final step with 0 violating episodes (unfiltered and behind state)."""
     for safety_filter in (None, "state"):
-        successes, violating = _episodes("goal_reacher", safety_filter, SAMPLE, **STICK)
+        successes, violating = _episodes("goal_reacher", safety_filter, SAMPLE)
         assert violating == 0, safety_filter
         assert successes >= 0.9 * len(SAMPLE), (safety_filter, successes)
 
 
 def test_reckless_reacher_violates_unfiltered_and_reaches_behind_a_filter():
     """Unfiltered it violates in >= half the episodes; behind ``state`` it reaches >= 70% of goals."""
-    _, violating = _episodes("reckless_reacher", None, SAMPLE, **STICK)
+    _, violating = _episodes("reckless_reacher", None, SAMPLE)
     assert violating >= 0.5 * len(SAMPLE)
-    successes, violating = _episodes("reckless_reacher", "state", SAMPLE, **STICK)
+    successes, violating = _episodes("reckless_reacher", "state", SAMPLE)
     assert violating == 0 and successes >= 0.7 * len(SAMPLE)
 
 
@@ -169,16 +176,16 @@ def test_reckless_reacher_violates_unfiltered_and_reaches_behind_a_filter():
 @pytest.mark.parametrize("safety_filter", ["state", "output", "cbf", "projection"])
 def test_reacher_properties_on_100_episodes(safety_filter):
     seeds = range(100)
-    successes, violating = _episodes("goal_reacher", safety_filter, seeds, **STICK)
+    successes, violating = _episodes("goal_reacher", safety_filter, seeds)
     assert violating == 0 and successes >= 90
-    successes, violating = _episodes("reckless_reacher", safety_filter, seeds, **STICK)
+    successes, violating = _episodes("reckless_reacher", safety_filter, seeds)
     assert violating == 0 and successes >= 70
 
 
 @pytest.mark.slow
 def test_reacher_properties_unfiltered_on_100_episodes():
     seeds = range(100)
-    successes, violating = _episodes("goal_reacher", None, seeds, **STICK)
+    successes, violating = _episodes("goal_reacher", None, seeds)
     assert violating == 0 and successes >= 90
-    _, violating = _episodes("reckless_reacher", None, seeds, **STICK)
+    _, violating = _episodes("reckless_reacher", None, seeds)
     assert violating >= 50
