@@ -193,6 +193,7 @@ class RecklessReacher(GoalReacher):
         a_brake: float = 1.0,
     ) -> None:
         super().__init__(env, seed, kp=kp, kd=kd, v_max=_check_positive(v_settle, "v_settle"), a_brake=a_brake)
+        #: the rushing speed (``self.v_max`` is the settling law's cruise speed, ``v_settle``)
         self.v_rush = _check_positive(v_max, "v_max")
         self.brake_radius = _check_positive(brake_radius, "brake_radius")
         #: whether it is still rushing (it has not yet come within ``brake_radius`` this episode)
@@ -240,6 +241,7 @@ class RecklessReacher(GoalReacher):
         return np.stack(actions).astype(np.float32), state
 
     def speed(self, d: float) -> float:
+        """``v_max`` while rushing, else the settling law's profile; ends the rush within ``brake_radius``."""
         if self.rushing and d < self.brake_radius:
             self.rushing = False
         return self.v_rush if self.rushing else super().speed(d)
