@@ -3,9 +3,10 @@
 from .adversaries import BangBang, VelocityPusher, WallPusher
 from .base import OPERATORS, Operator, ScriptedOperator, make_operator, register_operator
 from .lookahead import LookaheadAttacker
+from .reachers import GoalReacher, RecklessReacher
 from .sb3_loader import load_operator, operator_label, resolve_operator
 from .sb3_zoo import ZOO, ZooOperator, load_zoo_operator
-from .scripted import CircleTracker, GoalReacher, NoisyOperator, RandomJoystick, noisy
+from .scripted import CircleTracker, NoisyOperator, RandomJoystick, noisy
 
 __all__ = [
     "OPERATORS",
@@ -19,6 +20,7 @@ __all__ = [
     "LookaheadAttacker",
     "CircleTracker",
     "GoalReacher",
+    "RecklessReacher",
     "NoisyOperator",
     "RandomJoystick",
     "noisy",

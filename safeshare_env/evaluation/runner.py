@@ -57,7 +57,7 @@ DEFAULT_ENVS: tuple[str, ...] = ("safeshare/Box-v0", "safeshare/Reach-v0", "safe
 #: per env, the operators of the default benchmark (the goal operators on Reach-v0, whose stick can do the task)
 DEFAULT_OPERATORS: dict[str, tuple[str, ...]] = {
     "safeshare/Box-v0": ("random_joystick", "wall_pusher"),
-    "safeshare/Reach-v0": ("goal_reacher", "noisy"),
+    "safeshare/Reach-v0": ("goal_reacher", "reckless_reacher", "noisy"),
     "safeshare/Obstacle-v0": ("circle_tracker", "random_joystick", "wall_pusher"),
 }
 #: and the learned operators: the SB3 zoo's models (agents/zoo/), each on the env it was trained on
