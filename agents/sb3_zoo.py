@@ -2,11 +2,11 @@
 
 Each model lives in ``agents/zoo/<name>/`` as the ``model.zip`` and ``config.json`` that
 ``train.py`` wrote (``agents/zoo/README.md`` lists the command that made each one). They are
-registered operators: ``agents.make_operator("sb3_ppo_box", env)`` loads the shipped model for
+registered operators: ``agents.make_operator("sb3_ppo_reach", env)`` loads the shipped model for
 ``env`` (torch and stable-baselines3 are imported then, not with :mod:`agents`).
 
-- ``sb3_ppo_box``, ``sb3_sac_box``: PPO and SAC trained on ``safeshare/Box-v0`` unfiltered;
-- ``sb3_ppo_box_state``, ``sb3_sac_box_state``: the same trained behind the ``state`` filter.
+- ``sb3_ppo_reach``, ``sb3_sac_reach``: PPO and SAC trained on ``safeshare/Reach-v0`` unfiltered;
+- ``sb3_ppo_reach_state``, ``sb3_sac_reach_state``: the same trained behind the ``state`` filter.
 
 A model fits only envs with the observation and action spaces it was trained on: loading one on
 another env (``safeshare/Obstacle-v0``: 8 observations, not 6) raises ``ValueError``.
@@ -72,10 +72,10 @@ class ZooModel:
 ZOO: dict[str, ZooModel] = {
     m.name: m
     for m in (
-        ZooModel("sb3_ppo_box", "PPO", "safeshare/Box-v0", None),
-        ZooModel("sb3_ppo_box_state", "PPO", "safeshare/Box-v0", "state"),
-        ZooModel("sb3_sac_box", "SAC", "safeshare/Box-v0", None),
-        ZooModel("sb3_sac_box_state", "SAC", "safeshare/Box-v0", "state"),
+        ZooModel("sb3_ppo_reach", "PPO", "safeshare/Reach-v0", None),
+        ZooModel("sb3_ppo_reach_state", "PPO", "safeshare/Reach-v0", "state"),
+        ZooModel("sb3_sac_reach", "SAC", "safeshare/Reach-v0", None),
+        ZooModel("sb3_sac_reach_state", "SAC", "safeshare/Reach-v0", "state"),
     )
 }
 

@@ -193,7 +193,7 @@ def test_cli_help_and_bad_values(capsys) -> None:
         import evaluate
     finally:
         sys.path.pop(0)
-    for args, message in ((["--filter", "magic"], "unknown safety filter 'magic'"),
+    for args, message in ((["--filter", "magic"], "unknown filter(s) ['magic']"),
                           (["--episodes", "0"], "episodes must be an int >= 1"),
                           (["--filter-kwargs", "[1]"], "--filter-kwargs must be a JSON object")):
         with pytest.raises(SystemExit) as exc:

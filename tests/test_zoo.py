@@ -23,11 +23,11 @@ NAMES = sorted(ZOO)
 
 
 def test_the_zoo_is_ppo_and_sac_trained_unfiltered_and_behind_state():
-    assert NAMES == ["sb3_ppo_box", "sb3_ppo_box_state", "sb3_sac_box", "sb3_sac_box_state"]
+    assert NAMES == ["sb3_ppo_reach", "sb3_ppo_reach_state", "sb3_sac_reach", "sb3_sac_reach_state"]
     for name in NAMES:
         m = ZOO[name]
         assert name.startswith("sb3_") and name in agents.OPERATORS
-        assert m.env_id == "safeshare/Box-v0"
+        assert m.env_id == "safeshare/Reach-v0"
         assert m.train_filter == ("state" if name.endswith("_state") else None)
         assert m.algo == name.split("_")[1].upper()
 
@@ -35,7 +35,7 @@ def test_the_zoo_is_ppo_and_sac_trained_unfiltered_and_behind_state():
 @pytest.mark.parametrize("name", NAMES)
 @pytest.mark.parametrize("filt", [None, "state"])
 def test_each_zoo_operator_loads_and_acts_in_bounds(name, filt):
-    env = gym.make("safeshare/Box-v0", safety_filter=filt)
+    env = gym.make("safeshare/Reach-v0", safety_filter=filt)
     op = agents.make_operator(name, env, seed=0)
     assert isinstance(op, ZooOperator) and op.spec is ZOO[name]
     op.reset(seed=0)
@@ -82,10 +82,10 @@ def test_shipped_files_are_small_and_the_config_records_the_command(name):
     assert f"`{name}`" in readme
 
 
-@pytest.mark.parametrize("name", ["sb3_ppo_box", "sb3_sac_box_state"])
+@pytest.mark.parametrize("name", ["sb3_ppo_reach", "sb3_sac_reach_state"])
 def test_a_wrong_env_is_refused_with_a_clear_message(name):
     env = gym.make("safeshare/Obstacle-v0")
-    with pytest.raises(ValueError, match=r"trained on safeshare/Box-v0 \(observation space Box\(6,\)\).*"
+    with pytest.raises(ValueError, match=r"trained on safeshare/Reach-v0 \(observation space Box\(6,\)\).*"
                                          r"Obstacle-v0.*Box\(8,\)"):
         agents.make_operator(name, env)
     env.close()
@@ -93,37 +93,37 @@ def test_a_wrong_env_is_refused_with_a_clear_message(name):
 
 def test_spaces_are_checked_by_shape_and_action_bounds():
     # another divergence limit changes the observation bounds only: the model still fits
-    env = gym.make("safeshare/Box-v0", divergence_limit=1e3)
-    op = agents.make_operator("sb3_ppo_box", env)
+    env = gym.make("safeshare/Reach-v0", divergence_limit=1e3)
+    op = agents.make_operator("sb3_ppo_reach", env)
     assert op.predict(env.reset(seed=0)[0])[0].shape == (2,)
     env.close()
-    env = gym.wrappers.RescaleAction(gym.make("safeshare/Box-v0"), np.full(2, -2.0, np.float32), np.full(2, 2.0, np.float32))
+    env = gym.wrappers.RescaleAction(gym.make("safeshare/Reach-v0"), np.full(2, -2.0, np.float32), np.full(2, 2.0, np.float32))
     with pytest.raises(ValueError, match=r"action space Box\(2,\)"):
-        agents.make_operator("sb3_ppo_box", env)
+        agents.make_operator("sb3_ppo_reach", env)
     env.close()
 
 
 def test_bad_names_and_envs_raise():
-    env = gym.make("safeshare/Box-v0")
-    with pytest.raises(ValueError, match="unknown zoo model 'sb3_nope'.*sb3_ppo_box"):
+    env = gym.make("safeshare/Reach-v0")
+    with pytest.raises(ValueError, match="unknown zoo model 'sb3_nope'.*sb3_ppo_reach"):
         load_zoo_operator("sb3_nope", env)
     with pytest.raises(TypeError, match="zoo model name must be a str"):
         zoo_model(3)  # type: ignore[arg-type]
     with pytest.raises(TypeError, match="env must be a Gymnasium env"):
-        load_zoo_operator("sb3_ppo_box", None)
+        load_zoo_operator("sb3_ppo_reach", None)
     env.close()
 
 
 def test_the_default_report_evaluates_the_zoo_on_box():
-    assert set(NAMES) <= set(DEFAULT_OPERATORS["safeshare/Box-v0"])
+    assert set(NAMES) <= set(DEFAULT_OPERATORS["safeshare/Reach-v0"])
     assert not set(NAMES) & set(DEFAULT_OPERATORS["safeshare/Obstacle-v0"])
-    assert set(NAMES) <= set(EvalConfig().operators["safeshare/Box-v0"])
+    assert set(NAMES) <= set(EvalConfig().operators["safeshare/Reach-v0"])
 
 
 def _episode(safety_filter, events, intervened, dt=0.05):
     steps = len(intervened)
     return EpisodeResult(
-        env_id="safeshare/Box-v0", operator="x", safety_filter=safety_filter, seed=0, episode=0, dt=dt,
+        env_id="safeshare/Reach-v0", operator="x", safety_filter=safety_filter, seed=0, episode=0, dt=dt,
         n_inner=10, positions=np.zeros((steps + 1, 2)), violations=np.zeros(steps, dtype=np.int64),
         intervened=np.asarray(intervened, dtype=bool), margins=np.ones(steps), intrusion=np.zeros(steps),
         rewards=np.zeros(steps), tracking_errors=np.zeros(0), final_success=False,
@@ -144,38 +144,38 @@ def test_interventions_per_min_counts_engagements():
 
 
 def test_zoo_section_in_a_tiny_report(tmp_path):
-    cfg = EvalConfig(envs=["safeshare/Box-v0"], operators={"safeshare/Box-v0": ["goal_reacher", "sb3_ppo_box"]},
+    cfg = EvalConfig(envs=["safeshare/Reach-v0"], operators={"safeshare/Reach-v0": ["goal_reacher", "sb3_ppo_reach"]},
                      filters=[None, "state"], episodes=1, progress=False)
     ev = evaluate(cfg)
-    rows = zoo_rows(ev, "safeshare/Box-v0")
+    rows = zoo_rows(ev, "safeshare/Reach-v0")
     assert [(r["trained"], r["deployed"]) for r in rows] == [("none", "none"), ("none", "state")]
     recs = {(r["operator"], r["filter"]): r for r in ev.records}
     for r in rows:
-        rec = recs[("sb3_ppo_box", r["deployed"])]
+        rec = recs[("sb3_ppo_reach", r["deployed"])]
         assert r["algorithm"] == "PPO" and r["return_mean"] == rec["return_mean"]
         assert r["violating_inner_steps"] == rec["violating_inner_steps"]
         assert r["intrusiveness_mean"] == rec["intrusiveness_mean"]
     assert rows[0]["interventions_per_min_mean"] is None
     assert rows[1]["interventions_per_min_mean"] >= 0.0 and rows[1]["violating_inner_steps"] == 0
-    (ep,) = [r for r in ev.results if r.operator == "sb3_ppo_box" and r.safety_filter == "state"]
+    (ep,) = [r for r in ev.results if r.operator == "sb3_ppo_reach" and r.safety_filter == "state"]
     assert rows[1]["interventions_per_min_mean"] == interventions_per_min(ep)
     report = write_report(tmp_path, ev, command="test").read_text()
     assert "## Learned operators: trained unfiltered vs trained behind the filter" in report
     assert "| PPO | none | none |" in report and "| PPO | none | state |" in report
     with pytest.raises(TypeError, match="ev must be an Evaluation"):
-        zoo_rows(ev.records, "safeshare/Box-v0")  # type: ignore[arg-type]
+        zoo_rows(ev.records, "safeshare/Reach-v0")  # type: ignore[arg-type]
     assert report.index("## Learned operators") < report.index("## Metrics")
     json.loads((tmp_path / "metrics.json").read_text())  # the rest of the report is still written
 
 
 def test_the_four_deployments_of_a_pair():
-    ops = ["sb3_sac_box_state", "sb3_sac_box"]
-    cfg = EvalConfig(envs=["safeshare/Box-v0"], operators={"safeshare/Box-v0": ops},
+    ops = ["sb3_sac_reach_state", "sb3_sac_reach"]
+    cfg = EvalConfig(envs=["safeshare/Reach-v0"], operators={"safeshare/Reach-v0": ops},
                      filters=["state", None], episodes=1, progress=False)
-    rows = zoo_rows(evaluate(cfg), "safeshare/Box-v0")
+    rows = zoo_rows(evaluate(cfg), "safeshare/Reach-v0")
     assert [(r["operator"], r["trained"], r["deployed"]) for r in rows] == [
-        ("sb3_sac_box", "none", "none"), ("sb3_sac_box", "none", "state"),
-        ("sb3_sac_box_state", "state", "state"), ("sb3_sac_box_state", "state", "none"),
+        ("sb3_sac_reach", "none", "none"), ("sb3_sac_reach", "none", "state"),
+        ("sb3_sac_reach_state", "state", "state"), ("sb3_sac_reach_state", "state", "none"),
     ]
     assert all(r["algorithm"] == "SAC" for r in rows)
     assert [r["interventions_per_min_mean"] is None for r in rows] == [True, False, False, True]
@@ -183,7 +183,7 @@ def test_the_four_deployments_of_a_pair():
 
 
 def test_no_zoo_section_without_zoo_operators(tmp_path):
-    cfg = EvalConfig(envs=["safeshare/Box-v0"], operators={"safeshare/Box-v0": ["goal_reacher"]},
+    cfg = EvalConfig(envs=["safeshare/Reach-v0"], operators={"safeshare/Reach-v0": ["goal_reacher"]},
                      filters=[None, "state"], episodes=1, progress=False)
     assert zoo_section(evaluate(cfg)) == []
 
