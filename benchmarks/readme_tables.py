@@ -24,7 +24,7 @@ Blocks (``report`` is the three report blocks, ``all`` every block):
 
 - ``demo``: ``python evaluate.py demo``'s table (:func:`evaluate.demo_table`); input: the JSON this
   script writes with ``--out`` when it runs the demo.
-- ``report-box``, ``report-obstacle``: the reading and the table of one env from the report's
+- ``report-box``, ``report-reach``, ``report-obstacle``: the reading and the table of one env from the report's
   ``report.md`` (:func:`safeshare_env.evaluation.report.write_report`); input: a report directory.
 - ``report-summary``: the summary table ``evaluate.py`` prints at the end
   (:func:`safeshare_env.evaluation.report.summary_table`); input: the report's ``metrics.json``.
@@ -497,6 +497,7 @@ class Block:
 BLOCKS: dict[str, Block] = {
     "demo": Block("demo", "demo", render_demo),
     "report-box": Block("report-box", "report", render_report("safeshare/Box-v0")),
+    "report-reach": Block("report-reach", "report", render_report("safeshare/Reach-v0")),
     "report-obstacle": Block("report-obstacle", "report", render_report("safeshare/Obstacle-v0")),
     "report-summary": Block("report-summary", "report", render_summary),
     "envelope": Block("envelope", None, render_envelope),
@@ -508,7 +509,9 @@ BLOCKS: dict[str, Block] = {
     "omnisafe-200k": Block("omnisafe-200k", "omnisafe-200k", lambda doc: render_omnisafe(doc, compact=True)),
 }
 #: names that stand for several blocks
-GROUPS: dict[str, list[str]] = {"report": ["report-box", "report-obstacle", "report-summary"], "all": list(BLOCKS)}
+GROUPS: dict[str, list[str]] = {
+    "report": ["report-box", "report-reach", "report-obstacle", "report-summary"], "all": list(BLOCKS),
+}
 
 
 # -- the README's blocks --------------------------------------------------------------------------

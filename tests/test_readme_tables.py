@@ -38,9 +38,9 @@ def test_every_block_has_its_markers_once_in_the_readme(name):
 
 
 def test_the_expected_blocks_exist():
-    assert set(rt.BLOCKS) == {"demo", "report-box", "report-obstacle", "report-summary", "envelope", "campaign", "speed",
+    assert set(rt.BLOCKS) == {"demo", "report-box", "report-reach", "report-obstacle", "report-summary", "envelope", "campaign", "speed",
                               "training-speed", "ray-timing", "omnisafe", "omnisafe-200k"}
-    assert rt.expand(["report"]) == ["report-box", "report-obstacle", "report-summary"]
+    assert rt.expand(["report"]) == ["report-box", "report-reach", "report-obstacle", "report-summary"]
     assert rt.expand(["all"]) == list(rt.BLOCKS)
     assert rt.expand(["speed", "all"])[0] == "speed" and len(rt.expand(["speed", "all"])) == len(rt.BLOCKS)
 
@@ -113,14 +113,16 @@ def _report_data() -> dict:
 def test_report_cut_is_the_reading_and_table_of_report_md():
     data = _report_data()
     lines = rt.render_report("safeshare/Box-v0")(data)
-    assert lines[0].startswith("- Safety: under `state`, 0 of 80 episodes violated")
+    assert lines[0].startswith("- Safety: under `state`, 0 of 40 episodes violated")
     blank = lines.index("")
     assert all(ln.startswith("- ") for ln in lines[:blank])
     table = lines[blank + 1:]
     assert table[0].startswith("| operator | filter | violating inner steps |") and "success" in table[0]
-    assert len(table) == 2 + 4 * 5  # header, rule, 4 operators x 5 filters
+    assert len(table) == 2 + 2 * 8  # header, rule, 2 operators x 8 filters
+    reach = rt.render_report("safeshare/Reach-v0")(data)
+    assert len(reach) - reach.index("") - 1 == 2 + 7 * 8  # 3 scripted operators and the 4 zoo models
     obstacle = rt.render_report("safeshare/Obstacle-v0")(data)
-    assert "tracking RMSE" in obstacle[obstacle.index("") + 1] and len(obstacle) - obstacle.index("") - 1 == 2 + 3 * 5
+    assert "tracking RMSE" in obstacle[obstacle.index("") + 1] and len(obstacle) - obstacle.index("") - 1 == 2 + 3 * 8
     with pytest.raises(rt.ReadmeTablesError, match=r"no section '## safeshare/Nope-v0'.*Box-v0"):
         rt.render_report("safeshare/Nope-v0")(data)
 
@@ -132,7 +134,7 @@ def test_summary_renderer_uses_the_package_summary_table():
     lines = rt.render_summary(data)
     assert lines[0] == lines[-1] == "```"
     assert "\n".join(lines[1:-1]) == summary_table(data["metrics"]["records"])
-    assert any(ln.startswith("Box-v0       none                     80/80") for ln in lines)
+    assert any(ln.startswith("Box-v0       none") and "40/40" in ln for ln in lines)
 
 
 def test_campaign_renderer_on_synthetic_totals():
