@@ -293,9 +293,10 @@ def main(argv: list[str] | None = None) -> int:
                          f"{c['per_controller_period_us']:.2f}" if regime == "engaged" else ""])
     print(f"Batched cost per env per inner step, N = {N} (filtered minus unfiltered)\n")
     print(_table(["filter", "regime", "controller time", "us / env / inner step", "us / controller period"], rows))
-    print("\n(pushing into a wall holds the shared-control law's authority for only part of the periods:\n"
-          "the paper's release (14) hands it back as soon as the state is safe; the last column is the\n"
-          "engaged regime's extra cost over pass-through per period with the controller in authority)")
+    print("\n(engaged: every env pushing into a wall; the shared-control filters run with release='predictive',\n"
+          "which holds authority while the push lasts (the paper's release (14) hands it back at once); the\n"
+          "last column is the engaged regime's extra cost over pass-through per period with the controller\n"
+          "in authority)")
     if "cbf" in result["cost_us"]:
         e = result["cost_us"]
         ratio = e["cbf"]["per_controller_period_us"] / max(e["state"]["per_controller_period_us"], 1e-9)
