@@ -45,19 +45,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from safeshare_env._validation import check_positive
+
 from .base import ScriptedOperator, register_operator
 
 __all__ = ["GoalReacher", "RecklessReacher", "saturate_acceleration"]
-
-
-def _check_positive(value: Any, name: str, strict: bool = True) -> float:
-    """A finite real number, ``> 0`` (``strict``) or ``>= 0``."""
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise TypeError(f"{name} must be a real number, got {type(value).__name__}")
-    v = float(value)
-    if not math.isfinite(v) or v < 0.0 or (strict and v == 0.0):
-        raise ValueError(f"{name} must be finite and {'>' if strict else '>='} 0, got {value!r}")
-    return v
 
 
 def saturate_acceleration(h: NDArray, Ma: NDArray, limit: float) -> NDArray:
@@ -89,9 +81,9 @@ class _VelocityReferenceReacher(ScriptedOperator):
 
     def __init__(self, env: Any, seed: int | None, kp: float, kd: float, v_max: float) -> None:
         super().__init__(env, seed)
-        self.kp = _check_positive(kp, "kp")
-        self.kd = _check_positive(kd, "kd")
-        self.v_max = _check_positive(v_max, "v_max")
+        self.kp = check_positive(kp, "kp")
+        self.kd = check_positive(kd, "kd")
+        self.v_max = check_positive(v_max, "v_max")
         system = env.unwrapped.system
         self.M = np.asarray(system.M, dtype=np.float64)
         self.K = np.asarray(system.K, dtype=np.float64)
@@ -147,9 +139,9 @@ class GoalReacher(_VelocityReferenceReacher):
         v_max: float = 1.5,
         a_brake: float = 1.0,
     ) -> None:
-        kp_ = _check_positive(kp, "kp")
+        kp_ = check_positive(kp, "kp")
         super().__init__(env, seed, kp_, 2.0 * math.sqrt(kp_) if kd is None else kd, v_max)
-        self.a_brake = _check_positive(a_brake, "a_brake")
+        self.a_brake = check_positive(a_brake, "a_brake")
 
     def speed(self, d: float) -> float:
         return min(self.v_max, math.sqrt(2.0 * self.a_brake * d), (self.kp / self.kd) * d)
@@ -192,10 +184,10 @@ class RecklessReacher(GoalReacher):
         v_settle: float = 1.5,
         a_brake: float = 1.0,
     ) -> None:
-        super().__init__(env, seed, kp=kp, kd=kd, v_max=_check_positive(v_settle, "v_settle"), a_brake=a_brake)
+        super().__init__(env, seed, kp=kp, kd=kd, v_max=check_positive(v_settle, "v_settle"), a_brake=a_brake)
         #: the rushing speed (``self.v_max`` is the settling law's cruise speed, ``v_settle``)
-        self.v_rush = _check_positive(v_max, "v_max")
-        self.brake_radius = _check_positive(brake_radius, "brake_radius")
+        self.v_rush = check_positive(v_max, "v_max")
+        self.brake_radius = check_positive(brake_radius, "brake_radius")
         #: whether it is still rushing (it has not yet come within ``brake_radius`` this episode)
         self.rushing = True
         self._rows: NDArray | None = None  # the rushing flag of each row of a batch

@@ -23,6 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .base import register_operator
+from .sb3_loader import load_operator
 
 __all__ = ["ZOO_DIR", "ZooModel", "ZOO", "ZooOperator", "zoo_model", "load_zoo_operator"]
 
@@ -169,9 +170,7 @@ def load_zoo_operator(name: str, env: Any, seed: int | None = None, device: str 
         raise TypeError(f"env must be a Gymnasium env (with observation_space and action_space), got {env!r}")
     if not spec.model_path.is_file():
         raise ValueError(f"zoo model {name!r}: {spec.model_path} is missing (is the package installed with its data?)")
-    import stable_baselines3 as sb3
-
-    model = getattr(sb3, spec.algo).load(spec.model_path, device=device)
+    model = load_operator(spec.model_path, device=device)
     _check_spaces(spec, model, env)
     return ZooOperator(spec, model)
 

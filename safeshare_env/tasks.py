@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from ._validation import check_positive
 from .sets import AdmissibleSet
 
 __all__ = ["Task", "GoalReaching", "CircleTracking"]
@@ -81,16 +82,12 @@ class GoalReaching(Task):
         success_radius: float = 0.1,
         goal_margin: float = 0.1,
     ) -> None:
-        for name, value in (("near_wall_prob", near_wall_prob), ("near_wall_band", near_wall_band),
-                            ("success_radius", success_radius), ("goal_margin", goal_margin)):
-            if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-                raise TypeError(f"{name} must be a real number, got {type(value).__name__}")
-            if not math.isfinite(float(value)) or float(value) < 0.0:
-                raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
+        near_wall_prob = check_positive(near_wall_prob, "near_wall_prob", strict=False)
+        near_wall_band = check_positive(near_wall_band, "near_wall_band", strict=False)
+        success_radius = check_positive(success_radius, "success_radius")
+        goal_margin = check_positive(goal_margin, "goal_margin", strict=False)
         if not near_wall_prob <= 1.0:
             raise ValueError(f"near_wall_prob must be in [0, 1], got {near_wall_prob!r}")
-        if not success_radius > 0.0:
-            raise ValueError(f"success_radius must be > 0, got {success_radius!r}")
         if not near_wall_band > goal_margin:
             raise ValueError(
                 f"near_wall_band must exceed goal_margin (the band of near-wall depths), got "

@@ -1,7 +1,7 @@
 """Release rules of the switch (issue 12): ``filter_kwargs={"release": "paper" | "predictive" | "dwell"}``.
 
 Every rule keeps the law's engagement and its certified input, so it keeps the safety claim and
-the pass-through claim; the predictive rule removes the chatter of the paper's release under a
+the pass-through claim (bit for bit under every rule: ``test_theorem1.py``'s claim-3 test); the predictive rule removes the chatter of the paper's release under a
 persistent push and reaches the paper's claim 2 (the state settles at ``p_r``) on the stable
 variant. The compiled kernels equal the numpy law under every rule.
 """
@@ -14,7 +14,6 @@ import pytest
 
 import agents
 from safeshare_env.filters.barrier import reference_rows
-from safeshare_env.filters.shared_control import RELEASE_RULES
 
 from test_kernels import _compare, _run
 
@@ -94,25 +93,6 @@ def test_predictive_release_cuts_chatter_under_a_persistent_push():
         pred, v_pred = _switches_per_min(env_id, operator, "predictive")
         assert v_paper == v_pred == 0
         assert pred * factor <= paper, (env_id, paper, pred)
-
-
-@pytest.mark.parametrize("release", RELEASE_RULES)
-def test_every_release_rule_passes_operator_input_bit_for_bit(release):
-    """Claim 3 under every rule: a step the operator kept applied ``u_h`` at every inner period."""
-    env = gym.make("safeshare/Box-v0", safety_filter="state", filter_kwargs={"release": release})
-    op = agents.make_operator("bang_bang", env, seed=3)
-    obs, _ = env.reset(seed=3)
-    op.reset(seed=3)
-    kept = engaged = 0
-    for _ in range(200):
-        obs, _, term, trunc, info = env.step(op.predict(obs)[0])
-        if info["intervened"]:
-            engaged += 1
-        else:
-            assert np.array_equal(info["u_s"], info["u_h"])
-            kept += 1
-        assert info["total_violations"] == 0
-    assert kept > 0 and engaged > 0
 
 
 def test_dwell_rule_holds_authority_at_least_the_dwell():

@@ -15,6 +15,7 @@ import pytest
 
 import agents
 from safeshare_env.campaign import run_campaign
+from safeshare_env.filters.kernels import RELEASE_RULES
 
 EPS = 0.05  # the default eps of the law
 
@@ -101,13 +102,15 @@ def test_claim_3_operator_input_passes_bit_for_bit(operator):
     assert step_checks > 0
 
 
+@pytest.mark.parametrize("release", RELEASE_RULES)
 @pytest.mark.parametrize("filt", ["state", "output"])
 @pytest.mark.parametrize("operator", ["wall_pusher", "bang_bang", "velocity_pusher"])
-def test_claim_3_compiled_law_passes_operator_input_bit_for_bit(operator, filt):
-    """The compiled law: a step the operator kept (no intervention) applied u_h at every inner
-    period bit for bit -- the kernel compares u_s with u_h per period (``info["u_s"]`` is u_h only
-    then) -- and steps with interventions exist, so both authorities are exercised."""
-    env = gym.make("safeshare/Box-v0", safety_filter=filt)
+def test_claim_3_compiled_law_passes_operator_input_bit_for_bit(operator, filt, release):
+    """The compiled law, under every release rule (issue 12): a step the operator kept (no
+    intervention) applied u_h at every inner period bit for bit -- the kernel compares u_s with u_h
+    per period (``info["u_s"]`` is u_h only then) -- and steps with interventions exist, so both
+    authorities are exercised; no inner step violates."""
+    env = gym.make("safeshare/Box-v0", safety_filter=filt, filter_kwargs={"release": release})
     op = agents.make_operator(operator, env, seed=5)
     obs, _ = env.reset(seed=5)
     op.reset(seed=5)
@@ -119,6 +122,7 @@ def test_claim_3_compiled_law_passes_operator_input_bit_for_bit(operator, filt):
         else:
             assert info["u_s"] is not info["u_h"] and np.array_equal(info["u_s"], info["u_h"])
             kept += 1
+        assert info["total_violations"] == 0
     assert kept > 0 and engaged > 0
 
 

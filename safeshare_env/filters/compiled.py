@@ -128,7 +128,7 @@ class CompiledStep:
                 law.b1, law.b2, law.eta, law.gamma, law.eps, law.delta, law.face_hysteresis, law._intent_speed,
             )
             par[[kn.P_RELEASE, kn.P_RSAMPLES, kn.P_DWELL]] = (
-                ("paper", "predictive", "dwell").index(law.release), law.release_samples, law.dwell_periods,
+                kn.RELEASE_RULES.index(law.release), law.release_samples, law.dwell_periods,
             )
             F["Ar"], F["Br"] = law._Ad_release, law._Bd_release
             # the plant is the law's model (no mismatch): a passed period reuses the law's prediction
@@ -167,7 +167,7 @@ class CompiledStep:
             self.ZO = law.observer._ZO if mode == kn.MODE_OUTPUT else np.zeros((N, 1))
         else:
             self.ZF, self.ZB = np.zeros((N, 1)), np.zeros((N, 4), dtype=bool)
-            self.ZI = np.zeros((N, 9), dtype=np.int64)
+            self.ZI = np.zeros((N, kn.zi_layout(0)["_width"].start), dtype=np.int64)
             self.ZO = np.zeros((N, 1))
         c = {k: v.start for k, v in io.items()}
         self._c = c

@@ -113,8 +113,9 @@ P_ALPHA, P_BETA, P_FLOOR, P_E0DECL, P_E0CAP, P_LIMIT = range(10, 16)
 P_RELEASE, P_RSAMPLES, P_DWELL, P_SAME_MODEL = range(16, 20)
 N_PAR = 20
 
-#: release rules of the switch (``shared_control.RELEASE_RULES``, in order)
-REL_PAPER, REL_PREDICTIVE, REL_DWELL = 0, 1, 2
+#: release rules of the switch (:mod:`.shared_control`), and their codes in ``par[P_RELEASE]``
+RELEASE_RULES = ("paper", "predictive", "dwell")
+REL_PAPER, REL_PREDICTIVE, REL_DWELL = range(3)
 
 #: modes: unfiltered, state feedback, output feedback
 MODE_NONE, MODE_STATE, MODE_OUTPUT = 0, 1, 2

@@ -108,7 +108,6 @@ class OutputFeedbackLaw(SharedControlLaw):
             system, self.control_dt, self.num_envs, poles=observer_poles, e0_bound=self.initial_error_bound
         )
         self.c = np.abs(self.S).sum(axis=1)  # row 1-norms (R,)
-        N = self.num_envs
         self._setup_certificate_bounds()
         self._fresh = True
 

@@ -64,12 +64,10 @@ from .base import InterventionEvent, check_law_arguments, common_step_info
 from .certificate import BrakingCertificate
 from .compiled import BACKENDS, Column
 from .envelope import check_envelope
-from .kernels import zb_layout, zf_layout, zi_layout
+from .kernels import RELEASE_RULES, zb_layout, zf_layout, zi_layout
 
 __all__ = ["SharedControlLaw", "SHARED_CONTROL_DEFAULTS"]
 
-#: the release rules of the switch (module docstring)
-RELEASE_RULES = ("paper", "predictive", "dwell")
 #: the most instants the predictive release checks over its horizon (its cost per check)
 RELEASE_SAMPLES = 50
 
