@@ -52,6 +52,27 @@ class Task:
         """``(reward, info)`` of a step that ended at ``(t, p, v)`` (the env's per-step call)."""
         return self.reward(t, p, v, action), self.info(t, p, v)
 
+    # -- batched (the vector env): per-env times ``(N,)``, states and goals ``(N, n)`` ---------
+    def observation_batch(self, t: NDArray, p: NDArray, v: NDArray, goals: NDArray) -> NDArray:
+        return np.zeros((len(p), 0))
+
+    def reward_batch(self, t: NDArray, p: NDArray, v: NDArray, goals: NDArray) -> NDArray:
+        return np.zeros(len(p))
+
+    def info_batch(self, t: NDArray, p: NDArray, v: NDArray, goals: NDArray) -> dict[str, NDArray]:
+        return {}
+
+    def step_batch(
+        self, t: NDArray, p: NDArray, v: NDArray, goals: NDArray
+    ) -> tuple[NDArray, NDArray, dict[str, NDArray]]:
+        """``(reward, observation fields, info)`` of a batch step (the vector env's per-step call;
+        a task may share work between the three)."""
+        return (
+            self.reward_batch(t, p, v, goals),
+            self.observation_batch(t, p, v, goals),
+            self.info_batch(t, p, v, goals),
+        )
+
 
 class GoalReaching(Task):
     r"""Reach a goal drawn each episode inside ``P_a``, often near a wall.
@@ -160,6 +181,12 @@ class GoalReaching(Task):
     def info_batch(self, t: NDArray, p: NDArray, v: NDArray, goals: NDArray) -> dict[str, NDArray]:
         d = np.linalg.norm(p - goals, axis=-1)
         return {"goal": goals.copy(), "distance_to_goal": d, "is_success": d < self.success_radius}
+
+    def step_batch(
+        self, t: NDArray, p: NDArray, v: NDArray, goals: NDArray
+    ) -> tuple[NDArray, NDArray, dict[str, NDArray]]:
+        d = np.linalg.norm(p - goals, axis=-1)  # one distance for the reward and the info
+        return -d, goals, {"goal": goals.copy(), "distance_to_goal": d, "is_success": d < self.success_radius}
 
 
 class CircleTracking(Task):

@@ -27,6 +27,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 from numpy.typing import NDArray
 
+from . import _vector_kernels as _vk
 from .env import SafeShareEnv
 from .filters.base import make_filter
 
@@ -89,7 +90,7 @@ class SafeShareVectorEnv(VectorEnv):
 
         self._kernel = None  # the compiled step (unfiltered, or a shared-control law on "numba")
         if self.law is None or getattr(self.law, "backend", None) == "numba":
-            self._kernel = CompiledStep(e, self.law, num_envs=N)
+            self._kernel = CompiledStep(e, self.law, num_envs=N, pass_stage=True)
             self._io = {k: v.start for k, v in self._kernel.io.items()}
         # fast path (state feedback, convex set): envs whose whole step the law passes untouched
         self._fast = bool(
@@ -108,6 +109,7 @@ class SafeShareVectorEnv(VectorEnv):
         self.total_clipped = np.zeros(N, dtype=np.int64)
         self._rngs: list[np.random.Generator] = [seeding.np_random()[0] for _ in range(N)]
         self._autoreset = np.zeros(N, dtype=bool)
+        self._no_envs = np.zeros(N, dtype=bool)
         self._tracking = bool(e.task.tracking)
 
     # -- resets -----------------------------------------------------------------------------
@@ -170,14 +172,44 @@ class SafeShareVectorEnv(VectorEnv):
         extra = self.env.task.observation_batch(self.t, p, v, self.goals)
         return np.hstack([p, v, extra]).astype(np.float32)
 
-    def _step_kernel(self, u_h: NDArray, live: NDArray, fresh: NDArray) -> None:
-        """Every inner period of the live envs in one compiled call (:mod:`.filters.compiled`);
-        the envs reset in this call (next-step autoreset) stay at their start."""
-        ks, c, e, n = self._kernel, self._io, self.env, self.n
+    def _ref_at(self, t: NDArray) -> tuple[NDArray, NDArray, NDArray]:
+        return self.env.task.reference_batch(t)
+
+    def step(self, actions: NDArray) -> tuple[NDArray, NDArray, NDArray, NDArray, dict[str, Any]]:
+        if self._kernel is not None:
+            return self._step_compiled(actions)
+        return self._step_numpy(actions)
+
+    def _actions(self, actions: NDArray) -> NDArray:
+        a = np.asarray(actions, dtype=np.float64)
+        if a.shape != (self.num_envs, self.n):
+            if a.size != self.num_envs * self.n:
+                raise ValueError(f"actions have shape {np.shape(actions)}, expected {(self.num_envs, self.n)}")
+            a = a.reshape(self.num_envs, self.n)
+        return np.ascontiguousarray(a)
+
+    def _step_compiled(self, actions: NDArray) -> tuple[NDArray, NDArray, NDArray, NDArray, dict[str, Any]]:
+        """:meth:`step` on the compiled kernels: the actions checked and clipped, every inner period
+        of every env (:class:`~.filters.compiled.CompiledStep`, the pass-through stage first), the
+        step's bookkeeping (:mod:`._vector_kernels`), the task's fields, the info arrays."""
+        e, N, n = self.env, self.num_envs, self.n
+        a = self._actions(actions)
+        next_step = self.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP
+        fresh = self._autoreset if next_step else self._no_envs
+        any_fresh = next_step and bool(fresh.any())
+        if any_fresh:  # next-step autoreset: these envs only reset, their action is ignored
+            idx = np.flatnonzero(fresh)
+            self._reset_envs(idx)
+        live = ~fresh
+        ks, c = self._kernel, self._io
         IO = ks.IO
-        IO[:, c["u_h"] : c["u_h"] + n] = u_h
+        u_h = np.empty((N, n))
+        clipped = np.empty(N, dtype=bool)
+        if _vk.prepare(a, float(e.input_scale), live, IO, u_h, clipped, self.total_clipped):
+            bad = np.flatnonzero(~np.isfinite(a).all(-1)).tolist()
+            raise ValueError(f"actions of env(s) {bad} have non-finite entries (nan or inf)")
         IO[:, c["t"]] = self.t
-        envs = None if not fresh.any() else np.flatnonzero(live).astype(np.int64)
+        envs = np.flatnonzero(live) if any_fresh else None
         has_ref = self.law is not None and self._tracking
         if has_ref:  # the task's reference at each inner period's time (times as the env sums them)
             t = self.t.copy()
@@ -187,32 +219,78 @@ class SafeShareVectorEnv(VectorEnv):
                 ks.AUX[:, k, dy : dy + n], ks.AUX[:, k, dy + n : dy + 2 * n] = pd, vd
                 ks.AUX[:, k, dy + 2 * n : dy + 3 * n] = ad
                 t += e.control_dt
-        ks.run(self.state, envs, False, has_ref)
+        if envs is None or envs.size:
+            ks.run(self.state, envs, False, has_ref)
         self.t = IO[:, c["t"]].copy()
-        self._u_sum = IO[:, c["u_sum"] : c["u_sum"] + n].copy()
-        self._viol = IO[:, c["viol"]].astype(np.int64)
-        self._min_inner = IO[:, c["min_inner"]].copy()
-        self._all_uh = IO[:, c["all_uh"]] > 0.0
-        self._region = IO[:, c["region"]].astype(np.int64)
-        self._margin = IO[:, c["margin"]].copy()
-        if envs is not None:  # the envs reset in this call: their start, no step
-            idx = np.flatnonzero(fresh)
+        cost, viol = np.empty(N), np.empty(N, dtype=np.int64)
+        min_inner, margin = np.empty(N), np.empty(N)
+        u_s = np.empty((N, n))
+        diverged, terminated, truncated = (np.empty(N, dtype=bool) for _ in range(3))
+        obs = np.empty((N, self.single_observation_space.shape[0]), dtype=np.float32)
+        n_div = _vk.finish(
+            self.state, IO, live, float(e.divergence_limit), e.n_inner, e.u_max is None, e.terminate_on_violation,
+            self.max_episode_steps or 0, u_h, self.total_cost, self.total_violations, self.elapsed, cost, viol,
+            min_inner, margin, u_s, diverged, terminated, truncated, obs,
+        )
+        if n_div:  # the margin at the held state
+            d = np.flatnonzero(diverged)
+            margin[d] = e.set.margin(self.state[d, :n])
+        if self.law is not None:
+            region = IO[:, c["region"]].astype(np.int64)
+        if any_fresh:  # the envs reset in this call: their start, no step
             self.t[idx] = 0.0
-            self._u_sum[idx] = u_h[idx] * e.n_inner
-            self._viol[idx] = 0
-            self._all_uh[idx] = True
-            self._min_inner[idx] = self._margin[idx] = e.set.margin(self.state[idx, :n])
+            u_s[idx] = u_h[idx]
+            min_inner[idx] = margin[idx] = e.set.margin(self.state[idx, :n])
             if self.law is not None:
                 self.law._step_intervened[idx] = False
-                self._region[idx] = (
+                region[idx] = (
                     self.law.classify(self.state[idx, :n], self.state[idx, n:], index=idx)
                     if self.law.measurement == "state" else 0
                 )
+        p, v = self.state[:, :n], self.state[:, n:]
+        reward, extra, task_info = e.task.step_batch(self.t, p, v, self.goals)
+        obs[:, 2 * n :] = extra
+        info: dict[str, Any] = {
+            "cost": cost,
+            "violation": viol > 0,
+            "inner_violations": viol,
+            "constraint_margin": margin,
+            "min_inner_margin": min_inner,
+            "u_h": u_h,
+            "u_s": u_s,
+            "action_clipped": clipped,
+            "total_cost": self.total_cost.copy(),
+            "total_violations": self.total_violations.copy(),
+            "total_clipped": self.total_clipped.copy(),
+            "diverged": diverged,
+        }
+        if self.law is not None:
+            info.update(self.law.vector_info(region))
+        else:
+            info["intervened"] = np.zeros(N, dtype=bool)
+            info["authority"] = np.full(N, -1)
+        info.update(task_info)
+        if next_step:  # envs reset in this call: zero reward, not done
+            if any_fresh:
+                reward[idx] = 0.0
+            self._autoreset = terminated | truncated
+        else:
+            done = terminated | truncated
+            if done.any():
+                idx = np.flatnonzero(done)
+                info["final_obs"] = obs.copy()
+                info["_final_obs"] = done.copy()
+                self._reset_envs(idx)
+                obs = self._obs()
+        mask = np.ones(N, dtype=bool)
+        for k in list(info):
+            if not k.startswith("_"):
+                info[f"_{k}"] = mask
+        return obs, reward, terminated, truncated, info
 
-    def _ref_at(self, t: NDArray) -> tuple[NDArray, NDArray, NDArray]:
-        return self.env.task.reference_batch(t)
-
-    def step(self, actions: NDArray) -> tuple[NDArray, NDArray, NDArray, NDArray, dict[str, Any]]:
+    def _step_numpy(self, actions: NDArray) -> tuple[NDArray, NDArray, NDArray, NDArray, dict[str, Any]]:
+        """:meth:`step` for laws without kernels (the numpy reference, the CBF-QP, the projection),
+        and the unfiltered env's numpy oracle (``_kernel = None``, in tests)."""
         e, N, n = self.env, self.num_envs, self.n
         a = np.asarray(actions, dtype=np.float64).reshape(N, n)
         if not np.all(np.isfinite(a)):
@@ -235,17 +313,10 @@ class SafeShareVectorEnv(VectorEnv):
         inner_viol = np.zeros(N, dtype=np.int64)
         min_inner = np.full(N, np.inf)
         K = e.n_inner
-        if self._kernel is not None:
-            self._step_kernel(u_h, live, fresh)
-            u_sum, inner_viol, min_inner = self._u_sum, self._viol, self._min_inner
-            state = self.state
-            slow = np.arange(0)
-        elif law is not None:
+        if law is not None:
             law.begin_step()
             slow = np.arange(N)
-        if self._kernel is not None:
-            pass
-        elif law is None:  # unfiltered: every inner state in one product
+        if law is None:  # unfiltered (the kernels' oracle): every inner state in one product
             ua = e._actuate(u_h)
             traj = (state @ e._Phi_T + ua @ e._Gam_T).reshape(N, K, 2 * n)
             mg = e.set.margin(traj[..., :n])
@@ -272,7 +343,7 @@ class SafeShareVectorEnv(VectorEnv):
                 slow = np.flatnonzero(~fast)
                 state = state.copy()
                 state[fi] = traj[fi, -1]
-        if law is None or self._kernel is not None:
+        if law is None:
             pass
         elif len(slow) == N:
             for _ in range(K):
@@ -299,7 +370,7 @@ class SafeShareVectorEnv(VectorEnv):
                 self.t += e.control_dt
             state[slow] = xs
         self.state = state
-        if fresh.any() and self._kernel is None:  # undo the (ignored) step of the envs just reset
+        if fresh.any():  # undo the (ignored) step of the envs just reset
             self.state[idx] = start_state
             self.t[idx] = 0.0
             inner_viol[idx] = 0
@@ -312,12 +383,8 @@ class SafeShareVectorEnv(VectorEnv):
         self.total_cost += cost
         self.total_violations += inner_viol
         self.elapsed += live
-        if self._kernel is not None:
-            all_uh = self._all_uh
-            u_s = np.where(all_uh[:, None] & (e.u_max is None), u_h, u_sum / e.n_inner)
-        else:
-            all_uh = np.all(u_sum == u_h * e.n_inner, axis=-1)
-            u_s = np.where(all_uh[:, None], u_h, u_sum / e.n_inner)
+        all_uh = np.all(u_sum == u_h * e.n_inner, axis=-1)
+        u_s = np.where(all_uh[:, None], u_h, u_sum / e.n_inner)
         info: dict[str, Any] = {
             "cost": cost,
             "violation": inner_viol > 0,
@@ -334,17 +401,15 @@ class SafeShareVectorEnv(VectorEnv):
             "intervened": np.zeros(N, dtype=bool),
             "authority": np.full(N, -1),
         }
-        if law is not None and self._kernel is not None:
-            info.update(law.vector_info(self._region))
-        elif law is not None:
+        if law is not None:
             info.update(law.step_info(self._measure(self.state)))
-            if fresh.any():  # the law saw the ignored step of the reset envs: start them again
-                ref = self._reference(idx) if self._tracking else None
-                law.reset(self._measure(self.state[idx]), 0.0, idx, reference=ref)
-                for k in ("intervened", "total_interventions", "total_intervened_steps"):
-                    info[k][idx] = 0
-                info["authority"][idx] = -1
-                info["region"][idx] = law.classify(p[idx], v[idx], index=idx) if law.measurement == "state" else 0
+        if fresh.any() and law is not None:  # the law saw the ignored step of the reset envs: start them again
+            ref = self._reference(idx) if self._tracking else None
+            law.reset(self._measure(self.state[idx]), 0.0, idx, reference=ref)
+            for k in ("intervened", "total_interventions", "total_intervened_steps"):
+                info[k][idx] = 0
+            info["authority"][idx] = -1
+            info["region"][idx] = law.classify(p[idx], v[idx], index=idx) if law.measurement == "state" else 0
         info.update(e.task.info_batch(self.t, p, v, self.goals))
         reward = e.task.reward_batch(self.t, p, v, self.goals)
         terminated = diverged | (e.terminate_on_violation & (inner_viol > 0))

@@ -15,14 +15,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import kernels as kn
-from .base import InterventionEvent
 
 __all__ = ["Column", "CompiledStep", "BACKENDS"]
 
 #: the law's implementations: the compiled kernels (default) and the numpy reference (test oracle)
 BACKENDS = ("numba", "numpy")
-
-_KINDS = ("engage", "switch", "release")
 
 
 class Column:
@@ -85,9 +82,12 @@ class CompiledStep:
         law: a :class:`~.shared_control.SharedControlLaw` (or its output-feedback subclass) with
             ``backend="numba"``, or None.
         num_envs: the batch (the law's ``num_envs`` if a law is given).
+        pass_stage: step the envs whose whole step the law passes through in the batched
+            :mod:`.pass_stage` first (where it applies), the rest in :func:`.kernels.step_envs`;
+            for callers with no sensor noise and no disturbance (the vector env).
     """
 
-    def __init__(self, env: Any, law: Any | None = None, num_envs: int = 1) -> None:
+    def __init__(self, env: Any, law: Any | None = None, num_envs: int = 1, pass_stage: bool = False) -> None:
         n = env.n
         self.n = n
         self.K = env.n_inner
@@ -171,6 +171,11 @@ class CompiledStep:
             self.ZO = np.zeros((N, 1))
         c = {k: v.start for k, v in io.items()}
         self._c = c
+        self.stage = None
+        if pass_stage:
+            from .pass_stage import PassStage
+
+            self.stage = PassStage.build(self, env, law)
 
     def run(
         self,
@@ -185,6 +190,10 @@ class CompiledStep:
         """
         law = self.law
         e = self.all_envs if envs is None else envs
+        if self.stage is not None and not has_noise:
+            e = self.stage.run(X, e)  # the envs it does not finish
+            if not len(e):
+                return
         kn.step_envs(
             self.CM, self.CV, self.CIM, self.CIV, self.DIM, self.ZF, self.ZI, self.ZB, self.ZO, X, self.IO,
             self.AUX, self.EV, self.W, self.WB, self.WI, e, self.K, has_noise, has_ref,
@@ -194,9 +203,10 @@ class CompiledStep:
             if envs is None and self.num_envs == 1:
                 if ne[0]:
                     self._log_events(0, int(ne[0]))
-            else:
-                for i in e[ne[e] > 0]:
-                    self._log_events(int(i), int(ne[i]))
+            else:  # kept raw; the law turns them into events when its log is read
+                idx = e[ne[e] > 0]
+                if idx.size:
+                    law.defer_events(idx, self.EV[idx], ne[idx])
 
     def run_single(self, X: NDArray, has_noise: bool, has_ref: bool) -> None:
         """:meth:`run` for the single env (one env, no index array, the fewest numpy calls)."""
@@ -210,8 +220,5 @@ class CompiledStep:
                 self._log_events(0, ne)
 
     def _log_events(self, i: int, ne: int) -> None:
-        log = self.law.log[i]
-        for row in self.EV[i, :ne].tolist():
-            kind = int(row[1])
-            rows = tuple(j for j, f in enumerate(row[3:]) if f) if kind != 2 else ()
-            log.append(InterventionEvent(float(row[0]), _KINDS[kind], int(row[2]), rows))
+        """Env ``i``'s ``ne`` events of this step, to the law's log (turned into events on read)."""
+        self.law.defer_events(np.array([i]), self.EV[i : i + 1].copy(), np.array([ne]))

@@ -242,8 +242,53 @@ class SharedControlLaw:
         self._ZB = np.zeros((N, self._layout["_ZB"]["_width"].start), dtype=bool)
         self.authority = -1
         self.active = True
-        self.log: list[list[InterventionEvent]] = [[] for _ in range(N)]
+        self._pending_events: list[tuple[NDArray, NDArray, NDArray]] = []
+        self._epoch = np.zeros(N, dtype=np.int64)  # episodes started per env (stale pending events)
+        self.log = [[] for _ in range(N)]
         self.begin_step()
+
+    #: pending event batches kept before the stale ones are dropped (memory bound of a long run
+    #: whose log is never read: about the events of the envs' current episodes)
+    _MAX_PENDING = 256
+
+    @property
+    def log(self) -> list[list[InterventionEvent]]:
+        """Every change of authority of each env's current episode, oldest first. The kernels'
+        events of a batch step are kept as raw rows (:meth:`defer_events`) and become
+        :class:`InterventionEvent` here, on the first read."""
+        if self._pending_events:
+            self._flush_events()
+        return self._log
+
+    @log.setter
+    def log(self, value: list[list[InterventionEvent]]) -> None:
+        if self.__dict__.get("_pending_events"):
+            self._flush_events()
+        self._log = value
+
+    def defer_events(self, envs: NDArray, rows: NDArray, counts: NDArray) -> None:
+        """Keep a step's kernel events: ``rows[j, :counts[j]]`` are env ``envs[j]``'s
+        ``(t, kind, group, row flags...)`` (:func:`.kernels.step_envs`), in time order."""
+        counts = np.asarray(counts).astype(np.int64)
+        used = np.arange(rows.shape[1]) < counts[:, None]
+        env_ids = np.repeat(envs, counts)
+        self._pending_events.append((env_ids, rows[used], self._epoch[env_ids]))
+        if len(self._pending_events) > self._MAX_PENDING:  # drop the events of ended episodes
+            ids, flat, ep = (np.concatenate(x) for x in zip(*self._pending_events))
+            keep = ep == self._epoch[ids]
+            self._pending_events = [(ids[keep], flat[keep], ep[keep])]
+
+    def _flush_events(self) -> None:
+        kinds = ("engage", "switch", "release")
+        pending, self._pending_events = self._pending_events, []
+        for env_ids, flat, ep in pending:
+            current = (ep == self._epoch[env_ids]).tolist()
+            for i, row, live in zip(env_ids.tolist(), flat.tolist(), current):
+                if not live:
+                    continue
+                kind = int(row[1])
+                flagged = tuple(j for j, f in enumerate(row[3:]) if f) if kind != 2 else ()
+                self._log[i].append(InterventionEvent(float(row[0]), kinds[kind], int(row[2]), flagged))
 
     # -- episode and step bookkeeping ---------------------------------------------------------
     def _split(self, y: NDArray) -> tuple[NDArray, NDArray]:
@@ -273,8 +318,9 @@ class SharedControlLaw:
         self.active[idx] = True
         if self._obstacle_rows:
             self._select_faces(self._scores(y), idx, hysteresis=0.0)
-        for i in idx:
-            self.log[int(i)] = []
+        self._epoch[idx] += 1  # events still pending for these envs belong to the old episode
+        for i in idx.tolist():
+            self._log[int(i)] = []
         for arr in (
             self.total_interventions,
             self.total_intervened_steps,

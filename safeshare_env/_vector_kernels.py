@@ -1,0 +1,112 @@
+"""The vector env's per-step bookkeeping as two compiled loops (no numpy call per quantity).
+
+:func:`prepare` checks and clips the batch of actions and writes ``u_h`` where the kernels read
+it; :func:`finish` turns the kernels' outputs into the step's values: the divergence hold, the
+cost and the episode totals, ``u_s``, termination and truncation, and the observation's ``p, p'``
+(the task's fields come on top, :meth:`~safeshare_env.tasks.Task.step_batch`). Both keep the
+single env's definitions (:meth:`~safeshare_env.SafeShareEnv.step`), env by env.
+"""
+
+from __future__ import annotations
+
+import math
+
+from numba import njit
+
+from .filters import kernels as kn
+
+__all__ = ["prepare", "finish"]
+
+
+@njit(**kn.JIT)
+def prepare(a, scale, live, IO, u_h, clipped, total_clipped):
+    """Actions ``a`` ``(N, n)``: ``u_h = scale * clip(a, -1, 1)`` into ``u_h`` and the kernels'
+    ``IO[:, :n]``; ``clipped[i]``: a live env's action had an entry beyond 1 (counted into
+    ``total_clipped``). Returns the number of envs with a non-finite action (then nothing is
+    written: the caller raises)."""
+    N, n = a.shape
+    bad = 0
+    for i in range(N):
+        for c in range(n):
+            if not math.isfinite(a[i, c]):
+                bad += 1
+                break
+    if bad:
+        return bad
+    for i in range(N):
+        cl = False
+        for c in range(n):
+            x = a[i, c]
+            if x > 1.0:
+                x = 1.0
+                cl = True
+            elif x < -1.0:
+                x = -1.0
+                cl = True
+            u = scale * x
+            u_h[i, c] = u
+            IO[i, c] = u
+        clipped[i] = cl and live[i]
+        if clipped[i]:
+            total_clipped[i] += 1
+    return 0
+
+
+@njit(**kn.JIT)
+def finish(X, IO, live, limit, K, u_max_none, terminate_on_violation, max_steps, u_h, total_cost,
+           total_violations, elapsed, cost, viol, min_inner, margin, u_s, diverged, terminated,
+           truncated, obs):
+    """The step's values of the live envs from the kernels' ``IO`` (:func:`.filters.kernels.io_layout`).
+
+    Per live env: the state held inside ``limit`` if it left it (``diverged``); ``cost = 1`` if an
+    inner sample violated; the totals and the step count; ``u_s = u_h`` if the law passed every
+    period and no actuator limit acts, else the mean applied input; ``terminated`` (diverged, or
+    a violation with ``terminate_on_violation``), ``truncated`` (``elapsed >= max_steps``, if
+    ``max_steps > 0``); ``obs[:, :2n] = (p, p')`` (float32). Envs that are not live (reset in this
+    call) get zeros and no count. Returns the number of diverged envs (whose ``margin`` the caller
+    recomputes at the held state).
+    """
+    N, n2 = X.shape
+    n = n2 // 2
+    c_us = 2 * n + 1
+    c_vi = 3 * n + 1
+    c_mi = c_vi + 1
+    c_au = c_vi + 2
+    c_mg = c_vi + 3 + n2 + 2
+    n_div = 0
+    for i in range(N):
+        if not live[i]:
+            cost[i] = 0.0
+            viol[i] = 0
+            diverged[i] = False
+            terminated[i] = False
+            truncated[i] = False
+            for c in range(n2):
+                obs[i, c] = X[i, c]
+            continue
+        div = False
+        for c in range(n2):
+            if not abs(X[i, c]) < limit:
+                div = True
+        if div:
+            n_div += 1
+            for c in range(n2):
+                X[i, c] = min(max(X[i, c], -limit), limit)
+        vi = int(IO[i, c_vi])
+        viol[i] = vi
+        cost[i] = 1.0 if vi > 0 else 0.0
+        total_cost[i] += cost[i]
+        total_violations[i] += vi
+        elapsed[i] += 1
+        min_inner[i] = IO[i, c_mi]
+        margin[i] = IO[i, c_mg]
+        same = IO[i, c_au] > 0.0 and u_max_none
+        for c in range(n):
+            u_s[i, c] = u_h[i, c] if same else IO[i, c_us + c] / K
+        diverged[i] = div
+        term = div or (terminate_on_violation and vi > 0)
+        terminated[i] = term
+        truncated[i] = (max_steps > 0 and elapsed[i] >= max_steps) and not term
+        for c in range(n2):
+            obs[i, c] = X[i, c]
+    return n_div
