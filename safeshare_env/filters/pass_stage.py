@@ -64,7 +64,7 @@ def stage_kernel(n: int, R: int, m: int) -> Callable:
     o_So = o_SD + R * n
     o_To = o_So + m * n
     o_b1 = o_To + m
-    o_lim, o_h = o_b1 + 1, o_b1 + 2
+    o_lim, o_h, o_b2, o_dl = o_b1 + 1, o_b1 + 2, o_b1 + 3, o_b1 + 4
     # IO columns (kernels.io_layout)
     c_uh, c_t = 0, 2 * n
     c_us = 2 * n + 1
@@ -78,12 +78,12 @@ def stage_kernel(n: int, R: int, m: int) -> Callable:
     z_u = 2 * n2
     z_ok, z_vi, z_mi, z_t = z_u + n, z_u + n + 1, z_u + n + 2, z_u + n + 3
     INF = math.inf
-    _region_state = kn._region_state
+    _danger, _safe = kn._danger, kn._safe
 
     @njit(**kn.JIT)
-    def stage(C, CM, CV, CIM, CIV, DIM, X, IO, ZI, ZB, envs, K, Z, rest, wk):
+    def stage(C, FB, CM, CV, CIM, CIV, DIM, X, IO, ZI, ZB, envs, K, Z, rest, near, wk):
         ne = envs.shape[0]
-        b1, lim, h = C[o_b1], C[o_lim], C[o_h]
+        b1, lim, h, b2, delta = C[o_b1], C[o_lim], C[o_h], C[o_b2], C[o_dl]
         xa = Z[0:n2]
         xb = Z[n2 : 2 * n2]
         u = Z[z_u : z_u + n]
@@ -102,23 +102,46 @@ def stage_kernel(n: int, R: int, m: int) -> Callable:
             viol[ii] = 0.0
             mi[ii] = INF
             tt[ii] = IO[i, c_t]
+        # far from every wall for the whole step (:meth:`PassStage.far_bounds`): no test to run
+        n_near = 0
+        if filtered:
+            for ii in range(ne):
+                if not ok[ii] > 0.0:
+                    continue
+                za = 1.0
+                for c in range(n2):
+                    za += abs(xa[c, ii])
+                for c in range(n):
+                    za += abs(u[c, ii])
+                slack = 1e-9 * za
+                far = True
+                for j in range(R):
+                    x0 = 0.0
+                    for c in range(n):
+                        x0 += C[o_S + j * n + c] * xa[c, ii]
+                    x0 += C[o_T + j]
+                    pi0 = 0.0
+                    for c in range(n):
+                        pi0 += C[o_SD + j * n + c] * xa[n + c, ii]
+                    pi0 += x0
+                    bx = 0.0
+                    bp = 0.0
+                    for c in range(n2):
+                        bx += FB[0, j, c] * abs(xa[c, ii])
+                        bp += FB[1, j, c] * abs(xa[c, ii])
+                    for c in range(n):
+                        bx += FB[0, j, n2 + c] * abs(u[c, ii])
+                        bp += FB[1, j, n2 + c] * abs(u[c, ii])
+                    if not (x0 + bx + slack < -b1 and pi0 + bp + slack <= lim):
+                        far = False
+                if not far:
+                    near[n_near] = ii
+                    n_near += 1
         for k in range(K):
             src = xa if k % 2 == 0 else xb
             dst = xb if k % 2 == 0 else xa
+            # the next state A_d x_k + B_d u_h (the plant: the law's own model)
             for ii in range(ne):
-                good = ok[ii] > 0.0
-                if filtered:
-                    # (5) at the measured state x_k: no row in danger
-                    for j in range(R):
-                        s0 = 0.0
-                        s1 = 0.0
-                        for c in range(n):
-                            s0 += C[o_S + j * n + c] * src[c, ii]
-                            s1 += C[o_S + j * n + c] * src[n + c, ii]
-                        x = s0 + C[o_T + j]
-                        # _danger(x, s1, b1) without branches (the same value, NaN included)
-                        good &= not ((x >= -b1) & ((x >= 0.0) | ((s1 + 1.0 / b1) * (x + b1) >= 1.0)))
-                # the next state A_d x_k + B_d u_h (the plant: the law's own model)
                 for r in range(n2):
                     s = 0.0
                     for c in range(n2):
@@ -127,9 +150,22 @@ def stage_kernel(n: int, R: int, m: int) -> Callable:
                     for c in range(n):
                         su += C[o_B + r * n + c] * u[c, ii]
                     dst[r, ii] = s + su
-                if filtered:
-                    # certified with room to spare: rows of p and of π within lim
+            if filtered:
+                for q in range(n_near):
+                    ii = near[q]
+                    bad = 0.0
                     for j in range(R):
+                        # (5) at the measured state x_k: no row in danger
+                        s0 = 0.0
+                        s1 = 0.0
+                        for c in range(n):
+                            s0 += C[o_S + j * n + c] * src[c, ii]
+                            s1 += C[o_S + j * n + c] * src[n + c, ii]
+                        x = s0 + C[o_T + j]
+                        # _danger(x, s1, b1) without branches (the same value, NaN included)
+                        if (x >= -b1) & ((x >= 0.0) | ((s1 + 1.0 / b1) * (x + b1) >= 1.0)):
+                            bad = 1.0
+                        # x_{k+1} certified with room to spare: rows of p and of π within lim
                         xp = 0.0
                         for c in range(n):
                             xp += C[o_S + j * n + c] * dst[c, ii]
@@ -138,9 +174,11 @@ def stage_kernel(n: int, R: int, m: int) -> Callable:
                         for c in range(n):
                             xpi += C[o_SD + j * n + c] * dst[n + c, ii]
                         xpi += xp
-                        good &= (xp <= lim) & (xpi <= lim)  # max(xp, xpi) <= lim
-                ok[ii] = 1.0 if good else 0.0
-                # the set's margin and the violation count
+                        if not ((xp <= lim) & (xpi <= lim)):  # max(xp, xpi) <= lim
+                            bad = 1.0
+                    ok[ii] = ok[ii] * (1.0 - bad)
+            # the set's margin and the violation count
+            for ii in range(ne):
                 worst = -INF
                 for j in range(m):
                     s = 0.0
@@ -181,10 +219,26 @@ def stage_kernel(n: int, R: int, m: int) -> Callable:
             IO[i, c_mg] = -worst
             if filtered:
                 ZB[i, R] = ZB[i, R + 1] = ZB[i, R + 2] = False  # no intervention, engagement, fallback
-                y = wk[0:n2]
-                for c in range(n2):
-                    y[c] = fin[c, ii]
-                IO[i, c_rg] = _region_state(CM, CV, CIM, CIV, DIM, i, y, ZI, ZB, wk[n2:])
+                # the end region, as :func:`.kernels._region_state` on a convex set with the guard
+                danger = False
+                safe = True
+                worst = -INF
+                for j in range(R):
+                    s0 = 0.0
+                    s1 = 0.0
+                    s2 = 0.0
+                    for c in range(n):
+                        s0 += C[o_S + j * n + c] * fin[c, ii]
+                        s1 += C[o_S + j * n + c] * fin[n + c, ii]
+                        s2 += C[o_SD + j * n + c] * fin[n + c, ii]
+                    x = s0 + C[o_T + j]
+                    danger = danger or _danger(x, s1, b1)
+                    safe = safe and _safe(x, s1, b2)
+                    worst = max(worst, max(x, s2 + x))
+                cert = -worst >= delta
+                danger = danger or not cert
+                safe = safe and cert
+                IO[i, c_rg] = 2.0 if danger else (0.0 if safe else 1.0)
             else:
                 IO[i, c_rg] = 0.0
         return n_rest
@@ -198,19 +252,52 @@ class PassStage:
     buffers), or :meth:`build`'s None where the stage does not apply."""
 
     def __init__(self, step: Any, h: float, Ad: NDArray, Bd: NDArray, So: NDArray, To: NDArray,
-                 S: NDArray | None, T: NDArray | None, SD: NDArray | None, b1: float, delta: float) -> None:
+                 S: NDArray | None, T: NDArray | None, SD: NDArray | None, b1: float, b2: float,
+                 delta: float) -> None:
         n, N = step.n, step.num_envs
         R = 0 if S is None else len(S)
         self.kernel = stage_kernel(n, R, len(So))
         parts = [Ad.ravel(), Bd.ravel()]
         if S is not None:
             parts += [S.ravel(), T.ravel(), SD.ravel()]
-        parts += [So.ravel(), To.ravel(), [b1, -delta * (1.0 + 1e-6), h]]
+        parts += [So.ravel(), To.ravel(), [b1, -delta * (1.0 + 1e-6), h, b2, delta]]
+        # the far test's bounds (read once per env and step: an array, not registers)
+        self.FB = np.zeros((2, max(R, 1), 3 * n)) if S is None else np.stack(self.far_bounds(Ad, Bd, step.K, S, SD))
         self.constants = tuple(float(v) for v in np.concatenate([np.asarray(p, dtype=np.float64) for p in parts]))
         self.step = step
         self.Z = np.zeros((5 * n + 4, N))
         self.rest = np.zeros(N, dtype=np.int64)
+        self.near = np.zeros(N, dtype=np.int64)
         self.wk = np.zeros(2 * n + 3 * R + 4)
+
+    @staticmethod
+    def far_bounds(Ad: NDArray, Bd: NDArray, K: int, S: NDArray, SD: NDArray) -> tuple[NDArray, NDArray]:
+        r"""``(beta, gamma)`` ``(R, 3n)``: how far a row can move in one operator step.
+
+        With ``x_k = Φ_k x_0 + Γ_k u_h`` (``Φ_k = A_d^k``, ``Γ_k = Σ_{i<k} A_d^i B_d``) and
+        ``z = (x_0, u_h)``, a row of ``p`` is ``a_{jk} z + t_j`` and a row of the stopping point
+        ``π = p + D p'`` is ``c_{jk} z + t_j``. Then for every ``k``
+
+        ``a_{jk} z - a_{j0} z <= beta_j |z|``, ``beta_j = max_{k=0..K} |a_{jk} - a_{j0}|``;
+        ``c_{jk} z - c_{j0} z <= gamma_j |z|``, ``gamma_j = max_{k=1..K} |c_{jk} - c_{j0}|``
+
+        (entrywise). An env with ``x_j(0) + beta_j |z| < -b1`` and ``π_j(0) + gamma_j |z| <= lim``
+        on every row (plus a rounding slack of ``1e-9 (1 + |z|_1)``) has no row in danger (5) and
+        every next state certified at every period of the step: the law passes it through.
+        """
+        n2, n = Bd.shape
+        Phi, Gam = np.eye(n2), np.zeros((n2, n))
+        a0 = np.hstack([S, np.zeros((len(S), n)), np.zeros((len(S), n))])
+        c0 = np.hstack([S, SD, np.zeros((len(S), n))])
+        beta, gamma = np.zeros_like(a0), np.zeros_like(c0)
+        for _ in range(K):
+            Phi, Gam = Ad @ Phi, Ad @ Gam + Bd
+            M = np.hstack([Phi, Gam])  # x_k = M z
+            a = S @ M[:n]
+            c = a + SD @ M[n:]
+            beta = np.maximum(beta, np.abs(a - a0))
+            gamma = np.maximum(gamma, np.abs(c - c0))
+        return beta, gamma
 
     @classmethod
     def build(cls, step: Any, env: Any, law: Any | None) -> "PassStage | None":
@@ -222,15 +309,16 @@ class PassStage:
             return None
         h = env.control_dt
         if law is None:
-            return cls(step, h, env._Ad, env._Bd, env.set.outer.S, env.set.outer.T, None, None, None, 0.0, 0.0)
+            return cls(step, h, env._Ad, env._Bd, env.set.outer.S, env.set.outer.T, None, None, None, 0.0, 0.0, 0.0)
         same_model = np.array_equal(env._Ad, law._Ad) and np.array_equal(env._Bd, law._Bd)
         if law.measurement != "state" or law._obstacle_rows or not law._guard or not same_model:
             return None
-        return cls(step, h, law._Ad, law._Bd, env.set.outer.S, env.set.outer.T, law.S, law.T, law.cert.SD, law.b1, law.delta)
+        return cls(step, h, law._Ad, law._Bd, env.set.outer.S, env.set.outer.T, law.S, law.T, law.cert.SD, law.b1, law.b2,
+                   law.delta)
 
     def run(self, X: NDArray, envs: NDArray) -> NDArray:
         """Finish the envs ``envs`` whose whole step passes; the others' indices (a view)."""
         s = self.step
-        k = self.kernel(self.constants, s.CM, s.CV, s.CIM, s.CIV, s.DIM, X, s.IO, s.ZI, s.ZB, envs, s.K, self.Z,
-                        self.rest, self.wk)
+        k = self.kernel(self.constants, self.FB, s.CM, s.CV, s.CIM, s.CIV, s.DIM, X, s.IO, s.ZI, s.ZB, envs, s.K, self.Z,
+                        self.rest, self.near, self.wk)
         return self.rest[:k]
