@@ -110,3 +110,21 @@ def finish(X, IO, live, limit, K, u_max_none, terminate_on_violation, max_steps,
         for c in range(n2):
             obs[i, c] = X[i, c]
     return n_div
+
+
+@njit(**kn.JIT)
+def goal_fields(p, goals, radius, obs, col, reward, distance, success):
+    """The goal task's batch step (:class:`~safeshare_env.tasks.GoalReaching`): the goal into
+    ``obs[:, col:col + n]``, ``distance = ||p - g||``, ``reward = -distance``, ``success =
+    distance < radius``."""
+    N, n = p.shape
+    for i in range(N):
+        s = 0.0
+        for c in range(n):
+            d = p[i, c] - goals[i, c]
+            s += d * d
+            obs[i, col + c] = goals[i, c]
+        dist = math.sqrt(s)
+        distance[i] = dist
+        reward[i] = -dist
+        success[i] = dist < radius

@@ -63,15 +63,12 @@ class Task:
         return {}
 
     def step_batch(
-        self, t: NDArray, p: NDArray, v: NDArray, goals: NDArray
-    ) -> tuple[NDArray, NDArray, dict[str, NDArray]]:
-        """``(reward, observation fields, info)`` of a batch step (the vector env's per-step call;
-        a task may share work between the three)."""
-        return (
-            self.reward_batch(t, p, v, goals),
-            self.observation_batch(t, p, v, goals),
-            self.info_batch(t, p, v, goals),
-        )
+        self, t: NDArray, p: NDArray, v: NDArray, goals: NDArray, obs: NDArray, col: int
+    ) -> tuple[NDArray, dict[str, NDArray]]:
+        """``(reward, info)`` of a batch step; writes the task's observation fields into
+        ``obs[:, col:]`` (the vector env's per-step call; a task may share work between them)."""
+        obs[:, col:] = self.observation_batch(t, p, v, goals)
+        return self.reward_batch(t, p, v, goals), self.info_batch(t, p, v, goals)
 
 
 class GoalReaching(Task):
@@ -183,10 +180,14 @@ class GoalReaching(Task):
         return {"goal": goals.copy(), "distance_to_goal": d, "is_success": d < self.success_radius}
 
     def step_batch(
-        self, t: NDArray, p: NDArray, v: NDArray, goals: NDArray
-    ) -> tuple[NDArray, NDArray, dict[str, NDArray]]:
-        d = np.linalg.norm(p - goals, axis=-1)  # one distance for the reward and the info
-        return -d, goals, {"goal": goals.copy(), "distance_to_goal": d, "is_success": d < self.success_radius}
+        self, t: NDArray, p: NDArray, v: NDArray, goals: NDArray, obs: NDArray, col: int
+    ) -> tuple[NDArray, dict[str, NDArray]]:
+        from ._vector_kernels import goal_fields  # one compiled pass: obs, distance, reward
+
+        N = len(p)
+        reward, d, success = np.empty(N), np.empty(N), np.empty(N, dtype=bool)
+        goal_fields(p, goals, self.success_radius, obs, col, reward, d, success)
+        return reward, {"goal": goals.copy(), "distance_to_goal": d, "is_success": success}
 
 
 class CircleTracking(Task):

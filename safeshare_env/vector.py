@@ -248,8 +248,7 @@ class SafeShareVectorEnv(VectorEnv):
                     if self.law.measurement == "state" else 0
                 )
         p, v = self.state[:, :n], self.state[:, n:]
-        reward, extra, task_info = e.task.step_batch(self.t, p, v, self.goals)
-        obs[:, 2 * n :] = extra
+        reward, task_info = e.task.step_batch(self.t, p, v, self.goals, obs, 2 * n)
         info: dict[str, Any] = {
             "cost": cost,
             "violation": viol > 0,
