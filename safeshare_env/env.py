@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import Any, SupportsFloat
 
 import gymnasium as gym
@@ -17,6 +18,16 @@ from .system import LinearMechanicalSystem, paper_system_16
 from .tasks import GoalReaching, Task
 
 __all__ = ["SafeShareEnv"]
+
+
+def _batched(obj: object, one: str, batch: str) -> bool:
+    """Whether ``obj``'s batched method ``batch`` stands for its one-env ``one``: both defined,
+    ``batch`` by the class that defines ``one`` or by a subclass of it (a subclass that overrides
+    only ``one`` keeps its own per-env draws)."""
+    mro = type(obj).__mro__
+    own_one = next((c for c in mro if one in vars(c)), None)
+    own_batch = next((c for c in mro if batch in vars(c)), None)
+    return own_one is not None and own_batch is not None and issubclass(own_batch, own_one)
 
 
 class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
@@ -293,10 +304,12 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     ) -> tuple[NDArray[np.float32], dict[str, Any]]:
         super().reset(seed=seed)
         options = {} if options is None else dict(options)
-        p0, v0 = self.draw_start(self.np_random, options)
+        p0s, v0s, goals = self.draw_episodes([self.np_random], options)
+        p0, v0 = p0s[0], v0s[0]
         self.state = np.concatenate([p0, v0])
         self.t = 0.0
-        self.task.reset(self.np_random, p0, options)
+        if goals is not None:
+            self.task.goal = goals[0]
         if self.input_law is not None:
             ref = self.task.reference(0.0) if self.task.tracking else None
             ref = None if ref is None else tuple(r[None, :] for r in ref)
@@ -312,7 +325,29 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
 
     def draw_start(self, rng: np.random.Generator, options: dict[str, Any]) -> tuple[NDArray, NDArray]:
         """The start ``(p0, v0)`` of an episode from ``rng`` and the reset ``options`` (what
-        :meth:`reset` draws before the task's goal; the vector env draws each env's with it).
+        :meth:`reset` draws before the task's goal): :meth:`draw_start_batch` with one env.
+
+        Raises:
+            ValueError: an unknown option, or a start outside ``P_a``.
+        """
+        p0, v0, _ = self.draw_start_batch([rng], options)
+        return p0[0], v0[0]
+
+    def draw_start_batch(
+        self, rngs: Sequence[np.random.Generator], options: dict[str, Any], extra: int = 0
+    ) -> tuple[NDArray, NDArray, NDArray | None]:
+        """The starts of N episodes, env ``i`` drawing from ``rngs[i]`` exactly what
+        :meth:`draw_start` draws (the vector env's resets and, with N = 1, :meth:`reset`'s).
+
+        Args:
+            rngs: the N generators.
+            options: the reset options (``p0``, ``v0``, ``goal``), for every env.
+            extra: ``rng.random`` doubles the caller draws next (the task's
+                :meth:`~safeshare_env.tasks.Task.leading_doubles`), drawn ahead in the start's call.
+
+        Returns:
+            ``(p0, v0, head)``: ``(N, n)`` arrays and the ``(N, extra)`` doubles drawn ahead (None
+            if none were: the start drew nothing or not from the sampler).
 
         Raises:
             ValueError: an unknown option, or a start outside ``P_a``.
@@ -320,25 +355,53 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         unknown = set(options) - {"p0", "v0", "goal"}
         if unknown:
             raise ValueError(f"unknown reset option(s) {sorted(unknown)}; expected some of ['goal', 'p0', 'v0']")
-        n = self.n
+        n, N = self.n, len(rngs)
+        head = None
         if "p0" in options:
             p0 = as_array(options["p0"], "options['p0']", (n,))
             if not self.set.contains(p0):
                 raise ValueError(
                     f"options['p0'] = {p0.tolist()} is outside P_a (margin {float(self.set.margin(p0)):.4g} < 0)"
                 )
-            v0 = np.zeros(n)
+            p0s, v0s = np.tile(p0, (N, 1)), np.zeros((N, n))
         elif hasattr(self.task, "start"):
-            p0, v0 = self.task.start(rng)
-            if not self.set.contains(p0):
-                raise ValueError(f"the task's start {p0.tolist()} is outside P_a")
+            if _batched(self.task, "start", "start_batch"):
+                p0s, v0s = self.task.start_batch(rngs)
+            else:  # a task with a one-env start only
+                starts = [self.task.start(rng) for rng in rngs]
+                p0s = np.array([s[0] for s in starts], dtype=np.float64).reshape(N, n)
+                v0s = np.array([s[1] for s in starts], dtype=np.float64).reshape(N, n)
+            inside = self.set.margin(p0s[:, None, :])[:, 0] >= 0.0  # one point per env, as contains(p0)
+            if not inside.all():
+                raise ValueError(f"the task's start {p0s[int(np.argmin(inside))].tolist()} is outside P_a")
         else:
             lo, hi = self.start_region
-            p0 = self.set.sample_interior(rng, self.start_margin, lo, hi)
-            v0 = np.zeros(n)
+            p0s, head = self.set.sample_interior_batch(rngs, self.start_margin, lo, hi, extra=extra)
+            v0s = np.zeros((N, n))
         if "v0" in options:
-            v0 = as_array(options["v0"], "options['v0']", (n,))
-        return p0, v0
+            v0s = np.tile(as_array(options["v0"], "options['v0']", (n,)), (N, 1))
+        return p0s, v0s, head if extra else None
+
+    def draw_episodes(
+        self, rngs: Sequence[np.random.Generator], options: dict[str, Any]
+    ) -> tuple[NDArray, NDArray, NDArray | None]:
+        """Every draw of N episode starts, env ``i`` on ``rngs[i]``: the start
+        (:meth:`draw_start_batch`), then the task's (its goal), in the single env's order.
+
+        Returns:
+            ``(p0, v0, goals)``: ``(N, n)`` arrays; ``goals`` None for a task without a goal.
+
+        Raises:
+            ValueError: a bad option (see :meth:`draw_start_batch` and the task's ``reset``).
+        """
+        task = self.task
+        if _batched(task, "reset", "reset_batch"):
+            extra = task.leading_doubles(options) if "p0" not in options else 0
+            p0, v0, head = self.draw_start_batch(rngs, options, extra=extra)
+            return p0, v0, task.reset_batch(rngs, p0, options, head)
+        # a task whose one-env reset overrides its batched one: that reset, per env
+        p0, v0, _ = self.draw_start_batch(rngs, options)
+        return p0, v0, Task.reset_batch(task, rngs, p0, options)
 
     def render(self) -> NDArray[np.uint8] | None:
         """An ``(H, W, 3)`` uint8 picture of the plane (``render_mode="rgb_array"``, n = 2)."""

@@ -46,6 +46,11 @@ __all__ = [
 GROUP_CONDITION_LIMIT = 1e6
 #: distance of the virtual constraints that complete a group when ``m < n``
 VIRTUAL_DISTANCE = 1e4
+#: candidates per rejection-sampling block (:meth:`AdmissibleSet.sample_interior`)
+_BLOCK = 100
+#: rows of each block screened first (with the acceptance rates of the registered ids, the
+#: first accepted candidate is almost always among them; else the whole block is evaluated)
+_FIRST_ROWS = 8
 
 
 def _normalise(S: NDArray, T: NDArray, name: str) -> tuple[NDArray, NDArray]:
@@ -227,26 +232,172 @@ class AdmissibleSet:
         self,
         rng: np.random.Generator,
         margin: float,
-        low: NDArray | None = None,
-        high: NDArray | None = None,
+        low: ArrayLike | None = None,
+        high: ArrayLike | None = None,
         max_tries: int = 10_000,
     ) -> NDArray:
         """Draw a point uniformly from ``{p in box : margin(p) >= margin}`` by rejection.
 
+        Blocks of 100 candidates ``rng.uniform(low, high, size=(100, n))`` until one is in;
+        the first accepted candidate is returned (:meth:`sample_interior_batch` with one env).
+
         Raises:
             ValueError: if no such point is found (the margin is too large for the set).
         """
+        points, _ = self.sample_interior_batch([rng], margin, low, high, max_tries)
+        return points[0]
+
+    def sample_interior_batch(
+        self,
+        rngs: Sequence[np.random.Generator],
+        margin: float,
+        low: ArrayLike | None = None,
+        high: ArrayLike | None = None,
+        max_tries: int = 10_000,
+        *,
+        head: NDArray | None = None,
+        extra: int = 0,
+    ) -> tuple[NDArray, NDArray]:
+        """:meth:`sample_interior` for N envs at once, each on its own generator ``rngs[i]``.
+
+        Every env makes exactly the draws of :meth:`sample_interior` on its generator, in the
+        same order: blocks of ``100 n`` doubles (``rng.uniform(low, high, size=(100, n))`` is
+        ``low + (high - low) * rng.random((100, n))``, the same stream and the same rounding),
+        until a block holds an accepted candidate. Only the arithmetic is batched, and it
+        decides as the single env's :meth:`margin` of the block decides: the first rows of all
+        blocks are screened at once with a rounding bound (:meth:`margin_bounds`), and a block
+        with a candidate too close to call is evaluated with :meth:`margin` itself.
+
+        Args:
+            rngs: the N generators.
+            margin, low, high, max_tries: as :meth:`sample_interior`.
+            head: ``(N, h)`` doubles already drawn from each generator (``rng.random``), the
+                first ones the sampler uses (``h <= 100 n + extra``).
+            extra: how many doubles to draw ahead, after each env's accepted block, in the same
+                call (the caller's next draws; they must be ``rng.random``-type draws).
+
+        Returns:
+            ``(points, ahead)``: ``(N, n)`` accepted points and the ``(N, extra)`` doubles that
+            follow each env's accepted block in its stream.
+
+        Raises:
+            ValueError: if some env finds no such point within ``max_tries`` candidates, or
+                ``head`` does not fit.
+        """
+        n = self.n
+        N = len(rngs)
         if low is None or high is None:
             low, high = self.outer.bounding_box()
-        for _ in range(max_tries // 100):
-            cand = rng.uniform(low, high, size=(100, self.n))
-            ok = np.flatnonzero(self.margin(cand) >= margin)
-            if ok.size:
-                return cand[ok[0]]
+        lo = np.broadcast_to(np.asarray(low, dtype=np.float64), (n,))
+        hi = np.broadcast_to(np.asarray(high, dtype=np.float64), (n,))
+        span = hi - lo  # what Generator.uniform computes, then low + span * U[0, 1)
+        if not np.all(np.isfinite(span)):
+            raise ValueError(f"the sampling box [{lo.tolist()}, {hi.tolist()}] must be finite")
+        B, extra = _BLOCK * n, int(extra)
+        need = B + extra
+        h = 0 if head is None else head.shape[1]
+        if head is not None and (head.shape[0] != N or h > need):
+            raise ValueError(f"head must be an (N={N}, h <= {need}) array of drawn doubles, got shape {head.shape}")
+        points = np.empty((N, n))
+        ahead = np.empty((N, extra))
+        if N == 0:
+            return points, ahead
+        tries = int(max_tries) // _BLOCK
+        active = np.arange(N)
+        if h == need:
+            U = head
+        else:
+            U = np.empty((N, need))
+            if h:
+                U[:, :h] = head
+            if tries:
+                for i, r in enumerate(rngs):
+                    U[i, h:] = r.random(need - h)
+        cols = np.arange(n)
+        for it in range(tries):
+            first = self._first_inside(U, lo, span, margin)
+            ok = first >= 0
+            if ok.all():
+                chosen = lo + span * U[np.arange(active.size)[:, None], first[:, None] * n + cols]
+                if it == 0:  # every env's first block (the common case): no scatter
+                    return chosen, U[:, B:]
+                points[active] = chosen
+                ahead[active] = U[:, B:]
+                return points, ahead
+            rows = np.flatnonzero(ok)
+            points[active[rows]] = lo + span * U[rows[:, None], first[rows, None] * n + cols]
+            ahead[active[rows]] = U[rows, B:]
+            carry = U[~ok, B:]
+            active = active[~ok]
+            U = np.empty((active.size, need))
+            U[:, :extra] = carry
+            for j, i in enumerate(active):
+                U[j, extra:] = rngs[i].random(B)
         raise ValueError(
             f"found no start point with margin >= {margin:.3g} inside P_a within the box "
-            f"[{np.round(low, 3).tolist()}, {np.round(high, 3).tolist()}]"
+            f"[{np.round(lo, 3).tolist()}, {np.round(hi, 3).tolist()}]"
         )
+
+    def _first_inside(self, U: NDArray, lo: NDArray, span: NDArray, margin: float) -> NDArray:
+        """Index of the first candidate ``lo + span * u`` of each row's block ``U[:, :100 n]``
+        with ``margin(c) >= margin`` (``-1``: none), decided as :meth:`margin` decides it.
+
+        The first rows of every block are screened with :meth:`margin_bounds`: a row surely
+        out, or surely in, is decided. A block whose first rows hold no sure decision up to its
+        first accepted row is evaluated whole with :meth:`margin`, the single env's call.
+        """
+        n, k, B = self.n, _FIRST_ROWS, _BLOCK * self.n
+        first = np.full(len(U), -1)
+        cand = lo + span * U[:, : k * n].reshape(-1, k, n)
+        mg, tol = self.margin_bounds(cand, lo, hi=lo + span)
+        out = mg < margin - tol
+        j = np.argmax(~out, axis=1)  # each block's first row not surely out
+        rows = np.arange(len(U))
+        sure = mg[rows, j] >= margin + tol
+        first[sure] = j[sure]
+        for i in np.flatnonzero(~sure).tolist():  # undecided: the whole block, as the single env
+            inside = np.flatnonzero(self.margin(lo + span * U[i, :B].reshape(_BLOCK, n)) >= margin)
+            if inside.size:
+                first[i] = inside[0]
+        return first
+
+    def margin_bounds(self, p: NDArray, lo: NDArray, hi: NDArray) -> tuple[NDArray, float]:
+        """``(m, tol)``: :meth:`margin` of points ``p`` ``(..., n)`` inside the box ``[lo, hi]``,
+        by plain elementwise sums, and a bound on how far any rounding of the same sums (the
+        matrix product of :meth:`margin`, in any order, with or without fused multiply-adds)
+        can be from it: ``|m - margin(p)| <= tol``. A point with ``m >= t + tol`` has
+        ``margin(p) >= t``; one with ``m < t - tol`` has ``margin(p) < t``.
+
+        The bound: each row value ``s p + t`` is a sum of ``n + 1`` terms, computed with at most
+        ``n + 1`` roundings; its error is at most ``gamma_{n+1} * (|s| P + |t|)``, ``P`` the box's
+        largest ``|p_k|``, ``gamma_k = k u / (1 - k u)`` (Higham, Accuracy and Stability,
+        Section 3.1); max and min do not add to it. ``tol`` is twice that bound for two
+        roundings of the same sums (ours and the product's), times a safety factor of 2.
+        """
+        p = np.asarray(p, dtype=np.float64)
+        P = np.maximum(np.abs(lo), np.abs(hi))
+        polys = [self.outer, *self.obstacles]
+        scale = max(float(np.max(np.abs(q.S) @ P + np.abs(q.T))) for q in polys)
+        u = np.finfo(np.float64).eps / 2
+        k = self.n + 1
+        tol = 4.0 * (k * u / (1.0 - k * u)) * scale + 4.0 * np.finfo(np.float64).tiny
+
+        cols = np.ascontiguousarray(np.moveaxis(p, -1, 0))  # (n, ...): one array per coordinate
+
+        def largest_row(q: Polytope) -> NDArray:  # max_j s_j p + t_j, a row at a time
+            best = None
+            for s, t in zip(q.S.tolist(), q.T.tolist()):
+                x = cols[0] * s[0]
+                for c in range(1, q.n):
+                    x += cols[c] * s[c]
+                x += t
+                best = x if best is None else np.maximum(best, x, out=best)
+            return best
+
+        mg = -largest_row(self.outer)
+        for ob in self.obstacles:
+            np.minimum(mg, largest_row(ob), out=mg)
+        return mg, tol
 
     # -- rows and groups ----------------------------------------------------------------------
     def _build_rows(self) -> ConstraintRows:

@@ -7,7 +7,7 @@ tracking tasks, supplies the reference ``p_d, p_d', p_d''`` that the filter may 
 from __future__ import annotations
 
 import math
-
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -34,6 +34,30 @@ class Task:
 
     def reset(self, rng: np.random.Generator, p0: NDArray, options: dict[str, Any]) -> None:
         """Start a new episode."""
+
+    def leading_doubles(self, options: dict[str, Any]) -> int:
+        """How many ``rng.random`` doubles :meth:`reset_batch` surely draws first from each env's
+        generator (the env draws them ahead, with the start's; 0: no promise)."""
+        return 0
+
+    def reset_batch(
+        self,
+        rngs: Sequence[np.random.Generator],
+        p0: NDArray,
+        options: dict[str, Any],
+        head: NDArray | None = None,
+    ) -> NDArray | None:
+        """:meth:`reset` of N envs, env ``i`` on ``rngs[i]`` with start ``p0[i]``; ``head``: the
+        ``(N, leading_doubles(options))`` doubles already drawn. Returns the per-env goals
+        ``(N, n)`` of a task with a ``goal``, else None. This default calls :meth:`reset` per env."""
+        if head is not None and head.size:
+            raise ValueError(f"{type(self).__name__} draws no doubles ahead, got a head of shape {head.shape}")
+        goals = []
+        for rng, p in zip(rngs, p0):
+            self.reset(rng, p, options)
+            if hasattr(self, "goal"):
+                goals.append(np.array(self.goal, dtype=np.float64))
+        return np.array(goals).reshape(len(p0), -1) if goals else None
 
     def observation(self, t: float, p: NDArray, v: NDArray) -> NDArray:
         return np.zeros(0)
@@ -113,28 +137,71 @@ class GoalReaching(Task):
         self.goal = (lo + hi) / 2
 
     def reset(self, rng: np.random.Generator, p0: NDArray, options: dict[str, Any]) -> None:
+        self.goal = self.reset_batch([rng], np.asarray(p0)[None], options)[0]
+
+    def leading_doubles(self, options: dict[str, Any]) -> int:
+        # a drawn goal starts with a block of 100 n candidates and the near-wall coin
+        return 0 if "goal" in options else 100 * self.n + 1
+
+    def reset_batch(
+        self,
+        rngs: Sequence[np.random.Generator],
+        p0: NDArray,
+        options: dict[str, Any],
+        head: NDArray | None = None,
+    ) -> NDArray:
         if "goal" in options:
             goal = np.asarray(options["goal"], dtype=np.float64)
             if goal.shape != (self.n,) or not np.all(np.isfinite(goal)):
                 raise ValueError(f"options['goal'] must be a finite ({self.n},) array, got {options['goal']!r}")
-            self.goal = goal
-            return
-        self.goal = self.draw_goal(rng)
+            return np.tile(goal, (len(rngs), 1))
+        return self.draw_goal_batch(rngs, head)
 
     def draw_goal(self, rng: np.random.Generator) -> NDArray:
         """One goal from ``rng`` (the distribution of the class docstring)."""
+        return self.draw_goal_batch([rng])[0]
+
+    def draw_goal_batch(self, rngs: Sequence[np.random.Generator], head: NDArray | None = None) -> NDArray:
+        """:meth:`draw_goal` for N envs, env ``i`` on ``rngs[i]``: ``(N, n)`` goals.
+
+        Each env makes the draws of the one-env algorithm, in its order: a uniform goal
+        (:meth:`~safeshare_env.sets.AdmissibleSet.sample_interior`), the coin ``rng.random() <
+        near_wall_prob``; if near-wall, a face ``rng.integers(m)``, then up to 100 times a base
+        point and a depth ``rng.uniform(goal_margin, near_wall_band)`` until the point moved
+        onto the face and in by the depth is inside the box and ``goal_margin`` inside ``P_a``
+        (else the uniform goal). Draws are per env; the arithmetic is batched and rounds as the
+        single env's: ``s @ base`` as a stack of per-env dot products, the margin test of each
+        point decided with a rounding bound (:meth:`~safeshare_env.sets.AdmissibleSet.margin_bounds`)
+        or, at the margin, by the single env's own call.
+        ``head``: doubles already drawn from each generator (at most ``100 n + 1``).
+        """
         lo, hi = self.goal_region
-        goal = self.set.sample_interior(rng, self.goal_margin, lo, hi)
-        if rng.random() < self.near_wall_prob:
-            rows = self.set.outer
-            j = int(rng.integers(rows.m))
-            s, t = rows.S[j], rows.T[j]
-            for _ in range(100):  # a near-wall point also inside the box and clear of the other faces
-                base = self.set.sample_interior(rng, self.goal_margin, lo, hi)
-                cand = base - (s @ base + t) * s - rng.uniform(self.goal_margin, self.near_wall_band) * s
-                if np.all(cand >= lo) and np.all(cand <= hi) and self.set.margin(cand) >= self.goal_margin:
-                    return cand
-        return goal
+        gm, band = self.goal_margin, self.near_wall_band
+        goals, coin = self.set.sample_interior_batch(rngs, gm, lo, hi, head=head, extra=1)
+        todo = np.flatnonzero(coin[:, 0] < self.near_wall_prob)
+        if not todo.size:
+            return goals
+        rows = self.set.outer
+        m = rows.m
+        faces = np.array([int(rngs[i].integers(m)) for i in todo.tolist()], dtype=np.intp)
+        s, t = rows.S[faces], rows.T[faces]
+        for _ in range(100):  # a near-wall point also inside the box and clear of the other faces
+            base, w = self.set.sample_interior_batch([rngs[i] for i in todo], gm, lo, hi, extra=1)
+            depth = gm + (band - gm) * w[:, 0]  # rng.uniform(gm, band): low + (high - low) * U
+            sb = (base[:, None, :] @ s[:, :, None])[:, 0, 0]  # per-env dot products, as s @ base
+            cand = base - (sb + t)[:, None] * s - depth[:, None] * s
+            ok = np.all(cand >= lo, axis=1) & np.all(cand <= hi, axis=1)
+            mg, tol = self.set.margin_bounds(cand, lo, hi)  # decided as margin(cand) decides
+            unsure = np.flatnonzero(ok & (np.abs(mg - gm) <= tol))
+            ok &= mg >= gm
+            for i in unsure.tolist():  # a point at the margin: the single env's own call
+                ok[i] = self.set.margin(cand[i]) >= gm
+            goals[todo[ok]] = cand[ok]
+            keep = ~ok
+            if not keep.any():
+                break
+            todo, s, t = todo[keep], s[keep], t[keep]
+        return goals
 
     def observation(self, t: float, p: NDArray, v: NDArray) -> NDArray:
         return self.goal
@@ -209,8 +276,21 @@ class CircleTracking(Task):
 
     def start(self, rng: np.random.Generator) -> tuple[NDArray, NDArray]:
         """Default start: on the reference, perturbed."""
+        p0, v0 = self.start_batch([rng])
+        return p0[0], v0[0]
+
+    def start_batch(self, rngs: Sequence[np.random.Generator]) -> tuple[NDArray, NDArray]:
+        """:meth:`start` of N envs, env ``i`` on ``rngs[i]``: ``(N, 2)`` starts and velocities.
+
+        Each env draws ``rng.uniform(-start_noise, start_noise, size=2)``, as
+        ``-start_noise + (start_noise + start_noise) * rng.random(2)`` (the same stream and rounding).
+        """
         pd, vd, _ = self.reference(0.0)
-        return pd + rng.uniform(-self.start_noise, self.start_noise, size=2), vd
+        lo, hi = -self.start_noise, self.start_noise
+        U = np.empty((len(rngs), 2))
+        for i, r in enumerate(rngs):
+            U[i] = r.random(2)
+        return pd + (lo + (hi - lo) * U), np.tile(vd, (len(rngs), 1))
 
     def reference_batch(self, t: NDArray) -> tuple[NDArray, NDArray, NDArray]:
         """:meth:`reference` at per-env times ``t`` ``(N,)``: arrays ``(N, 2)``."""

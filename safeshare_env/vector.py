@@ -32,6 +32,86 @@ from .filters.base import make_filter
 
 __all__ = ["SafeShareVectorEnv", "make_sb3_vec_env"]
 
+# numpy's SeedSequence constants (numpy/random/bit_generator.pyx): its pool of 4 words, mixed
+_INIT_A, _MULT_A, _INIT_B, _MULT_B = 0x43B0D7E5, 0x931E8875, 0x8B51F9DD, 0x58F38DED
+_MIX_L, _MIX_R, _POOL = 0xCA01F9DD, 0x4973F715, 4
+
+
+class _SeedWords(np.random.bit_generator.ISeedSequence):
+    """The words a :class:`numpy.random.SeedSequence` of one seed generates (its pool, computed
+    in bulk by :func:`_generators`); ``PCG64(_SeedWords(pool))`` is ``PCG64(seed)``."""
+
+    def __init__(self, pool: NDArray[np.uint32], pcg64_words: NDArray[np.uint64]) -> None:
+        self.pool = pool
+        self._pcg64_words = pcg64_words  # generate_state(4, np.uint64), computed in bulk
+
+    def generate_state(self, n_words: int, dtype: type = np.uint32) -> NDArray:
+        # SeedSequence.generate_state: the pool cycled, each word hashed with a running constant
+        wide = np.dtype(dtype) == np.uint64
+        if wide and n_words == 4:
+            return self._pcg64_words.copy()
+        k = n_words * (2 if wide else 1)
+        hc = np.uint32(_INIT_B)
+        out = np.empty(k, dtype=np.uint32)
+        with np.errstate(over="ignore"):
+            for i in range(k):
+                v = self.pool[i % _POOL] ^ hc
+                hc = hc * np.uint32(_MULT_B)
+                v = v * hc
+                out[i] = v ^ (v >> np.uint32(16))
+        return out.astype("<u4").view("<u8").astype(np.uint64) if wide else out
+
+
+def _generators(seeds: list[int | None]) -> list[np.random.Generator]:
+    """``[seeding.np_random(s)[0] for s in seeds]``, with the same states, at a fraction of the
+    cost: the seed sequences of the seeds in ``[0, 2^32)`` are mixed for all seeds at once (numpy's
+    SeedSequence algorithm, a seed being one 32-bit word of entropy); other seeds (None, larger,
+    invalid) go through ``seeding.np_random``. The generators' ``seed_seq`` is not a
+    ``SeedSequence`` (they cannot ``spawn``); their streams are gymnasium's."""
+    out: list[np.random.Generator | None] = [None] * len(seeds)
+    fast = [
+        j for j, s in enumerate(seeds)
+        if isinstance(s, (int, np.integer)) and not isinstance(s, bool) and 0 <= int(s) < 2**32
+    ]
+    if fast:
+        e = np.array([int(seeds[j]) for j in fast], dtype=np.uint32)
+        hc = np.uint32(_INIT_A)
+        with np.errstate(over="ignore"):
+
+            def hashmix(v: NDArray) -> NDArray:
+                nonlocal hc
+                v = v ^ hc
+                hc = hc * np.uint32(_MULT_A)
+                v = v * hc
+                return v ^ (v >> np.uint32(16))
+
+            def mix(x: NDArray, y: NDArray) -> NDArray:
+                r = np.uint32(_MIX_L) * x - np.uint32(_MIX_R) * y
+                return r ^ (r >> np.uint32(16))
+
+            zero = np.zeros_like(e)
+            pool = [hashmix(e)] + [hashmix(zero) for _ in range(_POOL - 1)]
+            for i_src in range(_POOL):
+                for i_dst in range(_POOL):
+                    if i_src != i_dst:
+                        pool[i_dst] = mix(pool[i_dst], hashmix(pool[i_src]))
+            # generate_state(4, np.uint64), PCG64's seeding: 8 words from the cycled pool
+            hc = np.uint32(_INIT_B)
+            state = np.empty((len(fast), 8), dtype=np.uint32)
+            for i in range(8):
+                v = pool[i % _POOL] ^ hc
+                hc = hc * np.uint32(_MULT_B)
+                v = v * hc
+                state[:, i] = v ^ (v >> np.uint32(16))
+        words = np.stack(pool, axis=1)
+        state64 = state.astype("<u4").view("<u8").astype(np.uint64)  # pairs, as SeedSequence makes them
+        for k, j in enumerate(fast):
+            out[j] = np.random.Generator(np.random.PCG64(_SeedWords(words[k], state64[k])))
+    for j, s in enumerate(seeds):
+        if out[j] is None:
+            out[j] = seeding.np_random(None if s is None else int(s))[0]
+    return out  # type: ignore[return-value]
+
 
 class SafeShareVectorEnv(VectorEnv):
     """N SafeShare envs stepped as one batch (see the module docstring).
@@ -115,15 +195,14 @@ class SafeShareVectorEnv(VectorEnv):
         """Draw starts (and goals) for the envs ``idx`` from their own generators."""
         e = self.env
         opts = {} if options is None else dict(options)
-        has_goal = hasattr(e.task, "goal")
-        for i in idx:  # the single env's draws, in its order, on env i's generator
-            rng = self._rngs[i]
-            p0, v0 = e.draw_start(rng, opts)
-            e.task.reset(rng, p0, opts)
-            self.state[i, : self.n] = p0
-            self.state[i, self.n :] = v0
-            if has_goal:
-                self.goals[i] = e.task.goal
+        idx = np.asarray(idx, dtype=np.intp)
+        # each env's own generator makes the single env's draws in its order; only the
+        # arithmetic is batched (SafeShareEnv.draw_episodes)
+        p0, v0, goals = e.draw_episodes([self._rngs[i] for i in idx.tolist()], opts)
+        self.state[idx, : self.n] = p0
+        self.state[idx, self.n :] = v0
+        if goals is not None:
+            self.goals[idx] = goals
         self.t[idx] = 0.0
         self.elapsed[idx] = 0
         self.total_cost[idx] = 0.0
@@ -152,7 +231,7 @@ class SafeShareVectorEnv(VectorEnv):
         # Gymnasium's own generator from the first seed (VectorEnv.reset takes an int only)
         super().reset(seed=None if seeds is None else seeds[0])
         if seeds is not None:
-            self._rngs = [seeding.np_random(None if s is None else int(s))[0] for s in seeds]
+            self._rngs = _generators(seeds)
         self._reset_envs(np.arange(N), options)
         self._autoreset[:] = False
         return self._obs(), {}
