@@ -1,0 +1,124 @@
+"""The vector env's pass-through stage (filters/pass_stage.py) and its lazy event log.
+
+The stage only skips, in bulk, the periods the law passes: with it and without it the vector
+env gives the same bits (observations, rewards, every info array, the intervention logs).
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import safeshare_env  # noqa: F401
+from safeshare_env.filters.pass_stage import PassStage
+
+
+def _run(filt, stage: bool, steps: int, filter_kwargs=None, autoreset_mode="next_step", seed=3, N=48):
+    kw = {} if filter_kwargs is None else {"filter_kwargs": filter_kwargs}
+    venv = gym.make_vec("safeshare/Box-v0", num_envs=N, vectorization_mode="vector_entry_point", safety_filter=filt,
+                        autoreset_mode=autoreset_mode, **kw)
+    u = venv.unwrapped
+    assert u._kernel.stage is not None
+    if not stage:
+        u._kernel.stage = None
+    venv.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    rec = []
+    for _ in range(steps):
+        a = np.clip(rng.normal(0.3, 0.8, size=(N, 2)), -1.2, 1.2)  # some clipped actions too
+        obs, r, term, trunc, info = venv.step(a)
+        rec.append((obs.copy(), r.copy(), term.copy(), trunc.copy(), {k: np.array(v, copy=True) for k, v in info.items()}))
+    logs = None if u.law is None else [[(e.t, e.kind, e.group, e.rows) for e in lg] for lg in u.law.log]
+    return rec, logs, u
+
+
+@pytest.mark.parametrize(
+    "filt, filter_kwargs",
+    [(None, None), ("state", None), ("state", {"release": "predictive"}), ("state", {"release": "dwell"})],
+)
+def test_stage_gives_the_same_bits(filt, filter_kwargs):
+    a, la, _ = _run(filt, True, 230, filter_kwargs)  # through an autoreset (200-step episodes)
+    b, lb, _ = _run(filt, False, 230, filter_kwargs)
+    assert la == lb
+    assert filt is None or any(la), "the run must engage the controller somewhere"
+    for k, (x, y) in enumerate(zip(a, b)):
+        for j in range(4):
+            np.testing.assert_array_equal(x[j], y[j], err_msg=f"step {k}")
+        assert x[4].keys() == y[4].keys()
+        for key in x[4]:
+            np.testing.assert_array_equal(x[4][key], y[4][key], err_msg=f"{key} at step {k}")
+
+
+def test_stage_finishes_most_envs_and_leaves_the_engaged_ones():
+    venv = gym.make_vec("safeshare/Box-v0", num_envs=64, vectorization_mode="vector_entry_point", safety_filter="state")
+    u = venv.unwrapped
+    venv.reset(seed=0)
+    ks = u._kernel
+    ks.IO[:, : u.n] = 0.0
+    ks.IO[:, 2 * u.n] = 0.0
+    X = u.state.copy()
+    assert len(ks.stage.run(X, ks.all_envs)) == 0  # at rest inside the set: every env passes
+    u.law.authority[:5] = 0  # the controller in authority: the full law decides
+    X = u.state.copy()
+    np.testing.assert_array_equal(ks.stage.run(X, ks.all_envs), np.arange(5))
+
+
+def test_same_step_autoreset_gives_the_same_bits():
+    a, la, _ = _run("state", True, 210, autoreset_mode="same_step", N=16)
+    b, lb, _ = _run("state", False, 210, autoreset_mode="same_step", N=16)
+    assert la == lb
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x[0], y[0])
+        for key in x[4]:
+            np.testing.assert_array_equal(x[4][key], y[4][key], err_msg=key)
+
+
+def test_far_bounds_hold():
+    """Every row of ``p`` and of the stopping point stays within the bound over a step."""
+    env = gym.make("safeshare/Box-v0", safety_filter="state").unwrapped
+    law = env.input_law
+    Ad, Bd, K, S, SD = law._Ad, law._Bd, env.n_inner, law.S, law.cert.SD
+    beta, gamma = PassStage.far_bounds(Ad, Bd, K, S, SD)
+    rng = np.random.default_rng(0)
+    n = env.n
+    for _ in range(200):
+        x0 = rng.normal(0, 3, 2 * n)
+        u = rng.uniform(-1, 1, n) * env.input_scale
+        z = np.abs(np.concatenate([x0, u]))
+        x = x0.copy()
+        rows0, pis0 = S @ x0[:n], S @ x0[:n] + SD @ x0[n:]
+        for k in range(K + 1):
+            if k:
+                x = Ad @ x + Bd @ u
+            rows, pis = S @ x[:n], S @ x[:n] + SD @ x[n:]
+            assert np.all(rows - rows0 <= beta @ z + 1e-12)
+            if k:
+                assert np.all(pis - pis0 <= gamma @ z + 1e-12)
+
+
+def test_stage_is_not_used_where_it_does_not_apply():
+    for kw in ({"safety_filter": "output"}, {"safety_filter": "state", "u_max": 3.0}):
+        venv = gym.make_vec("safeshare/Box-v0", num_envs=4, vectorization_mode="vector_entry_point", **kw)
+        assert venv.unwrapped._kernel.stage is None
+    venv = gym.make_vec("safeshare/Obstacle-v0", num_envs=4, vectorization_mode="vector_entry_point", safety_filter="state")
+    assert venv.unwrapped._kernel.stage is None
+
+
+def test_lazy_log_prunes_ended_episodes(monkeypatch):
+    """Kernel events are kept raw until the log is read; the ones of ended episodes are dropped
+    (a bounded memory when the log is never read), and the log equals the eager one."""
+    from safeshare_env.filters.shared_control import SharedControlLaw
+
+    eager, le, _ = _run("state", True, 230, N=16)
+    monkeypatch.setattr(SharedControlLaw, "_MAX_PENDING", 4)
+    venv_rec, ll, u = _run("state", True, 230, N=16)
+    assert ll == le
+    assert len(u.law._pending_events) == 0  # read above: nothing pending
+    # never read: the pending batches stay few
+    venv = gym.make_vec("safeshare/Box-v0", num_envs=16, vectorization_mode="vector_entry_point", safety_filter="state")
+    venv.reset(seed=1)
+    rng = np.random.default_rng(1)
+    for _ in range(450):
+        venv.step(rng.uniform(-1, 1, (16, 2)))
+    assert len(venv.unwrapped.law._pending_events) <= 5
