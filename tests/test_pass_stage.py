@@ -35,7 +35,8 @@ def _run(filt, stage: bool, steps: int, filter_kwargs=None, autoreset_mode="next
 
 @pytest.mark.parametrize(
     "filt, filter_kwargs",
-    [(None, None), ("state", None), ("state", {"release": "predictive"}), ("state", {"release": "dwell"})],
+    [(None, None), ("state", None), ("state", {"release": "predictive"}), ("state", {"release": "dwell"}),
+     ("output", None), ("output", {"release": "predictive"})],
 )
 def test_stage_gives_the_same_bits(filt, filter_kwargs):
     a, la, _ = _run(filt, True, 230, filter_kwargs)  # through an autoreset (200-step episodes)
@@ -98,7 +99,7 @@ def test_far_bounds_hold():
 
 
 def test_stage_is_not_used_where_it_does_not_apply():
-    for kw in ({"safety_filter": "output"}, {"safety_filter": "state", "u_max": 3.0}):
+    for kw in ({"safety_filter": "output", "u_max": 3.0}, {"safety_filter": "state", "u_max": 3.0}):
         venv = gym.make_vec("safeshare/Box-v0", num_envs=4, vectorization_mode="vector_entry_point", **kw)
         assert venv.unwrapped._kernel.stage is None
     venv = gym.make_vec("safeshare/Obstacle-v0", num_envs=4, vectorization_mode="vector_entry_point", safety_filter="state")

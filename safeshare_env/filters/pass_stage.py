@@ -302,7 +302,7 @@ class PassStage:
     @classmethod
     def build(cls, step: Any, env: Any, law: Any | None) -> "PassStage | None":
         """The stage for ``step`` if it applies (module docstring): unfiltered, or state feedback
-        with the certificate on a convex set; the law's model equal to the plant; no actuator
+        with the certificate on a convex set (output feedback: :mod:`.output_stage`); the law's model equal to the plant; no actuator
         limit. None otherwise (every period then goes to :func:`.kernels.step_envs`). The caller
         guarantees no sensor noise and no disturbance (the vector env refuses both)."""
         if env.u_max is not None or env.set.obstacles:  # the stage's margin is the outer rows'
@@ -310,6 +310,10 @@ class PassStage:
         h = env.control_dt
         if law is None:
             return cls(step, h, env._Ad, env._Bd, env.set.outer.S, env.set.outer.T, None, None, None, 0.0, 0.0, 0.0)
+        if law.measurement == "output":
+            from .output_stage import OutputPassStage
+
+            return OutputPassStage.build(step, env, law)
         same_model = np.array_equal(env._Ad, law._Ad) and np.array_equal(env._Bd, law._Bd)
         if law.measurement != "state" or law._obstacle_rows or not law._guard or not same_model:
             return None
