@@ -42,7 +42,7 @@ def output_stage_kernel(n: int, R: int, m: int) -> Callable:
     of the set, compiled (or loaded from the cache) once per size.
 
     ``stage(C, NU, X, IO, ZF, ZI, ZB, ZO, envs, K, wk, rest) -> n_rest`` with ``C`` the
-    constants' tuple (:class:`OutputPassStage`), ``NU`` the innovation gains, ``X, IO`` as in
+    constants' array (:class:`OutputPassStage`), ``NU`` the innovation gains, ``X, IO`` as in
     :func:`.kernels.step_envs`, ``ZF, ZI, ZB, ZO`` the law's and the observer's packed state,
     ``wk`` a workspace of ``>= 9n + 2R`` floats and ``rest`` the envs left to
     :func:`.kernels.step_envs`.
@@ -51,7 +51,7 @@ def output_stage_kernel(n: int, R: int, m: int) -> Callable:
     if key in _KERNELS:
         return _KERNELS[key]
     n2 = 2 * n
-    # the constants' tuple
+    # the constants' array
     o_A = 0
     o_B = o_A + n2 * n2
     o_Phi = o_B + n2 * n
@@ -98,6 +98,8 @@ def output_stage_kernel(n: int, R: int, m: int) -> Callable:
         ep = wk[3 * n2 + 2 * n : 3 * n2 + 3 * n]  # e_p = y - p̂
         xr = wk[3 * n2 + 3 * n : 3 * n2 + 3 * n + R]  # the tightened rows x̂, x̂'
         xdr = wk[3 * n2 + 3 * n + R : 3 * n2 + 3 * n + 2 * R]
+        uh = wk[3 * n2 + 3 * n + 2 * R : 3 * n2 + 4 * n + 2 * R]  # u_h
+        vc = wk[3 * n2 + 4 * n + 2 * R : 3 * n2 + 5 * n + 2 * R]  # p̂' = v̂ + L_1 e_p
         n_rest = 0
         for ii in range(envs.shape[0]):
             i = envs[ii]
@@ -112,6 +114,7 @@ def output_stage_kernel(n: int, R: int, m: int) -> Callable:
             for c in range(n):
                 yp[c] = ZO[i, n2 + c]
                 up[c] = ZF[i, f_u + c]
+                uh[c] = IO[i, c_uh + c]
             t_ob = ZO[i, z_t]
             e0 = ZO[i, z_e0]
             good = True
@@ -121,6 +124,7 @@ def output_stage_kernel(n: int, R: int, m: int) -> Callable:
             t = IO[i, c_t]
             E = 0.0
             ex_t = math.exp(-beta * t_ob)  # e^{-β t} at the period's start
+            ex_n = math.exp(-beta * (t_ob + h))  # ... and at its end (the same argument as t_ob += h)
             for k in range(K):
                 # 1. the innovation of the sample y = p, then the observer (10)
                 nu = 0.0
@@ -156,34 +160,36 @@ def output_stage_kernel(n: int, R: int, m: int) -> Callable:
                     yp[c] = xs[c]
                 t_ob += h
                 # 2. the bound, the estimate, p̂' = v̂ + L_1 e_p, the rows tightened by E c (11)
-                ex_n = math.exp(-beta * t_ob)
                 E = alpha * ex_n * e0 + floor
                 for c in range(n):
                     ep[c] = xs[c] - xh[c]
+                for r in range(n):
+                    lv = 0.0
+                    for c in range(n):
+                        lv += C[o_L1 + r * n + c] * ep[c]
+                    vc[r] = xh[n + r] + lv
                 for j in range(R):
                     Ec = E * C[o_c + j]
                     s0 = 0.0
                     s1 = 0.0
                     for c in range(n):
-                        lv = 0.0
-                        for q in range(n):
-                            lv += C[o_L1 + c * n + q] * ep[q]
                         s0 += C[o_S + j * n + c] * xh[c]
-                        s1 += C[o_S + j * n + c] * (xh[n + c] + lv)
+                        s1 += C[o_S + j * n + c] * vc[c]
                     xr[j] = (s0 + C[o_T + j]) + Ec
                     xdr[j] = s1 - beta * Ec
                     if ZB[i, j] and _danger(xr[j], xdr[j], b1):
                         good = False
                 # 3. u_h's next state from x̂, certified with the output budget (t_p, t_π)
                 Ek = alpha * ex_n * e0d + floor
-                En = alpha * math.exp(-beta * (t_ob + h)) * e0d + floor
+                ex_nn = math.exp(-beta * (t_ob + h))
+                En = alpha * ex_nn * e0d + floor
                 for r in range(n2):
                     s = 0.0
                     for c in range(n2):
                         s += C[o_A + r * n2 + c] * xh[c]
                     su = 0.0
                     for c in range(n):
-                        su += C[o_B + r * n + c] * IO[i, c_uh + c]
+                        su += C[o_B + r * n + c] * uh[c]
                     xn[r] = s + su
                 for j in range(R):
                     xp = 0.0
@@ -201,9 +207,10 @@ def output_stage_kernel(n: int, R: int, m: int) -> Callable:
                 if not good:
                     break
                 ex_t = ex_n
+                ex_n = ex_nn
                 # 4. the plant under u_h (the law's model), the margin, the violation count
                 for c in range(n):
-                    up[c] = IO[i, c_uh + c]
+                    up[c] = uh[c]
                 for r in range(n2):
                     s = 0.0
                     for c in range(n2):
@@ -279,12 +286,13 @@ class OutputPassStage:
             [law.b1, law.b2, -law.delta * (1.0 + 1e-6), env.control_dt, ob.alpha, ob.beta, ob.floor,
              law.initial_error_bound, law._CAd_norm],
         ]
-        self.constants = tuple(float(v) for v in np.concatenate([np.asarray(p, dtype=np.float64).ravel() for p in parts]))
+        # an array, not a tuple: the per-env loop indexes it at run time (a tuple would spill)
+        self.constants = np.concatenate([np.asarray(p, dtype=np.float64).ravel() for p in parts])
         self.NU = np.ascontiguousarray(law._nu_gain, dtype=np.float64)
         self.step = step
         self.law = law
         self.rest = np.zeros(step.num_envs, dtype=np.int64)
-        self.wk = np.zeros(3 * 2 * n + 3 * n + 2 * R + 4)
+        self.wk = np.zeros(3 * 2 * n + 5 * n + 2 * R + 4)
 
     @classmethod
     def build(cls, step: Any, env: Any, law: Any) -> "OutputPassStage | None":
