@@ -18,6 +18,9 @@ from .tasks import GoalReaching, Task
 
 __all__ = ["SafeShareEnv"]
 
+#: the compiled step's outputs read from ``IO`` (:func:`.filters.kernels.io_layout`)
+_IO_OUT = ("t", "viol", "min_inner", "all_uh", "u_sum", "law_state", "region", "margin")
+
 
 class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     r"""
@@ -242,6 +245,7 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         obs_dim = 2 * n + self.task.obs_dim
         lim = np.float32(self.divergence_limit)
         self.observation_space = spaces.Box(-lim, lim, (obs_dim,), np.float32)
+        self._fields_shape = (self.task.obs_dim,)  # the task's observation fields
         self.input_law: InputLaw | None = None
         self.state = np.zeros(2 * n)
         self.t = 0.0
@@ -255,9 +259,9 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         law = self.input_law
         if law is None or getattr(law, "backend", None) == "numba":
             self._kernel = CompiledStep(self, law)
-            self._X = np.zeros((1, 2 * self.n))
             io = self._kernel.io
-            self._io_cols = {k: v.start for k, v in io.items()}
+            # IO's output columns, in the order _step_compiled unpacks them
+            self._io_cols = tuple(io[k].start for k in _IO_OUT)
         else:
             self._kernel = None
 
@@ -362,21 +366,34 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             reference=info.get("reference"),
         )
 
-    def _obs(self) -> NDArray[np.float32]:
-        p, v = self.state[: self.n], self.state[self.n :]
+    def _obs(self, fields: Any = None, values: list[float] | None = None) -> NDArray[np.float32]:
+        """The float32 observation: the state, then the task's ``fields`` (its
+        :meth:`~.tasks.Task.observation` now, unless given); ``values``: the state as plain floats,
+        if the caller has them (then a 1-D array of fields costs one numpy call in all)."""
+        if fields is None:
+            fields = self.task.observation(self.t, self.state[: self.n], self.state[self.n :])
+        if type(fields) is np.ndarray and fields.shape == self._fields_shape:
+            xs = np.asarray(self.state).tolist() if values is None else values
+            return np.array(xs + fields.tolist(), dtype=np.float32)
         obs = np.empty(self.observation_space.shape, dtype=np.float32)
         obs[: 2 * self.n] = self.state
-        obs[2 * self.n :] = self.task.observation(self.t, p, v)
+        obs[2 * self.n :] = fields
         return obs
 
     def _step_compiled(
-        self, a: NDArray, u_h: NDArray, clipped: bool
+        self, a: NDArray, u_h: NDArray, uh_vals: list[float], clipped: bool
     ) -> tuple[NDArray[np.float32], SupportsFloat, bool, bool, dict[str, Any]]:
-        """One operator step through the compiled kernels (every inner period in one call)."""
-        ks, c, n = self._kernel, self._io_cols, self.n
+        """One operator step through the compiled kernels (every inner period in one call).
+
+        ``uh_vals``: ``u_h`` as plain floats. Per step this makes a handful of numpy calls: the
+        kernel's outputs and the new state come back as one list each, the info's values are
+        built from them.
+        """
+        ks, n = self._kernel, self.n
         law = self.input_law
-        io = ks.IO[0]
-        io[0:n] = u_h
+        io = ks.io_row
+        for j, uj in enumerate(uh_vals):
+            io[j] = uj
         d = None
         if self.disturbance > 0.0:
             d = self.np_random.uniform(-self.disturbance, self.disturbance, n)
@@ -395,36 +412,40 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             for k in range(ks.K):
                 aux[k, ks.dy :] = np.concatenate(self.task.reference(t))
                 t += h
-        X = self._X
-        X[0] = self.state
-        ks.run_single(X, has_noise, has_ref)
-        out = io.tolist()
-        state = X[0].copy()
-        self.t = out[c["t"]]
-        inner_violations = int(out[c["viol"]])
-        all_uh = out[c["all_uh"]] > 0.0
-        state, diverged = self._hold_finite(state)
+        # a fresh (1, 2n) C-order copy: the kernel steps it in place and it becomes the new state
+        X = np.array(self.state, dtype=np.float64, ndmin=2)
+        out = ks.run_single(X, has_noise, has_ref)
+        c_t, c_viol, c_min, c_all, c_us, c_ls, c_region, c_margin = self._io_cols
+        self.t = out[c_t]
+        inner_violations = int(out[c_viol])
+        xs = X.tolist()[0]
+        state, diverged = X[0], not max(map(abs, xs)) < self.divergence_limit
+        if diverged:
+            state, diverged = self._hold_finite(state)
+            xs = state.tolist()
         self.state = state
-        p = state[:n]
-        us = c["u_sum"]
+        if out[c_all] > 0.0 and self.u_max is None:
+            u_s = u_h.copy()
+        else:
+            K = self.n_inner
+            u_s = np.array([x / K for x in out[c_us : c_us + n]])
         info = self._step_info(
             inner_violations,
-            out[c["margin"]] if not diverged else float(self.set.margin(p)),
-            out[c["min_inner"]],
+            out[c_margin] if not diverged else float(self.set.margin(state[:n])),
+            out[c_min],
             u_h,
-            u_h.copy() if all_uh and self.u_max is None else np.array(out[us : us + n]) / self.n_inner,
+            u_s,
             clipped,
             diverged,
             d,
         )
         if law is not None:
-            info.update(law.env_info(0, int(out[c["region"]])))
+            law.env_info(0, int(out[c_region]), info)
             if law.measurement == "output":  # for evaluation only, never fed back
-                est = law.estimate()[0]
-                ls = c["law_state"]
-                info["estimate"] = est
-                info["estimation_error"] = np.array(out[ls : ls + 2 * n]) - est
-        return self._end_step(info, a, inner_violations, diverged)
+                est = law.estimate_values(0)
+                err = [x - e for x, e in zip(out[c_ls : c_ls + 2 * n], est)]  # numpy's differences
+                info["estimate"], info["estimation_error"] = np.array((est, err))  # two rows, one call
+        return self._end_step(info, a, inner_violations, diverged, xs)
 
     def _hold_finite(self, state: NDArray) -> tuple[NDArray, bool]:
         """``(state, diverged)``: past ``divergence_limit`` the state is held inside it, so that
@@ -452,7 +473,7 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self.total_violations += inner_violations
         info: dict[str, Any] = {
             "cost": cost,
-            "violation": bool(inner_violations),
+            "violation": inner_violations > 0,
             "inner_violations": inner_violations,
             "constraint_margin": margin,
             "min_inner_margin": min_inner,
@@ -471,35 +492,59 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         return info
 
     def _end_step(
-        self, info: dict[str, Any], a: NDArray, inner_violations: int, diverged: bool
+        self,
+        info: dict[str, Any],
+        a: NDArray,
+        inner_violations: int,
+        diverged: bool,
+        values: list[float] | None = None,
     ) -> tuple[NDArray[np.float32], SupportsFloat, bool, bool, dict[str, Any]]:
-        """The task's reward and keys, the trail, and the five values of ``step``."""
-        p, v = self.state[: self.n], self.state[self.n :]
-        reward, task_info = self.task.step_result(self.t, p, v, a)
+        """The task's reward and keys, the trail (kept only for rendering), and the five values of
+        ``step``; ``values``: the state as plain floats, if the caller has them."""
+        state, n, t, task = self.state, self.n, self.t, self.task
+        p, v = state[:n], state[n:]
+        reward, task_info = task.step_result(t, p, v, a)
         info.update(task_info)
-        self._trail.append(p.copy())
+        if self.render_mode is not None:
+            self._trail.append(p.copy())
         self._last_authority = info["authority"]
         terminated = diverged or (self.terminate_on_violation and bool(inner_violations))
-        return self._obs(), reward, terminated, False, info
+        fields = task.observation(t, p, v)
+        if values is not None and type(fields) is np.ndarray and fields.shape == self._fields_shape:
+            obs = np.array(values + fields.tolist(), dtype=np.float32)  # _obs's, one numpy call
+        else:
+            obs = self._obs(fields, values)
+        return obs, reward, terminated, False, info
 
     def step(
         self, action: ArrayLike
     ) -> tuple[NDArray[np.float32], SupportsFloat, bool, bool, dict[str, Any]]:
-        a = np.asarray(action, dtype=np.float64)
-        if a.shape != (self.n,):
-            a = a.reshape(-1) if a.size == self.n else a
-            if a.shape != (self.n,):
-                raise ValueError(f"action has shape {np.shape(action)} but should be ({self.n},)")
-        vals = a.tolist()  # n small floats: Python checks beat numpy calls here
-        if not all(map(math.isfinite, vals)):
+        n = self.n
+        if type(action) is np.ndarray and action.dtype.char in "fd" and action.shape == self.action_space.shape:
+            vals = action.tolist()  # n small floats: Python checks beat numpy calls here
+        else:
+            a = np.asarray(action, dtype=np.float64)
+            if a.shape != (n,):
+                a = a.reshape(-1) if a.size == n else a
+                if a.shape != (n,):
+                    raise ValueError(f"action has shape {np.shape(action)} but should be ({n},)")
+            vals = a.tolist()
+        # a finite sum is all finite entries (a sum overflowing to inf only sends us to the full check)
+        if not math.isfinite(sum(vals)) and not all(map(math.isfinite, vals)):
             raise ValueError(f"action has non-finite entries (nan or inf): {vals}")
         clipped = max(map(abs, vals)) > 1.0
         if clipped:
-            a = np.clip(a, -1.0, 1.0)
+            vals = [min(max(x, -1.0), 1.0) for x in vals]  # np.clip's values (all finite here)
             self.total_clipped += 1
-        u_h = self.input_scale * a
+        a = np.array(vals)  # a float64 copy: never the caller's array
+        scale = self.input_scale
+        if scale == 1.0:
+            u_h, uh_vals = a, vals
+        else:
+            uh_vals = [scale * x for x in vals]
+            u_h = np.array(uh_vals)
         if self._kernel is not None:
-            return self._step_compiled(a, u_h, clipped)
+            return self._step_compiled(a, u_h, uh_vals, clipped)
         law = self.input_law
         Ad, Bd, n, h = self._Ad, self._Bd, self.n, self.control_dt
         state = self.state

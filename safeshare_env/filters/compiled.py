@@ -87,6 +87,10 @@ class CompiledStep:
         num_envs: the batch (the law's ``num_envs`` if a law is given).
     """
 
+    #: :meth:`run_single`'s compiled entry point (None until its first call, and in a copy: it
+    #: and the argument tuples are not pickled, and are rebuilt on the first call)
+    _entry: Any = None
+
     def __init__(self, env: Any, law: Any | None = None, num_envs: int = 1) -> None:
         n = env.n
         self.n = n
@@ -156,6 +160,7 @@ class CompiledStep:
         io = kn.io_layout(n)
         self.io = io
         self.IO = np.zeros((N, io["_width"].start))
+        self.io_row = self.IO[0]  # env 0's row (a view: rebuilt after a copy, see __setstate__)
         self.dy = n if mode == kn.MODE_OUTPUT else 2 * n
         self.AUX = np.zeros((N, self.K + 1, self.dy + 3 * n))
         self.EV = np.zeros((N, self.K, 3 + R))
@@ -198,16 +203,43 @@ class CompiledStep:
                 for i in e[ne[e] > 0]:
                     self._log_events(int(i), int(ne[i]))
 
-    def run_single(self, X: NDArray, has_noise: bool, has_ref: bool) -> None:
-        """:meth:`run` for the single env (one env, no index array, the fewest numpy calls)."""
-        kn.step_envs(
-            self.CM, self.CV, self.CIM, self.CIV, self.DIM, self.ZF, self.ZI, self.ZB, self.ZO, X, self.IO,
-            self.AUX, self.EV, self.W, self.WB, self.WI, self.all_envs, self.K, has_noise, has_ref,
-        )
+    def run_single(self, X: NDArray, has_noise: bool, has_ref: bool) -> list[float]:
+        """:meth:`run` for the single env: one env, no index array, the fewest numpy calls; returns
+        ``IO[0]`` as plain floats. ``X`` must be ``(1, 2n)`` C-order float64 (the env makes it so).
+
+        After the first call the kernel is entered through its compiled overload for these argument
+        types (:func:`_entry_point`), which skips the dispatcher's typing of its 20 arguments
+        (about half of the call's cost at ``n = 2``); the arguments' types never change here.
+        """
+        entry = self._entry
+        if entry is None:  # the first call (or after unpickling): type through the dispatcher
+            args = self._single_args(X, has_noise, has_ref)
+            kn.step_envs(*args)
+            self._entry = _entry_point(kn.step_envs, args)
+        else:
+            entry(*self._head, X, *self._tail, has_noise, has_ref)
+        out = self.IO.tolist()[0]
         if self.law is not None:
-            ne = int(self.IO[0, self._c["n_events"]])
+            ne = int(out[self._c["n_events"]])
             if ne:
                 self._log_events(0, ne)
+        return out
+
+    def _single_args(self, X: NDArray, has_noise: bool, has_ref: bool) -> tuple:
+        """The arguments of :func:`.kernels.step_envs` for :meth:`run_single` (all envs: env 0)."""
+        self._head = (self.CM, self.CV, self.CIM, self.CIV, self.DIM, self.ZF, self.ZI, self.ZB, self.ZO)
+        self._tail = (self.IO, self.AUX, self.EV, self.W, self.WB, self.WI, self.all_envs, self.K)
+        return (*self._head, X, *self._tail, bool(has_noise), bool(has_ref))
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = self.__dict__.copy()
+        for k in ("_entry", "_head", "_tail", "io_row"):
+            state.pop(k, None)
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self.io_row = self.IO[0]
 
     def _log_events(self, i: int, ne: int) -> None:
         log = self.law.log[i]
@@ -215,3 +247,16 @@ class CompiledStep:
             kind = int(row[1])
             rows = tuple(j for j, f in enumerate(row[3:]) if f) if kind != 2 else ()
             log.append(InterventionEvent(float(row[0]), _KINDS[kind], int(row[2]), rows))
+
+
+def _entry_point(dispatcher: Any, args: tuple) -> Any:
+    """The compiled entry point of ``dispatcher`` for the types of ``args`` (which it has just
+    been called with), called without the dispatcher's per-call typing; the dispatcher itself if
+    there is none (``NUMBA_DISABLE_JIT``, or a type the lookup does not find)."""
+    overloads = getattr(dispatcher, "overloads", None)
+    if not overloads:
+        return dispatcher
+    from numba import typeof
+
+    cres = overloads.get(tuple(typeof(a) for a in args))
+    return dispatcher if cres is None else cres.entry_point

@@ -238,12 +238,28 @@ class OutputFeedbackLaw(SharedControlLaw):
         self._step_fallback[:] = False
         return info
 
-    def env_info(self, i: int, region: int) -> dict[str, Any]:
-        info = super().env_info(i, region)
-        info["error_bound"] = float(self._ZF[i, self._layout["_ZF"]["E"].start])
-        info["error_bound_fallback"] = bool(self._ZB[i, self._layout["_ZB"]["step_fallback"].start])
-        info["total_bound_fallbacks"] = int(self._ZI[i, self._layout["_ZI"]["total_bound_fallbacks"].start])
+    def env_info(self, i: int, region: int, info: dict[str, Any] | None = None) -> dict[str, Any]:
+        info = SharedControlLaw.env_info(self, i, region, info)  # (not super(): a hot path, this is cheaper)
+        cols = self._output_info_cols
+        if cols is None:
+            L = self._layout
+            cols = self._output_info_cols = (
+                L["_ZF"]["E"].start, L["_ZB"]["step_fallback"].start, L["_ZI"]["total_bound_fallbacks"].start,
+                self.observer._layout["_ZO"]["x_hat"],
+            )
+        info["error_bound"] = self._ZF.item(i, cols[0])
+        info["error_bound_fallback"] = self._ZB.item(i, cols[1])
+        info["total_bound_fallbacks"] = self._ZI.item(i, cols[2])
         return info
+
+    def estimate_values(self, i: int) -> list[float]:
+        """Env ``i``'s row of :meth:`estimate` as plain floats (the single env's info)."""
+        if self._output_info_cols is None:
+            self.env_info(i, 0)  # fills the columns (reads only)
+        return self.observer._ZO[i, self._output_info_cols[3]].tolist()
+
+    #: the columns :meth:`env_info` and :meth:`estimate_values` read, on first use
+    _output_info_cols: tuple[int, int, int, slice] | None = None
 
     def vector_info(self, region: NDArray) -> dict[str, NDArray]:
         return {

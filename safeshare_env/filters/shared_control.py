@@ -438,21 +438,28 @@ class SharedControlLaw:
         self._end_region = None
         return {**common_step_info(self, region), "total_guard_fires": self.total_guard_fires.copy()}
 
-    def env_info(self, i: int, region: int) -> dict[str, Any]:
+    def env_info(self, i: int, region: int, info: dict[str, Any] | None = None) -> dict[str, Any]:
         """The single env's info of env ``i`` after a compiled step (plain Python values; the
-        step's region from the kernel): what :meth:`step_info` gives, without the arrays."""
+        step's region from the kernel): what :meth:`step_info` gives, without the arrays.
+        ``info``: a dict to write the keys into (returned), else a new one."""
+        cols = self._env_info_cols
+        if cols is None:
+            L, B = self._layout["_ZI"], self._layout["_ZB"]
+            totals = ("total_interventions", "total_intervened_steps", "total_guard_fires")
+            cols = self._env_info_cols = (*(L[k].start for k in totals), B["step_intervened"].start)
         zi = self._ZI[i].tolist()
-        zb = self._ZB[i].tolist()
-        L, B = self._layout["_ZI"], self._layout["_ZB"]
-        info = {
-            "intervened": zb[B["step_intervened"].start],
-            "authority": zi[0],
-            "region": region,
-            "total_interventions": zi[L["total_interventions"].start],
-            "total_intervened_steps": zi[L["total_intervened_steps"].start],
-            "total_guard_fires": zi[L["total_guard_fires"].start],
-        }
+        if info is None:
+            info = {}
+        info["intervened"] = self._ZB.item(i, cols[3])
+        info["authority"] = zi[0]
+        info["region"] = region
+        info["total_interventions"] = zi[cols[0]]
+        info["total_intervened_steps"] = zi[cols[1]]
+        info["total_guard_fires"] = zi[cols[2]]
         return info
+
+    #: :meth:`env_info`'s columns (``_ZI``'s three totals, ``_ZB``'s ``step_intervened``), on first use
+    _env_info_cols: tuple[int, int, int, int] | None = None
 
     def vector_info(self, region: NDArray) -> dict[str, NDArray]:
         """The vector env's info arrays after a compiled step (the step's region from the kernel)."""

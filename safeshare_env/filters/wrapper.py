@@ -37,6 +37,10 @@ class SafetyFilter(gym.Wrapper[NDArray[np.float32], NDArray[np.float32], NDArray
         super().__init__(env)
         self.law = make_filter(name, env.unwrapped, **kwargs)
         env.unwrapped.set_input_law(self.law)
+        if type(self).step is gym.Wrapper.step:
+            # the filter runs inside the env (its input law): stepping this wrapper is stepping
+            # ``env``, so its ``step`` is bound here, one Python call less per step
+            self.step = env.step
 
     @property
     def intervention_log(self) -> list:
