@@ -242,6 +242,7 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._Phi_T = np.hstack([P.T for P in Phi[1:]])  # (2n, K 2n)
         self._Gam_T = np.hstack([G_.T for G_ in Gam[1:]])  # (n, K 2n)
         self.action_space = spaces.Box(-1.0, 1.0, (n,), np.float32)
+        self._action_shape = (n,)
         obs_dim = 2 * n + self.task.obs_dim
         lim = np.float32(self.divergence_limit)
         self.observation_space = spaces.Box(-lim, lim, (obs_dim,), np.float32)
@@ -392,8 +393,10 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         ks, n = self._kernel, self.n
         law = self.input_law
         io = ks.io_row
-        for j, uj in enumerate(uh_vals):
-            io[j] = uj
+        if n == 2:  # the planar envs: two scalar stores beat a slice store (and a loop)
+            io[0], io[1] = uh_vals
+        else:
+            io[:n] = u_h
         d = None
         if self.disturbance > 0.0:
             d = self.np_random.uniform(-self.disturbance, self.disturbance, n)
@@ -520,7 +523,7 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self, action: ArrayLike
     ) -> tuple[NDArray[np.float32], SupportsFloat, bool, bool, dict[str, Any]]:
         n = self.n
-        if type(action) is np.ndarray and action.dtype.char in "fd" and action.shape == self.action_space.shape:
+        if type(action) is np.ndarray and action.dtype.char in "fd" and action.shape == self._action_shape:
             vals = action.tolist()  # n small floats: Python checks beat numpy calls here
         else:
             a = np.asarray(action, dtype=np.float64)

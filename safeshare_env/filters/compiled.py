@@ -176,6 +176,7 @@ class CompiledStep:
             self.ZO = np.zeros((N, 1))
         c = {k: v.start for k, v in io.items()}
         self._c = c
+        self._c_ne = c["n_events"]
 
     def run(
         self,
@@ -220,7 +221,7 @@ class CompiledStep:
             entry(*self._head, X, *self._tail, has_noise, has_ref)
         out = self.IO.tolist()[0]
         if self.law is not None:
-            ne = int(out[self._c["n_events"]])
+            ne = int(out[self._c_ne])
             if ne:
                 self._log_events(0, ne)
         return out
