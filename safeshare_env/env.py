@@ -417,6 +417,8 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
                 t += h
         # a fresh (1, 2n) C-order copy: the kernel steps it in place and it becomes the new state
         X = np.array(self.state, dtype=np.float64, ndmin=2)
+        if X.shape != (1, 2 * n):  # the kernel's entry point does not check its arguments
+            raise ValueError(f"env.state has shape {np.shape(self.state)}, expected ({2 * n},)")
         out = ks.run_single(X, has_noise, has_ref)
         c_t, c_viol, c_min, c_all, c_us, c_ls, c_region, c_margin = self._io_cols
         self.t = out[c_t]
@@ -446,8 +448,8 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             law.env_info(0, int(out[c_region]), info)
             if law.measurement == "output":  # for evaluation only, never fed back
                 est = law.estimate_values(0)
-                err = [x - e for x, e in zip(out[c_ls : c_ls + 2 * n], est)]  # numpy's differences
-                info["estimate"], info["estimation_error"] = np.array((est, err))  # two rows, one call
+                info["estimate"] = np.array(est)
+                info["estimation_error"] = np.array([x - e for x, e in zip(out[c_ls : c_ls + 2 * n], est)])
         return self._end_step(info, a, inner_violations, diverged, xs)
 
     def _hold_finite(self, state: NDArray) -> tuple[NDArray, bool]:
