@@ -45,25 +45,30 @@ from safeshare_env.filters import FILTERS  # noqa: E402
 ENV_ID = "safeshare/Box-v0"
 
 
-def _rate(step, seconds: float, per_call: int = 1) -> float:
-    """Calls of ``step()`` per second (times ``per_call``): the best of 3 runs of ``seconds / 3``."""
-    for _ in range(3):  # warm-up
-        step()
-    best = 0.0
-    for _ in range(3):
-        n, t0 = 0, time.perf_counter()
-        while True:
-            for _ in range(10):
-                step()
-            n += 10
-            dt = time.perf_counter() - t0
-            if dt >= seconds / 3:
-                break
-        best = max(best, n * per_call / dt)
+def _interleaved(steppers: dict[str, tuple], seconds: float, rounds: int = 5) -> dict[str, float]:
+    """Calls per second (times ``per_call``) of each ``name: (step, per_call)``, timed in turns:
+    ``rounds`` rounds of ``seconds / rounds`` each, every stepper once per round, the best round
+    of each. A change of the machine's load during the run then shifts all sides alike."""
+    for step, _ in steppers.values():  # warm-up
+        for _ in range(3):
+            step()
+    best = dict.fromkeys(steppers, 0.0)
+    for _ in range(rounds):
+        for name, (step, per_call) in steppers.items():
+            n, t0 = 0, time.perf_counter()
+            while True:
+                for _ in range(10):
+                    step()
+                n += 10
+                dt = time.perf_counter() - t0
+                if dt >= seconds / rounds:
+                    break
+            best[name] = max(best[name], n * per_call / dt)
     return best
 
 
-def single_env_rate(env_id: str, filt: str | None, seconds: float) -> float:
+def single_env_stepper(env_id: str, filt: str | None):
+    """``step()`` of one env (random actions, reset when done), for :func:`_interleaved`."""
     kw = {} if env_id == "Pendulum-v1" else {"safety_filter": filt}
     env = gym.make(env_id, **kw)
     env.reset(seed=0)
@@ -78,40 +83,80 @@ def single_env_rate(env_id: str, filt: str | None, seconds: float) -> float:
         if term or trunc:
             env.reset()
 
-    return _rate(step, seconds)
+    return step
 
 
-def cartpole_vector_rate(N: int, seconds: float) -> float:
-    from gymnasium.envs.classic_control.cartpole import CartPoleVectorEnv
+def vector_stepper(filt: str | None, N: int):
+    """``step()`` of the vector env (random actions), or of CartPoleVectorEnv (``filt = "cartpole"``)."""
+    if filt == "cartpole":
+        from gymnasium.envs.classic_control.cartpole import CartPoleVectorEnv
 
-    venv = CartPoleVectorEnv(num_envs=N)
+        venv = CartPoleVectorEnv(num_envs=N)
+        actions = np.random.default_rng(0).integers(0, 2, (16, N))
+    else:
+        venv = _vector(filt, N)
+        actions = np.random.default_rng(0).uniform(-1, 1, (16, N, 2)).astype(np.float32)
     venv.reset(seed=0)
-    actions = np.random.default_rng(0).integers(0, 2, (16, N))
     k = [0]
 
     def step():
         venv.step(actions[k[0] % 16])
         k[0] += 1
 
-    return _rate(step, seconds, per_call=N)
+    return step
+
+
+def vector_profile(filt: str | None, N: int, steps: int = 400) -> dict[str, float]:
+    """Where a vector step's time goes (process time, random actions, ``steps`` steps: two whole
+    episodes with their autoresets): the pass-through stage, the full law's kernel for the envs
+    the stage leaves, the resets, and everything else (action checks, bookkeeping, task, info);
+    ms per step, and the share of env-steps the stage finishes."""
+    from safeshare_env.filters import compiled
+
+    venv = _vector(filt, N)
+    u = venv.unwrapped
+    ks = u._kernel
+    acc = {"stage": 0.0, "law_kernel": 0.0, "resets": 0.0, "rest_envs": 0}
+    clock = time.process_time
+
+    def timed(key, fn):
+        def call(*a, **kw):
+            t0 = clock()
+            out = fn(*a, **kw)
+            acc[key] += clock() - t0
+            if key == "stage":
+                acc["rest_envs"] += len(out)
+            return out
+        return call
+
+    step_envs = compiled.kn.step_envs
+    if ks.stage is not None:
+        ks.stage.run = timed("stage", ks.stage.run)
+    u._reset_envs = timed("resets", u._reset_envs)
+    venv.reset(seed=0)
+    actions = np.random.default_rng(0).uniform(-1, 1, (16, N, 2)).astype(np.float32)
+    for k in range(3):
+        venv.step(actions[k])
+    for key in acc:
+        acc[key] = 0
+    compiled.kn.step_envs = timed("law_kernel", step_envs)
+    try:
+        t0 = clock()
+        for k in range(steps):
+            venv.step(actions[k % 16])
+        total = clock() - t0
+    finally:
+        compiled.kn.step_envs = step_envs
+    out = {k: acc[k] / steps * 1e3 for k in ("stage", "law_kernel", "resets")}
+    out["other"] = total / steps * 1e3 - sum(out.values())
+    out["total"] = total / steps * 1e3
+    out["stage_finished"] = 1.0 - acc["rest_envs"] / (steps * N) if ks.stage is not None else 0.0
+    return out
 
 
 def _vector(filt: str | None, N: int, filter_kwargs: dict | None = None):
     return gym.make_vec(ENV_ID, num_envs=N, vectorization_mode="vector_entry_point", safety_filter=filt,
                         filter_kwargs=filter_kwargs)
-
-
-def vector_env_rate(filt: str | None, N: int, seconds: float) -> float:
-    venv = _vector(filt, N)
-    venv.reset(seed=0)
-    actions = np.random.default_rng(0).uniform(-1, 1, (16, N, 2)).astype(np.float32)
-    k = [0]
-
-    def step():
-        venv.step(actions[k[0] % 16])
-        k[0] += 1
-
-    return _rate(step, seconds, per_call=N)
 
 
 def regime_seconds_per_step(filt: str | None, N: int, regime: str, steps: int) -> tuple[float, float]:
@@ -250,9 +295,12 @@ def main(argv: list[str] | None = None) -> int:
     result: dict = {"machine": f"{platform.machine()}, {os.cpu_count()} cpus, numpy {np.__version__}"}
     print(f"{ENV_ID}; {result['machine']}; every ratio against a reference measured in this run\n", flush=True)
 
-    # single env
-    pend = single_env_rate("Pendulum-v1", None, args.seconds)
-    single = {f or "none": single_env_rate(ENV_ID, f, args.seconds) for f in [None, *filters]}
+    # single env (timed in turns with the reference)
+    steppers = {"Pendulum-v1": (single_env_stepper("Pendulum-v1", None), 1)}
+    steppers.update({f or "none": (single_env_stepper(ENV_ID, f), 1) for f in [None, *filters]})
+    rates = _interleaved(steppers, args.seconds * len(steppers))
+    pend = rates.pop("Pendulum-v1")
+    single = rates
     result["single"] = {"Pendulum-v1": pend, **single}
     rows = [[f, f"{r:,.0f}", f"{r / pend:.2f}"] for f, r in single.items()]
     print("Single env (steps/s), x Pendulum-v1 (" + f"{pend:,.0f} steps/s)\n")
@@ -262,15 +310,26 @@ def main(argv: list[str] | None = None) -> int:
     sizes = [1024] if args.quick else [64, 1024, 4096]
     result["vector"] = {}
     rows = []
-    for N in sizes:
-        cp = cartpole_vector_rate(N, args.seconds)
-        result["vector"][N] = {"CartPoleVectorEnv": cp}
+    for N in sizes:  # timed in turns with CartPoleVectorEnv at the same N
+        steppers = {"CartPoleVectorEnv": (vector_stepper("cartpole", N), N)}
+        steppers.update({f or "none": (vector_stepper(f, N), N) for f in [None, *filters]})
+        rates = _interleaved(steppers, args.seconds * len(steppers))
+        result["vector"][N] = rates
+        cp = rates["CartPoleVectorEnv"]
         for f in [None, *filters]:
-            r = vector_env_rate(f, N, args.seconds)
-            result["vector"][N][f or "none"] = r
+            r = rates[f or "none"]
             rows.append([f or "none", str(N), f"{r:,.0f}", f"{cp:,.0f}", f"{r / cp:.2f}"])
+        del steppers
     print("Vector env (env-steps/s), x CartPoleVectorEnv at the same N\n")
     print(_table(["filter", "N", "env-steps/s", "CartPoleVectorEnv", "x CartPole"], rows), "\n", flush=True)
+
+    # where the vector step's time goes (the profile behind the vector targets)
+    result["vector_profile"] = {f or "none": vector_profile(f, 1024) for f in (None, "state", "output")}
+    rows = [[f, *(f"{p[k]:.3f}" for k in ("total", "stage", "law_kernel", "resets", "other")), f"{p['stage_finished']:.1%}"]
+            for f, p in result["vector_profile"].items()]
+    print("Where a vector step goes, N = 1024 (ms of process time per step, random actions, two episodes)\n")
+    print(_table(["filter", "total", "pass-through stage", "full law kernel", "resets", "other", "env-steps the stage finishes"],
+                 rows), "\n", flush=True)
 
     # batched cost per env per inner step
     N, steps = 1024, 30
