@@ -36,7 +36,7 @@ def _run(filt, stage: bool, steps: int, filter_kwargs=None, autoreset_mode="next
 @pytest.mark.parametrize(
     "filt, filter_kwargs",
     [(None, None), ("state", None), ("state", {"release": "predictive"}), ("state", {"release": "dwell"}),
-     ("output", None), ("output", {"release": "predictive"})],
+     ("output", None), ("output", {"release": "predictive"}), ("output", {"release": "dwell"})],
 )
 def test_stage_gives_the_same_bits(filt, filter_kwargs):
     a, la, _ = _run(filt, True, 230, filter_kwargs)  # through an autoreset (200-step episodes)
