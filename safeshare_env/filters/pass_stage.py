@@ -40,16 +40,18 @@ def stage_kernel(n: int, R: int, m: int) -> Callable:
     r"""The pass-through stage for ``n`` degrees of freedom, ``R`` law rows (0: unfiltered) and
     ``m`` outer rows of the set (the margin), compiled (or loaded from the cache) once per size.
 
-    The kernel ``stage(C, CM, CV, CIM, CIV, DIM, X, IO, ZI, ZB, envs, K, Z, rest, wk) -> n_rest``:
+    The kernel ``stage(C, FB, X, IO, ZI, ZB, envs, K, Z, rest, near) -> n_rest``:
 
-    - ``C``: the constants as one tuple (:meth:`PassStage.constants`): ``A_d, B_d`` (row major),
-      then ``S, T, S D`` (filtered), the set's outer rows ``S_o, T_o``, and ``b1, lim, h``;
+    - ``C``: the constants as one tuple (:class:`PassStage`): ``A_d, B_d`` (row major), then
+      ``S, T, S D`` (filtered), the set's outer rows ``S_o, T_o``, and ``b1, lim, h, b2, delta``;
+    - ``FB`` ``(2, R, 3n)``: the far test's bounds (:meth:`PassStage.far_bounds`);
     - ``X`` ``(N, 2n)``: the states, updated in place for the envs finished here;
     - ``IO``: the kernels' step inputs (``u_h``, ``t``) and outputs (:func:`.kernels.io_layout`),
       written for the finished envs (``law_state`` excepted: read by the single env only);
     - ``ZI, ZB``: the law's int and bool state (authority; active rows; step flags);
-    - ``envs``: the envs to step; ``Z`` ``(4n + n + 4, N)``: workspace; ``rest`` ``(N,)``
-      receives the envs left to :func:`.kernels.step_envs`; ``wk``: ``>= 2n + 3R`` floats.
+    - ``envs``: the envs to step; ``Z`` ``(5n + 4, N)``: workspace; ``rest`` ``(N,)`` receives
+      the envs left to :func:`.kernels.step_envs`; ``near`` ``(N,)``: workspace (the envs that
+      need the per-period tests).
     """
     key = (int(n), int(R), int(m))
     if key in _KERNELS:
@@ -81,7 +83,7 @@ def stage_kernel(n: int, R: int, m: int) -> Callable:
     _danger, _safe = kn._danger, kn._safe
 
     @njit(**kn.JIT)
-    def stage(C, FB, CM, CV, CIM, CIV, DIM, X, IO, ZI, ZB, envs, K, Z, rest, near, wk):
+    def stage(C, FB, X, IO, ZI, ZB, envs, K, Z, rest, near):
         ne = envs.shape[0]
         b1, lim, h, b2, delta = C[o_b1], C[o_lim], C[o_h], C[o_b2], C[o_dl]
         xa = Z[0:n2]
@@ -268,7 +270,6 @@ class PassStage:
         self.Z = np.zeros((5 * n + 4, N))
         self.rest = np.zeros(N, dtype=np.int64)
         self.near = np.zeros(N, dtype=np.int64)
-        self.wk = np.zeros(2 * n + 3 * R + 4)
 
     @staticmethod
     def far_bounds(Ad: NDArray, Bd: NDArray, K: int, S: NDArray, SD: NDArray) -> tuple[NDArray, NDArray]:
@@ -323,6 +324,6 @@ class PassStage:
     def run(self, X: NDArray, envs: NDArray) -> NDArray:
         """Finish the envs ``envs`` whose whole step passes; the others' indices (a view)."""
         s = self.step
-        k = self.kernel(self.constants, self.FB, s.CM, s.CV, s.CIM, s.CIV, s.DIM, X, s.IO, s.ZI, s.ZB, envs, s.K, self.Z,
-                        self.rest, self.near, self.wk)
+        k = self.kernel(self.constants, self.FB, X, s.IO, s.ZI, s.ZB, envs, s.K, self.Z,
+                        self.rest, self.near)
         return self.rest[:k]
