@@ -482,7 +482,7 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         X = np.array(self.state, dtype=np.float64, ndmin=2)
         if X.shape != (1, 2 * n):  # the kernel's entry point does not check its arguments
             raise ValueError(f"env.state has shape {np.shape(self.state)}, expected ({2 * n},)")
-        out = ks.run_single(X, has_noise, has_ref)
+        out = ks.run_single(X, has_noise, has_ref, d is not None)
         c_t, c_viol, c_min, c_all, c_us, c_ls, c_region, c_margin = self._io_cols
         self.t = out[c_t]
         inner_violations = int(out[c_viol])

@@ -123,3 +123,35 @@ def test_lazy_log_prunes_ended_episodes(monkeypatch):
     for _ in range(450):
         venv.step(rng.uniform(-1, 1, (16, 2)))
     assert len(venv.unwrapped.law._pending_events) <= 5
+
+
+@pytest.mark.parametrize("env_id", ["safeshare/Box-v0", "safeshare/Reach-v0"])
+def test_single_env_output_stage_gives_the_same_bits(env_id):
+    """The single env under output feedback tries the output stage first: the same bits as the
+    full kernels (every info key, the estimate and its error included), events and all."""
+    recs = []
+    for use in (True, False):
+        env = gym.make(env_id, safety_filter="output")
+        u = env.unwrapped
+        assert u._kernel.single_stage is not None
+        if not use:
+            u._kernel.single_stage = None
+        env.reset(seed=5)
+        rng = np.random.default_rng(5)
+        rec, logs = [], []
+        for _ in range(420):  # through a reset (200-step episodes)
+            obs, r, term, trunc, info = env.step(np.clip(rng.normal(-0.6, 0.7, 2), -1, 1))  # toward p1 = -1
+            rec.append((obs.copy(), r, {k: np.array(v, copy=True) for k, v in info.items()}))
+            if term or trunc:
+                logs.append([(e.t, e.kind, e.group, e.rows) for e in u.input_law.log[0]])
+                env.reset()
+        recs.append((rec, logs))
+    (a, la), (b, lb) = recs
+    assert la == lb
+    assert any(la), "the run must engage the controller"
+    for k, (x, y) in enumerate(zip(a, b)):
+        np.testing.assert_array_equal(x[0], y[0], err_msg=f"obs at {k}")
+        assert x[1] == y[1]
+        assert x[2].keys() == y[2].keys()
+        for key in x[2]:
+            np.testing.assert_array_equal(x[2][key], y[2][key], err_msg=f"{key} at {k}")

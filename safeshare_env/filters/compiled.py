@@ -182,6 +182,13 @@ class CompiledStep:
             from .pass_stage import PassStage
 
             self.stage = PassStage.build(self, env, law)
+        # the single env under output feedback: its pass-through stage first (per-env code: the
+        # observer's ten periods cost about 10 us in the full kernel, 1-2 us there)
+        self.single_stage = None
+        if N == 1 and law is not None and law.measurement == "output":
+            from .output_stage import OutputPassStage
+
+            self.single_stage = OutputPassStage.build(self, env, law)
 
     def run(
         self,
@@ -214,14 +221,18 @@ class CompiledStep:
                 if idx.size:
                     law.defer_events(idx, self.EV[idx], ne[idx])
 
-    def run_single(self, X: NDArray, has_noise: bool, has_ref: bool) -> list[float]:
+    def run_single(self, X: NDArray, has_noise: bool, has_ref: bool, has_dist: bool = False) -> list[float]:
         """:meth:`run` for the single env: one env, no index array, the fewest numpy calls; returns
         ``IO[0]`` as plain floats. ``X`` must be ``(1, 2n)`` C-order float64 (the env makes it so).
 
         After the first call the kernel is entered through its compiled overload for these argument
         types (:func:`_entry_point`), which skips the dispatcher's typing of its 20 arguments
         (about half of the call's cost at ``n = 2``); the arguments' types never change here.
+        Output feedback without sensor noise or disturbance tries :mod:`.output_stage` first.
         """
+        st = self.single_stage
+        if st is not None and not (has_noise or has_dist) and not len(st.run(X, self.all_envs)):
+            return self.IO.tolist()[0]  # the whole step passed through (no event)
         entry = self._entry
         if entry is None:  # the first call (or after unpickling): type through the dispatcher
             args = self._single_args(X, has_noise, has_ref)

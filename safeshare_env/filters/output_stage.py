@@ -75,7 +75,8 @@ def output_stage_kernel(n: int, R: int, m: int) -> Callable:
     c_vi = 3 * n + 1
     c_mi = c_vi + 1
     c_au = c_vi + 2
-    c_rg = c_vi + 3 + n2
+    c_ls = c_vi + 3
+    c_rg = c_ls + n2
     c_ne = c_rg + 1
     c_mg = c_rg + 2
     # ZF (kernels.zf_layout, output), ZO (kernels.zo_layout)
@@ -100,6 +101,7 @@ def output_stage_kernel(n: int, R: int, m: int) -> Callable:
         xdr = wk[3 * n2 + 3 * n + R : 3 * n2 + 3 * n + 2 * R]
         uh = wk[3 * n2 + 3 * n + 2 * R : 3 * n2 + 4 * n + 2 * R]  # u_h
         vc = wk[3 * n2 + 4 * n + 2 * R : 3 * n2 + 5 * n + 2 * R]  # p̂' = v̂ + L_1 e_p
+        xl = wk[3 * n2 + 5 * n + 2 * R : 4 * n2 + 5 * n + 2 * R]  # the state at the last period's start
         n_rest = 0
         for ii in range(envs.shape[0]):
             i = envs[ii]
@@ -211,6 +213,9 @@ def output_stage_kernel(n: int, R: int, m: int) -> Callable:
                 # 4. the plant under u_h (the law's model), the margin, the violation count
                 for c in range(n):
                     up[c] = uh[c]
+                if k == K - 1:
+                    for r in range(n2):
+                        xl[r] = xs[r]
                 for r in range(n2):
                     s = 0.0
                     for c in range(n2):
@@ -265,6 +270,8 @@ def output_stage_kernel(n: int, R: int, m: int) -> Callable:
             IO[i, c_au] = 1.0
             IO[i, c_ne] = 0.0
             IO[i, c_mg] = mg
+            for r in range(n2):
+                IO[i, c_ls + r] = xl[r]
             IO[i, c_rg] = 2.0 if danger else (0.0 if safe else 1.0)
         return n_rest
 
@@ -292,7 +299,7 @@ class OutputPassStage:
         self.step = step
         self.law = law
         self.rest = np.zeros(step.num_envs, dtype=np.int64)
-        self.wk = np.zeros(3 * 2 * n + 5 * n + 2 * R + 4)
+        self.wk = np.zeros(4 * 2 * n + 5 * n + 2 * R + 4)
 
     @classmethod
     def build(cls, step: Any, env: Any, law: Any) -> "OutputPassStage | None":
