@@ -83,7 +83,6 @@ def output_stage_kernel(n: int, R: int, m: int) -> Callable:
     f_u, f_E, f_ep, f_xh, f_xhd = 2 * n, 3 * n, 3 * n + 1, 4 * n + 1, 4 * n + 1 + R
     z_t, z_e0 = 3 * n, 3 * n + 1
     INF = math.inf
-    _danger, _safe = kn._danger, kn._safe
 
     @njit(**kn.JIT)
     def stage(C, NU, X, IO, ZF, ZI, ZB, ZO, envs, K, wk, rest):
@@ -179,7 +178,7 @@ def output_stage_kernel(n: int, R: int, m: int) -> Callable:
                         s1 += C[o_S + j * n + c] * vc[c]
                     xr[j] = (s0 + C[o_T + j]) + Ec
                     xdr[j] = s1 - beta * Ec
-                    if ZB[i, j] and _danger(xr[j], xdr[j], b1):
+                    if ZB[i, j] and kn._danger(xr[j], xdr[j], b1):
                         good = False
                 # 3. u_h's next state from x̂, certified with the output budget (t_p, t_π)
                 Ek = alpha * ex_n * e0d + floor
@@ -256,8 +255,8 @@ def output_stage_kernel(n: int, R: int, m: int) -> Callable:
             for j in range(R):
                 ZF[i, f_xh + j] = xr[j]
                 ZF[i, f_xhd + j] = xdr[j]
-                danger = danger or (_danger(xr[j], xdr[j], b1) and ZB[i, j])
-                safe = safe and (_safe(xr[j], xdr[j], b2) or not ZB[i, j])
+                danger = danger or (kn._danger(xr[j], xdr[j], b1) and ZB[i, j])
+                safe = safe and (kn._safe(xr[j], xdr[j], b2) or not ZB[i, j])
             ZB[i, R] = ZB[i, R + 1] = ZB[i, R + 2] = False  # no intervention, engagement, fallback
             for c in range(n):
                 su = 0.0

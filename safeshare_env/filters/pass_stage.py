@@ -80,7 +80,6 @@ def stage_kernel(n: int, R: int, m: int) -> Callable:
     z_u = 2 * n2
     z_ok, z_vi, z_mi, z_t = z_u + n, z_u + n + 1, z_u + n + 2, z_u + n + 3
     INF = math.inf
-    _danger, _safe = kn._danger, kn._safe
 
     @njit(**kn.JIT)
     def stage(C, FB, X, IO, ZI, ZB, envs, K, Z, rest, near):
@@ -164,7 +163,7 @@ def stage_kernel(n: int, R: int, m: int) -> Callable:
                             s0 += C[o_S + j * n + c] * src[c, ii]
                             s1 += C[o_S + j * n + c] * src[n + c, ii]
                         x = s0 + C[o_T + j]
-                        # _danger(x, s1, b1) without branches (the same value, NaN included)
+                        # kn._danger(x, s1, b1) without branches (the same value, NaN included)
                         if (x >= -b1) & ((x >= 0.0) | ((s1 + 1.0 / b1) * (x + b1) >= 1.0)):
                             bad = 1.0
                         # x_{k+1} certified with room to spare: rows of p and of π within lim
@@ -234,8 +233,8 @@ def stage_kernel(n: int, R: int, m: int) -> Callable:
                         s1 += C[o_S + j * n + c] * fin[n + c, ii]
                         s2 += C[o_SD + j * n + c] * fin[n + c, ii]
                     x = s0 + C[o_T + j]
-                    danger = danger or _danger(x, s1, b1)
-                    safe = safe and _safe(x, s1, b2)
+                    danger = danger or kn._danger(x, s1, b1)
+                    safe = safe and kn._safe(x, s1, b2)
                     worst = max(worst, max(x, s2 + x))
                 cert = -worst >= delta
                 danger = danger or not cert
