@@ -31,6 +31,7 @@ from numba import njit
 from numpy.typing import NDArray
 
 from . import kernels as kn
+from .pass_stage import io_columns
 
 __all__ = ["OutputPassStage", "output_stage_kernel"]
 
@@ -69,16 +70,7 @@ def output_stage_kernel(n: int, R: int, m: int) -> Callable:
     o_So = o_kap + R
     o_To = o_So + m * n
     o_par = o_To + m  # b1, b2, lim, h, alpha, beta, floor, e0decl, CAd
-    # IO columns (kernels.io_layout)
-    c_uh, c_t = 0, 2 * n
-    c_us = 2 * n + 1
-    c_vi = 3 * n + 1
-    c_mi = c_vi + 1
-    c_au = c_vi + 2
-    c_ls = c_vi + 3
-    c_rg = c_ls + n2
-    c_ne = c_rg + 1
-    c_mg = c_rg + 2
+    c_uh, c_t, c_us, c_vi, c_mi, c_au, c_ls, c_rg, c_ne, c_mg = io_columns(n)
     # ZF (kernels.zf_layout, output), ZO (kernels.zo_layout)
     f_u, f_E, f_ep, f_xh, f_xhd = 2 * n, 3 * n, 3 * n + 1, 4 * n + 1, 4 * n + 1 + R
     z_t, z_e0 = 3 * n, 3 * n + 1

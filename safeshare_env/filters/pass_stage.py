@@ -31,9 +31,17 @@ from numpy.typing import NDArray
 
 from . import kernels as kn
 
-__all__ = ["PassStage", "stage_kernel"]
+__all__ = ["PassStage", "io_columns", "stage_kernel"]
 
 _KERNELS: dict[tuple[int, int, int], Callable] = {}
+
+
+def io_columns(n: int) -> tuple[int, ...]:
+    """The kernels' ``IO`` columns (:func:`.kernels.io_layout`) as plain ints, for the stages'
+    closures: ``u_h, t, u_sum, viol, min_inner, all_uh, law_state, region, n_events, margin``."""
+    io = kn.io_layout(n)
+    keys = ("u_h", "t", "u_sum", "viol", "min_inner", "all_uh", "law_state", "region", "n_events", "margin")
+    return tuple(io[k].start for k in keys)
 
 
 def stage_kernel(n: int, R: int, m: int) -> Callable:
@@ -67,15 +75,7 @@ def stage_kernel(n: int, R: int, m: int) -> Callable:
     o_To = o_So + m * n
     o_b1 = o_To + m
     o_lim, o_h, o_b2, o_dl = o_b1 + 1, o_b1 + 2, o_b1 + 3, o_b1 + 4
-    # IO columns (kernels.io_layout)
-    c_uh, c_t = 0, 2 * n
-    c_us = 2 * n + 1
-    c_vi = 3 * n + 1
-    c_mi = c_vi + 1
-    c_au = c_vi + 2
-    c_rg = c_vi + 3 + n2
-    c_ne = c_rg + 1
-    c_mg = c_rg + 2
+    c_uh, c_t, c_us, c_vi, c_mi, c_au, _, c_rg, c_ne, c_mg = io_columns(n)
     # workspace rows
     z_u = 2 * n2
     z_ok, z_vi, z_mi, z_t = z_u + n, z_u + n + 1, z_u + n + 2, z_u + n + 3
