@@ -29,6 +29,7 @@ import numpy as np
 import scipy.optimize
 from numpy.typing import ArrayLike, NDArray
 
+from ._set_kernels import first_inside
 from ._validation import as_array
 
 __all__ = [
@@ -48,9 +49,6 @@ GROUP_CONDITION_LIMIT = 1e6
 VIRTUAL_DISTANCE = 1e4
 #: candidates per rejection-sampling block (:meth:`AdmissibleSet.sample_interior`)
 _BLOCK = 100
-#: rows of each block screened first (with the acceptance rates of the registered ids, the
-#: first accepted candidate is almost always among them; else the whole block is evaluated)
-_FIRST_ROWS = 8
 
 
 def _normalise(S: NDArray, T: NDArray, name: str) -> tuple[NDArray, NDArray]:
@@ -286,13 +284,7 @@ class AdmissibleSet:
         """
         n = self.n
         N = len(rngs)
-        if low is None or high is None:
-            low, high = self.outer.bounding_box()
-        lo = np.broadcast_to(np.asarray(low, dtype=np.float64), (n,))
-        hi = np.broadcast_to(np.asarray(high, dtype=np.float64), (n,))
-        span = hi - lo  # what Generator.uniform computes, then low + span * U[0, 1)
-        if not np.all(np.isfinite(span)):
-            raise ValueError(f"the sampling box [{lo.tolist()}, {hi.tolist()}] must be finite")
+        lo, span, tol = self._box(low, high)
         B, extra = _BLOCK * n, int(extra)
         need = B + extra
         h = 0 if head is None else head.shape[1]
@@ -313,53 +305,104 @@ class AdmissibleSet:
             if tries:
                 for i, r in enumerate(rngs):
                     U[i, h:] = r.random(need - h)
-        cols = np.arange(n)
         for it in range(tries):
-            first = self._first_inside(U, lo, span, margin)
+            first, chosen = self._first_inside(U, lo, span, margin, tol)
             ok = first >= 0
+            if it == 0 and ok.all():  # every env's first block (the common case): no scatter
+                return chosen, U[:, B:]
+            points[active[ok]] = chosen[ok]
+            ahead[active[ok]] = U[ok, B:]
             if ok.all():
-                chosen = lo + span * U[np.arange(active.size)[:, None], first[:, None] * n + cols]
-                if it == 0:  # every env's first block (the common case): no scatter
-                    return chosen, U[:, B:]
-                points[active] = chosen
-                ahead[active] = U[:, B:]
                 return points, ahead
-            rows = np.flatnonzero(ok)
-            points[active[rows]] = lo + span * U[rows[:, None], first[rows, None] * n + cols]
-            ahead[active[rows]] = U[rows, B:]
             carry = U[~ok, B:]
             active = active[~ok]
             U = np.empty((active.size, need))
             U[:, :extra] = carry
             for j, i in enumerate(active):
                 U[j, extra:] = rngs[i].random(B)
+        lo, hi = lo, lo + span
         raise ValueError(
             f"found no start point with margin >= {margin:.3g} inside P_a within the box "
             f"[{np.round(lo, 3).tolist()}, {np.round(hi, 3).tolist()}]"
         )
 
-    def _first_inside(self, U: NDArray, lo: NDArray, span: NDArray, margin: float) -> NDArray:
-        """Index of the first candidate ``lo + span * u`` of each row's block ``U[:, :100 n]``
-        with ``margin(c) >= margin`` (``-1``: none), decided as :meth:`margin` decides it.
+    def _first_inside(
+        self, U: NDArray, lo: NDArray, span: NDArray, margin: float, tol: float
+    ) -> tuple[NDArray, NDArray]:
+        """``(first, points)``: the index of the first candidate ``lo + span * u`` of each row's
+        block ``U[:, :100 n]`` with ``margin(c) >= margin`` (``-1``: none), decided as
+        :meth:`margin` decides it, and that candidate (rows with ``first >= 0``).
 
-        The first rows of every block are screened with :meth:`margin_bounds`: a row surely
-        out, or surely in, is decided. A block whose first rows hold no sure decision up to its
-        first accepted row is evaluated whole with :meth:`margin`, the single env's call.
+        One compiled scan (:func:`._set_kernels.first_inside`) decides every candidate that is
+        surely out or surely in under :meth:`margin_bounds`' rounding bound ``tol``; a block with
+        a candidate too close to call before its first sure one is evaluated whole with
+        :meth:`margin`, the single env's call.
         """
-        n, k, B = self.n, _FIRST_ROWS, _BLOCK * self.n
-        first = np.full(len(U), -1)
-        cand = lo + span * U[:, : k * n].reshape(-1, k, n)
-        mg, tol = self.margin_bounds(cand, lo, hi=lo + span)
-        out = mg < margin - tol
-        j = np.argmax(~out, axis=1)  # each block's first row not surely out
-        rows = np.arange(len(U))
-        sure = mg[rows, j] >= margin + tol
-        first[sure] = j[sure]
-        for i in np.flatnonzero(~sure).tolist():  # undecided: the whole block, as the single env
-            inside = np.flatnonzero(self.margin(lo + span * U[i, :B].reshape(_BLOCK, n)) >= margin)
+        n, B = self.n, _BLOCK * self.n
+        S, T, ends = self._stacked_rows()
+        first = np.empty(len(U), dtype=np.int64)
+        points = np.empty((len(U), n))
+        if not first_inside(U, n, _BLOCK, lo, span, float(margin), tol, S, T, ends, first, points):
+            return first, points
+        for i in np.flatnonzero(first == -2).tolist():  # too close to call: the whole block, as the single env
+            cand = lo + span * U[i, :B].reshape(_BLOCK, n)
+            inside = np.flatnonzero(self.margin(cand) >= margin)
+            first[i] = inside[0] if inside.size else -1
             if inside.size:
-                first[i] = inside[0]
-        return first
+                points[i] = cand[inside[0]]
+        return first, points
+
+    def _box(self, low: ArrayLike | None, high: ArrayLike | None) -> tuple[NDArray, NDArray, float]:
+        """``(lo, span, tol)`` of a sampling box (the outer polytope's bounding box if either side
+        is None): ``span = high - low`` as ``Generator.uniform`` computes it (then ``low + span *
+        U[0, 1)``), and :meth:`margin_bounds`' rounding bound in the box.
+
+        Raises:
+            ValueError: the box is not finite.
+        """
+        if low is None or high is None:
+            low, high = self.outer.bounding_box()
+        n = self.n
+        lo, hi = (
+            b if type(b) is np.ndarray and b.dtype == np.float64 and b.shape == (n,)
+            else np.broadcast_to(np.asarray(b, dtype=np.float64), (n,))
+            for b in (low, high)
+        )
+        key = (lo.tobytes(), hi.tobytes())
+        cache = self.__dict__.setdefault("_boxes", {})
+        box = cache.get(key)
+        if box is None:
+            span = hi - lo
+            if not np.all(np.isfinite(span)):
+                raise ValueError(f"the sampling box [{lo.tolist()}, {hi.tolist()}] must be finite")
+            box = cache[key] = (np.array(lo), span, self._tolerance_of(lo, hi))  # copies: the caller may reuse its arrays
+            if len(cache) > 16:  # a few boxes in use (the start and goal regions): keep the newest
+                cache.pop(next(iter(cache)))
+        return box
+
+    def _stacked_rows(self) -> tuple[NDArray, NDArray, NDArray]:
+        """The rows of the outer polytope, then of each obstacle, stacked (``S``, ``T``), and
+        where each polytope's rows end, for the compiled scan (built once)."""
+        if self._stacked is None:
+            polys = [self.outer, *self.obstacles]
+            self._stacked = (
+                np.ascontiguousarray(np.vstack([q.S for q in polys]), dtype=np.float64),
+                np.ascontiguousarray(np.concatenate([q.T for q in polys]), dtype=np.float64),
+                np.cumsum([q.m for q in polys]).astype(np.int64),
+            )
+        return self._stacked
+
+    #: :meth:`_stacked_rows`, on first use
+    _stacked: tuple[NDArray, NDArray, NDArray] | None = None
+
+    def _tolerance_of(self, lo: NDArray, hi: NDArray) -> float:
+        """The rounding bound of :meth:`margin_bounds` for points in the box ``[lo, hi]``."""
+        P = np.maximum(np.abs(lo), np.abs(hi))
+        polys = [self.outer, *self.obstacles]
+        scale = max(float(np.max(np.abs(q.S) @ P + np.abs(q.T))) for q in polys)
+        u = np.finfo(np.float64).eps / 2
+        k = self.n + 1
+        return 4.0 * (k * u / (1.0 - k * u)) * scale + 4.0 * np.finfo(np.float64).tiny
 
     def margin_bounds(self, p: NDArray, lo: NDArray, hi: NDArray) -> tuple[NDArray, float]:
         """``(m, tol)``: :meth:`margin` of points ``p`` ``(..., n)`` inside the box ``[lo, hi]``,
@@ -375,12 +418,7 @@ class AdmissibleSet:
         roundings of the same sums (ours and the product's), times a safety factor of 2.
         """
         p = np.asarray(p, dtype=np.float64)
-        P = np.maximum(np.abs(lo), np.abs(hi))
-        polys = [self.outer, *self.obstacles]
-        scale = max(float(np.max(np.abs(q.S) @ P + np.abs(q.T))) for q in polys)
-        u = np.finfo(np.float64).eps / 2
-        k = self.n + 1
-        tol = 4.0 * (k * u / (1.0 - k * u)) * scale + 4.0 * np.finfo(np.float64).tiny
+        tol = self._box(lo, hi)[2]
 
         cols = np.ascontiguousarray(np.moveaxis(p, -1, 0))  # (n, ...): one array per coordinate
 

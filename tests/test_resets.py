@@ -202,10 +202,12 @@ def test_candidates_at_the_margin_are_decided_as_margin_decides():
     for i in range(6):
         for k in (0, 3, 50):  # thresholds exactly at a candidate's margin
             t = float(A.margin(cand[i, k : k + 2])[0])
-            first = A._first_inside(U, lo, hi - lo, t)
+            first, points = A._first_inside(U, lo, hi - lo, t, A._box(lo, hi)[2])
             for j in range(6):
                 ok = np.flatnonzero(A.margin(cand[j]) >= t)
                 assert first[j] == (ok[0] if ok.size else -1)
+                if ok.size:  # the candidate itself, formed as numpy forms it (the same bits)
+                    assert points[j].tobytes() == cand[j, ok[0]].tobytes()
 
 
 def test_margin_bounds_hold():

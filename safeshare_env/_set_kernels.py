@@ -1,0 +1,65 @@
+"""The rejection sampler's margin scan (:meth:`~safeshare_env.sets.AdmissibleSet.sample_interior`)
+as one compiled loop.
+
+A reset draws a block of 100 candidates per env and keeps the first whose margin clears the
+threshold. Screening the block with numpy costs a few dozen calls on tiny arrays (about 100 us
+per block for one env, several blocks per reset); this loop decides the same thing in a few
+microseconds, with the same rounding bound as :meth:`~safeshare_env.sets.AdmissibleSet.margin_bounds`.
+"""
+
+from __future__ import annotations
+
+import math
+
+from numba import njit
+
+#: as :data:`.filters.kernels.JIT` (cached machine code, no reference-counted runtime); not
+#: imported from there, so that :mod:`.sets` can import this module without the filters
+JIT = {"cache": True, "_nrt": False}
+
+__all__ = ["first_inside"]
+
+
+@njit(**JIT)
+def first_inside(U, n, B, lo, span, margin, tol, S, T, ends, first, points):
+    r"""Each env's first candidate ``c_r = lo + span * U[i, r n : (r + 1) n]``, ``r < B``, with
+    ``margin(c_r) >= margin``, into ``first[i]``: ``-1`` if every candidate of the block is
+    surely out, ``-2`` if one is too close to call before one is surely in; a decided env's
+    candidate into ``points[i]``. Returns the number of envs left undecided (``-2``).
+
+    ``margin(p) = min(-max_{j in P_0} x_j, min_{k >= 1} max_{j in P_k} x_j)``, ``x_j = s_j p + t_j``,
+    the rows of polytope ``k`` being ``S[ends[k-1]:ends[k]]`` (``P_0`` the outer polytope, the
+    others the obstacles). Each value is within ``tol`` of :meth:`~safeshare_env.sets.AdmissibleSet.margin`'s
+    (:meth:`~safeshare_env.sets.AdmissibleSet.margin_bounds`: any order of the same sums), so a
+    candidate with ``m < margin - tol`` is out and one with ``m >= margin + tol`` in, as that
+    call decides; a candidate between them is left to it (``-2``). The candidates are formed as
+    numpy forms them (a product, then a sum: two roundings).
+    """
+    N = U.shape[0]
+    n_poly = ends.shape[0]
+    undecided = 0
+    for i in range(N):
+        first[i] = -1
+        for r in range(B):
+            mg = math.inf
+            j0 = 0
+            for q in range(n_poly):
+                best = -math.inf
+                for j in range(j0, ends[q]):
+                    x = T[j]
+                    for c in range(n):
+                        x += S[j, c] * (lo[c] + span[c] * U[i, r * n + c])
+                    best = max(best, x)
+                j0 = ends[q]
+                mg = min(mg, -best if q == 0 else best)
+            if mg < margin - tol:
+                continue
+            if mg >= margin + tol:
+                first[i] = r
+                for c in range(n):
+                    points[i, c] = lo[c] + span[c] * U[i, r * n + c]
+            else:
+                first[i] = -2
+                undecided += 1
+            break
+    return undecided
