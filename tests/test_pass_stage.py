@@ -6,11 +6,15 @@ env gives the same bits (observations, rewards, every info array, the interventi
 
 from __future__ import annotations
 
+import copy
+import pickle
+
 import gymnasium as gym
 import numpy as np
 import pytest
 
 import safeshare_env  # noqa: F401
+from safeshare_env.filters import kernels as kn
 from safeshare_env.filters.pass_stage import PassStage
 
 
@@ -155,3 +159,53 @@ def test_single_env_output_stage_gives_the_same_bits(env_id):
         assert x[2].keys() == y[2].keys()
         for key in x[2]:
             np.testing.assert_array_equal(x[2][key], y[2][key], err_msg=f"{key} at {k}")
+
+
+@pytest.mark.parametrize("filt", ["output", "state", None])
+def test_single_env_entry_points_and_copies_give_the_same_bits(filt):
+    """The single env enters its kernels (and the output stage) through their compiled entry
+    points after the first call: the same bits as through the dispatchers at every step. A
+    pickled and a deep-copied env (the entry points are not copied but rebuilt) step as the
+    original."""
+    envs = [gym.make("safeshare/Box-v0", safety_filter=filt) for _ in range(2)]
+    for env in envs:
+        env.reset(seed=7)
+    ks = [env.unwrapped._kernel for env in envs]
+    stages = [k.single_stage for k in ks]
+    assert (stages[0] is not None) == (filt == "output")
+    passed = [0]
+    if stages[1] is not None:  # the dispatcher's side: no entry point kept, counting the passes
+        run_all = stages[1].run_all
+
+        def dispatched(X):
+            stages[1]._entry = None
+            left = run_all(X)
+            passed[0] += left == 0
+            return left
+
+        stages[1].run_all = dispatched
+    rng = np.random.default_rng(7)
+    actions = rng.uniform(-1, 1, (400, 2)).astype(np.float32)
+    recs: list[list] = [[], [], [], []]
+    for k, a in enumerate(actions):
+        if k == 150:  # copies of the entry-point side, mid-episode
+            envs += [pickle.loads(pickle.dumps(envs[0])), copy.deepcopy(envs[0])]
+        ks[1]._entry = None  # the dispatcher's side
+        for env, rec in zip(envs, recs):
+            obs, r, term, trunc, info = env.step(a)
+            rec.append((obs, r, term, {key: np.array(v, copy=True) for key, v in info.items()}))
+            if term or trunc:
+                env.reset()
+    assert ks[0]._entry is not None and ks[0]._entry is not kn.step_envs  # the compiled entry point ran
+    if filt == "output":
+        assert stages[0]._entry is not None and stages[0]._entry is not stages[0].kernel
+        assert passed[0] > 100, "the stage must finish most steps"
+    ref = recs[0]
+    for j, rec in enumerate(recs[1:], 1):
+        first = 0 if j == 1 else 150
+        for k, (x, y) in enumerate(zip(ref[first:], rec), first):
+            np.testing.assert_array_equal(x[0], y[0], err_msg=f"env {j}, obs at {k}")
+            assert x[1:3] == y[1:3], f"env {j}, reward/terminated at {k}"
+            assert x[3].keys() == y[3].keys()
+            for key in x[3]:
+                np.testing.assert_array_equal(x[3][key], y[3][key], err_msg=f"env {j}, {key} at {k}")

@@ -231,7 +231,7 @@ class CompiledStep:
         Output feedback without sensor noise or disturbance tries :mod:`.output_stage` first.
         """
         st = self.single_stage
-        if st is not None and not (has_noise or has_dist) and not len(st.run(X, self.all_envs)):
+        if st is not None and not (has_noise or has_dist) and not st.run_all(X):
             return self.IO.tolist()[0]  # the whole step passed through (no event)
         entry = self._entry
         if entry is None:  # the first call (or after unpickling): type through the dispatcher
