@@ -228,6 +228,11 @@ class CompiledStep:
         After the first call the kernel is entered through its compiled overload for these argument
         types (:func:`_entry_point`), which skips the dispatcher's typing of its 20 arguments
         (about half of the call's cost at ``n = 2``); the arguments' types never change here.
+        Entered so, the 17 arrays cost about 15 ns each to unbox (the kernels run without the
+        reference-counted runtime, :data:`.kernels.JIT`): 0.37 us for the whole entry. A numba
+        StructRef holding the 16 fixed arrays unboxes as one object but needs that runtime (its
+        fields live in runtime-managed memory), which allocates a MemInfo for ``X`` and counts a
+        reference per field read: measured 0.05-0.35 us slower per call (in-process A/B); not used.
         Output feedback without sensor noise or disturbance tries :mod:`.output_stage` first.
         """
         st = self.single_stage
