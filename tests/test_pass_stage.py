@@ -129,13 +129,14 @@ def test_lazy_log_prunes_ended_episodes(monkeypatch):
     assert len(venv.unwrapped.law._pending_events) <= 5
 
 
+@pytest.mark.parametrize("filt", ["output", "state", None])
 @pytest.mark.parametrize("env_id", ["safeshare/Box-v0", "safeshare/Reach-v0"])
-def test_single_env_output_stage_gives_the_same_bits(env_id):
-    """The single env under output feedback tries the output stage first: the same bits as the
-    full kernels (every info key, the estimate and its error included), events and all."""
+def test_single_env_stage_gives_the_same_bits(env_id, filt):
+    """The single env tries its pass-through stage first: the same bits as the full kernels
+    (every info key, output feedback's estimate and its error included), events and all."""
     recs = []
     for use in (True, False):
-        env = gym.make(env_id, safety_filter="output")
+        env = gym.make(env_id, safety_filter=filt)
         u = env.unwrapped
         assert u._kernel.single_stage is not None
         if not use:
@@ -147,12 +148,13 @@ def test_single_env_output_stage_gives_the_same_bits(env_id):
             obs, r, term, trunc, info = env.step(np.clip(rng.normal(-0.6, 0.7, 2), -1, 1))  # toward p1 = -1
             rec.append((obs.copy(), r, {k: np.array(v, copy=True) for k, v in info.items()}))
             if term or trunc:
-                logs.append([(e.t, e.kind, e.group, e.rows) for e in u.input_law.log[0]])
+                if filt is not None:
+                    logs.append([(e.t, e.kind, e.group, e.rows) for e in u.input_law.log[0]])
                 env.reset()
         recs.append((rec, logs))
     (a, la), (b, lb) = recs
     assert la == lb
-    assert any(la), "the run must engage the controller"
+    assert filt is None or any(la), "the run must engage the controller"
     for k, (x, y) in enumerate(zip(a, b)):
         np.testing.assert_array_equal(x[0], y[0], err_msg=f"obs at {k}")
         assert x[1] == y[1]
@@ -163,8 +165,8 @@ def test_single_env_output_stage_gives_the_same_bits(env_id):
 
 @pytest.mark.parametrize("filt", ["output", "state", None])
 def test_single_env_entry_points_and_copies_give_the_same_bits(filt):
-    """The single env enters its kernels (and the output stage) through their compiled entry
-    points after the first call: the same bits as through the dispatchers at every step. A
+    """The single env enters its kernels (and its pass-through stage) through their compiled
+    entry points after the first call: the same bits as through the dispatchers at every step. A
     pickled and a deep-copied env (the entry points are not copied but rebuilt) step as the
     original."""
     envs = [gym.make("safeshare/Box-v0", safety_filter=filt) for _ in range(2)]
@@ -172,7 +174,7 @@ def test_single_env_entry_points_and_copies_give_the_same_bits(filt):
         env.reset(seed=7)
     ks = [env.unwrapped._kernel for env in envs]
     stages = [k.single_stage for k in ks]
-    assert (stages[0] is not None) == (filt == "output")
+    assert stages[0] is not None  # Box-v0: convex, no actuator limit, the law's own model
     passed = [0]
     if stages[1] is not None:  # the dispatcher's side: no entry point kept, counting the passes
         run_all = stages[1].run_all
@@ -196,10 +198,10 @@ def test_single_env_entry_points_and_copies_give_the_same_bits(filt):
             rec.append((obs, r, term, {key: np.array(v, copy=True) for key, v in info.items()}))
             if term or trunc:
                 env.reset()
-    assert ks[0]._entry is not None and ks[0]._entry is not kn.step_envs  # the compiled entry point ran
-    if filt == "output":
-        assert stages[0]._entry is not None and stages[0]._entry is not stages[0].kernel
-        assert passed[0] > 100, "the stage must finish most steps"
+    if filt is not None:  # the full kernel ran for the steps the stage left (unfiltered: none)
+        assert ks[0]._entry is not None and ks[0]._entry is not kn.step_envs  # its compiled entry point
+    assert stages[0]._entry is not None and stages[0]._entry is not stages[0].kernel
+    assert passed[0] > 100, "the stage must finish most steps"
     ref = recs[0]
     for j, rec in enumerate(recs[1:], 1):
         first = 0 if j == 1 else 150

@@ -182,13 +182,14 @@ class CompiledStep:
             from .pass_stage import PassStage
 
             self.stage = PassStage.build(self, env, law)
-        # the single env under output feedback: its pass-through stage first (per-env code: the
-        # observer's ten periods cost about 10 us in the full kernel, 1-2 us there)
+        # the single env: the pass-through stage first (:meth:`run_single`); unrolled for the
+        # problem's size, a whole passed step costs about a tenth of the general kernel's periods
+        # (state feedback) and the observer's ten periods 1-2 us instead of about 10 us (output)
         self.single_stage = None
-        if N == 1 and law is not None and law.measurement == "output":
-            from .output_stage import OutputPassStage
+        if N == 1:
+            from .pass_stage import PassStage
 
-            self.single_stage = OutputPassStage.build(self, env, law)
+            self.single_stage = PassStage.build(self, env, law)
 
     def run(
         self,
@@ -233,7 +234,8 @@ class CompiledStep:
         StructRef holding the 16 fixed arrays unboxes as one object but needs that runtime (its
         fields live in runtime-managed memory), which allocates a MemInfo for ``X`` and counts a
         reference per field read: measured 0.05-0.35 us slower per call (in-process A/B); not used.
-        Output feedback without sensor noise or disturbance tries :mod:`.output_stage` first.
+        Without sensor noise or disturbance the pass-through stage goes first (:mod:`.pass_stage`,
+        :mod:`.output_stage`): a step it finishes costs no call of the full kernel.
         """
         st = self.single_stage
         if st is not None and not (has_noise or has_dist) and not st.run_all(X):

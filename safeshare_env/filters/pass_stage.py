@@ -30,6 +30,7 @@ from numba import njit
 from numpy.typing import NDArray
 
 from . import kernels as kn
+from .compiled import _entry_point
 
 __all__ = ["PassStage", "io_columns", "stage_kernel"]
 
@@ -326,3 +327,32 @@ class PassStage:
         k = self.kernel(self.constants, self.FB, X, s.IO, s.ZI, s.ZB, envs, s.K, self.Z,
                         self.rest, self.near)
         return self.rest[:k]
+
+    #: :meth:`run_all`'s compiled entry point and its arguments after ``X`` (None until its first
+    #: call, and in a copy: neither is pickled, both are rebuilt on the first call)
+    _entry: Any = None
+    _tail: tuple = ()
+
+    def run_all(self, X: NDArray) -> int:
+        """:meth:`run` on all the envs, for :meth:`.CompiledStep.run_single`: the number of envs
+        left (in ``rest``). ``X`` must be ``(num_envs, 2n)`` C-order float64.
+
+        After the first call the kernel is entered through its compiled overload for these
+        argument types (:func:`.compiled._entry_point`), without the dispatcher's typing of its
+        11 arguments; the arguments' types never change here.
+        """
+        entry = self._entry
+        if entry is not None:
+            return entry(self.constants, self.FB, X, *self._tail)
+        s = self.step
+        self._tail = (s.IO, s.ZI, s.ZB, s.all_envs, s.K, self.Z, self.rest, self.near)
+        args = (self.constants, self.FB, X, *self._tail)
+        k = self.kernel(*args)
+        self._entry = _entry_point(self.kernel, args)
+        return k
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = self.__dict__.copy()
+        for k in ("_entry", "_tail"):
+            state.pop(k, None)
+        return state
