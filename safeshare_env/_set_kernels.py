@@ -17,7 +17,7 @@ from numba import njit
 #: imported from there, so that :mod:`.sets` can import this module without the filters
 JIT = {"cache": True, "_nrt": False}
 
-__all__ = ["first_inside"]
+__all__ = ["first_inside", "margins"]
 
 
 @njit(**JIT)
@@ -63,3 +63,25 @@ def first_inside(U, n, B, lo, span, margin, tol, S, T, ends, first, points):
                 undecided += 1
             break
     return undecided
+
+
+@njit(**JIT)
+def margins(P, S, T, ends, out):
+    r"""``out[i] = margin(P[i])`` for points ``P`` ``(N, n)``, with the polytopes' rows as in
+    :func:`first_inside` (each value within the rounding bound of
+    :meth:`~safeshare_env.sets.AdmissibleSet.margin_bounds` of the numpy product's)."""
+    N, n = P.shape
+    n_poly = ends.shape[0]
+    for i in range(N):
+        mg = math.inf
+        j0 = 0
+        for q in range(n_poly):
+            best = -math.inf
+            for j in range(j0, ends[q]):
+                x = T[j]
+                for c in range(n):
+                    x += S[j, c] * P[i, c]
+                best = max(best, x)
+            j0 = ends[q]
+            mg = min(mg, -best if q == 0 else best)
+        out[i] = mg

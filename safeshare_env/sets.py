@@ -29,7 +29,7 @@ import numpy as np
 import scipy.optimize
 from numpy.typing import ArrayLike, NDArray
 
-from ._set_kernels import first_inside
+from ._set_kernels import first_inside, margins
 from ._validation import as_array
 
 __all__ = [
@@ -419,23 +419,11 @@ class AdmissibleSet:
         """
         p = np.asarray(p, dtype=np.float64)
         tol = self._box(lo, hi)[2]
-
-        cols = np.ascontiguousarray(np.moveaxis(p, -1, 0))  # (n, ...): one array per coordinate
-
-        def largest_row(q: Polytope) -> NDArray:  # max_j s_j p + t_j, a row at a time
-            best = None
-            for s, t in zip(q.S.tolist(), q.T.tolist()):
-                x = cols[0] * s[0]
-                for c in range(1, q.n):
-                    x += cols[c] * s[c]
-                x += t
-                best = x if best is None else np.maximum(best, x, out=best)
-            return best
-
-        mg = -largest_row(self.outer)
-        for ob in self.obstacles:
-            np.minimum(mg, largest_row(ob), out=mg)
-        return mg, tol
+        S, T, ends = self._stacked_rows()
+        flat = np.ascontiguousarray(p.reshape(-1, self.n))
+        mg = np.empty(len(flat))
+        margins(flat, S, T, ends, mg)  # the same sums, compiled: one call for any number of points
+        return mg.reshape(p.shape[:-1]), tol
 
     # -- rows and groups ----------------------------------------------------------------------
     def _build_rows(self) -> ConstraintRows:
