@@ -10,11 +10,11 @@ machine shifts both sides alike:
   (operators at rest in the middle of the set) and the all-engaged regime (every operator pushing
   into a wall from next to it), the CBF-QP included: (filtered - unfiltered) / (N K);
 - SB3 PPO training speed on Box-v0 under each filter, relative to PPO on ``Pendulum-v1`` and to
-  PPO on the unfiltered Box-v0 (``torch.set_num_threads(1)``, the same hyperparameters);
+  PPO on the unfiltered Box-v0 (``torch.set_num_threads(1)``, the same hyperparameters; timed in turns);
 - the kernels' JIT warm-up: a fresh process importing the package and taking its first filtered
   step, with the on-disk cache (warm) and with an empty one (cold).
 
-    python benchmarks/throughput.py [--seconds 1.0] [--ppo-steps 4096] [--quick] [--out FILE]
+    python benchmarks/throughput.py [--seconds 1.0] [--ppo-steps 2048] [--quick] [--out FILE]
 
 Targets (issue 11): single env ``state`` >= 1.0x Pendulum-v1, ``output`` >= 0.5x; vector env at
 N = 1024 ``state`` >= 0.5x CartPoleVectorEnv, ``output`` >= 0.4x; batched cost per env per inner
@@ -191,22 +191,30 @@ def regime_seconds_per_step(filt: str | None, N: int, regime: str, steps: int) -
     return dt, frac
 
 
-def ppo_rate(env_id: str, filt: str | None, steps: int) -> float:
-    """SB3 PPO timesteps per second (1 torch thread, MlpPolicy, n_steps = 1024, one env; the best
-    of three runs of ``steps``)."""
+def ppo_rates(runs: dict[str, tuple[str, str | None]], steps: int, rounds: int = 8) -> dict[str, float]:
+    """SB3 PPO timesteps per second of each ``name: (env_id, filter)`` (1 torch thread,
+    MlpPolicy, n_steps = 1024, one env), timed in turns: ``rounds`` rounds in which every model
+    learns ``steps`` more timesteps, the best round of each. A change of the machine's load during
+    the run then shifts all sides alike. (Timed one after the other, a minute apart, the ratios
+    moved by 10% between runs; in turns, a model's rate still moves by up to 15% from round to
+    round, in process time too: many short rounds, the best of each.)"""
     import torch
     from stable_baselines3 import PPO
 
     torch.set_num_threads(1)
-    kw = {} if env_id == "Pendulum-v1" else {"safety_filter": filt}
-    env = gym.make(env_id, **kw)
-    model = PPO("MlpPolicy", env, n_steps=1024, batch_size=256, n_epochs=4, seed=0, verbose=0, device="cpu")
-    model.learn(1024)  # warm-up (first rollout and update)
-    best = 0.0
-    for _ in range(3):  # the best of three: other processes on a shared machine only slow it down
-        t0 = time.perf_counter()
-        model.learn(steps, reset_num_timesteps=False)
-        best = max(best, steps / (time.perf_counter() - t0))
+    models = {}
+    for name, (env_id, filt) in runs.items():
+        kw = {} if env_id == "Pendulum-v1" else {"safety_filter": filt}
+        model = PPO("MlpPolicy", gym.make(env_id, **kw), n_steps=1024, batch_size=256, n_epochs=4, seed=0,
+                    verbose=0, device="cpu")
+        model.learn(1024)  # warm-up (first rollout and update)
+        models[name] = model
+    best = dict.fromkeys(runs, 0.0)
+    for _ in range(rounds):
+        for name, model in models.items():
+            t0 = time.perf_counter()
+            model.learn(steps, reset_num_timesteps=False)
+            best[name] = max(best[name], steps / (time.perf_counter() - t0))
     return best
 
 
@@ -285,7 +293,7 @@ def readme_table(result: dict) -> list[str]:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seconds", type=float, default=1.0, help="time per rate measurement (default 1 s)")
-    ap.add_argument("--ppo-steps", type=int, default=4096, help="PPO timesteps timed per filter (default 4096)")
+    ap.add_argument("--ppo-steps", type=int, default=2048, help="PPO timesteps per filter and round, 8 rounds (default 2048)")
     ap.add_argument("--quick", action="store_true", help="N = 1024 only, no PPO, no cold JIT run")
     ap.add_argument("--out", default="reports/throughput.json", help="JSON output (default reports/throughput.json)")
     args = ap.parse_args(argv)
@@ -364,11 +372,12 @@ def main(argv: list[str] | None = None) -> int:
 
     # PPO
     if not args.quick:
-        ref = ppo_rate("Pendulum-v1", None, args.ppo_steps)
-        ppo = {f or "none": ppo_rate(ENV_ID, f, args.ppo_steps) for f in [None, *filters]}
+        runs = {"Pendulum-v1": ("Pendulum-v1", None), **{f or "none": (ENV_ID, f) for f in [None, *filters]}}
+        ppo = ppo_rates(runs, args.ppo_steps)
+        ref = ppo.pop("Pendulum-v1")
         result["ppo"] = {"Pendulum-v1": ref, **ppo}
         rows = [[f, f"{r:,.0f}", f"{r / ref:.2f}", f"{r / ppo['none']:.2f}"] for f, r in ppo.items()]
-        print(f"\nSB3 PPO on Box-v0 (timesteps/s, 1 torch thread), {args.ppo_steps} timesteps\n")
+        print(f"\nSB3 PPO on Box-v0 (timesteps/s, 1 torch thread), the best of 8 rounds of {args.ppo_steps} timesteps\n")
         print(_table(["filter", "timesteps/s", "x PPO on Pendulum-v1", "x PPO unfiltered"], rows), flush=True)
 
     # JIT warm-up
