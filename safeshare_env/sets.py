@@ -262,9 +262,9 @@ class AdmissibleSet:
         same order: blocks of ``100 n`` doubles (``rng.uniform(low, high, size=(100, n))`` is
         ``low + (high - low) * rng.random((100, n))``, the same stream and the same rounding),
         until a block holds an accepted candidate. Only the arithmetic is batched, and it
-        decides as the single env's :meth:`margin` of the block decides: the first rows of all
-        blocks are screened at once with a rounding bound (:meth:`margin_bounds`), and a block
-        with a candidate too close to call is evaluated with :meth:`margin` itself.
+        decides as the single env's :meth:`margin` of the block decides: every block is scanned in
+        one compiled call with a rounding bound (:meth:`margin_bounds`), and a block with a
+        candidate too close to call is evaluated with :meth:`margin` itself.
 
         Args:
             rngs: the N generators.
