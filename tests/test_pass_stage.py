@@ -110,6 +110,26 @@ def test_stage_is_not_used_where_it_does_not_apply():
     assert venv.unwrapped._kernel.stage is None
 
 
+def test_single_env_stage_only_for_sets_of_few_rows():
+    """The single env compiles its stage only up to SINGLE_STAGE_MAX_ROWS rows (a set of many
+    faces would pay more to compile it than it saves); past that it keeps the full kernel, and
+    a filtered box of 16 faces stays inside."""
+    from safeshare_env.filters.compiled import SINGLE_STAGE_MAX_ROWS
+
+    assert gym.make("safeshare/Box-v0", safety_filter="state").unwrapped._kernel.single_stage is not None
+    k = SINGLE_STAGE_MAX_ROWS + 4
+    ang = 2 * np.pi * np.arange(k) / k
+    S, T = np.stack([np.cos(ang), np.sin(ang)], axis=1), -2.0 * np.ones(k)  # a regular k-gon around 0
+    for filt in (None, "state", "output"):
+        env = gym.make("safeshare/Box-v0", safety_filter=filt, S=S, T=T)
+        assert env.unwrapped._kernel.single_stage is None
+        if filt == "state":
+            env.reset(seed=0)
+            for _ in range(100):
+                *_, info = env.step(np.array([1.0, 0.3], dtype=np.float32))
+                assert info["inner_violations"] == 0
+
+
 def test_lazy_log_prunes_ended_episodes(monkeypatch):
     """Kernel events are kept raw until the log is read; the ones of ended episodes are dropped
     (a bounded memory when the log is never read), and the log equals the eager one."""

@@ -47,6 +47,11 @@ class Column:
         self.__get__(obj)[...] = value
 
 
+#: the largest number of rows (the law's or the set's) for which the single env compiles a
+#: pass-through stage (:class:`CompiledStep`)
+SINGLE_STAGE_MAX_ROWS = 12
+
+
 def _pack(parts: dict[str, NDArray], dims: dict[str, int]) -> tuple[NDArray, ...]:
     """The padded constant arrays ``CM, CV, CIM, CIV`` of :func:`.kernels.step_envs` (each named
     array at its slot, checked against its shape in :data:`.kernels.SHAPES`)."""
@@ -184,9 +189,12 @@ class CompiledStep:
             self.stage = PassStage.build(self, env, law)
         # the single env: the pass-through stage first (:meth:`run_single`); unrolled for the
         # problem's size, a whole passed step costs about a tenth of the general kernel's periods
-        # (state feedback) and the observer's ten periods 1-2 us instead of about 10 us (output)
+        # (state feedback) and the observer's ten periods 1-2 us instead of about 10 us (output).
+        # Its first call compiles it for the size (cached on disk): 4-9 s up to 12 rows, 25 s at
+        # 48, more than it saves a single env on a set of many faces; those keep the kernel alone
         self.single_stage = None
-        if N == 1:
+        rows = max(R, env.set.outer.m)
+        if N == 1 and rows <= SINGLE_STAGE_MAX_ROWS:
             from .pass_stage import PassStage
 
             self.single_stage = PassStage.build(self, env, law)
