@@ -20,44 +20,51 @@ JIT = {"cache": True, "_nrt": False}
 __all__ = ["first_inside", "margins"]
 
 
+@njit(**{**JIT, "inline": "always"})
+def _margin(S, T, ends, p):
+    """``margin(p) = min(-max_{j in P_0} x_j, min_{k >= 1} max_{j in P_k} x_j)``, ``x_j = s_j p + t_j``,
+    the rows of polytope ``k`` being ``S[ends[k-1]:ends[k]]`` (``P_0`` the outer polytope, the
+    others the obstacles): :meth:`~safeshare_env.sets.AdmissibleSet.margin` by plain sums, within
+    the rounding bound of :meth:`~safeshare_env.sets.AdmissibleSet.margin_bounds` of it."""
+    mg = math.inf
+    j0 = 0
+    for q in range(ends.shape[0]):
+        best = -math.inf
+        for j in range(j0, ends[q]):
+            x = T[j]
+            for c in range(p.shape[0]):
+                x += S[j, c] * p[c]
+            best = max(best, x)
+        j0 = ends[q]
+        mg = min(mg, -best if q == 0 else best)
+    return mg
+
+
 @njit(**JIT)
 def first_inside(U, n, B, lo, span, margin, tol, S, T, ends, first, points):
     r"""Each env's first candidate ``c_r = lo + span * U[i, r n : (r + 1) n]``, ``r < B``, with
     ``margin(c_r) >= margin``, into ``first[i]``: ``-1`` if every candidate of the block is
     surely out, ``-2`` if one is too close to call before one is surely in; a decided env's
-    candidate into ``points[i]``. Returns the number of envs left undecided (``-2``).
+    candidate into ``points[i]`` (the row is scratch otherwise). Returns the number of envs left
+    undecided (``-2``).
 
-    ``margin(p) = min(-max_{j in P_0} x_j, min_{k >= 1} max_{j in P_k} x_j)``, ``x_j = s_j p + t_j``,
-    the rows of polytope ``k`` being ``S[ends[k-1]:ends[k]]`` (``P_0`` the outer polytope, the
-    others the obstacles). Each value is within ``tol`` of :meth:`~safeshare_env.sets.AdmissibleSet.margin`'s
-    (:meth:`~safeshare_env.sets.AdmissibleSet.margin_bounds`: any order of the same sums), so a
-    candidate with ``m < margin - tol`` is out and one with ``m >= margin + tol`` in, as that
+    Each :func:`_margin` is within ``tol`` of :meth:`~safeshare_env.sets.AdmissibleSet.margin`'s,
+    so a candidate with ``m < margin - tol`` is out and one with ``m >= margin + tol`` in, as that
     call decides; a candidate between them is left to it (``-2``). The candidates are formed as
     numpy forms them (a product, then a sum: two roundings).
     """
-    N = U.shape[0]
-    n_poly = ends.shape[0]
     undecided = 0
-    for i in range(N):
+    for i in range(U.shape[0]):
         first[i] = -1
+        cand = points[i]
         for r in range(B):
-            mg = math.inf
-            j0 = 0
-            for q in range(n_poly):
-                best = -math.inf
-                for j in range(j0, ends[q]):
-                    x = T[j]
-                    for c in range(n):
-                        x += S[j, c] * (lo[c] + span[c] * U[i, r * n + c])
-                    best = max(best, x)
-                j0 = ends[q]
-                mg = min(mg, -best if q == 0 else best)
+            for c in range(n):
+                cand[c] = lo[c] + span[c] * U[i, r * n + c]
+            mg = _margin(S, T, ends, cand)
             if mg < margin - tol:
                 continue
             if mg >= margin + tol:
                 first[i] = r
-                for c in range(n):
-                    points[i, c] = lo[c] + span[c] * U[i, r * n + c]
             else:
                 first[i] = -2
                 undecided += 1
@@ -67,21 +74,6 @@ def first_inside(U, n, B, lo, span, margin, tol, S, T, ends, first, points):
 
 @njit(**JIT)
 def margins(P, S, T, ends, out):
-    r"""``out[i] = margin(P[i])`` for points ``P`` ``(N, n)``, with the polytopes' rows as in
-    :func:`first_inside` (each value within the rounding bound of
-    :meth:`~safeshare_env.sets.AdmissibleSet.margin_bounds` of the numpy product's)."""
-    N, n = P.shape
-    n_poly = ends.shape[0]
-    for i in range(N):
-        mg = math.inf
-        j0 = 0
-        for q in range(n_poly):
-            best = -math.inf
-            for j in range(j0, ends[q]):
-                x = T[j]
-                for c in range(n):
-                    x += S[j, c] * P[i, c]
-                best = max(best, x)
-            j0 = ends[q]
-            mg = min(mg, -best if q == 0 else best)
-        out[i] = mg
+    """``out[i] = margin(P[i])`` for points ``P`` ``(N, n)`` (:func:`_margin`)."""
+    for i in range(P.shape[0]):
+        out[i] = _margin(S, T, ends, P[i])

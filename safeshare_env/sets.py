@@ -320,7 +320,7 @@ class AdmissibleSet:
             U[:, :extra] = carry
             for j, i in enumerate(active):
                 U[j, extra:] = rngs[i].random(B)
-        lo, hi = lo, lo + span
+        hi = lo + span
         raise ValueError(
             f"found no start point with margin >= {margin:.3g} inside P_a within the box "
             f"[{np.round(lo, 3).tolist()}, {np.round(hi, 3).tolist()}]"

@@ -182,11 +182,9 @@ class CompiledStep:
         c = {k: v.start for k, v in io.items()}
         self._c = c
         self._c_ne = c["n_events"]
-        self.stage = None
-        if pass_stage:
-            from .pass_stage import PassStage
+        from .pass_stage import PassStage
 
-            self.stage = PassStage.build(self, env, law)
+        self.stage = PassStage.build(self, env, law) if pass_stage else None
         # the single env: the pass-through stage first (:meth:`run_single`); unrolled for the
         # problem's size, a whole passed step costs about a tenth of the general kernel's periods
         # (state feedback) and the observer's ten periods 1-2 us instead of about 10 us (output).
@@ -195,8 +193,6 @@ class CompiledStep:
         self.single_stage = None
         rows = max(R, env.set.outer.m)
         if N == 1 and rows <= SINGLE_STAGE_MAX_ROWS:
-            from .pass_stage import PassStage
-
             self.single_stage = PassStage.build(self, env, law)
 
     def run(

@@ -31,8 +31,7 @@ from numba import njit
 from numpy.typing import NDArray
 
 from . import kernels as kn
-from .compiled import _entry_point
-from .pass_stage import io_columns
+from .pass_stage import SingleEntry, io_columns
 
 __all__ = ["OutputPassStage", "output_stage_kernel"]
 
@@ -271,7 +270,7 @@ def output_stage_kernel(n: int, R: int, m: int) -> Callable:
     return stage
 
 
-class OutputPassStage:
+class OutputPassStage(SingleEntry):
     """:func:`output_stage_kernel` bound to one :class:`~.compiled.CompiledStep` (module
     docstring); :meth:`build` gives None where it does not apply."""
 
@@ -308,32 +307,7 @@ class OutputPassStage:
         k = self.kernel(self.constants, self.NU, X, s.IO, s.ZF, s.ZI, s.ZB, s.ZO, envs, s.K, self.wk, self.rest)
         return self.rest[:k]
 
-    #: :meth:`run_all`'s compiled entry point and its arguments after ``X`` (None until its first
-    #: call, and in a copy: neither is pickled, both are rebuilt on the first call)
-    _entry: Any = None
-    _tail: tuple = ()
-
-    def run_all(self, X: NDArray) -> int:
-        """:meth:`run` on all the envs, for :meth:`.CompiledStep.run_single`: the number of envs
-        left (in ``rest``). ``X`` must be ``(num_envs, 2n)`` C-order float64.
-
-        After the first call the kernel is entered through its compiled overload for these
-        argument types (:func:`.compiled._entry_point`): the dispatcher's typing of its 12
-        arguments is about half the cost of the call (measured 1.07 -> 0.57 us at ``n = 2``); the
-        arguments' types never change here.
-        """
-        entry = self._entry
-        if entry is not None:
-            return entry(self.constants, self.NU, X, *self._tail)
+    def _arguments(self) -> tuple[tuple, tuple]:
+        """The kernel's arguments before and after ``X``, for all the envs (:class:`.pass_stage.SingleEntry`)."""
         s = self.step
-        self._tail = (s.IO, s.ZF, s.ZI, s.ZB, s.ZO, s.all_envs, s.K, self.wk, self.rest)
-        args = (self.constants, self.NU, X, *self._tail)
-        k = self.kernel(*args)
-        self._entry = _entry_point(self.kernel, args)
-        return k
-
-    def __getstate__(self) -> dict[str, Any]:
-        state = self.__dict__.copy()
-        for k in ("_entry", "_tail"):
-            state.pop(k, None)
-        return state
+        return (self.constants, self.NU), (s.IO, s.ZF, s.ZI, s.ZB, s.ZO, s.all_envs, s.K, self.wk, self.rest)

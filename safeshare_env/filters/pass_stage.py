@@ -32,7 +32,7 @@ from numpy.typing import NDArray
 from . import kernels as kn
 from .compiled import _entry_point
 
-__all__ = ["PassStage", "io_columns", "stage_kernel"]
+__all__ = ["PassStage", "SingleEntry", "io_columns", "stage_kernel"]
 
 _KERNELS: dict[tuple[int, int, int], Callable] = {}
 
@@ -56,7 +56,8 @@ def stage_kernel(n: int, R: int, m: int) -> Callable:
     - ``FB`` ``(2, R, 3n)``: the far test's bounds (:meth:`PassStage.far_bounds`);
     - ``X`` ``(N, 2n)``: the states, updated in place for the envs finished here;
     - ``IO``: the kernels' step inputs (``u_h``, ``t``) and outputs (:func:`.kernels.io_layout`),
-      written for the finished envs (``law_state`` excepted: read by the single env only);
+      written for the finished envs (``law_state`` excepted: read under output feedback only,
+      whose stage writes it);
     - ``ZI, ZB``: the law's int and bool state (authority; active rows; step flags);
     - ``envs``: the envs to step; ``Z`` ``(5n + 4, N)``: workspace; ``rest`` ``(N,)`` receives
       the envs left to :func:`.kernels.step_envs`; ``near`` ``(N,)``: workspace (the envs that
@@ -249,7 +250,44 @@ def stage_kernel(n: int, R: int, m: int) -> Callable:
     return stage
 
 
-class PassStage:
+class SingleEntry:
+    """:meth:`run_all` for a stage (``kernel`` and :meth:`_arguments`): the single env's call.
+
+    After the first call the kernel is entered through its compiled overload for these argument
+    types (:func:`.compiled._entry_point`), without the dispatcher's typing of its arguments
+    (about half the cost of the call at ``n = 2``: measured 1.07 -> 0.57 us for the output
+    stage); the arguments' types never change here. The entry point and the arguments are not
+    pickled (nor copied): they are rebuilt on the first call.
+    """
+
+    kernel: Callable
+    _entry: Any = None
+    _head: tuple = ()
+    _tail: tuple = ()
+
+    def _arguments(self) -> tuple[tuple, tuple]:
+        raise NotImplementedError
+
+    def run_all(self, X: NDArray) -> int:
+        """The stage on all the envs: the number left to the full kernel (in ``rest``). ``X`` must
+        be ``(num_envs, 2n)`` C-order float64."""
+        entry = self._entry
+        if entry is not None:
+            return entry(*self._head, X, *self._tail)
+        self._head, self._tail = self._arguments()
+        args = (*self._head, X, *self._tail)
+        k = self.kernel(*args)
+        self._entry = _entry_point(self.kernel, args)
+        return k
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = self.__dict__.copy()
+        for k in ("_entry", "_head", "_tail"):
+            state.pop(k, None)
+        return state
+
+
+class PassStage(SingleEntry):
     """:func:`stage_kernel` bound to one :class:`~.compiled.CompiledStep` (its constants and
     buffers), or :meth:`build`'s None where the stage does not apply."""
 
@@ -328,31 +366,7 @@ class PassStage:
                         self.rest, self.near)
         return self.rest[:k]
 
-    #: :meth:`run_all`'s compiled entry point and its arguments after ``X`` (None until its first
-    #: call, and in a copy: neither is pickled, both are rebuilt on the first call)
-    _entry: Any = None
-    _tail: tuple = ()
-
-    def run_all(self, X: NDArray) -> int:
-        """:meth:`run` on all the envs, for :meth:`.CompiledStep.run_single`: the number of envs
-        left (in ``rest``). ``X`` must be ``(num_envs, 2n)`` C-order float64.
-
-        After the first call the kernel is entered through its compiled overload for these
-        argument types (:func:`.compiled._entry_point`), without the dispatcher's typing of its
-        11 arguments; the arguments' types never change here.
-        """
-        entry = self._entry
-        if entry is not None:
-            return entry(self.constants, self.FB, X, *self._tail)
+    def _arguments(self) -> tuple[tuple, tuple]:
+        """The kernel's arguments before and after ``X``, for all the envs (:class:`SingleEntry`)."""
         s = self.step
-        self._tail = (s.IO, s.ZI, s.ZB, s.all_envs, s.K, self.Z, self.rest, self.near)
-        args = (self.constants, self.FB, X, *self._tail)
-        k = self.kernel(*args)
-        self._entry = _entry_point(self.kernel, args)
-        return k
-
-    def __getstate__(self) -> dict[str, Any]:
-        state = self.__dict__.copy()
-        for k in ("_entry", "_tail"):
-            state.pop(k, None)
-        return state
+        return (self.constants, self.FB), (s.IO, s.ZI, s.ZB, s.all_envs, s.K, self.Z, self.rest, self.near)
