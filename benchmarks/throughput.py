@@ -12,7 +12,8 @@ machine shifts both sides alike:
 - SB3 PPO training speed on Box-v0 under each filter, relative to PPO on ``Pendulum-v1`` and to
   PPO on the unfiltered Box-v0 (``torch.set_num_threads(1)``, the same hyperparameters; timed in turns);
 - the kernels' JIT warm-up: a fresh process importing the package and taking its first filtered
-  step, with the on-disk cache (warm) and with an empty one (cold).
+  step, then turning on its pass-through stage, with the on-disk cache (warm) and with an empty
+  one (cold).
 
     python benchmarks/throughput.py [--seconds 1.0] [--ppo-steps 2048] [--quick] [--out FILE]
 
@@ -40,7 +41,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 import safeshare_env  # noqa: E402,F401
-from safeshare_env.filters import FILTERS  # noqa: E402
+from safeshare_env.filters import FILTERS, compiled  # noqa: E402
 
 ENV_ID = "safeshare/Box-v0"
 
@@ -83,6 +84,9 @@ def single_env_stepper(env_id: str, filt: str | None):
         if term or trunc:
             env.reset()
 
+    if env_id != "Pendulum-v1":  # past the steps after which the single env turns its stage on
+        for _ in range(compiled.SINGLE_STAGE_AFTER):
+            step()
     return step
 
 
@@ -218,22 +222,31 @@ def ppo_rates(runs: dict[str, tuple[str, str | None]], steps: int, rounds: int =
     return best
 
 
-def jit_warmup(cold: bool) -> float:
+def jit_warmup(cold: bool) -> tuple[float, float]:
     """Seconds for a fresh process to import the package and take a first ``state`` and
-    ``output`` step, with the kernels' on-disk cache (warm) or an empty cache directory (cold)."""
+    ``output`` step, and then for the step at which those envs turn their pass-through stage on
+    (it compiles or loads it: ``SINGLE_STAGE_AFTER`` steps in), with the kernels' on-disk cache
+    (warm) or an empty cache directory (cold)."""
     code = (
         "import time; t = time.perf_counter()\n"
         "import gymnasium as gym, numpy as np, safeshare_env\n"
-        "for f in ('state', 'output'):\n"
-        "    e = gym.make('safeshare/Box-v0', safety_filter=f); e.reset(seed=0); e.step(np.zeros(2, np.float32))\n"
-        "print(time.perf_counter() - t)\n"
+        "envs = [gym.make('safeshare/Box-v0', safety_filter=f) for f in ('state', 'output')]\n"
+        "a = np.zeros(2, np.float32)\n"
+        "for e in envs:\n"
+        "    e.reset(seed=0); e.step(a)\n"
+        "first, stage = time.perf_counter() - t, 0.0\n"
+        "for e in envs:\n"
+        "    while not e.unwrapped._kernel._stage_on:\n"
+        "        t = time.perf_counter(); e.step(a); stage += time.perf_counter() - t\n"
+        "print(first, stage)\n"
     )
     env = dict(os.environ)
     with tempfile.TemporaryDirectory() as tmp:
         if cold:
             env["NUMBA_CACHE_DIR"] = tmp
         out = subprocess.run([sys.executable, "-c", code], env=env, cwd=ROOT, capture_output=True, text=True, check=True)
-    return float(out.stdout.strip().splitlines()[-1])
+    first, stage = map(float, out.stdout.strip().splitlines()[-1].split())
+    return first, stage
 
 
 def _table(header: list[str], rows: list[list[str]]) -> str:
@@ -381,11 +394,13 @@ def main(argv: list[str] | None = None) -> int:
         print(_table(["filter", "timesteps/s", "x PPO on Pendulum-v1", "x PPO unfiltered"], rows), flush=True)
 
     # JIT warm-up
-    result["jit_s"] = {"warm": jit_warmup(cold=False)}
-    if not args.quick:
-        result["jit_s"]["cold"] = jit_warmup(cold=True)
+    result["jit_s"], result["jit_stage_s"] = {}, {}
+    for kind in ("warm",) if args.quick else ("warm", "cold"):
+        result["jit_s"][kind], result["jit_stage_s"][kind] = jit_warmup(cold=kind == "cold")
     print("\nJIT: import + first state and output steps in a fresh process: "
-          + ", ".join(f"{k} {v:.1f} s" for k, v in result["jit_s"].items()))
+          + ", ".join(f"{k} {v:.1f} s" for k, v in result["jit_s"].items())
+          + f"; their pass-through stages, turned on {compiled.SINGLE_STAGE_AFTER:,} steps in: "
+          + ", ".join(f"{k} {v:.1f} s" for k, v in result["jit_stage_s"].items()))
 
     # targets
     s, v = result["single"], result["vector"][1024]

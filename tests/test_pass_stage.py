@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 import safeshare_env  # noqa: F401
+from safeshare_env.filters import compiled, pass_stage
 from safeshare_env.filters import kernels as kn
 from safeshare_env.filters.pass_stage import PassStage
 
@@ -130,6 +131,47 @@ def test_single_env_stage_only_for_sets_of_few_rows():
                 assert info["inner_violations"] == 0
 
 
+def test_single_env_stage_turns_on_once_its_size_has_run(monkeypatch):
+    """A size's stage is turned on after SINGLE_STAGE_AFTER single-env steps of that size in the
+    process (counted over all its envs), and at once for an env whose stage kernel is compiled
+    already; before that every step goes to the full kernel."""
+    monkeypatch.setattr(pass_stage, "_KERNELS", {})  # a fresh (not yet compiled) stage kernel
+    monkeypatch.setattr(compiled, "_STAGE_STEPS", {})
+    monkeypatch.setattr(compiled, "SINGLE_STAGE_AFTER", 30)
+    calls = [0]
+
+    def counted(env):
+        st = env.unwrapped._kernel.single_stage
+        run_all = st.run_all
+
+        def run(X):
+            calls[0] += 1
+            return run_all(X)
+
+        st.run_all = run
+        return env
+
+    a, b = (counted(gym.make("safeshare/Box-v0", safety_filter="state")) for _ in range(2))
+    assert not a.unwrapped._kernel.single_stage.kernel.signatures
+    a.reset(seed=0)
+    b.reset(seed=1)
+    hold = np.zeros(2, dtype=np.float32)
+    for _ in range(20):
+        a.step(hold)
+    for _ in range(9):
+        b.step(hold)
+    assert calls[0] == 0 and not a.unwrapped._kernel._stage_on and not b.unwrapped._kernel._stage_on
+    b.step(hold)  # the size's 30th step
+    assert calls[0] == 1 and b.unwrapped._kernel._stage_on
+    assert a.unwrapped._kernel.single_stage.kernel.signatures  # compiled (or loaded from the disk cache)
+    a.step(hold)  # compiled in the process: on at once
+    assert calls[0] == 2 and a.unwrapped._kernel._stage_on
+    c = counted(gym.make("safeshare/Box-v0", safety_filter="state"))
+    c.reset(seed=2)
+    c.step(hold)
+    assert calls[0] == 3
+
+
 def test_lazy_log_prunes_ended_episodes(monkeypatch):
     """Kernel events are kept raw until the log is read; the ones of ended episodes are dropped
     (a bounded memory when the log is never read), and the log equals the eager one."""
@@ -151,9 +193,10 @@ def test_lazy_log_prunes_ended_episodes(monkeypatch):
 
 @pytest.mark.parametrize("filt", ["output", "state", None])
 @pytest.mark.parametrize("env_id", ["safeshare/Box-v0", "safeshare/Reach-v0"])
-def test_single_env_stage_gives_the_same_bits(env_id, filt):
+def test_single_env_stage_gives_the_same_bits(env_id, filt, monkeypatch):
     """The single env tries its pass-through stage first: the same bits as the full kernels
     (every info key, output feedback's estimate and its error included), events and all."""
+    monkeypatch.setattr(compiled, "SINGLE_STAGE_AFTER", 1)  # on from the first step
     recs = []
     for use in (True, False):
         env = gym.make(env_id, safety_filter=filt)
@@ -184,11 +227,12 @@ def test_single_env_stage_gives_the_same_bits(env_id, filt):
 
 
 @pytest.mark.parametrize("filt", ["output", "state", None])
-def test_single_env_entry_points_and_copies_give_the_same_bits(filt):
+def test_single_env_entry_points_and_copies_give_the_same_bits(filt, monkeypatch):
     """The single env enters its kernels (and its pass-through stage) through their compiled
     entry points after the first call: the same bits as through the dispatchers at every step. A
     pickled and a deep-copied env (the entry points are not copied but rebuilt) step as the
     original."""
+    monkeypatch.setattr(compiled, "SINGLE_STAGE_AFTER", 1)  # the stage on from the first step
     envs = [gym.make("safeshare/Box-v0", safety_filter=filt) for _ in range(2)]
     for env in envs:
         env.reset(seed=7)

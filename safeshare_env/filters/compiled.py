@@ -51,6 +51,14 @@ class Column:
 #: pass-through stage (:class:`CompiledStep`)
 SINGLE_STAGE_MAX_ROWS = 12
 
+#: the single env turns its pass-through stage on once single envs of that stage's size (its
+#: compiled kernel) have run this many steps in the process, or at once if the kernel is
+#: compiled in the process already (:meth:`CompiledStep.run_single`)
+SINGLE_STAGE_AFTER = 10_000
+
+#: steps run so far in this process per stage kernel not yet turned on (one per problem size)
+_STAGE_STEPS: dict[Any, int] = {}
+
 
 def _pack(parts: dict[str, NDArray], dims: dict[str, int]) -> tuple[NDArray, ...]:
     """The padded constant arrays ``CM, CV, CIM, CIV`` of :func:`.kernels.step_envs` (each named
@@ -95,6 +103,8 @@ class CompiledStep:
     #: :meth:`run_single`'s compiled entry point (None until its first call, and in a copy: it
     #: and the argument tuples are not pickled, and are rebuilt on the first call)
     _entry: Any = None
+    #: whether the single env's stage is on (:meth:`_turn_stage_on`)
+    _stage_on: bool = False
 
     def __init__(self, env: Any, law: Any | None = None, num_envs: int = 1, pass_stage: bool = False) -> None:
         n = env.n
@@ -187,10 +197,14 @@ class CompiledStep:
         self.stage = PassStage.build(self, env, law) if pass_stage else None
         # the single env: the pass-through stage first (:meth:`run_single`); unrolled for the
         # problem's size, a whole passed step costs about a tenth of the general kernel's periods
-        # (state feedback) and the observer's ten periods 1-2 us instead of about 10 us (output).
-        # Its first call compiles it for the size (cached on disk): 4-9 s up to 12 rows, 25 s at
-        # 48, more than it saves a single env on a set of many faces; those keep the kernel alone
+        # (state feedback) and the observer's ten periods 1-2 us instead of about 10 us (output),
+        # 3-8 us saved per step. Its first call compiles it for the size: 4-9 s up to 12 rows (25 s
+        # at 48) the first time on a machine, about 20 ms from the disk cache after. So a set of
+        # many faces keeps the kernel alone, and the stage is turned on only for a size that runs
+        # long enough to repay it (SINGLE_STAGE_AFTER steps): a campaign over random polytopes
+        # does not compile a stage per size for a few hundred steps each
         self.single_stage = None
+        self._stage_on = False
         rows = max(R, env.set.outer.m)
         if N == 1 and rows <= SINGLE_STAGE_MAX_ROWS:
             self.single_stage = PassStage.build(self, env, law)
@@ -242,7 +256,8 @@ class CompiledStep:
         :mod:`.output_stage`): a step it finishes costs no call of the full kernel.
         """
         st = self.single_stage
-        if st is not None and not (has_noise or has_dist) and not st.run_all(X):
+        if st is not None and (self._stage_on or self._turn_stage_on(st)) and not (has_noise or has_dist) \
+                and not st.run_all(X):
             return self.IO.tolist()[0]  # the whole step passed through (no event)
         entry = self._entry
         if entry is None:  # the first call (or after unpickling): type through the dispatcher
@@ -257,6 +272,18 @@ class CompiledStep:
             if ne:
                 self._log_events(0, ne)
         return out
+
+    def _turn_stage_on(self, stage: Any) -> bool:
+        """Count a step toward turning the single env's stage on (:data:`SINGLE_STAGE_AFTER`);
+        whether it is on now. On at once if its kernel is compiled (or loaded) in this process."""
+        kernel = stage.kernel
+        steps = _STAGE_STEPS.get(kernel, 0) + 1
+        if steps < SINGLE_STAGE_AFTER and not getattr(kernel, "signatures", True):
+            _STAGE_STEPS[kernel] = steps
+            return False
+        _STAGE_STEPS.pop(kernel, None)
+        self._stage_on = True
+        return True
 
     def _single_args(self, X: NDArray, has_noise: bool, has_ref: bool) -> tuple:
         """The arguments of :func:`.kernels.step_envs` for :meth:`run_single` (all envs: env 0)."""
