@@ -42,11 +42,19 @@ def output_stage_kernel(n: int, R: int, m: int) -> Callable:
     """The output-feedback stage for ``n`` degrees of freedom, ``R`` law rows and ``m`` outer rows
     of the set, compiled (or loaded from the cache) once per size.
 
-    ``stage(C, NU, X, IO, ZF, ZI, ZB, ZO, envs, K, wk, rest) -> n_rest`` with ``C`` the
-    constants' array (:class:`OutputPassStage`), ``NU`` the innovation gains, ``X, IO`` as in
-    :func:`.kernels.step_envs`, ``ZF, ZI, ZB, ZO`` the law's and the observer's packed state,
-    ``wk`` a workspace of ``>= 9n + 2R`` floats and ``rest`` the envs left to
-    :func:`.kernels.step_envs`.
+    ``stage(C, NU, X, IO, ZF, ZI, ZB, ZO, envs, K, Z, rest, cand) -> n_rest`` with ``C`` the
+    constants' array (:class:`OutputPassStage`), ``NU`` the innovation gains, ``X, IO`` as
+    in :func:`.kernels.step_envs`, ``ZF, ZI, ZB, ZO`` the law's and the observer's packed state,
+    ``Z`` ``(N, z_rows(n, R))`` a workspace, ``rest`` ``(N,)`` receives the envs left to
+    :func:`.kernels.step_envs` and ``cand`` ``(N,)`` is a workspace (the candidates).
+
+    Period by period (the outer loop), every candidate env through all ``K`` periods (one that
+    fails a test is returned at the end, its scratch values unused), each env's scratch one row of
+    ``Z``. The exponentials go in a loop of their own, before the period's products:
+    ``e^{-β t}`` is computed once per run of envs at the same observer time (the same argument,
+    the same bits), so envs reset together share it (measured at N = 1024, envs in step: 0.66 ->
+    0.53 ms per step against one exponential per env and period); at worst it is one per env
+    and period, as before.
     """
     key = (int(n), int(R), int(m))
     if key in _KERNELS:
@@ -74,200 +82,231 @@ def output_stage_kernel(n: int, R: int, m: int) -> Callable:
     # ZF (kernels.zf_layout, output), ZO (kernels.zo_layout)
     f_u, f_E, f_ep, f_xh, f_xhd = 2 * n, 3 * n, 3 * n + 1, 4 * n + 1, 4 * n + 1 + R
     z_t, z_e0 = 3 * n, 3 * n + 1
+    # the workspace's rows
+    w_xs, w_xh, w_xl, w_xn = 0, n2, 2 * n2, 3 * n2  # plant, estimate x̂, state at the last period's start, scratch
+    w_yp = 4 * n2  # the previous sample
+    w_up, w_uh, w_ep, w_vc = w_yp + n, w_yp + 2 * n, w_yp + 3 * n, w_yp + 4 * n  # u_prev, u_h, e_p, p̂'
+    w_xr = w_yp + 5 * n  # the tightened rows x̂, x̂'
+    w_xdr = w_xr + R
+    w_act = w_xdr + R  # the active rows (1.0 / 0.0)
+    w_s = w_act + R  # scalars: t_ob, e0, ok, viol, min margin, margin, t, E, e^{-β t} now, next, after
+    w_tob, w_e0, w_ok, w_vi, w_mi, w_mg, w_t, w_E, w_ex0, w_ex1, w_ex2 = range(w_s, w_s + 11)
     INF = math.inf
 
     @njit(**kn.JIT)
-    def stage(C, NU, X, IO, ZF, ZI, ZB, ZO, envs, K, wk, rest):
+    def stage(C, NU, X, IO, ZF, ZI, ZB, ZO, envs, K, Z, rest, cand):
         b1, b2, lim, h = C[o_par], C[o_par + 1], C[o_par + 2], C[o_par + 3]
         alpha, beta, floor, e0d, CAd = C[o_par + 4], C[o_par + 5], C[o_par + 6], C[o_par + 7], C[o_par + 8]
         n_nu = NU.shape[0]
-        # per-env scratch (the law's stores are written only when the whole step passes)
-        xs = wk[0:n2]  # the plant's state
-        xh = wk[n2 : 2 * n2]  # the estimate x̂
-        yp = wk[2 * n2 : 2 * n2 + n]  # the previous sample
-        up = wk[2 * n2 + n : 2 * n2 + 2 * n]  # the input of the previous period
-        xn = wk[2 * n2 + 2 * n : 3 * n2 + 2 * n]
-        ep = wk[3 * n2 + 2 * n : 3 * n2 + 3 * n]  # e_p = y - p̂
-        xr = wk[3 * n2 + 3 * n : 3 * n2 + 3 * n + R]  # the tightened rows x̂, x̂'
-        xdr = wk[3 * n2 + 3 * n + R : 3 * n2 + 3 * n + 2 * R]
-        uh = wk[3 * n2 + 3 * n + 2 * R : 3 * n2 + 4 * n + 2 * R]  # u_h
-        vc = wk[3 * n2 + 4 * n + 2 * R : 3 * n2 + 5 * n + 2 * R]  # p̂' = v̂ + L_1 e_p
-        xl = wk[3 * n2 + 5 * n + 2 * R : 4 * n2 + 5 * n + 2 * R]  # the state at the last period's start
+        # gather the candidates: the operator in authority, a period to close (not a fresh episode)
         n_rest = 0
+        nc = 0
         for ii in range(envs.shape[0]):
             i = envs[ii]
-            # the controller in authority, or a fresh episode (no period to close): the full law
-            if ZI[i, 0] >= 0 or ZB[i, R + 3]:
+            if ZI[i, 0] >= 0 or ZB[i, R + 3]:  # the controller in authority, or a fresh episode
                 rest[n_rest] = i
                 n_rest += 1
                 continue
+            q = nc
+            cand[q] = i
+            nc += 1
             for c in range(n2):
-                xs[c] = X[i, c]
-                xh[c] = ZO[i, c]
+                Z[q, w_xs + c] = X[i, c]
+                Z[q, w_xh + c] = ZO[i, c]
             for c in range(n):
-                yp[c] = ZO[i, n2 + c]
-                up[c] = ZF[i, f_u + c]
-                uh[c] = IO[i, c_uh + c]
-            t_ob = ZO[i, z_t]
-            e0 = ZO[i, z_e0]
-            good = True
-            vi = 0
-            m_in = INF
-            mg = INF
-            t = IO[i, c_t]
-            E = 0.0
-            ex_t = math.exp(-beta * t_ob)  # e^{-β t} at the period's start
-            ex_n = math.exp(-beta * (t_ob + h))  # ... and at its end (the same argument as t_ob += h)
-            for k in range(K):
+                Z[q, w_yp + c] = ZO[i, n2 + c]
+                Z[q, w_up + c] = ZF[i, f_u + c]
+                Z[q, w_uh + c] = IO[i, c_uh + c]
+            for j in range(R):
+                Z[q, w_act + j] = 1.0 if ZB[i, j] else 0.0
+            Z[q, w_tob] = ZO[i, z_t]
+            Z[q, w_e0] = ZO[i, z_e0]
+            Z[q, w_ok] = 1.0
+            Z[q, w_vi] = 0.0
+            Z[q, w_mi] = INF
+            Z[q, w_t] = IO[i, c_t]
+        # e^{-β t} at the first period's start and end (the same argument as t_ob += h)
+        last, val0, val1 = math.nan, 0.0, 0.0
+        for q in range(nc):
+            if not Z[q, w_tob] == last:
+                last = Z[q, w_tob]
+                val0 = math.exp(-beta * last)
+                val1 = math.exp(-beta * (last + h))
+            Z[q, w_ex0] = val0
+            Z[q, w_ex1] = val1
+        for k in range(K):
+            # e^{-β (t_ob + h)} after this period's t_ob += h, for the next period's budget
+            last, val = math.nan, 0.0
+            for q in range(nc):
+                tn = Z[q, w_tob] + h
+                if not tn == last:
+                    last = tn
+                    val = math.exp(-beta * (tn + h))
+                Z[q, w_ex2] = val
+            for q in range(nc):
+                good = Z[q, w_ok]
                 # 1. the innovation of the sample y = p, then the observer (10)
                 nu = 0.0
                 for r in range(n):
                     s = 0.0
                     for c in range(n2):
-                        s += C[o_A + r * n2 + c] * xh[c]
+                        s += C[o_A + r * n2 + c] * Z[q, w_xh + c]
                     su = 0.0
                     for c in range(n):
-                        su += C[o_B + r * n + c] * up[c]
-                    nu = max(nu, abs(xs[r] - (s + su)))
-                gain = NU[min(int(np.rint(t_ob / h)), n_nu - 1)]
-                E = alpha * ex_t * e0 + floor
-                bound = min(CAd * E, gain * e0 + floor)
+                        su += C[o_B + r * n + c] * Z[q, w_up + c]
+                    nu = max(nu, abs(Z[q, w_xs + r] - (s + su)))
+                gain = NU[min(int(np.rint(Z[q, w_tob] / h)), n_nu - 1)]
+                E = alpha * Z[q, w_ex0] * Z[q, w_e0] + floor
+                bound = min(CAd * E, gain * Z[q, w_e0] + floor)
                 if nu > bound * (1.0 + 1e-6) + 1e-12:  # the bound would be raised
-                    good = False
-                    break
+                    good = 0.0
                 for r in range(n2):
                     s0 = 0.0
                     for c in range(n2):
-                        s0 += C[o_Phi + r * n2 + c] * xh[c]
+                        s0 += C[o_Phi + r * n2 + c] * Z[q, w_xh + c]
                     s1 = 0.0
                     s2 = 0.0
                     s3 = 0.0
                     for c in range(n):
-                        s1 += C[o_Gu + r * n + c] * up[c]
-                        s2 += C[o_Gy0 + r * n + c] * yp[c]
-                        s3 += C[o_Gy1 + r * n + c] * xs[c]
-                    xn[r] = ((s0 + s1) + s2) + s3
+                        s1 += C[o_Gu + r * n + c] * Z[q, w_up + c]
+                        s2 += C[o_Gy0 + r * n + c] * Z[q, w_yp + c]
+                        s3 += C[o_Gy1 + r * n + c] * Z[q, w_xs + c]
+                    Z[q, w_xn + r] = ((s0 + s1) + s2) + s3
                 for r in range(n2):
-                    xh[r] = xn[r]
+                    Z[q, w_xh + r] = Z[q, w_xn + r]
                 for c in range(n):
-                    yp[c] = xs[c]
-                t_ob += h
+                    Z[q, w_yp + c] = Z[q, w_xs + c]
+                Z[q, w_tob] += h
                 # 2. the bound, the estimate, p̂' = v̂ + L_1 e_p, the rows tightened by E c (11)
-                E = alpha * ex_n * e0 + floor
+                E = alpha * Z[q, w_ex1] * Z[q, w_e0] + floor
+                Z[q, w_E] = E
                 for c in range(n):
-                    ep[c] = xs[c] - xh[c]
+                    Z[q, w_ep + c] = Z[q, w_xs + c] - Z[q, w_xh + c]
                 for r in range(n):
                     lv = 0.0
                     for c in range(n):
-                        lv += C[o_L1 + r * n + c] * ep[c]
-                    vc[r] = xh[n + r] + lv
+                        lv += C[o_L1 + r * n + c] * Z[q, w_ep + c]
+                    Z[q, w_vc + r] = Z[q, w_xh + n + r] + lv
                 for j in range(R):
                     Ec = E * C[o_c + j]
                     s0 = 0.0
                     s1 = 0.0
                     for c in range(n):
-                        s0 += C[o_S + j * n + c] * xh[c]
-                        s1 += C[o_S + j * n + c] * vc[c]
-                    xr[j] = (s0 + C[o_T + j]) + Ec
-                    xdr[j] = s1 - beta * Ec
-                    if ZB[i, j] and kn._danger(xr[j], xdr[j], b1):
-                        good = False
+                        s0 += C[o_S + j * n + c] * Z[q, w_xh + c]
+                        s1 += C[o_S + j * n + c] * Z[q, w_vc + c]
+                    x = (s0 + C[o_T + j]) + Ec
+                    xd = s1 - beta * Ec
+                    Z[q, w_xr + j] = x
+                    Z[q, w_xdr + j] = xd
+                    # kn._danger(x, xd, b1) on an active row, without branches (the same value)
+                    if (Z[q, w_act + j] > 0.0) & (x >= -b1) & ((x >= 0.0) | ((xd + 1.0 / b1) * (x + b1) >= 1.0)):
+                        good = 0.0
                 # 3. u_h's next state from x̂, certified with the output budget (t_p, t_π)
-                Ek = alpha * ex_n * e0d + floor
-                ex_nn = math.exp(-beta * (t_ob + h))
-                En = alpha * ex_nn * e0d + floor
+                Ek = alpha * Z[q, w_ex1] * e0d + floor
+                En = alpha * Z[q, w_ex2] * e0d + floor
                 for r in range(n2):
                     s = 0.0
                     for c in range(n2):
-                        s += C[o_A + r * n2 + c] * xh[c]
+                        s += C[o_A + r * n2 + c] * Z[q, w_xh + c]
                     su = 0.0
                     for c in range(n):
-                        su += C[o_B + r * n + c] * uh[c]
-                    xn[r] = s + su
+                        su += C[o_B + r * n + c] * Z[q, w_uh + c]
+                    Z[q, w_xn + r] = s + su
                 for j in range(R):
                     xp = 0.0
                     for c in range(n):
-                        xp += C[o_S + j * n + c] * xn[c]
+                        xp += C[o_S + j * n + c] * Z[q, w_xn + c]
                     xp += C[o_T + j]
                     xpi = 0.0
                     for c in range(n):
-                        xpi += C[o_SD + j * n + c] * xn[n + c]
+                        xpi += C[o_SD + j * n + c] * Z[q, w_xn + n + c]
                     xpi += xp
                     tp = C[o_ap + j] * Ek + C[o_kap + j] * En
                     tpi = C[o_api + j] * Ek + C[o_kap + j] * En
-                    if ZB[i, j] and not max(xp + tp, xpi + tpi) <= lim:
-                        good = False
-                if not good:
-                    break
-                ex_t = ex_n
-                ex_n = ex_nn
+                    if Z[q, w_act + j] > 0.0 and not ((xp + tp <= lim) & (xpi + tpi <= lim)):  # max(...) <= lim
+                        good = 0.0
+                Z[q, w_ok] = good
+                Z[q, w_ex0] = Z[q, w_ex1]
+                Z[q, w_ex1] = Z[q, w_ex2]
                 # 4. the plant under u_h (the law's model), the margin, the violation count
                 for c in range(n):
-                    up[c] = uh[c]
+                    Z[q, w_up + c] = Z[q, w_uh + c]
                 if k == K - 1:
                     for r in range(n2):
-                        xl[r] = xs[r]
+                        Z[q, w_xl + r] = Z[q, w_xs + r]
                 for r in range(n2):
                     s = 0.0
                     for c in range(n2):
-                        s += C[o_A + r * n2 + c] * xs[c]
+                        s += C[o_A + r * n2 + c] * Z[q, w_xs + c]
                     su = 0.0
                     for c in range(n):
-                        su += C[o_B + r * n + c] * (up[c] + 0.0)
-                    xn[r] = s + su
+                        su += C[o_B + r * n + c] * (Z[q, w_up + c] + 0.0)
+                    Z[q, w_xn + r] = s + su
                 for r in range(n2):
-                    xs[r] = xn[r]
+                    Z[q, w_xs + r] = Z[q, w_xn + r]
                 worst = -INF
                 for j in range(m):
                     s = 0.0
                     for c in range(n):
-                        s += C[o_So + j * n + c] * xs[c]
-                    worst = max(worst, s + C[o_To + j])
+                        s += C[o_So + j * n + c] * Z[q, w_xs + c]
+                    w = s + C[o_To + j]
+                    worst = w if w > worst else worst
                 mg = -worst
-                if mg < 0.0:
-                    vi += 1
-                m_in = min(m_in, mg)
-                t += h
-            if not good:
+                Z[q, w_mg] = mg
+                Z[q, w_vi] += 1.0 if mg < 0.0 else 0.0
+                Z[q, w_mi] = mg if mg < Z[q, w_mi] else Z[q, w_mi]
+                Z[q, w_t] += h
+        # commit the candidates whose K periods all passed: the plant, the observer, the law's
+        # step info, the kernels' outputs; the others go to the full kernel from their start
+        for q in range(nc):
+            i = cand[q]
+            if not Z[q, w_ok] > 0.0:
                 rest[n_rest] = i
                 n_rest += 1
                 continue
-            # commit: the plant, the observer, the law's step info, the kernels' outputs
             for c in range(n2):
-                X[i, c] = xs[c]
-                ZO[i, c] = xh[c]
+                X[i, c] = Z[q, w_xs + c]
+                ZO[i, c] = Z[q, w_xh + c]
             for c in range(n):
-                ZO[i, n2 + c] = yp[c]
-                ZF[i, f_u + c] = up[c]
-                ZF[i, f_ep + c] = ep[c]
-            ZO[i, z_t] = t_ob
-            ZF[i, f_E] = E
+                ZO[i, n2 + c] = Z[q, w_yp + c]
+                ZF[i, f_u + c] = Z[q, w_up + c]
+                ZF[i, f_ep + c] = Z[q, w_ep + c]
+            ZO[i, z_t] = Z[q, w_tob]
+            ZF[i, f_E] = Z[q, w_E]
             danger = False
             safe = True
             for j in range(R):
-                ZF[i, f_xh + j] = xr[j]
-                ZF[i, f_xhd + j] = xdr[j]
-                danger = danger or (kn._danger(xr[j], xdr[j], b1) and ZB[i, j])
-                safe = safe and (kn._safe(xr[j], xdr[j], b2) or not ZB[i, j])
+                x = Z[q, w_xr + j]
+                xd = Z[q, w_xdr + j]
+                ZF[i, f_xh + j] = x
+                ZF[i, f_xhd + j] = xd
+                danger = danger or (kn._danger(x, xd, b1) and ZB[i, j])
+                safe = safe and (kn._safe(x, xd, b2) or not ZB[i, j])
             ZB[i, R] = ZB[i, R + 1] = ZB[i, R + 2] = False  # no intervention, engagement, fallback
             for c in range(n):
                 su = 0.0
+                u = Z[q, w_up + c]
                 for k in range(K):  # summed as step_envs sums it (the same bits)
-                    su += up[c]
+                    su += u
                 IO[i, c_us + c] = su
-            IO[i, c_t] = t
-            IO[i, c_vi] = vi
-            IO[i, c_mi] = m_in
+            IO[i, c_t] = Z[q, w_t]
+            IO[i, c_vi] = Z[q, w_vi]
+            IO[i, c_mi] = Z[q, w_mi]
             IO[i, c_au] = 1.0
             IO[i, c_ne] = 0.0
-            IO[i, c_mg] = mg
+            IO[i, c_mg] = Z[q, w_mg]
             for r in range(n2):
-                IO[i, c_ls + r] = xl[r]
+                IO[i, c_ls + r] = Z[q, w_xl + r]
             IO[i, c_rg] = 2.0 if danger else (0.0 if safe else 1.0)
         return n_rest
 
     _KERNELS[key] = stage
     return stage
+
+
+def z_rows(n: int, R: int) -> int:
+    """The rows of :func:`output_stage_kernel`'s workspace ``Z``."""
+    return 8 * n + 5 * n + 3 * R + 11
 
 
 class OutputPassStage(SingleEntry):
@@ -284,13 +323,16 @@ class OutputPassStage(SingleEntry):
             [law.b1, law.b2, -law.delta * (1.0 + 1e-6), env.control_dt, ob.alpha, ob.beta, ob.floor,
              law.initial_error_bound, law._CAd_norm],
         ]
-        # an array, not a tuple: the per-env loop indexes it at run time (a tuple would spill)
+        # an array, not a tuple: the loops are too long for LLVM to unroll, and a tuple indexed at
+        # run time is copied per access (measured: 7x slower)
         self.constants = np.concatenate([np.asarray(p, dtype=np.float64).ravel() for p in parts])
         self.NU = np.ascontiguousarray(law._nu_gain, dtype=np.float64)
         self.step = step
         self.law = law
-        self.rest = np.zeros(step.num_envs, dtype=np.int64)
-        self.wk = np.zeros(4 * 2 * n + 5 * n + 2 * R + 4)
+        N = step.num_envs
+        self.rest = np.zeros(N, dtype=np.int64)
+        self.cand = np.zeros(N, dtype=np.int64)
+        self.Z = np.zeros((N, z_rows(n, R)))
 
     @classmethod
     def build(cls, step: Any, env: Any, law: Any) -> "OutputPassStage | None":
@@ -304,10 +346,10 @@ class OutputPassStage(SingleEntry):
     def run(self, X: NDArray, envs: NDArray) -> NDArray:
         """Finish the envs ``envs`` whose whole step passes; the others' indices (a view)."""
         s = self.step
-        k = self.kernel(self.constants, self.NU, X, s.IO, s.ZF, s.ZI, s.ZB, s.ZO, envs, s.K, self.wk, self.rest)
+        k = self.kernel(self.constants, self.NU, X, s.IO, s.ZF, s.ZI, s.ZB, s.ZO, envs, s.K, self.Z, self.rest, self.cand)
         return self.rest[:k]
 
     def _arguments(self) -> tuple[tuple, tuple]:
         """The kernel's arguments before and after ``X``, for all the envs (:class:`.pass_stage.SingleEntry`)."""
         s = self.step
-        return (self.constants, self.NU), (s.IO, s.ZF, s.ZI, s.ZB, s.ZO, s.all_envs, s.K, self.wk, self.rest)
+        return (self.constants, self.NU), (s.IO, s.ZF, s.ZI, s.ZB, s.ZO, s.all_envs, s.K, self.Z, self.rest, self.cand)

@@ -59,7 +59,7 @@ def stage_kernel(n: int, R: int, m: int) -> Callable:
       written for the finished envs (``law_state`` excepted: read under output feedback only,
       whose stage writes it);
     - ``ZI, ZB``: the law's int and bool state (authority; active rows; step flags);
-    - ``envs``: the envs to step; ``Z`` ``(5n + 4, N)``: workspace; ``rest`` ``(N,)`` receives
+    - ``envs``: the envs to step; ``Z`` ``(5n + 4, >= N)``: workspace; ``rest`` ``(N,)`` receives
       the envs left to :func:`.kernels.step_envs`; ``near`` ``(N,)``: workspace (the envs that
       need the per-period tests).
     """
@@ -305,7 +305,10 @@ class PassStage(SingleEntry):
         self.FB = np.zeros((2, max(R, 1), 3 * n)) if S is None else np.stack(self.far_bounds(Ad, Bd, step.K, S, SD))
         self.constants = tuple(float(v) for v in np.concatenate([np.asarray(p, dtype=np.float64) for p in parts]))
         self.step = step
-        self.Z = np.zeros((5 * n + 4, N))
+        # rows padded by 16 floats: at N = 1024 rows 8 kB apart share their L1 cache sets, and the
+        # 5n + 4 rows evict each other (measured at N = 1024: 0.084 -> 0.037 ms unfiltered,
+        # 0.20 -> 0.155 ms under state feedback)
+        self.Z = np.zeros((5 * n + 4, N + 16))
         self.rest = np.zeros(N, dtype=np.int64)
         self.near = np.zeros(N, dtype=np.int64)
 
