@@ -360,11 +360,20 @@ class SafeShareVectorEnv(VectorEnv):
                 info["_final_obs"] = done.copy()
                 self._reset_envs(idx)
                 obs = self._obs()
-        mask = np.ones(N, dtype=bool)
-        for k in list(info):
-            if not k.startswith("_"):
-                info[f"_{k}"] = mask
+        info.update(self._masks(info))
         return obs, reward, terminated, truncated, info
+
+    def _masks(self, info: dict[str, Any]) -> dict[str, NDArray]:
+        """Gymnasium's ``_key`` masks of ``info``'s keys but those with a mask of their own
+        (``_final_obs``: the envs that ended): every env has every other key, so one read-only
+        array of N True, in a dict kept while the keys stay the same."""
+        keys = tuple(k for k in info if not k.startswith("_") and f"_{k}" not in info)
+        cached = self.__dict__.get("_mask_cache")
+        if cached is None or cached[0] != keys:
+            mask = np.ones(self.num_envs, dtype=bool)
+            mask.flags.writeable = False
+            cached = self._mask_cache = (keys, {f"_{k}": mask for k in keys})
+        return cached[1]
 
     def _step_numpy(self, actions: NDArray) -> tuple[NDArray, NDArray, NDArray, NDArray, dict[str, Any]]:
         """:meth:`step` for laws without kernels (the numpy reference, the CBF-QP, the projection),
@@ -508,10 +517,7 @@ class SafeShareVectorEnv(VectorEnv):
                 info["_final_obs"] = done.copy()
                 self._reset_envs(idx)
                 obs = self._obs()
-        mask = np.ones(N, dtype=bool)
-        for k in list(info):
-            if not k.startswith("_"):
-                info[f"_{k}"] = mask
+        info.update(self._masks(info))
         return obs, reward, terminated, truncated, info
 
 

@@ -84,3 +84,22 @@ def test_same_step_autoreset_and_sb3_adapter():
             assert "terminal_observation" in infos[i] and infos[i]["TimeLimit.truncated"]
             done_seen = True
     assert done_seen
+
+
+@pytest.mark.parametrize("filt", [None, "state"])
+def test_same_step_final_obs_mask_marks_only_the_envs_that_ended(filt):
+    """``same_step`` autoreset: ``_final_obs`` is True for the envs that ended this step only (as
+    Gymnasium's vector envs), every other key's mask all True and read-only."""
+    venv = gym.make_vec("safeshare/Box-v0", num_envs=3, vectorization_mode="vector_entry_point",
+                        autoreset_mode="same_step", safety_filter=filt, max_episode_steps=5)
+    venv.reset(seed=0)
+    zero = np.zeros((3, 2), dtype=np.float32)
+    for _ in range(4):
+        *_, info = venv.step(zero)
+        assert "final_obs" not in info and "_final_obs" not in info
+    venv.unwrapped.elapsed[1] = 0  # env 1 a step behind: only 0 and 2 end at step 5
+    _, _, term, trunc, info = venv.step(zero)
+    assert (term | trunc).tolist() == [True, False, True]
+    assert info["_final_obs"].tolist() == [True, False, True]
+    assert info["_cost"].tolist() == [True] * 3 and not info["_cost"].flags.writeable
+    assert set(info) == {k for k in info if not k.startswith("_")} | {f"_{k}" for k in info if not k.startswith("_")}
