@@ -224,8 +224,8 @@ def ppo_rates(runs: dict[str, tuple[str, str | None]], steps: int, rounds: int =
 
 def jit_warmup(cold: bool) -> tuple[float, float]:
     """Seconds for a fresh process to import the package and take a first ``state`` and
-    ``output`` step, and then for the step at which those envs turn their pass-through stage on
-    (it compiles or loads it: ``SINGLE_STAGE_AFTER`` steps in), with the kernels' on-disk cache
+    ``output`` step, and then for the two steps at which those envs turn their pass-through
+    stages on (each compiles or loads its stage: ``SINGLE_STAGE_AFTER`` steps in), with the kernels' on-disk cache
     (warm) or an empty cache directory (cold)."""
     code = (
         "import time; t = time.perf_counter()\n"
@@ -236,8 +236,10 @@ def jit_warmup(cold: bool) -> tuple[float, float]:
         "    e.reset(seed=0); e.step(a)\n"
         "first, stage = time.perf_counter() - t, 0.0\n"
         "for e in envs:\n"
-        "    while not e.unwrapped._kernel._stage_on:\n"
-        "        t = time.perf_counter(); e.step(a); stage += time.perf_counter() - t\n"
+        "    while True:\n"
+        "        t = time.perf_counter(); e.step(a); dt = time.perf_counter() - t\n"
+        "        if e.unwrapped._kernel._stage_on:\n"
+        "            stage += dt; break\n"
         "print(first, stage)\n"
     )
     env = dict(os.environ)

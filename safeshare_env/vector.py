@@ -369,10 +369,11 @@ class SafeShareVectorEnv(VectorEnv):
         array of N True, in a dict kept while the keys stay the same."""
         keys = tuple(k for k in info if not k.startswith("_") and f"_{k}" not in info)
         cached = self.__dict__.get("_mask_cache")
-        if cached is None or cached[0] != keys:
+        # rebuilt when the keys change, and after a copy or a pickle (which make the array writable)
+        if cached is None or cached[0] != keys or cached[2].flags.writeable:
             mask = np.ones(self.num_envs, dtype=bool)
             mask.flags.writeable = False
-            cached = self._mask_cache = (keys, {f"_{k}": mask for k in keys})
+            cached = self._mask_cache = (keys, {f"_{k}": mask for k in keys}, mask)
         return cached[1]
 
     def _step_numpy(self, actions: NDArray) -> tuple[NDArray, NDArray, NDArray, NDArray, dict[str, Any]]:

@@ -103,3 +103,15 @@ def test_same_step_final_obs_mask_marks_only_the_envs_that_ended(filt):
     assert info["_final_obs"].tolist() == [True, False, True]
     assert info["_cost"].tolist() == [True] * 3 and not info["_cost"].flags.writeable
     assert set(info) == {k for k in info if not k.startswith("_")} | {f"_{k}" for k in info if not k.startswith("_")}
+
+
+def test_masks_stay_read_only_after_a_copy():
+    import copy
+    import pickle
+
+    venv = gym.make_vec("safeshare/Box-v0", num_envs=2, vectorization_mode="vector_entry_point", safety_filter="state")
+    venv.reset(seed=0)
+    venv.step(np.zeros((2, 2), dtype=np.float32))
+    for other in (copy.deepcopy(venv.unwrapped), pickle.loads(pickle.dumps(venv.unwrapped))):
+        *_, info = other.step(np.zeros((2, 2), dtype=np.float32))
+        assert not info["_cost"].flags.writeable and info["_cost"].tolist() == [True, True]

@@ -256,7 +256,7 @@ class CompiledStep:
         :mod:`.output_stage`): a step it finishes costs no call of the full kernel.
         """
         st = self.single_stage
-        if st is not None and (self._stage_on or self._turn_stage_on(st)) and not (has_noise or has_dist) \
+        if st is not None and not (has_noise or has_dist) and (self._stage_on or self._turn_stage_on(st)) \
                 and not st.run_all(X):
             return self.IO.tolist()[0]  # the whole step passed through (no event)
         entry = self._entry
@@ -274,8 +274,8 @@ class CompiledStep:
         return out
 
     def _turn_stage_on(self, stage: Any) -> bool:
-        """Count a step toward turning the single env's stage on (:data:`SINGLE_STAGE_AFTER`);
-        whether it is on now. On at once if its kernel is compiled (or loaded) in this process."""
+        """Count a step the stage could take (no noise, no disturbance) toward turning the single
+        env's stage on (:data:`SINGLE_STAGE_AFTER`); whether it is on now. On at once if its kernel is compiled (or loaded) in this process."""
         kernel = stage.kernel
         steps = _STAGE_STEPS.get(kernel, 0) + 1
         if steps < SINGLE_STAGE_AFTER and not getattr(kernel, "signatures", True):
