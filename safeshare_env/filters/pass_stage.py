@@ -22,6 +22,7 @@ skips, in bulk, the periods the law passes. Unfiltered (``R = 0``), every env pa
 
 from __future__ import annotations
 
+import copy
 import math
 from typing import Any, Callable
 
@@ -285,6 +286,18 @@ class SingleEntry:
         for k in ("_entry", "_head", "_tail"):
             state.pop(k, None)
         return state
+
+    def __deepcopy__(self, memo: dict) -> "SingleEntry":
+        """A copy with its own buffers and the same compiled kernel (stateless: a deep copy of a
+        numba dispatcher serialises its function, about 1.7 ms, most of a copied env's cost)."""
+        new = object.__new__(type(self))
+        memo[id(self)] = new
+        state = self.__getstate__()
+        kernel = state.pop("kernel", None)
+        new.__dict__.update(copy.deepcopy(state, memo))
+        if kernel is not None:
+            new.kernel = kernel
+        return new
 
 
 class PassStage(SingleEntry):
