@@ -1056,7 +1056,9 @@ def step_envs(CM, CV, CIM, CIV, DIM, ZF, ZI, ZB, ZO, X, IO, AUX, EV, W, WB, WI, 
         viol = 0
         min_inner = INF
         all_uh = True
-        ne = 0
+        # np.int64, and ``output`` below a run-time bool: a literal argument (0, True, False) would
+        # make numba compile _law once per literal, four copies in all (about 20 s of a cold start)
+        ne = np.int64(0)
         for c in range(n):
             IO[i, c_us + c] = 0.0
         if mode != MODE_NONE:  # the step's flags: intervened, engaged, bound fallback
@@ -1093,7 +1095,7 @@ def step_envs(CM, CV, CIM, CIV, DIM, ZF, ZI, ZB, ZO, X, IO, AUX, EV, W, WB, WI, 
                             predicted = predicted and IO[i, c_d + c] == 0.0
                 else:
                     ne = _law(CM, CV, CIM, CIV, DIM, i, t, y[:n], y[n:], x, xd, IO[i, c_uh : c_uh + n], pd_ref,
-                              vd_ref, ad_ref, has_ref, y, tp, tpi, rp, rpi, False, off, off_d, v_hat, e_p, ZF, ZI, ZB,
+                              vd_ref, ad_ref, has_ref, y, tp, tpi, rp, rpi, output, off, off_d, v_hat, e_p, ZF, ZI, ZB,
                               EV, ne, u, wk, wb, wi)
             else:
                 _observe(CM, CV, CIM, CIV, DIM, i, y[:n], ZF, ZI, ZB, ZO, p_hat, v_c, e_p, x, xd, off, off_d, tp, tpi, rp, rpi, wk)
@@ -1107,7 +1109,7 @@ def step_envs(CM, CV, CIM, CIV, DIM, ZF, ZI, ZB, ZO, X, IO, AUX, EV, W, WB, WI, 
                         u[c] = IO[i, c_uh + c]
                 else:
                     ne = _law(CM, CV, CIM, CIV, DIM, i, t, p_hat, v_c, x, xd, IO[i, c_uh : c_uh + n], pd_ref,
-                              vd_ref, ad_ref, has_ref, ycert, tp, tpi, rp, rpi, True, off, off_d, v_hat, e_p, ZF, ZI,
+                              vd_ref, ad_ref, has_ref, ycert, tp, tpi, rp, rpi, output, off, off_d, v_hat, e_p, ZF, ZI,
                               ZB, EV, ne, u, wk, wb, wi)
                 for c in range(n):
                     ZF[i, 2 * n + c] = u[c]  # u_prev: what the observer integrates next period
