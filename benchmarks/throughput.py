@@ -225,8 +225,8 @@ def ppo_rates(runs: dict[str, tuple[str, str | None]], steps: int, rounds: int =
 def jit_warmup(cold: bool) -> tuple[float, float]:
     """Seconds for a fresh process to import the package and take a first ``state`` and
     ``output`` step, and then for the two steps at which those envs turn their pass-through
-    stages on (each compiles or loads its stage: ``SINGLE_STAGE_AFTER`` steps in), with the kernels' on-disk cache
-    (warm) or an empty cache directory (cold)."""
+    stages on (each compiles or loads its stage: ``SINGLE_STAGE_AFTER`` steps in), with the
+    kernels' on-disk cache (warm) or an empty cache directory (cold)."""
     code = (
         "import time; t = time.perf_counter()\n"
         "import gymnasium as gym, numpy as np, safeshare_env\n"

@@ -363,12 +363,15 @@ class SafeShareVectorEnv(VectorEnv):
         info.update(self._masks(info))
         return obs, reward, terminated, truncated, info
 
+    #: :meth:`_masks`'s cache: (keys, masks, the shared mask)
+    _mask_cache: tuple[tuple[str, ...], dict[str, NDArray], NDArray] | None = None
+
     def _masks(self, info: dict[str, Any]) -> dict[str, NDArray]:
         """Gymnasium's ``_key`` masks of ``info``'s keys but those with a mask of their own
         (``_final_obs``: the envs that ended): every env has every other key, so one read-only
         array of N True, in a dict kept while the keys stay the same."""
         keys = tuple(k for k in info if not k.startswith("_") and f"_{k}" not in info)
-        cached = self.__dict__.get("_mask_cache")
+        cached = self._mask_cache
         # rebuilt when the keys change, and after a copy or a pickle (which make the array writable)
         if cached is None or cached[0] != keys or cached[2].flags.writeable:
             mask = np.ones(self.num_envs, dtype=bool)

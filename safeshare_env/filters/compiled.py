@@ -204,7 +204,6 @@ class CompiledStep:
         # long enough to repay it (SINGLE_STAGE_AFTER steps): a campaign over random polytopes
         # does not compile a stage per size for a few hundred steps each
         self.single_stage = None
-        self._stage_on = False
         rows = max(R, env.set.outer.m)
         if N == 1 and rows <= SINGLE_STAGE_MAX_ROWS:
             self.single_stage = PassStage.build(self, env, law)
@@ -275,7 +274,8 @@ class CompiledStep:
 
     def _turn_stage_on(self, stage: Any) -> bool:
         """Count a step the stage could take (no noise, no disturbance) toward turning the single
-        env's stage on (:data:`SINGLE_STAGE_AFTER`); whether it is on now. On at once if its kernel is compiled (or loaded) in this process."""
+        env's stage on (:data:`SINGLE_STAGE_AFTER`); whether it is on now. On at once if its
+        kernel is compiled (or loaded) in this process."""
         kernel = stage.kernel
         steps = _STAGE_STEPS.get(kernel, 0) + 1
         if steps < SINGLE_STAGE_AFTER and not getattr(kernel, "signatures", True):

@@ -45,7 +45,7 @@ def output_stage_kernel(n: int, R: int, m: int) -> Callable:
     ``stage(C, NU, X, IO, ZF, ZI, ZB, ZO, envs, K, Z, rest, cand) -> n_rest`` with ``C`` the
     constants' array (:class:`OutputPassStage`), ``NU`` the innovation gains, ``X, IO`` as
     in :func:`.kernels.step_envs`, ``ZF, ZI, ZB, ZO`` the law's and the observer's packed state,
-    ``Z`` ``(N, z_rows(n, R))`` a workspace, ``rest`` ``(N,)`` receives the envs left to
+    ``Z`` ``(N, _z_layout(n, R)["_width"])`` a workspace, ``rest`` ``(N,)`` receives the envs left to
     :func:`.kernels.step_envs` and ``cand`` ``(N,)`` is a workspace (the candidates).
 
     Period by period (the outer loop), every candidate env through all ``K`` periods (one that
@@ -82,15 +82,12 @@ def output_stage_kernel(n: int, R: int, m: int) -> Callable:
     # ZF (kernels.zf_layout, output), ZO (kernels.zo_layout)
     f_u, f_E, f_ep, f_xh, f_xhd = 2 * n, 3 * n, 3 * n + 1, 4 * n + 1, 4 * n + 1 + R
     z_t, z_e0 = 3 * n, 3 * n + 1
-    # the workspace's rows
-    w_xs, w_xh, w_xl, w_xn = 0, n2, 2 * n2, 3 * n2  # plant, estimate x̂, state at the last period's start, scratch
-    w_yp = 4 * n2  # the previous sample
-    w_up, w_uh, w_ep, w_vc = w_yp + n, w_yp + 2 * n, w_yp + 3 * n, w_yp + 4 * n  # u_prev, u_h, e_p, p̂'
-    w_xr = w_yp + 5 * n  # the tightened rows x̂, x̂'
-    w_xdr = w_xr + R
-    w_act = w_xdr + R  # the active rows (1.0 / 0.0)
-    w_s = w_act + R  # scalars: t_ob, e0, ok, viol, min margin, margin, t, E, e^{-β t} now, next, after
-    w_tob, w_e0, w_ok, w_vi, w_mi, w_mg, w_t, w_E, w_ex0, w_ex1, w_ex2 = range(w_s, w_s + 11)
+    # the workspace's columns (:func:`_z_layout`)
+    zl = _z_layout(n, R)
+    w_xs, w_xh, w_xl, w_xn, w_yp, w_up, w_uh, w_ep, w_vc, w_xr, w_xdr, w_act = (
+        zl[k] for k in ("xs", "xh", "xl", "xn", "yp", "up", "uh", "ep", "vc", "xr", "xdr", "act"))
+    w_tob, w_e0, w_ok, w_vi, w_mi, w_mg, w_t, w_E, w_ex0, w_ex1, w_ex2 = (
+        zl[k] for k in ("tob", "e0", "ok", "vi", "mi", "mg", "t", "E", "ex0", "ex1", "ex2"))
     INF = math.inf
 
     @njit(**kn.JIT)
@@ -304,9 +301,20 @@ def output_stage_kernel(n: int, R: int, m: int) -> Callable:
     return stage
 
 
-def z_rows(n: int, R: int) -> int:
-    """The rows of :func:`output_stage_kernel`'s workspace ``Z``."""
-    return 8 * n + 5 * n + 3 * R + 11
+def _z_layout(n: int, R: int) -> dict[str, int]:
+    """The columns of :func:`output_stage_kernel`'s workspace ``Z`` (one row per candidate env):
+    the plant, the estimate x̂, the state at the last period's start, a scratch state (``2n``
+    each); the previous sample, u_prev, u_h, e_p, p̂' (``n`` each); the tightened rows x̂, x̂' and
+    the active rows (``R`` each; 1.0 / 0.0); then scalars: t_ob, e0, ok, the violation count, the
+    least and the last margin, t, E and e^{-β t} at the period's start, end and after. ``_width``:
+    the row's length."""
+    widths = dict(xs=2 * n, xh=2 * n, xl=2 * n, xn=2 * n, yp=n, up=n, uh=n, ep=n, vc=n, xr=R, xdr=R, act=R)
+    widths.update(dict.fromkeys(("tob", "e0", "ok", "vi", "mi", "mg", "t", "E", "ex0", "ex1", "ex2"), 1))
+    out, o = {}, 0
+    for k, w in widths.items():
+        out[k], o = o, o + w
+    out["_width"] = o
+    return out
 
 
 class OutputPassStage(SingleEntry):
@@ -332,7 +340,7 @@ class OutputPassStage(SingleEntry):
         N = step.num_envs
         self.rest = np.zeros(N, dtype=np.int64)
         self.cand = np.zeros(N, dtype=np.int64)
-        self.Z = np.zeros((N, z_rows(n, R)))
+        self.Z = np.zeros((N, _z_layout(n, R)["_width"]))
 
     @classmethod
     def build(cls, step: Any, env: Any, law: Any) -> "OutputPassStage | None":

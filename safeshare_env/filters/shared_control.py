@@ -507,16 +507,17 @@ class SharedControlLaw:
     #: :meth:`env_info`'s columns (``_ZI``'s three totals, ``_ZB``'s ``step_intervened``), on first use
     _env_info_cols: tuple[int, int, int, int] | None = None
 
-    #: the int columns :meth:`vector_info` reports, in one gather
+    #: the int columns :meth:`vector_info` reports, in one gather (their ``_ZI`` columns on first use)
     _VECTOR_INT_KEYS = ("authority", "total_interventions", "total_intervened_steps", "total_guard_fires")
+    _vector_int_cols: NDArray | None = None
 
     def vector_info(self, region: NDArray) -> dict[str, NDArray]:
         """The vector env's info arrays after a compiled step (the step's region from the kernel):
         the int columns copied out of the packed store in one gather (each key a row of it)."""
-        cols = self.__dict__.get("_vector_int_cols")
+        cols = self._vector_int_cols
         if cols is None:
             lay = self._layout["_ZI"]
-            cols = self.__dict__["_vector_int_cols"] = np.array([lay[k].start for k in self._VECTOR_INT_KEYS])
+            cols = self._vector_int_cols = np.array([lay[k].start for k in self._VECTOR_INT_KEYS])
         auth, *totals = self._ZI[:, cols].T.copy()
         info = {"intervened": self._step_intervened.copy(), "authority": auth, "region": region}
         info.update(zip(self._VECTOR_INT_KEYS[1:], totals))
