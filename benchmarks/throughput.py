@@ -12,8 +12,8 @@ machine shifts both sides alike:
 - SB3 PPO training speed on Box-v0 under each filter, relative to PPO on ``Pendulum-v1`` and to
   PPO on the unfiltered Box-v0 (``torch.set_num_threads(1)``, the same hyperparameters; timed in turns);
 - the kernels' JIT warm-up: a fresh process importing the package and taking its first filtered
-  step, then turning on its pass-through stage, with the on-disk cache (warm) and with an empty
-  one (cold).
+  step, with the on-disk cache (warm) and with an empty one (cold); and, in that fresh process,
+  the single env's ``state`` rate over its first 3,000 steps as a multiple of Pendulum-v1's.
 
     python benchmarks/throughput.py [--seconds 1.0] [--ppo-steps 2048] [--quick] [--out FILE]
 
@@ -41,7 +41,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 import safeshare_env  # noqa: E402,F401
-from safeshare_env.filters import FILTERS, compiled  # noqa: E402
+from safeshare_env.filters import FILTERS  # noqa: E402
+from safeshare_env.law import compiled  # noqa: E402
 
 ENV_ID = "safeshare/Box-v0"
 
@@ -84,9 +85,6 @@ def single_env_stepper(env_id: str, filt: str | None):
         if term or trunc:
             env.reset()
 
-    if env_id != "Pendulum-v1":  # past the steps after which the single env turns its stage on
-        for _ in range(compiled.SINGLE_STAGE_AFTER):
-            step()
     return step
 
 
@@ -115,8 +113,6 @@ def vector_profile(filt: str | None, N: int, steps: int = 400) -> dict[str, floa
     episodes with their autoresets): the pass-through stage, the full law's kernel for the envs
     the stage leaves, the resets, and everything else (action checks, bookkeeping, task, info);
     ms per step, and the share of env-steps the stage finishes."""
-    from safeshare_env.filters import compiled
-
     venv = _vector(filt, N)
     u = venv.unwrapped
     ks = u._kernel
@@ -133,7 +129,7 @@ def vector_profile(filt: str | None, N: int, steps: int = 400) -> dict[str, floa
             return out
         return call
 
-    step_envs = compiled.kn.step_envs
+    step_envs = compiled.step_envs
     if ks.stage is not None:
         ks.stage.run = timed("stage", ks.stage.run)
     u._reset_envs = timed("resets", u._reset_envs)
@@ -143,14 +139,14 @@ def vector_profile(filt: str | None, N: int, steps: int = 400) -> dict[str, floa
         venv.step(actions[k])
     for key in acc:
         acc[key] = 0
-    compiled.kn.step_envs = timed("law_kernel", step_envs)
+    compiled.step_envs = timed("law_kernel", step_envs)
     try:
         t0 = clock()
         for k in range(steps):
             venv.step(actions[k % 16])
         total = clock() - t0
     finally:
-        compiled.kn.step_envs = step_envs
+        compiled.step_envs = step_envs
     out = {k: acc[k] / steps * 1e3 for k in ("stage", "law_kernel", "resets")}
     out["other"] = total / steps * 1e3 - sum(out.values())
     out["total"] = total / steps * 1e3
@@ -224,9 +220,10 @@ def ppo_rates(runs: dict[str, tuple[str, str | None]], steps: int, rounds: int =
 
 def jit_warmup(cold: bool) -> tuple[float, float]:
     """Seconds for a fresh process to import the package and take a first ``state`` and
-    ``output`` step, and then for the two steps at which those envs turn their pass-through
-    stages on (each compiles or loads its stage: ``SINGLE_STAGE_AFTER`` steps in), with the
-    kernels' on-disk cache (warm) or an empty cache directory (cold)."""
+    ``output`` step (the full kernels and the pass-through stages, all on from the first step),
+    with the kernels' on-disk cache (warm) or an empty cache directory (cold); and the ratio of
+    the single env's ``state`` rate to Pendulum-v1's over that process's first 3,000 steps (timed
+    in turns of 500 steps)."""
     code = (
         "import time; t = time.perf_counter()\n"
         "import gymnasium as gym, numpy as np, safeshare_env\n"
@@ -234,21 +231,27 @@ def jit_warmup(cold: bool) -> tuple[float, float]:
         "a = np.zeros(2, np.float32)\n"
         "for e in envs:\n"
         "    e.reset(seed=0); e.step(a)\n"
-        "first, stage = time.perf_counter() - t, 0.0\n"
-        "for e in envs:\n"
-        "    while True:\n"
-        "        t = time.perf_counter(); e.step(a); dt = time.perf_counter() - t\n"
-        "        if e.unwrapped._kernel._stage_on:\n"
-        "            stage += dt; break\n"
-        "print(first, stage)\n"
+        "first = time.perf_counter() - t\n"
+        "pairs = [(gym.make(i, **kw), [0.0]) for i, kw in (('safeshare/Box-v0', {'safety_filter': 'state'}), ('Pendulum-v1', {}))]\n"
+        "for e, _ in pairs:\n"
+        "    e.reset(seed=0); e.action_space.seed(0)\n"
+        "    e.acts = [e.action_space.sample() for _ in range(500)]\n"
+        "for _ in range(6):\n"
+        "    for e, acc in pairs:\n"
+        "        t = time.perf_counter()\n"
+        "        for b in e.acts:\n"
+        "            _, _, te, tr, _ = e.step(b)\n"
+        "            if te or tr: e.reset()\n"
+        "        acc[0] += time.perf_counter() - t\n"
+        "print(first, pairs[1][1][0] / pairs[0][1][0])\n"
     )
     env = dict(os.environ)
     with tempfile.TemporaryDirectory() as tmp:
         if cold:
             env["NUMBA_CACHE_DIR"] = tmp
         out = subprocess.run([sys.executable, "-c", code], env=env, cwd=ROOT, capture_output=True, text=True, check=True)
-    first, stage = map(float, out.stdout.strip().splitlines()[-1].split())
-    return first, stage
+    first, ratio = map(float, out.stdout.strip().splitlines()[-1].split())
+    return first, ratio
 
 
 def _table(header: list[str], rows: list[list[str]]) -> str:
@@ -396,13 +399,13 @@ def main(argv: list[str] | None = None) -> int:
         print(_table(["filter", "timesteps/s", "x PPO on Pendulum-v1", "x PPO unfiltered"], rows), flush=True)
 
     # JIT warm-up
-    result["jit_s"], result["jit_stage_s"] = {}, {}
+    result["jit_s"], result["first_steps_state_x_pendulum"] = {}, {}
     for kind in ("warm",) if args.quick else ("warm", "cold"):
-        result["jit_s"][kind], result["jit_stage_s"][kind] = jit_warmup(cold=kind == "cold")
+        result["jit_s"][kind], result["first_steps_state_x_pendulum"][kind] = jit_warmup(cold=kind == "cold")
     print("\nJIT: import + first state and output steps in a fresh process: "
           + ", ".join(f"{k} {v:.1f} s" for k, v in result["jit_s"].items())
-          + f"; their pass-through stages, turned on {compiled.SINGLE_STAGE_AFTER:,} steps in: "
-          + ", ".join(f"{k} {v:.1f} s" for k, v in result["jit_stage_s"].items()))
+          + "; single env state over a fresh process's first 3,000 steps: "
+          + ", ".join(f"{k} {v:.2f}x Pendulum-v1" for k, v in result["first_steps_state_x_pendulum"].items()))
 
     # targets
     s, v = result["single"], result["vector"][1024]
@@ -412,6 +415,8 @@ def main(argv: list[str] | None = None) -> int:
         ("vector env N=1024, state >= 0.5x CartPoleVectorEnv", v["state"] / v["CartPoleVectorEnv"], 0.5),
         ("vector env N=1024, output >= 0.4x CartPoleVectorEnv", v["output"] / v["CartPoleVectorEnv"], 0.4),
     ]
+    checks.append(("single env, state >= 1.0x Pendulum-v1 over a fresh process's first 3,000 steps (warm cache)",
+                   result["first_steps_state_x_pendulum"]["warm"], 1.0))
     c = result["cost_us"]["state"]["per_controller_period_us"]
     checks = [(t, m, g, ">=") for t, m, g in checks]
     checks.append(("state, engaged: <= 1 us per env per controller period", c, 1.0, "<="))

@@ -8,7 +8,8 @@ from __future__ import annotations
 
 from .env import SafeShareEnv
 from .registration import filtered_id, register_ids
-from .filters import InputLaw, SafetyFilter, SharedControlFilter, SharedControlLaw, make_filter, register_filter
+from .filters import InputLaw, SharedControlLaw, make_filter, register_filter
+from .wrappers import SafetyFilter, SharedControlFilter
 from .sets import AdmissibleSet, Polytope
 from .system import LinearMechanicalSystem
 

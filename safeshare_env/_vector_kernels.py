@@ -13,12 +13,12 @@ import math
 
 from numba import njit
 
-from .filters import kernels as kn
+from .law.layout import JIT
 
 __all__ = ["prepare", "finish"]
 
 
-@njit(**kn.JIT)
+@njit(**JIT)
 def prepare(a, scale, live, IO, u_h, clipped, total_clipped):
     """Actions ``a`` ``(N, n)``: ``u_h = scale * clip(a, -1, 1)`` into ``u_h`` and the kernels'
     ``IO[:, :n]``; ``clipped[i]``: a live env's action had an entry beyond 1 (counted into
@@ -52,11 +52,11 @@ def prepare(a, scale, live, IO, u_h, clipped, total_clipped):
     return 0
 
 
-@njit(**kn.JIT)
+@njit(**JIT)
 def finish(X, IO, live, limit, K, u_max_none, terminate_on_violation, max_steps, u_h, total_cost,
            total_violations, elapsed, cost, viol, min_inner, margin, u_s, diverged, terminated,
            truncated, obs):
-    """The step's values of the live envs from the kernels' ``IO`` (:func:`.filters.kernels.io_layout`).
+    """The step's values of the live envs from the kernels' ``IO`` (the ``IO`` store of :mod:`.law.layout`).
 
     Per live env: the state held inside ``limit`` if it left it (``diverged``); ``cost = 1`` if an
     inner sample violated; the totals and the step count; ``u_s = u_h`` if the law passed every
@@ -112,7 +112,7 @@ def finish(X, IO, live, limit, K, u_max_none, terminate_on_violation, max_steps,
     return n_div
 
 
-@njit(**kn.JIT)
+@njit(**JIT)
 def goal_fields(p, goals, radius, obs, col, reward, distance, success):
     """The goal task's batch step (:class:`~safeshare_env.tasks.GoalReaching`): the goal into
     ``obs[:, col:col + n]``, ``distance = ||p - g||``, ``reward = -distance``, ``success =

@@ -19,7 +19,7 @@ from .tasks import GoalReaching, Task
 
 __all__ = ["SafeShareEnv"]
 
-#: the compiled step's outputs read from ``IO`` (:func:`.filters.kernels.io_layout`)
+#: the compiled step's outputs read from ``IO`` (the ``IO`` store of :mod:`.law.layout`)
 _IO_OUT = ("t", "viol", "min_inner", "all_uh", "u_sum", "law_state", "region", "margin")
 
 
@@ -264,9 +264,9 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._bind_kernel()
 
     def _bind_kernel(self) -> None:
-        """The compiled step (:mod:`.filters.compiled`) of the installed law: unfiltered, or a
+        """The compiled step (:mod:`.law.compiled`) of the installed law: unfiltered, or a
         shared-control law with ``backend="numba"``; None (the per-inner-period loop) otherwise."""
-        from .filters.compiled import CompiledStep
+        from .law.compiled import CompiledStep
 
         law = self.input_law
         if law is None or getattr(law, "backend", None) == "numba":

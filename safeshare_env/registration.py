@@ -23,7 +23,8 @@ import numpy as np
 from .env import SafeShareEnv
 from .sets import set_18
 from .tasks import CircleTracking
-from .filters import FILTERS, SafetyFilter
+from .filters import FILTERS
+from .wrappers import SafetyFilter
 
 __all__ = [
     "BASE_IDS",

@@ -40,6 +40,7 @@ __all__ = [
     "set_18",
     "square_example",
     "random_polytope",
+    "select_faces",
 ]
 
 #: groups whose ``S^i`` has a larger condition number are treated as singular (a numerical
@@ -165,6 +166,33 @@ class ConstraintRows:
     @property
     def n_obstacles(self) -> int:
         return int(self.owner.max()) + 1 if self.owner.size and self.owner.max() >= 0 else 0
+
+    @property
+    def obstacle_rows(self) -> list[NDArray]:
+        """Per obstacle, the indices of its faces' rows."""
+        return [np.flatnonzero(self.owner == k) for k in range(self.n_obstacles)]
+
+
+def select_faces(score: NDArray, obstacle_rows: Sequence[NDArray], face: NDArray, active: NDArray, idx: NDArray,
+                 hysteresis: float) -> None:
+    """The local constraint set of every obstacle (Remark 1, docs/math.md), for the envs ``idx``.
+
+    Per obstacle ``k``, of the envs' faces ``obstacle_rows[k]`` keep the one of least ``score``
+    ``(len(idx), R)``; another face takes over only when it beats the current one ``face[idx, k]``
+    by ``hysteresis``. Writes ``face[idx]`` and the rows ``active[idx]`` (only the kept face of each
+    obstacle active). A filter that scores by its certified margin keeps a certified state
+    certified across a switch of faces. The compiled law's twin is
+    :func:`safeshare_env.law.switch.select_faces` (one env per call).
+    """
+    ar = np.arange(len(idx))
+    for k, R in enumerate(obstacle_rows):
+        best = R[np.argmin(score[:, R], axis=1)]
+        cur = face[idx, k]
+        if hysteresis > 0.0:
+            best = np.where(score[ar, best] < score[ar, cur] - hysteresis, best, cur)
+        face[idx, k] = best
+        active[np.ix_(idx, R)] = False
+        active[idx, best] = True
 
 
 class AdmissibleSet:

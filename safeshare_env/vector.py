@@ -166,7 +166,7 @@ class SafeShareVectorEnv(VectorEnv):
         N, n = self.num_envs, e.n
         self.n = n
         self._AdT, self._BdT = e._Ad.T.copy(), e._Bd.T.copy()
-        from .filters.compiled import CompiledStep
+        from .law.compiled import CompiledStep
 
         self._kernel = None  # the compiled step (unfiltered, or a shared-control law on "numba")
         if self.law is None or getattr(self.law, "backend", None) == "numba":
@@ -269,7 +269,7 @@ class SafeShareVectorEnv(VectorEnv):
 
     def _step_compiled(self, actions: NDArray) -> tuple[NDArray, NDArray, NDArray, NDArray, dict[str, Any]]:
         """:meth:`step` on the compiled kernels: the actions checked and clipped, every inner period
-        of every env (:class:`~.filters.compiled.CompiledStep`, the pass-through stage first), the
+        of every env (:class:`~.law.compiled.CompiledStep`, the pass-through stage first), the
         step's bookkeeping (:mod:`._vector_kernels`), the task's fields, the info arrays."""
         e, N, n = self.env, self.num_envs, self.n
         a = self._actions(actions)

@@ -47,7 +47,7 @@ def test_filter_never_reads_the_velocity():
 def test_compiled_filter_never_reads_the_velocity():
     """The kernels' output law: the same law state and positions with another velocity give the
     same input (only the plant, which integrates the velocity, differs)."""
-    from safeshare_env.filters import kernels as kn
+    from safeshare_env.law.step import step_envs
 
     env = gym.make("safeshare/Box-v0", safety_filter="output")
     u = env.unwrapped
@@ -62,7 +62,7 @@ def test_compiled_filter_never_reads_the_velocity():
             a[...] = b
         X = u.state[None].copy()
         X[0, 2:] += dv
-        kn.step_envs(ks.CM, ks.CV, ks.CIM, ks.CIV, ks.DIM, ks.ZF, ks.ZI, ks.ZB, ks.ZO, X, ks.IO, ks.AUX, ks.EV,
+        step_envs(ks.CM, ks.CV, ks.CIM, ks.CIV, ks.DIM, ks.ZF, ks.ZI, ks.ZB, ks.ZO, X, ks.IO, ks.AUX, ks.EV,
                      ks.W, ks.WB, ks.WI, ks.all_envs, 1, False, False)
         outs.append((ks.IO[0, ks.io["u_sum"]].copy(), ks.ZO.copy(), X.copy()))
     assert np.any(saved[1][0, 0] >= 0) or np.any(outs[0][0] != 0)

@@ -1,4 +1,4 @@
-"""The vector env's pass-through stage (filters/pass_stage.py) and its lazy event log.
+"""The pass-through stages (law/stage.py, law/output_stage.py) and the lazy event log.
 
 The stage only skips, in bulk, the periods the law passes: with it and without it the vector
 env gives the same bits (observations, rewards, every info array, the intervention logs).
@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 
 import safeshare_env  # noqa: F401
-from safeshare_env.filters import compiled, pass_stage
-from safeshare_env.filters import kernels as kn
-from safeshare_env.filters.pass_stage import PassStage
+from safeshare_env.law import stage as pass_stage
+from safeshare_env.law.stage import PassStage
+from safeshare_env.law.step import step_envs
 
 
 def _run(filt, stage: bool, steps: int, filter_kwargs=None, autoreset_mode="next_step", seed=3, N=48):
@@ -115,7 +115,7 @@ def test_single_env_stage_only_for_sets_of_few_rows():
     """The single env compiles its stage only up to SINGLE_STAGE_MAX_ROWS rows (a set of many
     faces would pay more to compile it than it saves); past that it keeps the full kernel, and
     a filtered box of 16 faces stays inside."""
-    from safeshare_env.filters.compiled import SINGLE_STAGE_MAX_ROWS
+    from safeshare_env.law.compiled import SINGLE_STAGE_MAX_ROWS
 
     assert gym.make("safeshare/Box-v0", safety_filter="state").unwrapped._kernel.single_stage is not None
     k = SINGLE_STAGE_MAX_ROWS + 4
@@ -131,45 +131,25 @@ def test_single_env_stage_only_for_sets_of_few_rows():
                 assert info["inner_violations"] == 0
 
 
-def test_single_env_stage_turns_on_once_its_size_has_run(monkeypatch):
-    """A size's stage is turned on after SINGLE_STAGE_AFTER single-env steps of that size in the
-    process (counted over all its envs), and at once for an env whose stage kernel is compiled
-    already; before that every step goes to the full kernel."""
-    monkeypatch.setattr(pass_stage, "_KERNELS", {})  # a fresh (not yet compiled) stage kernel
-    monkeypatch.setattr(compiled, "_STAGE_STEPS", {})
-    monkeypatch.setattr(compiled, "SINGLE_STAGE_AFTER", 30)
+def test_single_env_stage_runs_from_the_first_step(monkeypatch):
+    """The configuration alone chooses the single env's path: its stage runs from the first step
+    of a process (no turn-on after N steps), whether its kernel is compiled yet or not."""
+    monkeypatch.setattr(pass_stage, "_KERNELS", {})  # a fresh stage kernel (compiled or loaded on first use)
     calls = [0]
+    env = gym.make("safeshare/Box-v0", safety_filter="state")
+    st = env.unwrapped._kernel.single_stage
+    run_all = st.run_all
 
-    def counted(env):
-        st = env.unwrapped._kernel.single_stage
-        run_all = st.run_all
+    def run(X):
+        calls[0] += 1
+        return run_all(X)
 
-        def run(X):
-            calls[0] += 1
-            return run_all(X)
-
-        st.run_all = run
-        return env
-
-    a, b = (counted(gym.make("safeshare/Box-v0", safety_filter="state")) for _ in range(2))
-    assert not a.unwrapped._kernel.single_stage.kernel.signatures
-    a.reset(seed=0)
-    b.reset(seed=1)
+    st.run_all = run
+    env.reset(seed=0)
     hold = np.zeros(2, dtype=np.float32)
-    for _ in range(20):
-        a.step(hold)
-    for _ in range(9):
-        b.step(hold)
-    assert calls[0] == 0 and not a.unwrapped._kernel._stage_on and not b.unwrapped._kernel._stage_on
-    b.step(hold)  # the size's 30th step
-    assert calls[0] == 1 and b.unwrapped._kernel._stage_on
-    assert a.unwrapped._kernel.single_stage.kernel.signatures  # compiled (or loaded from the disk cache)
-    a.step(hold)  # compiled in the process: on at once
-    assert calls[0] == 2 and a.unwrapped._kernel._stage_on
-    c = counted(gym.make("safeshare/Box-v0", safety_filter="state"))
-    c.reset(seed=2)
-    c.step(hold)
-    assert calls[0] == 3
+    for k in range(1, 4):
+        env.step(hold)
+        assert calls[0] == k
 
 
 def test_lazy_log_prunes_ended_episodes(monkeypatch):
@@ -193,10 +173,9 @@ def test_lazy_log_prunes_ended_episodes(monkeypatch):
 
 @pytest.mark.parametrize("filt", ["output", "state", None])
 @pytest.mark.parametrize("env_id", ["safeshare/Box-v0", "safeshare/Reach-v0"])
-def test_single_env_stage_gives_the_same_bits(env_id, filt, monkeypatch):
+def test_single_env_stage_gives_the_same_bits(env_id, filt):
     """The single env tries its pass-through stage first: the same bits as the full kernels
     (every info key, output feedback's estimate and its error included), events and all."""
-    monkeypatch.setattr(compiled, "SINGLE_STAGE_AFTER", 1)  # on from the first step
     recs = []
     for use in (True, False):
         env = gym.make(env_id, safety_filter=filt)
@@ -227,12 +206,11 @@ def test_single_env_stage_gives_the_same_bits(env_id, filt, monkeypatch):
 
 
 @pytest.mark.parametrize("filt", ["output", "state", None])
-def test_single_env_entry_points_and_copies_give_the_same_bits(filt, monkeypatch):
+def test_single_env_entry_points_and_copies_give_the_same_bits(filt):
     """The single env enters its kernels (and its pass-through stage) through their compiled
     entry points after the first call: the same bits as through the dispatchers at every step. A
     pickled and a deep-copied env (the entry points are not copied but rebuilt) step as the
     original."""
-    monkeypatch.setattr(compiled, "SINGLE_STAGE_AFTER", 1)  # the stage on from the first step
     envs = [gym.make("safeshare/Box-v0", safety_filter=filt) for _ in range(2)]
     for env in envs:
         env.reset(seed=7)
@@ -263,7 +241,7 @@ def test_single_env_entry_points_and_copies_give_the_same_bits(filt, monkeypatch
             if term or trunc:
                 env.reset()
     if filt is not None:  # the full kernel ran for the steps the stage left (unfiltered: none)
-        assert ks[0]._entry is not None and ks[0]._entry is not kn.step_envs  # its compiled entry point
+        assert ks[0]._entry is not None and ks[0]._entry is not step_envs  # its compiled entry point
     assert stages[0]._entry is not None and stages[0]._entry is not stages[0].kernel
     assert passed[0] > 100, "the stage must finish most steps"
     ref = recs[0]

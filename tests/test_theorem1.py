@@ -15,7 +15,7 @@ import pytest
 
 import agents
 from safeshare_env.campaign import run_campaign
-from safeshare_env.filters.kernels import RELEASE_RULES
+from safeshare_env.law.layout import RELEASE_RULES
 
 EPS = 0.05  # the default eps of the law
 

@@ -8,15 +8,12 @@ from .._validation import check_keywords
 from .base import FILTERS, REGIONS, InputLaw, InterventionEvent, make_filter, register_filter
 from .output_feedback import OutputFeedbackLaw
 from .shared_control import SHARED_CONTROL_DEFAULTS, SharedControlLaw
-from .wrapper import SafetyFilter, SharedControlFilter
 
 __all__ = [
     "FILTERS",
     "REGIONS",
     "InputLaw",
     "InterventionEvent",
-    "SafetyFilter",
-    "SharedControlFilter",
     "SharedControlLaw",
     "OutputFeedbackLaw",
     "SHARED_CONTROL_DEFAULTS",

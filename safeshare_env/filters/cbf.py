@@ -49,7 +49,7 @@ brake later and harder.
 
 Non-convex sets (Remark 1) use the shared-control law's local constraint set: the outer rows
 and, per obstacle, the face with the largest margin, switched with hysteresis
-(:meth:`SharedControlLaw._select_faces`, called, not copied). A face that takes over may
+(:func:`safeshare_env.sets.select_faces`, shared with the law). A face that takes over may
 start with ``psi < 0`` (moving fast toward it); the condition then makes ``psi`` recover
 at rate ``l2`` (no guarantee, but no violation on Obstacle-v0's tests).
 
@@ -75,10 +75,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .._validation import check_positive
-from ..sets import AdmissibleSet
+from ..sets import AdmissibleSet, select_faces
 from ..system import LinearMechanicalSystem, zoh
 from .base import InterventionEvent, check_law_arguments, common_step_info
-from .shared_control import SharedControlLaw
 
 __all__ = ["CBF_DEFAULTS", "CBFFilter", "QPFilter", "solve_qp"]
 
@@ -148,7 +147,9 @@ class QPFilter:
 
     name = "qp"
     measurement: Literal["state", "output"] = "state"
-    _select_faces = SharedControlLaw._select_faces  # local constraint set (uses _face, active)
+    def _select_faces(self, score: NDArray, idx: NDArray, hysteresis: float) -> None:
+        """The local constraint set (:func:`~safeshare_env.sets.select_faces`) of the envs ``idx``."""
+        select_faces(score, self._obstacle_rows, self._face, self.active, idx, hysteresis)
 
     def __init__(
         self,
@@ -173,7 +174,7 @@ class QPFilter:
         rows = admissible_set.rows
         self.S, self.T = rows.S, rows.T
         self._real = rows.owner != -2  # virtual rows are never in danger
-        self._obstacle_rows = [np.flatnonzero(rows.owner == k) for k in range(rows.n_obstacles)]
+        self._obstacle_rows = rows.obstacle_rows
         self._face = np.zeros((N, len(self._obstacle_rows)), dtype=np.intp)
         self.active = np.ones((N, len(self.S)), dtype=bool)
         self._kept = self.active & self._real  # the rows imposed on each env

@@ -68,8 +68,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from .._validation import check_positive
 from ..system import LinearMechanicalSystem, zoh
-from .compiled import Column
-from .kernels import zo_layout
+from ..law.compiled import Column
+from ..law.layout import layout
 
 __all__ = [
     "default_poles",
@@ -462,7 +462,7 @@ class LuenbergerObserver:
         self._Gy1_T = (W @ J1).T.copy()
 
         # the per-env state in one store (the compiled kernels update it in place)
-        self._layout = {"_ZO": zo_layout(n)}
+        self._layout = {"_ZO": layout("ZO", n=n)}
         self._ZO = np.zeros((self.num_envs, self._layout["_ZO"]["_width"].start))
         self.e0_bound = e0
 

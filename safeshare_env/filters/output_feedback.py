@@ -58,7 +58,7 @@ from ..sets import AdmissibleSet
 from ..system import LinearMechanicalSystem
 from .barrier import row_regions
 from .base import common_step_info
-from .compiled import Column
+from ..law.compiled import Column
 from .observer import LuenbergerObserver
 from .shared_control import SharedControlLaw
 

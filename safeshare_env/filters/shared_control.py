@@ -57,14 +57,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .._validation import check_positive
-from ..sets import AdmissibleSet
+from ..sets import AdmissibleSet, select_faces
 from ..system import LinearMechanicalSystem, zoh
 from .barrier import backstepping, lyapunov, reference_rows, row_danger, row_safe
 from .base import InterventionEvent, check_law_arguments, common_step_info
 from .certificate import BrakingCertificate
-from .compiled import BACKENDS, Column
+from ..law.compiled import BACKENDS, Column
 from .envelope import check_envelope
-from .kernels import RELEASE_RULES, zb_layout, zf_layout, zi_layout
+from ..law.layout import RELEASE_RULES, layout
 
 __all__ = ["SharedControlLaw", "SHARED_CONTROL_DEFAULTS"]
 
@@ -117,7 +117,7 @@ class SharedControlLaw:
             face with the largest margin; another face takes over only when it beats the
             current one by this length (no chattering at the obstacle's vertices).
         backend: ``"numba"`` (default): the envs step the law as compiled kernels
-            (:mod:`.kernels`), every inner period of an operator step in one call; ``"numpy"``:
+            (:mod:`safeshare_env.law`), every inner period of an operator step in one call; ``"numpy"``:
             the reference implementation below, one call per inner period (the kernels' test
             oracle; the same law, equal decisions, states equal to rounding).
 
@@ -230,12 +230,12 @@ class SharedControlLaw:
         self._intent_lo, self._intent_hi = lo - size, hi + size
         self._intent_speed = 10.0 * self.brake_rate * size
         self.face_hysteresis = check_positive(face_hysteresis, "face_hysteresis", strict=False)
-        self._obstacle_rows = [np.flatnonzero(rows.owner == k) for k in range(rows.n_obstacles)]
+        self._obstacle_rows = rows.obstacle_rows
         R = len(self.S)
         self._layout = {
-            "_ZF": zf_layout(n, R, output=self.measurement == "output"),
-            "_ZI": zi_layout(len(self._obstacle_rows)),
-            "_ZB": zb_layout(R),
+            "_ZF": layout("ZF", output=self.measurement == "output", n=n, R=R),
+            "_ZI": layout("ZI", n_obs=len(self._obstacle_rows)),
+            "_ZB": layout("ZB", R=R),
         }
         self._ZF = np.zeros((N, self._layout["_ZF"]["_width"].start))
         self._ZI = np.zeros((N, self._layout["_ZI"]["_width"].start), dtype=np.int64)
@@ -268,7 +268,7 @@ class SharedControlLaw:
 
     def defer_events(self, envs: NDArray, rows: NDArray, counts: NDArray) -> None:
         """Keep a step's kernel events: ``rows[j, :counts[j]]`` are env ``envs[j]``'s
-        ``(t, kind, group, row flags...)`` (:func:`.kernels.step_envs`), in time order."""
+        ``(t, kind, group, row flags...)`` (:func:`safeshare_env.law.step.step_envs`), in time order."""
         counts = np.asarray(counts).astype(np.int64)
         used = np.arange(rows.shape[1]) < counts[:, None]
         env_ids = np.repeat(envs, counts)
@@ -379,18 +379,8 @@ class SharedControlLaw:
         return np.maximum(xp, xpi) if self._guard else xp
 
     def _select_faces(self, score: NDArray, idx: NDArray, hysteresis: float) -> None:
-        """Local constraint set (Remark 1, MATH.md): per obstacle keep the face of least
-        ``score`` (largest certified margin), switching only when another face beats the current
-        one by ``hysteresis``. So a certified state stays certified across a switch of faces."""
-        ar = np.arange(len(idx))
-        for k, R in enumerate(self._obstacle_rows):
-            best = R[np.argmin(score[:, R], axis=1)]
-            cur = self._face[idx, k]
-            if hysteresis > 0.0:
-                best = np.where(score[ar, best] < score[ar, cur] - hysteresis, best, cur)
-            self._face[idx, k] = best
-            self.active[np.ix_(idx, R)] = False
-            self.active[idx, best] = True
+        """The local constraint set (:func:`~safeshare_env.sets.select_faces`) of the envs ``idx``."""
+        select_faces(score, self._obstacle_rows, self._face, self.active, idx, hysteresis)
 
     def begin_step(self) -> None:
         self._end_region = None

@@ -1,4 +1,4 @@
-"""Glue between the envs and the compiled kernels (:mod:`.kernels`): packing and one step's call.
+"""Glue between the envs and the compiled law (:mod:`.step`, the stages): packing and one step's call.
 
 :class:`Column` exposes a column block of a law's packed per-env state as a numpy attribute
 (``law.authority``, ``law.p_d``, ``law.observer.x_hat`` ...), so that the numpy oracle and the
@@ -14,7 +14,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from . import kernels as kn
+from . import layout as lay
+from .entry import entry_point
+from .output_stage import OutputPassStage
+from .stage import PassStage
+from .step import step_envs
 
 __all__ = ["Column", "CompiledStep", "BACKENDS"]
 
@@ -51,29 +55,21 @@ class Column:
 #: pass-through stage (:class:`CompiledStep`)
 SINGLE_STAGE_MAX_ROWS = 12
 
-#: the single env turns its pass-through stage on once single envs of that stage's size (its
-#: compiled kernel) have run this many steps in the process, or at once if the kernel is
-#: compiled in the process already (:meth:`CompiledStep.run_single`)
-SINGLE_STAGE_AFTER = 10_000
-
-#: steps run so far in this process per stage kernel not yet turned on (one per problem size)
-_STAGE_STEPS: dict[Any, int] = {}
-
 
 def _pack(parts: dict[str, NDArray], dims: dict[str, int]) -> tuple[NDArray, ...]:
-    """The padded constant arrays ``CM, CV, CIM, CIV`` of :func:`.kernels.step_envs` (each named
-    array at its slot, checked against its shape in :data:`.kernels.SHAPES`)."""
+    """The padded constant arrays ``CM, CV, CIM, CIV`` of :func:`.step.step_envs` (each named
+    array at its slot, checked against its shape in :data:`.layout.SHAPES`)."""
     size = {k: int(v) for k, v in dims.items()}
-    size.update(n2=2 * dims["n"], Gn=dims["G"] * dims["n"], npar=kn.N_PAR, one=1)
-    mats = [v for v in kn.SHAPES.values() if v[1] == "m"]
-    vecs = [v for v in kn.SHAPES.values() if v[1] == "v"]
+    size.update(n2=2 * dims["n"], Gn=dims["G"] * dims["n"], npar=lay.N_PAR, one=1)
+    mats = [v for v in lay.SHAPES.values() if v[1] == "m"]
+    vecs = [v for v in lay.SHAPES.values() if v[1] == "v"]
     rmax = max(1, *(size[sh[0]] for _, _, sh in mats))
     cmax = max(1, *(size[sh[1]] for _, _, sh in mats))
     vmax = max(1, *(size[sh[0]] for _, _, sh in vecs))
-    NF, NI = kn.NF, len(kn.SHAPES) - kn.NF
+    NF, NI = lay.NF, len(lay.SHAPES) - lay.NF
     CM, CV = np.zeros((NF, rmax, cmax)), np.zeros((NF, vmax))
     CIM, CIV = np.zeros((NI, rmax, max(cmax, size["R"], 1)), dtype=np.int64), np.zeros((NI, vmax), dtype=np.int64)
-    for name, (slot, kind, shape) in kn.SHAPES.items():
+    for name, (slot, kind, shape) in lay.SHAPES.items():
         if name not in parts:
             continue
         want = tuple(size[d] for d in shape)
@@ -96,15 +92,13 @@ class CompiledStep:
             ``backend="numba"``, or None.
         num_envs: the batch (the law's ``num_envs`` if a law is given).
         pass_stage: step the envs whose whole step the law passes through in the batched
-            :mod:`.pass_stage` first (where it applies), the rest in :func:`.kernels.step_envs`;
+            :mod:`.stage` first (where it applies), the rest in :func:`.step.step_envs`;
             for callers with no sensor noise and no disturbance (the vector env).
     """
 
     #: :meth:`run_single`'s compiled entry point (None until its first call, and in a copy: it
     #: and the argument tuples are not pickled, and are rebuilt on the first call)
     _entry: Any = None
-    #: whether the single env's stage is on (:meth:`_turn_stage_on`)
-    _stage_on: bool = False
 
     def __init__(self, env: Any, law: Any | None = None, num_envs: int = 1, pass_stage: bool = False) -> None:
         n = env.n
@@ -123,15 +117,15 @@ class CompiledStep:
             F["Oa"] = np.vstack([o.S for o in obs])
             F["Oc"] = np.concatenate([o.T for o in obs])
             I["ob_owner"] = np.concatenate([np.full(o.m, k) for k, o in enumerate(obs)])
-        par = np.zeros(kn.N_PAR)
-        par[kn.P_H] = env.control_dt
-        par[kn.P_UMAX] = np.inf if env.u_max is None else env.u_max
-        mode = kn.MODE_NONE
+        par = np.zeros(lay.N_PAR)
+        par[lay.P_H] = env.control_dt
+        par[lay.P_UMAX] = np.inf if env.u_max is None else env.u_max
+        mode = lay.MODE_NONE
         R = G = n_obs = 0
         guard = rowc = 0
         n_nu = 0
         if law is not None:
-            mode = kn.MODE_OUTPUT if law.measurement == "output" else kn.MODE_STATE
+            mode = lay.MODE_OUTPUT if law.measurement == "output" else lay.MODE_STATE
             R, G = len(law.S), len(law.groups)
             n_obs = len(law._obstacle_rows)
             guard, rowc = int(law._guard), int(law.row_coordinates)
@@ -143,16 +137,16 @@ class CompiledStep:
                 SpB=cert.Sp_Bd, SpiB=cert.Spi_Bd, ilo=law._intent_lo, ihi=law._intent_hi,
             )
             I.update(groups=law.groups, member=law.member, group_ok=law.group_ok, owner=law.set.rows.owner)
-            par[[kn.P_B1, kn.P_B2, kn.P_ETA, kn.P_GAMMA, kn.P_EPS, kn.P_DELTA, kn.P_HYST, kn.P_ISPD]] = (
+            par[[lay.P_B1, lay.P_B2, lay.P_ETA, lay.P_GAMMA, lay.P_EPS, lay.P_DELTA, lay.P_HYST, lay.P_ISPD]] = (
                 law.b1, law.b2, law.eta, law.gamma, law.eps, law.delta, law.face_hysteresis, law._intent_speed,
             )
-            par[[kn.P_RELEASE, kn.P_RSAMPLES, kn.P_DWELL]] = (
-                kn.RELEASE_RULES.index(law.release), law.release_samples, law.dwell_periods,
+            par[[lay.P_RELEASE, lay.P_RSAMPLES, lay.P_DWELL]] = (
+                lay.RELEASE_RULES.index(law.release), law.release_samples, law.dwell_periods,
             )
             F["Ar"], F["Br"] = law._Ad_release, law._Bd_release
             # the plant is the law's model (no mismatch): a passed period reuses the law's prediction
-            par[kn.P_SAME_MODEL] = float(np.array_equal(env._Ad, law._Ad) and np.array_equal(env._Bd, law._Bd))
-            if mode == kn.MODE_OUTPUT:
+            par[lay.P_SAME_MODEL] = float(np.array_equal(env._Ad, law._Ad) and np.array_equal(env._Bd, law._Bd))
+            if mode == lay.MODE_OUTPUT:
                 ob = law.observer
                 F.update(
                     Phi=ob.Phi, Gu=ob._Gu_T.T, Gy0=ob._Gy0_T.T, Gy1=ob._Gy1_T.T, L1=ob.L1, L2=ob.L2, c=law.c,
@@ -160,7 +154,7 @@ class CompiledStep:
                     c_sd=law._c_sd, nu_gain=law._nu_gain, CAdp=np.array([law._CAd_norm]),
                 )
                 n_nu = len(law._nu_gain)
-                par[[kn.P_ALPHA, kn.P_BETA, kn.P_FLOOR, kn.P_E0DECL, kn.P_E0CAP]] = (
+                par[[lay.P_ALPHA, lay.P_BETA, lay.P_FLOOR, lay.P_E0DECL, lay.P_E0CAP]] = (
                     ob.alpha, ob.beta, ob.floor, law.initial_error_bound, law._e0_cap,
                 )
         F["par"] = par
@@ -169,44 +163,38 @@ class CompiledStep:
             n_sobs=len(obs), guard=guard, rowc=rowc, mode=mode, n_nu=n_nu,
         )
         self.CM, self.CV, self.CIM, self.CIV = _pack({**F, **I}, dims)
-        self.DIM = np.array([dims[k] for k in kn.DIMS], dtype=np.int64)
+        self.DIM = np.array([dims[k] for k in lay.DIMS], dtype=np.int64)
         self.mode = mode
         self.R = R
-        io = kn.io_layout(n)
+        io = lay.layout("IO", n=n)
         self.io = io
         self.IO = np.zeros((N, io["_width"].start))
         self.io_row = self.IO[0]  # env 0's row (a view: rebuilt after a copy, see __setstate__)
-        self.dy = n if mode == kn.MODE_OUTPUT else 2 * n
+        self.dy = n if mode == lay.MODE_OUTPUT else 2 * n
         self.AUX = np.zeros((N, self.K + 1, self.dy + 3 * n))
         self.EV = np.zeros((N, self.K, 3 + R))
         self.all_envs = np.arange(N, dtype=np.int64)
-        w, wb, wi = kn.workspace_sizes(n, R, G)
+        w, wb, wi = lay.workspace_sizes(n, R, G)
         self.W, self.WB, self.WI = np.zeros(w), np.zeros(wb, dtype=bool), np.zeros(wi, dtype=np.int64)
         if law is not None:
             self.ZF, self.ZI, self.ZB = law._ZF, law._ZI, law._ZB
-            self.ZO = law.observer._ZO if mode == kn.MODE_OUTPUT else np.zeros((N, 1))
+            self.ZO = law.observer._ZO if mode == lay.MODE_OUTPUT else np.zeros((N, 1))
         else:
             self.ZF, self.ZB = np.zeros((N, 1)), np.zeros((N, 4), dtype=bool)
-            self.ZI = np.zeros((N, kn.zi_layout(0)["_width"].start), dtype=np.int64)
+            self.ZI = np.zeros((N, lay.layout("ZI", n_obs=0)["_width"].start), dtype=np.int64)
             self.ZO = np.zeros((N, 1))
         c = {k: v.start for k, v in io.items()}
         self._c = c
         self._c_ne = c["n_events"]
-        from .pass_stage import PassStage
-
-        self.stage = PassStage.build(self, env, law) if pass_stage else None
-        # the single env: the pass-through stage first (:meth:`run_single`); unrolled for the
-        # problem's size, a whole passed step costs about a tenth of the general kernel's periods
-        # (state feedback) and the observer's ten periods 1-2 us instead of about 10 us (output),
-        # 3-8 us saved per step. Its first call compiles it for the size: 4-9 s up to 12 rows (25 s
-        # at 48) the first time on a machine, about 20 ms from the disk cache after. So a set of
-        # many faces keeps the kernel alone, and the stage is turned on only for a size that runs
-        # long enough to repay it (SINGLE_STAGE_AFTER steps): a campaign over random polytopes
-        # does not compile a stage per size for a few hundred steps each
+        self.stage = build_stage(self, env, law) if pass_stage else None
+        # the single env: the pass-through stage first (:meth:`run_single`), from the first step.
+        # Unrolled for the problem's size, it compiles once per size and machine (then loads
+        # from the disk cache); a set of many faces keeps the general kernel alone, whose compile
+        # cost would not be repaid (docs/kernels.md)
         self.single_stage = None
         rows = max(R, env.set.outer.m)
         if N == 1 and rows <= SINGLE_STAGE_MAX_ROWS:
-            self.single_stage = PassStage.build(self, env, law)
+            self.single_stage = build_stage(self, env, law)
 
     def run(
         self,
@@ -225,7 +213,7 @@ class CompiledStep:
             e = self.stage.run(X, e)  # the envs it does not finish
             if not len(e):
                 return
-        kn.step_envs(
+        step_envs(
             self.CM, self.CV, self.CIM, self.CIV, self.DIM, self.ZF, self.ZI, self.ZB, self.ZO, X, self.IO,
             self.AUX, self.EV, self.W, self.WB, self.WI, e, self.K, has_noise, has_ref,
         )
@@ -244,25 +232,24 @@ class CompiledStep:
         ``IO[0]`` as plain floats. ``X`` must be ``(1, 2n)`` C-order float64 (the env makes it so).
 
         After the first call the kernel is entered through its compiled overload for these argument
-        types (:func:`_entry_point`), which skips the dispatcher's typing of its 20 arguments
+        types (:func:`.entry.entry_point`), which skips the dispatcher's typing of its 20 arguments
         (about half of the call's cost at ``n = 2``); the arguments' types never change here.
         Entered so, the 17 arrays cost about 15 ns each to unbox (the kernels run without the
-        reference-counted runtime, :data:`.kernels.JIT`): 0.37 us for the whole entry. A numba
+        reference-counted runtime, :data:`.layout.JIT`): 0.37 us for the whole entry. A numba
         StructRef holding the 16 fixed arrays unboxes as one object but needs that runtime (its
         fields live in runtime-managed memory), which allocates a MemInfo for ``X`` and counts a
         reference per field read: measured 0.05-0.35 us slower per call (in-process A/B); not used.
-        Without sensor noise or disturbance the pass-through stage goes first (:mod:`.pass_stage`,
+        Without sensor noise or disturbance the pass-through stage goes first (:mod:`.stage`,
         :mod:`.output_stage`): a step it finishes costs no call of the full kernel.
         """
         st = self.single_stage
-        if st is not None and not (has_noise or has_dist) and (self._stage_on or self._turn_stage_on(st)) \
-                and not st.run_all(X):
+        if st is not None and not (has_noise or has_dist) and not st.run_all(X):
             return self.IO.tolist()[0]  # the whole step passed through (no event)
         entry = self._entry
         if entry is None:  # the first call (or after unpickling): type through the dispatcher
             args = self._single_args(X, has_noise, has_ref)
-            kn.step_envs(*args)
-            self._entry = _entry_point(kn.step_envs, args)
+            step_envs(*args)
+            self._entry = entry_point(step_envs, args)
         else:
             entry(*self._head, X, *self._tail, has_noise, has_ref)
         out = self.IO.tolist()[0]
@@ -272,21 +259,8 @@ class CompiledStep:
                 self._log_events(0, ne)
         return out
 
-    def _turn_stage_on(self, stage: Any) -> bool:
-        """Count a step the stage could take (no noise, no disturbance) toward turning the single
-        env's stage on (:data:`SINGLE_STAGE_AFTER`); whether it is on now. On at once if its
-        kernel is compiled (or loaded) in this process."""
-        kernel = stage.kernel
-        steps = _STAGE_STEPS.get(kernel, 0) + 1
-        if steps < SINGLE_STAGE_AFTER and not getattr(kernel, "signatures", True):
-            _STAGE_STEPS[kernel] = steps
-            return False
-        _STAGE_STEPS.pop(kernel, None)
-        self._stage_on = True
-        return True
-
     def _single_args(self, X: NDArray, has_noise: bool, has_ref: bool) -> tuple:
-        """The arguments of :func:`.kernels.step_envs` for :meth:`run_single` (all envs: env 0)."""
+        """The arguments of :func:`.step.step_envs` for :meth:`run_single` (all envs: env 0)."""
         self._head = (self.CM, self.CV, self.CIM, self.CIV, self.DIM, self.ZF, self.ZI, self.ZB, self.ZO)
         self._tail = (self.IO, self.AUX, self.EV, self.W, self.WB, self.WI, self.all_envs, self.K)
         return (*self._head, X, *self._tail, bool(has_noise), bool(has_ref))
@@ -306,14 +280,10 @@ class CompiledStep:
         self.law.defer_events(np.array([i]), self.EV[i : i + 1].copy(), np.array([ne]))
 
 
-def _entry_point(dispatcher: Any, args: tuple) -> Any:
-    """The compiled entry point of ``dispatcher`` for the types of ``args`` (which it has just
-    been called with), called without the dispatcher's per-call typing; the dispatcher itself if
-    there is none (``NUMBA_DISABLE_JIT``, or a type the lookup does not find)."""
-    overloads = getattr(dispatcher, "overloads", None)
-    if not overloads:
-        return dispatcher
-    from numba import typeof
-
-    cres = overloads.get(tuple(typeof(a) for a in args))
-    return dispatcher if cres is None else cres.entry_point
+def build_stage(step: CompiledStep, env: Any, law: Any | None) -> PassStage | OutputPassStage | None:
+    """The pass-through stage that applies to ``step`` (:class:`.stage.PassStage` unfiltered or
+    under state feedback, :class:`.output_stage.OutputPassStage` under output feedback), or None
+    where none does (every period then goes to :func:`.step.step_envs`)."""
+    if law is not None and law.measurement == "output":
+        return OutputPassStage.build(step, env, law)
+    return PassStage.build(step, env, law)

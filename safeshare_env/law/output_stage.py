@@ -30,8 +30,9 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-from . import kernels as kn
-from .pass_stage import SingleEntry, io_columns
+from .entry import SingleEntry
+from .layout import JIT, starts
+from .regions import row_in_danger, row_safe
 
 __all__ = ["OutputPassStage", "output_stage_kernel"]
 
@@ -45,7 +46,7 @@ def output_stage_kernel(n: int, R: int, m: int) -> Callable:
     ``stage(C, NU, X, IO, ZF, ZI, ZB, ZO, envs, K, Z, rest, cand) -> n_rest`` with ``C`` the
     constants' array (:class:`OutputPassStage`), ``NU`` the innovation gains, ``X, IO`` as
     in :func:`.kernels.step_envs`, ``ZF, ZI, ZB, ZO`` the law's and the observer's packed state,
-    ``Z`` ``(N, _z_layout(n, R)["_width"])`` a workspace, ``rest`` ``(N,)`` receives the envs left to
+    ``Z`` ``(N, width)`` (the ``ostage_Z`` table of :mod:`.layout`) a workspace, ``rest`` ``(N,)`` receives the envs left to
     :func:`.kernels.step_envs` and ``cand`` ``(N,)`` is a workspace (the candidates).
 
     Period by period (the outer loop), every candidate env through all ``K`` periods (one that
@@ -60,37 +61,29 @@ def output_stage_kernel(n: int, R: int, m: int) -> Callable:
     if key in _KERNELS:
         return _KERNELS[key]
     n2 = 2 * n
-    # the constants' array
-    o_A = 0
-    o_B = o_A + n2 * n2
-    o_Phi = o_B + n2 * n
-    o_Gu = o_Phi + n2 * n2
-    o_Gy0 = o_Gu + n2 * n
-    o_Gy1 = o_Gy0 + n2 * n
-    o_L1 = o_Gy1 + n2 * n
-    o_S = o_L1 + n * n
-    o_T = o_S + R * n
-    o_SD = o_T + R
-    o_c = o_SD + R * n
-    o_ap = o_c + R
-    o_api = o_ap + R
-    o_kap = o_api + R
-    o_So = o_kap + R
-    o_To = o_So + m * n
-    o_par = o_To + m  # b1, b2, lim, h, alpha, beta, floor, e0decl, CAd
-    c_uh, c_t, c_us, c_vi, c_mi, c_au, c_ls, c_rg, c_ne, c_mg = io_columns(n)
-    # ZF (kernels.zf_layout, output), ZO (kernels.zo_layout)
-    f_u, f_E, f_ep, f_xh, f_xhd = 2 * n, 3 * n, 3 * n + 1, 4 * n + 1, 4 * n + 1 + R
-    z_t, z_e0 = 3 * n, 3 * n + 1
-    # the workspace's columns (:func:`_z_layout`)
-    zl = _z_layout(n, R)
+    oc = starts("ostage_C", n=n, R=R, m=m)  # the constants' array
+    o_A, o_B, o_Phi, o_Gu, o_Gy0, o_Gy1, o_L1, o_S, o_T, o_SD, o_c, o_ap, o_api, o_kap, o_So, o_To = (
+        oc[k] for k in ("A", "B", "Phi", "Gu", "Gy0", "Gy1", "L1", "S", "T", "SD", "c", "a_p", "a_pi", "kappa", "So",
+                        "To"))
+    o_par = oc["b1"]  # b1, b2, lim, h, alpha, beta, floor, e0decl, CAd
+    io = starts("IO", n=n)
+    c_uh, c_t, c_us, c_vi, c_mi, c_au, c_ls, c_rg, c_ne, c_mg = (
+        io[k] for k in ("u_h", "t", "u_sum", "viol", "min_inner", "all_uh", "law_state", "region", "n_events",
+                        "margin"))
+    zf, zo = starts("ZF", n=n, R=R), starts("ZO", n=n)
+    f_u, f_E, f_ep, f_xh, f_xhd = zf["u_prev"], zf["E"], zf["e_p"], zf["xh"], zf["xhd"]
+    z_x, z_y, z_t, z_e0 = zo["x_hat"], zo["y_prev"], zo["t"], zo["e0_bound"]
+    zi, zb = starts("ZI", n_obs=0), starts("ZB", R=R)
+    z_auth, z_act, z_fresh = zi["authority"], zb["active"], zb["fresh"]
+    z_iv, z_en, z_fb = zb["step_intervened"], zb["step_engaged"], zb["step_fallback"]
+    zl = starts("ostage_Z", n=n, R=R)  # the workspace's columns
     w_xs, w_xh, w_xl, w_xn, w_yp, w_up, w_uh, w_ep, w_vc, w_xr, w_xdr, w_act = (
         zl[k] for k in ("xs", "xh", "xl", "xn", "yp", "up", "uh", "ep", "vc", "xr", "xdr", "act"))
     w_tob, w_e0, w_ok, w_vi, w_mi, w_mg, w_t, w_E, w_ex0, w_ex1, w_ex2 = (
         zl[k] for k in ("tob", "e0", "ok", "vi", "mi", "mg", "t", "E", "ex0", "ex1", "ex2"))
     INF = math.inf
 
-    @njit(**kn.JIT)
+    @njit(**JIT)
     def stage(C, NU, X, IO, ZF, ZI, ZB, ZO, envs, K, Z, rest, cand):
         b1, b2, lim, h = C[o_par], C[o_par + 1], C[o_par + 2], C[o_par + 3]
         alpha, beta, floor, e0d, CAd = C[o_par + 4], C[o_par + 5], C[o_par + 6], C[o_par + 7], C[o_par + 8]
@@ -100,7 +93,7 @@ def output_stage_kernel(n: int, R: int, m: int) -> Callable:
         nc = 0
         for ii in range(envs.shape[0]):
             i = envs[ii]
-            if ZI[i, 0] >= 0 or ZB[i, R + 3]:  # the controller in authority, or a fresh episode
+            if ZI[i, z_auth] >= 0 or ZB[i, z_fresh]:  # the controller in authority, or a fresh episode
                 rest[n_rest] = i
                 n_rest += 1
                 continue
@@ -109,13 +102,13 @@ def output_stage_kernel(n: int, R: int, m: int) -> Callable:
             nc += 1
             for c in range(n2):
                 Z[q, w_xs + c] = X[i, c]
-                Z[q, w_xh + c] = ZO[i, c]
+                Z[q, w_xh + c] = ZO[i, z_x + c]
             for c in range(n):
-                Z[q, w_yp + c] = ZO[i, n2 + c]
+                Z[q, w_yp + c] = ZO[i, z_y + c]
                 Z[q, w_up + c] = ZF[i, f_u + c]
                 Z[q, w_uh + c] = IO[i, c_uh + c]
             for j in range(R):
-                Z[q, w_act + j] = 1.0 if ZB[i, j] else 0.0
+                Z[q, w_act + j] = 1.0 if ZB[i, z_act + j] else 0.0
             Z[q, w_tob] = ZO[i, z_t]
             Z[q, w_e0] = ZO[i, z_e0]
             Z[q, w_ok] = 1.0
@@ -195,7 +188,7 @@ def output_stage_kernel(n: int, R: int, m: int) -> Callable:
                     xd = s1 - beta * Ec
                     Z[q, w_xr + j] = x
                     Z[q, w_xdr + j] = xd
-                    # kn._danger(x, xd, b1) on an active row, without branches (the same value)
+                    # row_in_danger(x, xd, b1) on an active row, without branches (the same value)
                     if (Z[q, w_act + j] > 0.0) & (x >= -b1) & ((x >= 0.0) | ((xd + 1.0 / b1) * (x + b1) >= 1.0)):
                         good = 0.0
                 # 3. u_h's next state from x̂, certified with the output budget (t_p, t_π)
@@ -263,9 +256,9 @@ def output_stage_kernel(n: int, R: int, m: int) -> Callable:
                 continue
             for c in range(n2):
                 X[i, c] = Z[q, w_xs + c]
-                ZO[i, c] = Z[q, w_xh + c]
+                ZO[i, z_x + c] = Z[q, w_xh + c]
             for c in range(n):
-                ZO[i, n2 + c] = Z[q, w_yp + c]
+                ZO[i, z_y + c] = Z[q, w_yp + c]
                 ZF[i, f_u + c] = Z[q, w_up + c]
                 ZF[i, f_ep + c] = Z[q, w_ep + c]
             ZO[i, z_t] = Z[q, w_tob]
@@ -277,9 +270,9 @@ def output_stage_kernel(n: int, R: int, m: int) -> Callable:
                 xd = Z[q, w_xdr + j]
                 ZF[i, f_xh + j] = x
                 ZF[i, f_xhd + j] = xd
-                danger = danger or (kn._danger(x, xd, b1) and ZB[i, j])
-                safe = safe and (kn._safe(x, xd, b2) or not ZB[i, j])
-            ZB[i, R] = ZB[i, R + 1] = ZB[i, R + 2] = False  # no intervention, engagement, fallback
+                danger = danger or (row_in_danger(x, xd, b1) and ZB[i, z_act + j])
+                safe = safe and (row_safe(x, xd, b2) or not ZB[i, z_act + j])
+            ZB[i, z_iv] = ZB[i, z_en] = ZB[i, z_fb] = False  # no intervention, engagement, fallback
             for c in range(n):
                 su = 0.0
                 u = Z[q, w_up + c]
@@ -299,22 +292,6 @@ def output_stage_kernel(n: int, R: int, m: int) -> Callable:
 
     _KERNELS[key] = stage
     return stage
-
-
-def _z_layout(n: int, R: int) -> dict[str, int]:
-    """The columns of :func:`output_stage_kernel`'s workspace ``Z`` (one row per candidate env):
-    the plant, the estimate x̂, the state at the last period's start, a scratch state (``2n``
-    each); the previous sample, u_prev, u_h, e_p, p̂' (``n`` each); the tightened rows x̂, x̂' and
-    the active rows (``R`` each; 1.0 / 0.0); then scalars: t_ob, e0, ok, the violation count, the
-    least and the last margin, t, E and e^{-β t} at the period's start, end and after. ``_width``:
-    the row's length."""
-    widths = dict(xs=2 * n, xh=2 * n, xl=2 * n, xn=2 * n, yp=n, up=n, uh=n, ep=n, vc=n, xr=R, xdr=R, act=R)
-    widths.update(dict.fromkeys(("tob", "e0", "ok", "vi", "mi", "mg", "t", "E", "ex0", "ex1", "ex2"), 1))
-    out, o = {}, 0
-    for k, w in widths.items():
-        out[k], o = o, o + w
-    out["_width"] = o
-    return out
 
 
 class OutputPassStage(SingleEntry):
@@ -340,7 +317,7 @@ class OutputPassStage(SingleEntry):
         N = step.num_envs
         self.rest = np.zeros(N, dtype=np.int64)
         self.cand = np.zeros(N, dtype=np.int64)
-        self.Z = np.zeros((N, _z_layout(n, R)["_width"]))
+        self.Z = np.zeros((N, starts("ostage_Z", n=n, R=R)["_width"]))
 
     @classmethod
     def build(cls, step: Any, env: Any, law: Any) -> "OutputPassStage | None":
@@ -358,6 +335,6 @@ class OutputPassStage(SingleEntry):
         return self.rest[:k]
 
     def _arguments(self) -> tuple[tuple, tuple]:
-        """The kernel's arguments before and after ``X``, for all the envs (:class:`.pass_stage.SingleEntry`)."""
+        """The kernel's arguments before and after ``X``, for all the envs (:class:`.entry.SingleEntry`)."""
         s = self.step
         return (self.constants, self.NU), (s.IO, s.ZF, s.ZI, s.ZB, s.ZO, s.all_envs, s.K, self.Z, self.rest, self.cand)

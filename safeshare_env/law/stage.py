@@ -30,20 +30,13 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-from . import kernels as kn
-from .compiled import _entry_point
+from .entry import SingleEntry
+from .layout import JIT, starts
+from .regions import row_in_danger, row_safe
 
-__all__ = ["PassStage", "SingleEntry", "io_columns", "stage_kernel"]
+__all__ = ["PassStage", "stage_kernel"]
 
 _KERNELS: dict[tuple[int, int, int], Callable] = {}
-
-
-def io_columns(n: int) -> tuple[int, ...]:
-    """The kernels' ``IO`` columns (:func:`.kernels.io_layout`) as plain ints, for the stages'
-    closures: ``u_h, t, u_sum, viol, min_inner, all_uh, law_state, region, n_events, margin``."""
-    io = kn.io_layout(n)
-    keys = ("u_h", "t", "u_sum", "viol", "min_inner", "all_uh", "law_state", "region", "n_events", "margin")
-    return tuple(io[k].start for k in keys)
 
 
 def stage_kernel(n: int, R: int, m: int) -> Callable:
@@ -69,27 +62,25 @@ def stage_kernel(n: int, R: int, m: int) -> Callable:
         return _KERNELS[key]
     n2 = 2 * n
     filtered = R > 0
-    # offsets in the constants' tuple
-    o_A, o_B = 0, n2 * n2
-    o_S = o_B + n2 * n
-    o_T = o_S + R * n
-    o_SD = o_T + R
-    o_So = o_SD + R * n
-    o_To = o_So + m * n
-    o_b1 = o_To + m
-    o_lim, o_h, o_b2, o_dl = o_b1 + 1, o_b1 + 2, o_b1 + 3, o_b1 + 4
-    c_uh, c_t, c_us, c_vi, c_mi, c_au, _, c_rg, c_ne, c_mg = io_columns(n)
-    # workspace rows
-    z_u = 2 * n2
-    z_ok, z_vi, z_mi, z_t = z_u + n, z_u + n + 1, z_u + n + 2, z_u + n + 3
+    oc = starts("stage_C", n=n, R=R, m=m)  # offsets in the constants' tuple
+    o_A, o_B, o_S, o_T, o_SD, o_So, o_To = (oc[k] for k in ("A", "B", "S", "T", "SD", "So", "To"))
+    o_b1, o_lim, o_h, o_b2, o_dl = (oc[k] for k in ("b1", "lim", "h", "b2", "delta"))
+    io = starts("IO", n=n)
+    c_uh, c_t, c_us, c_vi, c_mi, c_au, c_rg, c_ne, c_mg = (
+        io[k] for k in ("u_h", "t", "u_sum", "viol", "min_inner", "all_uh", "region", "n_events", "margin"))
+    zi, zb = starts("ZI", n_obs=0), starts("ZB", R=R)
+    z_auth, z_act, z_iv, z_en, z_fb = zi["authority"], zb["active"], zb["step_intervened"], zb["step_engaged"], zb[
+        "step_fallback"]
+    zw = starts("stage_Z", n=n)  # workspace rows
+    z_xa, z_xb, z_u, z_ok, z_vi, z_mi, z_t = (zw[k] for k in ("xa", "xb", "u", "ok", "viol", "mi", "t"))
     INF = math.inf
 
-    @njit(**kn.JIT)
+    @njit(**JIT)
     def stage(C, FB, X, IO, ZI, ZB, envs, K, Z, rest, near):
         ne = envs.shape[0]
         b1, lim, h, b2, delta = C[o_b1], C[o_lim], C[o_h], C[o_b2], C[o_dl]
-        xa = Z[0:n2]
-        xb = Z[n2 : 2 * n2]
+        xa = Z[z_xa : z_xa + n2]
+        xb = Z[z_xb : z_xb + n2]
         u = Z[z_u : z_u + n]
         ok = Z[z_ok]
         viol = Z[z_vi]
@@ -102,7 +93,7 @@ def stage_kernel(n: int, R: int, m: int) -> Callable:
                 xa[c, ii] = X[i, c]
             for c in range(n):
                 u[c, ii] = IO[i, c_uh + c]
-            ok[ii] = 1.0 if (not filtered or ZI[i, 0] < 0) else 0.0
+            ok[ii] = 1.0 if (not filtered or ZI[i, z_auth] < 0) else 0.0
             viol[ii] = 0.0
             mi[ii] = INF
             tt[ii] = IO[i, c_t]
@@ -166,7 +157,7 @@ def stage_kernel(n: int, R: int, m: int) -> Callable:
                             s0 += C[o_S + j * n + c] * src[c, ii]
                             s1 += C[o_S + j * n + c] * src[n + c, ii]
                         x = s0 + C[o_T + j]
-                        # kn._danger(x, s1, b1) without branches (the same value, NaN included)
+                        # row_in_danger(x, s1, b1) without branches (the same value, NaN included)
                         if (x >= -b1) & ((x >= 0.0) | ((s1 + 1.0 / b1) * (x + b1) >= 1.0)):
                             bad = 1.0
                         # x_{k+1} certified with room to spare: rows of p and of π within lim
@@ -222,7 +213,7 @@ def stage_kernel(n: int, R: int, m: int) -> Callable:
                 worst = max(worst, s + C[o_To + j])
             IO[i, c_mg] = -worst
             if filtered:
-                ZB[i, R] = ZB[i, R + 1] = ZB[i, R + 2] = False  # no intervention, engagement, fallback
+                ZB[i, z_iv] = ZB[i, z_en] = ZB[i, z_fb] = False  # no intervention, engagement, fallback
                 # the end region, as :func:`.kernels._region_state` on a convex set with the guard
                 danger = False
                 safe = True
@@ -236,8 +227,8 @@ def stage_kernel(n: int, R: int, m: int) -> Callable:
                         s1 += C[o_S + j * n + c] * fin[n + c, ii]
                         s2 += C[o_SD + j * n + c] * fin[n + c, ii]
                     x = s0 + C[o_T + j]
-                    danger = danger or kn._danger(x, s1, b1)
-                    safe = safe and kn._safe(x, s1, b2)
+                    danger = danger or row_in_danger(x, s1, b1)
+                    safe = safe and row_safe(x, s1, b2)
                     worst = max(worst, max(x, s2 + x))
                 cert = -worst >= delta
                 danger = danger or not cert
@@ -249,55 +240,6 @@ def stage_kernel(n: int, R: int, m: int) -> Callable:
 
     _KERNELS[key] = stage
     return stage
-
-
-class SingleEntry:
-    """:meth:`run_all` for a stage (``kernel`` and :meth:`_arguments`): the single env's call.
-
-    After the first call the kernel is entered through its compiled overload for these argument
-    types (:func:`.compiled._entry_point`), without the dispatcher's typing of its arguments
-    (about half the cost of the call at ``n = 2``: measured 1.07 -> 0.57 us for the output
-    stage); the arguments' types never change here. The entry point and the arguments are not
-    pickled (nor copied): they are rebuilt on the first call.
-    """
-
-    kernel: Callable
-    _entry: Any = None
-    _head: tuple = ()
-    _tail: tuple = ()
-
-    def _arguments(self) -> tuple[tuple, tuple]:
-        raise NotImplementedError
-
-    def run_all(self, X: NDArray) -> int:
-        """The stage on all the envs: the number left to the full kernel (in ``rest``). ``X`` must
-        be ``(num_envs, 2n)`` C-order float64."""
-        entry = self._entry
-        if entry is not None:
-            return entry(*self._head, X, *self._tail)
-        self._head, self._tail = self._arguments()
-        args = (*self._head, X, *self._tail)
-        k = self.kernel(*args)
-        self._entry = _entry_point(self.kernel, args)
-        return k
-
-    def __getstate__(self) -> dict[str, Any]:
-        state = self.__dict__.copy()
-        for k in ("_entry", "_head", "_tail"):
-            state.pop(k, None)
-        return state
-
-    def __deepcopy__(self, memo: dict) -> "SingleEntry":
-        """A copy with its own buffers and the same compiled kernel (stateless: a deep copy of a
-        numba dispatcher serialises its function, about 1.7 ms, most of a copied env's cost)."""
-        new = object.__new__(type(self))
-        memo[id(self)] = new
-        state = self.__getstate__()
-        kernel = state.pop("kernel", None)
-        new.__dict__.update(copy.deepcopy(state, memo))
-        if kernel is not None:
-            new.kernel = kernel
-        return new
 
 
 class PassStage(SingleEntry):
@@ -365,10 +307,6 @@ class PassStage(SingleEntry):
         h = env.control_dt
         if law is None:
             return cls(step, h, env._Ad, env._Bd, env.set.outer.S, env.set.outer.T, None, None, None, 0.0, 0.0, 0.0)
-        if law.measurement == "output":
-            from .output_stage import OutputPassStage
-
-            return OutputPassStage.build(step, env, law)
         same_model = np.array_equal(env._Ad, law._Ad) and np.array_equal(env._Bd, law._Bd)
         if law.measurement != "state" or law._obstacle_rows or not law._guard or not same_model:
             return None

@@ -1,0 +1,139 @@
+r"""The backstepping controller (9) and the Lyapunov function (13) of a group, and the choice of group in (14)."""
+
+from __future__ import annotations
+
+import math
+
+from numba import njit
+
+from .layout import INF, JIT
+
+#: the barrier's clamp: a row at or beyond its boundary counts as ``-X_FLOOR`` (the emergency path)
+X_FLOOR = 1e-9
+
+
+# -- the controller (9) and the Lyapunov function (13) ----------------------------------------
+@njit(**JIT)
+def backstepping_acceleration(Sg, Si, x, xd, v, x_r, xr_d, xr_dd, eta, off, off_d, has_off, rowc, a, wk):
+    r"""Commanded acceleration of (9), corrected, for one group (``n`` rows), into ``a``.
+
+    ``rho = x / x_r``, ``z = log rho``, ``v* = S^-1 (z + rho x_r' - o)``, ``w = p' - v*``,
+    ``z' = x'/x - x_r'/x_r``, ``a* = S^-1 (z' + rho z' x_r' + rho x_r'' - o')``, and
+    ``p''_cmd = a* - eta w - S^-1 (z / x)`` (row coordinates) or ``- S^T (z / x)`` ((9) as
+    corrected); ``o, o'`` the output-feedback shifts of (11). Rows at the boundary are clamped to
+    ``-X_FLOOR`` (the emergency path).
+    """
+    n = x.shape[0]
+    xs = wk[0:n]
+    rho = wk[n : 2 * n]
+    z = wk[2 * n : 3 * n]
+    tgt = wk[3 * n : 4 * n]
+    acc = wk[4 * n : 5 * n]
+    zx = wk[5 * n : 6 * n]
+    for j in range(n):
+        xs[j] = min(x[j], -X_FLOOR)
+        rho[j] = xs[j] / x_r[j]
+        z[j] = math.log(rho[j])
+        tgt[j] = z[j] + rho[j] * xr_d[j]
+        if has_off:
+            tgt[j] = tgt[j] - off[j]
+        zd = xd[j] / xs[j] - xr_d[j] / x_r[j]
+        acc[j] = zd + rho[j] * zd * xr_d[j] + rho[j] * xr_dd[j]
+        if has_off:
+            acc[j] = acc[j] - off_d[j]
+        zx[j] = z[j] / xs[j]
+    for i in range(n):
+        vs = 0.0
+        ast = 0.0
+        bar = 0.0
+        for j in range(n):
+            vs += Si[i, j] * tgt[j]
+            ast += Si[i, j] * acc[j]
+            bar += (Si[i, j] if rowc else Sg[j, i]) * zx[j]
+        a[i] = (ast - eta * (v[i] - vs)) - bar
+
+
+@njit(**JIT)
+def group_lyapunov(Sg, Si, x, v, x_r, xr_d, rowc, wk):
+    """(13) ``L = (|z|^2 + |W|^2) / 2`` of one group, ``W = S (v - v*)`` (row coordinates) or
+    ``v - v*``; ``inf`` when a row is at or beyond its boundary."""
+    n = x.shape[0]
+    z = wk[0:n]
+    tgt = wk[n : 2 * n]
+    w = wk[2 * n : 3 * n]
+    ok = True
+    Lz = 0.0
+    for j in range(n):
+        rho = x[j] / x_r[j]
+        if not rho > 0.0:
+            ok = False
+            z[j] = 0.0
+        else:
+            z[j] = math.log(rho)
+        tgt[j] = z[j] + rho * xr_d[j]
+        Lz += z[j] * z[j]
+    for i in range(n):
+        vs = 0.0
+        for j in range(n):
+            vs += Si[i, j] * tgt[j]
+        w[i] = v[i] - vs
+    Lw = 0.0
+    for i in range(n):
+        wi = w[i]
+        if rowc:
+            wi = 0.0
+            for j in range(n):
+                wi += Sg[i, j] * w[j]
+        Lw += wi * wi
+    if not ok:
+        return INF
+    return 0.5 * (Lz + Lw)
+
+
+@njit(**JIT)
+def select_group(x, v, x_r, xr_d, danger, safe, active, gS, gSi, groups, member, group_ok, b2, rowc, n, R, G,
+                  wk, wi):
+    """(14): among the eligible groups (all rows in the local set, well conditioned) of best
+    lexicographic cover -- rows in danger, then other non-safe rows, then rows within ``b2`` --
+    the one of least ``L`` (13); if every ``L`` is infinite, the first of best cover."""
+    base = R + 1
+    best_score = -2
+    scores = wi[0:G]
+    for gi in range(G):
+        eligible = group_ok[gi] != 0
+        for c in range(n):
+            eligible = eligible and active[groups[gi, c]]
+        if not eligible:
+            scores[gi] = -1
+        else:
+            cd = 0
+            cu = 0
+            cn = 0
+            for j in range(R):
+                if member[gi, j] != 0:
+                    cd += danger[j]
+                    cu += not safe[j]
+                    cn += x[j] > -b2
+            scores[gi] = (cd * base + cu) * base + cn
+        best_score = max(best_score, scores[gi])
+    xg = wk[0:n]
+    xrg = wk[n : 2 * n]
+    xrdg = wk[2 * n : 3 * n]
+    best_L = INF
+    best_g = -1
+    first = -1
+    for gi in range(G):
+        if scores[gi] != best_score:
+            continue
+        if first < 0:
+            first = gi
+        for c in range(n):
+            j = groups[gi, c]
+            xg[c] = x[j]
+            xrg[c] = x_r[j]
+            xrdg[c] = xr_d[j]
+        L = group_lyapunov(gS[gi * n : (gi + 1) * n], gSi[gi * n : (gi + 1) * n], xg, v, xrg, xrdg, rowc, wk[3 * n :])
+        if L < best_L:
+            best_L = L
+            best_g = gi
+    return best_g if best_g >= 0 else first

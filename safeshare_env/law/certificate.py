@@ -1,0 +1,196 @@
+r"""The sampled-data certificate: the next sample certified, the largest certified step toward (9), the pass-through test and the predictive release."""
+
+from __future__ import annotations
+
+import math
+
+from numba import njit
+
+from .layout import JIT
+
+from .regions import row_in_danger
+
+# -- the certificate ----------------------------------------------------------------------------
+@njit(**JIT)
+def next_certified(y, u, active, S, T, SD, Ad, Bd, tp, tpi, delta, xn):
+    """The certificate's common case: the next state ``A_d y + B_d u`` (into ``xn``) has every
+    active row of ``p`` and of ``π`` within ``-delta (1 + 1e-6)`` (plus the tightening ``tp``,
+    ``tpi``): 1e-6 delta beyond the full test of :func:`certified_limit`, far more than rounding, so this
+    shortcut never decides differently from it."""
+    R, n = S.shape
+    n2 = 2 * n
+    for r in range(n2):
+        s = 0.0
+        for c in range(n2):
+            s += Ad[r, c] * y[c]
+        su = 0.0
+        for c in range(n):
+            su += Bd[r, c] * u[c]
+        xn[r] = s + su
+    for j in range(R):
+        if not active[j]:
+            continue
+        xp = 0.0
+        for c in range(n):
+            xp += S[j, c] * xn[c]
+        xp += T[j]
+        xpi = 0.0
+        for c in range(n):
+            xpi += SD[j, c] * xn[n + c]
+        xpi += xp
+        if not max(xp + tp[j], xpi + tpi[j]) <= -delta * (1.0 + 1e-6):
+            return False
+    return True
+
+
+@njit(**JIT)
+def certified_limit(y, u_nom, active, S, T, SD, Ad, Bd, F, SpA, SpiA, SpB, SpiB, delta, tp, tpi, rp, rpi, has_relax,
+           u_out, blocked, wk):
+    r"""Largest ``θ ∈ [0, 1]`` with ``u_b + θ (u_nom - u_b)`` certified at the next sample
+    (:meth:`.certificate.BrakingCertificate.limit`); writes the input to ``u_out`` and the rows
+    that limit ``θ`` below 1 to ``blocked``; returns ``θ``.
+
+    The next state's rows of ``p`` and of the stopping point ``π = p + D v`` are affine in ``θ``;
+    a row passes at ``θ = 1`` when within ``-delta``, otherwise on ``[0, (lim - r_b)/slope]``
+    (``lim = -delta (1 + 1e-7)``); output feedback adds a tightening ``tp, tpi`` to the absolute
+    test and the relative test ``slope θ <= rp`` (``rpi``).
+    """
+    R, n = S.shape
+    n2 = 2 * n
+    finite = True
+    for i in range(n):
+        if not math.isfinite(u_nom[i]):
+            finite = False
+    for j in range(R):
+        blocked[j] = False
+    if finite and next_certified(y, u_nom, active, S, T, SD, Ad, Bd, tp, tpi, delta, wk[0:n2]):
+        # the common case first: u_nom certified with room to spare
+        for i in range(n):
+            u_out[i] = u_nom[i]
+        return 1.0
+    ub = wk[n2 : n2 + n]
+    du = wk[n2 + n : n2 + 2 * n]
+    for i in range(n):
+        s = 0.0
+        for c in range(n2):
+            s += F[i, c] * y[c]
+        ub[i] = s
+        du[i] = u_nom[i] - s if finite else 0.0
+    lim = -delta * (1.0 + 1e-7)
+    theta = 1.0
+    for k in range(2):
+        SA = SpA if k == 0 else SpiA
+        SB = SpB if k == 0 else SpiB
+        for j in range(R):
+            ry = 0.0
+            for c in range(n2):
+                ry += SA[j, c] * y[c]
+            ru = 0.0
+            sl = 0.0
+            for c in range(n):
+                ru += SB[j, c] * ub[c]
+                sl += SB[j, c] * du[c]
+            r_b = ((ry + ru) + T[j]) + (tp[j] if k == 0 else tpi[j])
+            r_1 = r_b + sl
+            if r_1 <= -delta:
+                th = 1.0
+            elif r_b <= lim:
+                th = (lim - r_b) / sl if sl > 0.0 else 1.0
+            else:
+                th = 0.0
+            if has_relax:
+                rk = rp[j] if k == 0 else rpi[j]
+                if rk >= 0.0:
+                    if sl <= rk:
+                        thr = 1.0
+                    else:
+                        thr = rk / sl if sl > 0.0 else 1.0
+                else:
+                    thr = 0.0
+                th = max(th, thr)
+            if active[j]:
+                th = min(max(th, 0.0), 1.0)
+            else:
+                th = 1.0
+            if th < 1.0:
+                blocked[j] = True
+            theta = min(theta, th)
+    if not finite:
+        theta = 0.0
+        for j in range(R):
+            blocked[j] = True
+    for i in range(n):
+        u_out[i] = u_nom[i] if theta >= 1.0 else ub[i] + theta * du[i]
+    return theta
+
+
+@njit(**JIT)
+def passes_through(auth, n_obs, x, xd, zb, ycert, u_h, S, T, SD, Ad, Bd, tp, tpi, b1, delta, xn):
+    """The law's pass-through decision, its common case only: the operator in authority on a
+    convex set, no row in danger (5), and ``u_h``'s next state certified with room to spare (the
+    first test of :func:`certified_limit`). True implies :func:`switch_period` returns ``u_s = u_h`` with no change
+    of state; False sends the period to :func:`switch_period`, which decides in full."""
+    if auth >= 0 or n_obs > 0:
+        return False
+    R, n = S.shape
+    for j in range(R):
+        if zb[j] and row_in_danger(x[j], xd[j], b1):
+            return False
+    for c in range(n):
+        if not math.isfinite(u_h[c]):
+            return False
+    return next_certified(ycert, u_h, zb, S, T, SD, Ad, Bd, tp, tpi, delta, xn)
+
+
+@njit(**JIT)
+def release_holds(y0, u_h, active, x, xd, S, T, SD, Ad, Bd, tp, tpi, b1, delta, H, wk):
+    r"""The predictive release: holding ``u_h`` from ``y0`` (the state, or the estimate), the
+    model's exact ZOH over the prediction stride, ``y_{k+1} = A_r y_k + B_r u_h`` (``Ad, Bd`` here),
+    gives samples ``y_1 .. y_H`` with no active row in danger (5) -- the rows shifted as the
+    current ones ``x, xd`` are -- and each certified (``s p + t + tp`` and ``s π + t + tpi`` within
+    ``-delta``)."""
+    R, n = S.shape
+    n2 = 2 * n
+    ya = wk[0:n2]
+    yb = wk[n2 : 2 * n2]
+    drive = wk[2 * n2 : 3 * n2]
+    off = wk[3 * n2 : 3 * n2 + R]
+    off_d = wk[3 * n2 + R : 3 * n2 + 2 * R]
+    for r in range(n2):
+        ya[r] = y0[r]
+        su = 0.0
+        for c in range(n):
+            su += Bd[r, c] * u_h[c]
+        drive[r] = su
+    for j in range(R):
+        xp = 0.0
+        xv = 0.0
+        for c in range(n):
+            xp += S[j, c] * y0[c]
+            xv += S[j, c] * y0[n + c]
+        off[j] = x[j] - (xp + T[j])
+        off_d[j] = xd[j] - xv
+    for _ in range(H):
+        for r in range(n2):
+            s = 0.0
+            for c in range(n2):
+                s += Ad[r, c] * ya[c]
+            yb[r] = s + drive[r]
+        for r in range(n2):
+            ya[r] = yb[r]
+        for j in range(R):
+            if not active[j]:
+                continue
+            xp = 0.0
+            xv = 0.0
+            xpi = 0.0
+            for c in range(n):
+                xp += S[j, c] * ya[c]
+                xv += S[j, c] * ya[n + c]
+                xpi += SD[j, c] * ya[n + c]
+            xp += T[j]
+            if row_in_danger(xp + off[j], xv + off_d[j], b1):
+                return False
+            if not max(xp + tp[j], (xp + xpi) + tpi[j]) <= -delta:
+                return False
+    return True

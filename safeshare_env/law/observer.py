@@ -1,0 +1,133 @@
+r"""Output feedback: the observer (10) in its exact discretisation, the error bound ``E(t)`` of (11)-(12) and the innovation check."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from .layout import (
+    D_R, D_n, D_n_nu, D_n_obs, F_Ad, F_Bd, F_CAdp, F_Gu, F_Gy0, F_Gy1, F_L1, F_Phi, F_S, F_T, F_a_p, F_a_pi,
+    F_c, F_g_p, F_g_pi, F_kappa, F_nu_gain, F_par, JIT, N_PAR, P_ALPHA, P_BETA, P_E0CAP, P_E0DECL, P_FLOOR, P_H,
+    ZB_FRESH, ZB_STEP_FALLBACK, ZF_E, ZF_E_P, ZF_U_PREV, ZF_XH, ZF_XHD, ZI_TOTAL_BOUND_FALLBACKS, ZO_E0_BOUND,
+    ZO_T, ZO_X_HAT, ZO_Y_PREV, col,
+)
+
+
+# -- output feedback: the observer (10), its bound and the innovation check -------------------------
+@njit(**JIT)
+def observe_period(CM, CV, CIM, CIV, DIM, i, y, ZF, ZI, ZB, ZO, p_hat, v_c, e_p, x, xd, off, off_d, tp, tpi, rp, rpi, wk):
+    r"""Close the previous period with the sample ``y`` (the innovation check, then
+    ``x̂+ = Φ x̂ + W B_d u + W J_0 y_k + W J_1 y_{k+1}``), then the law's inputs: the estimate,
+    ``p̂' = v̂ + L_1 e_p``, the rows tightened by ``E c`` (11), their offsets, and the
+    certificate's budget (:mod:`.output_feedback`)."""
+    n = DIM[D_n]
+    R = DIM[D_R]
+    n_obs = DIM[D_n_obs]
+    n2 = 2 * n
+    par = CV[F_par, :N_PAR]
+    h = par[P_H]
+    alpha, beta, floor = par[P_ALPHA], par[P_BETA], par[P_FLOOR]
+    zf_u = col(ZF_U_PREV, n, R, n_obs)
+    zf_E = col(ZF_E, n, R, n_obs)
+    zf_ep = col(ZF_E_P, n, R, n_obs)
+    zf_xh = col(ZF_XH, n, R, n_obs)
+    zf_xhd = col(ZF_XHD, n, R, n_obs)
+    zb_fresh = col(ZB_FRESH, n, R, n_obs)
+    zb_fb = col(ZB_STEP_FALLBACK, n, R, n_obs)
+    zi_fb = col(ZI_TOTAL_BOUND_FALLBACKS, n, R, n_obs)
+    o_x = col(ZO_X_HAT, n, R, n_obs)
+    o_y = col(ZO_Y_PREV, n, R, n_obs)
+    o_t = col(ZO_T, n, R, n_obs)
+    o_e0 = col(ZO_E0_BOUND, n, R, n_obs)
+    if not ZB[i, zb_fresh]:  # not fresh: the sample y closes the previous period
+        Ad = CM[F_Ad, : 2 * DIM[D_n], : 2 * DIM[D_n]]
+        Bd = CM[F_Bd, : 2 * DIM[D_n], :DIM[D_n]]
+        nu = 0.0
+        for r in range(n):
+            s = 0.0
+            for c in range(n2):
+                s += Ad[r, c] * ZO[i, o_x + c]
+            su = 0.0
+            for c in range(n):
+                su += Bd[r, c] * ZF[i, zf_u + c]
+            nu = max(nu, abs(y[r] - (s + su)))
+        nu_gain = CV[F_nu_gain, :DIM[D_n_nu]]
+        k = min(int(np.rint(ZO[i, o_t] / h)), DIM[D_n_nu] - 1)
+        gain = nu_gain[k]
+        e0 = ZO[i, o_e0]
+        E = alpha * math.exp(-beta * ZO[i, o_t]) * e0 + floor
+        bound = min(CV[F_CAdp, :1][0] * E, gain * e0 + floor)
+        if nu > bound * (1.0 + 1e-6) + 1e-12:
+            raised = max(2.0 * e0, 2.0 * nu / gain)
+            ZO[i, o_e0] = min(raised, par[P_E0CAP])
+            ZI[i, zi_fb] += 1
+            ZB[i, zb_fb] = True
+        Phi = CM[F_Phi, : 2 * DIM[D_n], : 2 * DIM[D_n]]
+        Gu = CM[F_Gu, : 2 * DIM[D_n], :DIM[D_n]]
+        Gy0 = CM[F_Gy0, : 2 * DIM[D_n], :DIM[D_n]]
+        Gy1 = CM[F_Gy1, : 2 * DIM[D_n], :DIM[D_n]]
+        xn = wk[0:n2]
+        for r in range(n2):
+            s0 = 0.0
+            for c in range(n2):
+                s0 += Phi[r, c] * ZO[i, o_x + c]
+            s1 = 0.0
+            s2 = 0.0
+            s3 = 0.0
+            for c in range(n):
+                s1 += Gu[r, c] * ZF[i, zf_u + c]
+                s2 += Gy0[r, c] * ZO[i, o_y + c]
+                s3 += Gy1[r, c] * y[c]
+            xn[r] = ((s0 + s1) + s2) + s3
+        for r in range(n2):
+            ZO[i, o_x + r] = xn[r]
+        for c in range(n):
+            ZO[i, o_y + c] = y[c]
+        ZO[i, o_t] += h
+    ZB[i, zb_fresh] = False
+    S = CM[F_S, :DIM[D_R], :DIM[D_n]]
+    T = CV[F_T, :DIM[D_R]]
+    cc = CV[F_c, :DIM[D_R]]
+    L1 = CM[F_L1, :DIM[D_n], :DIM[D_n]]
+    E = alpha * math.exp(-beta * ZO[i, o_t]) * ZO[i, o_e0] + floor
+    for c in range(n):
+        p_hat[c] = ZO[i, o_x + c]
+        e_p[c] = y[c] - ZO[i, o_x + c]
+    for r in range(n):
+        s = 0.0
+        for c in range(n):
+            s += L1[r, c] * e_p[c]
+        v_c[r] = ZO[i, o_x + n + r] + s
+    ZF[i, zf_E] = E
+    for c in range(n):
+        ZF[i, zf_ep + c] = e_p[c]
+    for j in range(R):
+        Ec = E * cc[j]
+        s0 = 0.0
+        s1 = 0.0
+        for c in range(n):
+            s0 += S[j, c] * p_hat[c]
+            s1 += S[j, c] * v_c[c]
+        x[j] = (s0 + T[j]) + Ec
+        xd[j] = s1 - beta * Ec
+        off[j] = -beta * Ec
+        off_d[j] = beta * beta * Ec
+        ZF[i, zf_xh + j] = x[j]
+        ZF[i, zf_xhd + j] = xd[j]
+    # the certificate's budget on the declared bound
+    t_ob = ZO[i, o_t]
+    e0d = par[P_E0DECL]
+    Ek = alpha * math.exp(-beta * t_ob) * e0d + floor
+    En = alpha * math.exp(-beta * (t_ob + h)) * e0d + floor
+    a_p = CV[F_a_p, :DIM[D_R]]
+    a_pi = CV[F_a_pi, :DIM[D_R]]
+    g_p = CV[F_g_p, :DIM[D_R]]
+    g_pi = CV[F_g_pi, :DIM[D_R]]
+    kap = CV[F_kappa, :DIM[D_R]]
+    for j in range(R):
+        tp[j] = a_p[j] * Ek + kap[j] * En
+        tpi[j] = a_pi[j] * Ek + kap[j] * En
+        rp[j] = kap[j] * (Ek - En) - g_p[j] * Ek
+        rpi[j] = kap[j] * (Ek - En) - g_pi[j] * Ek

@@ -1,0 +1,313 @@
+r"""The hysteresis switch (14): one inner period of the law for one env, the faces of the obstacles (Remark 1), the region at a step's end."""
+
+from __future__ import annotations
+
+from numba import njit
+
+from .layout import (
+    D_G, D_R, D_guard, D_n, D_n_obs, D_rowc, F_Ad, F_Ar, F_Bd, F_Br, F_F, F_Gm, F_Km, F_L2, F_M, F_S, F_SD,
+    F_SpA, F_SpB, F_SpiA, F_SpiB, F_T, F_gS, F_gSi, F_ihi, F_ilo, F_par, INF, I_group_ok, I_groups, I_member,
+    I_owner, JIT, NF, N_PAR, P_B1, P_B2, P_DELTA, P_DWELL, P_ETA, P_HYST, P_ISPD, P_RELEASE, P_RSAMPLES,
+    REL_DWELL, REL_PREDICTIVE, ZB_ACTIVE, ZB_STEP_ENGAGED, ZB_STEP_INTERVENED, ZF_P_D, ZF_V_D, ZI_AUTHORITY,
+    ZI_FACE, ZI_HELD, ZI_TOTAL_CONTROLLER_INNER_STEPS, ZI_TOTAL_EMERGENCIES, ZI_TOTAL_GUARD_FIRES,
+    ZI_TOTAL_INTERVENTIONS, col,
+)
+
+from .backstepping import backstepping_acceleration, select_group
+from .certificate import certified_limit, release_holds
+from .reference import reference_on_rows
+from .regions import row_in_danger, row_safe
+
+@njit(**JIT)
+def select_faces(score, owner, face, active, n_obs, hyst):
+    """Remark 1 (MATH.md): per obstacle keep the face of least ``score``; another face takes over
+    only when it beats the current one by ``hyst``."""
+    R = score.shape[0]
+    for k in range(n_obs):
+        best = -1
+        for j in range(R):
+            if owner[j] == k and (best < 0 or score[j] < score[best]):
+                best = j
+        cur = face[k]
+        if hyst > 0.0 and not score[best] < score[cur] - hyst:
+            best = cur
+        face[k] = best
+        for j in range(R):
+            if owner[j] == k:
+                active[j] = j == best
+
+
+# -- the switching law (14) ---------------------------------------------------------------------
+@njit(**JIT)
+def switch_period(CM, CV, CIM, CIV, DIM, i, t, p, v, x, xd, u_h, pd_ref, vd_ref, ad_ref, has_ref, ycert, tp, tpi, rp, rpi, output,
+         off, off_d, u_hat_v, e_p, ZF, ZI, ZB, EV, ne, u_s, wk, wb, wi):
+    r"""One inner period of the hysteresis law (14) for env ``i``: writes ``u_s``, returns the
+    number of events logged so far in this step (``ne``, updated).
+
+    ``p, v`` are the state (or the estimate and ``p̂'``), ``x, xd`` the rows ``S p + T``, ``S v``
+    (or the tightened ``x̂, x̂'``), ``ycert`` the state the certificate predicts from.
+    """
+    n = DIM[D_n]
+    R = DIM[D_R]
+    G = DIM[D_G]
+    n_obs = DIM[D_n_obs]
+    guard = DIM[D_guard] != 0
+    rowc = DIM[D_rowc] != 0
+    S = CM[F_S, :DIM[D_R], :DIM[D_n]]
+    T = CV[F_T, :DIM[D_R]]
+    gS = CM[F_gS, : DIM[D_G] * DIM[D_n], :DIM[D_n]]
+    gSi = CM[F_gSi, : DIM[D_G] * DIM[D_n], :DIM[D_n]]
+    par = CV[F_par, :N_PAR]
+    groups = CIM[I_groups - NF, :DIM[D_G], :DIM[D_n]]
+    member = CIM[I_member - NF, :DIM[D_G], :DIM[D_R]]
+    group_ok = CIV[I_group_ok - NF, :DIM[D_G]]
+    owner = CIV[I_owner - NF, :DIM[D_R]]
+    b1, b2, eta = par[P_B1], par[P_B2], par[P_ETA]
+    delta = par[P_DELTA]
+    Ad = CM[F_Ad, : 2 * DIM[D_n], : 2 * DIM[D_n]]
+    Bd = CM[F_Bd, : 2 * DIM[D_n], :DIM[D_n]]
+    SD = CM[F_SD, :DIM[D_R], :DIM[D_n]]
+    F = CM[F_F, :DIM[D_n], : 2 * DIM[D_n]]
+    SpA = CM[F_SpA, :DIM[D_R], : 2 * DIM[D_n]]
+    SpiA = CM[F_SpiA, :DIM[D_R], : 2 * DIM[D_n]]
+    SpB = CM[F_SpB, :DIM[D_R], :DIM[D_n]]
+    SpiB = CM[F_SpiB, :DIM[D_R], :DIM[D_n]]
+    c_auth = col(ZI_AUTHORITY, n, R, n_obs)
+    c_face = col(ZI_FACE, n, R, n_obs)
+    c_act = col(ZB_ACTIVE, n, R, n_obs)
+    c_int = col(ZI_TOTAL_INTERVENTIONS, n, R, n_obs)
+    c_ctl = col(ZI_TOTAL_CONTROLLER_INNER_STEPS, n, R, n_obs)
+    c_em = col(ZI_TOTAL_EMERGENCIES, n, R, n_obs)
+    c_gf = col(ZI_TOTAL_GUARD_FIRES, n, R, n_obs)
+    c_held = col(ZI_HELD, n, R, n_obs)
+    c_iv = col(ZB_STEP_INTERVENED, n, R, n_obs)
+    c_en = col(ZB_STEP_ENGAGED, n, R, n_obs)
+    c_pd = col(ZF_P_D, n, R, n_obs)
+    c_vd = col(ZF_V_D, n, R, n_obs)
+    active = ZB[i, c_act : c_act + R]
+    auth = ZI[i, c_auth]
+    # Remark 1: the local constraint set of an obstacle, chosen on the certificate's measure
+    score = wk[0:R]
+    ucert = wk[R : R + n]
+    x_r = wk[R + n : 2 * R + n]
+    xr_d = wk[2 * R + n : 3 * R + n]
+    xr_dd = wk[3 * R + n : 4 * R + n]
+    o = 4 * R + n
+    xg, xdg, xrg, xrdg, xrddg = wk[o : o + n], wk[o + n : o + 2 * n], wk[o + 2 * n : o + 3 * n], \
+        wk[o + 3 * n : o + 4 * n], wk[o + 4 * n : o + 5 * n]
+    og, odg, a, ac, unom = wk[o + 5 * n : o + 6 * n], wk[o + 6 * n : o + 7 * n], wk[o + 7 * n : o + 8 * n], \
+        wk[o + 8 * n : o + 9 * n], wk[o + 9 * n : o + 10 * n]
+    xs = wk[o + 10 * n : o + 12 * n]
+    rest = wk[o + 12 * n :]
+    danger = wb[0:R]
+    blocked = wb[R : 2 * R]
+    safe = wb[2 * R : 3 * R]
+    if n_obs > 0:
+        for j in range(R):
+            if guard:
+                xp = 0.0
+                for c in range(n):
+                    xp += S[j, c] * ycert[c]
+                xp += T[j]
+                xpi = 0.0
+                for c in range(n):
+                    xpi += SD[j, c] * ycert[n + c]
+                score[j] = max(xp, xpi + xp)
+            else:
+                score[j] = x[j]
+        select_faces(score, owner, ZI[i, c_face : c_face + n_obs], active, n_obs, par[P_HYST])
+    # danger (5), and the rows that u_h, held one period, would take out of the certified set
+    any_danger = False
+    for j in range(R):
+        danger[j] = row_in_danger(x[j], xd[j], b1) and active[j]
+    if guard:
+        certified_limit(ycert, u_h, active, S, T, SD, Ad, Bd, F, SpA, SpiA, SpB, SpiB, delta, tp, tpi, rp, rpi, output,
+               ucert, blocked, rest)
+        for j in range(R):
+            danger[j] = danger[j] or (blocked[j] and active[j])
+    for j in range(R):
+        any_danger = any_danger or danger[j]
+    if auth < 0 and not any_danger:  # the operator in authority, no danger: u_s = u_h exactly
+        for c in range(n):
+            u_s[c] = u_h[c]
+        return ne
+    for j in range(R):
+        safe[j] = row_safe(x[j], xd[j], b2) or not active[j]
+    g = auth if auth >= 0 else 0
+    ctrl = auth >= 0
+    # group i -> operator: the state in R_s^i, no row in danger (u_h keeps it certified)
+    release = ctrl and not any_danger
+    if release:
+        for c in range(n):
+            release = release and safe[groups[g, c]]
+    uncovered = False
+    for j in range(R):
+        uncovered = uncovered or (danger[j] and member[g, j] == 0)
+    need = any_danger and (not ctrl or uncovered)
+    if n_obs > 0 and ctrl:  # the group in authority left the local constraint set
+        stale = False
+        for c in range(n):
+            stale = stale or not active[groups[g, c]]
+        release = release and not stale
+        need = need or stale
+    # the release rule: (14) as published, or a stricter hand-back (shared_control docstring)
+    if release and par[P_RELEASE] == REL_DWELL:
+        release = ZI[i, c_held] >= par[P_DWELL]
+    elif release and par[P_RELEASE] == REL_PREDICTIVE:
+        Ar = CM[F_Ar, : 2 * DIM[D_n], : 2 * DIM[D_n]]
+        Br = CM[F_Br, : 2 * DIM[D_n], :DIM[D_n]]
+        release = release_holds(ycert, u_h, active, x, xd, S, T, SD, Ar, Br, tp, tpi, b1, delta,
+                                 int(par[P_RSAMPLES]), rest)
+    if need:
+        if not has_ref and not ctrl:  # free driving: the intent starts from the state at engagement
+            for c in range(n):
+                ZF[i, c_pd + c] = p[c]
+                ZF[i, c_vd + c] = v[c]
+        reference_on_rows(CM, CV, CIM, CIV, DIM, i, u_h, pd_ref, vd_ref, ad_ref, has_ref, ZF, x_r, xr_d, xr_dd, rest)
+        new_g = select_group(x, v, x_r, xr_d, danger, safe, active, gS, gSi, groups, member, group_ok, b2,
+                              rowc, n, R, G, rest, wi)
+        EV[i, ne, 0] = t
+        EV[i, ne, 1] = 0.0 if not ctrl else 1.0
+        EV[i, ne, 2] = new_g
+        for j in range(R):
+            EV[i, ne, 3 + j] = 1.0 if danger[j] else 0.0
+        ne += 1
+        if not ctrl:
+            ZI[i, c_int] += 1
+            ZI[i, c_held] = 0  # controller periods since the engagement
+            ZB[i, c_en] = True
+        ZI[i, c_auth] = new_g
+    elif release:
+        EV[i, ne, 0] = t
+        EV[i, ne, 1] = 2.0
+        EV[i, ne, 2] = -1.0
+        for j in range(R):
+            EV[i, ne, 3 + j] = 0.0
+        ne += 1
+        ZI[i, c_auth] = -1
+    auth = ZI[i, c_auth]
+    if auth < 0:
+        for c in range(n):
+            u_s[c] = u_h[c]
+        return ne
+    # the backstepping controller (9) of the group in authority
+    if not need:
+        reference_on_rows(CM, CV, CIM, CIV, DIM, i, u_h, pd_ref, vd_ref, ad_ref, has_ref, ZF, x_r, xr_d, xr_dd, rest)
+    rows = groups[auth]
+    for c in range(n):
+        j = rows[c]
+        xg[c] = x[j]
+        xdg[c] = xd[j]
+        xrg[c] = x_r[j]
+        xrdg[c] = xr_d[j]
+        xrddg[c] = xr_dd[j]
+        if output:
+            og[c] = off[j]
+            odg[c] = off_d[j]
+    backstepping_acceleration(gS[auth * n : (auth + 1) * n], gSi[auth * n : (auth + 1) * n], xg, xdg, v, xrg, xrdg, xrddg,
+                  eta, og, odg, output, rowc, a, rest)
+    # the input that realises it: u = M a + K p' + G p (output: M (a - L2 e_p) + K v̂ + G p̂)
+    Mm = CM[F_M, :DIM[D_n], :DIM[D_n]]
+    Km = CM[F_Km, :DIM[D_n], :DIM[D_n]]
+    Gm = CM[F_Gm, :DIM[D_n], :DIM[D_n]]
+    if output:
+        L2 = CM[F_L2, :DIM[D_n], :DIM[D_n]]
+        for r in range(n):
+            s = 0.0
+            for c in range(n):
+                s += L2[r, c] * e_p[c]
+            ac[r] = a[r] - s
+    else:
+        for r in range(n):
+            ac[r] = a[r]
+    vv = u_hat_v if output else v
+    for r in range(n):
+        s1 = 0.0
+        s2 = 0.0
+        s3 = 0.0
+        for c in range(n):
+            s1 += Mm[r, c] * ac[c]
+            s2 += Km[r, c] * vv[c]
+            s3 += Gm[r, c] * p[c]
+        unom[r] = (s1 + s2) + s3
+    if guard:  # the largest step from the brake toward (9) that stays certified
+        theta = certified_limit(ycert, unom, active, S, T, SD, Ad, Bd, F, SpA, SpiA, SpB, SpiB, delta, tp, tpi, rp, rpi,
+                       output, u_s, blocked, rest)
+        if theta < 1.0:
+            ZI[i, c_gf] += 1
+    else:
+        for c in range(n):
+            u_s[c] = unom[c]
+    ZB[i, c_iv] = True
+    ZI[i, c_ctl] += 1
+    ZI[i, c_held] += 1  # controller periods since the engagement
+    emerg = False
+    for j in range(R):
+        emerg = emerg or (x[j] >= 0.0 and active[j])
+    if emerg:
+        ZI[i, c_em] += 1
+    if not has_ref:  # the free-running intent under u_h, exact ZOH of the nominal model, in a box
+        ilo = CV[F_ilo, :DIM[D_n]]
+        ihi = CV[F_ihi, :DIM[D_n]]
+        spd = par[P_ISPD]
+        for r in range(2 * n):
+            s = 0.0
+            for c in range(2 * n):
+                s += Ad[r, c] * ZF[i, c_pd + c]
+            su = 0.0
+            for c in range(n):
+                su += Bd[r, c] * u_h[c]
+            xs[r] = s + su
+        for c in range(n):
+            ZF[i, c_pd + c] = min(max(xs[c], ilo[c]), ihi[c])
+            ZF[i, c_vd + c] = min(max(xs[n + c], -spd), spd)
+    return ne
+
+
+@njit(**JIT)
+def end_region_state(CM, CV, CIM, CIV, DIM, i, y, ZI, ZB, wk):
+    """Region of the state ``y`` on the faces ``y`` selects: danger if a row is in danger (5) or
+    the state is not certified, safe if every row is safe and it is."""
+    n = DIM[D_n]
+    R = DIM[D_R]
+    n_obs = DIM[D_n_obs]
+    guard = DIM[D_guard] != 0
+    S = CM[F_S, :DIM[D_R], :DIM[D_n]]
+    T = CV[F_T, :DIM[D_R]]
+    SD = CM[F_SD, :DIM[D_R], :DIM[D_n]]
+    par = CV[F_par, :N_PAR]
+    c_auth = col(ZI_AUTHORITY, n, R, n_obs)
+    c_face = col(ZI_FACE, n, R, n_obs)
+    c_act = col(ZB_ACTIVE, n, R, n_obs)
+    active = ZB[i, c_act : c_act + R]
+    x = wk[0:R]
+    xd = wk[R : 2 * R]
+    score = wk[2 * R : 3 * R]
+    for j in range(R):
+        s0 = 0.0
+        s1 = 0.0
+        s2 = 0.0
+        for c in range(n):
+            s0 += S[j, c] * y[c]
+            s1 += S[j, c] * y[n + c]
+            s2 += SD[j, c] * y[n + c]
+        x[j] = s0 + T[j]
+        xd[j] = s1
+        score[j] = max(x[j], s2 + x[j]) if guard else x[j]
+    if n_obs > 0:
+        owner = CIV[I_owner - NF, :DIM[D_R]]
+        select_faces(score, owner, ZI[i, c_face : c_face + n_obs], active, n_obs, par[P_HYST])
+    danger = False
+    safe = True
+    worst = -INF
+    for j in range(R):
+        if not active[j]:
+            continue
+        danger = danger or row_in_danger(x[j], xd[j], par[P_B1])
+        safe = safe and row_safe(x[j], xd[j], par[P_B2])
+        worst = max(worst, score[j])
+    if guard:
+        cert = -worst >= par[P_DELTA]
+        danger = danger or not cert
+        safe = safe and cert
+    return 2.0 if danger else (0.0 if safe else 1.0)
