@@ -438,7 +438,7 @@ class AdmissibleSet:
         own = np.concatenate(owner)
         rank = np.linalg.matrix_rank(self.outer.S)
         if rank < n:
-            # Complete with virtual rows far away, orthogonal to the real ones (MATH.md: m < n),
+            # Complete with virtual rows far away, orthogonal to the real ones (docs/math.md#groups-lemma-1: m < n),
             # on both sides so that no direction is favoured.
             _, _, Vt = np.linalg.svd(self.outer.S)
             comp = np.vstack([Vt[rank:], -Vt[rank:]])  # a far box: both sides of each free direction

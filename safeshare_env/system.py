@@ -14,7 +14,7 @@ with state :math:`x = (p, \dot p) \in \mathbb{R}^{2n}`,
 
 The paper assumes :math:`M = M^T > 0`, :math:`K = K^T \ge 0`, :math:`G = G^T`, but its own
 example (16) has an indefinite :math:`K` and a non-symmetric :math:`G`; the design only needs
-:math:`M` invertible, so any real :math:`K, G` are accepted (``../shared/design/MATH.md``).
+:math:`M` invertible, so any real :math:`K, G` are accepted (``docs/math.md#plant-1``).
 
 References:
     J. Jiang and A. Astolfi, "State and Output-Feedback Shared-Control for a Class of Linear

@@ -65,7 +65,7 @@ def _lyapunov_rate(S, x0p, v0, pd, eta, eps=0.05, gamma=2.0, h=1e-6, rows=True):
 @pytest.mark.parametrize("rows", [True, False])
 def test_lyapunov_derivative_matches_theory(rng, rows):
     """L' = sum z^2 / x - eta |W|^2 with W = S w (row coordinates) or W = w (the corrected (9)
-    of MATH.md); the printed (9), with -S^T z, would not give it."""
+    of docs/math.md#controller-9); the printed (9), with -S^T z, would not give it."""
     eta = 5.0
     for _ in range(20):
         S = rng.normal(size=(2, 2))

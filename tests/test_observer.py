@@ -97,10 +97,10 @@ def test_alpha_beta_for_system_16():
     A_e = error_matrix(sys, *observer_gain(sys))
     alpha0, beta = error_bound(A_e, margin=1.0)
     assert beta == pytest.approx(3.2, abs=1e-9)  # 0.8 * decay 4
-    assert alpha0 == pytest.approx(8.42, abs=0.01)  # MATH.md: alpha ~ 8.4 (sup, no margin)
+    assert alpha0 == pytest.approx(8.42, abs=0.01)  # docs/math.md#error-bound: alpha ~ 8.4 (sup, no margin)
     alpha, _ = error_bound(A_e)
     assert alpha == pytest.approx(1.02 * alpha0)
-    assert eigvec_bound(A_e) == pytest.approx(86.0, abs=0.5)  # MATH.md: ~86
+    assert eigvec_bound(A_e) == pytest.approx(86.0, abs=0.5)  # docs/math.md#error-bound: ~86
 
 
 def test_alpha_is_a_sup_and_nearly_tight():

@@ -2,7 +2,7 @@ r"""The shared-control law's math as pure array functions (Sections II-IV of the
 
 Every function works on a leading batch axis: arrays of shape ``(..., R)`` for rows, ``(..., n)``
 for vectors, so one call serves one environment or thousands. Corrected forms follow
-``../shared/design/MATH.md``; the paper's printed (6), (7) and (9) have typos noted below.
+``docs/math.md``; the paper's printed (6), (7) and (9) have typos noted below.
 
 Row coordinates: for unit rows ``s_j`` of the admissible set, ``x_j = s_j p + t_j`` (a signed
 distance, negative inside) and ``x'_j = s_j p'``.
@@ -28,7 +28,7 @@ __all__ = [
 ]
 
 #: row values closer to the boundary than this (or outside) are clamped before the ``log``:
-#: the emergency path of the controller, never a NaN (MATH.md).
+#: the emergency path of the controller, never a NaN (``docs/math.md#controller-9``).
 X_FLOOR = 1e-9
 
 
@@ -142,7 +142,7 @@ def backstepping(
     z_j / x_j``): the barrier force of one wall no longer pushes the group's other rows through
     ``S S^T``. Sampled at ``control_dt`` that coupling, at acute corners and high speed, threw
     the state across the set (measured on the adversarial campaign); ``False`` is (9) as corrected
-    in MATH.md.
+    in ``docs/math.md#controller-9``.
 
     Output feedback (12): the rows are the tightened ``x̂ = S p̂ + T + E c`` whose rate is
     ``x̂' = S v + o`` with a known ``offset`` ``o = -beta E c`` (and ``offset_rate`` ``o'``);

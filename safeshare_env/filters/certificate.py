@@ -3,7 +3,7 @@ r"""The sampled-data safety certificate of the shared-control law: a braking bac
 The paper's law (5)-(9), (14) is continuous-time. Sampled at ``h = control_dt`` its regions see
 only the velocity (a state at rest next to a wall is "safe"), its release ignores the
 acceleration, and its barrier term ``S^-1 (z / x)`` is unbounded near a wall: held for one
-period it can throw the state out (``../shared/design/MATH.md``, *Where the paper's law breaks
+period it can throw the state out (``docs/math.md#sampled-data-certificate``, *the four ways the law breaks
 when sampled*). This module adds what a sampled law needs and the continuous proof does not:
 an invariant that is checked on the exact zero-order-hold map of the filter's model, so that
 safety at every sample follows by induction, for every configuration, at any speed.
@@ -63,7 +63,7 @@ feedback, as long as the declared error bound holds.
 
 References:
     Jiang and Astolfi, Theorem 1 (the continuous-time claim this makes hold at the samples);
-    ``../shared/design/MATH.md``.
+    ``docs/math.md#sampled-data-certificate``, ``docs/math-notes.md`` (notes 4, 9).
 """
 
 from __future__ import annotations

@@ -7,7 +7,7 @@ as the test oracle (``filter_kwargs={"backend": "numpy"}``) -- written per envir
 batch as the outer loop, so that each line can be checked against the paper:
 
 - :func:`_danger`, :func:`_safe`: the regions (5);
-- :func:`_reference_rows`: the saturated reference (6), corrected (MATH.md);
+- :func:`_reference_rows`: the saturated reference (6), corrected (``docs/math.md#reference-6``);
 - :func:`_backstepping`: the controller (9) (row coordinates, or (9) as corrected), with the
   output-feedback shifts of (11)-(12);
 - :func:`_lyapunov`: (13), for the choice of group in (14);
@@ -204,7 +204,7 @@ def _safe(x, xd, b2):
 # -- the reference (6) -------------------------------------------------------------------------
 @njit(**JIT)
 def _reference_rows(m, md, mdd, eps, gamma, x_r, xr_d, xr_dd):
-    """(6) corrected (MATH.md) per row: ``d = m + eps``; ``x_r = m - d e^{gamma d}`` for ``d < 0``,
+    """(6) corrected (docs/math.md#reference-6) per row: ``d = m + eps``; ``x_r = m - d e^{gamma d}`` for ``d < 0``,
     else ``-eps``; its first two time derivatives ``x_r' m'`` and ``x_r'' m'^2 + x_r' m''``."""
     for j in range(m.shape[0]):
         d = m[j] + eps
@@ -415,7 +415,7 @@ def _limit(y, u_nom, active, S, T, SD, Ad, Bd, F, SpA, SpiA, SpB, SpiB, delta, t
 
 @njit(**JIT)
 def _select_faces(score, owner, face, active, n_obs, hyst):
-    """Remark 1 (MATH.md): per obstacle keep the face of least ``score``; another face takes over
+    """Remark 1 (docs/math.md#obstacles): per obstacle keep the face of least ``score``; another face takes over
     only when it beats the current one by ``hyst``."""
     R = score.shape[0]
     for k in range(n_obs):

@@ -55,8 +55,8 @@ it. Between samples nothing is claimed (the environment checks ``p`` at the samp
 
 References:
     J. Jiang and A. Astolfi, "State and Output-Feedback Shared-Control for a Class of Linear
-    Constrained Systems", Section III-B, eq. (10)-(12); ``../shared/design/MATH.md``,
-    "Output feedback (10)-(12)".
+    Constrained Systems", Section III-B, eq. (10)-(12); ``docs/math.md``,
+    "Observer (10)" and "Output-feedback law (11), (12), (15)".
 """
 
 from __future__ import annotations
@@ -96,7 +96,7 @@ def _check_system(system: object) -> LinearMechanicalSystem:
 def default_poles(n: int) -> NDArray[np.float64]:
     """Default observer poles: ``2n`` distinct reals ``linspace(-4, -5.5, 2n)``.
 
-    For ``n = 2`` these are ``(-4, -4.5, -5, -5.5)``, the poles of ``MATH.md``.
+    For ``n = 2`` these are ``(-4, -4.5, -5, -5.5)``, the poles of ``docs/math.md#error-bound``.
     """
     return np.linspace(-4.0, -5.5, 2 * n)
 
@@ -325,7 +325,7 @@ def eigvec_bound(A_e: ArrayLike) -> float:
 
     With ``A_e = V diag(lambda) V^-1``, ``||expm(A_e t)||_inf <= kappa_inf(V) exp(-decay t)``, so
     ``alpha = kappa_inf(V)`` works for any ``beta <= decay``. It is much looser than
-    :func:`error_bound` (``MATH.md``: about 86 against 8.4 on system (16)); given for comparison.
+    :func:`error_bound` (``docs/math.md#error-bound``: about 86 against 8.4 on system (16)); given for comparison.
     Columns of ``V`` have unit 2-norm (``numpy.linalg.eig``).
 
     Raises

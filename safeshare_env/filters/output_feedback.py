@@ -4,7 +4,7 @@ The filter measures only ``y = p`` and its own ``u_s``; it never reads the veloc
 :class:`~safeshare_env.filters.observer.LuenbergerObserver` (10) estimates ``(p̂, v̂)`` with the
 error bound ``|e_i(t)| <= E(t) = alpha exp(-beta t) ||e(0)||_inf``. Every row is tightened by the
 bound, with the row 1-norms ``c = |S| 1`` (the paper's ``|S a|`` vanishes for rows like
-``[1, -1]``; MATH.md):
+``[1, -1]``; ``docs/math.md#output-feedback-law-11-12-15``):
 
 .. math::
 
@@ -15,7 +15,7 @@ regions (5), the switching (14) and the backstepping (12) run on ``x̂`` with th
 ``p̂' = v̂ + L_1 e_p`` and the offsets of (11); the input is
 ``u = M (p̂''_cmd - L_2 e_p) + K v̂ + G p̂`` so that ``v̂' = p̂''_cmd``. The derivative of
 ``L_1 e_p`` holds the unknown ``e_v``; it is dropped: it decays like ``E`` and ``-eta |w|^2``
-dominates it (MATH.md).
+dominates it (``docs/math.md#output-feedback-law-11-12-15``).
 
 Theorem 1 assumes ``S p̂(0) + T + E(0) c <= 0``: :meth:`OutputFeedbackLaw.reset` refuses a start
 that breaks it, with the numbers.

@@ -24,7 +24,7 @@ backstepping input (9) otherwise:
   whoever holds authority, so safety (Theorem 1 as hardened below) and the pass-through claim
   (``u_s = u_h`` bit for bit under operator authority) hold under every rule.
 
-Sampled-data hardening (where and why the law departs from the paper; MATH.md): the law runs
+Sampled-data hardening (where and why the law departs from the paper; docs/math-notes.md, note 4): the law runs
 every ``control_dt`` and keeps the :class:`~safeshare_env.filters.certificate.BrakingCertificate`
 invariant -- every sample's position *and* its braking stopping point at least ``delta`` inside
 the (local) set -- by the exact ZOH map of its model:
@@ -43,7 +43,7 @@ stated: in ``R_s`` and away from that band ``u_s = u_h`` bit for bit.
 The reference ``p_d`` is the task's (tracking) or, in free driving, the operator's intended
 motion: the h-closed-loop ``M p_d'' + K p_d' + G p_d = u_h``, equal to the state while the
 operator has authority (it is set from the state when the controller engages) and free-running
-while the controller has it (MATH.md).
+while the controller has it (docs/math.md#free-driving-intent).
 
 References:
     Jiang and Astolfi, eq. (5)-(9), (13), (14), Lemma 2, Theorem 1.
@@ -106,7 +106,7 @@ class SharedControlLaw:
             ``total_guard_fires`` counts the inner periods at which the certificate limited the
             controller's input.
         row_coordinates: velocity error of (13) in row coordinates (decoupled rows; see
-            :func:`~safeshare_env.filters.barrier.backstepping`); False: (9) as corrected in MATH.md.
+            :func:`~safeshare_env.filters.barrier.backstepping`); False: (9) as corrected in docs/math.md#controller-9.
         release: when the controller hands authority back (module docstring): ``"paper"``
             (14) as published, ``"predictive"`` or ``"dwell"``.
         release_horizon: ``release="predictive"``: how long (s) the operator's held ``u_h`` must
@@ -379,7 +379,7 @@ class SharedControlLaw:
         return np.maximum(xp, xpi) if self._guard else xp
 
     def _select_faces(self, score: NDArray, idx: NDArray, hysteresis: float) -> None:
-        """Local constraint set (Remark 1, MATH.md): per obstacle keep the face of least
+        """Local constraint set (Remark 1, docs/math.md#obstacles): per obstacle keep the face of least
         ``score`` (largest certified margin), switching only when another face beats the current
         one by ``hysteresis``. So a certified state stays certified across a switch of faces."""
         ar = np.arange(len(idx))
@@ -417,7 +417,7 @@ class SharedControlLaw:
         return ok & (self.authority < 0)
 
     def fast_forward(self, samples: NDArray) -> int:
-        """Fast path of a single env (MATH.md, *Discrete time*).
+        """Fast path of a single env (docs/math.md#discrete-time).
 
         Given the ``K + 1`` states ``(K + 1, 2n)`` of a step under ``u_s = u_h`` (the inner
         samples ``x_0 .. x_{K-1}`` and the end state ``x_K``), return how many leading samples
