@@ -12,7 +12,7 @@ from .layout import D_R, D_n, F_Gm, F_Km, F_Minv, F_S, F_T, F_par, JIT, N_PAR, P
 # -- the reference (6) -------------------------------------------------------------------------
 @njit(**JIT)
 def saturated_reference(m, md, mdd, eps, gamma, x_r, xr_d, xr_dd):
-    """(6) corrected (MATH.md) per row: ``d = m + eps``; ``x_r = m - d e^{gamma d}`` for ``d < 0``,
+    """(6) corrected (docs/math.md#reference-6) per row: ``d = m + eps``; ``x_r = m - d e^{gamma d}`` for ``d < 0``,
     else ``-eps``; its first two time derivatives ``x_r' m'`` and ``x_r'' m'^2 + x_r' m''``."""
     for j in range(m.shape[0]):
         d = m[j] + eps

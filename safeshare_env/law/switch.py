@@ -20,7 +20,7 @@ from .regions import row_in_danger, row_safe
 
 @njit(**JIT)
 def select_faces(score, owner, face, active, n_obs, hyst):
-    """Remark 1 (MATH.md): per obstacle keep the face of least ``score``; another face takes over
+    """Remark 1 (docs/math.md#obstacles): per obstacle keep the face of least ``score``; another face takes over
     only when it beats the current one by ``hyst``."""
     R = score.shape[0]
     for k in range(n_obs):
