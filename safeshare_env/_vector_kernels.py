@@ -13,7 +13,7 @@ import math
 
 from numba import njit
 
-from .law.layout import JIT
+from .law.layout import IO_ALL_UH, IO_MARGIN, IO_MIN_INNER, IO_U_H, IO_U_SUM, IO_VIOL, JIT, col
 
 __all__ = ["prepare", "finish"]
 
@@ -21,10 +21,11 @@ __all__ = ["prepare", "finish"]
 @njit(**JIT)
 def prepare(a, scale, live, IO, u_h, clipped, total_clipped):
     """Actions ``a`` ``(N, n)``: ``u_h = scale * clip(a, -1, 1)`` into ``u_h`` and the kernels'
-    ``IO[:, :n]``; ``clipped[i]``: a live env's action had an entry beyond 1 (counted into
+    ``IO`` (its ``u_h`` columns); ``clipped[i]``: a live env's action had an entry beyond 1 (counted into
     ``total_clipped``). Returns the number of envs with a non-finite action (then nothing is
     written: the caller raises)."""
     N, n = a.shape
+    c_uh = col(IO_U_H, n, 0, 0)
     bad = 0
     for i in range(N):
         for c in range(n):
@@ -45,7 +46,7 @@ def prepare(a, scale, live, IO, u_h, clipped, total_clipped):
                 cl = True
             u = scale * x
             u_h[i, c] = u
-            IO[i, c] = u
+            IO[i, c_uh + c] = u
         clipped[i] = cl and live[i]
         if clipped[i]:
             total_clipped[i] += 1
@@ -68,11 +69,8 @@ def finish(X, IO, live, limit, K, u_max_none, terminate_on_violation, max_steps,
     """
     N, n2 = X.shape
     n = n2 // 2
-    c_us = 2 * n + 1
-    c_vi = 3 * n + 1
-    c_mi = c_vi + 1
-    c_au = c_vi + 2
-    c_mg = c_vi + 3 + n2 + 2
+    c_us, c_vi, c_mi = col(IO_U_SUM, n, 0, 0), col(IO_VIOL, n, 0, 0), col(IO_MIN_INNER, n, 0, 0)
+    c_au, c_mg = col(IO_ALL_UH, n, 0, 0), col(IO_MARGIN, n, 0, 0)
     n_div = 0
     for i in range(N):
         if not live[i]:

@@ -38,6 +38,7 @@ LAW_LAYERS: dict[str, int] = {
     "safeshare_env.law": 0,
     "safeshare_env.law.layout": 0,
     "safeshare_env.law.regions": 1,
+    "safeshare_env.law.rows": 1,
     "safeshare_env.law.reference": 2,
     "safeshare_env.law.backstepping": 2,
     "safeshare_env.law.certificate": 2,

@@ -7,6 +7,7 @@ import math
 from numba import njit
 
 from .layout import INF, JIT
+from .rows import dot
 
 #: the barrier's clamp: a row at or beyond its boundary counts as ``-X_FLOOR`` (the emergency path)
 X_FLOOR = 1e-9
@@ -43,13 +44,9 @@ def backstepping_acceleration(Sg, Si, x, xd, v, x_r, xr_d, xr_dd, eta, off, off_
             acc[j] = acc[j] - off_d[j]
         zx[j] = z[j] / xs[j]
     for i in range(n):
-        vs = 0.0
-        ast = 0.0
-        bar = 0.0
-        for j in range(n):
-            vs += Si[i, j] * tgt[j]
-            ast += Si[i, j] * acc[j]
-            bar += (Si[i, j] if rowc else Sg[j, i]) * zx[j]
+        vs = dot(Si, i, tgt, 0, n)
+        ast = dot(Si, i, acc, 0, n)
+        bar = dot(Si, i, zx, 0, n) if rowc else dot(Sg.T, i, zx, 0, n)  # S^-1 (z/x), or S^T (z/x)
         a[i] = (ast - eta * (v[i] - vs)) - bar
 
 
@@ -73,17 +70,10 @@ def group_lyapunov(Sg, Si, x, v, x_r, xr_d, rowc, wk):
         tgt[j] = z[j] + rho * xr_d[j]
         Lz += z[j] * z[j]
     for i in range(n):
-        vs = 0.0
-        for j in range(n):
-            vs += Si[i, j] * tgt[j]
-        w[i] = v[i] - vs
+        w[i] = v[i] - dot(Si, i, tgt, 0, n)
     Lw = 0.0
     for i in range(n):
-        wi = w[i]
-        if rowc:
-            wi = 0.0
-            for j in range(n):
-                wi += Sg[i, j] * w[j]
+        wi = dot(Sg, i, w, 0, n) if rowc else w[i]
         Lw += wi * wi
     if not ok:
         return INF

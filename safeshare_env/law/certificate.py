@@ -7,6 +7,7 @@ import math
 from numba import njit
 
 from .layout import JIT
+from .rows import dot, row_and_rate, row_and_stop, zoh_step
 
 from .regions import row_in_danger
 
@@ -18,26 +19,11 @@ def next_certified(y, u, active, S, T, SD, Ad, Bd, tp, tpi, delta, xn):
     ``tpi``): 1e-6 delta beyond the full test of :func:`certified_limit`, far more than rounding, so this
     shortcut never decides differently from it."""
     R, n = S.shape
-    n2 = 2 * n
-    for r in range(n2):
-        s = 0.0
-        for c in range(n2):
-            s += Ad[r, c] * y[c]
-        su = 0.0
-        for c in range(n):
-            su += Bd[r, c] * u[c]
-        xn[r] = s + su
+    zoh_step(Ad, Bd, y, u, xn)
     for j in range(R):
         if not active[j]:
             continue
-        xp = 0.0
-        for c in range(n):
-            xp += S[j, c] * xn[c]
-        xp += T[j]
-        xpi = 0.0
-        for c in range(n):
-            xpi += SD[j, c] * xn[n + c]
-        xpi += xp
+        xp, xpi = row_and_stop(S, SD, T, j, xn, n)
         if not max(xp + tp[j], xpi + tpi[j]) <= -delta * (1.0 + 1e-6):
             return False
     return True
@@ -71,9 +57,7 @@ def certified_limit(y, u_nom, active, S, T, SD, Ad, Bd, F, SpA, SpiA, SpB, SpiB,
     ub = wk[n2 : n2 + n]
     du = wk[n2 + n : n2 + 2 * n]
     for i in range(n):
-        s = 0.0
-        for c in range(n2):
-            s += F[i, c] * y[c]
+        s = dot(F, i, y, 0, n2)
         ub[i] = s
         du[i] = u_nom[i] - s if finite else 0.0
     lim = -delta * (1.0 + 1e-7)
@@ -82,14 +66,9 @@ def certified_limit(y, u_nom, active, S, T, SD, Ad, Bd, F, SpA, SpiA, SpB, SpiB,
         SA = SpA if k == 0 else SpiA
         SB = SpB if k == 0 else SpiB
         for j in range(R):
-            ry = 0.0
-            for c in range(n2):
-                ry += SA[j, c] * y[c]
-            ru = 0.0
-            sl = 0.0
-            for c in range(n):
-                ru += SB[j, c] * ub[c]
-                sl += SB[j, c] * du[c]
+            ry = dot(SA, j, y, 0, n2)
+            ru = dot(SB, j, ub, 0, n)
+            sl = dot(SB, j, du, 0, n)
             r_b = ((ry + ru) + T[j]) + (tp[j] if k == 0 else tpi[j])
             r_1 = r_b + sl
             if r_1 <= -delta:
@@ -158,37 +137,21 @@ def release_holds(y0, u_h, active, x, xd, S, T, SD, Ad, Bd, tp, tpi, b1, delta, 
     off_d = wk[3 * n2 + R : 3 * n2 + 2 * R]
     for r in range(n2):
         ya[r] = y0[r]
-        su = 0.0
-        for c in range(n):
-            su += Bd[r, c] * u_h[c]
-        drive[r] = su
+        drive[r] = dot(Bd, r, u_h, 0, n)
     for j in range(R):
-        xp = 0.0
-        xv = 0.0
-        for c in range(n):
-            xp += S[j, c] * y0[c]
-            xv += S[j, c] * y0[n + c]
-        off[j] = x[j] - (xp + T[j])
+        xp, xv = row_and_rate(S, T, j, y0, n)
+        off[j] = x[j] - xp
         off_d[j] = xd[j] - xv
     for _ in range(H):
         for r in range(n2):
-            s = 0.0
-            for c in range(n2):
-                s += Ad[r, c] * ya[c]
-            yb[r] = s + drive[r]
+            yb[r] = dot(Ad, r, ya, 0, n2) + drive[r]
         for r in range(n2):
             ya[r] = yb[r]
         for j in range(R):
             if not active[j]:
                 continue
-            xp = 0.0
-            xv = 0.0
-            xpi = 0.0
-            for c in range(n):
-                xp += S[j, c] * ya[c]
-                xv += S[j, c] * ya[n + c]
-                xpi += SD[j, c] * ya[n + c]
-            xp += T[j]
+            xp, xv = row_and_rate(S, T, j, ya, n)
+            xpi = dot(SD, j, ya, n, n)
             if row_in_danger(xp + off[j], xv + off_d[j], b1):
                 return False
             if not max(xp + tp[j], (xp + xpi) + tpi[j]) <= -delta:

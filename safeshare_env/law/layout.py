@@ -22,7 +22,9 @@ is four products); a column marked ``output`` exists under output feedback only 
 
 from __future__ import annotations
 
+import hashlib
 import math
+from pathlib import Path
 
 from numba import njit
 
@@ -201,3 +203,30 @@ def workspace_sizes(n: int, R: int, G: int) -> tuple[int, int, int]:
     """``(W, WB, WI)`` sizes of :func:`~safeshare_env.law.step.step_envs`' scratch for a problem of
     dimension ``n``, ``R`` rows and ``G`` groups."""
     return 12 * n + 8 * R + 32 * (R + n) + 64, 3 * R + 1, G + 1
+
+
+def _clear_stale_kernels() -> None:
+    """Numba's cache keys a kernel by its own source file only, not by this table, which its
+    offsets and slots come from: when the table changes, drop the package's cached kernels (in
+    its ``__pycache__`` folders) before any is loaded, so that none keeps the old offsets. A
+    digest of the table, kept beside them, tells. Runs at import; nothing to do on a fresh
+    install or an unchanged table (a read-only install keeps numba's own cache rules)."""
+    table = (STORES, STAGE_TABLES, CONSTANTS, INT_CONSTANTS, DIMS, PARAMS, RELEASE_RULES, MODES)
+    digest = hashlib.sha1(repr(table).encode()).hexdigest()
+    package = Path(__file__).resolve().parents[1]
+    stamp = Path(__file__).with_name("__pycache__") / "layout.sha1"
+    try:
+        if stamp.read_text() == digest:
+            return
+    except OSError:
+        pass
+    try:
+        for f in (*package.rglob("__pycache__/*.nbi"), *package.rglob("__pycache__/*.nbc")):
+            f.unlink(missing_ok=True)
+        stamp.parent.mkdir(exist_ok=True)
+        stamp.write_text(digest)
+    except OSError:
+        pass
+
+
+_clear_stale_kernels()

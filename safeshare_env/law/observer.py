@@ -13,6 +13,7 @@ from .layout import (
     ZB_FRESH, ZB_STEP_FALLBACK, ZF_E, ZF_E_P, ZF_U_PREV, ZF_XH, ZF_XHD, ZI_TOTAL_BOUND_FALLBACKS, ZO_E0_BOUND,
     ZO_T, ZO_X_HAT, ZO_Y_PREV, col,
 )
+from .rows import dot
 
 
 # -- output feedback: the observer (10), its bound and the innovation check -------------------------
@@ -46,13 +47,7 @@ def observe_period(CM, CV, CIM, CIV, DIM, i, y, ZF, ZI, ZB, ZO, p_hat, v_c, e_p,
         Bd = CM[F_Bd, : 2 * DIM[D_n], :DIM[D_n]]
         nu = 0.0
         for r in range(n):
-            s = 0.0
-            for c in range(n2):
-                s += Ad[r, c] * ZO[i, o_x + c]
-            su = 0.0
-            for c in range(n):
-                su += Bd[r, c] * ZF[i, zf_u + c]
-            nu = max(nu, abs(y[r] - (s + su)))
+            nu = max(nu, abs(y[r] - (dot(Ad, r, ZO[i], o_x, n2) + dot(Bd, r, ZF[i], zf_u, n))))
         nu_gain = CV[F_nu_gain, :DIM[D_n_nu]]
         k = min(int(np.rint(ZO[i, o_t] / h)), DIM[D_n_nu] - 1)
         gain = nu_gain[k]
@@ -70,17 +65,8 @@ def observe_period(CM, CV, CIM, CIV, DIM, i, y, ZF, ZI, ZB, ZO, p_hat, v_c, e_p,
         Gy1 = CM[F_Gy1, : 2 * DIM[D_n], :DIM[D_n]]
         xn = wk[0:n2]
         for r in range(n2):
-            s0 = 0.0
-            for c in range(n2):
-                s0 += Phi[r, c] * ZO[i, o_x + c]
-            s1 = 0.0
-            s2 = 0.0
-            s3 = 0.0
-            for c in range(n):
-                s1 += Gu[r, c] * ZF[i, zf_u + c]
-                s2 += Gy0[r, c] * ZO[i, o_y + c]
-                s3 += Gy1[r, c] * y[c]
-            xn[r] = ((s0 + s1) + s2) + s3
+            xn[r] = ((dot(Phi, r, ZO[i], o_x, n2) + dot(Gu, r, ZF[i], zf_u, n)) + dot(Gy0, r, ZO[i], o_y, n)) + dot(
+                Gy1, r, y, 0, n)
         for r in range(n2):
             ZO[i, o_x + r] = xn[r]
         for c in range(n):
@@ -96,22 +82,14 @@ def observe_period(CM, CV, CIM, CIV, DIM, i, y, ZF, ZI, ZB, ZO, p_hat, v_c, e_p,
         p_hat[c] = ZO[i, o_x + c]
         e_p[c] = y[c] - ZO[i, o_x + c]
     for r in range(n):
-        s = 0.0
-        for c in range(n):
-            s += L1[r, c] * e_p[c]
-        v_c[r] = ZO[i, o_x + n + r] + s
+        v_c[r] = ZO[i, o_x + n + r] + dot(L1, r, e_p, 0, n)
     ZF[i, zf_E] = E
     for c in range(n):
         ZF[i, zf_ep + c] = e_p[c]
     for j in range(R):
         Ec = E * cc[j]
-        s0 = 0.0
-        s1 = 0.0
-        for c in range(n):
-            s0 += S[j, c] * p_hat[c]
-            s1 += S[j, c] * v_c[c]
-        x[j] = (s0 + T[j]) + Ec
-        xd[j] = s1 - beta * Ec
+        x[j] = (dot(S, j, p_hat, 0, n) + T[j]) + Ec
+        xd[j] = dot(S, j, v_c, 0, n) - beta * Ec
         off[j] = -beta * Ec
         off_d[j] = beta * beta * Ec
         ZF[i, zf_xh + j] = x[j]

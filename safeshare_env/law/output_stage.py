@@ -32,7 +32,8 @@ from numpy.typing import NDArray
 
 from .entry import SingleEntry
 from .layout import JIT, starts
-from .regions import row_in_danger, row_safe
+from .regions import region_code, row_in_danger, row_safe
+from .rows import dot_flat, outer_margin_flat, row_and_stop_flat, zoh_step_flat
 
 __all__ = ["OutputPassStage", "output_stage_kernel"]
 
@@ -138,30 +139,16 @@ def output_stage_kernel(n: int, R: int, m: int) -> Callable:
                 # 1. the innovation of the sample y = p, then the observer (10)
                 nu = 0.0
                 for r in range(n):
-                    s = 0.0
-                    for c in range(n2):
-                        s += C[o_A + r * n2 + c] * Z[q, w_xh + c]
-                    su = 0.0
-                    for c in range(n):
-                        su += C[o_B + r * n + c] * Z[q, w_up + c]
-                    nu = max(nu, abs(Z[q, w_xs + r] - (s + su)))
+                    xh_next = dot_flat(C, o_A + r * n2, Z, q, w_xh, n2) + dot_flat(C, o_B + r * n, Z, q, w_up, n)
+                    nu = max(nu, abs(Z[q, w_xs + r] - xh_next))
                 gain = NU[min(int(np.rint(Z[q, w_tob] / h)), n_nu - 1)]
                 E = alpha * Z[q, w_ex0] * Z[q, w_e0] + floor
                 bound = min(CAd * E, gain * Z[q, w_e0] + floor)
                 if nu > bound * (1.0 + 1e-6) + 1e-12:  # the bound would be raised
                     good = 0.0
                 for r in range(n2):
-                    s0 = 0.0
-                    for c in range(n2):
-                        s0 += C[o_Phi + r * n2 + c] * Z[q, w_xh + c]
-                    s1 = 0.0
-                    s2 = 0.0
-                    s3 = 0.0
-                    for c in range(n):
-                        s1 += C[o_Gu + r * n + c] * Z[q, w_up + c]
-                        s2 += C[o_Gy0 + r * n + c] * Z[q, w_yp + c]
-                        s3 += C[o_Gy1 + r * n + c] * Z[q, w_xs + c]
-                    Z[q, w_xn + r] = ((s0 + s1) + s2) + s3
+                    Z[q, w_xn + r] = ((dot_flat(C, o_Phi + r * n2, Z, q, w_xh, n2) + dot_flat(C, o_Gu + r * n, Z, q, w_up, n))
+                                      + dot_flat(C, o_Gy0 + r * n, Z, q, w_yp, n)) + dot_flat(C, o_Gy1 + r * n, Z, q, w_xs, n)
                 for r in range(n2):
                     Z[q, w_xh + r] = Z[q, w_xn + r]
                 for c in range(n):
@@ -173,44 +160,22 @@ def output_stage_kernel(n: int, R: int, m: int) -> Callable:
                 for c in range(n):
                     Z[q, w_ep + c] = Z[q, w_xs + c] - Z[q, w_xh + c]
                 for r in range(n):
-                    lv = 0.0
-                    for c in range(n):
-                        lv += C[o_L1 + r * n + c] * Z[q, w_ep + c]
-                    Z[q, w_vc + r] = Z[q, w_xh + n + r] + lv
+                    Z[q, w_vc + r] = Z[q, w_xh + n + r] + dot_flat(C, o_L1 + r * n, Z, q, w_ep, n)
                 for j in range(R):
                     Ec = E * C[o_c + j]
-                    s0 = 0.0
-                    s1 = 0.0
-                    for c in range(n):
-                        s0 += C[o_S + j * n + c] * Z[q, w_xh + c]
-                        s1 += C[o_S + j * n + c] * Z[q, w_vc + c]
-                    x = (s0 + C[o_T + j]) + Ec
-                    xd = s1 - beta * Ec
+                    x = (dot_flat(C, o_S + j * n, Z, q, w_xh, n) + C[o_T + j]) + Ec
+                    xd = dot_flat(C, o_S + j * n, Z, q, w_vc, n) - beta * Ec
                     Z[q, w_xr + j] = x
                     Z[q, w_xdr + j] = xd
                     # row_in_danger(x, xd, b1) on an active row, without branches (the same value)
-                    if (Z[q, w_act + j] > 0.0) & (x >= -b1) & ((x >= 0.0) | ((xd + 1.0 / b1) * (x + b1) >= 1.0)):
+                    if (Z[q, w_act + j] > 0.0) & row_in_danger(x, xd, b1):
                         good = 0.0
                 # 3. u_h's next state from x̂, certified with the output budget (t_p, t_π)
                 Ek = alpha * Z[q, w_ex1] * e0d + floor
                 En = alpha * Z[q, w_ex2] * e0d + floor
-                for r in range(n2):
-                    s = 0.0
-                    for c in range(n2):
-                        s += C[o_A + r * n2 + c] * Z[q, w_xh + c]
-                    su = 0.0
-                    for c in range(n):
-                        su += C[o_B + r * n + c] * Z[q, w_uh + c]
-                    Z[q, w_xn + r] = s + su
+                zoh_step_flat(C, o_A, o_B, Z, q, w_xh, Z, w_uh, Z, w_xn, n)
                 for j in range(R):
-                    xp = 0.0
-                    for c in range(n):
-                        xp += C[o_S + j * n + c] * Z[q, w_xn + c]
-                    xp += C[o_T + j]
-                    xpi = 0.0
-                    for c in range(n):
-                        xpi += C[o_SD + j * n + c] * Z[q, w_xn + n + c]
-                    xpi += xp
+                    xp, xpi = row_and_stop_flat(C, o_S, o_T, o_SD, j, Z, q, w_xn, n)
                     tp = C[o_ap + j] * Ek + C[o_kap + j] * En
                     tpi = C[o_api + j] * Ek + C[o_kap + j] * En
                     if Z[q, w_act + j] > 0.0 and not ((xp + tp <= lim) & (xpi + tpi <= lim)):  # max(...) <= lim
@@ -224,24 +189,10 @@ def output_stage_kernel(n: int, R: int, m: int) -> Callable:
                 if k == K - 1:
                     for r in range(n2):
                         Z[q, w_xl + r] = Z[q, w_xs + r]
-                for r in range(n2):
-                    s = 0.0
-                    for c in range(n2):
-                        s += C[o_A + r * n2 + c] * Z[q, w_xs + c]
-                    su = 0.0
-                    for c in range(n):
-                        su += C[o_B + r * n + c] * (Z[q, w_up + c] + 0.0)
-                    Z[q, w_xn + r] = s + su
+                zoh_step_flat(C, o_A, o_B, Z, q, w_xs, Z, w_up, Z, w_xn, n)
                 for r in range(n2):
                     Z[q, w_xs + r] = Z[q, w_xn + r]
-                worst = -INF
-                for j in range(m):
-                    s = 0.0
-                    for c in range(n):
-                        s += C[o_So + j * n + c] * Z[q, w_xs + c]
-                    w = s + C[o_To + j]
-                    worst = w if w > worst else worst
-                mg = -worst
+                mg = outer_margin_flat(C, o_So, o_To, m, Z, q, w_xs, n)
                 Z[q, w_mg] = mg
                 Z[q, w_vi] += 1.0 if mg < 0.0 else 0.0
                 Z[q, w_mi] = mg if mg < Z[q, w_mi] else Z[q, w_mi]
@@ -287,7 +238,7 @@ def output_stage_kernel(n: int, R: int, m: int) -> Callable:
             IO[i, c_mg] = Z[q, w_mg]
             for r in range(n2):
                 IO[i, c_ls + r] = Z[q, w_xl + r]
-            IO[i, c_rg] = 2.0 if danger else (0.0 if safe else 1.0)
+            IO[i, c_rg] = region_code(danger, safe)
         return n_rest
 
     _KERNELS[key] = stage

@@ -7,6 +7,7 @@ import math
 from numba import njit
 
 from .layout import D_R, D_n, F_Gm, F_Km, F_Minv, F_S, F_T, F_par, JIT, N_PAR, P_EPS, P_GAMMA, ZF_P_D, ZF_V_D, col
+from .rows import dot
 
 
 # -- the reference (6) -------------------------------------------------------------------------
@@ -60,26 +61,11 @@ def reference_on_rows(CM, CV, CIM, CIV, DIM, i, u_h, pd_ref, vd_ref, ad_ref, has
             pd[c] = ZF[i, c_pd + c]
             vd[c] = ZF[i, c_vd + c]
         for r in range(n):
-            s1 = 0.0
-            s2 = 0.0
-            for c in range(n):
-                s1 += Km[r, c] * vd[c]
-                s2 += Gm[r, c] * pd[c]
-            f[r] = (u_h[r] - s1) - s2
+            f[r] = (u_h[r] - dot(Km, r, vd, 0, n)) - dot(Gm, r, pd, 0, n)
         for r in range(n):
-            s = 0.0
-            for c in range(n):
-                s += Minv[r, c] * f[c]
-            ad[r] = s
+            ad[r] = dot(Minv, r, f, 0, n)
     for j in range(R):
-        s0 = 0.0
-        s1 = 0.0
-        s2 = 0.0
-        for c in range(n):
-            s0 += S[j, c] * pd[c]
-            s1 += S[j, c] * vd[c]
-            s2 += S[j, c] * ad[c]
-        m[j] = s0 + T[j]
-        md[j] = s1
-        mdd[j] = s2
+        m[j] = dot(S, j, pd, 0, n) + T[j]
+        md[j] = dot(S, j, vd, 0, n)
+        mdd[j] = dot(S, j, ad, 0, n)
     saturated_reference(m, md, mdd, par[P_EPS], par[P_GAMMA], x_r, xr_d, xr_dd)

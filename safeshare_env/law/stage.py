@@ -32,7 +32,8 @@ from numpy.typing import NDArray
 
 from .entry import SingleEntry
 from .layout import JIT, starts
-from .regions import row_in_danger, row_safe
+from .regions import region_code, row_in_danger, row_safe
+from .rows import dot_flat, outer_margin_flat, row_and_stop_flat, zoh_step_flat
 
 __all__ = ["PassStage", "stage_kernel"]
 
@@ -79,9 +80,12 @@ def stage_kernel(n: int, R: int, m: int) -> Callable:
     def stage(C, FB, X, IO, ZI, ZB, envs, K, Z, rest, near):
         ne = envs.shape[0]
         b1, lim, h, b2, delta = C[o_b1], C[o_lim], C[o_h], C[o_b2], C[o_dl]
+        # the workspace holds each quantity by row, the envs along it (contiguous: the loops over
+        # envs vectorise); the helpers of :mod:`.rows` read it through the transposes, env by env
         xa = Z[z_xa : z_xa + n2]
         xb = Z[z_xb : z_xb + n2]
         u = Z[z_u : z_u + n]
+        xaT, xbT, uT = xa.T, xb.T, u.T
         ok = Z[z_ok]
         viol = Z[z_vi]
         mi = Z[z_mi]
@@ -111,14 +115,7 @@ def stage_kernel(n: int, R: int, m: int) -> Callable:
                 slack = 1e-9 * za
                 far = True
                 for j in range(R):
-                    x0 = 0.0
-                    for c in range(n):
-                        x0 += C[o_S + j * n + c] * xa[c, ii]
-                    x0 += C[o_T + j]
-                    pi0 = 0.0
-                    for c in range(n):
-                        pi0 += C[o_SD + j * n + c] * xa[n + c, ii]
-                    pi0 += x0
+                    x0, pi0 = row_and_stop_flat(C, o_S, o_T, o_SD, j, xaT, ii, 0, n)
                     bx = 0.0
                     bp = 0.0
                     for c in range(n2):
@@ -133,59 +130,32 @@ def stage_kernel(n: int, R: int, m: int) -> Callable:
                     near[n_near] = ii
                     n_near += 1
         for k in range(K):
-            src = xa if k % 2 == 0 else xb
-            dst = xb if k % 2 == 0 else xa
+            src = xaT if k % 2 == 0 else xbT
+            dst = xbT if k % 2 == 0 else xaT
             # the next state A_d x_k + B_d u_h (the plant: the law's own model)
             for ii in range(ne):
-                for r in range(n2):
-                    s = 0.0
-                    for c in range(n2):
-                        s += C[o_A + r * n2 + c] * src[c, ii]
-                    su = 0.0
-                    for c in range(n):
-                        su += C[o_B + r * n + c] * u[c, ii]
-                    dst[r, ii] = s + su
+                zoh_step_flat(C, o_A, o_B, src, ii, 0, uT, 0, dst, 0, n)
             if filtered:
                 for q in range(n_near):
                     ii = near[q]
                     bad = 0.0
                     for j in range(R):
                         # (5) at the measured state x_k: no row in danger
-                        s0 = 0.0
-                        s1 = 0.0
-                        for c in range(n):
-                            s0 += C[o_S + j * n + c] * src[c, ii]
-                            s1 += C[o_S + j * n + c] * src[n + c, ii]
-                        x = s0 + C[o_T + j]
-                        # row_in_danger(x, s1, b1) without branches (the same value, NaN included)
-                        if (x >= -b1) & ((x >= 0.0) | ((s1 + 1.0 / b1) * (x + b1) >= 1.0)):
+                        x = dot_flat(C, o_S + j * n, src, ii, 0, n) + C[o_T + j]
+                        if row_in_danger(x, dot_flat(C, o_S + j * n, src, ii, n, n), b1):
                             bad = 1.0
                         # x_{k+1} certified with room to spare: rows of p and of π within lim
-                        xp = 0.0
-                        for c in range(n):
-                            xp += C[o_S + j * n + c] * dst[c, ii]
-                        xp += C[o_T + j]
-                        xpi = 0.0
-                        for c in range(n):
-                            xpi += C[o_SD + j * n + c] * dst[n + c, ii]
-                        xpi += xp
+                        xp, xpi = row_and_stop_flat(C, o_S, o_T, o_SD, j, dst, ii, 0, n)
                         if not ((xp <= lim) & (xpi <= lim)):  # max(xp, xpi) <= lim
                             bad = 1.0
                     ok[ii] = ok[ii] * (1.0 - bad)
             # the set's margin and the violation count
             for ii in range(ne):
-                worst = -INF
-                for j in range(m):
-                    s = 0.0
-                    for c in range(n):
-                        s += C[o_So + j * n + c] * dst[c, ii]
-                    w = s + C[o_To + j]
-                    worst = w if w > worst else worst  # max(), as branch-free selects
-                mg = -worst
+                mg = outer_margin_flat(C, o_So, o_To, m, dst, ii, 0, n)
                 viol[ii] += 1.0 if mg < 0.0 else 0.0
                 mi[ii] = mg if mg < mi[ii] else mi[ii]
                 tt[ii] += h
-        fin = xa if K % 2 == 0 else xb
+        fin = xaT if K % 2 == 0 else xbT
         n_rest = 0
         for ii in range(ne):
             i = envs[ii]
@@ -194,7 +164,7 @@ def stage_kernel(n: int, R: int, m: int) -> Callable:
                 n_rest += 1
                 continue
             for c in range(n2):
-                X[i, c] = fin[c, ii]
+                X[i, c] = fin[ii, c]
             for c in range(n):
                 su = 0.0
                 for k in range(K):  # summed as step_envs sums it (the same bits)
@@ -205,35 +175,21 @@ def stage_kernel(n: int, R: int, m: int) -> Callable:
             IO[i, c_mi] = mi[ii]
             IO[i, c_au] = 1.0
             IO[i, c_ne] = 0.0
-            worst = -INF
-            for j in range(m):
-                s = 0.0
-                for c in range(n):
-                    s += C[o_So + j * n + c] * fin[c, ii]
-                worst = max(worst, s + C[o_To + j])
-            IO[i, c_mg] = -worst
+            IO[i, c_mg] = outer_margin_flat(C, o_So, o_To, m, fin, ii, 0, n)
             if filtered:
                 ZB[i, z_iv] = ZB[i, z_en] = ZB[i, z_fb] = False  # no intervention, engagement, fallback
-                # the end region, as :func:`.kernels._region_state` on a convex set with the guard
+                # the end region, as :func:`.switch.end_region_state` on a convex set with the guard
                 danger = False
                 safe = True
                 worst = -INF
                 for j in range(R):
-                    s0 = 0.0
-                    s1 = 0.0
-                    s2 = 0.0
-                    for c in range(n):
-                        s0 += C[o_S + j * n + c] * fin[c, ii]
-                        s1 += C[o_S + j * n + c] * fin[n + c, ii]
-                        s2 += C[o_SD + j * n + c] * fin[n + c, ii]
-                    x = s0 + C[o_T + j]
-                    danger = danger or row_in_danger(x, s1, b1)
-                    safe = safe and row_safe(x, s1, b2)
-                    worst = max(worst, max(x, s2 + x))
+                    x, xpi = row_and_stop_flat(C, o_S, o_T, o_SD, j, fin, ii, 0, n)
+                    xd = dot_flat(C, o_S + j * n, fin, ii, n, n)
+                    danger = danger or row_in_danger(x, xd, b1)
+                    safe = safe and row_safe(x, xd, b2)
+                    worst = max(worst, max(x, xpi))
                 cert = -worst >= delta
-                danger = danger or not cert
-                safe = safe and cert
-                IO[i, c_rg] = 2.0 if danger else (0.0 if safe else 1.0)
+                IO[i, c_rg] = region_code(danger or not cert, safe and cert)
             else:
                 IO[i, c_rg] = 0.0
         return n_rest

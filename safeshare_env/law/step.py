@@ -12,10 +12,11 @@ from .layout import (
     P_B1, P_B2, P_DELTA, P_H, P_SAME_MODEL, P_UMAX, ZB_ACTIVE, ZB_STEP_ENGAGED, ZB_STEP_FALLBACK,
     ZB_STEP_INTERVENED, ZF_U_PREV, ZF_XH, ZF_XHD, ZI_AUTHORITY, ZI_TOTAL_INTERVENED_STEPS, ZO_X_HAT, col,
 )
+from .rows import dot, row_and_rate, zoh_step
 
 from .certificate import passes_through
 from .observer import observe_period
-from .regions import row_in_danger, row_safe
+from .regions import region_code, row_in_danger, row_safe
 from .switch import end_region_state, switch_period
 
 # -- the set's margin ----------------------------------------------------------------------------
@@ -26,10 +27,7 @@ def set_margin(So, To, Oa, Oc, ob_owner, n_sobs, p):
     m_f = Oa.shape[0]
     worst = -INF
     for j in range(m_o):
-        s = 0.0
-        for c in range(n):
-            s += So[j, c] * p[c]
-        worst = max(worst, s + To[j])
+        worst = max(worst, dot(So, j, p, 0, n) + To[j])
     mg = -worst
     if n_sobs > 0:
         for k in range(n_sobs):
@@ -37,10 +35,7 @@ def set_margin(So, To, Oa, Oc, ob_owner, n_sobs, p):
             for j in range(m_f):
                 if ob_owner[j] != k:
                     continue
-                s = 0.0
-                for c in range(n):
-                    s += Oa[j, c] * p[c]
-                out = max(out, s + Oc[j])
+                out = max(out, dot(Oa, j, p, 0, n) + Oc[j])
             mg = min(mg, out)
     return mg
 
@@ -81,6 +76,7 @@ def step_envs(CM, CV, CIM, CIV, DIM, ZF, ZI, ZB, ZO, X, IO, AUX, EV, W, WB, WI, 
     y, o = W[o : o + n2], o + n2
     u, o = W[o : o + n], o + n
     ua, o = W[o : o + n], o + n
+    ud, o = W[o : o + n], o + n  # the actuated input plus the disturbance
     xn, o = W[o : o + n2], o + n2
     x, o = W[o : o + R], o + R
     xd, o = W[o : o + R], o + R
@@ -145,13 +141,7 @@ def step_envs(CM, CV, CIM, CIV, DIM, ZF, ZI, ZB, ZO, X, IO, AUX, EV, W, WB, WI, 
                     u[c] = IO[i, c_uh + c]
             elif mode == MODE_STATE:
                 for j in range(R):
-                    s0 = 0.0
-                    s1 = 0.0
-                    for c in range(n):
-                        s0 += S[j, c] * y[c]
-                        s1 += S[j, c] * y[n + c]
-                    x[j] = s0 + T[j]
-                    xd[j] = s1
+                    x[j], xd[j] = row_and_rate(S, T, j, y, n)
                 if passes_through(ZI[i, z_auth], fast_obs, x, xd, ZB[i, z_act : z_act + R], y, IO[i, c_uh : c_uh + n], S, T, SD, Ad, Bd, tp, tpi,
                            b1, delta, xn):
                     for c in range(n):
@@ -189,14 +179,9 @@ def step_envs(CM, CV, CIM, CIV, DIM, ZF, ZI, ZB, ZO, X, IO, AUX, EV, W, WB, WI, 
                 for r in range(n2):
                     IO[i, c_ls + r] = X[i, r]
             if not predicted:
-                for r in range(n2):
-                    s = 0.0
-                    for c in range(n2):
-                        s += Ap[r, c] * X[i, c]
-                    su = 0.0
-                    for c in range(n):
-                        su += Bp[r, c] * (ua[c] + IO[i, c_d + c])
-                    xn[r] = s + su
+                for c in range(n):
+                    ud[c] = ua[c] + IO[i, c_d + c]
+                zoh_step(Ap, Bp, X[i], ud, xn)
             for r in range(n2):
                 X[i, r] = xn[r]
             t += h
@@ -228,6 +213,6 @@ def step_envs(CM, CV, CIM, CIV, DIM, ZF, ZI, ZB, ZO, X, IO, AUX, EV, W, WB, WI, 
                 xhd = ZF[i, z_xhd + j]
                 danger = danger or (row_in_danger(xh, xhd, par[P_B1]) and active[j])
                 safe = safe and (row_safe(xh, xhd, par[P_B2]) or not active[j])
-            IO[i, c_rg] = 2.0 if danger else (0.0 if safe else 1.0)
+            IO[i, c_rg] = region_code(danger, safe)
         else:
             IO[i, c_rg] = 0.0

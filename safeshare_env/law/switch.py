@@ -12,11 +12,12 @@ from .layout import (
     ZI_FACE, ZI_HELD, ZI_TOTAL_CONTROLLER_INNER_STEPS, ZI_TOTAL_EMERGENCIES, ZI_TOTAL_GUARD_FIRES,
     ZI_TOTAL_INTERVENTIONS, col,
 )
+from .rows import dot, row_and_rate, row_and_stop
 
 from .backstepping import backstepping_acceleration, select_group
 from .certificate import certified_limit, release_holds
 from .reference import reference_on_rows
-from .regions import row_in_danger, row_safe
+from .regions import region_code, row_in_danger, row_safe
 
 @njit(**JIT)
 def select_faces(score, owner, face, active, n_obs, hyst):
@@ -105,14 +106,8 @@ def switch_period(CM, CV, CIM, CIV, DIM, i, t, p, v, x, xd, u_h, pd_ref, vd_ref,
     if n_obs > 0:
         for j in range(R):
             if guard:
-                xp = 0.0
-                for c in range(n):
-                    xp += S[j, c] * ycert[c]
-                xp += T[j]
-                xpi = 0.0
-                for c in range(n):
-                    xpi += SD[j, c] * ycert[n + c]
-                score[j] = max(xp, xpi + xp)
+                xp, xpi = row_and_stop(S, SD, T, j, ycert, n)
+                score[j] = max(xp, xpi)
             else:
                 score[j] = x[j]
         select_faces(score, owner, ZI[i, c_face : c_face + n_obs], active, n_obs, par[P_HYST])
@@ -213,23 +208,13 @@ def switch_period(CM, CV, CIM, CIV, DIM, i, t, p, v, x, xd, u_h, pd_ref, vd_ref,
     if output:
         L2 = CM[F_L2, :DIM[D_n], :DIM[D_n]]
         for r in range(n):
-            s = 0.0
-            for c in range(n):
-                s += L2[r, c] * e_p[c]
-            ac[r] = a[r] - s
+            ac[r] = a[r] - dot(L2, r, e_p, 0, n)
     else:
         for r in range(n):
             ac[r] = a[r]
     vv = u_hat_v if output else v
     for r in range(n):
-        s1 = 0.0
-        s2 = 0.0
-        s3 = 0.0
-        for c in range(n):
-            s1 += Mm[r, c] * ac[c]
-            s2 += Km[r, c] * vv[c]
-            s3 += Gm[r, c] * p[c]
-        unom[r] = (s1 + s2) + s3
+        unom[r] = (dot(Mm, r, ac, 0, n) + dot(Km, r, vv, 0, n)) + dot(Gm, r, p, 0, n)
     if guard:  # the largest step from the brake toward (9) that stays certified
         theta = certified_limit(ycert, unom, active, S, T, SD, Ad, Bd, F, SpA, SpiA, SpB, SpiB, delta, tp, tpi, rp, rpi,
                        output, u_s, blocked, rest)
@@ -251,13 +236,7 @@ def switch_period(CM, CV, CIM, CIV, DIM, i, t, p, v, x, xd, u_h, pd_ref, vd_ref,
         ihi = CV[F_ihi, :DIM[D_n]]
         spd = par[P_ISPD]
         for r in range(2 * n):
-            s = 0.0
-            for c in range(2 * n):
-                s += Ad[r, c] * ZF[i, c_pd + c]
-            su = 0.0
-            for c in range(n):
-                su += Bd[r, c] * u_h[c]
-            xs[r] = s + su
+            xs[r] = dot(Ad, r, ZF[i], c_pd, 2 * n) + dot(Bd, r, u_h, 0, n)
         for c in range(n):
             ZF[i, c_pd + c] = min(max(xs[c], ilo[c]), ihi[c])
             ZF[i, c_vd + c] = min(max(xs[n + c], -spd), spd)
@@ -284,16 +263,8 @@ def end_region_state(CM, CV, CIM, CIV, DIM, i, y, ZI, ZB, wk):
     xd = wk[R : 2 * R]
     score = wk[2 * R : 3 * R]
     for j in range(R):
-        s0 = 0.0
-        s1 = 0.0
-        s2 = 0.0
-        for c in range(n):
-            s0 += S[j, c] * y[c]
-            s1 += S[j, c] * y[n + c]
-            s2 += SD[j, c] * y[n + c]
-        x[j] = s0 + T[j]
-        xd[j] = s1
-        score[j] = max(x[j], s2 + x[j]) if guard else x[j]
+        x[j], xd[j] = row_and_rate(S, T, j, y, n)
+        score[j] = max(x[j], dot(SD, j, y, n, n) + x[j]) if guard else x[j]
     if n_obs > 0:
         owner = CIV[I_owner - NF, :DIM[D_R]]
         select_faces(score, owner, ZI[i, c_face : c_face + n_obs], active, n_obs, par[P_HYST])
@@ -310,4 +281,4 @@ def end_region_state(CM, CV, CIM, CIV, DIM, i, y, ZI, ZB, wk):
         cert = -worst >= par[P_DELTA]
         danger = danger or not cert
         safe = safe and cert
-    return 2.0 if danger else (0.0 if safe else 1.0)
+    return region_code(danger, safe)
