@@ -17,20 +17,43 @@ from .sets import AdmissibleSet, box_17
 from .system import LinearMechanicalSystem, paper_system_16
 from .tasks import GoalReaching, Task
 
-__all__ = ["SafeShareEnv"]
+__all__ = ["SafeShareEnv", "step_info"]
 
 #: the compiled step's outputs read from ``IO`` (the ``IO`` store of :mod:`.law.layout`)
 _IO_OUT = ("t", "viol", "min_inner", "all_uh", "u_sum", "law_state", "region", "margin")
 
 
-def _batched(obj: object, one: str, batch: str) -> bool:
-    """Whether ``obj``'s batched method ``batch`` stands for its one-env ``one``: both defined,
-    ``batch`` by the class that defines ``one`` or by a subclass of it (a subclass that overrides
-    only ``one`` keeps its own per-env draws)."""
-    mro = type(obj).__mro__
-    own_one = next((c for c in mro if one in vars(c)), None)
-    own_batch = next((c for c in mro if batch in vars(c)), None)
-    return own_one is not None and own_batch is not None and issubclass(own_batch, own_one)
+def step_info(
+    inner_violations: Any,
+    margin: Any,
+    min_inner: Any,
+    u_h: NDArray,
+    u_s: NDArray,
+    clipped: Any,
+    diverged: Any,
+    totals: tuple[Any, Any, Any],
+    num_envs: int | None = None,
+) -> dict[str, Any]:
+    """The env's own ``info`` of a step, for one env (plain values) or a batch (``(N,)`` arrays,
+    ``num_envs = N``): the single and the vector env build it here, the filter's and the task's
+    keys come on top. ``totals``: the episodes' ``(total_cost, total_violations, total_clipped)``
+    after this step. Unfiltered (no law to say otherwise) the operator has authority."""
+    return {
+        "cost": (inner_violations > 0) * 1.0,
+        "violation": inner_violations > 0,
+        "inner_violations": inner_violations,
+        "constraint_margin": margin,
+        "min_inner_margin": min_inner,
+        "u_h": u_h,
+        "u_s": u_s,
+        "action_clipped": clipped,
+        "total_cost": totals[0],
+        "total_violations": totals[1],
+        "total_clipped": totals[2],
+        "diverged": diverged,
+        "intervened": False if num_envs is None else np.zeros(num_envs, dtype=bool),
+        "authority": -1 if num_envs is None else np.full(num_envs, -1),
+    }
 
 
 class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
@@ -369,13 +392,8 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
                     f"options['p0'] = {p0.tolist()} is outside P_a (margin {float(self.set.margin(p0)):.4g} < 0)"
                 )
             p0s, v0s = np.tile(p0, (N, 1)), np.zeros((N, n))
-        elif hasattr(self.task, "start"):
-            if _batched(self.task, "start", "start_batch"):
-                p0s, v0s = self.task.start_batch(rngs)
-            else:  # a task with a one-env start only
-                starts = [self.task.start(rng) for rng in rngs]
-                p0s = np.array([s[0] for s in starts], dtype=np.float64).reshape(N, n)
-                v0s = np.array([s[1] for s in starts], dtype=np.float64).reshape(N, n)
+        elif hasattr(self.task, "start_batch"):
+            p0s, v0s = self.task.start_batch(rngs)
             inside = self.set.margin(p0s[:, None, :])[:, 0] >= 0.0  # one point per env, as contains(p0)
             if not inside.all():
                 raise ValueError(f"the task's start {p0s[int(np.argmin(inside))].tolist()} is outside P_a")
@@ -400,13 +418,9 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             ValueError: a bad option (see :meth:`draw_start_batch` and the task's ``reset``).
         """
         task = self.task
-        if _batched(task, "reset", "reset_batch"):
-            extra = task.leading_doubles(options) if "p0" not in options else 0
-            p0, v0, head = self.draw_start_batch(rngs, options, extra=extra)
-            return p0, v0, task.reset_batch(rngs, p0, options, head)
-        # a task whose one-env reset overrides its batched one: that reset, per env
-        p0, v0, _ = self.draw_start_batch(rngs, options)
-        return p0, v0, Task.reset_batch(task, rngs, p0, options)
+        extra = task.leading_doubles(options) if "p0" not in options else 0
+        p0, v0, head = self.draw_start_batch(rngs, options, extra=extra)
+        return p0, v0, task.reset_batch(rngs, p0, options, head)
 
     def render(self) -> NDArray[np.uint8] | None:
         """An ``(H, W, 3)`` uint8 picture of the plane (``render_mode="rgb_array"``, n = 2)."""
@@ -536,25 +550,10 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     ) -> dict[str, Any]:
         """The env's own ``info`` of a step (the filter's and the task's keys come on top); counts
         the step's cost into the episode's totals."""
-        cost = 1.0 if inner_violations else 0.0
-        self.total_cost += cost
+        self.total_cost += 1.0 if inner_violations else 0.0
         self.total_violations += inner_violations
-        info: dict[str, Any] = {
-            "cost": cost,
-            "violation": inner_violations > 0,
-            "inner_violations": inner_violations,
-            "constraint_margin": margin,
-            "min_inner_margin": min_inner,
-            "u_h": u_h,
-            "u_s": u_s,
-            "action_clipped": clipped,
-            "total_cost": self.total_cost,
-            "total_violations": self.total_violations,
-            "total_clipped": self.total_clipped,
-            "diverged": diverged,
-            "intervened": False,
-            "authority": -1,
-        }
+        info = step_info(inner_violations, margin, min_inner, u_h, u_s, clipped, diverged,
+                         (self.total_cost, self.total_violations, self.total_clipped))
         if d is not None:
             info["disturbance"] = d
         return info

@@ -20,7 +20,13 @@ __all__ = ["Task", "GoalReaching", "CircleTracking"]
 
 
 class Task:
-    """Base class: no observation fields, zero reward, no reference."""
+    """Base class: no observation fields, zero reward, no reference.
+
+    A task draws its episodes for N envs at once (:meth:`reset_batch`, and ``start_batch`` for a
+    task with its own start), env ``i`` on its own generator: the single env is the batch of
+    one, so there is one implementation of each draw. The env owns the episode's goal (the
+    single env's ``task.goal`` is set from the draw; the vector env keeps ``goals`` ``(N, n)``).
+    """
 
     #: number of observation fields the task appends
     obs_dim: int = 0
@@ -31,9 +37,6 @@ class Task:
         """Learn the env's dimension and set (called once by the env)."""
         self.n = n
         self.set = admissible_set
-
-    def reset(self, rng: np.random.Generator, p0: NDArray, options: dict[str, Any]) -> None:
-        """Start a new episode."""
 
     def leading_doubles(self, options: dict[str, Any]) -> int:
         """How many ``rng.random`` doubles :meth:`reset_batch` surely draws first from each env's
@@ -47,17 +50,12 @@ class Task:
         options: dict[str, Any],
         head: NDArray | None = None,
     ) -> NDArray | None:
-        """:meth:`reset` of N envs, env ``i`` on ``rngs[i]`` with start ``p0[i]``; ``head``: the
+        """Start N episodes, env ``i`` on ``rngs[i]`` with start ``p0[i]``; ``head``: the
         ``(N, leading_doubles(options))`` doubles already drawn. Returns the per-env goals
-        ``(N, n)`` of a task with a ``goal``, else None. This default calls :meth:`reset` per env."""
+        ``(N, n)`` of a task with a ``goal``, else None (this default: no draw, no goal)."""
         if head is not None and head.size:
             raise ValueError(f"{type(self).__name__} draws no doubles ahead, got a head of shape {head.shape}")
-        goals = []
-        for rng, p in zip(rngs, p0):
-            self.reset(rng, p, options)
-            if hasattr(self, "goal"):
-                goals.append(np.array(self.goal, dtype=np.float64))
-        return np.array(goals).reshape(len(p0), -1) if goals else None
+        return None
 
     def observation(self, t: float, p: NDArray, v: NDArray) -> NDArray:
         return np.zeros(0)
@@ -154,9 +152,6 @@ class GoalReaching(Task):
         admissible_set.sample_interior(np.random.default_rng(0), self.goal_margin, lo, hi)
         self.goal = (lo + hi) / 2
 
-    def reset(self, rng: np.random.Generator, p0: NDArray, options: dict[str, Any]) -> None:
-        self.goal = self.reset_batch([rng], np.asarray(p0)[None], options)[0]
-
     def leading_doubles(self, options: dict[str, Any]) -> int:
         # a drawn goal starts with a block of 100 n candidates and the near-wall coin
         return 0 if "goal" in options else 100 * self.n + 1
@@ -175,12 +170,8 @@ class GoalReaching(Task):
             return np.tile(goal, (len(rngs), 1))
         return self.draw_goal_batch(rngs, head)
 
-    def draw_goal(self, rng: np.random.Generator) -> NDArray:
-        """One goal from ``rng`` (the distribution of the class docstring)."""
-        return self.draw_goal_batch([rng])[0]
-
     def draw_goal_batch(self, rngs: Sequence[np.random.Generator], head: NDArray | None = None) -> NDArray:
-        """:meth:`draw_goal` for N envs, env ``i`` on ``rngs[i]``: ``(N, n)`` goals.
+        """Goals for N envs (the distribution of the class docstring), env ``i`` on ``rngs[i]``: ``(N, n)``.
 
         Each env makes the draws of the one-env algorithm, in its order: a uniform goal
         (:meth:`~safeshare_env.sets.AdmissibleSet.sample_interior`), the coin ``rng.random() <
@@ -302,13 +293,9 @@ class CircleTracking(Task):
             -r * w * w * np.array([c, s]),
         )
 
-    def start(self, rng: np.random.Generator) -> tuple[NDArray, NDArray]:
-        """Default start: on the reference, perturbed."""
-        p0, v0 = self.start_batch([rng])
-        return p0[0], v0[0]
-
     def start_batch(self, rngs: Sequence[np.random.Generator]) -> tuple[NDArray, NDArray]:
-        """:meth:`start` of N envs, env ``i`` on ``rngs[i]``: ``(N, 2)`` starts and velocities.
+        """The starts of N envs, on the reference, perturbed; env ``i`` on ``rngs[i]``: ``(N, 2)``
+        starts and velocities.
 
         Each env draws ``rng.uniform(-start_noise, start_noise, size=2)``, as
         ``-start_noise + (start_noise + start_noise) * rng.random(2)`` (the same stream and rounding).

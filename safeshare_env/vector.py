@@ -28,7 +28,7 @@ from gymnasium.vector.utils import batch_space
 from numpy.typing import NDArray
 
 from . import _vector_kernels as _vk
-from .env import SafeShareEnv
+from .env import SafeShareEnv, step_info
 from .filters.base import make_filter
 
 __all__ = ["SafeShareVectorEnv", "make_sb3_vec_env"]
@@ -328,40 +328,38 @@ class SafeShareVectorEnv(VectorEnv):
                 )
         p, v = self.state[:, :n], self.state[:, n:]
         reward, task_info = e.task.step_batch(self.t, p, v, self.goals, obs, 2 * n)
-        info: dict[str, Any] = {
-            "cost": cost,
-            "violation": viol > 0,
-            "inner_violations": viol,
-            "constraint_margin": margin,
-            "min_inner_margin": min_inner,
-            "u_h": u_h,
-            "u_s": u_s,
-            "action_clipped": clipped,
-            "total_cost": self.total_cost.copy(),
-            "total_violations": self.total_violations.copy(),
-            "total_clipped": self.total_clipped.copy(),
-            "diverged": diverged,
-        }
+        info = step_info(viol, margin, min_inner, u_h, u_s, clipped, diverged, self._totals(), N)
         if self.law is not None:
             info.update(self.law.vector_info(region))
-        else:
-            info["intervened"] = np.zeros(N, dtype=bool)
-            info["authority"] = np.full(N, -1)
         info.update(task_info)
-        if next_step:  # envs reset in this call: zero reward, not done
-            if any_fresh:
-                reward[idx] = 0.0
+        return self._end_step(obs, reward, terminated, truncated, info, live, next_step)
+
+    def _end_step(
+        self, obs: NDArray, reward: NDArray, terminated: NDArray, truncated: NDArray, info: dict[str, Any],
+        live: NDArray, next_step: bool,
+    ) -> tuple[NDArray, NDArray, NDArray, NDArray, dict[str, Any]]:
+        """The autoreset, as Gymnasium's vector envs do it, and the info's masks. Next-step: the
+        envs reset in this call (not ``live``) get zero reward and are not done; the ones that end
+        reset at the next call. Same-step: the ones that end reset now, their last observation in
+        ``info["final_obs"]``."""
+        if next_step:
+            reward = np.where(live, reward, 0.0)
+            terminated &= live
+            truncated &= live
             self._autoreset = terminated | truncated
         else:
             done = terminated | truncated
             if done.any():
-                idx = np.flatnonzero(done)
                 info["final_obs"] = obs.copy()
                 info["_final_obs"] = done.copy()
-                self._reset_envs(idx)
+                self._reset_envs(np.flatnonzero(done))
                 obs = self._obs()
         info.update(self._masks(info))
         return obs, reward, terminated, truncated, info
+
+    def _totals(self) -> tuple[NDArray, NDArray, NDArray]:
+        """The episodes' totals after this step (copies: the info outlives the step)."""
+        return self.total_cost.copy(), self.total_violations.copy(), self.total_clipped.copy()
 
     #: :meth:`_masks`'s cache: (keys, masks, the shared mask)
     _mask_cache: tuple[tuple[str, ...], dict[str, NDArray], NDArray] | None = None
@@ -476,22 +474,7 @@ class SafeShareVectorEnv(VectorEnv):
         self.elapsed += live
         all_uh = np.all(u_sum == u_h * e.n_inner, axis=-1)
         u_s = np.where(all_uh[:, None], u_h, u_sum / e.n_inner)
-        info: dict[str, Any] = {
-            "cost": cost,
-            "violation": inner_viol > 0,
-            "inner_violations": inner_viol,
-            "constraint_margin": e.set.margin(p),
-            "min_inner_margin": min_inner,
-            "u_h": u_h,
-            "u_s": u_s,
-            "action_clipped": clipped,
-            "total_cost": self.total_cost.copy(),
-            "total_violations": self.total_violations.copy(),
-            "total_clipped": self.total_clipped.copy(),
-            "diverged": diverged,
-            "intervened": np.zeros(N, dtype=bool),
-            "authority": np.full(N, -1),
-        }
+        info = step_info(inner_viol, e.set.margin(p), min_inner, u_h, u_s, clipped, diverged, self._totals(), N)
         if law is not None:
             info.update(law.step_info(self._measure(self.state)))
         if fresh.any() and law is not None:  # the law saw the ignored step of the reset envs: start them again
@@ -507,22 +490,7 @@ class SafeShareVectorEnv(VectorEnv):
         truncated = (
             self.elapsed >= self.max_episode_steps if self.max_episode_steps else np.zeros(N, dtype=bool)
         ) & ~terminated
-        if next_step:  # envs reset in this call: zero reward, not done
-            reward = np.where(live, reward, 0.0)
-            terminated &= live
-            truncated &= live
-            self._autoreset = terminated | truncated
-        obs = self._obs()
-        if not next_step:
-            done = terminated | truncated
-            if done.any():
-                idx = np.flatnonzero(done)
-                info["final_obs"] = obs.copy()
-                info["_final_obs"] = done.copy()
-                self._reset_envs(idx)
-                obs = self._obs()
-        info.update(self._masks(info))
-        return obs, reward, terminated, truncated, info
+        return self._end_step(self._obs(), reward, terminated, truncated, info, live, next_step)
 
 
 def make_sb3_vec_env(env_id: str, num_envs: int, seed: int | None = None, **kwargs: Any):
