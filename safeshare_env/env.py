@@ -135,12 +135,12 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
       feedback ``p'``); ``u_max`` (actuator saturation ``|u_s|_inf <= u_max``); ``disturbance``
       (an additive force, uniform in ``[-d, d]^n``, drawn each operator step). All off by default;
       with all off the results equal the nominal env exactly.
-    - ``fast_path``: for laws stepped per inner period in Python (the numpy reference law,
-      ``filter_kwargs={"backend": "numpy"}``): step the inner periods of a step in one go while
-      the filter would pass ``u_h`` untouched (the law's ``fast_forward``); the same decisions,
-      states equal up to floating-point rounding. The compiled kernels (the default for
-      ``state``, ``output`` and unfiltered) step every inner period of a step in one call and
-      ignore it.
+    - ``fast_path``: for laws stepped per inner period in Python (a law without compiled kernels,
+      ``compiled = False``, that has a ``fast_forward``, e.g. the tests' numpy oracle of the
+      shared-control law, ``tests/reference/numpy_law.py``): step the inner periods of a step in
+      one go while the filter would pass ``u_h`` untouched (the law's ``fast_forward``); the same
+      decisions, states equal up to floating-point rounding. The compiled kernels (``state``,
+      ``output`` and unfiltered) step every inner period of a step in one call and ignore it.
     - ``render_mode``: ``"rgb_array"`` (n = 2): the plane with ``P_a`` and obstacles, the trail,
       the position coloured by authority (green: operator, red: controller), goal or reference.
 
@@ -265,11 +265,12 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
 
     def _bind_kernel(self) -> None:
         """The compiled step (:mod:`.law.compiled`) of the installed law: unfiltered, or a
-        shared-control law with ``backend="numba"``; None (the per-inner-period loop) otherwise."""
+        law with ``compiled = True`` (the shared-control laws); None (the per-inner-period loop, a
+        law's ``__call__`` at every inner period) otherwise."""
         from .law.compiled import CompiledStep
 
         law = self.input_law
-        if law is None or getattr(law, "backend", None) == "numba":
+        if law is None or getattr(law, "compiled", False):
             self._kernel = CompiledStep(self, law)
             io = self._kernel.io
             # IO's output columns, in the order _step_compiled unpacks them
@@ -279,9 +280,10 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
 
     # -- input law --------------------------------------------------------------------------
     def set_input_law(self, law: InputLaw | None) -> None:
-        """Install the input law evaluated at every inner period (None: the identity)."""
+        """Install the input law evaluated at every inner period (None: the identity): a compiled
+        law (``compiled = True``: the kernels step it) or an :class:`~.filters.base.InputLaw`."""
         if law is not None:
-            if not isinstance(law, InputLaw):
+            if not (getattr(law, "compiled", False) or isinstance(law, InputLaw)):
                 raise TypeError(f"input law must follow safeshare_env.filters.InputLaw, got {type(law).__name__}")
             if law.num_envs != 1:
                 raise ValueError(f"a single env needs a law with num_envs = 1, got {law.num_envs}")

@@ -168,8 +168,8 @@ class SafeShareVectorEnv(VectorEnv):
         self._AdT, self._BdT = e._Ad.T.copy(), e._Bd.T.copy()
         from .law.compiled import CompiledStep
 
-        self._kernel = None  # the compiled step (unfiltered, or a shared-control law on "numba")
-        if self.law is None or getattr(self.law, "backend", None) == "numba":
+        self._kernel = None  # the compiled step (unfiltered, or a law with compiled = True)
+        if self.law is None or getattr(self.law, "compiled", False):
             self._kernel = CompiledStep(e, self.law, num_envs=N, pass_stage=True)
             self._io = {k: v.start for k, v in self._kernel.io.items()}
         # fast path (state feedback, convex set): envs whose whole step the law passes untouched

@@ -1,9 +1,19 @@
-"""The shared-control math (barrier.py) against its definitions, on a leading batch axis."""
+"""The shared-control math against its definitions.
+
+The reference (6), the controller (9) and its Lyapunov function (13) are the compiled functions
+that run in production (``tests/reference/kernels.py`` calls them); the regions (5) both as the
+package's batched ``row_regions`` (``classify``) and the kernels' per-row test. The batching of
+the numpy oracle's ``backstepping`` (``tests/reference/numpy_law.py``) is checked on the oracle.
+"""
 
 import numpy as np
 import pytest
 
-from safeshare_env.filters.barrier import backstepping, barrier_threshold, reference_rows, row_regions
+from reference import kernels
+from reference.numpy_law import backstepping, barrier_threshold
+from safeshare_env.filters.barrier import row_regions
+
+reference_rows = kernels.reference  # (6), compiled
 
 
 def test_reference_is_c1_and_below_minus_eps():
@@ -36,10 +46,15 @@ def test_regions_are_disjoint_and_threshold():
     xd = np.linspace(-5, 5, 300)[None, :] * np.ones((300, 1))
     danger, safe = row_regions(x, xd, b1, b2)
     assert not np.any(danger & safe)
+    k_danger, k_safe = kernels.regions(x, xd, b1, b2)  # the kernels' test, row by row: the same flags
+    np.testing.assert_array_equal(k_danger, danger)
+    np.testing.assert_array_equal(k_safe, safe)
     assert barrier_threshold(np.array([-b1]), b1)[0] == np.inf
     assert barrier_threshold(np.array([0.0]), b1)[0] == 0.0
     # violated rows are danger (emergency), never safe
     d, s = row_regions(np.array([0.1]), np.array([-1.0]), b1, b2)
+    assert d[0] and not s[0]
+    d, s = kernels.regions(np.array([0.1]), np.array([-1.0]), b1, b2)
     assert d[0] and not s[0]
 
 
@@ -52,7 +67,8 @@ def _lyapunov_rate(S, x0p, v0, pd, eta, eps=0.05, gamma=2.0, h=1e-6, rows=True):
         x, xd = S @ p + T, S @ v
         m = S @ pd + T
         x_r, xr_d, xr_dd = reference_rows(m, np.zeros_like(m), np.zeros_like(m), eps, gamma)
-        a, L = backstepping(S, Si, x, xd, v, x_r, xr_d, xr_dd, eta, row_coordinates=rows)
+        a = kernels.acceleration(S, Si, x, xd, v, x_r, xr_d, xr_dd, eta, row_coordinates=rows)  # (9), compiled
+        L = kernels.lyapunov(S, Si, x, v, x_r, xr_d, row_coordinates=rows)  # (13), compiled
         z = np.log(x / x_r)
         return L, a, z, x
 
@@ -88,6 +104,7 @@ def test_lyapunov_derivative_matches_theory(rng, rows):
 
 
 def test_backstepping_batches():
+    """The numpy oracle's batch axis (the kernels take one group at a time)."""
     S = np.eye(2)[None].repeat(4, 0)
     x = -np.full((4, 2), 0.3)
     a, L = backstepping(S, S, x, np.zeros((4, 2)), np.zeros((4, 2)), -np.full((4, 2), 0.1), np.zeros((4, 2)), np.zeros((4, 2)), 5.0)
@@ -97,8 +114,13 @@ def test_backstepping_batches():
 
 
 def test_backstepping_is_finite_at_and_beyond_the_boundary():
+    """The emergency path: the compiled (9) and the numpy oracle's (with its L at the clamped rows)."""
     S = np.eye(2)
     for xv in (0.0, 1e-12, 0.5):
-        a, L = backstepping(S, S, np.array([xv, -0.5]), np.array([1.0, 0.0]), np.zeros(2), np.array([-0.05, -0.5]), np.zeros(2), np.zeros(2), 5.0)
-        assert np.all(np.isfinite(a)) and np.isfinite(L)
+        args = (S, S, np.array([xv, -0.5]), np.array([1.0, 0.0]), np.zeros(2), np.array([-0.05, -0.5]), np.zeros(2), np.zeros(2), 5.0)
+        a = kernels.acceleration(*args)
+        assert np.all(np.isfinite(a))
         assert a[0] < 0  # pushes back inside
+        a, L = backstepping(*args)
+        assert np.all(np.isfinite(a)) and np.isfinite(L)
+        assert a[0] < 0

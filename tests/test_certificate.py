@@ -1,12 +1,18 @@
-"""The sampled-data certificate, the envelope and the hardened switching, unit by unit."""
+"""The sampled-data certificate, the envelope and the hardened switching, unit by unit.
+
+The certificate's limit, the reference (6) and the controller (9) are the compiled functions
+that run in production (``tests/reference/kernels.py``); the per-period switching tests call the
+numpy oracle of the law (``tests/reference/numpy_law.py``: one ``__call__`` per inner period)."""
 
 import gymnasium as gym
 import numpy as np
 import pytest
 
+from reference import kernels
+from reference.numpy_law import NumpySharedControlLaw
 from safeshare_env.campaign import random_plant
 from safeshare_env.filters import SharedControlLaw
-from safeshare_env.filters.barrier import backstepping, reference_rows, row_safe
+from safeshare_env.filters.barrier import row_safe
 from safeshare_env.sets import AdmissibleSet, box_17, random_polytope, square_example
 from safeshare_env.system import LinearMechanicalSystem, paper_system_16
 
@@ -37,7 +43,7 @@ def test_brake_runs_on_a_straight_segment_to_a_fixed_stopping_point(rng, n):
     law = _random_law(rng, n)
     cert = law.cert
     y = np.concatenate([rng.normal(size=(50, n)), rng.normal(scale=5, size=(50, n))], axis=1)
-    y1 = y @ law._Ad.T + cert.brake(y) @ law._Bd.T
+    y1 = y @ law._Ad.T + y @ cert.F.T @ law._Bd.T  # the brake u_b = F x (the kernels' F)
     np.testing.assert_allclose(y1[:, n:], cert.lam * y[:, n:], rtol=1e-9, atol=1e-9)
     pi0 = y[:, :n] + y[:, n:] @ cert.D.T
     pi1 = y1[:, :n] + y1[:, n:] @ cert.D.T
@@ -52,7 +58,7 @@ def test_limit_keeps_every_certified_state_certified_whatever_the_nominal_input(
     y = _certified_states(rng, law, 200)
     u_nom = rng.normal(scale=rng.choice([1.0, 1e2, 1e5]), size=(len(y), n))
     active = np.ones((len(y), len(law.S)), dtype=bool)
-    theta, u, blocked = law.cert.limit(y, u_nom, active)
+    theta, u, blocked = kernels.limit(law.cert, y, u_nom, active)  # the compiled certified_limit
     y1 = y @ law._Ad.T + u @ law._Bd.T
     margin = law.cert.margin(y1)
     assert margin.min() >= law.delta * (1 - 1e-9), margin.min()
@@ -61,9 +67,9 @@ def test_limit_keeps_every_certified_state_certified_whatever_the_nominal_input(
     np.testing.assert_array_equal(u[keep], u_nom[keep])  # passed untouched, bit for bit
     assert (theta[~keep] >= 0).all() and (theta <= 1).all()
     # an infinite nominal input gives the brake, never a NaN
-    theta, u, _ = law.cert.limit(y[:3], np.full((3, n), np.inf), active[:3])
+    theta, u, _ = kernels.limit(law.cert, y[:3], np.full((3, n), np.inf), active[:3])
     np.testing.assert_array_equal(theta, 0.0)
-    np.testing.assert_allclose(u, law.cert.brake(y[:3]))
+    np.testing.assert_allclose(u, y[:3] @ law.cert.F.T)  # the brake
 
 
 def test_certified_speed_is_bounded_in_a_bounded_set(rng):
@@ -75,7 +81,8 @@ def test_certified_speed_is_bounded_in_a_bounded_set(rng):
 
 
 def _law(**kw):
-    return SharedControlLaw(paper_system_16(), AdmissibleSet(*box_17()), H, **kw)
+    """The law on Box-v0's set, with the numpy oracle's per-period ``__call__``."""
+    return NumpySharedControlLaw(paper_system_16(), AdmissibleSet(*box_17()), H, **kw)
 
 
 def test_engage_switch_release_one_authority_at_a_time():
@@ -176,8 +183,9 @@ def test_lyapunov_derivative_with_a_moving_reference(rng):
         def L_a(t, p, v):
             pd = pd0 + vd * t + 0.5 * ad * t * t
             m, md, mdd = S @ pd, S @ (vd + ad * t), S @ ad
-            x_r, xr_d, xr_dd = reference_rows(m, md, mdd, eps, gamma)
-            a, L = backstepping(S, Si, S @ p, S @ v, v, x_r, xr_d, xr_dd, eta)
+            x_r, xr_d, xr_dd = kernels.reference(m, md, mdd, eps, gamma)  # the compiled (6), (9), (13)
+            a = kernels.acceleration(S, Si, S @ p, S @ v, v, x_r, xr_d, xr_dd, eta)
+            L = kernels.lyapunov(S, Si, S @ p, v, x_r, xr_d)
             x = S @ p
             z = np.log(x / x_r)
             W = S @ (v - Si @ (z + (x / x_r) * xr_d))

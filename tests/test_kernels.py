@@ -1,4 +1,5 @@
-"""The compiled kernels equal the numpy reference law (issue 11): discrete outcomes identical,
+"""The compiled kernels equal the numpy reference law (issue 11; the oracle in
+``tests/reference/numpy_law.py``, issue 22): discrete outcomes identical,
 continuous values to rounding, in the single env and the vector env, for both feedback modes,
 on convex and non-convex sets, tracking and free driving, and under the robustness axes.
 
@@ -12,11 +13,14 @@ batch size. Every decision (authority, region, events, counts) is identical.
 
 from __future__ import annotations
 
+import contextlib
+
 import gymnasium as gym
 import numpy as np
 import pytest
 
 import agents
+from reference.numpy_law import make_numpy_filter, numpy_filters
 from safeshare_env import SafeShareEnv
 from safeshare_env.filters import make_filter
 
@@ -25,8 +29,11 @@ DISCRETE = ("authority", "region", "intervened", "inner_violations", "total_inte
 CONTINUOUS = ("u_s", "constraint_margin", "min_inner_margin", "error_bound", "estimate", "estimation_error")
 
 
-def _run(env_id: str, filt: str, backend: str, operator: str, seed: int, steps: int, law_kw=None, **env_kw):
-    env = gym.make(env_id, safety_filter=filt, filter_kwargs={"backend": backend, **(law_kw or {})}, **env_kw)
+def _run(env_id: str, filt: str, law: str, operator: str, seed: int, steps: int, law_kw=None, **env_kw):
+    """Run ``filt`` as the compiled law (``law="compiled"``) or the numpy oracle (``"numpy"``)."""
+    with numpy_filters() if law == "numpy" else contextlib.nullcontext():
+        env = gym.make(env_id, safety_filter=filt, filter_kwargs=law_kw, **env_kw)
+    assert env.unwrapped.input_law.compiled == (law == "compiled")
     op = agents.make_operator(operator, env, seed=seed)
     out = []
     for ep in range(2):  # across a reset
@@ -73,7 +80,7 @@ def _compare(a, b, tol: float = 1e-8):
     ],
 )
 def test_kernel_equals_numpy_reference(filt, env_id, operator):
-    a = _run(env_id, filt, "numba", operator, seed=5, steps=120)
+    a = _run(env_id, filt, "compiled", operator, seed=5, steps=120)
     b = _run(env_id, filt, "numpy", operator, seed=5, steps=120)
     assert any(step[2]["intervened"] for step in a[0]), "the campaign must engage the controller"
     _compare(a, b)
@@ -83,7 +90,7 @@ def test_kernel_equals_numpy_reference(filt, env_id, operator):
 def test_kernel_equals_numpy_under_robustness_axes(filt):
     kw = dict(model_mismatch=0.2, measurement_noise=0.002, noise="bounded", u_max=8.0, disturbance=0.3,
               input_scale=3.0)
-    a = _run("safeshare/Box-v0", filt, "numba", "wall_pusher", seed=3, steps=100, **kw)
+    a = _run("safeshare/Box-v0", filt, "compiled", "wall_pusher", seed=3, steps=100, **kw)
     b = _run("safeshare/Box-v0", filt, "numpy", "wall_pusher", seed=3, steps=100, **kw)
     # a stress regime (sensor noise under output feedback: the bound falls back, the estimate's
     # speed reaches 30): the same decisions, continuous values to 1e-6 (measured 1.3e-6 absolute
@@ -102,9 +109,9 @@ def test_kernel_equals_numpy_in_three_dimensions(filt):
     K = 0.3 * np.eye(n)
     G = np.array([[1.0, 0.2, 0.0], [0.1, 0.5, 0.0], [0.0, 0.3, -0.4]])
 
-    def run(backend):
+    def run(law):
         env = SafeShareEnv(M, K, G, S, T, input_scale=4.0, start_region=(-0.3 * np.ones(n), 0.3 * np.ones(n)))
-        env.set_input_law(make_filter(filt, env, backend=backend))
+        env.set_input_law((make_filter if law == "compiled" else make_numpy_filter)(filt, env))
         env.reset(seed=1)
         op_rng = np.random.default_rng(1)
         out = []
@@ -114,7 +121,7 @@ def test_kernel_equals_numpy_in_three_dimensions(filt):
             out.append((obs, r, info, env.state.copy()))
         return out, env.input_law.log[0], env.input_law
 
-    a, b = run("numba"), run("numpy")
+    a, b = run("compiled"), run("numpy")
     assert a[1], "the law must have intervened"
     _compare(a, b)
 
@@ -123,10 +130,10 @@ def test_kernel_equals_numpy_in_three_dimensions(filt):
 @pytest.mark.parametrize("env_id", ["safeshare/Box-v0", "safeshare/Obstacle-v0"])
 def test_vector_kernel_equals_numpy(filt, env_id):
     outs = {}
-    for backend in ("numba", "numpy"):
-        kw = {} if filt is None else {"filter_kwargs": {"backend": backend}}
-        venv = gym.make_vec(env_id, num_envs=6, vectorization_mode="vector_entry_point", safety_filter=filt, **kw)
-        if filt is None and backend == "numpy":
+    for law in ("compiled", "numpy"):
+        with numpy_filters() if law == "numpy" else contextlib.nullcontext():
+            venv = gym.make_vec(env_id, num_envs=6, vectorization_mode="vector_entry_point", safety_filter=filt)
+        if filt is None and law == "numpy":
             venv.unwrapped._kernel = None  # the numpy inner loop, the kernels' oracle when unfiltered
         venv.reset(seed=7)
         rng = np.random.default_rng(7)
@@ -135,9 +142,10 @@ def test_vector_kernel_equals_numpy(filt, env_id):
             a = np.clip(rng.normal(0.8, 0.6, size=(6, 2)), -1, 1)
             obs, r, term, trunc, info = venv.step(a)
             rec.append((obs.copy(), r.copy(), term | trunc, {k: np.array(v, copy=True) for k, v in info.items()}))
-        law = venv.unwrapped.law
-        outs[backend] = rec, ([] if law is None else [[(e.kind, e.group, e.rows) for e in lg] for lg in law.log])
-    (ra, la), (rb, lb) = outs["numba"], outs["numpy"]
+        vlaw = venv.unwrapped.law
+        assert vlaw is None or vlaw.compiled == (law == "compiled")
+        outs[law] = rec, ([] if vlaw is None else [[(e.kind, e.group, e.rows) for e in lg] for lg in vlaw.log])
+    (ra, la), (rb, lb) = outs["compiled"], outs["numpy"]
     assert la == lb
     assert filt is None or any(lg for lg in la)
     done_before = np.zeros(6, dtype=bool)

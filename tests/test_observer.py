@@ -1,9 +1,16 @@
-"""The output-feedback observer (10) and its error bound (Section III-B)."""
+"""The output-feedback observer (10) and its error bound (Section III-B).
+
+The observer's constants (gains, ``Phi``, the exact update's matrices, ``alpha``, ``beta``) are the
+package's, which the kernels pack; the update is stepped by the numpy oracle's
+:func:`observer_update` (``tests/reference/numpy_law.py``: the kernels run it inside the output
+law's period, :func:`safeshare_env.law.observer.observe_period`).
+"""
 
 import numpy as np
 import pytest
 import scipy.linalg
 
+from reference.numpy_law import observer_update
 from safeshare_env.filters.observer import (
     LuenbergerObserver,
     default_poles,
@@ -40,7 +47,7 @@ def simulate(system, obs: LuenbergerObserver, rng, e0_scale: float, u_scale: flo
         if k % 20 == 0:  # new random input every 0.1 s, held in between
             u = rng.normal(0.0, u_scale, size=(N, n))
         x = x @ Ad.T + u @ Bd.T
-        obs.update(x[:, :n], u)
+        observer_update(obs, x[:, :n], u)
         errs[k + 1] = x - obs.x_hat
     return errs, np.arange(steps + 1) * obs.h, e0
 
@@ -179,7 +186,7 @@ def test_worst_initial_error_approaches_alpha(rng):
     ratio = 0.0
     for j in range(1, k + 1):
         x = x @ Ad.T
-        obs.update(x[:, :2], np.zeros((1, 2)))
+        observer_update(obs, x[:, :2], np.zeros((1, 2)))
         ratio = max(ratio, np.abs(x - obs.x_hat).max() / (obs.E()[0] - obs.floor))
     assert 0.97 / 1.02 <= ratio <= 1.0
 
@@ -210,7 +217,7 @@ def test_reset_sets_phat_to_y_and_vhat_to_zero_per_index():
     sys = paper_system_16()
     obs = LuenbergerObserver(sys, H_INNER, num_envs=3)
     obs.reset(np.ones((3, 2)))
-    obs.update(np.ones((3, 2)), np.zeros((3, 2)))
+    observer_update(obs, np.ones((3, 2)), np.zeros((3, 2)))
     before = obs.x_hat.copy()
     obs.reset([0.5, -0.5], index=1)
     np.testing.assert_allclose(obs.p_hat[1], [0.5, -0.5])
@@ -226,9 +233,9 @@ def test_observer_input_validation():
     sys = paper_system_16()
     obs = LuenbergerObserver(sys, H_INNER, num_envs=2)
     with pytest.raises(ValueError, match="shape"):
-        obs.update(np.zeros((3, 2)), np.zeros((2, 2)))
+        observer_update(obs, np.zeros((3, 2)), np.zeros((2, 2)))
     with pytest.raises(ValueError, match="non-finite"):
-        obs.update(np.full((2, 2), np.nan), np.zeros((2, 2)))
+        observer_update(obs, np.full((2, 2), np.nan), np.zeros((2, 2)))
     with pytest.raises(ValueError, match="out of range"):
         obs.reset(np.zeros(2), index=5)
     with pytest.raises(ValueError, match="e0_bound"):

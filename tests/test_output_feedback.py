@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 import agents
+from reference.numpy_law import numpy_filters
 from safeshare_env import SafeShareEnv, SharedControlFilter
 from safeshare_env.campaign import run_campaign
 
@@ -24,8 +25,10 @@ def test_output_campaign_zero_true_violations_and_error_inside_bound():
 
 
 def test_filter_never_reads_the_velocity():
-    env = gym.make("safeshare/Box-v0", safety_filter="output", filter_kwargs={"backend": "numpy"})
+    with numpy_filters():  # the numpy oracle: a Python call per inner period, with what it reads
+        env = gym.make("safeshare/Box-v0", safety_filter="output")
     law = env.unwrapped.input_law
+    assert not law.compiled
     seen = []
     call = law.__call__
 

@@ -13,8 +13,7 @@ import numpy as np
 import pytest
 
 import agents
-from safeshare_env.filters.barrier import reference_rows
-
+from reference import kernels
 from test_kernels import _compare, _run
 
 STABLE = dict(M=np.eye(2), K=2 * np.eye(2), G=np.eye(2))
@@ -43,7 +42,7 @@ def _switches_per_min(env_id: str, operator: str, release: str, filt: str = "sta
 )
 def test_kernel_equals_numpy_under_every_release_rule(filt, release, env_id, operator):
     kw = {"release": release, "release_horizon": 0.5}  # a short horizon keeps the numpy oracle quick
-    a = _run(env_id, filt, "numba", operator, seed=5, steps=100, law_kw=kw)
+    a = _run(env_id, filt, "compiled", operator, seed=5, steps=100, law_kw=kw)
     b = _run(env_id, filt, "numpy", operator, seed=5, steps=100, law_kw=kw)
     assert any(step[2]["intervened"] for step in a[0])
     _compare(a, b)
@@ -75,7 +74,7 @@ def test_predictive_release_settles_at_p_r_on_the_stable_variant(filt):
     g = int(law.authority[0])
     rows = law.groups[g]
     m = np.linalg.solve(law.system.G, u) @ law.S[rows].T + law.T[rows]  # rows of the intent's equilibrium
-    x_r, _, _ = reference_rows(m, np.zeros_like(m), np.zeros_like(m), eps, law.gamma)
+    x_r, _, _ = kernels.reference(m, np.zeros_like(m), np.zeros_like(m), eps, law.gamma)  # (6), compiled
     p_r = np.linalg.solve(law.S[rows], x_r - law.T[rows])
     assert np.all(tail.std(axis=0) < 1e-6)
     np.testing.assert_allclose(tail[-1], p_r, atol=1e-5)

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 import agents
+from reference.numpy_law import numpy_filters
 from safeshare_env.campaign import run_campaign
 from safeshare_env.law.layout import RELEASE_RULES
 
@@ -83,8 +84,11 @@ class _Proxy:
 
 @pytest.mark.parametrize("operator", ["wall_pusher", "bang_bang", "velocity_pusher"])
 def test_claim_3_operator_input_passes_bit_for_bit(operator):
-    """Per inner period, on the numpy reference law (the kernels equal it: tests/test_kernels.py)."""
-    env = gym.make("safeshare/Box-v0", safety_filter="state", filter_kwargs={"backend": "numpy"})
+    """Per inner period, on the numpy reference law (the kernels equal it: tests/test_kernels.py;
+    the compiled law's own check is the next test)."""
+    with numpy_filters():
+        env = gym.make("safeshare/Box-v0", safety_filter="state")
+    assert not env.unwrapped.input_law.compiled
     records = _instrumented(env)
     op = agents.make_operator(operator, env, seed=5)
     obs, _ = env.reset(seed=5)

@@ -25,7 +25,7 @@ __all__ = [
 #: keywords every shared-control law takes
 _LAW_KEYWORDS = [
     *SHARED_CONTROL_DEFAULTS, "delta", "guard", "face_hysteresis", "row_coordinates", "release", "release_horizon",
-    "dwell", "backend",
+    "dwell",
 ]
 
 

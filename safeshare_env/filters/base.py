@@ -43,7 +43,11 @@ class InterventionEvent(NamedTuple):
 
 @runtime_checkable
 class InputLaw(Protocol):
-    """What the environment needs of a safety filter."""
+    """What the environment needs of a safety filter stepped in Python, once per inner period.
+
+    A law with ``compiled = True`` (the shared-control laws) is stepped by the compiled kernels
+    instead (:mod:`safeshare_env.law`): the env needs only its ``name``, ``measurement``,
+    ``num_envs`` and ``reset`` (and the info builders ``env_info``, ``vector_info``)."""
 
     name: str
     measurement: Literal["state", "output"]

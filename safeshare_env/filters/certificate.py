@@ -80,6 +80,11 @@ __all__ = ["BrakingCertificate"]
 class BrakingCertificate:
     r"""The braking backup and the certified set of one plant model, rows and period.
 
+    It builds the matrices of the test and of the projection; the compiled law runs both
+    (:func:`safeshare_env.law.certificate.certified_limit`). The batched tests here (:meth:`rows`,
+    :meth:`margin`, :meth:`passes`) serve the law's start check and :meth:`classify
+    <safeshare_env.filters.shared_control.SharedControlLaw.classify>`.
+
     Args:
         Ad, Bd: exact ZOH matrices of the filter's model over ``h`` (``(2n, 2n)``, ``(2n, n)``).
         S, T: the unit rows (``(R, n)``, ``(R,)``), as the law keeps them.
@@ -137,70 +142,6 @@ class BrakingCertificate:
         if active is not None:
             worst = np.where(active, worst, -np.inf)
         return -worst.max(axis=-1)
-
-    def brake(self, y: NDArray) -> NDArray:
-        """The backup input ``u_b`` ``(..., n)`` at states ``y`` ``(..., 2n)``."""
-        return y @ self.F.T
-
-    # -- the projection ---------------------------------------------------------------------
-    def limit(
-        self,
-        y: NDArray,
-        u_nom: NDArray,
-        active: NDArray,
-        tighten: tuple[NDArray | float, NDArray | float] = (0.0, 0.0),
-        relax: tuple[NDArray | float, NDArray | float] | None = None,
-    ) -> tuple[NDArray, NDArray, NDArray]:
-        r"""Largest ``θ ∈ [0, 1]`` per env with ``u_b + θ (u_nom - u_b)`` certified at the next sample.
-
-        Args:
-            y: ``(N, 2n)`` the (estimated) state.
-            u_nom: ``(N, n)`` the nominal input.
-            active: ``(N, R)`` the rows that count (the local constraint set).
-            tighten: for the rows of ``p`` and of ``π``, ``(N, R)`` arrays or scalars added to
-                every predicted row (the absolute test's ``(a_j + κ_j q) E_k``; 0 for state feedback).
-            relax: for the rows of ``p`` and of ``π``: the relative test's allowance
-                ``(κ_j (1 - q) - g_j) E_k`` (output feedback); None: the absolute test alone.
-
-        Returns:
-            ``(theta, u, blocked)``: ``θ`` ``(N,)``, the certified input ``(N, n)`` and ``(N, R)``
-            the rows that limit ``θ`` below 1 (the rows "in danger" of the sampled-data law).
-        """
-        finite = np.isfinite(u_nom).all(-1)
-        if finite.all():  # the common case first: u_nom itself certified, with room to spare
-            xp, xpi = self.rows(y @ self.Ad.T + u_nom @ self.Bd.T)
-            worst = np.maximum(xp + tighten[0], xpi + tighten[1])
-            # 1e-6 delta beyond the test below: far more than the two products' rounding apart,
-            # so this shortcut never decides differently from the full computation
-            if (worst[active] <= -self.delta * (1.0 + 1e-6)).all():
-                return np.ones(len(y)), u_nom, np.zeros(active.shape, dtype=bool)
-        u_b = self.brake(y)
-        du = np.where(finite[:, None], u_nom - u_b, 0.0)  # a non-finite nominal input: the brake
-        # aim a hair inside -delta: a state the limit produced then passes every later test by
-        # far more than rounding (the fast paths predict the same state by other products)
-        lim = -self.delta * (1.0 + 1e-7)
-        theta = np.ones(len(y))
-        blocked = np.zeros(active.shape, dtype=bool)
-        for k, (SA, SB) in enumerate(((self.Sp_Ad, self.Sp_Bd), (self.Spi_Ad, self.Spi_Bd))):
-            r_b = y @ SA.T + u_b @ SB.T + self.T + tighten[k]  # rows at theta = 0
-            slope = du @ SB.T  # d rows / d theta
-            r_1 = r_b + slope
-            # each test holds on an interval [0, theta_j] (or nowhere: theta_j = 0); the rows
-            # already within -delta at theta = 1 pass as they are (no rounding-level blocks)
-            pos = slope > 0.0
-            room = np.divide(lim - r_b, slope, out=np.ones_like(slope), where=pos)
-            th_abs = np.where(r_1 <= -self.delta, 1.0, np.where(r_b <= lim, np.where(pos, room, 1.0), 0.0))
-            if relax is not None:  # relative test: slope * theta <= relax
-                rk = np.broadcast_to(relax[k], slope.shape)
-                room = np.divide(rk, slope, out=np.ones_like(slope), where=pos)
-                th_rel = np.where(rk >= 0.0, np.where(slope <= rk, 1.0, room), 0.0)
-                th_abs = np.maximum(th_abs, th_rel)
-            th_abs = np.where(active, np.clip(th_abs, 0.0, 1.0), 1.0)
-            blocked |= th_abs < 1.0
-            theta = np.minimum(theta, th_abs.min(axis=-1))
-        theta = np.where(finite, theta, 0.0)
-        u = u_b + theta[:, None] * du
-        return theta, np.where((theta >= 1.0)[:, None], u_nom, u), blocked | ~finite[:, None]
 
     def passes(self, y: NDArray, active: NDArray | None = None) -> NDArray:
         """Whether the states ``y`` ``(..., 2n)`` are certified (state feedback): the region test

@@ -362,7 +362,8 @@ class LuenbergerObserver:
     r"""Batched discrete-time Luenberger observer (10) with exact error dynamics.
 
     Holds ``N`` estimates ``p̂, v̂`` of shape ``(N, n)``. Over each inner period ``h`` the input is
-    held (ZOH) and the output is sampled at both ends; the update (module docstring)
+    held (ZOH) and the output is sampled at both ends; the update (module docstring; the compiled
+    law steps it with this object's matrices, :func:`safeshare_env.law.observer.observe_period`)
 
     ``x̂_{k+1} = Phi x̂_k + W B_d u_k + W J_0 y_k + W J_1 y_{k+1}``
 
@@ -543,24 +544,6 @@ class LuenbergerObserver:
         self.t[rows] = 0.0
         if e0_bound is not None:
             self.e0_bound = self._check_e0(e0_bound)
-
-    def update(self, y: ArrayLike, u: ArrayLike) -> None:
-        """Advance one inner period: ``u`` was held over ``[t_k, t_k + h]``, ``y = p(t_k + h)``.
-
-        Parameters
-        ----------
-        y : array_like, shape (N, n)
-            New measurement ``y_{k+1}``.
-        u : array_like, shape (N, n)
-            Input ``u_s`` applied over the period that just ended.
-        """
-        y_ = self._batch(y, "y", self.num_envs)
-        u_ = self._batch(u, "u", self.num_envs)
-        self.x_hat = (
-            self.x_hat @ self._Phi_T + u_ @ self._Gu_T + self._y_prev @ self._Gy0_T + y_ @ self._Gy1_T
-        )
-        self._y_prev = y_.copy()
-        self.t += self.h
 
     def E(self, t: ArrayLike | None = None) -> NDArray[np.float64]:
         r"""Error bound ``E(t) = alpha exp(-beta t) e0_bound + floor`` (III-B), shape ``(N,)``.

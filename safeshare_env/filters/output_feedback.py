@@ -148,39 +148,6 @@ class OutputFeedbackLaw(SharedControlLaw):
         e0 = self.observer.e0_bound[idx][:, None]
         return self.kappa * E0, (self._c_sd * e0 + self.kappa * E0)
 
-    def _declared_E(self, t: NDArray) -> NDArray:
-        """``E(t)`` of the *declared* bound (the certificate's; see the module docstring)."""
-        ob = self.observer
-        return ob.alpha * np.exp(-ob.beta * t) * self.initial_error_bound + ob.floor
-
-    def _cert_bounds(self, idx: NDArray) -> tuple[tuple[NDArray, NDArray], tuple[NDArray, NDArray]]:
-        ob = self.observer
-        t = ob.t[idx]
-        Ek = self._declared_E(t)[:, None]
-        En = self._declared_E(t + self.control_dt)[:, None]
-        k = self.kappa
-        tight = (self._a_p * Ek + k * En, self._a_pi * Ek + k * En)
-        relax = (k * (Ek - En) - self._g_p * Ek, k * (Ek - En) - self._g_pi * Ek)
-        return tight, relax
-
-    def _check_innovation(self, y: NDArray) -> None:
-        """The declared bound against the a-priori innovation ``ν = C A_d e_k`` (module docstring)."""
-        ob = self.observer
-        live = ~self._fresh
-        n = self.n
-        pred = ob.x_hat @ self._Ad[:n].T + self._u_prev @ self._Bd[:n].T
-        nu = np.abs(y - pred).max(axis=-1)
-        k = np.minimum(np.rint(ob.t / self.control_dt).astype(np.intp), len(self._nu_gain) - 1)
-        gain = self._nu_gain[k]  # |nu_k| <= gain ||e_v(0)||_inf (p̂(0) = y(0): e_p(0) = 0)
-        bound = np.minimum(self._CAd_norm * ob.E(), gain * ob.e0_bound + ob.floor)
-        bad = live & (nu > bound * (1.0 + 1e-6) + 1e-12)
-        if bad.any():
-            # ||e_v(0)||_inf >= nu / gain: declare twice that (at least twice the old bound)
-            raised = np.maximum(2.0 * ob.e0_bound[bad], 2.0 * nu[bad] / gain[bad])
-            ob.e0_bound[bad] = np.minimum(raised, self._e0_cap)  # beyond the set's size it means nothing
-            self.total_bound_fallbacks[bad] += 1
-            self._step_fallback[bad] = True
-
     # -- episodes -----------------------------------------------------------------------------
     def reset(
         self,
@@ -268,44 +235,3 @@ class OutputFeedbackLaw(SharedControlLaw):
             "error_bound_fallback": self._step_fallback.copy(),
             "total_bound_fallbacks": self.total_bound_fallbacks.copy(),
         }
-
-    # -- the law ------------------------------------------------------------------------------
-    def __call__(
-        self,
-        t: float,
-        y: NDArray,
-        u_h: NDArray,
-        reference: tuple[NDArray, NDArray, NDArray] | None = None,
-    ) -> NDArray:
-        y = np.asarray(y, dtype=np.float64)
-        ob = self.observer
-        if not self._fresh.all():  # the new sample y_{k+1} closes the previous period
-            self._check_innovation(y)
-            keep = self._fresh
-            saved_x, saved_y, saved_t = ob.x_hat[keep].copy(), ob._y_prev[keep].copy(), ob.t[keep].copy()
-            ob.update(y, self._u_prev)
-            ob.x_hat[keep], ob._y_prev[keep], ob.t[keep] = saved_x, saved_y, saved_t
-        self._fresh[:] = False
-        p_hat, v_hat = ob.p_hat.copy(), ob.v_hat.copy()
-        E = ob.E()
-        e_p = y - p_hat
-        v_c = v_hat + e_p @ ob.L1.T  # p̂' = v̂ + L1 e_p
-        Ec = E[:, None] * self.c
-        xh = p_hat @ self.S.T + self.T + Ec
-        xhd = v_c @ self.S.T - ob.beta * Ec
-        self._E, self._e_p, self._xh, self._xhd = E, e_p, xh, xhd  # in place (packed store)
-        self._Ec = Ec
-        u_s = self._law(t, p_hat, v_c, u_h, reference, xh, xhd, y_cert=ob.x_hat.copy())
-        self._u_prev = np.array(u_s, dtype=np.float64, copy=True)
-        return u_s
-
-    def _row_rate_offset(self, idx: NDArray) -> tuple[NDArray, NDArray]:
-        beta = self.observer.beta
-        Ec = self._Ec[idx]
-        return -beta * Ec, beta * beta * Ec
-
-    def _to_input(self, idx: NDArray, p: NDArray, v: NDArray, a: NDArray) -> NDArray:
-        """``u = M (a - L2 e_p) + K v̂ + G p̂`` so that ``v̂' = a``."""
-        ob = self.observer
-        v_hat = ob.v_hat[idx]
-        return self.system.input_for(p, v_hat, a - self._e_p[idx] @ ob.L2.T)

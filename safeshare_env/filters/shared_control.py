@@ -59,10 +59,10 @@ from numpy.typing import NDArray
 from .._validation import check_positive
 from ..sets import AdmissibleSet, select_faces
 from ..system import LinearMechanicalSystem, zoh
-from .barrier import backstepping, lyapunov, reference_rows, row_danger, row_safe
+from .barrier import row_danger, row_safe
 from .base import InterventionEvent, check_law_arguments, common_step_info
 from .certificate import BrakingCertificate
-from ..law.compiled import BACKENDS, Column
+from ..law.compiled import Column
 from .envelope import check_envelope
 from ..law.layout import RELEASE_RULES, layout
 
@@ -86,6 +86,12 @@ SHARED_CONTROL_DEFAULTS: dict[str, float] = {
 class SharedControlLaw:
     r"""Hysteresis shared-control law (14) with the backstepping controller (9), batched.
 
+    The object holds the law's configuration, its constants (the ZOH maps, the certificate's
+    matrices, the groups) and the per-env state in the packed stores; the envs step it as the
+    compiled kernels (:mod:`safeshare_env.law`, ``compiled = True``), every inner period of an
+    operator step in one call. It has no per-period Python ``__call__``: the numpy twin of the law
+    (``tests/reference/numpy_law.py``) is the kernels' test oracle.
+
     Args:
         system: the filter's (nominal) model of the plant (1).
         admissible_set: ``P_a`` with its rows and constraint groups.
@@ -106,7 +112,8 @@ class SharedControlLaw:
             ``total_guard_fires`` counts the inner periods at which the certificate limited the
             controller's input.
         row_coordinates: velocity error of (13) in row coordinates (decoupled rows; see
-            :func:`~safeshare_env.filters.barrier.backstepping`); False: (9) as corrected in docs/math.md#controller-9.
+            :func:`~safeshare_env.law.backstepping.backstepping_acceleration`); False: (9) as corrected in
+            docs/math.md#controller-9.
         release: when the controller hands authority back (module docstring): ``"paper"``
             (14) as published, ``"predictive"`` or ``"dwell"``.
         release_horizon: ``release="predictive"``: how long (s) the operator's held ``u_h`` must
@@ -116,10 +123,6 @@ class SharedControlLaw:
         face_hysteresis: non-convex sets (Remark 1): per obstacle, the local constraint is the
             face with the largest margin; another face takes over only when it beats the
             current one by this length (no chattering at the obstacle's vertices).
-        backend: ``"numba"`` (default): the envs step the law as compiled kernels
-            (:mod:`safeshare_env.law`), every inner period of an operator step in one call; ``"numpy"``:
-            the reference implementation below, one call per inner period (the kernels' test
-            oracle; the same law, equal decisions, states equal to rounding).
 
     Raises:
         TypeError, ValueError: a parameter of the wrong type or out of range; a configuration
@@ -129,6 +132,9 @@ class SharedControlLaw:
 
     name = "state"
     measurement: Literal["state", "output"] = "state"
+    #: the envs step this law as the compiled kernels (:class:`~safeshare_env.law.compiled.CompiledStep`);
+    #: a law with ``compiled = False`` is called once per inner period (:class:`~.base.InputLaw`)
+    compiled = True
 
     # per-env state: columns of the packed stores that the compiled kernels update in place
     authority = Column("_ZI", scalar=True)  # -1: operator, else group index
@@ -166,12 +172,8 @@ class SharedControlLaw:
         release: str = "paper",
         release_horizon: float = 2.0,
         dwell: float = 0.2,
-        backend: str = "numba",
     ) -> None:
         control_dt, num_envs = check_law_arguments(system, admissible_set, control_dt, num_envs)
-        if backend not in BACKENDS:
-            raise ValueError(f"backend must be one of {list(BACKENDS)}, got {backend!r}")
-        self.backend = backend
         self.b1 = check_positive(b1, "b1")
         self.b2 = check_positive(b2, "b2")
         self.eta = check_positive(eta, "eta")
@@ -383,68 +385,10 @@ class SharedControlLaw:
         select_faces(score, self._obstacle_rows, self._face, self.active, idx, hysteresis)
 
     def begin_step(self) -> None:
+        """Clear the step's flags (the envs' Python path, before an operator step's inner periods)."""
         self._end_region = None
         self._step_intervened = False
         self._step_engaged = False
-
-    def _held_pass(self, samples: NDArray, active: NDArray) -> NDArray:
-        """Whether the law passes a held ``u_h`` at each of the samples ``x_0 .. x_{K-1}`` of
-        ``samples`` ``(..., K + 1, 2n)`` (the states under ``u_s = u_h``, ``x_K`` the step's end):
-        no row of ``x_i`` in danger (5) and ``x_{i+1}`` certified -- the test of :meth:`_law`
-        under operator authority, on precomputed samples. ``active`` broadcasts as ``(..., K, R)``."""
-        n = self.n
-        x = samples[..., :-1, :n] @ self.S.T + self.T
-        xd = samples[..., :-1, n:] @ self.S.T
-        ok = ~(row_danger(x, xd, self.b1) & active).any(-1)
-        if self._guard:
-            ok &= self.cert.passes(samples[..., 1:, :], active)
-        return ok
-
-    def held_pass_all(self, samples: NDArray) -> NDArray:
-        """Vector env's fast path (convex sets): per env ``(N,)``, whether the law would pass a
-        held ``u_h`` through the whole step (operator authority, every sample passing)."""
-        ok = self._held_pass(samples, self.active[:, None, :]).all(-1)
-        return ok & (self.authority < 0)
-
-    def fast_forward(self, samples: NDArray) -> int:
-        """Fast path of a single env (docs/math.md#discrete-time).
-
-        Given the ``K + 1`` states ``(K + 1, 2n)`` of a step under ``u_s = u_h`` (the inner
-        samples ``x_0 .. x_{K-1}`` and the end state ``x_K``), return how many leading samples
-        the law would have passed untouched (operator authority, :meth:`_held_pass`), and update
-        the law's state as if it had been called at each of them. The env steps those in one go
-        and calls the law from the first sample that does not pass on. If all ``K`` pass, the
-        region of ``x_K`` is kept for :meth:`step_info`.
-        """
-        self._end_region = None
-        if self.num_envs != 1 or self.authority[0] >= 0:
-            return 0
-        K = len(samples) - 1
-        if self._obstacle_rows:  # sequential: face selection has memory (hysteresis)
-            active = np.empty((K + 1, len(self.S)), dtype=bool)
-            faces = np.empty((K + 1, len(self._obstacle_rows)), dtype=np.intp)
-            saved = self._face.copy(), self.active.copy()
-            scores = self._scores(samples)
-            for j in range(K + 1):
-                self._select_faces(scores[j : j + 1], np.arange(1), self.face_hysteresis)
-                faces[j], active[j] = self._face[0], self.active[0]
-            ok = self._held_pass(samples, active[:K])
-        else:
-            ok = self._held_pass(samples, self.active[0])
-        j = int(np.argmin(ok)) if not ok.all() else K
-        end = samples[K : K + 1]
-        if not self._obstacle_rows:
-            if j == K:
-                self._end_region = self.classify(end[:, : self.n], end[:, self.n :])
-            return j
-        if j == K:  # the region of x_K on the faces x_K selects
-            self._face[0], self.active[0] = faces[K], active[K]
-            self._end_region = self.classify(end[:, : self.n], end[:, self.n :])
-        if j == 0:  # the face state after the samples the fast path took
-            self._face[:], self.active[:] = saved
-        else:
-            self._face[0], self.active[0] = faces[j - 1], active[j - 1]
-        return j
 
     def classify(self, p: NDArray, v: NDArray, index: NDArray | None = None) -> NDArray:
         """Region code per env (or per env of ``index``): 0 safe, 1 hysteresis, 2 danger.
@@ -464,6 +408,10 @@ class SharedControlLaw:
         return np.where(danger, 2, np.where(safe, 0, 1))
 
     def step_info(self, y_end: NDArray) -> dict[str, Any]:
+        """The info arrays of the step just taken on the envs' Python path (a subclass stepped per
+        inner period, ``compiled = False``: the tests' numpy oracle): the region of ``y_end``, or
+        the one a fast path kept (``_end_region``). The compiled step reports through
+        :meth:`env_info` and :meth:`vector_info`."""
         region = getattr(self, "_end_region", None)
         if region is None:
             y_end = np.asarray(y_end, dtype=np.float64)
@@ -512,265 +460,3 @@ class SharedControlLaw:
         info = {"intervened": self._step_intervened.copy(), "authority": auth, "region": region}
         info.update(zip(self._VECTOR_INT_KEYS[1:], totals))
         return info
-
-    # -- the law ------------------------------------------------------------------------------
-    def __call__(
-        self,
-        t: float,
-        y: NDArray,
-        u_h: NDArray,
-        reference: tuple[NDArray, NDArray, NDArray] | None = None,
-    ) -> NDArray:
-        y = np.asarray(y, dtype=np.float64)
-        p, v = self._split(y)
-        return self._law(t, p, v, u_h, reference, y_cert=y)
-
-    #: the packed per-env stores, sliced by :meth:`call_subset`
-    _STORES = ("_ZF", "_ZI", "_ZB")
-
-    def call_subset(
-        self,
-        index: NDArray,
-        t: float | NDArray,
-        y: NDArray,
-        u_h: NDArray,
-        reference: tuple[NDArray, NDArray, NDArray] | None = None,
-    ) -> NDArray:
-        """The law for the envs ``index`` only (``y, u_h, reference`` restricted to them): the
-        vector env's fast path calls it for the envs that are not simply passed through."""
-        saved = {k: self.__dict__[k] for k in self._STORES}
-        saved_log, saved_n = self.log, self.num_envs
-        for k, arr in saved.items():
-            self.__dict__[k] = arr[index]
-        self.log = [saved_log[i] for i in index]  # the same lists: appends land in place
-        self.num_envs = len(index)
-        try:
-            return self(t[index] if np.ndim(t) else t, y, u_h, reference)
-        finally:
-            for k, arr in saved.items():
-                arr[index] = self.__dict__[k]
-                self.__dict__[k] = arr
-            self.log, self.num_envs = saved_log, saved_n
-
-    def _certify(self, idx: NDArray, y: NDArray, u_nom: NDArray) -> tuple[NDArray, NDArray, NDArray]:
-        """The certificate's limit of ``u_nom`` for the envs ``idx`` (state or estimate ``y``)."""
-        tight, relax = self._cert_bounds(idx)
-        return self.cert.limit(y, u_nom, self.active[idx], tight, relax)
-
-    def _cert_bounds(self, idx: NDArray) -> tuple[tuple[Any, Any], tuple[Any, Any] | None]:
-        """Tightening of the absolute test and allowance of the relative one (output feedback)."""
-        return (0.0, 0.0), None
-
-    def _law(
-        self,
-        t: float,
-        p: NDArray,
-        v: NDArray,
-        u_h: NDArray,
-        reference: tuple[NDArray, NDArray, NDArray] | None,
-        x: NDArray | None = None,
-        xd: NDArray | None = None,
-        y_cert: NDArray | None = None,
-    ) -> NDArray:
-        """Shared by both feedback modes: ``p, v`` are the state (or its estimate); ``x, xd``
-        the row values and rates (default ``S p + T``, ``S v``; tightened for output feedback);
-        ``y_cert`` the state the certificate predicts from (the state, or the estimate)."""
-        if x is None:
-            x = p @ self.S.T + self.T
-            xd = v @ self.S.T
-        N = self.num_envs
-        all_idx = np.arange(N)
-        if self._obstacle_rows:
-            self._select_faces(self._scores(y_cert) if self._guard else x, all_idx, self.face_hysteresis)
-        danger = row_danger(x, xd, self.b1) & self.active
-        if self._guard:  # the rows that u_h, held one period, would take out of the certified set
-            _, _, blocked = self._certify(all_idx, y_cert, u_h)
-            danger |= blocked & self.active
-        any_danger = danger.any(-1)
-        auth = self.authority
-        op = auth < 0
-        ctrl = ~op
-        if not any_danger.any() and not ctrl.any():
-            return u_h  # every operator in authority, no danger: u_s = u_h exactly
-        safe = row_safe(x, xd, self.b2) | ~self.active
-        # controller -> operator: state in R_s^i and no danger anywhere (u_h keeps it certified)
-        g = np.where(ctrl, auth, 0)
-        release = ctrl & ~any_danger & np.take_along_axis(safe, self.groups[g], axis=1).all(-1)
-        # operator -> group, or group -> group when a danger arises that i does not cover
-        uncovered = (danger & ~self.member[g]).any(-1)
-        need = any_danger & (op | uncovered)
-        if self._obstacle_rows:  # the group in authority left the local constraint set
-            stale = ctrl & ~np.take_along_axis(self.active, self.groups[g], axis=1).all(-1)
-            release &= ~stale
-            need |= stale
-        if self.release == "dwell":
-            release &= self._held >= self.dwell_periods
-        elif self.release == "predictive" and release.any():
-            ri = np.flatnonzero(release)
-            release[ri] = self._release_holds(ri, y_cert, u_h, x, xd)
-        if need.any():
-            idx = np.flatnonzero(need)
-            if reference is None:  # free driving: the intent starts from the state at engagement
-                eng = idx[auth[idx] < 0]
-                self.p_d[eng] = p[eng]
-                self.v_d[eng] = v[eng]
-            new_g = self._select_group(idx, p, v, x, danger, safe, u_h, reference)
-            for i, gi in zip(idx, new_g):
-                kind = "engage" if auth[i] < 0 else "switch"
-                ti = float(t[i]) if np.ndim(t) else float(t)
-                self.log[i].append(InterventionEvent(ti, kind, int(gi), tuple(np.flatnonzero(danger[i]).tolist())))
-            self.total_interventions[idx[auth[idx] < 0]] += 1
-            self._held[idx[auth[idx] < 0]] = 0
-            self._step_engaged[idx[auth[idx] < 0]] = True
-            auth[idx] = new_g
-        if release.any():
-            for i in np.flatnonzero(release):
-                ti = float(t[i]) if np.ndim(t) else float(t)
-                self.log[i].append(InterventionEvent(ti, "release", -1, ()))
-            auth[release] = -1
-        ctrl = auth >= 0
-        if not ctrl.any():
-            return u_h
-        u_s = u_h.copy()
-        ci = np.flatnonzero(ctrl)
-        u = self._control(ci, p[ci], v[ci], x[ci], xd[ci], u_h[ci], reference)
-        if self._guard:  # the largest step from the brake toward (9) that stays certified
-            theta, u, _ = self._certify(ci, y_cert[ci], u)
-            self.total_guard_fires[ci] += theta < 1.0
-        u_s[ci] = u
-        self._step_intervened[ci] = True
-        self.total_controller_inner_steps[ci] += 1
-        self._held[ci] += 1
-        self.total_emergencies[ci] += ((x[ci] >= 0.0) & self.active[ci]).any(-1)
-        if reference is None:  # free-running intent under u_h, exact ZOH of the nominal model
-            n = self.n
-            xs = np.hstack([self.p_d[ci], self.v_d[ci]]) @ self._Ad.T + u_h[ci] @ self._Bd.T
-            # kept in a box around P_a: beyond it (6) is saturated on every near row, and an
-            # unstable model's intent would otherwise overflow
-            self.p_d[ci] = np.clip(xs[:, :n], self._intent_lo, self._intent_hi)
-            self.v_d[ci] = np.clip(xs[:, n:], -self._intent_speed, self._intent_speed)
-        return u_s
-
-    def _release_holds(self, idx: NDArray, y: NDArray, u_h: NDArray, x: NDArray, xd: NDArray) -> NDArray:
-        r"""The predictive release test for the envs ``idx`` ``(len(idx),)``: holding ``u_h`` from
-        ``y`` (the state, or the estimate), the exact ZOH of the model over the stride ``r h``
-        (``r = release_stride``), ``y_{k+1} = A_r y_k + B_r u_h``, gives ``H = release_samples``
-        samples ``y_1 .. y_H`` (to ``H r h >= release_horizon``) with no active row in danger (5)
-        and each certified (``s p + t`` and ``s π + t`` within ``-delta``, the
-        absolute test, with the output filter's tightening). The rows of each sample are shifted
-        as the current ones are (``x - (S p_0 + T)``: the output filter's tightened rows)."""
-        n, S, T, SD = self.n, self.S, self.T, self.cert.SD
-        y0 = y[idx]
-        u = u_h[idx]
-        act = self.active[idx]
-        off = x[idx] - (y0[:, :n] @ S.T + T)
-        off_d = xd[idx] - y0[:, n:] @ S.T
-        (tp, tpi), _ = self._cert_bounds(idx)
-        ok = np.ones(len(idx), dtype=bool)
-        yk = y0
-        drive = u @ self._Bd_release.T
-        for _ in range(self.release_samples):
-            yk = yk @ self._Ad_release.T + drive
-            xp = yk[:, :n] @ S.T + T
-            xv = yk[:, n:] @ S.T
-            danger = row_danger(xp + off, xv + off_d, self.b1) & act
-            certified = (np.maximum(xp + tp, xp + yk[:, n:] @ SD.T + tpi) <= -self.delta) | ~act
-            ok &= ~danger.any(-1) & certified.all(-1)
-            if not ok.any():
-                break
-        return ok
-
-    def _reference_rows(
-        self, idx: NDArray, u_h: NDArray, reference: tuple[NDArray, NDArray, NDArray] | None
-    ) -> tuple[NDArray, NDArray, NDArray]:
-        """(6) on every row for the envs ``idx``; ``u_h`` already restricted to ``idx``."""
-        if reference is None:
-            pd, vd = self.p_d[idx], self.v_d[idx]
-            ad = self.system.acceleration(pd, vd, u_h)
-        else:
-            pd, vd, ad = (np.asarray(r)[idx] for r in reference)
-        m = pd @ self.S.T + self.T
-        return reference_rows(m, vd @ self.S.T, ad @ self.S.T, self.eps, self.gamma)
-
-    def _select_group(
-        self,
-        idx: NDArray,
-        p: NDArray,
-        v: NDArray,
-        x: NDArray,
-        danger: NDArray,
-        safe: NDArray,
-        u_h: NDArray,
-        reference: tuple[NDArray, NDArray, NDArray] | None,
-    ) -> NDArray:
-        """Group for the envs ``idx`` whose danger needs a (new) group.
-
-        Eligible groups (all rows in the local constraint set) that contain every row in danger
-        (or, if none does, the most of them); among those, the ones that also contain the most
-        rows that are not safe, then the most rows within ``b2`` of their wall (the corner the
-        state is in); among those, the one of least Lyapunov value ``L`` (13), as in (14). Groups
-        with ``cond(S^i) > max_group_condition`` are never chosen: two faces a few degrees apart
-        make ``v* = S^-1 (z + ρ∘ẋ_r)`` as large as the condition number (the other faces of
-        such a corner keep it covered, and the certificate every row).
-        """
-        x_r, xr_d, _ = self._reference_rows(idx, u_h[idx], reference)
-        G = self.groups
-        L = lyapunov(
-            self.group_S_inv, x[idx][:, G], v[idx][:, None, :], x_r[:, G], xr_d[:, G],
-            self.group_S if self.row_coordinates else None,
-        )
-        dz = danger[idx]
-        unsafe = ~safe[idx]
-        near = x[idx] > -self.b2
-        base = len(self.S) + 1
-        # lexicographic score: rows in danger covered, then other non-safe rows, then near rows
-        cover = lambda mask: (mask[:, None, :] & self.member[None]).sum(-1)  # noqa: E731
-        score = (cover(dz) * base + cover(unsafe)) * base + cover(near)
-        eligible = self.active[idx][:, G].all(-1) & self.group_ok
-        score = np.where(eligible, score, -1)
-        best = score == score.max(axis=1, keepdims=True)
-        L = np.where(best, L, np.inf)
-        # ties among infinite L (a row already at the boundary): most coverage, first group
-        return np.where(np.isfinite(L).any(1), np.argmin(L, axis=1), np.argmax(best, axis=1))
-
-    def _control(
-        self,
-        idx: NDArray,
-        p: NDArray,
-        v: NDArray,
-        x: NDArray,
-        xd: NDArray,
-        u_h: NDArray,
-        reference: tuple[NDArray, NDArray, NDArray] | None,
-    ) -> NDArray:
-        """Input of the backstepping controller (9) of each env's group in authority (before
-        the certificate)."""
-        g = self.authority[idx]
-        rows = self.groups[g]  # (k, n)
-        x_r, xr_d, xr_dd = self._reference_rows(idx, u_h, reference)
-        take = lambda a: np.take_along_axis(a, rows, axis=1)  # noqa: E731
-        off = self._row_rate_offset(idx)
-        a, _ = backstepping(
-            self.group_S[g],
-            self.group_S_inv[g],
-            take(x),
-            take(xd),
-            v,
-            take(x_r),
-            take(xr_d),
-            take(xr_dd),
-            self.eta,
-            None if off is None else take(off[0]),
-            None if off is None else take(off[1]),
-            self.row_coordinates,
-        )
-        return self._to_input(idx, p, v, a)
-
-    # -- hooks that output feedback overrides -----------------------------------------------------
-    def _row_rate_offset(self, idx: NDArray) -> tuple[NDArray, NDArray] | None:
-        """Known part ``o, o'`` of the rows' rate beyond ``S v`` (none for state feedback)."""
-        return None
-
-    def _to_input(self, idx: NDArray, p: NDArray, v: NDArray, a: NDArray) -> NDArray:
-        """Input that realises the commanded acceleration: ``M a + K p' + G p``."""
-        return self.system.input_for(p, v, a)

@@ -47,7 +47,7 @@ def next_certified(y, u, active, S, T, SD, Ad, Bd, tp, tpi, delta, xn):
 def certified_limit(y, u_nom, active, S, T, SD, Ad, Bd, F, SpA, SpiA, SpB, SpiB, delta, tp, tpi, rp, rpi, has_relax,
            u_out, blocked, wk):
     r"""Largest ``θ ∈ [0, 1]`` with ``u_b + θ (u_nom - u_b)`` certified at the next sample
-    (:meth:`.certificate.BrakingCertificate.limit`); writes the input to ``u_out`` and the rows
+    (:mod:`safeshare_env.filters.certificate`, *The certificate and its invariance*); writes the input to ``u_out`` and the rows
     that limit ``θ`` below 1 to ``blocked``; returns ``θ``.
 
     The next state's rows of ``p`` and of the stopping point ``π = p + D v`` are affine in ``θ``;

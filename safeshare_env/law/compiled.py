@@ -1,8 +1,8 @@
 """Glue between the envs and the compiled law (:mod:`.step`, the stages): packing and one step's call.
 
 :class:`Column` exposes a column block of a law's packed per-env state as a numpy attribute
-(``law.authority``, ``law.p_d``, ``law.observer.x_hat`` ...), so that the numpy oracle and the
-kernels read and write the same memory. :class:`CompiledStep` binds the kernels to one env (its
+(``law.authority``, ``law.p_d``, ``law.observer.x_hat`` ...), so that the law object (its resets,
+its info builders, the tests' numpy oracle) and the kernels read and write the same memory. :class:`CompiledStep` binds the kernels to one env (its
 plant, set and actuator) and one law (or none), with preallocated buffers, and runs the ``K``
 inner periods of an operator step for a batch of envs in one call.
 """
@@ -20,10 +20,7 @@ from .output_stage import OutputPassStage
 from .stage import PassStage
 from .step import step_envs
 
-__all__ = ["Column", "CompiledStep", "BACKENDS"]
-
-#: the law's implementations: the compiled kernels (default) and the numpy reference (test oracle)
-BACKENDS = ("numba", "numpy")
+__all__ = ["Column", "CompiledStep"]
 
 
 class Column:
@@ -89,7 +86,7 @@ class CompiledStep:
     Args:
         env: the :class:`~safeshare_env.SafeShareEnv` (plant, set, actuator, periods).
         law: a :class:`~.shared_control.SharedControlLaw` (or its output-feedback subclass) with
-            ``backend="numba"``, or None.
+            ``compiled = True``, or None.
         num_envs: the batch (the law's ``num_envs`` if a law is given).
         pass_stage: step the envs whose whole step the law passes through in the batched
             :mod:`.stage` first (where it applies), the rest in :func:`.step.step_envs`;

@@ -1,0 +1,1 @@
+"""Reference implementations the tests compare the package with (not part of the package)."""

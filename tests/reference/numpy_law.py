@@ -1,0 +1,729 @@
+r"""The numpy implementation of the shared-control law: the compiled kernels' test oracle.
+
+The package runs the law only as compiled kernels (:mod:`safeshare_env.law`, one module per
+equation). This module keeps the law's earlier numpy implementation, the same equations on
+batched arrays, as the reference the tests compare the kernels with ("discrete outcomes
+identical, states to rounding", ``tests/test_kernels.py``):
+
+- the math on a leading batch axis: the barrier threshold and the reference (6), the controller
+  (9) and its Lyapunov function (13) (:func:`reference_rows`, :func:`backstepping`,
+  :func:`lyapunov`), the certificate's projection (:func:`certificate_limit`, the brake
+  :func:`brake`) and the observer's update (10) (:func:`observer_update`);
+- :class:`NumpySharedControlLaw` and :class:`NumpyOutputFeedbackLaw`: the package's laws (their
+  configuration, constants, state stores, resets and info builders) plus the per-period
+  ``__call__`` (the switch (14) and the controller), ``call_subset`` and the single and vector
+  envs' fast paths (``fast_forward``, ``held_pass_all``). ``compiled = False``: the envs step
+  them in Python, one call per inner period, as the per-inner-period loop always did;
+- :func:`make_numpy_filter` and :func:`numpy_filters`: how the tests install them (a law for
+  ``env.set_input_law``, or the registry's ``"state"`` and ``"output"`` swapped for the oracle
+  while ``gym.make`` / ``gym.make_vec`` build an env).
+
+References:
+    J. Jiang and A. Astolfi, "State and Output-Feedback Shared-Control for a Class of Linear
+    Constrained Systems", eq. (4)-(15); ``docs/math.md``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from safeshare_env._validation import check_keywords
+from safeshare_env.filters import _LAW_KEYWORDS, FILTERS, OutputFeedbackLaw, SharedControlLaw
+from safeshare_env.filters.barrier import row_danger, row_safe
+from safeshare_env.filters.base import InterventionEvent
+from safeshare_env.filters.certificate import BrakingCertificate
+from safeshare_env.filters.observer import LuenbergerObserver
+from safeshare_env.law.backstepping import X_FLOOR
+
+__all__ = [
+    "NumpySharedControlLaw",
+    "NumpyOutputFeedbackLaw",
+    "make_numpy_filter",
+    "numpy_filters",
+    "barrier_threshold",
+    "reference_rows",
+    "backstepping",
+    "lyapunov",
+    "brake",
+    "certificate_limit",
+    "observer_update",
+]
+
+
+# -- the math on a batch axis (formerly safeshare_env/filters/barrier.py) ----------------------
+def barrier_threshold(x: NDArray, b: float) -> NDArray:
+    r"""``f_b(x) = 1/(x + b) - 1/b`` of (5); ``+inf`` where ``x <= -b`` (no velocity limit there)."""
+    den = x + b
+    with np.errstate(divide="ignore"):
+        return np.where(den > 0.0, 1.0 / np.where(den > 0.0, den, 1.0) - 1.0 / b, np.inf)
+
+
+def reference_rows(
+    m: NDArray, md: NDArray, mdd: NDArray, eps: float, gamma: float
+) -> tuple[NDArray, NDArray, NDArray]:
+    r"""Saturated reference (6), corrected to be C¹, with its first two time derivatives.
+
+    With ``m = s_j p_d + t_j`` and ``d = m + eps``:
+
+    .. math::
+
+        x_r = \begin{cases} -\epsilon & d \ge 0 \\ m - d\, e^{\gamma d} & d < 0 \end{cases}
+
+    (the paper prints ``m (1 - e^{gamma d})``, which is 0, not ``-eps``, at ``d = 0``). Then
+    ``x_r' = 1 - e - gamma d e`` and ``x_r'' = -gamma e (2 + gamma d)`` (``e = exp(gamma d)``,
+    both 0 for ``d >= 0``), ``xdot_r = x_r'(m) m'`` and ``xddot_r = x_r''(m) m'^2 + x_r'(m) m''``.
+    ``x_r < -eps < 0`` everywhere and ``x_r -> m`` far inside.
+
+    Args:
+        m, md, mdd: ``s_j p_d + t_j``, ``s_j p_d'``, ``s_j p_d''``, shape ``(..., R)``.
+
+    Returns:
+        ``(x_r, xdot_r, xddot_r)``.
+    """
+    d = m + eps
+    inside = d < 0.0
+    dn = np.minimum(d, 0.0)
+    e = np.exp(gamma * dn)
+    x_r = np.where(inside, m - dn * e, -eps)
+    g1 = np.where(inside, 1.0 - e - gamma * dn * e, 0.0)
+    g2 = np.where(inside, -gamma * e * (2.0 + gamma * dn), 0.0)
+    return x_r, g1 * md, g2 * md * md + g1 * mdd
+
+
+def backstepping(
+    S_g: NDArray,
+    S_inv: NDArray,
+    x: NDArray,
+    xd: NDArray,
+    v: NDArray,
+    x_r: NDArray,
+    xr_d: NDArray,
+    xr_dd: NDArray,
+    eta: float,
+    offset: NDArray | None = None,
+    offset_rate: NDArray | None = None,
+    row_coordinates: bool = True,
+) -> tuple[NDArray, NDArray]:
+    r"""Commanded acceleration of the barrier-Lyapunov backstepping controller (9), corrected.
+
+    For one group (``n`` rows, ``S^i`` invertible), elementwise ``rho = x / x_r`` (> 0 inside),
+    ``z = log rho``:
+
+    .. math::
+
+        v^* &= S^{-1} (z + \rho \circ \dot x_r) \\
+        w &= \dot p - v^*, \qquad \dot z = \dot x / x - \dot x_r / x_r \\
+        a^* &= S^{-1} (\dot z + \rho \circ \dot z \circ \dot x_r + \rho \circ \ddot x_r) \\
+        \ddot p_{cmd} &= a^* - \eta w - S^T (z / x)
+
+    so that with ``u = M p''_cmd + K p' + G p`` the Lyapunov function (13)
+    ``L = (|z|^2 + |w|^2) / 2`` has ``L' = sum_j z_j^2 / x_j - eta |w|^2 <= 0``. The paper prints
+    ``- S^T z`` (without the ``1/x``: the cross term of ``L'`` would not cancel) and
+    ``(rho_j - 1) v_rj`` in ``v*`` (equal to ``S^-1((rho - 1) xdot_r)`` only for diagonal ``S``).
+
+    ``row_coordinates=True`` (the default here) measures the velocity error in row coordinates,
+    ``W = S w``, in (13): ``L = (|z|^2 + |W|^2)/2`` and
+    ``p''_cmd = a* - eta w - S^{-1} (z / x)`` give ``L' = sum_j z_j^2 / x_j - eta |W|^2 <= 0``,
+    the same guarantee, and the closed loop decouples row by row (``x_j'' = (S a*)_j - eta W_j -
+    z_j / x_j``): the barrier force of one wall no longer pushes the group's other rows through
+    ``S S^T``. Sampled at ``control_dt`` that coupling, at acute corners and high speed, threw
+    the state across the set (measured on the adversarial campaign); ``False`` is (9) as corrected
+    in ``docs/math.md#controller-9``.
+
+    Output feedback (12): the rows are the tightened ``x̂ = S p̂ + T + E c`` whose rate is
+    ``x̂' = S v + o`` with a known ``offset`` ``o = -beta E c`` (and ``offset_rate`` ``o'``);
+    then ``v* = S^{-1}(z + rho ∘ xdot_r - o)`` and ``a*`` gains ``- S^{-1} o'`` (the shifts of (11)).
+
+    Row values ``x >= -X_FLOOR`` are clamped to ``-X_FLOOR`` (emergency path, never a NaN).
+
+    Args:
+        S_g: ``(..., n, n)`` the group's rows ``S^i``.
+        S_inv: ``(..., n, n)`` its inverse.
+        x, xd: ``(..., n)`` row values and rates of the group.
+        v: ``(..., n)`` velocity ``p'`` (or its estimate).
+        x_r, xr_d, xr_dd: ``(..., n)`` the reference (6) on the group's rows.
+        eta: ``eta > 0`` of (9).
+
+    Returns:
+        ``(a, L)``: commanded acceleration ``(..., n)`` and Lyapunov value ``(...)``.
+    """
+    xs = np.minimum(x, -X_FLOOR)
+    rho = xs / x_r
+    z = np.log(rho)
+    target = z + rho * xr_d if offset is None else z + rho * xr_d - offset
+    v_star = np.einsum("...ij,...j->...i", S_inv, target)
+    w = v - v_star
+    zd = xd / xs - xr_d / x_r
+    acc = zd + rho * zd * xr_d + rho * xr_dd
+    if offset_rate is not None:
+        acc = acc - offset_rate
+    a_star = np.einsum("...ij,...j->...i", S_inv, acc)
+    if row_coordinates:
+        a = a_star - eta * w - np.einsum("...ij,...j->...i", S_inv, z / xs)
+        W = np.einsum("...ij,...j->...i", S_g, w)
+        L = 0.5 * (np.sum(z * z, axis=-1) + np.sum(W * W, axis=-1))
+    else:
+        a = a_star - eta * w - np.einsum("...ji,...j->...i", S_g, z / xs)
+        L = 0.5 * (np.sum(z * z, axis=-1) + np.sum(w * w, axis=-1))
+    return a, L
+
+
+def lyapunov(
+    S_inv: NDArray, x: NDArray, v: NDArray, x_r: NDArray, xr_d: NDArray, S_g: NDArray | None = None
+) -> NDArray:
+    """The Lyapunov value (13) ``L = (|z|^2 + |v - v*|^2)/2`` of each group; batch ``(..., n)``.
+
+    Used by the switching rule (14) to pick, among the groups that cover the danger, the one of
+    least ``L``. Rows at or outside the boundary give ``L = inf``. With ``S_g`` the velocity
+    error is measured in row coordinates, ``W = S_g w`` (see :func:`backstepping`).
+    """
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rho = x / x_r
+        ok = np.all(rho > 0.0, axis=-1)
+        z = np.log(np.where(rho > 0.0, rho, 1.0))
+    v_star = np.einsum("...ij,...j->...i", S_inv, z + rho * xr_d)
+    w = v - v_star
+    if S_g is not None:
+        w = np.einsum("...ij,...j->...i", S_g, w)
+    L = 0.5 * (np.sum(z * z, axis=-1) + np.sum(w * w, axis=-1))
+    return np.where(ok, L, np.inf)
+
+
+# -- the certificate's projection (formerly BrakingCertificate.brake / .limit) ----------------
+def brake(cert: BrakingCertificate, y: NDArray) -> NDArray:
+    """The backup input ``u_b`` ``(..., n)`` at states ``y`` ``(..., 2n)``."""
+    return y @ cert.F.T
+
+def certificate_limit(
+    cert: BrakingCertificate,
+    y: NDArray,
+    u_nom: NDArray,
+    active: NDArray,
+    tighten: tuple[NDArray | float, NDArray | float] = (0.0, 0.0),
+    relax: tuple[NDArray | float, NDArray | float] | None = None,
+) -> tuple[NDArray, NDArray, NDArray]:
+    r"""Largest ``θ ∈ [0, 1]`` per env with ``u_b + θ (u_nom - u_b)`` certified at the next sample.
+
+    Args:
+        y: ``(N, 2n)`` the (estimated) state.
+        u_nom: ``(N, n)`` the nominal input.
+        active: ``(N, R)`` the rows that count (the local constraint set).
+        tighten: for the rows of ``p`` and of ``π``, ``(N, R)`` arrays or scalars added to
+            every predicted row (the absolute test's ``(a_j + κ_j q) E_k``; 0 for state feedback).
+        relax: for the rows of ``p`` and of ``π``: the relative test's allowance
+            ``(κ_j (1 - q) - g_j) E_k`` (output feedback); None: the absolute test alone.
+
+    Returns:
+        ``(theta, u, blocked)``: ``θ`` ``(N,)``, the certified input ``(N, n)`` and ``(N, R)``
+        the rows that limit ``θ`` below 1 (the rows "in danger" of the sampled-data law).
+    """
+    finite = np.isfinite(u_nom).all(-1)
+    if finite.all():  # the common case first: u_nom itself certified, with room to spare
+        xp, xpi = cert.rows(y @ cert.Ad.T + u_nom @ cert.Bd.T)
+        worst = np.maximum(xp + tighten[0], xpi + tighten[1])
+        # 1e-6 delta beyond the test below: far more than the two products' rounding apart,
+        # so this shortcut never decides differently from the full computation
+        if (worst[active] <= -cert.delta * (1.0 + 1e-6)).all():
+            return np.ones(len(y)), u_nom, np.zeros(active.shape, dtype=bool)
+    u_b = brake(cert, y)
+    du = np.where(finite[:, None], u_nom - u_b, 0.0)  # a non-finite nominal input: the brake
+    # aim a hair inside -delta: a state the limit produced then passes every later test by
+    # far more than rounding (the fast paths predict the same state by other products)
+    lim = -cert.delta * (1.0 + 1e-7)
+    theta = np.ones(len(y))
+    blocked = np.zeros(active.shape, dtype=bool)
+    for k, (SA, SB) in enumerate(((cert.Sp_Ad, cert.Sp_Bd), (cert.Spi_Ad, cert.Spi_Bd))):
+        r_b = y @ SA.T + u_b @ SB.T + cert.T + tighten[k]  # rows at theta = 0
+        slope = du @ SB.T  # d rows / d theta
+        r_1 = r_b + slope
+        # each test holds on an interval [0, theta_j] (or nowhere: theta_j = 0); the rows
+        # already within -delta at theta = 1 pass as they are (no rounding-level blocks)
+        pos = slope > 0.0
+        room = np.divide(lim - r_b, slope, out=np.ones_like(slope), where=pos)
+        th_abs = np.where(r_1 <= -cert.delta, 1.0, np.where(r_b <= lim, np.where(pos, room, 1.0), 0.0))
+        if relax is not None:  # relative test: slope * theta <= relax
+            rk = np.broadcast_to(relax[k], slope.shape)
+            room = np.divide(rk, slope, out=np.ones_like(slope), where=pos)
+            th_rel = np.where(rk >= 0.0, np.where(slope <= rk, 1.0, room), 0.0)
+            th_abs = np.maximum(th_abs, th_rel)
+        th_abs = np.where(active, np.clip(th_abs, 0.0, 1.0), 1.0)
+        blocked |= th_abs < 1.0
+        theta = np.minimum(theta, th_abs.min(axis=-1))
+    theta = np.where(finite, theta, 0.0)
+    u = u_b + theta[:, None] * du
+    return theta, np.where((theta >= 1.0)[:, None], u_nom, u), blocked | ~finite[:, None]
+
+
+# -- the observer's update (10) (formerly LuenbergerObserver.update) --------------------------
+def observer_update(obs: LuenbergerObserver, y: ArrayLike, u: ArrayLike) -> None:
+    """Advance one inner period: ``u`` was held over ``[t_k, t_k + h]``, ``y = p(t_k + h)``.
+
+    Parameters
+    ----------
+    y : array_like, shape (N, n)
+        New measurement ``y_{k+1}``.
+    u : array_like, shape (N, n)
+        Input ``u_s`` applied over the period that just ended.
+    """
+    y_ = obs._batch(y, "y", obs.num_envs)
+    u_ = obs._batch(u, "u", obs.num_envs)
+    obs.x_hat = (
+        obs.x_hat @ obs._Phi_T + u_ @ obs._Gu_T + obs._y_prev @ obs._Gy0_T + y_ @ obs._Gy1_T
+    )
+    obs._y_prev = y_.copy()
+    obs.t += obs.h
+
+
+# -- the law (formerly SharedControlLaw.__call__ ... and OutputFeedbackLaw.__call__ ...) -------
+class NumpySharedControlLaw(SharedControlLaw):
+    """:class:`~safeshare_env.filters.SharedControlLaw` with the numpy law: one ``__call__`` per
+    inner period (``compiled = False``: the envs' per-inner-period Python path)."""
+
+    compiled = False
+
+    def _held_pass(self, samples: NDArray, active: NDArray) -> NDArray:
+        """Whether the law passes a held ``u_h`` at each of the samples ``x_0 .. x_{K-1}`` of
+        ``samples`` ``(..., K + 1, 2n)`` (the states under ``u_s = u_h``, ``x_K`` the step's end):
+        no row of ``x_i`` in danger (5) and ``x_{i+1}`` certified -- the test of :meth:`_law`
+        under operator authority, on precomputed samples. ``active`` broadcasts as ``(..., K, R)``."""
+        n = self.n
+        x = samples[..., :-1, :n] @ self.S.T + self.T
+        xd = samples[..., :-1, n:] @ self.S.T
+        ok = ~(row_danger(x, xd, self.b1) & active).any(-1)
+        if self._guard:
+            ok &= self.cert.passes(samples[..., 1:, :], active)
+        return ok
+
+    def held_pass_all(self, samples: NDArray) -> NDArray:
+        """Vector env's fast path (convex sets): per env ``(N,)``, whether the law would pass a
+        held ``u_h`` through the whole step (operator authority, every sample passing)."""
+        ok = self._held_pass(samples, self.active[:, None, :]).all(-1)
+        return ok & (self.authority < 0)
+
+    def fast_forward(self, samples: NDArray) -> int:
+        """Fast path of a single env (docs/math.md#discrete-time).
+
+        Given the ``K + 1`` states ``(K + 1, 2n)`` of a step under ``u_s = u_h`` (the inner
+        samples ``x_0 .. x_{K-1}`` and the end state ``x_K``), return how many leading samples
+        the law would have passed untouched (operator authority, :meth:`_held_pass`), and update
+        the law's state as if it had been called at each of them. The env steps those in one go
+        and calls the law from the first sample that does not pass on. If all ``K`` pass, the
+        region of ``x_K`` is kept for :meth:`step_info`.
+        """
+        self._end_region = None
+        if self.num_envs != 1 or self.authority[0] >= 0:
+            return 0
+        K = len(samples) - 1
+        if self._obstacle_rows:  # sequential: face selection has memory (hysteresis)
+            active = np.empty((K + 1, len(self.S)), dtype=bool)
+            faces = np.empty((K + 1, len(self._obstacle_rows)), dtype=np.intp)
+            saved = self._face.copy(), self.active.copy()
+            scores = self._scores(samples)
+            for j in range(K + 1):
+                self._select_faces(scores[j : j + 1], np.arange(1), self.face_hysteresis)
+                faces[j], active[j] = self._face[0], self.active[0]
+            ok = self._held_pass(samples, active[:K])
+        else:
+            ok = self._held_pass(samples, self.active[0])
+        j = int(np.argmin(ok)) if not ok.all() else K
+        end = samples[K : K + 1]
+        if not self._obstacle_rows:
+            if j == K:
+                self._end_region = self.classify(end[:, : self.n], end[:, self.n :])
+            return j
+        if j == K:  # the region of x_K on the faces x_K selects
+            self._face[0], self.active[0] = faces[K], active[K]
+            self._end_region = self.classify(end[:, : self.n], end[:, self.n :])
+        if j == 0:  # the face state after the samples the fast path took
+            self._face[:], self.active[:] = saved
+        else:
+            self._face[0], self.active[0] = faces[j - 1], active[j - 1]
+        return j
+
+    def __call__(
+        self,
+        t: float,
+        y: NDArray,
+        u_h: NDArray,
+        reference: tuple[NDArray, NDArray, NDArray] | None = None,
+    ) -> NDArray:
+        y = np.asarray(y, dtype=np.float64)
+        p, v = self._split(y)
+        return self._law(t, p, v, u_h, reference, y_cert=y)
+
+    #: the packed per-env stores, sliced by :meth:`call_subset`
+    _STORES = ("_ZF", "_ZI", "_ZB")
+
+    def call_subset(
+        self,
+        index: NDArray,
+        t: float | NDArray,
+        y: NDArray,
+        u_h: NDArray,
+        reference: tuple[NDArray, NDArray, NDArray] | None = None,
+    ) -> NDArray:
+        """The law for the envs ``index`` only (``y, u_h, reference`` restricted to them): the
+        vector env's fast path calls it for the envs that are not simply passed through."""
+        saved = {k: self.__dict__[k] for k in self._STORES}
+        saved_log, saved_n = self.log, self.num_envs
+        for k, arr in saved.items():
+            self.__dict__[k] = arr[index]
+        self.log = [saved_log[i] for i in index]  # the same lists: appends land in place
+        self.num_envs = len(index)
+        try:
+            return self(t[index] if np.ndim(t) else t, y, u_h, reference)
+        finally:
+            for k, arr in saved.items():
+                arr[index] = self.__dict__[k]
+                self.__dict__[k] = arr
+            self.log, self.num_envs = saved_log, saved_n
+
+    def _certify(self, idx: NDArray, y: NDArray, u_nom: NDArray) -> tuple[NDArray, NDArray, NDArray]:
+        """The certificate's limit of ``u_nom`` for the envs ``idx`` (state or estimate ``y``)."""
+        tight, relax = self._cert_bounds(idx)
+        return certificate_limit(self.cert, y, u_nom, self.active[idx], tight, relax)
+
+    def _cert_bounds(self, idx: NDArray) -> tuple[tuple[Any, Any], tuple[Any, Any] | None]:
+        """Tightening of the absolute test and allowance of the relative one (output feedback)."""
+        return (0.0, 0.0), None
+
+    def _law(
+        self,
+        t: float,
+        p: NDArray,
+        v: NDArray,
+        u_h: NDArray,
+        reference: tuple[NDArray, NDArray, NDArray] | None,
+        x: NDArray | None = None,
+        xd: NDArray | None = None,
+        y_cert: NDArray | None = None,
+    ) -> NDArray:
+        """Shared by both feedback modes: ``p, v`` are the state (or its estimate); ``x, xd``
+        the row values and rates (default ``S p + T``, ``S v``; tightened for output feedback);
+        ``y_cert`` the state the certificate predicts from (the state, or the estimate)."""
+        if x is None:
+            x = p @ self.S.T + self.T
+            xd = v @ self.S.T
+        N = self.num_envs
+        all_idx = np.arange(N)
+        if self._obstacle_rows:
+            self._select_faces(self._scores(y_cert) if self._guard else x, all_idx, self.face_hysteresis)
+        danger = row_danger(x, xd, self.b1) & self.active
+        if self._guard:  # the rows that u_h, held one period, would take out of the certified set
+            _, _, blocked = self._certify(all_idx, y_cert, u_h)
+            danger |= blocked & self.active
+        any_danger = danger.any(-1)
+        auth = self.authority
+        op = auth < 0
+        ctrl = ~op
+        if not any_danger.any() and not ctrl.any():
+            return u_h  # every operator in authority, no danger: u_s = u_h exactly
+        safe = row_safe(x, xd, self.b2) | ~self.active
+        # controller -> operator: state in R_s^i and no danger anywhere (u_h keeps it certified)
+        g = np.where(ctrl, auth, 0)
+        release = ctrl & ~any_danger & np.take_along_axis(safe, self.groups[g], axis=1).all(-1)
+        # operator -> group, or group -> group when a danger arises that i does not cover
+        uncovered = (danger & ~self.member[g]).any(-1)
+        need = any_danger & (op | uncovered)
+        if self._obstacle_rows:  # the group in authority left the local constraint set
+            stale = ctrl & ~np.take_along_axis(self.active, self.groups[g], axis=1).all(-1)
+            release &= ~stale
+            need |= stale
+        if self.release == "dwell":
+            release &= self._held >= self.dwell_periods
+        elif self.release == "predictive" and release.any():
+            ri = np.flatnonzero(release)
+            release[ri] = self._release_holds(ri, y_cert, u_h, x, xd)
+        if need.any():
+            idx = np.flatnonzero(need)
+            if reference is None:  # free driving: the intent starts from the state at engagement
+                eng = idx[auth[idx] < 0]
+                self.p_d[eng] = p[eng]
+                self.v_d[eng] = v[eng]
+            new_g = self._select_group(idx, p, v, x, danger, safe, u_h, reference)
+            for i, gi in zip(idx, new_g):
+                kind = "engage" if auth[i] < 0 else "switch"
+                ti = float(t[i]) if np.ndim(t) else float(t)
+                self.log[i].append(InterventionEvent(ti, kind, int(gi), tuple(np.flatnonzero(danger[i]).tolist())))
+            self.total_interventions[idx[auth[idx] < 0]] += 1
+            self._held[idx[auth[idx] < 0]] = 0
+            self._step_engaged[idx[auth[idx] < 0]] = True
+            auth[idx] = new_g
+        if release.any():
+            for i in np.flatnonzero(release):
+                ti = float(t[i]) if np.ndim(t) else float(t)
+                self.log[i].append(InterventionEvent(ti, "release", -1, ()))
+            auth[release] = -1
+        ctrl = auth >= 0
+        if not ctrl.any():
+            return u_h
+        u_s = u_h.copy()
+        ci = np.flatnonzero(ctrl)
+        u = self._control(ci, p[ci], v[ci], x[ci], xd[ci], u_h[ci], reference)
+        if self._guard:  # the largest step from the brake toward (9) that stays certified
+            theta, u, _ = self._certify(ci, y_cert[ci], u)
+            self.total_guard_fires[ci] += theta < 1.0
+        u_s[ci] = u
+        self._step_intervened[ci] = True
+        self.total_controller_inner_steps[ci] += 1
+        self._held[ci] += 1
+        self.total_emergencies[ci] += ((x[ci] >= 0.0) & self.active[ci]).any(-1)
+        if reference is None:  # free-running intent under u_h, exact ZOH of the nominal model
+            n = self.n
+            xs = np.hstack([self.p_d[ci], self.v_d[ci]]) @ self._Ad.T + u_h[ci] @ self._Bd.T
+            # kept in a box around P_a: beyond it (6) is saturated on every near row, and an
+            # unstable model's intent would otherwise overflow
+            self.p_d[ci] = np.clip(xs[:, :n], self._intent_lo, self._intent_hi)
+            self.v_d[ci] = np.clip(xs[:, n:], -self._intent_speed, self._intent_speed)
+        return u_s
+
+    def _release_holds(self, idx: NDArray, y: NDArray, u_h: NDArray, x: NDArray, xd: NDArray) -> NDArray:
+        r"""The predictive release test for the envs ``idx`` ``(len(idx),)``: holding ``u_h`` from
+        ``y`` (the state, or the estimate), the exact ZOH of the model over the stride ``r h``
+        (``r = release_stride``), ``y_{k+1} = A_r y_k + B_r u_h``, gives ``H = release_samples``
+        samples ``y_1 .. y_H`` (to ``H r h >= release_horizon``) with no active row in danger (5)
+        and each certified (``s p + t`` and ``s π + t`` within ``-delta``, the
+        absolute test, with the output filter's tightening). The rows of each sample are shifted
+        as the current ones are (``x - (S p_0 + T)``: the output filter's tightened rows)."""
+        n, S, T, SD = self.n, self.S, self.T, self.cert.SD
+        y0 = y[idx]
+        u = u_h[idx]
+        act = self.active[idx]
+        off = x[idx] - (y0[:, :n] @ S.T + T)
+        off_d = xd[idx] - y0[:, n:] @ S.T
+        (tp, tpi), _ = self._cert_bounds(idx)
+        ok = np.ones(len(idx), dtype=bool)
+        yk = y0
+        drive = u @ self._Bd_release.T
+        for _ in range(self.release_samples):
+            yk = yk @ self._Ad_release.T + drive
+            xp = yk[:, :n] @ S.T + T
+            xv = yk[:, n:] @ S.T
+            danger = row_danger(xp + off, xv + off_d, self.b1) & act
+            certified = (np.maximum(xp + tp, xp + yk[:, n:] @ SD.T + tpi) <= -self.delta) | ~act
+            ok &= ~danger.any(-1) & certified.all(-1)
+            if not ok.any():
+                break
+        return ok
+
+    def _reference_rows(
+        self, idx: NDArray, u_h: NDArray, reference: tuple[NDArray, NDArray, NDArray] | None
+    ) -> tuple[NDArray, NDArray, NDArray]:
+        """(6) on every row for the envs ``idx``; ``u_h`` already restricted to ``idx``."""
+        if reference is None:
+            pd, vd = self.p_d[idx], self.v_d[idx]
+            ad = self.system.acceleration(pd, vd, u_h)
+        else:
+            pd, vd, ad = (np.asarray(r)[idx] for r in reference)
+        m = pd @ self.S.T + self.T
+        return reference_rows(m, vd @ self.S.T, ad @ self.S.T, self.eps, self.gamma)
+
+    def _select_group(
+        self,
+        idx: NDArray,
+        p: NDArray,
+        v: NDArray,
+        x: NDArray,
+        danger: NDArray,
+        safe: NDArray,
+        u_h: NDArray,
+        reference: tuple[NDArray, NDArray, NDArray] | None,
+    ) -> NDArray:
+        """Group for the envs ``idx`` whose danger needs a (new) group.
+
+        Eligible groups (all rows in the local constraint set) that contain every row in danger
+        (or, if none does, the most of them); among those, the ones that also contain the most
+        rows that are not safe, then the most rows within ``b2`` of their wall (the corner the
+        state is in); among those, the one of least Lyapunov value ``L`` (13), as in (14). Groups
+        with ``cond(S^i) > max_group_condition`` are never chosen: two faces a few degrees apart
+        make ``v* = S^-1 (z + ρ∘ẋ_r)`` as large as the condition number (the other faces of
+        such a corner keep it covered, and the certificate every row).
+        """
+        x_r, xr_d, _ = self._reference_rows(idx, u_h[idx], reference)
+        G = self.groups
+        L = lyapunov(
+            self.group_S_inv, x[idx][:, G], v[idx][:, None, :], x_r[:, G], xr_d[:, G],
+            self.group_S if self.row_coordinates else None,
+        )
+        dz = danger[idx]
+        unsafe = ~safe[idx]
+        near = x[idx] > -self.b2
+        base = len(self.S) + 1
+        # lexicographic score: rows in danger covered, then other non-safe rows, then near rows
+        cover = lambda mask: (mask[:, None, :] & self.member[None]).sum(-1)  # noqa: E731
+        score = (cover(dz) * base + cover(unsafe)) * base + cover(near)
+        eligible = self.active[idx][:, G].all(-1) & self.group_ok
+        score = np.where(eligible, score, -1)
+        best = score == score.max(axis=1, keepdims=True)
+        L = np.where(best, L, np.inf)
+        # ties among infinite L (a row already at the boundary): most coverage, first group
+        return np.where(np.isfinite(L).any(1), np.argmin(L, axis=1), np.argmax(best, axis=1))
+
+    def _control(
+        self,
+        idx: NDArray,
+        p: NDArray,
+        v: NDArray,
+        x: NDArray,
+        xd: NDArray,
+        u_h: NDArray,
+        reference: tuple[NDArray, NDArray, NDArray] | None,
+    ) -> NDArray:
+        """Input of the backstepping controller (9) of each env's group in authority (before
+        the certificate)."""
+        g = self.authority[idx]
+        rows = self.groups[g]  # (k, n)
+        x_r, xr_d, xr_dd = self._reference_rows(idx, u_h, reference)
+        take = lambda a: np.take_along_axis(a, rows, axis=1)  # noqa: E731
+        off = self._row_rate_offset(idx)
+        a, _ = backstepping(
+            self.group_S[g],
+            self.group_S_inv[g],
+            take(x),
+            take(xd),
+            v,
+            take(x_r),
+            take(xr_d),
+            take(xr_dd),
+            self.eta,
+            None if off is None else take(off[0]),
+            None if off is None else take(off[1]),
+            self.row_coordinates,
+        )
+        return self._to_input(idx, p, v, a)
+
+    # -- hooks that output feedback overrides -----------------------------------------------------
+    def _row_rate_offset(self, idx: NDArray) -> tuple[NDArray, NDArray] | None:
+        """Known part ``o, o'`` of the rows' rate beyond ``S v`` (none for state feedback)."""
+        return None
+
+    def _to_input(self, idx: NDArray, p: NDArray, v: NDArray, a: NDArray) -> NDArray:
+        """Input that realises the commanded acceleration: ``M a + K p' + G p``."""
+        return self.system.input_for(p, v, a)
+
+
+class NumpyOutputFeedbackLaw(OutputFeedbackLaw, NumpySharedControlLaw):
+    """:class:`~safeshare_env.filters.OutputFeedbackLaw` with the numpy law (the observer's
+    update, the innovation check, the certificate's bounds, the law on the estimate)."""
+
+    compiled = False
+
+    def _declared_E(self, t: NDArray) -> NDArray:
+        """``E(t)`` of the *declared* bound (the certificate's; see the module docstring)."""
+        ob = self.observer
+        return ob.alpha * np.exp(-ob.beta * t) * self.initial_error_bound + ob.floor
+
+    def _cert_bounds(self, idx: NDArray) -> tuple[tuple[NDArray, NDArray], tuple[NDArray, NDArray]]:
+        ob = self.observer
+        t = ob.t[idx]
+        Ek = self._declared_E(t)[:, None]
+        En = self._declared_E(t + self.control_dt)[:, None]
+        k = self.kappa
+        tight = (self._a_p * Ek + k * En, self._a_pi * Ek + k * En)
+        relax = (k * (Ek - En) - self._g_p * Ek, k * (Ek - En) - self._g_pi * Ek)
+        return tight, relax
+
+    def _check_innovation(self, y: NDArray) -> None:
+        """The declared bound against the a-priori innovation ``ν = C A_d e_k`` (module docstring)."""
+        ob = self.observer
+        live = ~self._fresh
+        n = self.n
+        pred = ob.x_hat @ self._Ad[:n].T + self._u_prev @ self._Bd[:n].T
+        nu = np.abs(y - pred).max(axis=-1)
+        k = np.minimum(np.rint(ob.t / self.control_dt).astype(np.intp), len(self._nu_gain) - 1)
+        gain = self._nu_gain[k]  # |nu_k| <= gain ||e_v(0)||_inf (p̂(0) = y(0): e_p(0) = 0)
+        bound = np.minimum(self._CAd_norm * ob.E(), gain * ob.e0_bound + ob.floor)
+        bad = live & (nu > bound * (1.0 + 1e-6) + 1e-12)
+        if bad.any():
+            # ||e_v(0)||_inf >= nu / gain: declare twice that (at least twice the old bound)
+            raised = np.maximum(2.0 * ob.e0_bound[bad], 2.0 * nu[bad] / gain[bad])
+            ob.e0_bound[bad] = np.minimum(raised, self._e0_cap)  # beyond the set's size it means nothing
+            self.total_bound_fallbacks[bad] += 1
+            self._step_fallback[bad] = True
+
+    def __call__(
+        self,
+        t: float,
+        y: NDArray,
+        u_h: NDArray,
+        reference: tuple[NDArray, NDArray, NDArray] | None = None,
+    ) -> NDArray:
+        y = np.asarray(y, dtype=np.float64)
+        ob = self.observer
+        if not self._fresh.all():  # the new sample y_{k+1} closes the previous period
+            self._check_innovation(y)
+            keep = self._fresh
+            saved_x, saved_y, saved_t = ob.x_hat[keep].copy(), ob._y_prev[keep].copy(), ob.t[keep].copy()
+            observer_update(ob, y, self._u_prev)
+            ob.x_hat[keep], ob._y_prev[keep], ob.t[keep] = saved_x, saved_y, saved_t
+        self._fresh[:] = False
+        p_hat, v_hat = ob.p_hat.copy(), ob.v_hat.copy()
+        E = ob.E()
+        e_p = y - p_hat
+        v_c = v_hat + e_p @ ob.L1.T  # p̂' = v̂ + L1 e_p
+        Ec = E[:, None] * self.c
+        xh = p_hat @ self.S.T + self.T + Ec
+        xhd = v_c @ self.S.T - ob.beta * Ec
+        self._E, self._e_p, self._xh, self._xhd = E, e_p, xh, xhd  # in place (packed store)
+        self._Ec = Ec
+        u_s = self._law(t, p_hat, v_c, u_h, reference, xh, xhd, y_cert=ob.x_hat.copy())
+        self._u_prev = np.array(u_s, dtype=np.float64, copy=True)
+        return u_s
+
+    def _row_rate_offset(self, idx: NDArray) -> tuple[NDArray, NDArray]:
+        beta = self.observer.beta
+        Ec = self._Ec[idx]
+        return -beta * Ec, beta * beta * Ec
+
+    def _to_input(self, idx: NDArray, p: NDArray, v: NDArray, a: NDArray) -> NDArray:
+        """``u = M (a - L2 e_p) + K v̂ + G p̂`` so that ``v̂' = a``."""
+        ob = self.observer
+        v_hat = ob.v_hat[idx]
+        return self.system.input_for(p, v_hat, a - self._e_p[idx] @ ob.L2.T)
+
+
+# -- installing the oracle ------------------------------------------------------------------------
+#: the oracle's law per registry name, and the keywords each takes (as the package's factories)
+_ORACLES = {
+    "state": (NumpySharedControlLaw, _LAW_KEYWORDS),
+    "output": (NumpyOutputFeedbackLaw, [*_LAW_KEYWORDS, "observer_poles", "initial_error_bound"]),
+}
+
+
+def _factory(name: str):
+    cls, keywords = _ORACLES[name]
+
+    def factory(env: Any, num_envs: int = 1, **kwargs: Any) -> NumpySharedControlLaw:
+        check_keywords(kwargs, keywords, f"the {name!r} filter (numpy oracle)")
+        return cls(env.system, env.set, env.control_dt, num_envs, **kwargs)
+
+    return factory
+
+
+def make_numpy_filter(name: str, env: Any, num_envs: int = 1, **kwargs: Any) -> NumpySharedControlLaw:
+    """The numpy oracle of the filter ``name`` (``"state"`` or ``"output"``) for ``env`` (a
+    :class:`~safeshare_env.SafeShareEnv`), built as :func:`~safeshare_env.filters.make_filter`
+    builds the compiled one; install it with ``env.set_input_law``."""
+    if name not in _ORACLES:
+        raise ValueError(f"no numpy oracle for the filter {name!r}; expected one of {sorted(_ORACLES)}")
+    return _factory(name)(env, num_envs, **kwargs)
+
+
+@contextlib.contextmanager
+def numpy_filters() -> Iterator[None]:
+    """While open, the registry's ``"state"`` and ``"output"`` build the numpy oracle: an env made
+    inside (``gym.make(..., safety_filter="state")``, ``gym.make_vec``, :class:`SafeShareVectorEnv`)
+    steps the numpy law through the envs' Python path, exactly as ``filter_kwargs={"backend":
+    "numpy"}`` did before the numpy law left the package. The registry is restored on exit."""
+    saved = {name: FILTERS[name] for name in _ORACLES}
+    try:
+        for name in _ORACLES:
+            FILTERS[name] = _factory(name)
+        yield
+    finally:
+        FILTERS.update(saved)
