@@ -2,6 +2,8 @@
 
 Discrete outcomes exactly; continuous values up to floating-point rounding (the fast path
 takes all inner states from one stacked product, the plain path iterates ``Ad x + Bd u``).
+The option is for laws stepped in Python per inner period: the law here is the numpy oracle of
+the shared-control law (``tests/reference/numpy_law.py``; the compiled law ignores the option).
 """
 
 import gymnasium as gym
@@ -9,6 +11,7 @@ import numpy as np
 import pytest
 
 import agents
+from reference.numpy_law import numpy_filters
 
 
 @pytest.mark.parametrize(
@@ -24,7 +27,9 @@ import agents
 def test_fast_path_equals_plain_path(env_id, operator):
     runs = {}
     for fast in (False, True):
-        env = gym.make(env_id, safety_filter="state", fast_path=fast)
+        with numpy_filters():
+            env = gym.make(env_id, safety_filter="state", fast_path=fast)
+        assert not env.unwrapped.input_law.compiled
         op = agents.make_operator(operator, env, seed=11)
         out = []
         for ep in range(2):  # across a reset
