@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
-from typing import Any
-
-from .._validation import check_keywords
-from .base import FILTERS, REGIONS, InputLaw, InterventionEvent, make_filter, register_filter
+from .base import (
+    FILTERS, REGIONS, InputLaw, InterventionEvent, class_factory, filter_keywords, make_filter, register_filter,
+)
 from .output_feedback import OutputFeedbackLaw
 from .shared_control import SHARED_CONTROL_DEFAULTS, SharedControlLaw
 
@@ -17,29 +16,14 @@ __all__ = [
     "SharedControlLaw",
     "OutputFeedbackLaw",
     "SHARED_CONTROL_DEFAULTS",
+    "class_factory",
+    "filter_keywords",
     "make_filter",
     "register_filter",
 ]
 
 
-#: keywords every shared-control law takes
-_LAW_KEYWORDS = [
-    *SHARED_CONTROL_DEFAULTS, "delta", "guard", "face_hysteresis", "row_coordinates", "release", "release_horizon",
-    "dwell",
-]
-
-
-def _state_filter(env: Any, num_envs: int = 1, **kwargs: Any) -> SharedControlLaw:
-    check_keywords(kwargs, _LAW_KEYWORDS, "the 'state' filter")
-    return SharedControlLaw(env.system, env.set, env.control_dt, num_envs, **kwargs)
-
-
-def _output_filter(env: Any, num_envs: int = 1, **kwargs: Any) -> OutputFeedbackLaw:
-    check_keywords(kwargs, [*_LAW_KEYWORDS, "observer_poles", "initial_error_bound"], "the 'output' filter")
-    return OutputFeedbackLaw(env.system, env.set, env.control_dt, num_envs, **kwargs)
-
-
-register_filter("state", _state_filter)
-register_filter("output", _output_filter)
+register_filter("state", class_factory(SharedControlLaw, "the 'state' filter"))
+register_filter("output", class_factory(OutputFeedbackLaw, "the 'output' filter"))
 
 from . import baselines  # noqa: E402,F401  (registers "cbf" and "projection")

@@ -83,6 +83,39 @@ def register_filter(name: str, factory: Callable[..., InputLaw]) -> None:
     FILTERS[name] = factory
 
 
+def filter_keywords(cls: type) -> list[str]:
+    """The keywords a filter class takes: the keyword-only parameters of its ``__init__`` and,
+    where it passes ``**kwargs`` on, those of its bases' (the one list of each filter's keywords)."""
+    import inspect
+
+    out: list[str] = []
+    for klass in cls.__mro__:
+        init = vars(klass).get("__init__")
+        if init is None:
+            continue
+        params = inspect.signature(init).parameters.values()
+        out += [p.name for p in params if p.kind is inspect.Parameter.KEYWORD_ONLY and p.name not in out]
+        if not any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params):
+            break
+    return out
+
+
+def class_factory(cls: type, label: str | None = None) -> Callable[..., InputLaw]:
+    """The registry's factory of a filter class built as ``cls(system, set, control_dt, num_envs,
+    **kwargs)``: an unknown keyword is refused by name, with the class's own list."""
+    from .._validation import check_keywords
+
+    keywords = filter_keywords(cls)
+    where = label or f"the {getattr(cls, 'name', cls.__name__)!r} filter"
+
+    def factory(env: Any, num_envs: int = 1, **kwargs: Any) -> InputLaw:
+        check_keywords(kwargs, keywords, where)
+        return cls(env.system, env.set, env.control_dt, num_envs, **kwargs)
+
+    factory.keywords = keywords  # type: ignore[attr-defined]
+    return factory
+
+
 def make_filter(name: str, env: Any, **kwargs: Any) -> InputLaw:
     """Build the registered filter ``name`` for ``env`` (a :class:`SafeShareEnv`)."""
     if not isinstance(name, str):

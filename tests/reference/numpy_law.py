@@ -32,8 +32,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from safeshare_env._validation import check_keywords
-from safeshare_env.filters import _LAW_KEYWORDS, FILTERS, OutputFeedbackLaw, SharedControlLaw
+from safeshare_env.filters import FILTERS, OutputFeedbackLaw, SharedControlLaw
+from safeshare_env.filters.base import class_factory
 from safeshare_env.filters.barrier import row_danger, row_safe
 from safeshare_env.filters.base import InterventionEvent
 from safeshare_env.filters.certificate import BrakingCertificate
@@ -688,21 +688,12 @@ class NumpyOutputFeedbackLaw(OutputFeedbackLaw, NumpySharedControlLaw):
 
 
 # -- installing the oracle ------------------------------------------------------------------------
-#: the oracle's law per registry name, and the keywords each takes (as the package's factories)
-_ORACLES = {
-    "state": (NumpySharedControlLaw, _LAW_KEYWORDS),
-    "output": (NumpyOutputFeedbackLaw, [*_LAW_KEYWORDS, "observer_poles", "initial_error_bound"]),
-}
+#: the oracle's law per registry name (its keywords: the package class's, read from its signature)
+_ORACLES = {"state": NumpySharedControlLaw, "output": NumpyOutputFeedbackLaw}
 
 
 def _factory(name: str):
-    cls, keywords = _ORACLES[name]
-
-    def factory(env: Any, num_envs: int = 1, **kwargs: Any) -> NumpySharedControlLaw:
-        check_keywords(kwargs, keywords, f"the {name!r} filter (numpy oracle)")
-        return cls(env.system, env.set, env.control_dt, num_envs, **kwargs)
-
-    return factory
+    return class_factory(_ORACLES[name], f"the {name!r} filter (numpy oracle)")
 
 
 def make_numpy_filter(name: str, env: Any, num_envs: int = 1, **kwargs: Any) -> NumpySharedControlLaw:
