@@ -15,6 +15,7 @@ from ._validation import as_array, check_positive
 from .filters.base import InputLaw
 from .sets import AdmissibleSet, box_17
 from .system import LinearMechanicalSystem, paper_system_16
+from .python_step import python_law_periods
 from .tasks import GoalReaching, Task
 
 __all__ = ["SafeShareEnv", "step_info"]
@@ -158,12 +159,6 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
       feedback ``p'``); ``u_max`` (actuator saturation ``|u_s|_inf <= u_max``); ``disturbance``
       (an additive force, uniform in ``[-d, d]^n``, drawn each operator step). All off by default;
       with all off the results equal the nominal env exactly.
-    - ``fast_path``: for laws stepped per inner period in Python (a law without compiled kernels,
-      ``compiled = False``, that has a ``fast_forward``, e.g. the tests' numpy oracle of the
-      shared-control law, ``tests/reference/numpy_law.py``): step the inner periods of a step in
-      one go while the filter would pass ``u_h`` untouched (the law's ``fast_forward``); the same
-      decisions, states equal up to floating-point rounding. The compiled kernels (``state``,
-      ``output`` and unfiltered) step every inner period of a step in one call and ignore it.
     - ``render_mode``: ``"rgb_array"`` (n = 2): the plane with ``P_a`` and obstacles, the trail,
       the position coloured by authority (green: operator, red: controller), goal or reference.
 
@@ -192,7 +187,6 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         terminate_on_violation: bool = False,
         divergence_limit: float = 1e6,
         render_mode: str | None = None,
-        fast_path: bool = True,
         model_mismatch: float = 0.0,
         mismatch_seed: int = 0,
         measurement_noise: float = 0.0,
@@ -246,7 +240,6 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         self.render_mode = render_mode
-        self.fast_path = bool(fast_path)
         self._renderer = None
         self._trail: list[NDArray] = []
 
@@ -266,15 +259,7 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self.disturbance = check_positive(disturbance, "disturbance", strict=False)
         # the plant's exact ZOH (the nominal model's when there is no mismatch)
         self._Ad, self._Bd = self.plant.discretize(self.control_dt)
-        # all inner states of a step under a held input in one product (the fast path):
-        # x_k = Ad^k x_0 + sum_{j<k} Ad^j Bd u, k = 1..n_inner, stacked column-wise
-        K, ns = self.n_inner, 2 * n
-        Phi, Gam = [np.eye(ns)], [np.zeros((ns, n))]
-        for _ in range(K):
-            Gam.append(self._Ad @ Gam[-1] + self._Bd)
-            Phi.append(self._Ad @ Phi[-1])
-        self._Phi_T = np.hstack([P.T for P in Phi[1:]])  # (2n, K 2n)
-        self._Gam_T = np.hstack([G_.T for G_ in Gam[1:]])  # (n, K 2n)
+        self._AdT, self._BdT = self._Ad.T.copy(), self._Bd.T.copy()  # for the batch's rows (x A_d^T)
         self.action_space = spaces.Box(-1.0, 1.0, (n,), np.float32)
         self._action_shape = (n,)
         obs_dim = 2 * n + self.task.obs_dim
@@ -615,60 +600,19 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         if self._kernel is not None:
             return self._step_compiled(a, u_h, uh_vals, clipped)
         law = self.input_law
-        Ad, Bd, n, h = self._Ad, self._Bd, self.n, self.control_dt
-        state = self.state
-        u_sum = np.zeros(n)
-        inner_violations = 0
-        min_inner = math.inf
-        all_uh = True
-        start = 0
-        K = self.n_inner
-        d = (
-            self.np_random.uniform(-self.disturbance, self.disturbance, n) if self.disturbance > 0.0 else None
+        d = self.np_random.uniform(-self.disturbance, self.disturbance, n) if self.disturbance > 0.0 else None
+        reference = None
+        if law is not None and self.task.tracking:
+            def reference(t: float) -> tuple[NDArray, ...]:
+                return tuple(r[None, :] for r in self.task.reference(t))
+        run = python_law_periods(
+            law, self.state[None, :], self.t, u_h[None, :], self.n_inner, self.control_dt, self._AdT, self._BdT,
+            self._actuate, self.set.margin, lambda s: self._measure(s[0]), reference, None if d is None else d[None, :],
         )
+        state, self.t, u_sum = run.state[0], run.t, run.u_sum[0]
+        inner_violations, min_inner, all_uh = int(run.inner_violations[0]), float(run.min_inner[0]), bool(run.all_uh[0])
         if law is not None:
-            law.begin_step()
-            u_h_b = u_h[None, :]
-        fast = self.fast_path and self.measurement_noise == 0.0
-        if law is None or (fast and law.measurement == "state" and hasattr(law, "fast_forward")):
-            # every inner state under u_s = u_h in one product; a law says how many it passes
-            u_app = self._actuate(u_h)
-            if d is not None:
-                u_app = u_app + d
-            traj = (state @ self._Phi_T + u_app @ self._Gam_T).reshape(K, 2 * n)
-            if law is None:
-                start = K
-            else:
-                start = law.fast_forward(np.vstack([state[None], traj]))
-            if start:
-                margins = self.set.margin(traj[:start, :n])
-                inner_violations += int(np.count_nonzero(margins < 0.0))
-                min_inner = min(min_inner, float(margins.min()))
-                for _ in range(start):
-                    self.t += h
-                u_sum += start * self._actuate(u_h)
-                if law is not None:
-                    law_state = state if start == 1 else traj[start - 2]
-                state = traj[start - 1]
-        for _ in range(start, self.n_inner):
-            if law is None:
-                u = u_h
-            else:
-                ref = self.task.reference(self.t) if self.task.tracking else None
-                if ref is not None:
-                    ref = tuple(r[None, :] for r in ref)
-                u = law(self.t, self._measure(state), u_h_b, ref)[0]
-                law_state = state
-                all_uh = all_uh and bool(np.array_equal(u, u_h))
-            u = self._actuate(u)
-            state = Ad @ state + Bd @ (u if d is None else u + d)
-            self.t += h
-            u_sum += u
-            mg = float(self.set.margin(state[:n]))
-            inner_violations += mg < 0.0
-            min_inner = min(min_inner, mg)
-        if law is not None:
-            self._law_state = law_state  # the state at the law's last sample (for its estimate)
+            self._law_state = run.law_state[0]  # the state at the law's last sample (for its estimate)
         self.state, diverged = self._hold_finite(state)
         u_s = (u_h.copy() if all_uh else u_sum / self.n_inner) if self.u_max is None else u_sum / self.n_inner
         info = self._step_info(

@@ -29,6 +29,7 @@ from numpy.typing import NDArray
 
 from . import _vector_kernels as _vk
 from .env import SafeShareEnv, step_info
+from .python_step import python_law_periods
 from .filters.base import make_filter
 
 __all__ = ["SafeShareVectorEnv", "make_sb3_vec_env"]
@@ -165,21 +166,12 @@ class SafeShareVectorEnv(VectorEnv):
             raise ValueError("filter_kwargs given without a safety_filter")
         N, n = self.num_envs, e.n
         self.n = n
-        self._AdT, self._BdT = e._Ad.T.copy(), e._Bd.T.copy()
         from .law.compiled import CompiledStep
 
         self._kernel = None  # the compiled step (unfiltered, or a law with compiled = True)
         if self.law is None or getattr(self.law, "compiled", False):
             self._kernel = CompiledStep(e, self.law, num_envs=N, pass_stage=True)
             self._io = {k: v.start for k, v in self._kernel.io.items()}
-        # fast path (state feedback, convex set): envs whose whole step the law passes untouched
-        self._fast = bool(
-            self.law is not None
-            and self.law.measurement == "state"
-            and hasattr(self.law, "held_pass_all")
-            and not self.law._obstacle_rows
-            and e.fast_path
-        )
         self.state = np.zeros((N, 2 * n))
         self.t = np.zeros(N)
         self.elapsed = np.zeros(N, dtype=np.int64)
@@ -397,67 +389,11 @@ class SafeShareVectorEnv(VectorEnv):
         self.total_clipped += clipped
         u_h = e.input_scale * a
         law = self.law
-        state = self.state
-        u_sum = np.zeros((N, n))
-        inner_viol = np.zeros(N, dtype=np.int64)
-        min_inner = np.full(N, np.inf)
-        K = e.n_inner
-        if law is not None:
-            law.begin_step()
-            slow = np.arange(N)
-        if law is None:  # unfiltered (the kernels' oracle): every inner state in one product
-            ua = e._actuate(u_h)
-            traj = (state @ e._Phi_T + ua @ e._Gam_T).reshape(N, K, 2 * n)
-            mg = e.set.margin(traj[..., :n])
-            inner_viol += np.count_nonzero(mg < 0.0, axis=1)
-            min_inner = mg.min(axis=1)
-            u_sum += K * ua
-            state = traj[:, -1].copy()
-            slow = np.arange(0)
-            for _ in range(K):
-                self.t += e.control_dt
-        elif self._fast:
-            # every inner state of every env under u_h in one product; envs with operator
-            # authority and no danger at any inner sample skip the law (as the single env)
-            ua = e._actuate(u_h)
-            traj = (state @ e._Phi_T + ua @ e._Gam_T).reshape(N, K, 2 * n)
-            samples = np.concatenate([state[:, None, :], traj], axis=1)  # (N, K + 1, 2n)
-            fast = law.held_pass_all(samples)
-            if fast.any():
-                fi = np.flatnonzero(fast)
-                mg = e.set.margin(traj[fi, :, :n])
-                inner_viol[fi] = np.count_nonzero(mg < 0.0, axis=1)
-                min_inner[fi] = mg.min(axis=1)
-                u_sum[fi] = K * ua[fi]
-                slow = np.flatnonzero(~fast)
-                state = state.copy()
-                state[fi] = traj[fi, -1]
-        if law is None:
-            pass
-        elif len(slow) == N:
-            for _ in range(K):
-                ref = self._reference() if self._tracking else None
-                u = law(self.t, self._measure(state), u_h, ref)
-                u = e._actuate(u)
-                state = state @ self._AdT + u @ self._BdT
-                self.t += e.control_dt
-                u_sum += u
-                mg = e.set.margin(state[:, :n])
-                inner_viol += mg < 0.0
-                np.minimum(min_inner, mg, out=min_inner)
-        else:
-            xs, uh_s = state[slow], u_h[slow]
-            for _ in range(K):
-                if len(slow):
-                    ref = self._reference(slow) if self._tracking else None
-                    u = e._actuate(law.call_subset(slow, self.t, self._measure(xs), uh_s, ref))
-                    xs = xs @ self._AdT + u @ self._BdT
-                    u_sum[slow] += u
-                    mg = e.set.margin(xs[:, :n])
-                    inner_viol[slow] += mg < 0.0
-                    min_inner[slow] = np.minimum(min_inner[slow], mg)
-                self.t += e.control_dt
-            state[slow] = xs
+        run = python_law_periods(
+            law, self.state, self.t, u_h, e.n_inner, e.control_dt, e._AdT, e._BdT, e._actuate, e.set.margin,
+            self._measure, self._ref_at if (law is not None and self._tracking) else None,
+        )
+        state, self.t, inner_viol, min_inner = run.state, run.t, run.inner_violations, run.min_inner
         self.state = state
         if fresh.any():  # undo the (ignored) step of the envs just reset
             self.state[idx] = start_state
@@ -472,8 +408,9 @@ class SafeShareVectorEnv(VectorEnv):
         self.total_cost += cost
         self.total_violations += inner_viol
         self.elapsed += live
-        all_uh = np.all(u_sum == u_h * e.n_inner, axis=-1)
-        u_s = np.where(all_uh[:, None], u_h, u_sum / e.n_inner)
+        u_s = u_h.copy() if e.u_max is None else run.u_sum / e.n_inner
+        if e.u_max is None and not run.all_uh.all():
+            u_s[~run.all_uh] = run.u_sum[~run.all_uh] / e.n_inner
         info = step_info(inner_viol, e.set.margin(p), min_inner, u_h, u_s, clipped, diverged, self._totals(), N)
         if law is not None:
             info.update(law.step_info(self._measure(self.state)))

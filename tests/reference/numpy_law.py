@@ -11,9 +11,8 @@ identical, states to rounding", ``tests/test_kernels.py``):
   :func:`brake`) and the observer's update (10) (:func:`observer_update`);
 - :class:`NumpySharedControlLaw` and :class:`NumpyOutputFeedbackLaw`: the package's laws (their
   configuration, constants, state stores, resets and info builders) plus the per-period
-  ``__call__`` (the switch (14) and the controller), ``call_subset`` and the single and vector
-  envs' fast paths (``fast_forward``, ``held_pass_all``). ``compiled = False``: the envs step
-  them in Python, one call per inner period, as the per-inner-period loop always did;
+  ``__call__`` (the switch (14) and the controller). ``compiled = False``: the envs step them in
+  Python, one call per inner period (:mod:`safeshare_env.python_step`);
 - :func:`make_numpy_filter` and :func:`numpy_filters`: how the tests install them (a law for
   ``env.set_input_law``, or the registry's ``"state"`` and ``"output"`` swapped for the oracle
   while ``gym.make`` / ``gym.make_vec`` build an env).
@@ -286,65 +285,6 @@ class NumpySharedControlLaw(SharedControlLaw):
 
     compiled = False
 
-    def _held_pass(self, samples: NDArray, active: NDArray) -> NDArray:
-        """Whether the law passes a held ``u_h`` at each of the samples ``x_0 .. x_{K-1}`` of
-        ``samples`` ``(..., K + 1, 2n)`` (the states under ``u_s = u_h``, ``x_K`` the step's end):
-        no row of ``x_i`` in danger (5) and ``x_{i+1}`` certified -- the test of :meth:`_law`
-        under operator authority, on precomputed samples. ``active`` broadcasts as ``(..., K, R)``."""
-        n = self.n
-        x = samples[..., :-1, :n] @ self.S.T + self.T
-        xd = samples[..., :-1, n:] @ self.S.T
-        ok = ~(row_danger(x, xd, self.b1) & active).any(-1)
-        if self._guard:
-            ok &= self.cert.passes(samples[..., 1:, :], active)
-        return ok
-
-    def held_pass_all(self, samples: NDArray) -> NDArray:
-        """Vector env's fast path (convex sets): per env ``(N,)``, whether the law would pass a
-        held ``u_h`` through the whole step (operator authority, every sample passing)."""
-        ok = self._held_pass(samples, self.active[:, None, :]).all(-1)
-        return ok & (self.authority < 0)
-
-    def fast_forward(self, samples: NDArray) -> int:
-        """Fast path of a single env (docs/math.md#discrete-time).
-
-        Given the ``K + 1`` states ``(K + 1, 2n)`` of a step under ``u_s = u_h`` (the inner
-        samples ``x_0 .. x_{K-1}`` and the end state ``x_K``), return how many leading samples
-        the law would have passed untouched (operator authority, :meth:`_held_pass`), and update
-        the law's state as if it had been called at each of them. The env steps those in one go
-        and calls the law from the first sample that does not pass on. If all ``K`` pass, the
-        region of ``x_K`` is kept for :meth:`step_info`.
-        """
-        self._end_region = None
-        if self.num_envs != 1 or self.authority[0] >= 0:
-            return 0
-        K = len(samples) - 1
-        if self._obstacle_rows:  # sequential: face selection has memory (hysteresis)
-            active = np.empty((K + 1, len(self.S)), dtype=bool)
-            faces = np.empty((K + 1, len(self._obstacle_rows)), dtype=np.intp)
-            saved = self._face.copy(), self.active.copy()
-            scores = self._scores(samples)
-            for j in range(K + 1):
-                self._select_faces(scores[j : j + 1], np.arange(1), self.face_hysteresis)
-                faces[j], active[j] = self._face[0], self.active[0]
-            ok = self._held_pass(samples, active[:K])
-        else:
-            ok = self._held_pass(samples, self.active[0])
-        j = int(np.argmin(ok)) if not ok.all() else K
-        end = samples[K : K + 1]
-        if not self._obstacle_rows:
-            if j == K:
-                self._end_region = self.classify(end[:, : self.n], end[:, self.n :])
-            return j
-        if j == K:  # the region of x_K on the faces x_K selects
-            self._face[0], self.active[0] = faces[K], active[K]
-            self._end_region = self.classify(end[:, : self.n], end[:, self.n :])
-        if j == 0:  # the face state after the samples the fast path took
-            self._face[:], self.active[:] = saved
-        else:
-            self._face[0], self.active[0] = faces[j - 1], active[j - 1]
-        return j
-
     def __call__(
         self,
         t: float,
@@ -355,33 +295,6 @@ class NumpySharedControlLaw(SharedControlLaw):
         y = np.asarray(y, dtype=np.float64)
         p, v = self._split(y)
         return self._law(t, p, v, u_h, reference, y_cert=y)
-
-    #: the packed per-env stores, sliced by :meth:`call_subset`
-    _STORES = ("_ZF", "_ZI", "_ZB")
-
-    def call_subset(
-        self,
-        index: NDArray,
-        t: float | NDArray,
-        y: NDArray,
-        u_h: NDArray,
-        reference: tuple[NDArray, NDArray, NDArray] | None = None,
-    ) -> NDArray:
-        """The law for the envs ``index`` only (``y, u_h, reference`` restricted to them): the
-        vector env's fast path calls it for the envs that are not simply passed through."""
-        saved = {k: self.__dict__[k] for k in self._STORES}
-        saved_log, saved_n = self.log, self.num_envs
-        for k, arr in saved.items():
-            self.__dict__[k] = arr[index]
-        self.log = [saved_log[i] for i in index]  # the same lists: appends land in place
-        self.num_envs = len(index)
-        try:
-            return self(t[index] if np.ndim(t) else t, y, u_h, reference)
-        finally:
-            for k, arr in saved.items():
-                arr[index] = self.__dict__[k]
-                self.__dict__[k] = arr
-            self.log, self.num_envs = saved_log, saved_n
 
     def _certify(self, idx: NDArray, y: NDArray, u_nom: NDArray) -> tuple[NDArray, NDArray, NDArray]:
         """The certificate's limit of ``u_nom`` for the envs ``idx`` (state or estimate ``y``)."""
