@@ -24,6 +24,7 @@ LAYERS: dict[str, int] = {
     "safeshare_env.filters": 3,  # the user-facing filters (objects, registry)
     "safeshare_env._vector_kernels": 4,
     "safeshare_env.tasks": 4,
+    "safeshare_env.python_step": 4,
     "safeshare_env.env": 5,
     "safeshare_env.render": 5,
     "safeshare_env.wrappers": 6,
