@@ -19,8 +19,8 @@ import gymnasium as gym
 
 import agents
 import safeshare_env  # noqa: F401  (registers the ids)
-from safeshare_env.campaign import ADVERSARIES, run_episode
-from safeshare_env.evaluation.backend import BACKENDS, RAY_INSTALL_HINT, Progress
+from evaluation.campaign import ADVERSARIES, run_episode
+from evaluation.backend import BACKENDS, RAY_INSTALL_HINT, Progress
 from safeshare_env.filters import FILTERS
 
 
@@ -102,15 +102,15 @@ def filter_names() -> list[str]:
 
 
 def _default_filters() -> str:
-    from safeshare_env.evaluation.runner import DEFAULT_FILTERS
+    from evaluation.runner import DEFAULT_FILTERS
 
     return ",".join("none" if f is None else f for f in DEFAULT_FILTERS)
 
 
 def description() -> str:
     """The text of ``evaluate.py --help`` (plain text; the filters come from the registry)."""
-    from safeshare_env.evaluation.runner import DEFAULT_ENVS, DEFAULT_EPISODES, DEFAULT_OPERATORS
-    from safeshare_env.evaluation.sweep import AXES
+    from evaluation.runner import DEFAULT_ENVS, DEFAULT_EPISODES, DEFAULT_OPERATORS
+    from evaluation.sweep import AXES
 
     ops = "; ".join(f"{e.split('/')[-1]}: {' '.join(o)}" for e, o in DEFAULT_OPERATORS.items())
     intro = textwrap.fill(
@@ -151,7 +151,7 @@ examples:
 def _check_backend_args(ns_backend: str, workers: int | None, address: str | None,
                         parser: argparse.ArgumentParser) -> int:
     """The workers to use; exits with status 2 on a backend that cannot run as asked."""
-    from safeshare_env.evaluation.backend import check_backend
+    from evaluation.backend import check_backend
 
     if workers is not None and workers < 1:
         parser.error(f"--workers must be >= 1, got {workers}")
@@ -171,8 +171,8 @@ def _benchmark(ns: argparse.Namespace, parser: argparse.ArgumentParser, argv: li
     """Run the evaluation the options describe, write its report and print the summary table."""
     from pathlib import Path
 
-    from safeshare_env.evaluation.report import summary_table, write_report
-    from safeshare_env.evaluation.runner import DEFAULT_ENVS, DEFAULT_OPERATORS, EvalConfig, evaluate, parse_filters, resolve_env_id
+    from evaluation.report import summary_table, write_report
+    from evaluation.runner import DEFAULT_ENVS, DEFAULT_OPERATORS, EvalConfig, evaluate, parse_filters, resolve_env_id
 
     if ns.bench_episodes < 1:
         parser.error(f"--episodes must be >= 1, got {ns.bench_episodes}")
@@ -193,7 +193,7 @@ def _benchmark(ns: argparse.Namespace, parser: argparse.ArgumentParser, argv: li
                             address=ns.address)
         out = Path(ns.out) if ns.out else Path("reports") / time.strftime("%Y%m%d-%H%M%S", time.gmtime())
         if ns.sweep or ns.values:
-            from safeshare_env.evaluation.sweep import parse_values, run_sweep
+            from evaluation.sweep import parse_values, run_sweep
 
             if not (ns.sweep and ns.values):
                 raise ValueError("--sweep AXIS and --values LIST go together")
@@ -233,7 +233,7 @@ def _campaign(ns: argparse.Namespace, parser: argparse.ArgumentParser, argv: lis
     import json
     from pathlib import Path
 
-    from safeshare_env.evaluation.safety_campaign import (
+    from evaluation.safety_campaign import (
         CampaignConfig,
         run_safety_campaign,
         summary_table,
@@ -248,7 +248,7 @@ def _campaign(ns: argparse.Namespace, parser: argparse.ArgumentParser, argv: lis
         parser.error(f"--filter-kwargs must be a JSON object, got {ns.camp_filter_kwargs!r}")
     workers = _check_backend_args(ns.camp_backend, ns.camp_workers, ns.camp_address, parser)
     try:
-        from safeshare_env.evaluation.runner import parse_filter_spec
+        from evaluation.runner import parse_filter_spec
 
         name, spec_kw = parse_filter_spec(ns.camp_filter)  # NAME or NAME[key=value,...]
         if name is None:
@@ -306,7 +306,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", dest="bench_seed", type=int, default=0, metavar="S",
                         help="base seed: episode k uses seed + k under every filter (default %(default)s)")
     parser.add_argument("--out", default=None, metavar="DIR", help="output directory (default reports/<UTC timestamp>)")
-    from safeshare_env.evaluation.sweep import AXES
+    from evaluation.sweep import AXES
 
     parser.add_argument("--sweep", default=None, metavar="AXIS", choices=list(AXES),
                         help=f"robustness sweep along an env argument, one of {', '.join(AXES)} (with --values); "
@@ -323,7 +323,7 @@ def main(argv: list[str] | None = None) -> int:
     p_demo.add_argument("--quiet", dest="demo_quiet", action="store_true", help="no progress bar")
     p_paper = sub.add_parser("paper", help="reproduce the paper's Fig. 1-3 and write paper.md")
     p_paper.add_argument("--out", required=True, help="output directory")
-    from safeshare_env.evaluation.safety_campaign import CampaignConfig
+    from evaluation.safety_campaign import CampaignConfig
 
     c = CampaignConfig()
     p_camp = sub.add_parser("campaign", help="randomized adversarial safety campaign, filtered vs unfiltered",
@@ -350,7 +350,7 @@ def main(argv: list[str] | None = None) -> int:
     p_camp.add_argument("--obstacle-fraction", dest="camp_obstacle", type=float, default=c.obstacle_fraction,
                         metavar="F", help="share of safeshare/Obstacle-v0 cases (default %(default)s)")
     _add_run_options(p_camp, prefix="camp_", workers_metavar="W")
-    from safeshare_env.evaluation import redteam
+    from evaluation import redteam
 
     p_red = sub.add_parser("redteam", help="train an RL attacker against each filter, evaluate it, describe it",
                            description=redteam.HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -363,7 +363,7 @@ def main(argv: list[str] | None = None) -> int:
     if ns.command == "paper":
         from pathlib import Path
 
-        from safeshare_env.evaluation.paper import write_paper_report
+        from evaluation.paper import write_paper_report
 
         report = write_paper_report(Path(ns.out))
         print(report.read_text())
@@ -373,7 +373,7 @@ def main(argv: list[str] | None = None) -> int:
             parser.error(f"--episodes must be >= 1, got {ns.episodes}")
         return demo(DemoArgs(env=ns.env, episodes=ns.episodes, seed=ns.seed, progress=not ns.demo_quiet))
     if ns.bench_episodes is None:
-        from safeshare_env.evaluation.runner import DEFAULT_EPISODES
+        from evaluation.runner import DEFAULT_EPISODES
 
         ns.bench_episodes = DEFAULT_EPISODES
     return _benchmark(ns, parser, argv)

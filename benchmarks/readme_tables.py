@@ -25,13 +25,13 @@ Blocks (``report`` is the three report blocks, ``all`` every block):
 - ``demo``: ``python evaluate.py demo``'s table (:func:`evaluate.demo_table`); input: the JSON this
   script writes with ``--out`` when it runs the demo.
 - ``report-box``, ``report-reach``, ``report-obstacle``: the reading and the table of one env from the report's
-  ``report.md`` (:func:`safeshare_env.evaluation.report.write_report`); input: a report directory.
+  ``report.md`` (:func:`evaluation.report.write_report`); input: a report directory.
 - ``report-summary``: the summary table ``evaluate.py`` prints at the end
-  (:func:`safeshare_env.evaluation.report.summary_table`); input: the report's ``metrics.json``.
+  (:func:`evaluation.report.summary_table`); input: the report's ``metrics.json``.
 - ``envelope``: the sampled-data envelope at the defaults, from ``SharedControlLaw(...).envelope``
   (:func:`safeshare_env.filters.envelope.check_envelope`); computed, no input.
 - ``campaign``: ``evaluate.py campaign``'s summary table
-  (:func:`safeshare_env.evaluation.safety_campaign.summary_table`) and a line on the run; input:
+  (:func:`evaluation.safety_campaign.summary_table`) and a line on the run; input:
   the campaign's ``metrics.json``.
 - ``speed``: ``benchmarks/throughput.py``'s README table (:func:`throughput.readme_table`);
   input: its JSON (``--out``).
@@ -368,14 +368,14 @@ def render_report(env_id: str) -> Callable[[dict[str, Any]], list[str]]:
 
 def render_summary(data: dict[str, Any]) -> list[str]:
     """The summary block: ``evaluate.py``'s closing summary table, as a code block."""
-    from safeshare_env.evaluation.report import summary_table
+    from evaluation.report import summary_table
 
     return ["```", *summary_table(data["metrics"]["records"]).splitlines(), "```"]
 
 
 def render_campaign(doc: dict[str, Any]) -> list[str]:
     """The campaign block: a line on the run and the campaign's summary table."""
-    from safeshare_env.evaluation.safety_campaign import summary_table
+    from evaluation.safety_campaign import summary_table
 
     cfg, run, vers = doc["config"], doc["run"], doc.get("versions", {})
     where = "as Ray tasks" if run.get("backend") == "ray" else f"with {run['workers']} worker(s)"

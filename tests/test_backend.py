@@ -12,8 +12,8 @@ from pathlib import Path
 import pytest
 
 from agents import operator_label
-from safeshare_env.evaluation.backend import RAY_INSTALL_HINT, Progress, check_backend, dispatch
-from safeshare_env.evaluation.report import summary_rows, summary_table
+from evaluation.backend import RAY_INSTALL_HINT, Progress, check_backend, dispatch
+from evaluation.report import summary_rows, summary_table
 from safeshare_env.filters import FILTERS
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -4,7 +4,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from safeshare_env.campaign import random_plant
+from evaluation.campaign import random_plant
 from safeshare_env.filters import SharedControlLaw
 from safeshare_env.filters.barrier import backstepping, reference_rows, row_safe
 from safeshare_env.sets import AdmissibleSet, box_17, random_polytope, square_example

@@ -12,9 +12,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from safeshare_env.evaluation.metrics import TIMING_FIELDS, EpisodeResult, path_deviation, strip_timing
-from safeshare_env.evaluation.runner import parse_filters, resolve_env_id
-from safeshare_env.evaluation.schema import SchemaError, validate_metrics
+from evaluation.metrics import TIMING_FIELDS, EpisodeResult, path_deviation, strip_timing
+from evaluation.runner import parse_filters, resolve_env_id
+from evaluation.schema import SchemaError, validate_metrics
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ["--env", "safeshare/Box-v0", "--operator", "goal_reacher", "wall_pusher",

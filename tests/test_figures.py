@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 import safeshare_env  # noqa: F401  (registers the ids)
-from safeshare_env.evaluation import figures, paper
-from safeshare_env.evaluation.metrics import EpisodeResult
+from evaluation import figures, paper
+from evaluation.metrics import EpisodeResult
 from safeshare_env.sets import AdmissibleSet, box_17, set_18
 
 matplotlib.use("Agg")

@@ -8,7 +8,7 @@ import pytest
 
 import agents
 from agents import LookaheadAttacker, make_operator
-from safeshare_env.campaign import random_plant
+from evaluation.campaign import random_plant
 from safeshare_env.sets import random_polytope
 
 FILTERS = [None, "state", "output", "cbf", "projection"]

@@ -6,7 +6,7 @@ import pytest
 
 import agents
 from safeshare_env import SafeShareEnv, SharedControlFilter
-from safeshare_env.campaign import run_campaign
+from evaluation.campaign import run_campaign
 
 E0 = 0.02  # declared ||e(0)||_inf of the campaign
 

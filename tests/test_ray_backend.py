@@ -16,16 +16,16 @@ import pytest
 
 ray = pytest.importorskip("ray")
 
-from safeshare_env.evaluation.backend import dispatch  # noqa: E402
-from safeshare_env.evaluation.metrics import strip_timing  # noqa: E402
-from safeshare_env.evaluation.runner import EvalConfig, evaluate  # noqa: E402
-from safeshare_env.evaluation.safety_campaign import (  # noqa: E402
+from evaluation.backend import dispatch  # noqa: E402
+from evaluation.metrics import strip_timing  # noqa: E402
+from evaluation.runner import EvalConfig, evaluate  # noqa: E402
+from evaluation.safety_campaign import (  # noqa: E402
     RUN_INFO_KEYS,
     CampaignConfig,
     campaign_document,
     run_safety_campaign,
 )
-from safeshare_env.evaluation.sweep import run_sweep  # noqa: E402
+from evaluation.sweep import run_sweep  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY_EVAL = dict(envs=["safeshare/Box-v0", "safeshare/Obstacle-v0"],

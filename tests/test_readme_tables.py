@@ -128,7 +128,7 @@ def test_report_cut_is_the_reading_and_table_of_report_md():
 
 
 def test_summary_renderer_uses_the_package_summary_table():
-    from safeshare_env.evaluation.report import summary_table
+    from evaluation.report import summary_table
 
     data = _report_data()
     lines = rt.render_summary(data)
@@ -138,7 +138,7 @@ def test_summary_renderer_uses_the_package_summary_table():
 
 
 def test_campaign_renderer_on_synthetic_totals():
-    from safeshare_env.evaluation.safety_campaign import summary_table
+    from evaluation.safety_campaign import summary_table
 
     doc = copy.deepcopy(rt.SOURCES["campaign"].load(rt.SOURCES["campaign"].saved))
     doc["run"].update(command="python evaluate.py campaign --episodes 20 --out /tmp/somewhere --workers 1",

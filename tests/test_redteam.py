@@ -14,7 +14,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from safeshare_env.campaign import random_plant
+from evaluation.campaign import random_plant
 from safeshare_env.sets import random_polytope, square_example
 
 DATA = Path(__file__).parent / "data" / "redteam"

@@ -12,15 +12,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from safeshare_env.evaluation.metrics import (
+from evaluation.metrics import (
     METRIC_DEFINITIONS,
     EpisodeResult,
     aggregate,
     controller_intervals,
     input_smoothness,
 )
-from safeshare_env.evaluation.report import cost_table, summary_rows
-from safeshare_env.evaluation.runner import (
+from evaluation.report import cost_table, summary_rows
+from evaluation.runner import (
     DEFAULT_FILTER_KWARGS,
     EvalConfig,
     evaluate,
@@ -30,7 +30,7 @@ from safeshare_env.evaluation.runner import (
     run_job,
     split_filter_specs,
 )
-from safeshare_env.evaluation.runner import _env_and_operator  # the per-process env cache
+from evaluation.runner import _env_and_operator  # the per-process env cache
 
 ROOT = Path(__file__).resolve().parents[1]
 NEW_FIELDS = ("input_smoothness", "interventions_per_min", "mean_intervention_length")

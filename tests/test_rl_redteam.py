@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 
 import safeshare_env  # noqa: F401
-from safeshare_env.evaluation.metrics import aggregate
-from safeshare_env.evaluation.redteam import ATTACKER_DEFINITIONS, AttackReward, RedTeamConfig, nearest_wall, wall_name
+from evaluation.metrics import aggregate
+from evaluation.redteam import ATTACKER_DEFINITIONS, AttackReward, RedTeamConfig, nearest_wall, wall_name
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -191,7 +191,7 @@ def test_records_are_the_benchmark_records(tiny: tuple[Path, str, str]) -> None:
     """The records carry exactly the fields of evaluate.py's records (metrics.aggregate)."""
     out, _, _ = tiny
     doc = json.loads((out / "metrics.json").read_text())
-    from safeshare_env.evaluation.runner import Job, run_job
+    from evaluation.runner import Job, run_job
 
     ref = aggregate([run_job(Job(0, "safeshare/Box-v0", "wall_pusher", None, (), 0, 0))])[0]
     for rec in doc["records"]:
@@ -201,7 +201,7 @@ def test_records_are_the_benchmark_records(tiny: tuple[Path, str, str]) -> None:
 def test_same_seed_same_attacker_and_quiet(tmp_path: Path) -> None:
     """Two runs of one seed train the same attacker (identical records and summaries, timing
     aside); --quiet writes nothing on stderr."""
-    from safeshare_env.evaluation.metrics import strip_timing
+    from evaluation.metrics import strip_timing
 
     docs = []
     for d in ("a", "b"):

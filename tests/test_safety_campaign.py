@@ -14,8 +14,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from safeshare_env.campaign import ADVERSARIES, random_plant
-from safeshare_env.evaluation.safety_campaign import (
+from evaluation.campaign import ADVERSARIES, random_plant
+from evaluation.safety_campaign import (
     CAMPAIGN_SCHEMA,
     GROUP_FIELDS,
     LOOKAHEAD,
@@ -29,7 +29,7 @@ from safeshare_env.evaluation.safety_campaign import (
     run_safety_campaign,
     write_campaign_report,
 )
-from safeshare_env.evaluation.schema import SchemaError, validate
+from evaluation.schema import SchemaError, validate
 from safeshare_env.sets import random_polytope
 
 ROOT = Path(__file__).resolve().parents[1]

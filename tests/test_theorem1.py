@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import agents
-from safeshare_env.campaign import run_campaign
+from evaluation.campaign import run_campaign
 from safeshare_env.filters.kernels import RELEASE_RULES
 
 EPS = 0.05  # the default eps of the law

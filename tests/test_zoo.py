@@ -12,10 +12,10 @@ import pytest
 
 import agents
 from agents.sb3_zoo import ZOO, ZOO_DIR, ZooOperator, load_zoo_operator, zoo_model
-from safeshare_env.evaluation.metrics import EpisodeResult
-from safeshare_env.evaluation.report import write_report
-from safeshare_env.evaluation.runner import DEFAULT_OPERATORS, EvalConfig, evaluate
-from safeshare_env.evaluation.zoo import interventions_per_min, zoo_rows, zoo_section
+from evaluation.metrics import EpisodeResult
+from evaluation.report import write_report
+from evaluation.runner import DEFAULT_OPERATORS, EvalConfig, evaluate
+from evaluation.zoo import interventions_per_min, zoo_rows, zoo_section
 from safeshare_env.training import TrainConfig, algo_kwargs
 from safeshare_env.training.config import net_arch_layers
 

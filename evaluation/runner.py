@@ -26,7 +26,7 @@ import numpy as np
 import agents
 import safeshare_env  # noqa: F401  (registers the ids)
 
-from ..filters import FILTERS
+from safeshare_env.filters import FILTERS
 from .backend import Progress, check_backend, dispatch
 from .metrics import EpisodeResult, aggregate, filter_label
 

@@ -25,9 +25,9 @@ from matplotlib.figure import Figure  # noqa: E402
 from numpy.typing import NDArray  # noqa: E402
 
 from .figures import FILTER_COLORS, Curve, plane_paths_figure, save_figure, violation_depth  # noqa: E402
-from ..filters import FILTERS, SharedControlLaw  # noqa: E402
-from ..sets import AdmissibleSet, square_example  # noqa: E402
-from ..system import paper_system_16  # noqa: E402
+from safeshare_env.filters import FILTERS, SharedControlLaw  # noqa: E402
+from safeshare_env.sets import AdmissibleSet, square_example  # noqa: E402
+from safeshare_env.system import paper_system_16  # noqa: E402
 
 __all__ = ["fig1", "fig1_figure", "run_path", "paths_figure", "fig2", "fig2_title", "fig3", "write_paper_report",
            "FIG2_HUMAN", "FIG2_START"]

@@ -9,12 +9,12 @@ Cases
 
     - random (most cases): ``n`` in {2, 3, 4}, ``m`` faces in ``max(4, n + 1) .. 12`` from
       :func:`~safeshare_env.sets.random_polytope`, a plant from
-      :func:`~safeshare_env.campaign.random_plant` (half of them open-loop unstable) and an
+      :func:`~.campaign.random_plant` (half of them open-loop unstable) and an
       ``input_scale`` drawn from {1, 2, 5};
     - ``safeshare/Box-v0`` (a share ``box_fraction``) and ``safeshare/Obstacle-v0``
       (``obstacle_fraction``), as registered.
 
-    The adversaries are :data:`~safeshare_env.campaign.ADVERSARIES`, cycled over the cases, and
+    The adversaries are :data:`~.campaign.ADVERSARIES`, cycled over the cases, and
     ``lookahead_attacker`` on a share ``lookahead_fraction`` of the cases if it is registered in
     :data:`agents.OPERATORS` (checked at run time; it runs on single envs, one episode after the
     other). Whether it is registered does not change the other cases. The cases of a campaign
@@ -72,8 +72,8 @@ import numpy as np  # noqa: E402
 import agents  # noqa: E402
 import safeshare_env  # noqa: E402,F401  (registers the ids)
 
-from ..campaign import ADVERSARIES, random_plant  # noqa: E402
-from ..sets import random_polytope  # noqa: E402
+from .campaign import ADVERSARIES, random_plant  # noqa: E402
+from safeshare_env.sets import random_polytope  # noqa: E402
 from .backend import BACKENDS, Progress, check_backend, dispatch  # noqa: E402
 from .figures import save_figure  # noqa: E402
 from .schema import validate  # noqa: E402
@@ -148,7 +148,7 @@ class CampaignConfig:
     address: str | None = None
 
     def __post_init__(self) -> None:
-        from ..filters import FILTERS
+        from safeshare_env.filters import FILTERS
 
         for name in ("episodes", "episodes_per_case", "workers"):
             v = getattr(self, name)

@@ -52,7 +52,7 @@ from numpy.typing import NDArray
 import agents
 import safeshare_env  # noqa: F401  (registers the ids)
 
-from ..filters import FILTERS
+from safeshare_env.filters import FILTERS
 from .metrics import METRIC_DEFINITIONS, EpisodeResult, aggregate, filter_label
 from .runner import DEFAULT_FILTER_KWARGS, Job, check_filter, parse_filter_spec, parse_filters, resolve_env_id, run_jobs
 

@@ -13,7 +13,8 @@ import gymnasium as gym
 import numpy as np
 from numpy.typing import NDArray
 
-from .sets import random_polytope
+import agents
+from safeshare_env.sets import random_polytope
 
 __all__ = [
     "random_plant",
@@ -171,8 +172,6 @@ def run_campaign(
     the filter refuses (``ValueError`` at construction or reset) is counted in ``refused``.
     ``operators`` overrides the adversaries (default :data:`ADVERSARIES`, in turn).
     """
-    import agents  # the adversaries (agents depends on this package, not the reverse)
-
     tot = CampaignTotals()
     for k, case in enumerate(campaign_cases(n_episodes, seed=seed, input_scale=input_scale)):
         if operators is not None:

@@ -1,1 +1,0 @@
-"""Evaluation: episode runners, the paper's figures, reports."""
