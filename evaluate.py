@@ -19,8 +19,9 @@ import gymnasium as gym
 
 import agents
 import safeshare_env  # noqa: F401  (registers the ids)
-from evaluation.campaign import ADVERSARIES, run_episode
+from evaluation.campaign import ADVERSARIES
 from evaluation.backend import BACKENDS, RAY_INSTALL_HINT, Progress
+from evaluation.episodes import run_episode
 from safeshare_env.filters import FILTERS
 
 
@@ -233,12 +234,8 @@ def _campaign(ns: argparse.Namespace, parser: argparse.ArgumentParser, argv: lis
     import json
     from pathlib import Path
 
-    from evaluation.safety_campaign import (
-        CampaignConfig,
-        run_safety_campaign,
-        summary_table,
-        write_campaign_report,
-    )
+    from evaluation.campaign import CampaignConfig, run_safety_campaign
+    from evaluation.campaign_report import summary_table, write_campaign_report
 
     try:
         fk = json.loads(ns.camp_filter_kwargs) if ns.camp_filter_kwargs else None
@@ -323,7 +320,7 @@ def main(argv: list[str] | None = None) -> int:
     p_demo.add_argument("--quiet", dest="demo_quiet", action="store_true", help="no progress bar")
     p_paper = sub.add_parser("paper", help="reproduce the paper's Fig. 1-3 and write paper.md")
     p_paper.add_argument("--out", required=True, help="output directory")
-    from evaluation.safety_campaign import CampaignConfig
+    from evaluation.campaign import CampaignConfig
 
     c = CampaignConfig()
     p_camp = sub.add_parser("campaign", help="randomized adversarial safety campaign, filtered vs unfiltered",

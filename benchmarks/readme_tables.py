@@ -31,7 +31,7 @@ Blocks (``report`` is the three report blocks, ``all`` every block):
 - ``envelope``: the sampled-data envelope at the defaults, from ``SharedControlLaw(...).envelope``
   (:func:`safeshare_env.filters.envelope.check_envelope`); computed, no input.
 - ``campaign``: ``evaluate.py campaign``'s summary table
-  (:func:`evaluation.safety_campaign.summary_table`) and a line on the run; input:
+  (:func:`evaluation.campaign_report.summary_table`) and a line on the run; input:
   the campaign's ``metrics.json``.
 - ``speed``: ``benchmarks/throughput.py``'s README table (:func:`throughput.readme_table`);
   input: its JSON (``--out``).
@@ -375,7 +375,7 @@ def render_summary(data: dict[str, Any]) -> list[str]:
 
 def render_campaign(doc: dict[str, Any]) -> list[str]:
     """The campaign block: a line on the run and the campaign's summary table."""
-    from evaluation.safety_campaign import summary_table
+    from evaluation.campaign_report import summary_table
 
     cfg, run, vers = doc["config"], doc["run"], doc.get("versions", {})
     where = "as Ray tasks" if run.get("backend") == "ray" else f"with {run['workers']} worker(s)"

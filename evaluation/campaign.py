@@ -1,11 +1,71 @@
-"""A randomized adversarial safety campaign: random plants and polytopes driven by adversaries.
+"""The randomized adversarial safety campaigns: random systems and registered envs driven by the
+adversaries, filtered and unfiltered (the report of a campaign: :mod:`.campaign_report`).
 
-Used by the tests (zero violations with the filter, some without), by the quick-start demo and
-by evaluation. Everything is drawn from one seed, so a campaign is reproducible.
+Two campaigns draw their cases differently (everything from one seed, so each is reproducible):
+
+- :func:`run_campaign`, the tests' campaign: :func:`campaign_cases` mixes ``Box-v0`` and random
+  systems (n = 2, 3; 4 to 10 faces; half unstable), one episode per case on a single env, and
+  returns sums over the episodes (:class:`CampaignTotals`);
+- :func:`run_safety_campaign`, the scalable one (``python evaluate.py campaign``), described below.
+
+Both run their episodes with :func:`~.episodes.run_episodes`, the package's one episode loop.
+
+The scalable campaign
+---------------------
+
+Cases
+    Everything is drawn from one seed: case ``k`` from ``default_rng([seed, k])``
+    (:func:`make_case`, called in the worker that runs it). A *case* is one system and one
+    adversary; it runs ``episodes_per_case`` episodes (default 8) as one batched vector env
+    (``num_envs = episodes_per_case``, env ``i`` seeded ``case.seed + i``). Systems are
+
+    - random (most cases): ``n`` in {2, 3, 4}, ``m`` faces in ``max(4, n + 1) .. 12`` from
+      :func:`~safeshare_env.sets.random_polytope`, a plant from
+      :func:`random_plant` (half of them open-loop unstable) and an
+      ``input_scale`` drawn from {1, 2, 5};
+    - ``safeshare/Box-v0`` (a share ``box_fraction``) and ``safeshare/Obstacle-v0``
+      (``obstacle_fraction``), as registered.
+
+    The adversaries are :data:`ADVERSARIES`, cycled over the cases, and
+    ``lookahead_attacker`` on a share ``lookahead_fraction`` of the cases if it is registered in
+    :data:`agents.OPERATORS` (checked at run time; it runs on single envs, one episode after the
+    other). Whether it is registered does not change the other cases. The cases of a campaign
+    are a prefix of those of a longer campaign with the same seed.
+
+Arms
+    Every case runs twice over the same seeds: *filtered* (the chosen filter, default
+    ``"state"``) and *unfiltered* (``safety_filter=None``). An episode runs for the registered
+    ``max_episode_steps`` (or ``max_steps``, if smaller); each env of a batch stops at its first
+    ``terminated or truncated`` (the next-step autoreset that follows is not counted).
+
+Refusals
+    A configuration whose env or filter constructor, or ``reset``, raises ``ValueError`` is a
+    *refusal*: counted (cases and episodes), with the case's label and the first line of the
+    message; any other exception propagates.
+
+Operators
+    The scripted adversaries keep per-episode state (``bang_bang``'s held stick and hold time,
+    ``velocity_pusher``'s last direction) and ``ScriptedOperator.predict`` on a batch calls
+    one ``act`` per row *on the same instance*, which would share that state across the envs
+    of a batch. So every env gets its own operator instance (seeded ``case.seed + i``) and the
+    actions are stacked: the batch then equals single envs run with the same seeds, up to the
+    vector env's floating-point rounding (:mod:`safeshare_env.vector`), which can flip a
+    knife-edge decision of a filter (a guard firing, a release) and so change the rest of
+    that episode. A case is reproducible exactly: its batch size is fixed.
+
+Workers
+    A job is ``(config, k)``; every process draws its cases and builds its own envs and
+    operators, and results are sorted by case index, so ``workers=K`` and ``backend="ray"`` (Ray
+    tasks on a local Ray or a cluster, :mod:`.backend`) give the same numbers as ``workers=1``
+    (timing apart). The slow lookahead cases are handed out first.
 """
 
 from __future__ import annotations
 
+import importlib
+import os
+import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -14,23 +74,50 @@ import numpy as np
 from numpy.typing import NDArray
 
 import agents
+import safeshare_env  # noqa: F401  (registers the ids)
+from safeshare_env.filters import FILTERS
 from safeshare_env.sets import random_polytope
 
+from .backend import Progress, check_backend, dispatch
+from .episodes import Episode, Refusal, run_episode, run_episodes
+
 __all__ = [
+    "ADVERSARIES",
     "random_plant",
     "CampaignCase",
     "campaign_cases",
-    "EpisodeStats",
-    "run_episode",
     "CampaignTotals",
     "run_campaign",
-    "ADVERSARIES",
+    "LOOKAHEAD",
+    "ARMS",
+    "CampaignConfig",
+    "Case",
+    "ArmResult",
+    "CaseResult",
+    "SafetyCampaign",
+    "lookahead_available",
+    "n_cases",
+    "make_case",
+    "make_cases",
+    "run_case",
+    "run_cases",
+    "run_safety_campaign",
+    "EPISODE_FIELDS",
 ]
 
-#: the adversarial operators of the campaign (names in ``agents``' registry)
+#: the adversarial operators of the campaigns (names in ``agents``' registry)
 ADVERSARIES = ("wall_pusher", "bang_bang", "velocity_pusher")
+#: the slow model-based adversary (registered by ``agents.lookahead`` when it exists)
+LOOKAHEAD = "lookahead_attacker"
+#: dimensions, face counts and input scales of the scalable campaign's random systems
+DIMENSIONS = (2, 3, 4)
+MAX_FACES = 12
+INPUT_SCALES = (1.0, 2.0, 5.0)
+#: the scalable campaign's arms: every case runs under the filter and without it
+ARMS = ("filtered", "unfiltered")
 
 
+# -- random systems, and the tests' campaign -------------------------------------------------------
 def random_plant(rng: np.random.Generator, n: int, unstable: bool) -> dict[str, NDArray]:
     """Random ``M, K, G``: ``M`` symmetric positive definite, ``K, G`` general real matrices.
 
@@ -86,55 +173,6 @@ def campaign_cases(
 
 
 @dataclass
-class EpisodeStats:
-    """What one episode did to safety."""
-
-    steps: int = 0
-    inner_steps: int = 0
-    violating_inner_steps: int = 0
-    intervened_steps: int = 0
-    controller_inner_steps: int = 0
-    min_margin: float = np.inf
-    nonfinite_obs: int = 0
-    extra: dict[str, Any] = field(default_factory=dict)
-
-
-def run_episode(
-    env: gym.Env,
-    operator: Any,
-    seed: int,
-    max_steps: int | None = None,
-    options: dict[str, Any] | None = None,
-) -> EpisodeStats:
-    """Run one episode of ``operator`` on ``env`` from ``reset(seed=seed, options=options)``;
-    collect safety stats (and, for output feedback, the worst ratio of estimation error to
-    the declared bound ``E(t)`` in ``extra["max_error_ratio"]``)."""
-    obs, info = env.reset(seed=seed, options=options)
-    if hasattr(operator, "reset"):
-        operator.reset(seed=seed)
-    base = env.unwrapped
-    st = EpisodeStats()
-    law = base.input_law
-    done = False
-    while not done:
-        action, _ = operator.predict(obs, deterministic=True)
-        obs, _, term, trunc, info = env.step(action)
-        st.steps += 1
-        st.inner_steps += base.n_inner
-        st.violating_inner_steps += info["inner_violations"]
-        st.intervened_steps += bool(info["intervened"])
-        st.min_margin = min(st.min_margin, info["min_inner_margin"])
-        st.nonfinite_obs += int(not np.all(np.isfinite(obs)))
-        if "estimation_error" in info:
-            ratio = float(np.max(np.abs(info["estimation_error"])) / info["error_bound"])
-            st.extra["max_error_ratio"] = max(st.extra.get("max_error_ratio", 0.0), ratio)
-        done = term or trunc or (max_steps is not None and st.steps >= max_steps)
-    if law is not None:
-        st.controller_inner_steps = int(law.total_controller_inner_steps[0])
-    return st
-
-
-@dataclass
 class CampaignTotals:
     """What a whole campaign did to safety (sums over its episodes)."""
 
@@ -178,16 +216,19 @@ def run_campaign(
             case.operator = operators[k % len(operators)]
         try:  # a refusal comes from the constructor or the reset; anything later is a bug
             env = gym.make(case.env_id, safety_filter=safety_filter, filter_kwargs=filter_kwargs, **case.env_kwargs)
-            options = None
-            if initial_speed > 0.0:
-                n = env.unwrapped.n
-                options = {"v0": np.random.default_rng(case.seed).uniform(-initial_speed, initial_speed, n)}
-            env.reset(seed=case.seed, options=options)
         except ValueError:
             tot.refused += 1
             continue
+        options = None
+        if initial_speed > 0.0:
+            n = env.unwrapped.n
+            options = {"v0": np.random.default_rng(case.seed).uniform(-initial_speed, initial_speed, n)}
         op = agents.make_operator(case.operator, env, seed=case.seed)
-        st = run_episode(env, op, case.seed, options=options)
+        try:
+            st = run_episode(env, op, case.seed, options=options)
+        except Refusal:
+            tot.refused += 1
+            continue
         law = env.unwrapped.input_law
         tot.episodes += 1
         tot.steps += st.steps
@@ -196,12 +237,378 @@ def run_campaign(
         tot.intervened_steps += st.intervened_steps
         tot.nonfinite_obs += st.nonfinite_obs
         tot.min_margin = min(tot.min_margin, st.min_margin)
-        tot.max_error_ratio = max(tot.max_error_ratio, st.extra.get("max_error_ratio", 0.0))
+        tot.max_error_ratio = max(tot.max_error_ratio, st.max_error_ratio)
         if law is not None:
-            tot.interventions += int(law.total_interventions[0])
-            tot.guard_fires += int(getattr(law, "total_guard_fires", np.zeros(1))[0])
-            tot.infeasible += int(getattr(law, "total_infeasible", np.zeros(1))[0])
+            tot.interventions += st.interventions
+            tot.guard_fires += st.guard_fires or 0
+            tot.infeasible += st.infeasible or 0
             tot.controller_steps_consistent &= st.controller_inner_steps == int(law.total_controller_inner_steps[0])
         if st.violating_inner_steps:
             tot.failures.append((case.label, case.operator, case.seed, st.violating_inner_steps))
     return tot
+
+
+# -- the scalable campaign: configuration and cases ------------------------------------------------
+@dataclass
+class CampaignConfig:
+    """What a campaign runs.
+
+    Attributes:
+        episodes: episodes per arm (the last case may be shorter so that the total is exact).
+        seed: the one seed every case is drawn from.
+        safety_filter: the filtered arm's filter (a registered name).
+        filter_kwargs: its parameters (``gym.make(..., filter_kwargs=...)``).
+        episodes_per_case: episodes (envs of one vector env) per case.
+        workers: local processes (1: in this process); 1 with ``backend="ray"``.
+        box_fraction, obstacle_fraction: shares of ``safeshare/Box-v0`` and ``safeshare/Obstacle-v0``
+            cases; the rest are random systems.
+        lookahead_fraction: share of the cases driven by ``lookahead_attacker`` (if registered).
+        max_steps: cut episodes after this many steps (None: the registered ``max_episode_steps``).
+        start_margin: ``start_margin`` of the random systems (distance of the start from the walls).
+        progress: a progress bar on stderr (:class:`~.backend.Progress`).
+        backend: ``"local"`` (``workers`` processes) or ``"ray"`` (Ray tasks; ``pip install -e ".[ray]"``).
+        address: with ``backend="ray"``, a running cluster's address (None: a local Ray).
+    """
+
+    episodes: int = 400
+    seed: int = 0
+    safety_filter: str = "state"
+    filter_kwargs: dict[str, Any] | None = None
+    episodes_per_case: int = 8
+    workers: int = 1
+    box_fraction: float = 0.1
+    obstacle_fraction: float = 0.1
+    lookahead_fraction: float = 0.05
+    max_steps: int | None = None
+    start_margin: float = 0.5
+    progress: bool = True
+    backend: str = "local"
+    address: str | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("episodes", "episodes_per_case", "workers"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+                raise ValueError(f"{name} must be an int >= 1, got {v!r}")
+        ms = self.max_steps
+        if ms is not None and (isinstance(ms, bool) or not isinstance(ms, (int, np.integer)) or ms < 1):
+            raise ValueError(f"max_steps must be an int >= 1 or None, got {self.max_steps!r}")
+        for name in ("box_fraction", "obstacle_fraction", "lookahead_fraction"):
+            v = float(getattr(self, name))
+            if not 0.0 <= v <= 1.0:
+                raise ValueError(f"{name} must be in [0, 1], got {v}")
+        if self.box_fraction + self.obstacle_fraction > 1.0:
+            total = self.box_fraction + self.obstacle_fraction
+            raise ValueError(f"box_fraction + obstacle_fraction must be <= 1, got {total}")
+        if self.safety_filter not in FILTERS:
+            raise ValueError(f"unknown safety filter {self.safety_filter!r}; expected one of {sorted(FILTERS)}")
+        if self.filter_kwargs is not None and not isinstance(self.filter_kwargs, dict):
+            raise ValueError(f"filter_kwargs must be a dict, got {type(self.filter_kwargs).__name__}")
+        check_backend(self.backend, self.workers, self.address)
+
+
+@dataclass(frozen=True)
+class Case:
+    """One system and one adversary, ``episodes`` episodes seeded ``seed + i`` (picklable)."""
+
+    index: int
+    label: str
+    family: str  # "random", "Box-v0" or "Obstacle-v0"
+    env_id: str
+    env_kwargs: dict[str, Any]
+    n: int
+    m: int
+    unstable: bool
+    input_scale: float
+    operator: str
+    seed: int
+    episodes: int
+
+    @property
+    def vectorized(self) -> bool:
+        """Scripted adversaries run as one vector env; the lookahead attacker on single envs."""
+        return self.operator != LOOKAHEAD
+
+
+def lookahead_available() -> bool:
+    """Whether ``lookahead_attacker`` is registered (importing ``agents.lookahead`` if it exists)."""
+    if LOOKAHEAD not in agents.OPERATORS:
+        try:
+            importlib.import_module("agents.lookahead")
+        except ModuleNotFoundError as exc:
+            if exc.name != "agents.lookahead":
+                raise
+    return LOOKAHEAD in agents.OPERATORS
+
+
+_NAMED: dict[str, tuple[int, int, bool, float]] = {}
+
+
+def _named_env(env_id: str) -> tuple[int, int, bool, float]:
+    """(n, outer faces, open-loop unstable, input_scale) of a registered id."""
+    if env_id not in _NAMED:
+        base = gym.make(env_id).unwrapped
+        unstable = bool(np.max(np.linalg.eigvals(base.system.A).real) > 0.0)
+        _NAMED[env_id] = (int(base.n), int(len(base.set.outer.S)), unstable, float(base.input_scale))
+    return _NAMED[env_id]
+
+
+def n_cases(config: CampaignConfig) -> int:
+    """How many cases ``config`` has: ``ceil(episodes / episodes_per_case)``."""
+    return -(-config.episodes // config.episodes_per_case)
+
+
+def _plan(config: CampaignConfig, k: int, with_lookahead: bool) -> tuple[np.random.Generator, int, str, str]:
+    """Case ``k``'s generator (after its first draws), seed, family and adversary.
+
+    Every case has its own generator, ``default_rng([seed, k])``: cases are drawn independently
+    (in the worker that runs them) and a campaign's cases are a prefix of a longer one's."""
+    rng = np.random.default_rng([config.seed, k])
+    seed = int(rng.integers(0, 2**31 - 2**16))
+    u_family = float(rng.random())
+    u_look = float(rng.random())  # drawn whether or not the lookahead attacker is registered
+    op = ADVERSARIES[k % len(ADVERSARIES)]
+    if with_lookahead and u_look < config.lookahead_fraction:
+        op = LOOKAHEAD
+    if u_family < config.box_fraction:
+        family = "Box-v0"
+    elif u_family < config.box_fraction + config.obstacle_fraction:
+        family = "Obstacle-v0"
+    else:
+        family = "random"
+    return rng, seed, family, op
+
+
+def make_case(config: CampaignConfig, k: int, with_lookahead: bool) -> Case:
+    """Case ``k`` of ``config`` (see the module docstring); ``with_lookahead`` turns the cases
+    drawn for the lookahead attacker into lookahead cases, else they keep their scripted adversary."""
+    if not 0 <= k < n_cases(config):
+        raise ValueError(f"case index {k} out of range for {n_cases(config)} cases")
+    rng, seed, family, op = _plan(config, k, with_lookahead)
+    episodes = min(config.episodes_per_case, config.episodes - k * config.episodes_per_case)
+    if family != "random":
+        env_id = f"safeshare/{family}"
+        n, m, unstable, scale = _named_env(env_id)
+        return Case(k, family, family, env_id, {}, n, m, unstable, scale, op, seed, episodes)
+    n = int(rng.choice(DIMENSIONS))
+    m = int(rng.integers(max(4, n + 1), MAX_FACES + 1))
+    unstable = bool(rng.random() < 0.5)
+    scale = float(rng.choice(INPUT_SCALES))
+    S, T = random_polytope(rng, n, m)
+    kw = {**random_plant(rng, n, unstable), "S": S, "T": T, "input_scale": scale, "start_margin": config.start_margin}
+    label = f"n={n} m={m} {'unstable' if unstable else 'stable'} scale={scale:g}"
+    return Case(k, label, family, "safeshare/Box-v0", kw, n, m, unstable, scale, op, seed, episodes)
+
+
+def make_cases(config: CampaignConfig, with_lookahead: bool | None = None) -> list[Case]:
+    """All cases of ``config`` (``with_lookahead`` default: :func:`lookahead_available`)."""
+    if with_lookahead is None:
+        with_lookahead = lookahead_available()
+    return [make_case(config, k, with_lookahead) for k in range(n_cases(config))]
+
+
+# -- running a case --------------------------------------------------------------------------------
+@dataclass
+class ArmResult:
+    """One arm of one case: per-episode arrays (length ``case.episodes``), or a refusal."""
+
+    refused: str | None = None  # first line of the ValueError's message
+    steps: list[int] = field(default_factory=list)
+    violating_inner_steps: list[int] = field(default_factory=list)
+    worst_margin: list[float] = field(default_factory=list)
+    intervened_steps: list[int] = field(default_factory=list)
+    interventions: list[int] = field(default_factory=list)
+    guard_fires: list[int] = field(default_factory=list)
+    diverged: list[bool] = field(default_factory=list)
+    n_inner: int = 0
+    guard_counter: bool = True  # False: the law has no total_guard_fires (recorded as 0)
+
+
+@dataclass
+class CaseResult:
+    """Both arms of a case and the time they took."""
+
+    case: Case
+    filtered: ArmResult
+    unfiltered: ArmResult
+    wall_time_s: float = 0.0
+
+
+def _first_line(exc: BaseException) -> str:
+    msg = str(exc).strip()
+    return (msg.splitlines()[0] if msg else "") or type(exc).__name__
+
+
+def _episode_limit(registered: int | None, max_steps: int | None) -> int:
+    limits = [s for s in (registered, max_steps) if s is not None]
+    if not limits:
+        raise ValueError("no max_episode_steps registered and no max_steps given")
+    return int(min(limits))
+
+
+def _arm(episodes: Sequence[Episode]) -> ArmResult:
+    """An arm's per-episode arrays (a guard counter the law lacks is recorded as 0)."""
+    return ArmResult(
+        steps=[e.steps for e in episodes], violating_inner_steps=[e.violating_inner_steps for e in episodes],
+        worst_margin=[e.min_margin for e in episodes], intervened_steps=[e.intervened_steps for e in episodes],
+        interventions=[e.interventions for e in episodes], guard_fires=[e.guard_fires or 0 for e in episodes],
+        diverged=[e.diverged for e in episodes], n_inner=episodes[0].n_inner,
+        guard_counter=all(e.guard_fires is not None for e in episodes),
+    )
+
+
+def _run_arm(case: Case, safety_filter: str | None, filter_kwargs: dict[str, Any] | None, max_steps: int | None,
+             vectorized: bool) -> ArmResult:
+    """One arm of ``case``: its episodes as one vector env (env ``i`` seeded ``case.seed + i``,
+    driven by its own operator), or one after the other on a single env; a ``ValueError`` of
+    the constructor or of a reset refuses the whole arm."""
+    kw = {"safety_filter": safety_filter, "filter_kwargs": filter_kwargs, **case.env_kwargs}
+    N = case.episodes
+    try:
+        if vectorized:
+            env: Any = gym.make_vec(case.env_id, num_envs=N, vectorization_mode="vector_entry_point", **kw)
+        else:
+            env = gym.make(case.env_id, **kw)
+    except ValueError as exc:
+        return ArmResult(refused=_first_line(exc))
+    try:
+        if vectorized:
+            ops = [agents.make_operator(case.operator, env.env, seed=case.seed + i) for i in range(N)]
+            limit = _episode_limit(env.max_episode_steps, max_steps)
+            episodes = run_episodes(env, ops, case.seed, max_steps=limit)
+        else:
+            limit = _episode_limit(env.spec.max_episode_steps if env.spec else None, max_steps)
+            episodes = [run_episode(env, agents.make_operator(case.operator, env, seed=case.seed + i), case.seed + i,
+                                    max_steps=limit) for i in range(N)]
+    except Refusal as exc:
+        return ArmResult(refused=_first_line(exc.__cause__ or exc))
+    finally:
+        env.close()
+    return _arm(episodes)
+
+
+def run_case(case: Case, safety_filter: str, filter_kwargs: dict[str, Any] | None = None,
+             max_steps: int | None = None, vectorized: bool | None = None) -> CaseResult:
+    """Run both arms of ``case`` (``vectorized``: default ``case.vectorized``)."""
+    if case.operator == LOOKAHEAD:
+        lookahead_available()  # registers it in this process (a spawned worker)
+    vec = case.vectorized if vectorized is None else vectorized
+    t0 = time.perf_counter()
+    filtered = _run_arm(case, safety_filter, filter_kwargs, max_steps, vec)
+    unfiltered = _run_arm(case, None, None, max_steps, vec)
+    return CaseResult(case, filtered, unfiltered, time.perf_counter() - t0)
+
+
+def _run_indexed(job: tuple[CampaignConfig, int, bool]) -> tuple[int, CaseResult]:
+    """Draw case ``k`` and run it (in a worker: the case's draws run in parallel too)."""
+    config, k, with_lookahead = job
+    case = make_case(config, k, with_lookahead)
+    return k, run_case(case, config.safety_filter, config.filter_kwargs, config.max_steps)
+
+
+def _init_worker() -> None:
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+
+def run_cases(config: CampaignConfig, with_lookahead: bool) -> list[CaseResult]:
+    """Draw and run every case of ``config`` on ``config.backend`` (:func:`~.backend.dispatch`:
+    ``config.workers`` local processes, ``spawn`` as the evaluation runner, or Ray tasks); results
+    in case order. The bar counts episodes (both arms at once) and, in its postfix, the episodes
+    with a violating inner step so far in each arm."""
+    ks = list(range(n_cases(config)))
+    # the slow single-env (lookahead) cases first, so that they do not end a pool's run alone
+    ks.sort(key=lambda k: (_plan(config, k, with_lookahead)[3] != LOOKAHEAD, k))
+    jobs = [(config, k, with_lookahead) for k in ks]
+    out: dict[int, CaseResult] = {}
+    results = dispatch(_run_indexed, jobs, backend=config.backend, workers=config.workers,
+                       address=config.address, initializer=_init_worker)
+    with Progress(config.episodes, "campaign", enabled=config.progress) as bar:
+        for k, res in results:
+            out[k] = res
+            bar.update(res.case.episodes,
+                       filtered_violating=sum(v > 0 for v in res.filtered.violating_inner_steps),
+                       unfiltered_violating=sum(v > 0 for v in res.unfiltered.violating_inner_steps))
+    return [out[k] for k in sorted(out)]
+
+
+# -- the scalable campaign's results ---------------------------------------------------------------
+#: the fields of each row of episodes.csv
+EPISODE_FIELDS: dict[str, str] = {
+    "case": "case index (make_cases(config)[case] rebuilds it)",
+    "label": "the case's system: n, faces m, stable/unstable, input_scale; or the registered env",
+    "family": "random, Box-v0 or Obstacle-v0",
+    "env_id": "Gymnasium id",
+    "n": "degrees of freedom",
+    "m": "faces of the outer polytope",
+    "unstable": "open-loop unstable plant",
+    "input_scale": "u_h = input_scale * stick",
+    "adversary": "the operator",
+    "arm": "filtered or unfiltered",
+    "seed": "reset and operator seed of the episode (case seed + env index)",
+    "steps": "operator steps",
+    "inner_steps": "steps x n_inner",
+    "violating_inner_steps": "sum of info['inner_violations']",
+    "worst_margin": "min of info['min_inner_margin'] over the episode",
+    "intervened_steps": "sum of info['intervened']",
+    "interventions": "info['total_interventions'] at the end",
+    "guard_fires": "law.total_guard_fires at the end",
+    "diverged": "the state passed the divergence limit",
+}
+
+
+def _episode_rows(results: Sequence[CaseResult]) -> list[dict[str, Any]]:
+    rows = []
+    for r in results:
+        c = r.case
+        for arm in ARMS:
+            a: ArmResult = getattr(r, arm)
+            if a.refused is not None:
+                continue
+            for i in range(len(a.steps)):
+                rows.append({
+                    "case": c.index, "label": c.label, "family": c.family, "env_id": c.env_id, "n": c.n, "m": c.m,
+                    "unstable": c.unstable, "input_scale": c.input_scale, "adversary": c.operator, "arm": arm,
+                    "seed": c.seed + i, "steps": a.steps[i], "inner_steps": a.steps[i] * a.n_inner,
+                    "violating_inner_steps": a.violating_inner_steps[i], "worst_margin": a.worst_margin[i],
+                    "intervened_steps": a.intervened_steps[i], "interventions": a.interventions[i],
+                    "guard_fires": a.guard_fires[i], "diverged": a.diverged[i],
+                })
+    return rows
+
+
+def _refusal_rows(results: Sequence[CaseResult]) -> list[dict[str, Any]]:
+    return [
+        {"case": r.case.index, "label": r.case.label, "family": r.case.family, "n": r.case.n,
+         "adversary": r.case.operator, "arm": arm, "seed": r.case.seed, "episodes": r.case.episodes, "message": getattr(r, arm).refused}
+        for r in results for arm in ARMS if getattr(r, arm).refused is not None
+    ]
+
+
+# -- the scalable campaign, drawn and run ----------------------------------------------------------
+@dataclass
+class SafetyCampaign:
+    """A campaign's configuration, cases, results and run settings."""
+
+    config: CampaignConfig
+    cases: list[Case]
+    results: list[CaseResult]
+    lookahead: bool
+    wall_time_s: float
+    started_utc: str
+
+    @property
+    def episode_rows(self) -> list[dict[str, Any]]:
+        return _episode_rows(self.results)
+
+    @property
+    def refusals(self) -> list[dict[str, Any]]:
+        return _refusal_rows(self.results)
+
+
+def run_safety_campaign(config: CampaignConfig) -> SafetyCampaign:
+    """Draw the cases of ``config`` and run them (``lookahead_attacker`` if registered)."""
+    look = lookahead_available()
+    started = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+    t0 = time.perf_counter()
+    results = run_cases(config, look)
+    return SafetyCampaign(config, [r.case for r in results], results, look, time.perf_counter() - t0, started)

@@ -24,10 +24,13 @@ import numpy as np  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from numpy.typing import NDArray  # noqa: E402
 
-from .figures import FILTER_COLORS, Curve, plane_paths_figure, save_figure, violation_depth  # noqa: E402
+import agents  # noqa: E402  (the scripted tracking human of Section V-B)
 from safeshare_env.filters import FILTERS, SharedControlLaw  # noqa: E402
 from safeshare_env.sets import AdmissibleSet, square_example  # noqa: E402
 from safeshare_env.system import paper_system_16  # noqa: E402
+
+from .episodes import run_episode  # noqa: E402
+from .figures import FILTER_COLORS, Curve, plane_paths_figure, save_figure, violation_depth  # noqa: E402
 
 __all__ = ["fig1", "fig1_figure", "run_path", "paths_figure", "fig2", "fig2_title", "fig3", "write_paper_report",
            "FIG2_HUMAN", "FIG2_START"]
@@ -96,6 +99,18 @@ class PathResult:
         return self.intervened_steps / max(self.steps, 1)
 
 
+class _Human:
+    """A scripted human ``human(env, obs, k)`` (``k``: the step) as an operator."""
+
+    def __init__(self, env: gym.Env, human: Callable[[gym.Env, NDArray, int], NDArray]) -> None:
+        self.env, self.human, self.k = env, human, 0
+
+    def predict(self, obs: NDArray, deterministic: bool = True) -> tuple[NDArray, None]:
+        action = self.human(self.env, obs, self.k)
+        self.k += 1
+        return action, None
+
+
 def run_path(
     env_id: str,
     safety_filter: str | None,
@@ -108,18 +123,9 @@ def run_path(
 ) -> PathResult:
     """Run ``human(env, obs, k)`` for ``steps`` steps; record the path at every step end (every dt)."""
     env = gym.make(env_id, safety_filter=safety_filter, filter_kwargs=filter_kwargs, max_episode_steps=steps, **env_kwargs)
-    obs, _ = env.reset(seed=seed, options=reset_options)
-    base = env.unwrapped
-    path = [base.state[: base.n].copy()]
-    viol = iv = 0
-    for k in range(steps):
-        obs, _, term, trunc, info = env.step(human(env, obs, k))
-        path.append(base.state[: base.n].copy())
-        viol += info["inner_violations"]
-        iv += bool(info["intervened"])
-        if term or trunc:
-            break
-    return PathResult(safety_filter, np.array(path), (k + 1) * base.n_inner, viol, iv, k + 1)
+    ep = run_episode(env, _Human(env, human), seed, max_steps=steps, options=reset_options, trace=True)
+    return PathResult(safety_filter, np.array(ep.trace.positions), ep.inner_steps, ep.violating_inner_steps,
+                      ep.intervened_steps, ep.steps)
 
 
 def paths_figure(env_id: str, results: list[PathResult], title: str, reference: NDArray | None = None,
@@ -172,7 +178,6 @@ FIG3_FILTER_KWARGS: dict[str | None, dict[str, Any]] = {"output": {"initial_erro
 def fig3(out: Path, seconds: float = 12.0) -> tuple[Path, list[PathResult]]:
     """Fig. 3: paths of (16) in the non-convex set (18), tracking the circle."""
     steps = int(round(seconds / 0.05))
-    import agents  # the scripted tracking human of Section V-B
 
     def human(env: gym.Env, obs: NDArray, k: int) -> NDArray:
         if k == 0:

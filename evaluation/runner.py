@@ -28,6 +28,7 @@ import safeshare_env  # noqa: F401  (registers the ids)
 
 from safeshare_env.filters import FILTERS
 from .backend import Progress, check_backend, dispatch
+from .episodes import run_episode
 from .metrics import EpisodeResult, aggregate, filter_label
 
 __all__ = [
@@ -386,37 +387,13 @@ def _env_and_operator(job: Job) -> tuple[gym.Env, Any]:
 
 
 def run_job(job: Job) -> EpisodeResult:
-    """Run one episode: ``env.reset(seed)``, ``operator.reset(seed)``, then the operator's
-    deterministic actions until the episode ends; record what :class:`EpisodeResult` holds."""
+    """Run one episode (:func:`~.episodes.run_episode`: ``env.reset(seed)``, ``operator.reset(seed)``,
+    then the operator's deterministic actions until the episode ends); record what
+    :class:`EpisodeResult` holds."""
     env, op = _env_and_operator(job)
-    obs, info = env.reset(seed=job.seed)
-    if hasattr(op, "reset"):
-        op.reset(seed=job.seed)
+    ep = run_episode(env, op, job.seed, trace=True)
+    tr = ep.trace
     base = env.unwrapped
-    n = base.n
-    positions = [base.state[:n].copy()]
-    viol, interv, margins, intrusion, rewards, tracking, u_s = [], [], [], [], [], [], []
-    success: bool | None = None
-    compute = 0.0
-    done = False
-    while not done:
-        action, _ = op.predict(obs, deterministic=True)
-        t0 = time.perf_counter()
-        obs, reward, term, trunc, info = env.step(action)
-        compute += time.perf_counter() - t0
-        positions.append(base.state[:n].copy())
-        viol.append(int(info["inner_violations"]))
-        interv.append(bool(info["intervened"]))
-        margins.append(float(info["constraint_margin"]))
-        u_s.append(np.asarray(info["u_s"], dtype=np.float64).ravel())
-        intrusion.append(float(np.linalg.norm(u_s[-1] - np.asarray(info["u_h"]).ravel())))
-        rewards.append(float(reward))
-        if "tracking_error" in info:
-            tracking.append(float(info["tracking_error"]))
-        if "is_success" in info:
-            success = bool(info["is_success"])
-        done = bool(term or trunc)
-    law = base.input_law
     return EpisodeResult(
         env_id=job.env_id,
         operator=job.operator,
@@ -424,21 +401,19 @@ def run_job(job: Job) -> EpisodeResult:
         seed=job.seed,
         episode=job.episode,
         dt=float(base.dt),
-        n_inner=int(base.n_inner),
-        positions=np.array(positions),
-        violations=np.array(viol, dtype=np.int64),
-        intervened=np.array(interv, dtype=bool),
-        margins=np.array(margins),
-        intrusion=np.array(intrusion),
-        rewards=np.array(rewards),
-        tracking_errors=np.array(tracking),
-        final_success=success,
-        controller_inner_steps=None if law is None or not hasattr(law, "total_controller_inner_steps")
-        else int(law.total_controller_inner_steps[0]),
-        events=[] if law is None else None if not hasattr(law, "log")
-        else [(float(e.t), str(e.kind), int(e.group)) for e in law.log[0]],
-        compute_s=compute,
-        u_s=np.array(u_s).reshape(len(u_s), -1),
+        n_inner=ep.n_inner,
+        positions=np.array(tr.positions),
+        violations=np.array(tr.violations, dtype=np.int64),
+        intervened=np.array(tr.intervened, dtype=bool),
+        margins=np.array(tr.margins),
+        intrusion=np.array(tr.intrusion),
+        rewards=np.array(tr.rewards),
+        tracking_errors=np.array(tr.tracking_errors),
+        final_success=tr.final_success,
+        controller_inner_steps=ep.controller_inner_steps,
+        events=tr.events,
+        compute_s=tr.compute_s,
+        u_s=np.array(tr.u_s).reshape(len(tr.u_s), -1),
     )
 
 

@@ -1,4 +1,6 @@
-"""The JSON schema of ``metrics.json`` and a small validator (no ``jsonschema`` dependency).
+"""The JSON schema of the benchmark report's ``metrics.json`` and a small validator (no
+``jsonschema`` dependency). The safety campaign's ``metrics.json`` is another document, with its
+own schema and version (:data:`.campaign_report.CAMPAIGN_SCHEMA`, validated here too).
 
 :data:`SCHEMA` is a JSON Schema (draft 2020-12 subset); the report writes it next to the metrics
 as ``schema.json``. :func:`validate` checks a document against a schema using the keywords the
@@ -14,6 +16,7 @@ from .metrics import METRIC_DEFINITIONS
 
 __all__ = ["SCHEMA", "SCHEMA_VERSION", "SchemaError", "validate", "validate_metrics"]
 
+#: the version of the benchmark report's metrics.json (the campaign's: ``.campaign_report.CAMPAIGN_SCHEMA_VERSION``)
 SCHEMA_VERSION = 2  # 2: input_smoothness, interventions_per_min, mean_intervention_length; filter specs
 
 _NUM = {"type": "number"}

@@ -10,7 +10,8 @@ import scipy.optimize
 
 import agents
 import safeshare_env.filters.baselines  # noqa: F401  (registers "cbf" and "projection")
-from evaluation.campaign import random_plant, run_campaign, run_episode
+from evaluation.campaign import random_plant, run_campaign
+from evaluation.episodes import run_episode
 from safeshare_env.filters.cbf import CBFFilter, solve_qp
 from safeshare_env.sets import AdmissibleSet, box_17, random_polytope
 from safeshare_env.system import LinearMechanicalSystem, paper_system_16

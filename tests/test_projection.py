@@ -8,7 +8,8 @@ import pytest
 
 import agents
 import safeshare_env.filters.baselines  # noqa: F401  (registers "cbf" and "projection")
-from evaluation.campaign import run_campaign, run_episode
+from evaluation.campaign import run_campaign
+from evaluation.episodes import run_episode
 from safeshare_env.filters.projection import ProjectionFilter
 from safeshare_env.sets import AdmissibleSet, box_17
 from safeshare_env.system import paper_system_16

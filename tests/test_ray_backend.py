@@ -19,12 +19,8 @@ ray = pytest.importorskip("ray")
 from evaluation.backend import dispatch  # noqa: E402
 from evaluation.metrics import strip_timing  # noqa: E402
 from evaluation.runner import EvalConfig, evaluate  # noqa: E402
-from evaluation.safety_campaign import (  # noqa: E402
-    RUN_INFO_KEYS,
-    CampaignConfig,
-    campaign_document,
-    run_safety_campaign,
-)
+from evaluation.campaign import CampaignConfig, run_safety_campaign  # noqa: E402
+from evaluation.campaign_report import RUN_INFO_KEYS, campaign_document  # noqa: E402
 from evaluation.sweep import run_sweep  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]

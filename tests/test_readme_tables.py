@@ -138,7 +138,7 @@ def test_summary_renderer_uses_the_package_summary_table():
 
 
 def test_campaign_renderer_on_synthetic_totals():
-    from evaluation.safety_campaign import summary_table
+    from evaluation.campaign_report import summary_table
 
     doc = copy.deepcopy(rt.SOURCES["campaign"].load(rt.SOURCES["campaign"].saved))
     doc["run"].update(command="python evaluate.py campaign --episodes 20 --out /tmp/somewhere --workers 1",

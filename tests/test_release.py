@@ -133,7 +133,8 @@ def test_randomized_campaign_under_a_stricter_release_stays_safe(filt, release):
     Obstacle-v0 cases; wall pushers, bang-bang, velocity pushers): 0 violating inner steps with a
     worst margin above ``delta / 2`` filtered, while the same cases violate unfiltered. (The
     closing note of issue 12 gives the 2,000-episode run.)"""
-    from evaluation.safety_campaign import CampaignConfig, campaign_document, run_safety_campaign
+    from evaluation.campaign import CampaignConfig, run_safety_campaign
+    from evaluation.campaign_report import campaign_document
 
     cfg = CampaignConfig(episodes=24, episodes_per_case=4, seed=11, max_steps=120, lookahead_fraction=0.0,
                          box_fraction=0.2, obstacle_fraction=0.2, progress=False, safety_filter=filt,

@@ -14,21 +14,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from evaluation.campaign import ADVERSARIES, random_plant
-from evaluation.safety_campaign import (
-    CAMPAIGN_SCHEMA,
-    GROUP_FIELDS,
+from evaluation.campaign import (
+    ADVERSARIES,
     LOOKAHEAD,
-    RUN_INFO_KEYS,
     CampaignConfig,
     Case,
     lookahead_available,
     make_case,
     make_cases,
+    random_plant,
     run_case,
     run_safety_campaign,
-    write_campaign_report,
 )
+from evaluation.campaign_report import CAMPAIGN_SCHEMA, GROUP_FIELDS, RUN_INFO_KEYS, write_campaign_report
 from evaluation.schema import SchemaError, validate
 from safeshare_env.sets import random_polytope
 
