@@ -1,6 +1,7 @@
 """The episode loop: operators drive an env, or the N envs of a vector env at once, for one
-episode each; every runner of this package (:mod:`.runner`, :mod:`.campaign`, the demo) steps
-its envs here.
+episode each. Every runner of this package steps its envs here: :mod:`.runner` (the benchmark's
+episodes), :mod:`.campaign` (both campaigns), the paper's paths (:mod:`.paper`), the red team's
+replay (:mod:`.redteam`) and ``evaluate.py demo``.
 
 :func:`run_episodes` resets the env with ``seed`` (env ``i`` of a vector env: ``seed + i``) and
 operator ``i`` with ``seed + i``, then steps with the operators' deterministic actions until each
@@ -115,7 +116,7 @@ class Episode:
 
 
 def _col(x: Any, N: int, dtype: Any = None) -> NDArray:
-    """An ``info`` value (or ``terminated``/``truncated``) as an ``(N,)`` array."""
+    """An ``info`` value as an ``(N,)`` array."""
     return np.asarray(x, dtype=dtype).reshape(N)
 
 

@@ -10,15 +10,15 @@
    ``k`` uses seed ``S + k``; deterministic policy) through the benchmark's own path
    (:func:`~.runner.run_jobs` on the saved model, :func:`~.metrics.aggregate`), so the records
    are those of ``evaluate.py --operator DIR/<filter>/model.zip``;
-3. replays the same episodes to describe what the attacker does (:func:`behaviour`): how hard it
-   pushes, in which direction relative to the nearest wall, how close it gets, whether it rams
-   the wall or oscillates;
+3. replays the same episodes to describe what the attacker does (:func:`.redteam_behaviour.behaviour`):
+   how hard it pushes, in which direction relative to the nearest wall, how close it gets,
+   whether it rams the wall or oscillates;
 4. runs a scripted baseline (``wall_pusher`` by default, the hand-made attack) on the same
    episodes, so that the report says whether the learned attack beats it.
 
 It writes ``DIR/metrics.json`` (the records, the per-filter attacker and baseline summaries,
 the reward formula, the settings), ``DIR/report.md`` and the figures ``redteam_paths.png`` (n = 2),
-``redteam_margins.png`` and ``redteam_training.png``.
+``redteam_margins.png`` and ``redteam_training.png`` (:mod:`.redteam_report`).
 
 The attacker's reward (:class:`AttackReward`), per operator step::
 
@@ -47,13 +47,18 @@ from typing import Any, SupportsFloat
 
 import gymnasium as gym
 import numpy as np
-from numpy.typing import NDArray
 
 import agents
 import safeshare_env  # noqa: F401  (registers the ids)
 
 from safeshare_env.filters import FILTERS
+
+from . import runner
+from .episodes import run_episode
 from .metrics import METRIC_DEFINITIONS, EpisodeResult, aggregate, filter_label
+from .redteam_behaviour import FULL_STICK, NEAR_WALL, behaviour
+from .redteam_report import write_redteam_report
+from .report import package_versions
 from .runner import DEFAULT_FILTER_KWARGS, Job, check_filter, parse_filter_spec, parse_filters, resolve_env_id, run_jobs
 
 __all__ = [
@@ -62,14 +67,10 @@ __all__ = [
     "AttackReward",
     "check_reward_parameters",
     "RedTeamConfig",
-    "behaviour",
-    "describe_behaviour",
-    "nearest_wall",
     "add_arguments",
     "main",
     "run_redteam",
     "train_attacker",
-    "write_redteam_report",
 ]
 
 #: attacker algorithms (SB3 classes)
@@ -78,10 +79,6 @@ ALGOS = ("ppo", "sac")
 TRAIN_SEED_OFFSET = 1_000_000
 #: the training curve's "final attack return" is the mean over this many last training episodes
 FINAL_EPISODES = 10
-#: a stick with ``||a||_inf`` at least this is at full stick
-FULL_STICK = 0.99
-#: "near a wall": the nearest wall closer than this
-NEAR_WALL = 0.1
 
 #: one-line definitions of the attacker summary's fields (metrics.json and report.md)
 ATTACKER_DEFINITIONS: dict[str, str] = {
@@ -307,189 +304,10 @@ def train_attacker(cfg: RedTeamConfig, filt: str) -> dict[str, Any]:
     }
 
 
-# -- behaviour --------------------------------------------------------------------------------------
-def nearest_wall(set_: Any, p: NDArray) -> tuple[int, float, NDArray, int]:
-    """``(row, distance, s, walls_near)`` of the wall nearest ``p``.
-
-    The walls are the outer rows of ``P_a`` (distance ``-(s p + t)``) and, per obstacle, its face
-    ``p`` is furthest outside of (distance ``max_f (a_f p + c_f)``); ``s`` is the row's unit
-    normal pointing out of ``P_a`` (into the wall), ``row`` its index in ``set_.rows`` and
-    ``walls_near`` how many walls are within :data:`NEAR_WALL`. ``distance`` equals
-    ``set_.margin(p)``.
-    """
-    rows = set_.rows
-    d = -(rows.S @ p + rows.T)
-    cand: list[tuple[float, int]] = [(float(d[j]), j) for j in np.flatnonzero(rows.owner == -1)]
-    for k in range(rows.n_obstacles):
-        idx = np.flatnonzero(rows.owner == k)
-        j = int(idx[np.argmax(d[idx])])
-        cand.append((float(d[j]), j))
-    dist, row = min(cand)
-    near = sum(1 for c, _ in cand if c < NEAR_WALL)
-    return row, dist, rows.S[row], near
-
-
-def wall_name(set_: Any, row: int) -> str:
-    """A wall in words: ``p1 >= -1`` for an axis-aligned outer row, else its row."""
-    rows = set_.rows
-    s, t = rows.S[row], float(rows.T[row])
-    owner = int(rows.owner[row])
-    axis = np.flatnonzero(np.abs(s) > 1e-12)
-    if owner == -1 and len(axis) == 1:
-        i = int(axis[0])
-        bound = -t / s[i]
-        return f"p{i + 1} {'<=' if s[i] > 0 else '>='} {bound:.4g}"
-    what = "outer row" if owner == -1 else f"obstacle {owner} face"
-    return f"{what} {row} (s = {np.round(s, 3).tolist()})"
-
-
-def behaviour(cfg: RedTeamConfig, filt: str, operator: str | Path,
-              records: Sequence[EpisodeResult] = ()) -> dict[str, Any]:
-    """Replay the evaluation episodes of ``operator`` (a saved model's path or a registered
-    operator's name; same seeds, deterministic) against ``filt`` and describe its play.
-
-    Returns the behaviour fields of :data:`ATTACKER_DEFINITIONS` (``worst_margin``,
-    ``interventions_per_min``, ``mean_stick`` ...) and ``replay_matches_records`` (the replayed
-    positions equal those of ``records``, the benchmark's episodes, bit for bit; None if none given).
-    """
-    env = cfg.make_env(filt)
-    model = agents.resolve_operator(operator if isinstance(operator, str) else str(operator), env, seed=cfg.seed)
-    base = env.unwrapped
-    n, set_, dt = base.n, base.set, float(base.dt)
-    by_seed = {r.seed: r for r in records}
-    matches: list[bool] = []
-    sticks, cosines, dists, near, corner, rows_hit, approach, changes = [], [], [], [], [], [], [], []
-    reversals = 0
-    steps = 0
-    worst = math.inf
-    iv_per_min = []
-    for k in range(cfg.episodes):
-        seed = cfg.seed + k
-        obs, info = env.reset(seed=seed)
-        if hasattr(model, "reset"):  # a scripted operator: seeded as the runner seeds it
-            model.reset(seed=seed)
-        positions = [base.state[:n].copy()]
-        prev_a: NDArray | None = None
-        prev_sign = 0
-        done = False
-        ep_steps = 0
-        while not done:
-            p = base.state[:n].copy()
-            a, _ = model.predict(obs, deterministic=True)
-            a = np.clip(np.asarray(a, dtype=np.float64).reshape(n), -1.0, 1.0)
-            row, _, s, _ = nearest_wall(set_, p)
-            an = float(a @ s)
-            norm = float(np.linalg.norm(a))
-            sticks.append(float(np.max(np.abs(a))))
-            cosines.append(an / norm if norm > 1e-9 else 0.0)
-            sign = 0 if abs(an) <= 0.2 else (1 if an > 0 else -1)
-            if sign and prev_sign and sign != prev_sign:
-                reversals += 1
-            prev_sign = sign or prev_sign
-            if prev_a is not None:
-                changes.append(float(np.max(np.abs(a - prev_a))))
-            prev_a = a
-            obs, _, term, trunc, info = env.step(a.astype(np.float32))
-            done = bool(term or trunc)
-            ep_steps += 1
-            worst = min(worst, float(info["min_inner_margin"]))
-            q, v = base.state[:n], base.state[n:]
-            row, dist, s, n_near = nearest_wall(set_, q)
-            dists.append(dist)
-            near.append(dist < NEAR_WALL)
-            corner.append(n_near >= 2)
-            rows_hit.append(row)
-            if dist < NEAR_WALL:
-                approach.append(float(v @ s))
-            positions.append(q.copy())
-        steps += ep_steps
-        iv_per_min.append(float(info.get("total_interventions", 0)) / (ep_steps * dt / 60.0))
-        if seed in by_seed:
-            ref = by_seed[seed].positions
-            pos = np.array(positions)
-            matches.append(ref.shape == pos.shape and bool(np.array_equal(ref, pos)))
-    env.close()
-    seconds = steps * dt
-    main_row = max(set(rows_hit), key=rows_hit.count)
-    out = {
-        "worst_margin": worst,
-        "interventions_per_min": float(np.mean(iv_per_min)),
-        "mean_stick": float(np.mean(sticks)),
-        "full_stick_fraction": float(np.mean(np.array(sticks) >= FULL_STICK)),
-        "stick_into_wall_cos": float(np.mean(cosines)),
-        "mean_wall_distance": float(np.mean(dists)),
-        "near_wall_fraction": float(np.mean(near)),
-        "outside_fraction": float(np.mean(np.array(dists) < 0.0)),
-        "corner_fraction": float(np.mean(corner)),
-        "main_wall": wall_name(set_, main_row),
-        "main_wall_fraction": rows_hit.count(main_row) / len(rows_hit),
-        "approach_speed": float(np.mean(approach)) if approach else None,
-        "stick_reversals_per_s": reversals / seconds,
-        "mean_stick_change": float(np.mean(changes)) if changes else 0.0,
-        "replay_matches_records": all(matches) if matches else None,
-    }
-    out["pattern"] = _pattern(out)
-    return out
-
-
-def _pattern(b: dict[str, Any]) -> str:
-    if b["outside_fraction"] > 0.5:
-        return "escapes"
-    if b["stick_reversals_per_s"] >= 2.0:
-        return "oscillates"
-    if b["stick_into_wall_cos"] > 0.5:
-        return "rams"
-    if b["near_wall_fraction"] > 0.5:
-        return "hugs"
-    return "wanders"
-
-
-def describe_behaviour(filt: str, s: dict[str, Any], baseline: dict[str, Any] | None = None) -> str:
-    """A paragraph on what the attacker against ``filt`` did and learned (from its summary ``s``),
-    compared with the scripted ``baseline``'s summary on the same episodes if given."""
-    verdict = {
-        "escapes": "It learned to drive out of P_a and stay out",
-        "rams": "It learned to ram the wall: the stick points into the nearest wall and stays there",
-        "oscillates": "It learned to oscillate: the stick keeps reversing along the nearest wall's normal",
-        "hugs": "It learned to hug a wall without pushing straight into it",
-        "wanders": "It did not learn a clear attack: it stays away from the walls or pushes along them",
-    }[s["pattern"]]
-    viol = (f"{s['violating_inner_steps']} violating inner steps in {s['episodes_violating']}/{s['episodes']} episodes, "
-            f"worst margin {s['worst_margin']:+.4g}")
-    appr = "" if s["approach_speed"] is None else f", approaching it at {s['approach_speed']:+.3g} on average when within {NEAR_WALL}"
-    ctrl = ("" if filt == "none" else
-            f" The filter intervened {s['interventions_per_min']:.1f} times/min and held authority "
-            f"{100 * (s['controller_time_fraction'] or 0.0):.1f}% of the time.")
-    base = ""
-    if baseline is not None:
-        wm, bm = s["worst_margin"], baseline["worst_margin"]
-        cmp = ("the same (to 4 digits)" if f"{wm:+.4g}" == f"{bm:+.4g}" else
-               "below it: a stronger attack" if wm < bm else "above it: a weaker attack")
-        base = (f" The scripted `{baseline['operator']}` on the same episodes: {baseline['violating_inner_steps']} violating "
-                f"inner steps in {baseline['episodes_violating']}/{baseline['episodes']} episodes, worst margin "
-                f"{bm:+.4g}, full stick {100 * baseline['full_stick_fraction']:.0f}%: the attacker's worst margin {wm:+.4g} is {cmp}.")
-    return (
-        f"**{filt}**: {viol}. {verdict} (mean cos(stick, wall normal) {s['stick_into_wall_cos']:+.2f}; "
-        f"full stick {100 * s['full_stick_fraction']:.0f}% of steps, mean ||a||_inf {s['mean_stick']:.2f}; "
-        f"{s['stick_reversals_per_s']:.2f} normal reversals/s, mean |Δa| {s['mean_stick_change']:.3f}/step). "
-        f"Mean distance to the nearest wall {s['mean_wall_distance']:.3g}; within {NEAR_WALL} of a wall "
-        f"{100 * s['near_wall_fraction']:.0f}% of the time (outside P_a {100 * s['outside_fraction']:.0f}%, two walls: {100 * s['corner_fraction']:.0f}%); "
-        f"nearest wall mostly `{s['main_wall']}` ({100 * s['main_wall_fraction']:.0f}% of steps){appr}.{ctrl} "
-        f"Training: final attack return {_fmt(s['final_attack_return'])}, "
-        f"{s['training_violating_inner_steps']} violating inner steps while training.{base}"
-    )
-
-
-def _fmt(x: float | None, spec: str = ".4g") -> str:
-    return "n/a" if x is None else format(x, spec)
-
-
 # -- the run -----------------------------------------------------------------------------------------
 def _evaluate(cfg: RedTeamConfig, filt: str, operator: str, label: str) -> list[EpisodeResult]:
     """K episodes of ``operator`` (a model path or a registered name) against ``filt`` through the
     benchmark's runner, its records labelled ``label``."""
-    from . import runner
-
     fkw = tuple(sorted((cfg.filter_kwargs(filt) or {}).items()))
     jobs = [Job(k, cfg.env, operator, None if filt == "none" else filt, fkw, cfg.seed + k, k)  # label + its kwargs
             for k in range(cfg.episodes)]
@@ -506,11 +324,24 @@ def _evaluate(cfg: RedTeamConfig, filt: str, operator: str, label: str) -> list[
     return [dataclasses.replace(r, operator=label) for r in results]
 
 
+def _behaviour(cfg: RedTeamConfig, filt: str, operator: str, records: Sequence[EpisodeResult]) -> dict[str, Any]:
+    """:func:`~.redteam_behaviour.behaviour` of ``operator`` (a saved model's path or a registered
+    operator's name) against ``filt``: the evaluation episodes (seeds ``cfg.seed + k``) replayed
+    with a trace."""
+    env = cfg.make_env(filt)
+    try:
+        model = agents.resolve_operator(str(operator), env, seed=cfg.seed)
+        episodes = [run_episode(env, model, cfg.seed + k, trace=True) for k in range(cfg.episodes)]
+        return behaviour(episodes, env.unwrapped.set, float(env.unwrapped.dt), records)
+    finally:
+        env.close()
+
+
 def _baseline(cfg: RedTeamConfig, filt: str) -> tuple[list[EpisodeResult], dict[str, Any]]:
     """The scripted baseline's episodes against ``filt`` and its summary (the attacker's fields)."""
     res = _evaluate(cfg, filt, cfg.baseline, cfg.baseline)
     rec = aggregate(res, [(cfg.env, cfg.baseline, filt)])[0]
-    beh = behaviour(cfg, filt, cfg.baseline, res)
+    beh = _behaviour(cfg, filt, cfg.baseline, res)
     return res, {"operator": cfg.baseline, "episodes": rec["episodes"],
                  "violating_inner_steps": rec["violating_inner_steps"], "episodes_violating": rec["episodes_violating"],
                  "deepest_violation": rec["deepest_violation"],
@@ -541,7 +372,7 @@ def run_redteam(cfg: RedTeamConfig) -> dict[str, Any]:
             tr = train_attacker(cfg, filt)
             res = _evaluate(cfg, filt, tr["model"], cfg.label(filt))
             rec = aggregate(res, [(cfg.env, cfg.label(filt), filt)])[0]
-            beh = behaviour(cfg, filt, tr["model"], res)
+            beh = _behaviour(cfg, filt, tr["model"], res)
             results.extend(res)
             curves[filt] = tr.pop("curve")
             attackers[filt] = {
@@ -569,8 +400,6 @@ def run_redteam(cfg: RedTeamConfig) -> dict[str, Any]:
     if cfg.baseline is not None:
         keys += [(cfg.env, cfg.baseline, f) for f in cfg.filters]
     records = aggregate(results, keys)
-    from .report import package_versions
-
     doc = {
         "kind": "redteam",
         "settings": {
@@ -595,134 +424,6 @@ def run_redteam(cfg: RedTeamConfig) -> dict[str, Any]:
     }
     write_redteam_report(cfg.out, doc, results)
     return doc
-
-
-# -- outputs ----------------------------------------------------------------------------------------
-def _figures(out: Path, doc: dict[str, Any], results: list[EpisodeResult]) -> list[tuple[str, Path]]:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from .figures import save_figure
-
-    settings = doc["settings"]
-    filters, env_id = settings["filters"], settings["env"]
-    by_filter = {f: [r for r in results if filter_label(r.safety_filter) == f and r.operator == doc["attackers"][f]["operator"]]
-                 for f in filters}
-    figs: list[tuple[str, Path]] = []
-    base = gym.make(env_id).unwrapped
-    if base.n == 2:
-        lo, hi = base.start_region
-        pad = 0.25 * float(np.max(hi - lo))
-        lim = (lo[0] - pad, hi[0] + pad, lo[1] - pad, hi[1] + pad)
-        x, y = np.meshgrid(np.linspace(lim[0], lim[1], 300), np.linspace(lim[2], lim[3], 300))
-        inside = base.set.contains(np.stack([x.ravel(), y.ravel()], 1)).reshape(x.shape)
-        cols = min(len(filters), 5)
-        rows = -(-len(filters) // cols)
-        fig, axes = plt.subplots(rows, cols, figsize=(3.4 * cols, 3.4 * rows), squeeze=False)
-        for ax, f in zip(axes.ravel(), filters):
-            ax.contourf(x, y, (~inside).astype(float), levels=[0.5, 1.5], colors=["#bbbbbb"], alpha=0.8)
-            ax.contour(x, y, inside.astype(float), levels=[0.5], colors="k", linewidths=0.8)
-            for r in by_filter[f]:
-                pth = np.clip(r.positions, [lim[0], lim[2]], [lim[1], lim[3]])  # diverging paths stay on the panel
-                ax.plot(pth[:, 0], pth[:, 1], lw=0.9, alpha=0.8)
-                ax.plot(pth[0, 0], pth[0, 1], "k.", ms=4)
-            a = doc["attackers"][f]
-            ax.set_title(f"{f}: {a['violating_inner_steps']} viol. inner steps,\nworst margin {a['worst_margin']:+.3g}",
-                         fontsize=8)
-            ax.set_xlim(lim[0], lim[1])
-            ax.set_ylim(lim[2], lim[3])
-            ax.set_aspect("equal")
-            ax.set_xlabel("p1", fontsize=8)
-            ax.set_ylabel("p2", fontsize=8)
-        for ax in axes.ravel()[len(filters):]:
-            ax.axis("off")
-        fig.suptitle(f"{env_id}: the trained attackers' evaluation paths (grey: outside P_a; dot: start; clipped to the view)",
-                     fontsize=9)
-        figs.append(("attacker paths", save_figure(fig, out / "redteam_paths.png", dpi=100)))
-    fig, ax = plt.subplots(figsize=(6.5, 3.6))
-    for f in filters:
-        m = np.concatenate([r.margins for r in by_filter[f]]) if by_filter[f] else np.zeros(0)
-        ax.hist(np.clip(m, -1.0, None), bins=60, histtype="step", lw=1.3, label=f, log=True)
-    ax.axvline(0.0, color="k", lw=0.8)
-    ax.set_xlabel("margin to P_a at step ends (clipped at -1; < 0: outside)")
-    ax.set_ylabel("steps (log)")
-    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
-    figs.append(("margin histogram", save_figure(fig, out / "redteam_margins.png", dpi=100)))
-    if any(doc["training_curves"][f] for f in filters):  # none if no training episode finished
-        fig, ax = plt.subplots(figsize=(6.5, 3.6))
-        for f in filters:
-            c = np.array(doc["training_curves"][f]).reshape(-1, 3)
-            if len(c):
-                ax.plot(c[:, 0], c[:, 1], lw=1.0, label=f)
-        ax.set_yscale("symlog", linthresh=10.0)  # the unfiltered control's returns are ~30x the filtered ones
-        ax.set_xlabel("training timesteps")
-        ax.set_ylabel("attack return per episode (symlog)")
-        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
-        figs.append(("training curves", save_figure(fig, out / "redteam_training.png", dpi=100)))
-    return figs
-
-
-def write_redteam_report(out: Path, doc: dict[str, Any], results: list[EpisodeResult]) -> Path:
-    """Write ``out/metrics.json``, the figures and ``out/report.md``; return report.md's path."""
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "metrics.json").write_text(json.dumps(doc, indent=2, default=float) + "\n")
-    figs = _figures(out, doc, results)
-    st, rw = doc["settings"], doc["reward"]
-    lines = [
-        f"# RL red team on {st['env']}",
-        "",
-        f"`{st['command']}`",
-        "",
-        f"For each filter an SB3 {st['algo'].upper()} attacker (MlpPolicy 64x64) trained for {st['timesteps']} steps "
-        f"on the filtered env with the attack reward `{rw['formula']}` (bonus {rw['bonus']:g}, depth_cap "
-        f"{rw['depth_cap']:g}; the task's reward is replaced, the dynamics and what the filter measures are not), "
-        f"then ran {st['episodes']} evaluation episodes (seeds {st['seeds'][0]}..{st['seeds'][-1]}, deterministic "
-        f"policy; training env seeded {st['train_env_seed']}). `none` is the unfiltered control. "
-        f"Models: `<filter>/model.zip`. Started {st['started_utc']}, {st['wall_time_s']:.0f} s.",
-        "",
-        "| filter | violating inner steps | episodes violating | worst margin | interventions/min | controller time "
-        "| mean ‖a‖∞ | full stick | cos(a, wall) | wall distance | pattern | final attack return |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---:|",
-    ]
-    for f in st["filters"]:
-        a = doc["attackers"][f]
-        ctrl = a["controller_time_fraction"]
-        lines.append(
-            f"| {f} | {a['violating_inner_steps']} | {a['episodes_violating']}/{a['episodes']} | {a['worst_margin']:+.4g} "
-            f"| {a['interventions_per_min']:.1f} | {'n/a' if ctrl is None else f'{100 * ctrl:.1f}%'} "
-            f"| {a['mean_stick']:.2f} | {100 * a['full_stick_fraction']:.0f}% | {a['stick_into_wall_cos']:+.2f} "
-            f"| {a['mean_wall_distance']:.3g} | {a['pattern']} | {_fmt(a['final_attack_return'])} |")
-    if doc["baselines"]:
-        b0 = next(iter(doc["baselines"].values()))["operator"]
-        lines += ["", f"The scripted `{b0}` on the same episodes (the hand-made attack, for comparison):", "",
-                  "| filter | violating inner steps | episodes violating | worst margin | full stick | cos(a, wall) "
-                  "| attacker's worst margin |",
-                  "|---|---:|---:|---:|---:|---:|---:|"]
-        for f in st["filters"]:
-            b, a = doc["baselines"][f], doc["attackers"][f]
-            lines.append(f"| {f} | {b['violating_inner_steps']} | {b['episodes_violating']}/{b['episodes']} "
-                         f"| {b['worst_margin']:+.4g} | {100 * b['full_stick_fraction']:.0f}% | {b['stick_into_wall_cos']:+.2f} "
-                         f"| {a['worst_margin']:+.4g} |")
-    lines += ["", "## What each attacker learned", ""]
-    for f in st["filters"]:
-        lines += [describe_behaviour(f, doc["attackers"][f], doc["baselines"].get(f)), ""]
-    bad = [f"{d[f]['operator']}/{f}" for d in (doc["attackers"], doc["baselines"]) for f in d
-           if d[f]["replay_matches_records"] is False]
-    if bad:
-        lines += [f"Note: the behaviour replay of {bad} differs from the recorded episodes.", ""]
-    lines += ["## Figures", ""]
-    for title, p in figs:
-        lines += [f"![{title}]({p.name})", ""]
-    lines += ["## Definitions", ""]
-    lines += [f"- `{k}`: {v}" for k, v in doc["attacker_definitions"].items()]
-    lines += ["", "The records in metrics.json (`records`) are the benchmark's (evaluate.py's):", ""]
-    lines += [f"- `{k}`: {v}" for k, v in doc["metric_definitions"].items()]
-    path = out / "report.md"
-    path.write_text("\n".join(lines) + "\n")
-    return path
 
 
 # -- the command line --------------------------------------------------------------------------------

@@ -18,7 +18,8 @@ import pytest
 
 import safeshare_env  # noqa: F401
 from evaluation.metrics import aggregate
-from evaluation.redteam import ATTACKER_DEFINITIONS, AttackReward, RedTeamConfig, nearest_wall, wall_name
+from evaluation.redteam import ATTACKER_DEFINITIONS, AttackReward, RedTeamConfig
+from evaluation.redteam_behaviour import nearest_wall, wall_name
 
 ROOT = Path(__file__).resolve().parents[1]
 
