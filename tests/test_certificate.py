@@ -8,9 +8,9 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
+from evaluation.campaign import random_plant
 from reference import kernels
 from reference.numpy_law import NumpySharedControlLaw
-from safeshare_env.campaign import random_plant
 from safeshare_env.filters import SharedControlLaw
 from safeshare_env.filters.barrier import row_safe
 from safeshare_env.sets import AdmissibleSet, box_17, random_polytope, square_example

@@ -1,5 +1,8 @@
 """The package's import graph: no cycle, and no module importing one above it in the layering.
 
+(The layering between the packages -- ``safeshare_env`` <- ``agents`` <- ``evaluation`` -- is
+``tests/test_layering.py``'s.)
+
 Read from the source with ``ast`` (imports inside functions included), so a lazy import that runs
 back up is caught as well as a top-level one. An import of a package's submodule from inside that
 package (``from . import x`` in ``pkg/y.py``) does not count as an edge to the package itself.
@@ -75,10 +78,9 @@ def _targets(module: str, is_pkg: bool, node: ast.AST) -> list[str]:
     return [mod] + [f"{mod}.{a.name}" for a in node.names]
 
 
-def _graph() -> tuple[dict[str, set[str]], dict[str, set[str]]]:
+def _graph() -> dict[str, set[str]]:
     mods = _modules()
     edges: dict[str, set[str]] = {m: set() for m in mods}
-    external: dict[str, set[str]] = {m: set() for m in mods}
     for m, f in mods.items():
         for node in ast.walk(ast.parse(f.read_text(), str(f))):
             if not isinstance(node, (ast.Import, ast.ImportFrom)):
@@ -86,8 +88,7 @@ def _graph() -> tuple[dict[str, set[str]], dict[str, set[str]]]:
             for t in _targets(m, f.name == "__init__.py", node):
                 if t in mods and t != m and not m.startswith(t + "."):
                     edges[m].add(t)
-                external[m].add(t.split(".")[0])
-    return edges, external
+    return edges
 
 
 def _layer(module: str, table: dict[str, int]) -> int:
@@ -130,12 +131,12 @@ def _cycles(edges: dict[str, set[str]]) -> list[list[str]]:
 
 
 def test_the_package_has_no_import_cycle():
-    edges, _ = _graph()
+    edges = _graph()
     assert _cycles(edges) == []
 
 
 def test_no_module_imports_one_above_it():
-    edges, _ = _graph()
+    edges = _graph()
     up = [
         (a, b) for a, targets in edges.items() for b in targets
         if _layer(b, LAYERS) > _layer(a, LAYERS)
@@ -143,13 +144,6 @@ def test_no_module_imports_one_above_it():
             and _layer(b, LAW_LAYERS) > _layer(a, LAW_LAYERS))
     ]
     assert up == [], "imports that run up the layering"
-
-
-def test_the_package_never_imports_the_operators_or_the_evaluation():
-    """``agents`` and ``evaluation`` stand above the package (they import it)."""
-    _, external = _graph()
-    bad = {m: sorted(t & {"agents", "evaluation"}) for m, t in external.items() if t & {"agents", "evaluation"}}
-    assert bad == {}
 
 
 def test_every_module_has_a_layer():

@@ -14,22 +14,20 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from safeshare_env.campaign import ADVERSARIES, random_plant
-from safeshare_env.evaluation.safety_campaign import (
-    CAMPAIGN_SCHEMA,
-    GROUP_FIELDS,
+from evaluation.campaign import (
+    ADVERSARIES,
     LOOKAHEAD,
-    RUN_INFO_KEYS,
     CampaignConfig,
     Case,
     lookahead_available,
     make_case,
     make_cases,
+    random_plant,
     run_case,
     run_safety_campaign,
-    write_campaign_report,
 )
-from safeshare_env.evaluation.schema import SchemaError, validate
+from evaluation.campaign_report import CAMPAIGN_SCHEMA, GROUP_FIELDS, RUN_INFO_KEYS, write_campaign_report
+from evaluation.schema import SchemaError, validate
 from safeshare_env.sets import random_polytope
 
 ROOT = Path(__file__).resolve().parents[1]

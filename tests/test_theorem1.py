@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 import agents
+from evaluation.campaign import run_campaign
 from reference.numpy_law import numpy_filters
-from safeshare_env.campaign import run_campaign
 from safeshare_env.law.layout import RELEASE_RULES
 
 EPS = 0.05  # the default eps of the law
