@@ -13,9 +13,8 @@ import math
 
 from numba import njit
 
-#: as :data:`.filters.kernels.JIT` (cached machine code, no reference-counted runtime); not
-#: imported from there, so that :mod:`.sets` can import this module without the filters
-JIT = {"cache": True, "_nrt": False}
+from ._jit import JIT
+
 
 __all__ = ["first_inside", "margins"]
 

@@ -22,6 +22,7 @@ LAYERS: dict[str, int] = {
     "safeshare_env._validation": 0,
     "safeshare_env.system": 0,
     "safeshare_env._set_kernels": 0,
+    "safeshare_env._jit": 0,
     "safeshare_env.sets": 1,
     "safeshare_env.law": 2,  # the compiled law: one home per equation
     "safeshare_env.filters": 3,  # the user-facing filters (objects, registry)

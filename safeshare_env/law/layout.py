@@ -28,12 +28,8 @@ from pathlib import Path
 
 from numba import njit
 
-#: compile options of every kernel: cached machine code, and no reference-counted runtime
-#: (``_nrt=False``). The kernels allocate nothing (their scratch is the caller's workspace); without
-#: the runtime, the array views they cut are free, where each would otherwise cost atomic
-#: reference counts (see docs/kernels.md)
-JIT = {"cache": True, "_nrt": False}
-JIT_INLINE = {**JIT, "inline": "always"}
+from .._jit import JIT, JIT_INLINE  # noqa: F401  (the kernels' options, re-exported)
+
 #: infinity as a plain float constant (``np.inf`` in a kernel costs a lookup per use)
 INF = math.inf
 

@@ -1,6 +1,6 @@
 r"""The pass-through stage of output feedback: plant and observer advanced together, per batch.
 
-The output law's common case (:func:`.kernels._observe` then :func:`.kernels._passes`): the
+The output law's common case (:func:`.observer.observe_period` then :func:`.certificate.passes_through`): the
 operator in authority on a convex set, and at every inner period
 
 1. the sample ``y_k = p_k`` closes the previous period: the innovation
@@ -14,10 +14,10 @@ operator in authority on a convex set, and at every inner period
 4. the plant ``x+ = A_d x + B_d u_h`` (the law's model) and the margin.
 
 The observer is linear, so the true state and the estimate advance side by side. An env whose
-``K`` periods all pass is finished here with what :func:`.kernels.step_envs` writes (the law's
+``K`` periods all pass is finished here with what :func:`.step.step_envs` writes (the law's
 packed state, the kernels' outputs; the same products in the same order, so the same bits);
 every other env (the controller in authority, a fresh episode, a raised bound, a period that does
-not pass) is returned and stepped from its start by :func:`.kernels.step_envs`. Per env and
+not pass) is returned and stepped from its start by :func:`.step.step_envs`. Per env and
 period one exponential: ``e^{-β t}`` at the period's end is the next period's at its start.
 """
 
@@ -46,9 +46,9 @@ def output_stage_kernel(n: int, R: int, m: int) -> Callable:
 
     ``stage(C, NU, X, IO, ZF, ZI, ZB, ZO, envs, K, Z, rest, cand) -> n_rest`` with ``C`` the
     constants' array (:class:`OutputPassStage`), ``NU`` the innovation gains, ``X, IO`` as
-    in :func:`.kernels.step_envs`, ``ZF, ZI, ZB, ZO`` the law's and the observer's packed state,
+    in :func:`.step.step_envs`, ``ZF, ZI, ZB, ZO`` the law's and the observer's packed state,
     ``Z`` ``(N, width)`` (the ``ostage_Z`` table of :mod:`.layout`) a workspace, ``rest`` ``(N,)`` receives the envs left to
-    :func:`.kernels.step_envs` and ``cand`` ``(N,)`` is a workspace (the candidates).
+    :func:`.step.step_envs` and ``cand`` ``(N,)`` is a workspace (the candidates).
 
     Period by period (the outer loop), every candidate env through all ``K`` periods (one that
     fails a test is returned at the end, its scratch values unused), each env's scratch one row of

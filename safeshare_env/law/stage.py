@@ -2,9 +2,9 @@ r"""The pass-through stage: the law's common case for a whole batch, as a struct
 
 While the operator holds authority on a convex set and nothing else acts on the plant (the law's
 own model, no sensor noise, no disturbance, no actuator limit), the law's decision at each inner
-period is :func:`.kernels._passes`: no row in danger (5) at the measured state ``x_k``, and the
+period is :func:`.certificate.passes_through`: no row in danger (5) at the measured state ``x_k``, and the
 next state ``x_{k+1} = A_d x_k + B_d u_h`` certified with room to spare (the first test of
-:func:`.kernels._limit`: every row of ``p`` and of the stopping point ``π = p + D p'`` within
+:func:`.certificate.certified_limit`: every row of ``p`` and of the stopping point ``π = p + D p'`` within
 ``-δ (1 + 1e-6)``). When all ``K`` periods of an operator step pass, the plant just integrates
 ``u_h`` and the law's state does not change.
 
@@ -12,10 +12,10 @@ next state ``x_{k+1} = A_d x_k + B_d u_h`` certified with room to spare (the fir
 (numba keys its cache by the closure's values), so that every small loop unrolls, the constants
 are registers (a tuple) and the loop over envs vectorises: period by period, envs along
 contiguous rows (``x[c, i]``), with the same products in the same order as
-:func:`.kernels.step_envs` (so the same bits). An env whose ``K`` periods all pass is finished
+:func:`.step.step_envs` (so the same bits). An env whose ``K`` periods all pass is finished
 there -- state, margins, violation count, ``u_s = u_h``, the end region -- with the outputs
-:func:`.kernels.step_envs` would write; every other env (the controller in authority, or a period
-that does not pass) is returned, to be stepped by :func:`.kernels.step_envs` from its start, which
+:func:`.step.step_envs` would write; every other env (the controller in authority, or a period
+that does not pass) is returned, to be stepped by :func:`.step.step_envs` from its start, which
 decides every period in full. So this stage never decides anything the law does not: it only
 skips, in bulk, the periods the law passes. Unfiltered (``R = 0``), every env passes.
 """
@@ -50,12 +50,12 @@ def stage_kernel(n: int, R: int, m: int) -> Callable:
       ``S, T, S D`` (filtered), the set's outer rows ``S_o, T_o``, and ``b1, lim, h, b2, delta``;
     - ``FB`` ``(2, R, 3n)``: the far test's bounds (:meth:`PassStage.far_bounds`);
     - ``X`` ``(N, 2n)``: the states, updated in place for the envs finished here;
-    - ``IO``: the kernels' step inputs (``u_h``, ``t``) and outputs (:func:`.kernels.io_layout`),
+    - ``IO``: the kernels' step inputs (``u_h``, ``t``) and outputs (the ``IO`` store of :mod:`.layout`),
       written for the finished envs (``law_state`` excepted: read under output feedback only,
       whose stage writes it);
     - ``ZI, ZB``: the law's int and bool state (authority; active rows; step flags);
     - ``envs``: the envs to step; ``Z`` ``(5n + 4, >= N)``: workspace; ``rest`` ``(N,)`` receives
-      the envs left to :func:`.kernels.step_envs`; ``near`` ``(N,)``: workspace (the envs that
+      the envs left to :func:`.step.step_envs`; ``near`` ``(N,)``: workspace (the envs that
       need the per-period tests).
     """
     key = (int(n), int(R), int(m))
@@ -256,7 +256,7 @@ class PassStage(SingleEntry):
     def build(cls, step: Any, env: Any, law: Any | None) -> "PassStage | None":
         """The stage for ``step`` if it applies (module docstring): unfiltered, or state feedback
         with the certificate on a convex set (output feedback: :mod:`.output_stage`); the law's model equal to the plant; no actuator
-        limit. None otherwise (every period then goes to :func:`.kernels.step_envs`). The caller
+        limit. None otherwise (every period then goes to :func:`.step.step_envs`). The caller
         guarantees no sensor noise and no disturbance (the vector env refuses both)."""
         if env.u_max is not None or env.set.obstacles:  # the stage's margin is the outer rows'
             return None
