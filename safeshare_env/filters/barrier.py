@@ -2,8 +2,8 @@ r"""The regions (5) of the shared-control law as batched array functions (Sectio
 
 :meth:`SharedControlLaw.classify <safeshare_env.filters.shared_control.SharedControlLaw.classify>`
 (the region of a batch of states: the vector env's resets, Fig. 1 of the paper) and the
-Python-path ``step_info`` use them on arrays of any leading shape ``(..., R)``; the compiled law
-evaluates the same test per row (:mod:`safeshare_env.law.regions`). The rest of the law -- the
+Python-path ``step_info`` use them on arrays of any leading shape ``(..., R)``: the compiled law's
+per-row tests (:mod:`safeshare_env.law.regions`) as numpy ufuncs. The rest of the law -- the
 reference (6), the controller (9) and its Lyapunov function (13), the switch (14) -- runs only
 as the compiled kernels (:mod:`safeshare_env.law`); its numpy twin is the tests' oracle
 (``tests/reference/numpy_law.py``).
@@ -18,9 +18,20 @@ References:
 
 from __future__ import annotations
 
+from numba import vectorize
 from numpy.typing import NDArray
 
+from ..law.regions import row_in_danger, row_safe as _row_safe
+
 __all__ = ["row_regions", "row_danger", "row_safe"]
+
+#: the compiled law's own tests (5) (:mod:`safeshare_env.law.regions`), as numpy ufuncs over
+#: arrays of any shape: the same source, compiled a second way, so one implementation
+_SIGNATURE = ["boolean(float64, float64, float64)"]
+row_danger = vectorize(_SIGNATURE, cache=True)(row_in_danger.py_func)
+row_danger.__doc__ = """The danger flags of :func:`row_regions` alone (what the operator's authority needs)."""
+row_safe = vectorize(_SIGNATURE, cache=True)(_row_safe.py_func)
+row_safe.__doc__ = """The safe flags of :func:`row_regions` alone."""
 
 
 def row_regions(x: NDArray, xd: NDArray, b1: float, b2: float) -> tuple[NDArray, NDArray]:
@@ -35,22 +46,9 @@ def row_regions(x: NDArray, xd: NDArray, b1: float, b2: float) -> tuple[NDArray,
     ``R_d = ∪ R_d^i`` (some row in danger), ``R_s = ∩ R_s^i`` (every row safe).
 
     These are (5) as printed. The sampled law adds to danger every row that the operator's input,
-    held one period, would take out of the certified set (:mod:`.certificate`): proximity and
-    acceleration are both in that test, which replaces the earlier first-order ``x + h x'``.
+    held one period, would take out of the certified set (:mod:`.certificate`).
 
     Returns:
         ``(danger, safe)``, boolean arrays shaped like ``x``.
     """
     return row_danger(x, xd, b1), row_safe(x, xd, b2)
-
-
-def row_danger(x: NDArray, xd: NDArray, b1: float) -> NDArray:
-    """The danger flags of :func:`row_regions` alone (what the operator's authority needs)."""
-    # x' >= f_b(x) with x + b > 0  <=>  (x' + 1/b)(x + b) >= 1: no division, no infinities
-    c1 = 1.0 / b1
-    return (x >= -b1) & ((x >= 0.0) | ((xd + c1) * (x + b1) >= 1.0))
-
-
-def row_safe(x: NDArray, xd: NDArray, b2: float) -> NDArray:
-    """The safe flags of :func:`row_regions` alone."""
-    return (x < 0.0) & ((x < -b2) | ((xd + 1.0 / b2) * (x + b2) <= 1.0))
