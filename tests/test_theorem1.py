@@ -20,11 +20,14 @@ from safeshare_env.filters.kernels import RELEASE_RULES
 EPS = 0.05  # the default eps of the law
 
 
-def test_campaign_zero_violations_filtered_and_some_unfiltered():
-    filt = run_campaign(210, seed=2026, safety_filter="state")
-    unf = run_campaign(210, seed=2026, safety_filter=None)
+# the default suite runs the campaign's first 60 episodes (the same cases: drawn in turn from the
+# seed), the full 210 under -m slow
+@pytest.mark.parametrize("episodes", [60, pytest.param(210, marks=pytest.mark.slow)])
+def test_campaign_zero_violations_filtered_and_some_unfiltered(episodes):
+    filt = run_campaign(episodes, seed=2026, safety_filter="state")
+    unf = run_campaign(episodes, seed=2026, safety_filter=None)
     print(f"\nfiltered {filt}\nunfiltered {unf}")
-    assert filt.episodes == 210 and filt.inner_steps >= 210 * 1000
+    assert filt.episodes == episodes and filt.inner_steps >= episodes * 1000
     assert filt.violating_inner_steps == 0, f"violating episodes: {filt.failures}"
     assert filt.min_margin >= EPS / 20, filt.min_margin
     assert filt.refused == 0 and filt.episodes == unf.episodes
@@ -41,16 +44,23 @@ def test_large_campaign(seed):
     assert filt.min_margin >= EPS / 20, filt.min_margin
 
 
-@pytest.mark.parametrize("filt", ["state", pytest.param("output", marks=pytest.mark.slow)])
-def test_model_based_attacker_campaign(filt):
+# the default suite: the first 2 of the 6 episodes (an unstable and a stable 3-D plant), state
+# feedback; the 6 under -m slow
+@pytest.mark.parametrize("filt, episodes", [
+    ("state", 2),
+    pytest.param("state", 6, marks=pytest.mark.slow),
+    pytest.param("output", 6, marks=pytest.mark.slow),
+])
+def test_model_based_attacker_campaign(filt, episodes):
     """The lookahead attacker plans two steps ahead on a copy of the env (filter included) and
     picks the stick of least margin. Before: 1,281 violating inner steps in 4 of 6 episodes on
     random unstable 3-D plants at input_scale 2 (and 627 at HEAD~ on one of them)."""
     fk = {"initial_error_bound": 0.0} if filt == "output" else None
-    res = run_campaign(6, seed=7, safety_filter=filt, filter_kwargs=fk, operators=("lookahead_attacker",), input_scale=2.0)
-    unf = run_campaign(6, seed=7, safety_filter=None, operators=("lookahead_attacker",), input_scale=2.0)
+    res = run_campaign(episodes, seed=7, safety_filter=filt, filter_kwargs=fk, operators=("lookahead_attacker",),
+                       input_scale=2.0)
+    unf = run_campaign(episodes, seed=7, safety_filter=None, operators=("lookahead_attacker",), input_scale=2.0)
     print(f"\n{filt}: {res}\nunfiltered: {unf}")
-    assert res.episodes == 6 and res.violating_inner_steps == 0, res.failures
+    assert res.episodes == episodes and res.violating_inner_steps == 0, res.failures
     assert res.min_margin >= EPS / 20
     assert unf.violating_inner_steps > 0
 
