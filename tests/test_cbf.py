@@ -109,8 +109,10 @@ def test_infeasible_bounded_qp_falls_back_to_slack_finite():
     assert law.total_infeasible[0] == 1
 
 
-def test_campaign_zero_violations():
-    totals = run_campaign(60, seed=2026, safety_filter="cbf")
+# the default suite: the campaign's first 20 episodes (the same cases); the 60 under -m slow
+@pytest.mark.parametrize("episodes", [20, pytest.param(60, marks=pytest.mark.slow)])
+def test_campaign_zero_violations(episodes):
+    totals = run_campaign(episodes, seed=2026, safety_filter="cbf")
     print(f"\ncbf campaign {totals}")
     assert totals.violating_inner_steps == 0, f"violating episodes: {totals.failures}"
     assert totals.controller_steps_consistent

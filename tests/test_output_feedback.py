@@ -11,9 +11,11 @@ from safeshare_env.campaign import run_campaign
 E0 = 0.02  # declared ||e(0)||_inf of the campaign
 
 
-def test_output_campaign_zero_true_violations_and_error_inside_bound():
-    filt = run_campaign(120, 77, "output", {"initial_error_bound": E0}, initial_speed=E0)
-    unf = run_campaign(120, 77, None, initial_speed=E0)
+# the default suite: the campaign's first 40 episodes (the same cases); the 120 under -m slow
+@pytest.mark.parametrize("episodes", [40, pytest.param(120, marks=pytest.mark.slow)])
+def test_output_campaign_zero_true_violations_and_error_inside_bound(episodes):
+    filt = run_campaign(episodes, 77, "output", {"initial_error_bound": E0}, initial_speed=E0)
+    unf = run_campaign(episodes, 77, None, initial_speed=E0)
     print(f"\noutput filter {filt}\nunfiltered {unf}")
     assert filt.violating_inner_steps == 0, filt.failures
     assert filt.min_margin >= 0.05 / 20, filt.min_margin

@@ -61,8 +61,10 @@ def test_expected_failure_under_saturation():
     assert cbf == 0
 
 
-def test_campaign_zero_violations_unsaturated():
-    totals = run_campaign(60, seed=2026, safety_filter="projection")
+# the default suite: the campaign's first 20 episodes (the same cases); the 60 under -m slow
+@pytest.mark.parametrize("episodes", [20, pytest.param(60, marks=pytest.mark.slow)])
+def test_campaign_zero_violations_unsaturated(episodes):
+    totals = run_campaign(episodes, seed=2026, safety_filter="projection")
     print(f"\nprojection campaign {totals}")
     assert totals.violating_inner_steps == 0, f"violating episodes: {totals.failures}"
     assert totals.nonfinite_obs == 0 and totals.intervened_steps > 0
