@@ -127,15 +127,18 @@ def test_bad_release_arguments_are_refused(kwargs, match):
         gym.make("safeshare/Box-v0", safety_filter="state", filter_kwargs=kwargs)
 
 
+# the default suite: the first 12 episodes (3 of the 6 cases, drawn in turn from the seed: two
+# random 2-DOF plants and an Obstacle-v0 case); the 24 (with the 4-DOF plant) under -m slow
+@pytest.mark.parametrize("episodes", [12, pytest.param(24, marks=pytest.mark.slow)])
 @pytest.mark.parametrize("filt, release", [("state", "predictive"), ("state", "dwell"), ("output", "predictive")])
-def test_randomized_campaign_under_a_stricter_release_stays_safe(filt, release):
+def test_randomized_campaign_under_a_stricter_release_stays_safe(filt, release, episodes):
     """A small randomized adversarial campaign (random 2-4 DOF plants, half unstable, Box-v0 and
     Obstacle-v0 cases; wall pushers, bang-bang, velocity pushers): 0 violating inner steps with a
     worst margin above ``delta / 2`` filtered, while the same cases violate unfiltered. (The
     closing note of issue 12 gives the 2,000-episode run.)"""
     from safeshare_env.evaluation.safety_campaign import CampaignConfig, campaign_document, run_safety_campaign
 
-    cfg = CampaignConfig(episodes=24, episodes_per_case=4, seed=11, max_steps=120, lookahead_fraction=0.0,
+    cfg = CampaignConfig(episodes=episodes, episodes_per_case=4, seed=11, max_steps=120, lookahead_fraction=0.0,
                          box_fraction=0.2, obstacle_fraction=0.2, progress=False, safety_filter=filt,
                          filter_kwargs={"release": release})
     doc = campaign_document(run_safety_campaign(cfg))
