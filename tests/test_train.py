@@ -147,7 +147,8 @@ def test_resume_continues_from_checkpoint(ppo_run, tmp_path):
     assert int(rows[-1]["timesteps"]) > 1024
 
 
-@pytest.mark.parametrize("algo", ["sac", "td3"])
+# SAC in the default suite; TD3 (the same replay-buffer path, another algorithm) under -m slow
+@pytest.mark.parametrize("algo", ["sac", pytest.param("td3", marks=pytest.mark.slow)])
 def test_off_policy_tiny_run_and_resume_with_replay_buffer(algo, tmp_path):
     args = ["--algo", algo, "--filter", "none", "--timesteps", "400", "--learning-starts", "300",
             "--buffer-size", "2000", "--batch-size", "64", "--checkpoint-freq", "400", "--seed", "1"]
