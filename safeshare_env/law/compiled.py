@@ -48,9 +48,11 @@ class Column:
         self.__get__(obj)[...] = value
 
 
-#: the largest number of rows (the law's or the set's) for which the single env compiles a
-#: pass-through stage (:class:`CompiledStep`)
-SINGLE_STAGE_MAX_ROWS = 12
+#: the largest number of rows (the law's or the set's) for which the single env runs a pass-through
+#: stage (:class:`CompiledStep`): the registered sets (3 rows), boxes and squares. A stage is
+#: unrolled for its size and compiles once per size and machine (2-10 s); the full kernel, which
+#: a larger set keeps alone, compiles once for every size
+SINGLE_STAGE_MAX_ROWS = 4
 
 
 def _pack(parts: dict[str, NDArray], dims: dict[str, int]) -> tuple[NDArray, ...]:
@@ -184,10 +186,8 @@ class CompiledStep:
         self._c = c
         self._c_ne = c["n_events"]
         self.stage = build_stage(self, env, law) if pass_stage else None
-        # the single env: the pass-through stage first (:meth:`run_single`), from the first step.
-        # Unrolled for the problem's size, it compiles once per size and machine (then loads
-        # from the disk cache); a set of many faces keeps the general kernel alone, whose compile
-        # cost would not be repaid (docs/kernels.md)
+        # the single env: the pass-through stage first (:meth:`run_single`), from the first step,
+        # on sets of up to SINGLE_STAGE_MAX_ROWS rows (the configuration alone chooses the path)
         self.single_stage = None
         rows = max(R, env.set.outer.m)
         if N == 1 and rows <= SINGLE_STAGE_MAX_ROWS:
