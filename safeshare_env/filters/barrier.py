@@ -18,20 +18,35 @@ References:
 
 from __future__ import annotations
 
-from numba import vectorize
+import functools
+from typing import Any
+
 from numpy.typing import NDArray
 
 from ..law.regions import row_in_danger, row_safe as _row_safe
 
 __all__ = ["row_regions", "row_danger", "row_safe"]
 
-#: the compiled law's own tests (5) (:mod:`safeshare_env.law.regions`), as numpy ufuncs over
-#: arrays of any shape: the same source, compiled a second way, so one implementation
-_SIGNATURE = ["boolean(float64, float64, float64)"]
-row_danger = vectorize(_SIGNATURE, cache=True)(row_in_danger.py_func)
-row_danger.__doc__ = """The danger flags of :func:`row_regions` alone (what the operator's authority needs)."""
-row_safe = vectorize(_SIGNATURE, cache=True)(_row_safe.py_func)
-row_safe.__doc__ = """The safe flags of :func:`row_regions` alone."""
+
+@functools.cache
+def _ufunc(name: str) -> Any:
+    """The compiled law's own test (5) (:mod:`safeshare_env.law.regions`) as a numpy ufunc over
+    arrays of any shape: the same source compiled a second way, so one implementation. Built on
+    first use (loading it costs a process about 0.2 s; most never classify a batch)."""
+    from numba import vectorize
+
+    scalar = {"danger": row_in_danger, "safe": _row_safe}[name]
+    return vectorize(["boolean(float64, float64, float64)"], cache=True)(scalar.py_func)
+
+
+def row_danger(x: NDArray, xd: NDArray, b1: float) -> NDArray:
+    """The danger flags of :func:`row_regions` alone (what the operator's authority needs)."""
+    return _ufunc("danger")(x, xd, b1)
+
+
+def row_safe(x: NDArray, xd: NDArray, b2: float) -> NDArray:
+    """The safe flags of :func:`row_regions` alone."""
+    return _ufunc("safe")(x, xd, b2)
 
 
 def row_regions(x: NDArray, xd: NDArray, b1: float, b2: float) -> tuple[NDArray, NDArray]:

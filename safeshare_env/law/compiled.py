@@ -49,10 +49,10 @@ class Column:
 
 
 #: the largest number of rows (the law's or the set's) for which the single env runs a pass-through
-#: stage (:class:`CompiledStep`): the registered sets (3 rows), boxes and squares. A stage is
-#: unrolled for its size and compiles once per size and machine (2-10 s); the full kernel, which
-#: a larger set keeps alone, compiles once for every size
-SINGLE_STAGE_MAX_ROWS = 4
+#: stage (:class:`CompiledStep`): the registered sets' (3 rows). A stage is unrolled for its size
+#: and compiles once per size and machine (2-10 s); the full kernel, which a larger set keeps
+#: alone, compiles once for every size (docs/kernels.md)
+SINGLE_STAGE_MAX_ROWS = 3
 
 
 def _pack(parts: dict[str, NDArray], dims: dict[str, int]) -> tuple[NDArray, ...]:
