@@ -269,6 +269,8 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self.input_law: InputLaw | None = None
         self.state = np.zeros(2 * n)
         self.t = 0.0
+        #: the episode's goal (a task with one, else None): the env owns it, the task reads it
+        self.goal: NDArray | None = None
         self._bind_kernel()
 
     def _bind_kernel(self) -> None:
@@ -324,7 +326,7 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self.state = np.concatenate([p0, v0])
         self.t = 0.0
         if goals is not None:
-            self.task.goal = goals[0]
+            self.goal = goals[0]
         if self.input_law is not None:
             ref = self.task.reference(0.0) if self.task.tracking else None
             ref = None if ref is None else tuple(r[None, :] for r in ref)
@@ -335,7 +337,7 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self.total_cost = 0.0
         self.total_violations = 0
         self.total_clipped = 0
-        info = {"constraint_margin": float(self.set.margin(p0)), **self.task.info(0.0, p0, v0)}
+        info = {"constraint_margin": float(self.set.margin(p0)), **self.task.info(0.0, p0, v0, self.goal)}
         return self._obs(), info
 
     def draw_start(self, rng: np.random.Generator, options: dict[str, Any]) -> tuple[NDArray, NDArray]:
@@ -422,7 +424,7 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             lo, hi = self.start_region
             pad = 0.25 * np.max(hi - lo)
             self._renderer = PlaneRenderer(self.set, lo - pad, hi + pad)
-        info = self.task.info(self.t, self.state[:2], self.state[2:])
+        info = self.task.info(self.t, self.state[:2], self.state[2:], self.goal)
         return self._renderer.draw(
             np.array(self._trail),
             self.state[:2],
@@ -436,7 +438,7 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         :meth:`~.tasks.Task.observation` now, unless given); ``values``: the state as plain floats,
         if the caller has them (then a 1-D array of fields costs one numpy call in all)."""
         if fields is None:
-            fields = self.task.observation(self.t, self.state[: self.n], self.state[self.n :])
+            fields = self.task.observation(self.t, self.state[: self.n], self.state[self.n :], self.goal)
         if type(fields) is np.ndarray and fields.shape == self._fields_shape:
             xs = np.asarray(self.state).tolist() if values is None else values
             return np.array(xs + fields.tolist(), dtype=np.float32)
@@ -557,13 +559,13 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         ``step``; ``values``: the state as plain floats, if the caller has them."""
         state, n, t, task = self.state, self.n, self.t, self.task
         p, v = state[:n], state[n:]
-        reward, task_info = task.step_result(t, p, v, a)
+        reward, task_info = task.step_result(t, p, v, a, self.goal)
         info.update(task_info)
         if self.render_mode is not None:
             self._trail.append(p.copy())
         self._last_authority = info["authority"]
         terminated = diverged or (self.terminate_on_violation and bool(inner_violations))
-        fields = task.observation(t, p, v)
+        fields = task.observation(t, p, v, self.goal)
         if values is not None and type(fields) is np.ndarray and fields.shape == self._fields_shape:
             obs = np.array(values + fields.tolist(), dtype=np.float32)  # _obs's, one numpy call
         else:

@@ -24,8 +24,11 @@ class Task:
 
     A task draws its episodes for N envs at once (:meth:`reset_batch`, and ``start_batch`` for a
     task with its own start), env ``i`` on its own generator: the single env is the batch of
-    one, so there is one implementation of each draw. The env owns the episode's goal (the
-    single env's ``task.goal`` is set from the draw; the vector env keeps ``goals`` ``(N, n)``).
+    one, so there is one implementation of each draw. The env owns the episodes' goals (the
+    single env's ``goal``, the vector env's ``goals`` ``(N, n)``) and passes them in: a task holds
+    no episode state. Per step, the single env calls the one-env methods with plain arrays and
+    the vector env the ``*_batch`` ones (the single env's step is a few microseconds: a batch of
+    one through numpy would cost more than the step).
     """
 
     #: number of observation fields the task appends
@@ -57,22 +60,24 @@ class Task:
             raise ValueError(f"{type(self).__name__} draws no doubles ahead, got a head of shape {head.shape}")
         return None
 
-    def observation(self, t: float, p: NDArray, v: NDArray) -> NDArray:
+    def observation(self, t: float, p: NDArray, v: NDArray, goal: NDArray | None) -> NDArray:
         return np.zeros(0)
 
-    def reward(self, t: float, p: NDArray, v: NDArray, action: NDArray) -> float:
+    def reward(self, t: float, p: NDArray, v: NDArray, action: NDArray, goal: NDArray | None) -> float:
         return 0.0
 
-    def info(self, t: float, p: NDArray, v: NDArray) -> dict[str, Any]:
+    def info(self, t: float, p: NDArray, v: NDArray, goal: NDArray | None) -> dict[str, Any]:
         return {}
 
     def reference(self, t: float) -> tuple[NDArray, NDArray, NDArray] | None:
         """``(p_d, p_d', p_d'')`` at time ``t`` for tracking tasks, else None."""
         return None
 
-    def step_result(self, t: float, p: NDArray, v: NDArray, action: NDArray) -> tuple[float, dict[str, Any]]:
+    def step_result(
+        self, t: float, p: NDArray, v: NDArray, action: NDArray, goal: NDArray | None
+    ) -> tuple[float, dict[str, Any]]:
         """``(reward, info)`` of a step that ended at ``(t, p, v)`` (the env's per-step call)."""
-        return self.reward(t, p, v, action), self.info(t, p, v)
+        return self.reward(t, p, v, action, goal), self.info(t, p, v, goal)
 
     # -- batched (the vector env): per-env times ``(N,)``, states and goals ``(N, n)`` ---------
     def observation_batch(self, t: NDArray, p: NDArray, v: NDArray, goals: NDArray) -> NDArray:
@@ -150,7 +155,6 @@ class GoalReaching(Task):
         self.goal_region = (lo, hi)
         # fails here, with the numbers, if no goal can be drawn
         admissible_set.sample_interior(np.random.default_rng(0), self.goal_margin, lo, hi)
-        self.goal = (lo + hi) / 2
 
     def leading_doubles(self, options: dict[str, Any]) -> int:
         # a drawn goal starts with a block of 100 n candidates and the near-wall coin
@@ -212,19 +216,21 @@ class GoalReaching(Task):
             todo, s, t = todo[keep], s[keep], t[keep]
         return goals
 
-    def observation(self, t: float, p: NDArray, v: NDArray) -> NDArray:
-        return self.goal
+    def observation(self, t: float, p: NDArray, v: NDArray, goal: NDArray | None) -> NDArray:
+        return goal
 
-    def reward(self, t: float, p: NDArray, v: NDArray, action: NDArray) -> float:
-        return -math.dist(p.tolist(), self.goal.tolist())
+    def reward(self, t: float, p: NDArray, v: NDArray, action: NDArray, goal: NDArray | None) -> float:
+        return -math.dist(p.tolist(), goal.tolist())
 
-    def info(self, t: float, p: NDArray, v: NDArray) -> dict[str, Any]:
-        d = math.dist(p.tolist(), self.goal.tolist())
-        return {"goal": self.goal.copy(), "distance_to_goal": d, "is_success": d < self.success_radius}
+    def info(self, t: float, p: NDArray, v: NDArray, goal: NDArray | None) -> dict[str, Any]:
+        d = math.dist(p.tolist(), goal.tolist())
+        return {"goal": goal.copy(), "distance_to_goal": d, "is_success": d < self.success_radius}
 
-    def step_result(self, t: float, p: NDArray, v: NDArray, action: NDArray) -> tuple[float, dict[str, Any]]:
-        d = math.dist(p.tolist(), self.goal.tolist())  # one distance for both (plain floats)
-        return -d, {"goal": self.goal.copy(), "distance_to_goal": d, "is_success": d < self.success_radius}
+    def step_result(
+        self, t: float, p: NDArray, v: NDArray, action: NDArray, goal: NDArray | None
+    ) -> tuple[float, dict[str, Any]]:
+        d = math.dist(p.tolist(), goal.tolist())  # one distance for both (plain floats)
+        return -d, {"goal": goal.copy(), "distance_to_goal": d, "is_success": d < self.success_radius}
 
     # -- batched (the vector env): per-env goals ``(N, n)`` are the vector env's --------------
     def observation_batch(self, t: NDArray, p: NDArray, v: NDArray, goals: NDArray) -> NDArray:
@@ -326,13 +332,13 @@ class CircleTracking(Task):
         pd = self.reference_batch(t)[0]
         return {"reference": pd, "tracking_error": np.linalg.norm(p - pd, axis=-1)}
 
-    def observation(self, t: float, p: NDArray, v: NDArray) -> NDArray:
+    def observation(self, t: float, p: NDArray, v: NDArray, goal: NDArray | None) -> NDArray:
         pd, vd, _ = self.reference(t)
         return np.concatenate([pd, vd])
 
-    def reward(self, t: float, p: NDArray, v: NDArray, action: NDArray) -> float:
+    def reward(self, t: float, p: NDArray, v: NDArray, action: NDArray, goal: NDArray | None) -> float:
         return -float(np.linalg.norm(p - self.reference(t)[0]))
 
-    def info(self, t: float, p: NDArray, v: NDArray) -> dict[str, Any]:
+    def info(self, t: float, p: NDArray, v: NDArray, goal: NDArray | None) -> dict[str, Any]:
         pd = self.reference(t)[0]
         return {"reference": pd, "tracking_error": float(np.linalg.norm(p - pd))}

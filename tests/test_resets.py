@@ -92,7 +92,7 @@ def test_single_env_resets_equal_the_recorded_draws():
         for seed, chain in enumerate(case["seeds"]):
             for k, rec in enumerate(chain):  # a seeded reset, then two more on the same stream
                 env.reset(seed=seed if k == 0 else None, options=case["options"])
-                goal = getattr(env.task, "goal", None)
+                goal = env.goal
                 got = {
                     "p0": _hex(env.state[: env.n]),
                     "v0": _hex(env.state[env.n :]),
@@ -245,7 +245,7 @@ def test_vector_resets_equal_single_envs_draw_for_draw(env_id):
         for i, e in enumerate(singles):
             np.testing.assert_array_equal(u.state[i], e.state)
             if hasattr(e.task, "goal"):
-                np.testing.assert_array_equal(u.goals[i], e.task.goal)
+                np.testing.assert_array_equal(u.goals[i], e.goal)
             assert u._rngs[i].bit_generator.state == e.np_random.bit_generator.state, i
 
     venv.reset(seed=3)
