@@ -104,11 +104,21 @@ def test_far_bounds_hold():
 
 
 def test_stage_is_not_used_where_it_does_not_apply():
+    from safeshare_env.law.compiled import VECTOR_STAGE_MIN_ENVS
+
+    N = VECTOR_STAGE_MIN_ENVS
     for kw in ({"safety_filter": "output", "u_max": 3.0}, {"safety_filter": "state", "u_max": 3.0}):
-        venv = gym.make_vec("safeshare/Box-v0", num_envs=4, vectorization_mode="vector_entry_point", **kw)
+        venv = gym.make_vec("safeshare/Box-v0", num_envs=N, vectorization_mode="vector_entry_point", **kw)
         assert venv.unwrapped._kernel.stage is None
-    venv = gym.make_vec("safeshare/Obstacle-v0", num_envs=4, vectorization_mode="vector_entry_point", safety_filter="state")
+    venv = gym.make_vec("safeshare/Obstacle-v0", num_envs=N, vectorization_mode="vector_entry_point", safety_filter="state")
     assert venv.unwrapped._kernel.stage is None
+    # fewer envs than the stage repays its compile for: the full kernel alone
+    for filt in ("state", "output", None):
+        venv = gym.make_vec("safeshare/Box-v0", num_envs=N - 1, vectorization_mode="vector_entry_point",
+                            safety_filter=filt)
+        assert venv.unwrapped._kernel.stage is None
+        venv = gym.make_vec("safeshare/Box-v0", num_envs=N, vectorization_mode="vector_entry_point", safety_filter=filt)
+        assert venv.unwrapped._kernel.stage is not None
 
 
 def test_single_env_stage_only_for_sets_of_few_rows():

@@ -54,6 +54,11 @@ class Column:
 #: alone, compiles once for every size (docs/kernels.md)
 SINGLE_STAGE_MAX_ROWS = 3
 
+#: the fewest envs for which the vector env runs its pass-through stage: a stage compiles once per
+#: problem size and machine (2-10 s), which a handful of envs stepping a few hundred steps (a
+#: campaign's case) does not repay
+VECTOR_STAGE_MIN_ENVS = 16
+
 
 def _pack(parts: dict[str, NDArray], dims: dict[str, int]) -> tuple[NDArray, ...]:
     """The padded constant arrays ``CM, CV, CIM, CIV`` of :func:`.step.step_envs` (each named
@@ -185,7 +190,7 @@ class CompiledStep:
         c = {k: v.start for k, v in io.items()}
         self._c = c
         self._c_ne = c["n_events"]
-        self.stage = build_stage(self, env, law) if pass_stage else None
+        self.stage = build_stage(self, env, law) if pass_stage and N >= VECTOR_STAGE_MIN_ENVS else None
         # the single env: the pass-through stage first (:meth:`run_single`), from the first step,
         # on sets of up to SINGLE_STAGE_MAX_ROWS rows (the configuration alone chooses the path)
         self.single_stage = None
