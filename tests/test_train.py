@@ -169,15 +169,27 @@ def test_off_policy_tiny_run_and_resume_with_replay_buffer(algo, tmp_path):
     assert cfg["replay_buffer_loaded"].endswith("model_replay_buffer_400_steps.pkl")
 
 
-def test_bad_arguments_exit_with_clear_message(tmp_path):
-    res = _train(tmp_path, "--timesteps", "0")
-    assert res.returncode == 2 and "--timesteps must be >= 1" in res.stderr
-    res = _train(tmp_path, "--resume", "--timesteps", "10")
-    assert res.returncode == 2 and "no checkpoint" in res.stderr
-    res = _train(tmp_path, "--n-steps", "1", "--timesteps", "10")
-    assert res.returncode == 2 and "--n-steps must be >= 2" in res.stderr
-    res = _train(tmp_path, "--env", "safeshare/Nope-v0", "--timesteps", "10")
-    assert res.returncode == 2 and "not a registered Gymnasium id" in res.stderr and "safeshare/Box-v0" in res.stderr
+def _train_in_process(out, capsys, *args) -> tuple[int, str]:
+    """train.py's ``main`` in this process (what the script runs): its exit status and stderr.
+    ``test_help`` and the runs below take the script itself through a subprocess."""
+    from safeshare_env.training import main
+
+    try:
+        code = main(["--out", str(out), *QUIET, *args])
+    except SystemExit as exc:  # argparse's own errors
+        code = exc.code
+    return code, capsys.readouterr().err
+
+
+def test_bad_arguments_exit_with_clear_message(tmp_path, capsys):
+    code, err = _train_in_process(tmp_path, capsys, "--timesteps", "0")
+    assert code == 2 and "--timesteps must be >= 1" in err
+    code, err = _train_in_process(tmp_path, capsys, "--resume", "--timesteps", "10")
+    assert code == 2 and "no checkpoint" in err
+    code, err = _train_in_process(tmp_path, capsys, "--n-steps", "1", "--timesteps", "10")
+    assert code == 2 and "--n-steps must be >= 2" in err
+    code, err = _train_in_process(tmp_path, capsys, "--env", "safeshare/Nope-v0", "--timesteps", "10")
+    assert code == 2 and "not a registered Gymnasium id" in err and "safeshare/Box-v0" in err
 
 
 def test_batched_vector_env_training(tmp_path):

@@ -63,7 +63,6 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.linalg
-import scipy.signal
 from numpy.typing import ArrayLike, NDArray
 
 from .._validation import check_positive
@@ -175,6 +174,8 @@ def observer_gain(
     P = _check_poles(default_poles(n) if poles is None else poles, n)
     C = np.hstack([np.eye(n), np.zeros((n, n))])
     try:
+        import scipy.signal  # here: importing it costs a process 0.4 s, and only output feedback needs it
+
         res = scipy.signal.place_poles(system.A.T, C.T, P)
     except ValueError as exc:
         raise ValueError(f"observer pole placement failed for poles {P.tolist()}: {exc}") from exc
