@@ -335,9 +335,10 @@ class SafeShareVectorEnv(VectorEnv):
         reset at the next call. Same-step: the ones that end reset now, their last observation in
         ``info["final_obs"]``."""
         if next_step:
-            reward = np.where(live, reward, 0.0)
-            terminated &= live
-            truncated &= live
+            if not live.all():  # (most steps reset no env: no array pass for them)
+                reward = np.where(live, reward, 0.0)
+                terminated &= live
+                truncated &= live
             self._autoreset = terminated | truncated
         else:
             done = terminated | truncated
