@@ -12,7 +12,7 @@ from .layout import (
     P_B1, P_B2, P_DELTA, P_H, P_SAME_MODEL, P_UMAX, ZB_ACTIVE, ZB_STEP_ENGAGED, ZB_STEP_FALLBACK,
     ZB_STEP_INTERVENED, ZF_U_PREV, ZF_XH, ZF_XHD, ZI_AUTHORITY, ZI_TOTAL_INTERVENED_STEPS, ZO_X_HAT, col,
 )
-from .rows import dot, row_and_rate, zoh_step
+from .rows import dot
 
 from .certificate import passes_through
 from .observer import observe_period
@@ -76,7 +76,6 @@ def step_envs(CM, CV, CIM, CIV, DIM, ZF, ZI, ZB, ZO, X, IO, AUX, EV, W, WB, WI, 
     y, o = W[o : o + n2], o + n2
     u, o = W[o : o + n], o + n
     ua, o = W[o : o + n], o + n
-    ud, o = W[o : o + n], o + n  # the actuated input plus the disturbance
     xn, o = W[o : o + n2], o + n2
     x, o = W[o : o + R], o + R
     xd, o = W[o : o + R], o + R
@@ -141,7 +140,13 @@ def step_envs(CM, CV, CIM, CIV, DIM, ZF, ZI, ZB, ZO, X, IO, AUX, EV, W, WB, WI, 
                     u[c] = IO[i, c_uh + c]
             elif mode == MODE_STATE:
                 for j in range(R):
-                    x[j], xd[j] = row_and_rate(S, T, j, y, n)
+                    s0 = 0.0
+                    s1 = 0.0
+                    for c in range(n):  # the row and its rate in one pass (row_and_rate's sums)
+                        s0 += S[j, c] * y[c]
+                        s1 += S[j, c] * y[n + c]
+                    x[j] = s0 + T[j]
+                    xd[j] = s1
                 if passes_through(ZI[i, z_auth], fast_obs, x, xd, ZB[i, z_act : z_act + R], y, IO[i, c_uh : c_uh + n], S, T, SD, Ad, Bd, tp, tpi,
                            b1, delta, xn):
                     for c in range(n):
@@ -179,9 +184,16 @@ def step_envs(CM, CV, CIM, CIV, DIM, ZF, ZI, ZB, ZO, X, IO, AUX, EV, W, WB, WI, 
                 for r in range(n2):
                     IO[i, c_ls + r] = X[i, r]
             if not predicted:
-                for c in range(n):
-                    ud[c] = ua[c] + IO[i, c_d + c]
-                zoh_step(Ap, Bp, X[i], ud, xn)
+                # x+ = A_p x + B_p (u + d), summed as rows.zoh_step sums it (here the plant reads X
+                # and the disturbance in place: through the helper's views it ran 15% slower engaged)
+                for r in range(n2):
+                    s = 0.0
+                    for c in range(n2):
+                        s += Ap[r, c] * X[i, c]
+                    su = 0.0
+                    for c in range(n):
+                        su += Bp[r, c] * (ua[c] + IO[i, c_d + c])
+                    xn[r] = s + su
             for r in range(n2):
                 X[i, r] = xn[r]
             t += h
