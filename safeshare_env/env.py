@@ -311,6 +311,10 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
                 y = y + self.np_random.uniform(-self.measurement_noise, self.measurement_noise, sz)
         return y
 
+    def _reference_batch(self, t: float) -> tuple[NDArray, ...]:
+        """The task's reference at ``t`` as a batch of one (what a Python-stepped law reads)."""
+        return tuple(r[None, :] for r in self.task.reference(t))
+
     def _actuate(self, u: NDArray) -> NDArray:
         """The actuator: saturation ``|u|_inf <= u_max`` (if set)."""
         return u if self.u_max is None else np.clip(u, -self.u_max, self.u_max)
@@ -603,10 +607,7 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             return self._step_compiled(a, u_h, uh_vals, clipped)
         law = self.input_law
         d = self.np_random.uniform(-self.disturbance, self.disturbance, n) if self.disturbance > 0.0 else None
-        reference = None
-        if law is not None and self.task.tracking:
-            def reference(t: float) -> tuple[NDArray, ...]:
-                return tuple(r[None, :] for r in self.task.reference(t))
+        reference = self._reference_batch if law is not None and self.task.tracking else None
         run = python_law_periods(
             law, self.state[None, :], self.t, u_h[None, :], self.n_inner, self.control_dt, self._AdT, self._BdT,
             self._actuate, self.set.margin, lambda s: self._measure(s[0]), reference, None if d is None else d[None, :],

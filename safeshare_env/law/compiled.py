@@ -184,12 +184,12 @@ class CompiledStep:
             self.ZF, self.ZI, self.ZB = law._ZF, law._ZI, law._ZB
             self.ZO = law.observer._ZO if mode == lay.MODE_OUTPUT else np.zeros((N, 1))
         else:
-            self.ZF, self.ZB = np.zeros((N, 1)), np.zeros((N, 4), dtype=bool)
-            self.ZI = np.zeros((N, lay.layout("ZI", n_obs=0)["_width"].start), dtype=np.int64)
-            self.ZO = np.zeros((N, 1))
-        c = {k: v.start for k, v in io.items()}
-        self._c = c
-        self._c_ne = c["n_events"]
+            # unfiltered: the law's stores at their layouts' widths (the kernels read none of them)
+            width = {k: lay.layout(k, output=False, n=n, R=0, n_obs=0)["_width"].start
+                     for k in ("ZF", "ZI", "ZB", "ZO")}
+            self.ZF, self.ZO = np.zeros((N, width["ZF"])), np.zeros((N, width["ZO"]))
+            self.ZI, self.ZB = np.zeros((N, width["ZI"]), dtype=np.int64), np.zeros((N, width["ZB"]), dtype=bool)
+        self._c_ne = io["n_events"].start
         self.stage = build_stage(self, env, law) if pass_stage and N >= VECTOR_STAGE_MIN_ENVS else None
         # the single env: the pass-through stage first (:meth:`run_single`), from the first step,
         # on sets of up to SINGLE_STAGE_MAX_ROWS rows (the configuration alone chooses the path)
@@ -220,7 +220,7 @@ class CompiledStep:
             self.AUX, self.EV, self.W, self.WB, self.WI, e, self.K, has_noise, has_ref,
         )
         if law is not None:
-            ne = self.IO[:, self._c["n_events"]]
+            ne = self.IO[:, self._c_ne]
             if envs is None and self.num_envs == 1:
                 if ne[0]:
                     self._log_events(0, int(ne[0]))

@@ -184,8 +184,9 @@ def step_envs(CM, CV, CIM, CIV, DIM, ZF, ZI, ZB, ZO, X, IO, AUX, EV, W, WB, WI, 
                 for r in range(n2):
                     IO[i, c_ls + r] = X[i, r]
             if not predicted:
-                # x+ = A_p x + B_p (u + d), summed as rows.zoh_step sums it (here the plant reads X
-                # and the disturbance in place: through the helper's views it ran 15% slower engaged)
+                # x+ = A_p x + B_p (u + d), summed as rows.zoh_step sums it, reading the state and
+                # the disturbance in place (through a row view and a copied input the compiled
+                # loop was slower on this, the hottest path; docs/kernels.md)
                 for r in range(n2):
                     s = 0.0
                     for c in range(n2):
