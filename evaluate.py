@@ -244,6 +244,8 @@ def _campaign(ns: argparse.Namespace, parser: argparse.ArgumentParser, argv: lis
     if fk is not None and not isinstance(fk, dict):
         parser.error(f"--filter-kwargs must be a JSON object, got {ns.camp_filter_kwargs!r}")
     workers = _check_backend_args(ns.camp_backend, ns.camp_workers, ns.camp_address, parser)
+    if ns.camp_robust:
+        return _robust_campaign(ns, parser, workers)
     try:
         from evaluation.runner import parse_filter_spec
 
@@ -267,6 +269,40 @@ def _campaign(ns: argparse.Namespace, parser: argparse.ArgumentParser, argv: lis
     print("\n".join(summary_table(doc)))
     print(f"\nwrote {report} (and metrics.json, schema.json, episodes.csv, worst_margins.png) "
           f"in {camp.wall_time_s:.1f} s")
+    return 0
+
+
+def _robust_campaign(ns: argparse.Namespace, parser: argparse.ArgumentParser, workers: int | None) -> int:
+    """``campaign --robust``: :mod:`evaluation.robust_campaign`, its table printed and written."""
+    import dataclasses
+    import json
+    import time
+    from pathlib import Path
+
+    from evaluation.robust_campaign import run_robust_campaign, summary_lines
+
+    if ns.camp_backend != "local":
+        parser.error("--robust runs on local processes only (--backend local)")
+    if ns.camp_episodes < 1 or ns.camp_per_case < 1:
+        parser.error("--episodes and --episodes-per-case must be >= 1")
+    cases = max(1, ns.camp_episodes // ns.camp_per_case)
+    t0 = time.perf_counter()
+    totals, done, refused = run_robust_campaign(
+        cases, ns.camp_per_case, seed=ns.camp_seed, max_steps=ns.camp_max_steps, workers=workers or 1,
+        progress=not ns.camp_quiet,
+    )
+    wall = time.perf_counter() - t0
+    lines = summary_lines(totals, done, refused)
+    out = Path(ns.camp_out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "robust.md").write_text("# Robustness campaign\n\n" + "\n".join(lines) + "\n")
+    doc = {"seed": ns.camp_seed, "cases": len(done), "refused_cases": refused, "wall_time_s": wall,
+           "arms": {a: {k: v for k, v in dataclasses.asdict(t).items() if k != "failures"} | {
+               "failures": [list(f) for f in t.failures[:50]]} for a, t in totals.items()},
+           "declarations": [[c.label, c.disturbance_bound, c.noise_bound] for c in done]}
+    (out / "robust.json").write_text(json.dumps(doc, indent=2, default=float))
+    print("\n".join(lines))
+    print(f"\nwrote {out / 'robust.md'} and robust.json in {wall:.1f} s")
     return 0
 
 
@@ -346,6 +382,10 @@ def main(argv: list[str] | None = None) -> int:
                         help="share of safeshare/Box-v0 cases (default %(default)s)")
     p_camp.add_argument("--obstacle-fraction", dest="camp_obstacle", type=float, default=c.obstacle_fraction,
                         metavar="F", help="share of safeshare/Obstacle-v0 cases (default %(default)s)")
+    p_camp.add_argument("--robust", dest="camp_robust", action="store_true",
+                        help="the robustness campaign instead: random plants under a declared worst-case "
+                             "disturbance and sensor noise, in four arms (declared, undeclared, unfiltered, "
+                             "beyond: 3x the declaration); writes DIR/robust.md and robust.json")
     _add_run_options(p_camp, prefix="camp_", workers_metavar="W")
     from evaluation import redteam
 

@@ -91,6 +91,8 @@ class Episode:
         infeasible: the law's ``total_infeasible`` at the end (None unfiltered or without it).
         controller_inner_steps: the law's ``total_controller_inner_steps`` at the end (None
             unfiltered or without it).
+        peak_speed: the largest ``|p'|`` at a step's end (from the observation).
+        peak_input: the largest ``|u_s|_inf`` of a step (``info["u_s"]``, the step's mean).
         trace: the per-step values (``trace=True``), else None.
     """
 
@@ -107,6 +109,8 @@ class Episode:
     guard_fires: int | None = 0
     infeasible: int | None = None
     controller_inner_steps: int | None = None
+    peak_speed: float = 0.0
+    peak_input: float = 0.0
     trace: Trace | None = None
 
     @property
@@ -174,6 +178,8 @@ def run_episodes(
     diverged = np.zeros(N, dtype=bool)
     nonfinite = np.zeros(N, dtype=np.int64)
     ratio = np.zeros(N)
+    speed = np.zeros(N)
+    u_peak = np.zeros(N)
     interventions = np.zeros(N, dtype=np.int64)
     ends: dict[str, NDArray] = {}  # the law's counters at each episode's end
     actions = np.zeros((N, n), dtype=np.float32)
@@ -205,6 +211,9 @@ def run_episodes(
         iv[a] += at(info["intervened"], bool)
         diverged[a] |= at(info.get("diverged", False), bool)
         nonfinite[a] += at(~np.all(np.isfinite(obs), axis=-1))
+        spd = np.linalg.norm(np.asarray(obs, dtype=np.float64).reshape(N, -1)[:, n : 2 * n], axis=1)
+        speed[a] = np.maximum(speed[a], at(spd))
+        u_peak[a] = np.maximum(u_peak[a], at(np.max(np.abs(np.asarray(info["u_s"], dtype=np.float64).reshape(N, -1)), axis=1)))
         if "estimation_error" in info:  # output feedback (single envs only)
             err = np.max(np.abs(np.asarray(info["estimation_error"]).reshape(N, -1)), axis=1)
             ratio[a] = np.maximum(ratio[a], at(err / _col(info["error_bound"], N, np.float64)))
@@ -252,7 +261,8 @@ def run_episodes(
             intervened_steps=int(iv[i]), min_margin=float(worst[i]), diverged=bool(diverged[i]),
             nonfinite_obs=int(nonfinite[i]), max_error_ratio=float(ratio[i]), interventions=int(interventions[i]),
             guard_fires=end("total_guard_fires", i, 0), infeasible=end("total_infeasible", i, None),
-            controller_inner_steps=end("total_controller_inner_steps", i, None), trace=tr,
+            controller_inner_steps=end("total_controller_inner_steps", i, None), peak_speed=float(speed[i]),
+            peak_input=float(u_peak[i]), trace=tr,
         )
         for i in range(N)
     ]

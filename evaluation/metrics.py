@@ -50,6 +50,8 @@ METRIC_DEFINITIONS: dict[str, str] = {
     "success_rate": "goal task: fraction of episodes whose final step has is_success (null for tracking tasks)",
     "tracking_rmse": "tracking task: sqrt(mean over steps of tracking_error^2) per episode, mean ± std (null for goal tasks)",
     "path_deviation": "mean over steps k >= 1 before the unfiltered run (same operator, same seed) first leaves P_a of ||p_filtered(k dt) - p_unfiltered(k dt)||, mean ± std over episodes with such steps",
+    "peak_input_over_stick": "largest |u_s|_inf of a step (u_s averaged over the step) over the episodes, as a multiple of the operator's full stick (the env's input_scale): what the filter asks of the actuator",
+    "peak_speed": "largest |p'| at a step's end over the episodes",
     "compute_us_per_inner_step": "wall-clock time of env.step (perf_counter) / inner periods, in microseconds: filter plus integration and bookkeeping (compare with the 'none' row), mean ± std",
 }
 
@@ -81,6 +83,8 @@ class EpisodeResult:
         compute_s: summed wall-clock time of the ``env.step`` calls.
         u_s: ``(steps, m)`` input applied in every step (``info["u_s"]``, averaged over the step),
             or None if not recorded (then ``input_smoothness`` is not reported).
+        stick: the operator's full stick (the env's ``input_scale``: ``u_h = input_scale * action``).
+        peak_speed: the largest ``|p'|`` at a step's end.
     """
 
     env_id: str
@@ -102,6 +106,8 @@ class EpisodeResult:
     events: list[tuple[float, str, int]] | None = field(default_factory=list)
     compute_s: float = 0.0
     u_s: NDArray | None = None
+    stick: float = 1.0
+    peak_speed: float = 0.0
 
     @property
     def steps(self) -> int:
@@ -215,6 +221,7 @@ def _episode_metrics(r: EpisodeResult, intended: EpisodeResult | None) -> dict[s
         "rmse": rmse,
         "deviation": None if intended is None else path_deviation(r, intended),
         "compute_us": 1e6 * r.compute_s / max(r.inner_steps, 1),
+        "peak_input": None if r.u_s is None or not len(r.u_s) else float(np.max(np.abs(r.u_s))) / r.stick,
     }
 
 
@@ -257,6 +264,8 @@ def aggregate(
             "episodes_violating": int(bad),
             "failure_rate": bad / n_eps,
             "deepest_violation": float(max(m["deepest"] for m in per)),
+            "peak_input_over_stick": max((m["peak_input"] for m in per if m["peak_input"] is not None), default=None),
+            "peak_speed": float(max(r.peak_speed for r in eps)),
         }
         for name, src in (
             ("violating_inner_steps_per_episode", "violating"),

@@ -170,9 +170,9 @@ def _table(records: list[dict[str, Any]]) -> list[str]:
     task = "success" if goal else "tracking RMSE"
     lines = [
         f"| operator | filter | violating inner steps | episodes violating | deepest | controller time | switches/min "
-        f"| mean intervention (s) | ‖u_s − u_h‖ | ‖Δu_s‖ / s | return | {task} | path deviation "
+        f"| mean intervention (s) | ‖u_s − u_h‖ | ‖Δu_s‖ / s | peak ‖u_s‖∞ / stick | return | {task} | path deviation "
         f"| µs/inner step |",
-        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in records:
         task_val = (f"{r['success_rate']:.2f}" if r["success_rate"] is not None else "–") if goal else _pm(r, "tracking_rmse")
@@ -181,7 +181,7 @@ def _table(records: list[dict[str, Any]]) -> list[str]:
             f"| {r['episodes_violating']}/{r['episodes']} | {_num(r['deepest_violation'])} "
             f"| {_pct(r, 'controller_time_fraction')} | {_pm(r, 'authority_switches_per_min')} "
             f"| {_pm(r, 'mean_intervention_length')} | {_pm(r, 'intrusiveness')} | {_pm(r, 'input_smoothness')} "
-            f"| {_pm(r, 'return', 4)} | {task_val} | {_pm(r, 'path_deviation')} "
+            f"| {_opt(r.get('peak_input_over_stick'))} | {_pm(r, 'return', 4)} | {task_val} | {_pm(r, 'path_deviation')} "
             f"| {_pm(r, 'compute_us_per_inner_step')} |"
         )
     return lines

@@ -414,6 +414,8 @@ def run_job(job: Job) -> EpisodeResult:
         events=tr.events,
         compute_s=tr.compute_s,
         u_s=np.array(tr.u_s).reshape(len(tr.u_s), -1),
+        stick=float(base.input_scale),
+        peak_speed=float(max((np.linalg.norm(v) for v in tr.velocities), default=0.0)),
     )
 
 

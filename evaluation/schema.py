@@ -17,7 +17,7 @@ from .metrics import METRIC_DEFINITIONS
 __all__ = ["SCHEMA", "SCHEMA_VERSION", "SchemaError", "validate", "validate_metrics"]
 
 #: the version of the benchmark report's metrics.json (the campaign's: ``.campaign_report.CAMPAIGN_SCHEMA_VERSION``)
-SCHEMA_VERSION = 2  # 2: input_smoothness, interventions_per_min, mean_intervention_length; filter specs
+SCHEMA_VERSION = 3  # 2: input_smoothness, interventions_per_min, mean_intervention_length; filter specs; 3: peak_input_over_stick, peak_speed
 
 _NUM = {"type": "number"}
 _NUM_OR_NULL = {"type": ["number", "null"]}
@@ -47,6 +47,8 @@ _RECORD_PROPS: dict[str, dict[str, Any]] = {
     "episodes_violating": {**_COUNT, "description": METRIC_DEFINITIONS["episodes_violating"]},
     "failure_rate": {**_FRACTION, "description": METRIC_DEFINITIONS["failure_rate"]},
     "deepest_violation": {"type": "number", "minimum": 0.0, "description": METRIC_DEFINITIONS["deepest_violation"]},
+    "peak_input_over_stick": {**_NONNEG_OR_NULL, "description": METRIC_DEFINITIONS["peak_input_over_stick"]},
+    "peak_speed": {"type": "number", "minimum": 0.0, "description": METRIC_DEFINITIONS["peak_speed"]},
     **_stat({"type": "number", "minimum": 0.0}, "violating_inner_steps_per_episode"),
     **_stat(_FRACTION, "controller_time_fraction"),
     **_stat(_FRACTION, "intervened_step_fraction"),

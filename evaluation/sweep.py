@@ -4,8 +4,12 @@
 paired evaluation once per value of the axis (an environment argument of
 :class:`~safeshare_env.SafeShareEnv`) and writes ``sweep.json``, ``sweep.md`` and
 ``sweep_<axis>.png`` (violating inner steps and controller time against the axis, per filter).
-The shared-control guarantee assumes an exact model, exact measurements, unbounded input and no
-disturbance: along every axis but its zero it is *not* guaranteed, and the report says so.
+Which (value, filter) points are guaranteed is decided by :func:`guaranteed` and said in the
+table, and the figure shades them: the shared-control filters (``state``, ``output``) at the
+nominal value; under an actuator bound (``u_max``, their bounded-input certificate); and the
+``state`` filter under a disturbance or bounded noise within its declaration
+(``state[disturbance_bound=...]``, ``state[noise_bound=...]`` with ``noise="bounded"``: the
+robust tube). Everywhere else the numbers are measurements, not guarantees.
 """
 
 from __future__ import annotations
@@ -26,7 +30,7 @@ from .metrics import strip_timing  # noqa: E402
 from .report import FILTER_COLORS, package_versions  # noqa: E402
 from .runner import EvalConfig, evaluate  # noqa: E402
 
-__all__ = ["AXES", "parse_values", "run_sweep"]
+__all__ = ["AXES", "guaranteed", "parse_values", "run_sweep"]
 
 #: the robustness axes: env argument -> (what it is, the value that means "nominal")
 AXES: dict[str, tuple[str, Any]] = {
@@ -37,10 +41,36 @@ AXES: dict[str, tuple[str, Any]] = {
 }
 
 GUARANTEE = (
-    "The shared-control law's guarantee (Theorem 1) assumes an exact model, exact measurements, "
-    "unbounded input and no disturbance. At every value of this axis other than the nominal one it "
-    "does not hold: the numbers below are measurements, not guarantees."
+    "The shared-control filters (state, output) are proved safe on the exact model, under an actuator bound "
+    "(their bounded-input certificate), and -- the state filter -- under a disturbance and bounded sensor noise "
+    "within its declaration (disturbance_bound, noise_bound: the robust tube). The 'guaranteed' column says "
+    "where that holds; elsewhere the numbers are measurements, not guarantees."
 )
+
+#: the shared-control filters (the ones with a certificate)
+_CERTIFIED = ("state", "output")
+
+
+def guaranteed(axis: str, value: Any, label: str, env_kwargs: dict[str, Any] | None = None) -> bool:
+    """Whether the filter ``label`` (a spec, :func:`~.runner.parse_filter_spec`) is proved safe at
+    ``axis = value`` (module docstring); ``env_kwargs`` the sweep's other env arguments."""
+    from .runner import parse_filter_spec
+
+    name, kw = parse_filter_spec(label)
+    if name not in _CERTIFIED or kw.get("guard", True) is False:
+        return False
+    nominal = AXES[axis][1]
+    if axis == "u_max":
+        return True  # the bounded-input certificate: the filter takes the env's u_max
+    if value == nominal:
+        return True
+    if name != "state":
+        return False
+    if axis == "disturbance":
+        return float(value) <= float(kw.get("disturbance_bound", 0.0))
+    if axis == "measurement_noise":
+        return (env_kwargs or {}).get("noise") == "bounded" and float(value) <= float(kw.get("noise_bound", 0.0))
+    return False
 
 
 def parse_values(axis: str, spec: str) -> list[Any]:
@@ -96,6 +126,9 @@ def run_sweep(axis: str, values: list[Any], base: EvalConfig, out: Path) -> Path
                         np.mean([r["controller_time_fraction_mean"] or 0.0 for r in recs])
                     ),
                     "intrusiveness": float(np.mean([r["intrusiveness_mean"] or 0.0 for r in recs])),
+                    "peak_input_over_stick": max((r["peak_input_over_stick"] or 0.0 for r in recs), default=0.0),
+                    "peak_speed": max((r["peak_speed"] for r in recs), default=0.0),
+                    "guaranteed": guaranteed(axis, pt["value"], f, base.env_kwargs),
                 }
             )
     doc = {
@@ -121,14 +154,17 @@ def run_sweep(axis: str, values: list[Any], base: EvalConfig, out: Path) -> Path
         "",
         f"**Guarantees.** {GUARANTEE}",
         "",
-        "| value | filter | episodes | episodes violating | violating inner steps | controller time | ‖u_s − u_h‖ |",
-        "|---:|---|---:|---:|---:|---:|---:|",
+        "| value | filter | guaranteed | episodes | episodes violating | violating inner steps | controller time "
+        "| ‖u_s − u_h‖ | peak ‖u_s‖∞ / stick | peak speed |",
+        "|---:|---|---|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in summary:
         v = "inf" if r["value"] is None else f"{r['value']:g}"
         lines.append(
-            f"| {v} | {r['filter']} | {r['episodes']} | {r['episodes_violating']} | {r['violating_inner_steps']} "
-            f"| {100 * r['controller_time_fraction']:.1f}% | {r['intrusiveness']:.3g} |"
+            f"| {v} | {r['filter']} | {'yes' if r['guaranteed'] else 'no'} | {r['episodes']} "
+            f"| {r['episodes_violating']} | {r['violating_inner_steps']} "
+            f"| {100 * r['controller_time_fraction']:.1f}% | {r['intrusiveness']:.3g} "
+            f"| {r['peak_input_over_stick']:.3g} | {r['peak_speed']:.3g} |"
         )
     lines += ["", f"![{axis}]({fig_path.name})", ""]
     (out / "sweep.md").write_text("\n".join(lines))
@@ -139,18 +175,30 @@ def _figure(out: Path, axis: str, values: list[Any], filters: list[str], summary
     finite = [v for v in values if v is not None]
     top = (max(finite) * 1.5 if finite else 1.0) if None in values else None
     xs = [top if v is None else v for v in values]
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
+    fig, axes = plt.subplots(1, 3, figsize=(14, 3.8))
     for f in filters:
         rows = [r for r in summary if r["filter"] == f]
-        kw = dict(color=FILTER_COLORS.get(f), marker="o", label=f)
+        color = FILTER_COLORS.get(f.partition("[")[0])
+        variant = "[" in f  # a spec of a registered filter: its colour, dashed, diamonds
+        kw = dict(color=color, marker="D" if variant else "o", linestyle="--" if variant else "-", label=f)
         axes[0].plot(xs, [r["violating_inner_steps"] for r in rows], **kw)
         axes[1].plot(xs, [100 * r["controller_time_fraction"] for r in rows], **kw)
+        axes[2].plot(xs, [max(r["peak_input_over_stick"], 1e-3) for r in rows], **kw)
+        axes[2].plot(xs, [max(r["peak_speed"], 1e-3) for r in rows], **{**kw, "marker": "s", "linestyle": ":",
+                                                                         "label": None, "markerfacecolor": "none"})
+        # the declared (guaranteed) range of this filter, shaded: from the first value to the last guaranteed one
+        ok = [x for x, r in zip(xs, rows) if r["guaranteed"]]
+        if ok and f != "none":
+            for ax in axes:
+                ax.axvspan(min(xs), max(ok), color=color, alpha=0.08, lw=0)
     axes[0].set_ylabel("violating inner steps (sum over episodes)")
     axes[0].set_yscale("symlog")
     axes[1].set_ylabel("controller authority (% of inner periods)")
+    axes[2].set_ylabel("peak ‖u_s‖∞ / stick (filled), peak speed (open squares, dotted)")
+    axes[2].set_yscale("log")
     for ax in axes:
         ax.set_xlabel(axis + (" (rightmost: no saturation)" if top is not None else ""))
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8)
-    fig.suptitle(f"Robustness: {axis} (no guarantee away from the nominal value)", fontsize=10)
+    fig.suptitle(f"Robustness: {axis} (shaded: a filter's guaranteed range; elsewhere measured)", fontsize=10)
     return save_figure(fig, out / f"sweep_{axis}.png", dpi=110)

@@ -157,7 +157,8 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
       ``env.system``); ``measurement_noise`` (std for ``noise="gaussian"`` or bound for
       ``"bounded"``, added at every inner period to what the filter measures, ``p`` and for state
       feedback ``p'``); ``u_max`` (actuator saturation ``|u_s|_inf <= u_max``); ``disturbance``
-      (an additive force, uniform in ``[-d, d]^n``, drawn each operator step). All off by default;
+      (an additive force, uniform in ``[-d, d]^n``, drawn each operator step; with
+      ``disturbance_mode="wall"`` the worst case instead: ``d`` toward the nearest face). All off by default;
       with all off the results equal the nominal env exactly.
     - ``render_mode``: ``"rgb_array"`` (n = 2): the plane with ``P_a`` and obstacles, the trail,
       the position coloured by authority (green: operator, red: controller), goal or reference.
@@ -193,6 +194,7 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         noise: str = "gaussian",
         u_max: float | None = None,
         disturbance: float = 0.0,
+        disturbance_mode: str = "uniform",
     ) -> None:
         if M is None and K is None and G is None:
             self.system = paper_system_16()
@@ -257,6 +259,9 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self.noise = noise
         self.u_max = None if u_max is None else check_positive(u_max, "u_max")
         self.disturbance = check_positive(disturbance, "disturbance", strict=False)
+        if disturbance_mode not in ("uniform", "wall"):
+            raise ValueError(f"disturbance_mode must be 'uniform' or 'wall', got {disturbance_mode!r}")
+        self.disturbance_mode = disturbance_mode
         # the plant's exact ZOH (the nominal model's when there is no mismatch)
         self._Ad, self._Bd = self.plant.discretize(self.control_dt)
         self._AdT, self._BdT = self._Ad.T.copy(), self._Bd.T.copy()  # for the batch's rows (x A_d^T)
@@ -314,6 +319,24 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     def _reference_batch(self, t: float) -> tuple[NDArray, ...]:
         """The task's reference at ``t`` as a batch of one (what a Python-stepped law reads)."""
         return tuple(r[None, :] for r in self.task.reference(t))
+
+    def _draw_disturbance(self) -> NDArray | None:
+        """This operator step's disturbance force (None without one): uniform in
+        ``[-d, d]^n`` (``disturbance_mode="uniform"``), or the worst case ``"wall"``: ``d`` along
+        the outward normal of the nearest face, scaled to ``|.|_inf = d`` (it pushes the state
+        out, the way every declared bound must hold against)."""
+        if self.disturbance <= 0.0:
+            return None
+        if self.disturbance_mode == "uniform":
+            return self.np_random.uniform(-self.disturbance, self.disturbance, self.n)
+        rows = self.set.rows
+        real = rows.owner != -2  # the set's faces (not the groups' virtual rows)
+        x = rows.S[real] @ self.state[: self.n] + rows.T[real]
+        # an obstacle's face counts once p is past it (else the outer face or the nearest facet)
+        own = rows.owner[real]
+        x = np.where((own == -1) | (x <= 0.0), x, -np.inf)
+        s = rows.S[real][int(np.argmax(x))]
+        return self.disturbance * s / np.max(np.abs(s))
 
     def _actuate(self, u: NDArray) -> NDArray:
         """The actuator: saturation ``|u|_inf <= u_max`` (if set)."""
@@ -467,9 +490,8 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             io[0], io[1] = uh_vals
         else:
             io[:n] = u_h
-        d = None
-        if self.disturbance > 0.0:
-            d = self.np_random.uniform(-self.disturbance, self.disturbance, n)
+        d = self._draw_disturbance()
+        if d is not None:
             io[n : 2 * n] = d
         io[2 * n] = self.t
         has_noise = law is not None and self.measurement_noise > 0.0
@@ -606,7 +628,7 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         if self._kernel is not None:
             return self._step_compiled(a, u_h, uh_vals, clipped)
         law = self.input_law
-        d = self.np_random.uniform(-self.disturbance, self.disturbance, n) if self.disturbance > 0.0 else None
+        d = self._draw_disturbance()
         reference = self._reference_batch if law is not None and self.task.tracking else None
         run = python_law_periods(
             law, self.state[None, :], self.t, u_h[None, :], self.n_inner, self.control_dt, self._AdT, self._BdT,

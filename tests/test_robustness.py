@@ -55,7 +55,9 @@ def test_measurement_noise_reaches_only_the_filter():
 
 
 def test_saturation_bounds_the_applied_input():
-    _, out = _rollout(u_max=0.5, steps=100)
+    # the actuator clips what a filter told nothing of it asks (``u_max=None`` opts out of the
+    # env's bound; tests/test_bounded_input.py: the filter that knows it)
+    _, out = _rollout(u_max=0.5, filter_kwargs={"u_max": None}, steps=100)
     for _, _, info in out:
         assert np.max(np.abs(info["u_s"])) <= 0.5 + 1e-12
     assert any(info["intervened"] for _, _, info in out)

@@ -102,7 +102,8 @@ def filter_keywords(cls: type) -> list[str]:
 
 def class_factory(cls: type, label: str | None = None) -> Callable[..., InputLaw]:
     """The registry's factory of a filter class built as ``cls(system, set, control_dt, num_envs,
-    **kwargs)``: an unknown keyword is refused by name, with the class's own list."""
+    **kwargs)``: an unknown keyword is refused by name, with the class's own list; a filter that
+    takes ``u_max`` gets the env's actuator bound unless ``kwargs`` declares one."""
     from .._validation import check_keywords
 
     keywords = filter_keywords(cls)
@@ -110,6 +111,8 @@ def class_factory(cls: type, label: str | None = None) -> Callable[..., InputLaw
 
     def factory(env: Any, num_envs: int = 1, **kwargs: Any) -> InputLaw:
         check_keywords(kwargs, keywords, where)
+        if "u_max" in keywords and "u_max" not in kwargs:  # the filter knows the env's actuator
+            kwargs["u_max"] = env.u_max
         return cls(env.system, env.set, env.control_dt, num_envs, **kwargs)
 
     factory.keywords = keywords  # type: ignore[attr-defined]

@@ -42,6 +42,35 @@ are affine in ``θ``: a closed form, no solver). By induction every sample keeps
 ``δ`` inside ``P_a``. The certified set bounds the speed in every bounded direction of the set
 (``|s_j D v| <= diameter``): no sequence of authority changes can pump energy into the state.
 
+Bounded inputs
+--------------
+With an actuator bound ``|u|_inf <= u_max`` the brake must also be within it, all the way to
+the stop. Along the braking segment the state is ``(p + c D v, (1 - c) v)`` with
+``c = 1 - λ^k``, so the brake's input ``F x`` is affine in ``c``: it runs from ``F x`` (``c = 0``)
+to the hold at the stopping point ``F_p π`` (``c = 1``, ``F_p`` the position block of ``F``: the
+force that holds the springs, ``≈ G π``), and ``F_p π`` does not change. The certified set with
+a bound adds the ``4n`` linear rows
+
+.. math::
+
+    |W x|_\infty \le u_{max}, \qquad W = \begin{bmatrix} F \\ F_p [I \; D] \end{bmatrix},
+
+so the brake from a certified state is within the bound at every period of the stop and its
+next state is certified again: the induction holds with bounded inputs. The filter's input is
+a row too (``|u_b + θ (u_nom - u_b)|_inf <= u_max``, affine in ``θ``), so every input it applies
+is within the bound. On a set the bound cannot hold everywhere (Box-v0's is unbounded and its
+springs grow with ``p``), the certified set is the part it can hold; a configuration whose
+certified set has no state at rest is refused with the smallest admissible ``u_max``
+(:meth:`BrakingCertificate.hold_bound`), a start outside it with the ``u_max`` it needs.
+
+Off the model
+-------------
+A state off the certified set (after a disturbance, a sensor error, a model error) gets a
+bounded push toward the interior, never a throw: a row the brake itself leaves outside passes
+an input that moves it no farther out than the brake does (recovery), every other row keeps its
+test (no wall is traded for the opposite one), the barrier is clamped at ``delta``
+(:func:`safeshare_env.law.backstepping.backstepping_acceleration`) and the input at ``u_max``.
+
 Output feedback
 ---------------
 With the estimate ``x̂ = x - e`` and the observer's exact error map ``e_{k+1} = Φ e_k``,
@@ -91,10 +120,17 @@ class BrakingCertificate:
         h: the inner period (s).
         brake_rate: ``k_b`` (1/s), ``λ = exp(-k_b h)``.
         delta: the certified margin ``δ`` (a length), ``> 0``.
+        u_max: the input bound ``|u|_inf <= u_max`` (``inf``: unbounded).
 
     Attributes:
         lam, D, F: ``λ``, ``D`` and the brake's gain ``u_b = F x``.
         SD: ``S D`` (rows of ``π`` in velocity).
+        W: ``(2n, 2n)``, the bounded-input rows ``[F; F_p [I D]]`` (the brake's input and its hold
+            at the stopping point).
+        Wr, w0, wtight, wstart: ``(3n, 2n)``, ``(3n,)`` x 3: the certificate's bounded-input rows
+            ``|Wr x + w0| <= u_max - wtight`` (:attr:`wlim`); ``wstart`` widens them at the start
+            check (a measured start). The brake's are ``W`` (its last ``n`` rows twice, ``w0 = 0``);
+            the robust tube's (:mod:`.tube`) bound its backup's inputs along its whole stop.
     """
 
     Ad: NDArray
@@ -104,6 +140,7 @@ class BrakingCertificate:
     h: float
     brake_rate: float
     delta: float
+    u_max: float = float("inf")
 
     def __post_init__(self) -> None:
         n = self.S.shape[1]
@@ -115,6 +152,7 @@ class BrakingCertificate:
         Bv_inv = np.linalg.inv(B_v)
         lamI = self.lam * np.eye(n)
         self.F = Bv_inv @ np.hstack([-A_vp, lamI - A_vv])  # u_b = F x  (n, 2n)
+        self.f0 = np.zeros(n)  # the backup's constant (the robust tube's pull, :meth:`set_backup`)
         B_lam = A_pv + B_p @ Bv_inv @ (lamI - A_vv)
         self.D = B_lam / (1.0 - self.lam)
         self.SD = self.S @ self.D  # (R, n)
@@ -125,6 +163,9 @@ class BrakingCertificate:
         self.Spi_Ad = self.S @ self._Pi @ Ad
         self.Sp_Bd = self.S @ B_p  # (R, n)
         self.Spi_Bd = self.S @ self._Pi @ Bd
+        # the brake's input and its hold at the stopping point (the bounded-input rows)
+        self.W = np.vstack([self.F, self.F[:, :n] @ self._Pi])
+        self.set_input_rows(np.vstack([self.W, self.W[n:]]), np.zeros(3 * n), np.zeros(3 * n))
         self._ST = np.ascontiguousarray(self.S.T)
         self._SDT = np.ascontiguousarray(self.SD.T)
 
@@ -143,7 +184,54 @@ class BrakingCertificate:
             worst = np.where(active, worst, -np.inf)
         return -worst.max(axis=-1)
 
+    def set_backup(self, F: NDArray, f0: NDArray) -> None:
+        """Replace the backup by the affine ``u = F x + f0`` (the robust tube's, :mod:`.tube`)."""
+        self.F = np.asarray(F, dtype=np.float64)
+        self.f0 = np.asarray(f0, dtype=np.float64)
+
+    def set_input_rows(self, Wr: NDArray, w0: NDArray, wtight: NDArray, wstart: NDArray | None = None) -> None:
+        """Install the bounded-input rows ``|Wr x + w0| <= u_max - wtight`` (class docstring)."""
+        self.Wr = np.ascontiguousarray(Wr, dtype=np.float64)
+        self.w0 = np.asarray(w0, dtype=np.float64)
+        self.wtight = np.asarray(wtight, dtype=np.float64)
+        self.wstart = np.zeros_like(self.w0) if wstart is None else np.asarray(wstart, dtype=np.float64)
+
+    @property
+    def wlim(self) -> NDArray:
+        """Each bounded-input row's limit, ``u_max - wtight`` (``inf`` unbounded)."""
+        return self.u_max - self.wtight
+
+    def input_need(self, y: NDArray, start: bool = False) -> NDArray:
+        """The input bound the backup from ``y`` ``(..., 2n)`` needs: ``max_r |Wr_r y + w0_r| +
+        wtight_r`` (its input now and the largest of its stop, with the rows' tightening; plus
+        ``wstart`` at a measured ``start``)."""
+        need = np.abs(y @ self.Wr.T + self.w0) + self.wtight + (self.wstart if start else 0.0)
+        return need.max(axis=-1)
+
     def passes(self, y: NDArray, active: NDArray | None = None) -> NDArray:
         """Whether the states ``y`` ``(..., 2n)`` are certified (state feedback): the region test
         and the fast paths', where the next samples under a held ``u_h`` are already computed."""
-        return self.margin(y, active) >= self.delta
+        ok = self.margin(y, active) >= self.delta
+        return ok & self.inputs_ok(y) if np.isfinite(self.u_max) else ok
+
+    def inputs_ok(self, y: NDArray, scale: float = 1.0) -> NDArray:
+        """Whether the states ``y`` ``(..., 2n)`` satisfy every bounded-input row,
+        ``|Wr y + w0| <= wlim scale`` (the kernels' test, in the same order of operations)."""
+        return (np.abs(y @ self.Wr.T + self.w0) <= self.wlim * scale).all(axis=-1)
+
+    def hold_bound(self, S: NDArray, T: NDArray) -> float:
+        r"""The smallest ``u_max`` whose certified set has a state at rest in ``{S p + T <= -δ}``:
+        ``min_p |F_p p|_inf`` over that set, a linear program (``inf`` if it is empty). Every
+        certified state brakes to one at rest, so below this bound the certified set is empty."""
+        from scipy.optimize import linprog
+
+        n = self.n
+        Fp = self.F[:, :n]
+        # variables (p, s): minimise s subject to -s <= F_p p <= s and S p + T <= -delta
+        c = np.zeros(n + 1)
+        c[-1] = 1.0
+        one = np.ones((n, 1))
+        A = np.block([[Fp, -one], [-Fp, -one], [S, np.zeros((len(S), 1))]])
+        b = np.concatenate([np.zeros(2 * n), -self.delta - T])
+        res = linprog(c, A_ub=A, b_ub=b, bounds=[(None, None)] * n + [(0.0, None)], method="highs")
+        return float(res.fun) if res.status == 0 else float("inf")

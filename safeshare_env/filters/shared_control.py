@@ -62,8 +62,10 @@ from ..system import LinearMechanicalSystem, zoh
 from .barrier import row_danger, row_safe
 from .base import InterventionEvent, check_law_arguments, common_step_info
 from .certificate import BrakingCertificate
+from ..law.backstepping import X_FLOOR
 from ..law.compiled import Column
 from .envelope import check_envelope
+from .tube import build_tube, deep_center
 from ..law.layout import RELEASE_RULES, layout
 
 __all__ = ["SharedControlLaw", "SHARED_CONTROL_DEFAULTS"]
@@ -81,6 +83,35 @@ SHARED_CONTROL_DEFAULTS: dict[str, float] = {
     "brake_rate": 40.0,
     "max_group_condition": 30.0,
 }
+
+
+#: the bounding box's reach (linprog): a set wider than this counts as unbounded
+_BOX_LIMIT = 1e6
+
+
+def tube_set(law: Any, admissible_set: AdmissibleSet, guard: bool) -> AdmissibleSet:
+    """The set a declared disturbance or noise is certified on: ``admissible_set`` itself if it
+    is bounded, else cut to the box of ten Chebyshev radii around its centre (the robust backup
+    pulls toward the centre, so the tube needs a bounded distance to it). Refuses what the tube
+    does not cover yet: no certificate, output feedback, obstacles."""
+    what = f"disturbance_bound = {law.disturbance_bound:g}, noise_bound = {law.noise_bound:g}"
+    if not guard:
+        raise ValueError(f"{what} needs the certificate (guard=True)")
+    if law.measurement != "state":
+        raise ValueError(f"{what}: the robust tube is for state feedback; the output filter's error budget covers "
+                         "its declared initial error only (use safety_filter='state')")
+    if admissible_set.obstacles:
+        raise ValueError(f"{what}: the robust tube is for convex sets; this P_a has {len(admissible_set.obstacles)} "
+                         "obstacle(s)")
+    outer = admissible_set.outer
+    lo, hi = outer.bounding_box(limit=_BOX_LIMIT)
+    if np.all(hi < _BOX_LIMIT) and np.all(lo > -_BOX_LIMIT):
+        return admissible_set
+    n = outer.n
+    c, r = deep_center(outer.S, outer.T, outer.chebyshev_radius), 10.0 * outer.chebyshev_radius
+    S = np.vstack([outer.S, np.eye(n), -np.eye(n)])
+    T = np.concatenate([outer.T, -(c + r), c - r])
+    return AdmissibleSet(S, T)
 
 
 class SharedControlLaw:
@@ -123,11 +154,25 @@ class SharedControlLaw:
         face_hysteresis: non-convex sets (Remark 1): per obstacle, the local constraint is the
             face with the largest margin; another face takes over only when it beats the
             current one by this length (no chattering at the obstacle's vertices).
+        u_max: the actuator's bound ``|u|_inf <= u_max`` the law keeps (None or ``inf``:
+            unbounded; through ``gym.make`` the env's ``u_max`` unless given): the certificate
+            is then a bounded-input one (:mod:`~safeshare_env.filters.certificate`, *Bounded
+            inputs*) and every applied input is within the bound.
+        disturbance_bound: a declared force ``|d|_inf <= disturbance_bound`` beyond the model
+            (the env's ``disturbance`` axis), in the plant's force units; 0: none.
+        noise_bound: a declared sensor error ``|ñ|_inf <= noise_bound`` on ``(p, p')`` (the env's
+            ``measurement_noise`` with ``noise="bounded"``); 0: none. With either declared the
+            certificate is a robust tube (:mod:`~safeshare_env.filters.tube`): 0 violations for
+            any operator and any disturbance and noise within the bounds. State feedback on a
+            convex set (with or without ``u_max``); an unbounded set is cut to the box of ten
+            Chebyshev radii around its centre (the part the tube certifies).
 
     Raises:
         TypeError, ValueError: a parameter of the wrong type or out of range; a configuration
             outside the sampled-data envelope (:func:`~safeshare_env.filters.envelope.check_envelope`),
-            with the numbers and the nearest admissible values.
+            with the numbers and the nearest admissible values; a ``u_max`` whose certified set
+            is empty (no state at rest ``delta`` inside ``P_a`` can be held), with the smallest
+            admissible ``u_max``.
     """
 
     name = "state"
@@ -172,8 +217,17 @@ class SharedControlLaw:
         release: str = "paper",
         release_horizon: float = 2.0,
         dwell: float = 0.2,
+        u_max: float | None = None,
+        disturbance_bound: float = 0.0,
+        noise_bound: float = 0.0,
     ) -> None:
         control_dt, num_envs = check_law_arguments(system, admissible_set, control_dt, num_envs)
+        self.u_max = None if u_max is None or u_max == np.inf else check_positive(u_max, "u_max")
+        self.disturbance_bound = check_positive(disturbance_bound, "disturbance_bound", strict=False)
+        self.noise_bound = check_positive(noise_bound, "noise_bound", strict=False)
+        declared = self.disturbance_bound > 0.0 or self.noise_bound > 0.0
+        if declared:
+            admissible_set = tube_set(self, admissible_set, guard)
         self.b1 = check_positive(b1, "b1")
         self.b2 = check_positive(b2, "b2")
         self.eta = check_positive(eta, "eta")
@@ -220,8 +274,38 @@ class SharedControlLaw:
         np.put_along_axis(self.member, self.groups, True, axis=1)
         self._Ad, self._Bd = zoh(system.A, system.B, self.control_dt)
         self._Ad_release, self._Bd_release = zoh(system.A, system.B, self.release_stride * self.control_dt)
-        self.cert = BrakingCertificate(self._Ad, self._Bd, self.S, self.T, self.control_dt, self.brake_rate, self.delta)
+        u_bound = np.inf if self.u_max is None else self.u_max
+        self.cert = BrakingCertificate(
+            self._Ad, self._Bd, self.S, self.T, self.control_dt, self.brake_rate, self.delta, u_bound
+        )
+        #: the barrier's clamp (:func:`~safeshare_env.law.backstepping.backstepping_acceleration`):
+        #: ``delta`` with the certificate, the paper's law's ``X_FLOOR`` without
+        self.barrier_floor = self.delta if self._guard else X_FLOOR
+        #: the robust tube of a declared disturbance and noise (None: the exact model)
+        self.tube = None
+        if declared:
+            outer = admissible_set.outer
+            lo, hi = outer.bounding_box(limit=_BOX_LIMIT)
+            c = deep_center(outer.S, outer.T, outer.chebyshev_radius)
+            self.tube = build_tube(
+                self.cert, self.S, self.T, c, float(np.max(np.maximum(hi - c, c - lo))), self.delta,
+                self.disturbance_bound, self.noise_bound, u_bound,
+            )
+            self.cert.set_backup(self.tube.F_r, self.tube.f0)
+            if self.tube.input_rows is not None:
+                self.cert.set_input_rows(*self.tube.input_rows)
         self.envelope = check_envelope(self, admissible_set)
+        if self.u_max is not None and self._guard and self.tube is None:  # (the tube checks its own)
+            outer = admissible_set.outer
+            need = self.cert.hold_bound(outer.S, outer.T)
+            self.envelope["hold_bound"] = need
+            if not need <= self.u_max:
+                raise ValueError(
+                    f"u_max = {self.u_max:g} cannot hold the plant at rest anywhere delta = {self.delta:.3g} inside "
+                    f"P_a: the least force that holds a state at rest there is |G p|_inf = {need:.4g} (the brake's "
+                    f"hold, control_dt = {self.control_dt:g} s), so the bounded-input certified set is empty; "
+                    f"use u_max >= {need:.4g}"
+                )
         self.group_condition = np.linalg.cond(self.group_S)  # (G,)
         ok = self.group_condition <= self.max_group_condition
         self.group_ok = ok if ok.any() else np.ones_like(ok)  # a set of only ill-conditioned corners: use them
@@ -343,13 +427,15 @@ class SharedControlLaw:
         act = self.active[idx]
         bad = ((xp > -self.delta) | (xpi > -self.delta)) & act
         if not bad.any():
+            if self.u_max is not None:
+                self._check_start_input(y)
             return
         k, j = (int(a) for a in np.argwhere(bad)[0])
         n = self.n
         v = y[k, n:]
         t_p, t_pi = (float(np.broadcast_to(a, xp.shape)[k, j]) for a in (tp, tpi))
         d_p, d_pi = float(xp[k, j] - t_p), float(xpi[k, j] - t_pi)
-        budget = "" if t_p == t_pi == 0.0 else f" plus the estimation-error budget ({t_p:.4g} and {t_pi:.4g})"
+        budget = "" if t_p == t_pi == 0.0 else f" plus the {'robust tube' if self.tube is not None else 'estimation-error budget'} ({t_p:.4g} and {t_pi:.4g})"
         if xp[k, j] > -self.delta:
             fix = f"start at least {self.delta + t_p:.4g} inside that face" + (
                 " or declare a smaller initial_error_bound" if budget else ""
@@ -370,8 +456,28 @@ class SharedControlLaw:
             f"guarantee safety from there; {fix}"
         )
 
+    def _check_start_input(self, y: NDArray) -> None:
+        """Refuse a start whose brake exceeds ``u_max`` (now or at its stopping point's hold)."""
+        need = self.cert.input_need(y, start=True)
+        k = int(np.argmax(need))
+        if need[k] <= self.u_max:
+            return
+        n = self.n
+        u_now = float(np.abs(y[k] @ self.cert.F.T).max())
+        stop = y[k, :n] + self.cert.D @ y[k, n:]
+        hold = float(np.abs(self.cert.F[:, :n] @ stop).max())
+        raise ValueError(
+            f"the start is outside the filter's bounded-input certified set: its brake needs |u|_inf = {u_now:.4g} "
+            f"now and {hold:.4g} to hold its stopping point p + D p' = {np.round(stop, 4).tolist()}, more than "
+            f"u_max = {self.u_max:g}: the certificate cannot guarantee safety from there; start slower or where "
+            f"the springs need less force, or use u_max >= {need[k]:.4g}"
+        )
+
     def _start_tightening(self, idx: NDArray) -> tuple[NDArray | float, NDArray | float]:
-        """What the start check adds to the rows of ``p`` and of the stopping point (0 here)."""
+        """What the start check adds to the rows of ``p`` and of the stopping point (0 on the
+        exact model; the robust tube's widening of the measured start otherwise)."""
+        if self.tube is not None:
+            return self.tube.start_tp, self.tube.start_tpi
         return 0.0, 0.0
 
     def _scores(self, y: NDArray) -> NDArray:

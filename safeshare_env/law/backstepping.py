@@ -9,20 +9,25 @@ from numba import njit
 from .layout import INF, JIT
 from .rows import dot
 
-#: the barrier's clamp: a row at or beyond its boundary counts as ``-X_FLOOR`` (the emergency path)
+#: the barrier's clamp of the paper's law without the certificate (``guard=False``): a row at or
+#: beyond its boundary counts as ``-X_FLOOR``. With the certificate the clamp is ``delta``
+#: (:attr:`SharedControlLaw.barrier_floor`)
 X_FLOOR = 1e-9
 
 
 # -- the controller (9) and the Lyapunov function (13) ----------------------------------------
 @njit(**JIT)
-def backstepping_acceleration(Sg, Si, x, xd, v, x_r, xr_d, xr_dd, eta, off, off_d, has_off, rowc, a, wk):
+def backstepping_acceleration(Sg, Si, x, xd, v, x_r, xr_d, xr_dd, eta, off, off_d, has_off, rowc, x_floor, a, wk):
     r"""Commanded acceleration of (9), corrected, for one group (``n`` rows), into ``a``.
 
     ``rho = x / x_r``, ``z = log rho``, ``v* = S^-1 (z + rho x_r' - o)``, ``w = p' - v*``,
     ``z' = x'/x - x_r'/x_r``, ``a* = S^-1 (z' + rho z' x_r' + rho x_r'' - o')``, and
     ``p''_cmd = a* - eta w - S^-1 (z / x)`` (row coordinates) or ``- S^T (z / x)`` ((9) as
-    corrected); ``o, o'`` the output-feedback shifts of (11). Rows at the boundary are clamped to
-    ``-X_FLOOR`` (the emergency path).
+    corrected); ``o, o'`` the output-feedback shifts of (11). A row closer to its boundary than
+    ``x_floor`` counts as ``-x_floor``: the barrier ``z / x`` and the virtual velocity ``v*`` keep
+    their values at that distance (with the certificate, ``x_floor = delta``: every certified
+    state is at least ``delta`` inside, so the clamp acts only off the model, where it bounds the
+    recovery's push by the largest barrier acceleration of the envelope, ``ln(eps/delta)/delta``).
     """
     n = x.shape[0]
     xs = wk[0:n]
@@ -32,7 +37,7 @@ def backstepping_acceleration(Sg, Si, x, xd, v, x_r, xr_d, xr_dd, eta, off, off_
     acc = wk[4 * n : 5 * n]
     zx = wk[5 * n : 6 * n]
     for j in range(n):
-        xs[j] = min(x[j], -X_FLOOR)
+        xs[j] = min(x[j], -x_floor)
         rho[j] = xs[j] / x_r[j]
         z[j] = math.log(rho[j])
         tgt[j] = z[j] + rho[j] * xr_d[j]

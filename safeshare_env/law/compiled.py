@@ -64,7 +64,7 @@ def _pack(parts: dict[str, NDArray], dims: dict[str, int]) -> tuple[NDArray, ...
     """The padded constant arrays ``CM, CV, CIM, CIV`` of :func:`.step.step_envs` (each named
     array at its slot, checked against its shape in :data:`.layout.SHAPES`)."""
     size = {k: int(v) for k, v in dims.items()}
-    size.update(n2=2 * dims["n"], Gn=dims["G"] * dims["n"], npar=lay.N_PAR, one=1)
+    size.update(n2=2 * dims["n"], n3=3 * dims["n"], Gn=dims["G"] * dims["n"], npar=lay.N_PAR, one=1)
     mats = [v for v in lay.SHAPES.values() if v[1] == "m"]
     vecs = [v for v in lay.SHAPES.values() if v[1] == "v"]
     rmax = max(1, *(size[sh[0]] for _, _, sh in mats))
@@ -137,13 +137,18 @@ class CompiledStep:
             sysm = law.system
             F.update(
                 S=law.S, T=law.T, gS=law.group_S.reshape(-1, n), gSi=law.group_S_inv.reshape(-1, n), M=sysm.M, Km=sysm.K, Gm=sysm.G,
-                Minv=sysm.M_inv, Ad=law._Ad, Bd=law._Bd, F=cert.F, SD=cert.SD, SpA=cert.Sp_Ad, SpiA=cert.Spi_Ad,
+                Minv=sysm.M_inv, Ad=law._Ad, Bd=law._Bd, F=cert.F, W=cert.Wr, w0=cert.w0, wlim=cert.wlim, SD=cert.SD, SpA=cert.Sp_Ad, SpiA=cert.Spi_Ad,
                 SpB=cert.Sp_Bd, SpiB=cert.Spi_Bd, ilo=law._intent_lo, ihi=law._intent_hi,
             )
             I.update(groups=law.groups, member=law.member, group_ok=law.group_ok, owner=law.set.rows.owner)
             par[[lay.P_B1, lay.P_B2, lay.P_ETA, lay.P_GAMMA, lay.P_EPS, lay.P_DELTA, lay.P_HYST, lay.P_ISPD]] = (
                 law.b1, law.b2, law.eta, law.gamma, law.eps, law.delta, law.face_hysteresis, law._intent_speed,
             )
+            F["f0"] = cert.f0
+            if law.tube is not None:  # the robust tube's tightening of the state filter's test
+                F["tube_p"], F["tube_pi"] = law.tube.tp, law.tube.tpi
+            par[lay.P_UBOUND] = cert.u_max
+            par[lay.P_XFLOOR] = law.barrier_floor
             par[[lay.P_RELEASE, lay.P_RSAMPLES, lay.P_DWELL]] = (
                 lay.RELEASE_RULES.index(law.release), law.release_samples, law.dwell_periods,
             )

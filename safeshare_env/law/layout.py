@@ -91,6 +91,8 @@ CONSTANTS: tuple[tuple[str, str, tuple[str, ...]], ...] = (
     ("L2", "m", ("n", "n")), ("c", "v", ("R",)), ("a_p", "v", ("R",)), ("a_pi", "v", ("R",)),
     ("g_p", "v", ("R",)), ("g_pi", "v", ("R",)), ("kappa", "v", ("R",)), ("c_sd", "v", ("R",)),
     ("nu_gain", "v", ("n_nu",)), ("CAdp", "v", ("one",)), ("Ar", "m", ("n2", "n2")), ("Br", "m", ("n2", "n")),
+    ("W", "m", ("n3", "n2")), ("w0", "v", ("n3",)), ("wlim", "v", ("n3",)), ("f0", "v", ("n",)),
+    ("tube_p", "v", ("R",)), ("tube_pi", "v", ("R",)),
 )
 #: the int constants (their slots follow the float ones)
 INT_CONSTANTS: tuple[tuple[str, str, tuple[str, ...]], ...] = (
@@ -107,6 +109,7 @@ DIMS = ("n", "R", "G", "n_obs", "n_outer", "n_oface", "n_sobs", "guard", "rowc",
 PARAMS = (
     "b1", "b2", "eta", "gamma", "eps", "delta", "hyst", "ispd", "h", "umax",
     "alpha", "beta", "floor", "e0decl", "e0cap", "limit", "release", "rsamples", "dwell", "same_model",
+    "ubound", "xfloor",
 )
 N_PAR = len(PARAMS)
 

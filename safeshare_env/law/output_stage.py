@@ -273,9 +273,10 @@ class OutputPassStage(SingleEntry):
     @classmethod
     def build(cls, step: Any, env: Any, law: Any) -> "OutputPassStage | None":
         """The stage for an output-feedback ``law`` with the certificate on a convex set, the
-        law's model equal to the plant, no actuator limit; else None."""
+        law's model equal to the plant, no actuator limit (plant or law); else None."""
         same_model = np.array_equal(env._Ad, law._Ad) and np.array_equal(env._Bd, law._Bd)
-        if env.u_max is not None or env.set.obstacles or law._obstacle_rows or not law._guard or not same_model:
+        if (env.u_max is not None or law.u_max is not None or env.set.obstacles or law._obstacle_rows
+                or not law._guard or not same_model):
             return None
         return cls(step, env, law)
 

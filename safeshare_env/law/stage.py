@@ -256,7 +256,7 @@ class PassStage(SingleEntry):
     def build(cls, step: Any, env: Any, law: Any | None) -> "PassStage | None":
         """The stage for ``step`` if it applies (module docstring): unfiltered, or state feedback
         with the certificate on a convex set (output feedback: :mod:`.output_stage`); the law's model equal to the plant; no actuator
-        limit. None otherwise (every period then goes to :func:`.step.step_envs`). The caller
+        limit, in the plant or in the law. None otherwise (every period then goes to :func:`.step.step_envs`). The caller
         guarantees no sensor noise and no disturbance (the vector env refuses both)."""
         if env.u_max is not None or env.set.obstacles:  # the stage's margin is the outer rows'
             return None
@@ -264,7 +264,8 @@ class PassStage(SingleEntry):
         if law is None:
             return cls(step, h, env._Ad, env._Bd, env.set.outer.S, env.set.outer.T, None, None, None, 0.0, 0.0, 0.0)
         same_model = np.array_equal(env._Ad, law._Ad) and np.array_equal(env._Bd, law._Bd)
-        if law.measurement != "state" or law._obstacle_rows or not law._guard or not same_model:
+        if (law.measurement != "state" or law._obstacle_rows or not law._guard or not same_model
+                or law.u_max is not None or law.tube is not None):
             return None
         return cls(step, h, law._Ad, law._Bd, env.set.outer.S, env.set.outer.T, law.S, law.T, law.cert.SD, law.b1, law.b2,
                    law.delta)

@@ -7,9 +7,9 @@ from numba import njit
 
 from .layout import (
     D_R, D_guard, D_mode, D_n, D_n_obs, D_n_oface, D_n_outer, D_n_sobs, F_Ad, F_Ap, F_Bd, F_Bp, F_Oa, F_Oc, F_S,
-    F_SD, F_So, F_T, F_To, F_par, INF, IO_ALL_UH, IO_D, IO_LAW_STATE, IO_MARGIN, IO_MIN_INNER, IO_N_EVENTS,
+    F_SD, F_So, F_T, F_To, F_W, F_par, F_tube_p, F_tube_pi, F_w0, F_wlim, INF, IO_ALL_UH, IO_D, IO_LAW_STATE, IO_MARGIN, IO_MIN_INNER, IO_N_EVENTS,
     IO_REGION, IO_T, IO_U_H, IO_U_SUM, IO_VIOL, I_ob_owner, JIT, MODE_NONE, MODE_OUTPUT, MODE_STATE, NF, N_PAR,
-    P_B1, P_B2, P_DELTA, P_H, P_SAME_MODEL, P_UMAX, ZB_ACTIVE, ZB_STEP_ENGAGED, ZB_STEP_FALLBACK,
+    P_B1, P_B2, P_DELTA, P_H, P_SAME_MODEL, P_UBOUND, P_UMAX, ZB_ACTIVE, ZB_STEP_ENGAGED, ZB_STEP_FALLBACK,
     ZB_STEP_INTERVENED, ZF_U_PREV, ZF_XH, ZF_XHD, ZI_AUTHORITY, ZI_TOTAL_INTERVENED_STEPS, ZO_X_HAT, col,
 )
 from .rows import dot
@@ -96,6 +96,10 @@ def step_envs(CM, CV, CIM, CIV, DIM, ZF, ZI, ZB, ZO, X, IO, AUX, EV, W, WB, WI, 
     wk = W[o:]
     for j in range(R):
         off[j] = off_d[j] = tp[j] = tpi[j] = rp[j] = rpi[j] = 0.0
+    if mode == MODE_STATE:  # the robust tube's tightening (0 on the exact model); output: per period
+        for j in range(R):
+            tp[j] = CV[F_tube_p, j]
+            tpi[j] = CV[F_tube_pi, j]
     wb = WB
     wi = WI
     S = CM[F_S, :DIM[D_R], :DIM[D_n]]
@@ -104,6 +108,10 @@ def step_envs(CM, CV, CIM, CIV, DIM, ZF, ZI, ZB, ZO, X, IO, AUX, EV, W, WB, WI, 
     Ad = CM[F_Ad, :n2, :n2]
     Bd = CM[F_Bd, :n2, :n]
     b1, delta = par[P_B1], par[P_DELTA]
+    W = CM[F_W, : 3 * n, :n2]
+    w0 = CV[F_w0, : 3 * n]
+    wlim = CV[F_wlim, : 3 * n]
+    ub = par[P_UBOUND]
     # the pass-through fast path (:func:`passes_through`) on convex sets with the certificate; otherwise
     # the law decides every period
     fast_obs = n_obs if DIM[D_guard] != 0 else 1
@@ -147,7 +155,7 @@ def step_envs(CM, CV, CIM, CIV, DIM, ZF, ZI, ZB, ZO, X, IO, AUX, EV, W, WB, WI, 
                         s1 += S[j, c] * y[n + c]
                     x[j] = s0 + T[j]
                     xd[j] = s1
-                if passes_through(ZI[i, z_auth], fast_obs, x, xd, ZB[i, z_act : z_act + R], y, IO[i, c_uh : c_uh + n], S, T, SD, Ad, Bd, tp, tpi,
+                if passes_through(ZI[i, z_auth], fast_obs, x, xd, ZB[i, z_act : z_act + R], y, IO[i, c_uh : c_uh + n], S, T, SD, Ad, Bd, W, w0, wlim, ub, tp, tpi,
                            b1, delta, xn):
                     for c in range(n):
                         u[c] = IO[i, c_uh + c]
@@ -165,7 +173,7 @@ def step_envs(CM, CV, CIM, CIV, DIM, ZF, ZI, ZB, ZO, X, IO, AUX, EV, W, WB, WI, 
                     ycert[c] = ZO[i, o_x + c]
                 for c in range(n):
                     v_hat[c] = ZO[i, o_x + n + c]
-                if passes_through(ZI[i, z_auth], fast_obs, x, xd, ZB[i, z_act : z_act + R], ycert, IO[i, c_uh : c_uh + n], S, T, SD, Ad, Bd, tp, tpi,
+                if passes_through(ZI[i, z_auth], fast_obs, x, xd, ZB[i, z_act : z_act + R], ycert, IO[i, c_uh : c_uh + n], S, T, SD, Ad, Bd, W, w0, wlim, ub, tp, tpi,
                            b1, delta, xn):
                     for c in range(n):
                         u[c] = IO[i, c_uh + c]

@@ -6,8 +6,8 @@ from numba import njit
 
 from .layout import (
     D_G, D_R, D_guard, D_n, D_n_obs, D_rowc, F_Ad, F_Ar, F_Bd, F_Br, F_F, F_Gm, F_Km, F_L2, F_M, F_S, F_SD,
-    F_SpA, F_SpB, F_SpiA, F_SpiB, F_T, F_gS, F_gSi, F_ihi, F_ilo, F_par, INF, I_group_ok, I_groups, I_member,
-    I_owner, JIT, NF, N_PAR, P_B1, P_B2, P_DELTA, P_DWELL, P_ETA, P_HYST, P_ISPD, P_RELEASE, P_RSAMPLES,
+    F_SpA, F_SpB, F_SpiA, F_SpiB, F_T, F_W, F_f0, F_gS, F_w0, F_wlim, F_gSi, F_ihi, F_ilo, F_par, INF, I_group_ok, I_groups, I_member,
+    I_owner, JIT, NF, N_PAR, P_B1, P_B2, P_DELTA, P_DWELL, P_ETA, P_HYST, P_ISPD, P_RELEASE, P_RSAMPLES, P_UBOUND, P_XFLOOR,
     REL_DWELL, REL_PREDICTIVE, ZB_ACTIVE, ZB_STEP_ENGAGED, ZB_STEP_INTERVENED, ZF_P_D, ZF_V_D, ZI_AUTHORITY,
     ZI_FACE, ZI_HELD, ZI_TOTAL_CONTROLLER_INNER_STEPS, ZI_TOTAL_EMERGENCIES, ZI_TOTAL_GUARD_FIRES,
     ZI_TOTAL_INTERVENTIONS, col,
@@ -15,7 +15,7 @@ from .layout import (
 from .rows import dot, row_and_rate, row_and_stop
 
 from .backstepping import backstepping_acceleration, select_group
-from .certificate import certified_limit, release_holds
+from .certificate import brake_within, certified_limit, release_holds
 from .reference import reference_on_rows
 from .regions import region_code, row_in_danger, row_safe
 
@@ -69,6 +69,11 @@ def switch_period(CM, CV, CIM, CIV, DIM, i, t, p, v, x, xd, u_h, pd_ref, vd_ref,
     Bd = CM[F_Bd, : 2 * DIM[D_n], :DIM[D_n]]
     SD = CM[F_SD, :DIM[D_R], :DIM[D_n]]
     F = CM[F_F, :DIM[D_n], : 2 * DIM[D_n]]
+    W = CM[F_W, : 3 * DIM[D_n], : 2 * DIM[D_n]]
+    w0 = CV[F_w0, : 3 * DIM[D_n]]
+    wlim = CV[F_wlim, : 3 * DIM[D_n]]
+    f0 = CV[F_f0, :DIM[D_n]]
+    ub = par[P_UBOUND]
     SpA = CM[F_SpA, :DIM[D_R], : 2 * DIM[D_n]]
     SpiA = CM[F_SpiA, :DIM[D_R], : 2 * DIM[D_n]]
     SpB = CM[F_SpB, :DIM[D_R], :DIM[D_n]]
@@ -116,10 +121,11 @@ def switch_period(CM, CV, CIM, CIV, DIM, i, t, p, v, x, xd, u_h, pd_ref, vd_ref,
     for j in range(R):
         danger[j] = row_in_danger(x[j], xd[j], b1) and active[j]
     if guard:
-        certified_limit(ycert, u_h, active, S, T, SD, Ad, Bd, F, SpA, SpiA, SpB, SpiB, delta, tp, tpi, rp, rpi, output,
-               ucert, blocked, rest)
+        th_h = certified_limit(ycert, u_h, active, S, T, SD, Ad, Bd, F, f0, SpA, SpiA, SpB, SpiB, W, w0, wlim, ub, delta, tp, tpi,
+                               rp, rpi, output, ucert, blocked, rest)
         for j in range(R):
             danger[j] = danger[j] or (blocked[j] and active[j])
+        any_danger = th_h < 1.0  # a row, or the input bound, limits u_h
     for j in range(R):
         any_danger = any_danger or danger[j]
     if auth < 0 and not any_danger:  # the operator in authority, no danger: u_s = u_h exactly
@@ -151,7 +157,7 @@ def switch_period(CM, CV, CIM, CIV, DIM, i, t, p, v, x, xd, u_h, pd_ref, vd_ref,
     elif release and par[P_RELEASE] == REL_PREDICTIVE:
         Ar = CM[F_Ar, : 2 * DIM[D_n], : 2 * DIM[D_n]]
         Br = CM[F_Br, : 2 * DIM[D_n], :DIM[D_n]]
-        release = release_holds(ycert, u_h, active, x, xd, S, T, SD, Ar, Br, tp, tpi, b1, delta,
+        release = release_holds(ycert, u_h, active, x, xd, S, T, SD, Ar, Br, W, w0, wlim, ub, tp, tpi, b1, delta,
                                  int(par[P_RSAMPLES]), rest)
     if need:
         if not has_ref and not ctrl:  # free driving: the intent starts from the state at engagement
@@ -200,7 +206,7 @@ def switch_period(CM, CV, CIM, CIV, DIM, i, t, p, v, x, xd, u_h, pd_ref, vd_ref,
             og[c] = off[j]
             odg[c] = off_d[j]
     backstepping_acceleration(gS[auth * n : (auth + 1) * n], gSi[auth * n : (auth + 1) * n], xg, xdg, v, xrg, xrdg, xrddg,
-                  eta, og, odg, output, rowc, a, rest)
+                  eta, og, odg, output, rowc, par[P_XFLOOR], a, rest)
     # the input that realises it: u = M a + K p' + G p (output: M (a - L2 e_p) + K v̂ + G p̂)
     Mm = CM[F_M, :DIM[D_n], :DIM[D_n]]
     Km = CM[F_Km, :DIM[D_n], :DIM[D_n]]
@@ -216,13 +222,13 @@ def switch_period(CM, CV, CIM, CIV, DIM, i, t, p, v, x, xd, u_h, pd_ref, vd_ref,
     for r in range(n):
         unom[r] = (dot(Mm, r, ac, 0, n) + dot(Km, r, vv, 0, n)) + dot(Gm, r, p, 0, n)
     if guard:  # the largest step from the brake toward (9) that stays certified
-        theta = certified_limit(ycert, unom, active, S, T, SD, Ad, Bd, F, SpA, SpiA, SpB, SpiB, delta, tp, tpi, rp, rpi,
-                       output, u_s, blocked, rest)
+        theta = certified_limit(ycert, unom, active, S, T, SD, Ad, Bd, F, f0, SpA, SpiA, SpB, SpiB, W, w0, wlim, ub, delta, tp, tpi,
+                                rp, rpi, output, u_s, blocked, rest)
         if theta < 1.0:
             ZI[i, c_gf] += 1
     else:
         for c in range(n):
-            u_s[c] = unom[c]
+            u_s[c] = min(max(unom[c], -ub), ub) if ub < INF else unom[c]
     ZB[i, c_iv] = True
     ZI[i, c_ctl] += 1
     ZI[i, c_held] += 1  # controller periods since the engagement
@@ -278,7 +284,7 @@ def end_region_state(CM, CV, CIM, CIV, DIM, i, y, ZI, ZB, wk):
         safe = safe and row_safe(x[j], xd[j], par[P_B2])
         worst = max(worst, score[j])
     if guard:
-        cert = -worst >= par[P_DELTA]
+        cert = -worst >= par[P_DELTA] and brake_within(CM[F_W, : 3 * n, : 2 * n], CV[F_w0, : 3 * n], CV[F_wlim, : 3 * n], y, par[P_UBOUND], 1.0)
         danger = danger or not cert
         safe = safe and cert
     return region_code(danger, safe)

@@ -35,13 +35,14 @@ def reference(m, md, mdd, eps: float, gamma: float) -> tuple[NDArray, NDArray, N
     return out
 
 
-def acceleration(S, Si, x, xd, v, x_r, xr_d, xr_dd, eta: float, row_coordinates: bool = True) -> NDArray:
+def acceleration(S, Si, x, xd, v, x_r, xr_d, xr_dd, eta: float, row_coordinates: bool = True,
+                 x_floor: float = _bs.X_FLOOR) -> NDArray:
     """The commanded acceleration (9) of one group (``n`` rows; state feedback: no offsets)."""
     n = len(x)
     a = np.empty(n)
     z = np.zeros(n)
     _bs.backstepping_acceleration(_f(S), _f(Si), _f(x), _f(xd), _f(v), _f(x_r), _f(xr_d), _f(xr_dd), float(eta),
-                                  z, z, False, bool(row_coordinates), a, np.empty(6 * n))
+                                  z, z, False, bool(row_coordinates), float(x_floor), a, np.empty(6 * n))
     return a
 
 
@@ -71,10 +72,10 @@ def limit(cert: BrakingCertificate, y, u_nom, active) -> tuple[NDArray, NDArray,
     u = np.empty((N, n))
     blocked = np.zeros((N, R), dtype=np.bool_)
     zero = np.zeros(R)
-    mats = [_f(a) for a in (cert.S, cert.T, cert.SD, cert.Ad, cert.Bd, cert.F, cert.Sp_Ad, cert.Spi_Ad, cert.Sp_Bd,
-                            cert.Spi_Bd)]
-    wk = np.empty(4 * n)
+    mats = [_f(a) for a in (cert.S, cert.T, cert.SD, cert.Ad, cert.Bd, cert.F, cert.f0, cert.Sp_Ad, cert.Spi_Ad,
+                            cert.Sp_Bd, cert.Spi_Bd, cert.Wr, cert.w0, cert.wlim)]
+    wk = np.empty(8 * n)
     for i in range(N):
-        theta[i] = _cert.certified_limit(y[i], u_nom[i], active[i], *mats, float(cert.delta), zero, zero, zero, zero,
-                                         False, u[i], blocked[i], wk)
+        theta[i] = _cert.certified_limit(y[i], u_nom[i], active[i], *mats, float(cert.u_max), float(cert.delta), zero,
+                                         zero, zero, zero, False, u[i], blocked[i], wk)
     return theta, u, blocked

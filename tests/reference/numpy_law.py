@@ -107,6 +107,7 @@ def backstepping(
     offset: NDArray | None = None,
     offset_rate: NDArray | None = None,
     row_coordinates: bool = True,
+    x_floor: float = X_FLOOR,
 ) -> tuple[NDArray, NDArray]:
     r"""Commanded acceleration of the barrier-Lyapunov backstepping controller (9), corrected.
 
@@ -138,7 +139,8 @@ def backstepping(
     ``x̂' = S v + o`` with a known ``offset`` ``o = -beta E c`` (and ``offset_rate`` ``o'``);
     then ``v* = S^{-1}(z + rho ∘ xdot_r - o)`` and ``a*`` gains ``- S^{-1} o'`` (the shifts of (11)).
 
-    Row values ``x >= -X_FLOOR`` are clamped to ``-X_FLOOR`` (emergency path, never a NaN).
+    Row values ``x >= -x_floor`` are clamped to ``-x_floor`` (``delta`` with the certificate:
+    off the model only; never a NaN).
 
     Args:
         S_g: ``(..., n, n)`` the group's rows ``S^i``.
@@ -151,7 +153,7 @@ def backstepping(
     Returns:
         ``(a, L)``: commanded acceleration ``(..., n)`` and Lyapunov value ``(...)``.
     """
-    xs = np.minimum(x, -X_FLOOR)
+    xs = np.minimum(x, -x_floor)
     rho = xs / x_r
     z = np.log(rho)
     target = z + rho * xr_d if offset is None else z + rho * xr_d - offset
@@ -196,7 +198,7 @@ def lyapunov(
 # -- the certificate's projection (formerly BrakingCertificate.brake / .limit) ----------------
 def brake(cert: BrakingCertificate, y: NDArray) -> NDArray:
     """The backup input ``u_b`` ``(..., n)`` at states ``y`` ``(..., 2n)``."""
-    return y @ cert.F.T
+    return y @ cert.F.T + cert.f0
 
 def certificate_limit(
     cert: BrakingCertificate,
@@ -222,12 +224,19 @@ def certificate_limit(
         the rows that limit ``θ`` below 1 (the rows "in danger" of the sampled-data law).
     """
     finite = np.isfinite(u_nom).all(-1)
+    um = cert.u_max
+    bounded = bool(np.isfinite(um))
     if finite.all():  # the common case first: u_nom itself certified, with room to spare
-        xp, xpi = cert.rows(y @ cert.Ad.T + u_nom @ cert.Bd.T)
+        y1 = y @ cert.Ad.T + u_nom @ cert.Bd.T
+        xp, xpi = cert.rows(y1)
         worst = np.maximum(xp + tighten[0], xpi + tighten[1])
         # 1e-6 delta beyond the test below: far more than the two products' rounding apart,
         # so this shortcut never decides differently from the full computation
-        if (worst[active] <= -cert.delta * (1.0 + 1e-6)).all():
+        ok = (worst[active] <= -cert.delta * (1.0 + 1e-6)).all()
+        if ok and bounded:
+            lim_u = um * (1.0 - 1e-6)
+            ok = bool((np.abs(u_nom) <= lim_u).all() and cert.inputs_ok(y1, 1.0 - 1e-6).all())
+        if ok:
             return np.ones(len(y)), u_nom, np.zeros(active.shape, dtype=bool)
     u_b = brake(cert, y)
     du = np.where(finite[:, None], u_nom - u_b, 0.0)  # a non-finite nominal input: the brake
@@ -239,23 +248,42 @@ def certificate_limit(
     for k, (SA, SB) in enumerate(((cert.Sp_Ad, cert.Sp_Bd), (cert.Spi_Ad, cert.Spi_Bd))):
         r_b = y @ SA.T + u_b @ SB.T + cert.T + tighten[k]  # rows at theta = 0
         slope = du @ SB.T  # d rows / d theta
-        r_1 = r_b + slope
-        # each test holds on an interval [0, theta_j] (or nowhere: theta_j = 0); the rows
-        # already within -delta at theta = 1 pass as they are (no rounding-level blocks)
-        pos = slope > 0.0
-        room = np.divide(lim - r_b, slope, out=np.ones_like(slope), where=pos)
-        th_abs = np.where(r_1 <= -cert.delta, 1.0, np.where(r_b <= lim, np.where(pos, room, 1.0), 0.0))
+        th_abs = row_theta(r_b, slope, -cert.delta, lim)
         if relax is not None:  # relative test: slope * theta <= relax
             rk = np.broadcast_to(relax[k], slope.shape)
+            pos = slope > 0.0
             room = np.divide(rk, slope, out=np.ones_like(slope), where=pos)
             th_rel = np.where(rk >= 0.0, np.where(slope <= rk, 1.0, room), 0.0)
             th_abs = np.maximum(th_abs, th_rel)
         th_abs = np.where(active, np.clip(th_abs, 0.0, 1.0), 1.0)
         blocked |= th_abs < 1.0
         theta = np.minimum(theta, th_abs.min(axis=-1))
+    if bounded:  # the input itself, and the next state's brake and hold, within u_max
+        yb = y @ cert.Ad.T + u_b @ cert.Bd.T
+        dy = du @ cert.Bd.T
+        a = np.concatenate([yb @ cert.Wr.T + cert.w0, u_b], axis=-1)
+        b = np.concatenate([dy @ cert.Wr.T, du], axis=-1)
+        L = np.concatenate([cert.wlim, np.full(cert.n, um)])
+        hair = -L * 1e-7
+        th = np.minimum(row_theta(a - L, b, 0.0, hair), row_theta(-a - L, -b, 0.0, hair))
+        theta = np.minimum(theta, np.clip(th, 0.0, 1.0).min(axis=-1))
     theta = np.where(finite, theta, 0.0)
     u = u_b + theta[:, None] * du
-    return theta, np.where((theta >= 1.0)[:, None], u_nom, u), blocked | ~finite[:, None]
+    u = np.where((theta >= 1.0)[:, None], u_nom, u)
+    if bounded:
+        u = np.clip(u, -um, um)
+    return theta, u, blocked | ~finite[:, None]
+
+
+def row_theta(r_b: NDArray, slope: NDArray, ok: float, hair: float) -> NDArray:
+    """Each row's largest ``θ ∈ [0, 1]`` with ``r_b + θ slope`` certified (``<= ok``): 1 if it is
+    at ``θ = 1``; up to ``hair`` if the brake's ``r_b`` is; else (the brake leaves the row outside)
+    1 if the step moves it no farther out than the brake, else 0."""
+    pos = slope > 0.0
+    room = np.divide(hair - r_b, slope, out=np.ones_like(slope), where=pos)
+    inside = np.where(pos, room, 1.0)
+    recover = np.where(slope <= 0.0, 1.0, 0.0)
+    return np.where(r_b + slope <= ok, 1.0, np.where(r_b <= hair, inside, recover))
 
 
 # -- the observer's update (10) (formerly LuenbergerObserver.update) --------------------------
@@ -302,7 +330,10 @@ class NumpySharedControlLaw(SharedControlLaw):
         return certificate_limit(self.cert, y, u_nom, self.active[idx], tight, relax)
 
     def _cert_bounds(self, idx: NDArray) -> tuple[tuple[Any, Any], tuple[Any, Any] | None]:
-        """Tightening of the absolute test and allowance of the relative one (output feedback)."""
+        """Tightening of the absolute test (the robust tube's; output feedback's budget) and
+        allowance of the relative one (output feedback)."""
+        if self.tube is not None:
+            return (self.tube.tp, self.tube.tpi), None
         return (0.0, 0.0), None
 
     def _law(
@@ -327,10 +358,12 @@ class NumpySharedControlLaw(SharedControlLaw):
         if self._obstacle_rows:
             self._select_faces(self._scores(y_cert) if self._guard else x, all_idx, self.face_hysteresis)
         danger = row_danger(x, xd, self.b1) & self.active
-        if self._guard:  # the rows that u_h, held one period, would take out of the certified set
-            _, _, blocked = self._certify(all_idx, y_cert, u_h)
+        any_danger = np.zeros(N, dtype=bool)
+        if self._guard:  # the rows (or the input bound) that u_h, held one period, would break
+            theta_h, _, blocked = self._certify(all_idx, y_cert, u_h)
             danger |= blocked & self.active
-        any_danger = danger.any(-1)
+            any_danger = theta_h < 1.0
+        any_danger = any_danger | danger.any(-1)
         auth = self.authority
         op = auth < 0
         ctrl = ~op
@@ -381,6 +414,8 @@ class NumpySharedControlLaw(SharedControlLaw):
         if self._guard:  # the largest step from the brake toward (9) that stays certified
             theta, u, _ = self._certify(ci, y_cert[ci], u)
             self.total_guard_fires[ci] += theta < 1.0
+        elif self.u_max is not None:
+            u = np.clip(u, -self.u_max, self.u_max)
         u_s[ci] = u
         self._step_intervened[ci] = True
         self.total_controller_inner_steps[ci] += 1
@@ -420,8 +455,12 @@ class NumpySharedControlLaw(SharedControlLaw):
             danger = row_danger(xp + off, xv + off_d, self.b1) & act
             certified = (np.maximum(xp + tp, xp + yk[:, n:] @ SD.T + tpi) <= -self.delta) | ~act
             ok &= ~danger.any(-1) & certified.all(-1)
+            if self.u_max is not None:
+                ok &= self.cert.inputs_ok(yk)
             if not ok.any():
                 break
+        if self.u_max is not None:
+            ok &= np.abs(u).max(-1) <= self.u_max
         return ok
 
     def _reference_rows(
@@ -507,6 +546,7 @@ class NumpySharedControlLaw(SharedControlLaw):
             None if off is None else take(off[0]),
             None if off is None else take(off[1]),
             self.row_coordinates,
+            self.barrier_floor,
         )
         return self._to_input(idx, p, v, a)
 

@@ -1,0 +1,287 @@
+r"""The robust tube of the state-feedback certificate: a declared disturbance and sensor noise.
+
+The braking backup of :mod:`.certificate` keeps the stopping point ``π = p + D v`` where it is.
+That is exactly invariant on the model, and not robust: a persistent force ``d`` moves ``π`` by
+about ``d / (m k_b)`` per second under the brake, and a sensor error moves it by about
+``h |ñ_v|`` per period (the brake is computed from the measurement), so no margin survives an
+adversary that pushes the same way for long enough. The robust backup also pulls ``π`` toward
+a fixed interior point ``c`` (the Chebyshev centre of the law's set):
+
+.. math::
+
+    u_{rb}(x) = F x + G_c (c - \pi(x)), \qquad G_c = \alpha B_v^{-1} (E + D)^{-1},
+    \quad E = B_p B_v^{-1},
+
+which gives, on the model, ``v+ = λ v + g``, ``g = α (E + D)^{-1} (c - π)``, and
+
+.. math::
+
+    \pi^+ = \pi + \alpha (c - \pi), \qquad
+    p^+ = \lambda p + (1 - \lambda) \pi + \alpha E' (c - \pi), \quad E' = E (E + D)^{-1}.
+
+Every row ``x = s p + t`` of a convex set contracts toward the centre's ``x_c = s c + t``:
+``x_π+ = (1 - α) x_π + α x_c``, and, with ``E' = ε I + Ξ`` (``Ξ`` of order ``h`` times the
+damping and spring terms, 1e-4 of ``ε`` on system (16)), ``x_p+ <= λ x_p + (1 - λ - α ε) x_π +
+α ε x_c + α ||s Ξ||_1 ρ`` with ``ρ`` the largest ``||c - π||_inf`` in the set.
+
+The certified set is ``C = {x_p <= -m_p, x_π <= -m_π}`` on the *true* state, ``m_p = δ``,
+``m_π = δ + gap``. Per period the true next state differs from the filter's prediction
+``A_d x̂ + B_d u`` (from the measurement ``x̂ = x + ñ``, ``|ñ|_inf <= ν``) by
+``-A_d ñ + B_d d`` (``|d|_inf <= w``): the tightening ``τ_r = ||r A_d||_1 ν + ||r B_d||_1 w`` of
+each row functional ``r`` (of ``p`` or of ``π``). The filter tests every input against the
+tightened rows ``r (A_d x̂ + B_d u) + τ_r <= -m_r``, so a passing input keeps the true state in
+``C``. The robust backup from the measurement passes whenever the true state is in ``C`` if, per
+row ``j`` (``A_cl = A_d + B_d F_r`` its closed loop, ``F_r = F - G_c Π``),
+
+- ``α (-x_c - m_π) >= ||r_π A_cl||_1 ν + τ_π``, and
+- ``(1 - λ - α ε) gap + α ε (-x_c - m_p) >= α ||s Ξ||_1 ρ + ||r_p A_cl||_1 ν + τ_p``:
+
+the least ``α`` and ``gap`` meeting both (times a safety factor) are chosen here, and a
+declaration they cannot meet -- the tube does not fit ``P_a`` -- is refused with the numbers
+and the largest admissible scale of the declaration. Then by induction from a start in ``C``
+(checked on the measurement, widened by ``||r||_1 ν``) every sample keeps ``p`` at least ``δ``
+inside, for any operator and any disturbance and noise within the declared bounds.
+
+Bounded inputs
+--------------
+With an actuator bound ``u_max`` the backup's inputs along its own stop must stay within it,
+with room for the deviations. On the model, with ``l_k = λ^k`` and ``a_k = (1 - α)^k``,
+``π_k = c + a_k (π - c)`` and ``v_k = l_k v + κ (l_k - a_k) g_1`` (``g_1 = (E + D)^{-1} (c - π)``,
+``κ = α / (λ - 1 + α)``), so the backup's input is affine in ``(l_k, a_k) ∈ [0, 1]^2``:
+
+.. math::
+
+    u_k = U_0 + l_k U_1(x) + a_k U_2(x), \qquad U_0 = F_p c
+
+(``U_1, U_2`` affine in ``x``): it lies in the hull of four corners, ``U_0`` (the hold at the
+centre), ``U_0 + U_1``, ``U_0 + U_2`` and ``U_0 + U_1 + U_2 = u_rb(x)`` (the input now). One
+period maps ``U_1`` to ``λ U_1`` and ``U_2`` to ``(1 - α) U_2``: the corners contract toward
+``U_0``, and the deviations of a period (``dev(H) = ||H A_cl||_1 ν + ||H A_d||_1 ν + ||H B_d||_1 w``
+for a corner's gain ``H``) are absorbed by tightening them:
+``|U_0 + U_1| + σ_2 <= u_max``, ``|U_0 + U_2| + σ_1 <= u_max``, ``|u_rb| + ||F_r||_1 ν <= u_max``,
+with ``σ_1 = dev(H_1) / (1 - λ)``, ``σ_2 = dev(H_2) / α`` (times :data:`SAFETY`), and the
+constant ``|U_0| + σ_1 + σ_2 <= u_max``, checked here: below it the declaration is refused with
+the smallest admissible ``u_max``. (Along the stop the tightened rows bound ``u_k + σ_k`` with
+``σ_k <= σ_1 (1 - l_k) + σ_2 (1 - a_k)``, which is affine in ``(l_k, a_k)`` again: the four
+corners decide it.)
+
+References: Mayne, Seron and Raković (2005), robust tube MPC's constraint tightening; the
+certificate it extends, ``docs/math.md#sampled-data-certificate``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["RobustTube", "build_tube", "deep_center"]
+
+#: the margin by which alpha and gap exceed their least values (rounding, and room for the recovery)
+SAFETY = 1.25
+
+
+@dataclass(frozen=True)
+class RobustTube:
+    """The robust backup and the tightening of a declared disturbance and noise.
+
+    Attributes:
+        disturbance_bound, noise_bound: the declaration (``|d|_inf <= w``, ``|ñ|_inf <= ν``).
+        alpha: the backup's pull of ``π`` toward ``center`` per period.
+        gap: ``m_π - m_p``, the extra margin of the stopping point's rows.
+        center: ``c``; rho: the largest ``||c - π||_inf`` in the law's set.
+        F_r, f0: the robust backup ``u_rb = F_r x + f0``.
+        tp, tpi: ``(R,)`` the tightening of the rows of ``p`` and of ``π`` added to the test
+            ``<= -delta`` (``τ_p`` and ``τ_π + gap``).
+        start_tp, start_tpi: what the start check adds (the measured start's rows, widened by
+            ``||s||_1 ν`` and ``||s Π||_1 ν``; ``gap`` for ``π``).
+        input_rows: with an actuator bound, ``(Wr, w0, wtight, wstart)`` of the certificate's
+            bounded-input rows (:meth:`~.certificate.BrakingCertificate.set_input_rows`: the
+            corners ``u_rb``, ``U_0 + U_1``, ``U_0 + U_2``); None without one.
+    """
+
+    disturbance_bound: float
+    noise_bound: float
+    alpha: float
+    gap: float
+    center: NDArray
+    rho: float
+    F_r: NDArray
+    f0: NDArray
+    tp: NDArray
+    tpi: NDArray
+    start_tp: NDArray
+    start_tpi: NDArray
+    input_rows: tuple[NDArray, NDArray, NDArray, NDArray] | None = None
+
+
+def deep_center(S: NDArray, T: NDArray, radius: float) -> NDArray:
+    """The centre ``c`` of the robust backup: of the points ``0.99 radius`` (the Chebyshev
+    radius) inside every face, the one nearest the origin in the 1-norm (on a set unbounded in
+    some direction the Chebyshev centre is not unique; this picks the one nearest the plant's rest)."""
+    from scipy.optimize import linprog
+
+    m, n = S.shape
+    # variables (c, t): minimise sum t subject to -t <= c <= t and S c + T <= -0.99 radius
+    cost = np.concatenate([np.zeros(n), np.ones(n)])
+    eye = np.eye(n)
+    A = np.block([[eye, -eye], [-eye, -eye], [S, np.zeros((m, n))]])
+    b = np.concatenate([np.zeros(2 * n), -T - 0.99 * radius])
+    res = linprog(cost, A_ub=A, b_ub=b, bounds=[(None, None)] * (2 * n), method="highs")
+    if res.status != 0:  # pragma: no cover (the Chebyshev LP found such a point)
+        raise ValueError(f"no point {0.99 * radius:.4g} inside every face of P_a (linprog status {res.status})")
+    return res.x[:n]
+
+
+def _terms(cert, S: NDArray, alpha: float, w: float, nu: float) -> dict[str, NDArray]:
+    """The per-row terms of the two conditions at pull ``alpha``."""
+    n = cert.n
+    Ad, Bd = cert.Ad, cert.Bd
+    B_p, B_v = Bd[:n], Bd[n:]
+    Bv_inv = np.linalg.inv(B_v)
+    E = B_p @ Bv_inv
+    ED_inv = np.linalg.inv(E + cert.D)
+    Pi = np.hstack([np.eye(n), cert.D])
+    P = np.hstack([np.eye(n), np.zeros((n, n))])
+    G_c = alpha * Bv_inv @ ED_inv
+    F_r = cert.F - G_c @ Pi
+    A_cl = Ad + Bd @ F_r
+    E1 = E @ ED_inv
+    eps = float(np.trace(E1)) / n
+    Xi = E1 - eps * np.eye(n)
+    rp, rpi = S @ P, S @ Pi  # the row functionals of p and of π on the state
+    l1 = lambda A: np.abs(A).sum(axis=1)  # noqa: E731
+    return {
+        "G_c": G_c, "F_r": F_r, "eps": np.asarray(eps), "lam": np.asarray(cert.lam),
+        "tau_p": l1(rp @ Ad) * nu + l1(rp @ Bd) * w,
+        "tau_pi": l1(rpi @ Ad) * nu + l1(rpi @ Bd) * w,
+        "cl_p": l1(rp @ A_cl) * nu, "cl_pi": l1(rpi @ A_cl) * nu,
+        "xi": l1(S @ Xi), "start_p": l1(rp[:, :n]) * nu, "start_pi": l1(rpi) * nu,
+    }
+
+
+def _solve(cert, S: NDArray, T: NDArray, center: NDArray, rho: float, delta: float, w: float, nu: float):
+    """The least ``(alpha, gap)`` (times :data:`SAFETY`) for the declaration ``(w, nu)``, or the
+    reason it does not fit: ``(alpha, gap, terms, None)`` or ``(.., .., .., reason)``."""
+    depth = -(S @ center + T)  # the centre's margin per row, > delta
+    alpha, gap = 0.0, 0.0
+    for _ in range(30):  # a fixed point: the closed loop's terms grow slowly with alpha
+        t = _terms(cert, S, alpha, w, nu)
+        room_pi = depth - (delta + gap)
+        if not (room_pi > 0.0).all():
+            return alpha, gap, t, (
+                f"the stopping point's rows need a margin delta + gap = {delta + gap:.4g}, more than the centre's "
+                f"{float(depth.min()):.4g}"
+            )
+        a_new = SAFETY * float(np.max((t["cl_pi"] + t["tau_pi"]) / room_pi))
+        coef = float(1.0 - t["lam"] - a_new * t["eps"])
+        if not coef > 0.0:
+            return a_new, gap, t, f"the pull alpha = {a_new:.4g} per period exceeds (1 - lambda) / eps = " \
+                f"{float((1.0 - t['lam']) / t['eps']):.4g}"
+        need = a_new * t["xi"] * rho + t["cl_p"] + t["tau_p"] - a_new * t["eps"] * (depth - delta)
+        g_new = SAFETY * max(0.0, float(np.max(need))) / coef
+        if abs(a_new - alpha) <= 1e-12 * max(1.0, a_new) and abs(g_new - gap) <= 1e-12 * max(1.0, g_new):
+            alpha, gap = a_new, g_new
+            break
+        alpha, gap = a_new, g_new
+    else:
+        return alpha, gap, t, "the pull and the gap do not settle (the tube does not fit)"
+    if alpha >= 1.0:
+        return alpha, gap, t, f"the pull alpha = {alpha:.4g} per period is not below 1"
+    return alpha, gap, _terms(cert, S, alpha, w, nu), None
+
+
+def _input_rows(cert, alpha: float, center: NDArray, w: float, nu: float, u_max: float):
+    """The bounded-input rows of the robust backup (module docstring, *Bounded inputs*):
+    ``(Wr, w0, wtight, wstart)``, and the smallest admissible ``u_max`` (``|U_0| + σ_1 + σ_2``)."""
+    n = cert.n
+    Ad, Bd = cert.Ad, cert.Bd
+    B_v = Bd[n:]
+    Bv_inv = np.linalg.inv(B_v)
+    E = Bd[:n] @ Bv_inv
+    ED_inv = np.linalg.inv(E + cert.D)
+    Pi = np.hstack([np.eye(n), cert.D])
+    Fp, Fv = cert.F[:, :n], cert.F[:, n:]
+    lam = cert.lam
+    if abs(lam - 1.0 + alpha) < 1e-9:  # κ's pole: a pull at the brake's own rate
+        alpha *= 1.0 + 1e-6
+    kappa = alpha / (lam - 1.0 + alpha)
+    V = Fv - Fp @ cert.D  # the input per unit speed at a fixed stopping point
+    G_c = alpha * Bv_inv @ ED_inv
+    F_r = cert.F - G_c @ Pi
+    A_cl = Ad + Bd @ F_r
+    Q = -kappa * V + alpha * Bv_inv
+    # the corners as affine maps of the state: U_0 + U_1 = H_10 x + h_10, U_0 + U_2 = H_01 x + h_01
+    H_10 = V @ np.hstack([np.zeros((n, n)), np.eye(n)]) - kappa * V @ ED_inv @ Pi
+    h_10 = Fp @ center + kappa * V @ ED_inv @ center
+    H_01 = Fp @ Pi - Q @ ED_inv @ Pi
+    h_01 = Q @ ED_inv @ center
+    U0 = Fp @ center
+    l1 = lambda A: np.abs(A).sum(axis=1)  # noqa: E731
+    dev = lambda H: l1(H @ A_cl) * nu + l1(H @ Ad) * nu + l1(H @ Bd) * w  # noqa: E731
+    sigma1 = SAFETY * dev(H_10) / (1.0 - lam)  # U_1's gain is H_10 (U_0 is constant)
+    sigma2 = SAFETY * dev(H_01) / alpha
+    eta = l1(F_r) * nu
+    # the input now must also absorb its own deviation: α σ_2 + (1 - λ) σ_1 >= dev(F_r) + η (1 - λ (1 - α))
+    need = dev(F_r) + eta * (1.0 - lam * (1.0 - alpha))
+    have = alpha * sigma2 + (1.0 - lam) * sigma1
+    scale = np.maximum(1.0, SAFETY * need / np.maximum(have, 1e-300))
+    sigma1, sigma2 = sigma1 * scale, sigma2 * scale
+    smallest = float(np.max(np.abs(U0) + sigma1 + sigma2))
+    Wr = np.vstack([F_r, H_10, H_01])
+    w0 = np.concatenate([G_c @ center, h_10, h_01])
+    wtight = np.concatenate([eta, sigma2, sigma1])
+    wstart = l1(Wr) * nu  # a measured start: the rows at the true state differ by up to this
+    return (Wr, w0, wtight, wstart), smallest
+
+
+def build_tube(cert, S: NDArray, T: NDArray, center: NDArray, rho: float, delta: float,
+               disturbance_bound: float, noise_bound: float, u_max: float = float("inf")) -> RobustTube:
+    """The robust tube of ``cert`` on the convex set ``S p + T <= 0`` (module docstring).
+
+    Args:
+        cert: the :class:`~.certificate.BrakingCertificate` of the law (its brake, ``D``, ZOH).
+        S, T: the law's unit rows (a bounded convex set).
+        center: ``c``, a point deep inside (the Chebyshev centre); rho: the largest
+            ``||c - p||_inf`` over the set.
+        delta: the certified margin.
+        disturbance_bound, noise_bound: the declaration, ``>= 0``.
+
+    Raises:
+        ValueError: the tube does not fit ``P_a``: the reason, the numbers, and the largest
+            admissible scale of the declaration.
+    """
+    w, nu = float(disturbance_bound), float(noise_bound)
+    alpha, gap, t, reason = _solve(cert, S, T, center, rho, delta, w, nu)
+    if reason is not None:
+        lo, hi = 0.0, 1.0  # the largest scale s of (w, nu) that fits, by bisection
+        for _ in range(40):
+            mid = 0.5 * (lo + hi)
+            if _solve(cert, S, T, center, rho, delta, mid * w, mid * nu)[3] is None:
+                lo = mid
+            else:
+                hi = mid
+        raise ValueError(
+            f"the declared uncertainty (disturbance_bound = {w:g}, noise_bound = {nu:g}) does not fit the certified "
+            f"set: {reason} (per period and row, the tube needs up to {float(np.max(t['tau_pi'] + t['cl_pi'])):.4g} "
+            f"on the stopping point and {float(np.max(t['tau_p'] + t['cl_p'])):.4g} on the position); the largest "
+            f"admissible declaration is {lo:.3g} times this one (disturbance_bound <= {lo * w:.4g}, noise_bound <= "
+            f"{lo * nu:.4g}), or use a larger P_a or a smaller delta"
+        )
+    rows = None
+    if np.isfinite(u_max):
+        rows, smallest = _input_rows(cert, alpha, np.asarray(center, dtype=np.float64), w, nu, u_max)
+        if not smallest <= u_max:
+            raise ValueError(
+                f"the declared uncertainty (disturbance_bound = {w:g}, noise_bound = {nu:g}) needs more input than "
+                f"u_max = {u_max:g}: the robust backup holds the centre {np.round(center, 4).tolist()} with "
+                f"|F_p c|_inf = {float(np.max(np.abs(cert.F[:, :cert.n] @ center))):.4g} and keeps room for the "
+                f"deviations of the declaration along its stop; the smallest admissible u_max is {smallest:.4g} "
+                f"(or declare less)"
+            )
+    return RobustTube(
+        disturbance_bound=w, noise_bound=nu, alpha=alpha, gap=gap, center=np.asarray(center, dtype=np.float64),
+        rho=float(rho), F_r=t["F_r"], f0=t["G_c"] @ center, tp=t["tau_p"], tpi=t["tau_pi"] + gap,
+        start_tp=t["start_p"], start_tpi=t["start_pi"] + gap, input_rows=rows,
+    )

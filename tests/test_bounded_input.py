@@ -1,0 +1,140 @@
+"""Bounded inputs (issue 23): the filter knows the actuator's bound, every input it applies is
+within it, its certificate is a bounded-input one, and off the model it recovers with a bounded
+push toward the interior instead of a throw.
+
+Before (907f225, ``../shared/redteam/actuator_saturation.py``): the brake ignored ``u_max``;
+Box-v0 needed ``u_max >= 80`` (80x its stick) for 0 violations, Reach-v0 120, Obstacle-v0 500.
+A state at rest 0.1 mm past Box-v0's floor got ``u_s = 3.2e4`` and left at 162 m/s
+(``emergency_kick_unit.py``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import agents
+from reference.numpy_law import NumpySharedControlLaw, numpy_filters
+
+#: (env, u_max): a few times the stick, far below what the unbounded brake needed (80, 120, 500)
+CASES = [("safeshare/Box-v0", 10.0), ("safeshare/Reach-v0", 15.0), ("safeshare/Obstacle-v0", 40.0)]
+
+
+def _campaign(env: gym.Env, operator: str, seeds=range(2), steps: int = 200) -> tuple[int, float, float]:
+    """``(violating inner steps, worst inner margin, largest step-mean |u_s|)`` over the seeds."""
+    op = agents.make_operator(operator, env, seed=0)
+    viol, worst, peak = 0, math.inf, 0.0
+    for seed in seeds:
+        obs, _ = env.reset(seed=seed)
+        op.reset(seed=seed)
+        for _ in range(steps):
+            obs, _, term, trunc, info = env.step(op.predict(obs)[0])
+            viol += info["inner_violations"]
+            worst = min(worst, info["min_inner_margin"])
+            peak = max(peak, float(np.max(np.abs(info["u_s"]))))
+            if term or trunc:
+                break
+    return viol, worst, peak
+
+
+@pytest.mark.parametrize("env_id, u_max", CASES)
+@pytest.mark.parametrize("operator", ["wall_pusher", "bang_bang"])
+def test_a_saturated_actuator_keeps_p_inside(env_id, u_max, operator):
+    env = gym.make(env_id, safety_filter="state", u_max=u_max)
+    law = env.unwrapped.input_law
+    assert law.u_max == u_max, "the filter takes the env's actuator bound"
+    viol, worst, peak = _campaign(env, operator)
+    assert viol == 0
+    assert worst >= law.delta, (worst, law.delta)
+    assert peak <= u_max
+    # the same campaign unfiltered, with the same actuator, leaves P_a (else it proves nothing)
+    if operator == "wall_pusher":
+        assert _campaign(gym.make(env_id, u_max=u_max), operator)[0] > 0
+
+
+def test_every_inner_input_is_within_the_declared_bound(monkeypatch):
+    """The oracle law, called at every inner period: each ``u_s`` within ``u_max`` (declared to
+    the filter only: the plant itself is not saturated, so nothing clips behind the filter),
+    with a stick stronger than the bound (``input_scale = 12``)."""
+    seen = []
+    call = NumpySharedControlLaw.__call__
+
+    def record(self, t, y, u_h, reference=None):
+        u = call(self, t, y, u_h, reference)
+        seen.append(float(np.max(np.abs(u))))
+        return u
+
+    monkeypatch.setattr(NumpySharedControlLaw, "__call__", record)
+    with numpy_filters():
+        env = gym.make("safeshare/Box-v0", safety_filter="state", filter_kwargs={"u_max": 9.0},
+                       input_scale=12.0)
+    assert env.unwrapped.u_max is None
+    viol, worst, _ = _campaign(env, "wall_pusher", seeds=[0], steps=120)
+    assert viol == 0 and worst > 0.0
+    assert len(seen) == 120 * env.unwrapped.n_inner
+    assert max(seen) <= 9.0
+    assert max(seen) > 8.9, "the wall pusher must drive the filter to its bound"
+
+
+def test_a_start_the_bound_cannot_brake_is_refused_with_the_bound_it_needs():
+    env = gym.make("safeshare/Box-v0", safety_filter="state", u_max=2.0)
+    # at rest at (3, 3.9): the springs need |G p|_inf = 9.0 to hold it
+    with pytest.raises(ValueError, match=r"bounded-input certified set.*more than u_max = 2.*use u_max >= 9"):
+        env.reset(seed=0, options={"p0": [3.0, 3.9], "v0": [0.0, 0.0]})
+    env.reset(seed=0, options={"p0": [0.5, 0.5], "v0": [0.0, 0.0]})  # |G p| = 1.2: certified
+
+
+def test_a_bound_that_cannot_hold_any_state_is_refused_with_the_smallest_admissible_one():
+    S = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
+    T = np.array([-11.0, 9.0, -11.0, 9.0])  # the square [9, 11]^2, far from the springs' rest
+    with pytest.raises(ValueError, match=r"certified set is empty; use u_max >= 9\.0"):
+        gym.make("safeshare/Box-v0", safety_filter="state", M=np.eye(2), K=np.eye(2), G=np.eye(2), S=S, T=T,
+                 u_max=5.0)
+
+
+@pytest.mark.parametrize("u_max", [None, 30.0])
+@pytest.mark.parametrize("floor_row", [1e-4, 0.0, -1e-3])
+def test_a_state_off_the_certified_set_recovers_without_a_throw(floor_row, u_max):
+    """At rest past Box-v0's floor ``p2 >= -0.5`` (or inside it, closer than ``delta``), stick
+    idle: one period later the state moves inward at under 1 m/s and its stopping point is near
+    the floor, not at the ceiling (before: ``u_s = 3.2e4``, 162 m/s, stopping 13 mm short of
+    the ceiling)."""
+    env = gym.make("safeshare/Box-v0", safety_filter="state", u_max=u_max, dt=0.005)
+    base = env.unwrapped
+    env.reset(seed=0, options={"p0": [1.0, 0.0], "v0": [0.0, 0.0]})
+    base.state = np.array([1.0, -0.5 - floor_row, 0.0, 0.0])
+    _, _, _, _, info = env.step(np.zeros(2, np.float32))
+    u_s = np.abs(info["u_s"]).max()
+    p, v = base.state[:2], base.state[2:]
+    stop = p + base.input_law.cert.D @ v
+    assert u_s <= (u_max or 200.0), u_s
+    assert np.linalg.norm(v) < 1.0
+    assert v[1] >= 0.0 and stop[1] < -0.4  # toward the interior, and no farther than needed
+
+
+@pytest.mark.parametrize(
+    "env_id, axis",
+    [
+        ("safeshare/Obstacle-v0", {"model_mismatch": 0.1}),
+        ("safeshare/Box-v0", {"disturbance": 50.0}),
+        ("safeshare/Reach-v0", {"measurement_noise": 0.01, "noise": "bounded"}),
+    ],
+)
+def test_off_the_model_the_filter_stays_bounded(env_id, axis):
+    """``../shared/redteam/robustness_axes_kick.py``'s cases, undeclared to the filter: no
+    divergence and bounded speeds (before: 685 m/s to 1e6 m/s, |u_s| up to 2.5e9)."""
+    env = gym.make(env_id, safety_filter="state", **axis)
+    base = env.unwrapped
+    op = agents.make_operator("wall_pusher", env, seed=0)
+    speed, peak = 0.0, 0.0
+    obs, _ = env.reset(seed=0)
+    for _ in range(200):
+        obs, _, term, trunc, info = env.step(op.predict(obs)[0])
+        speed = max(speed, float(np.linalg.norm(base.state[2:])))
+        peak = max(peak, float(np.max(np.abs(info["u_s"]))))
+        if term or trunc:
+            break
+    assert speed < 50.0 and peak < 1e3, (speed, peak)

@@ -1,0 +1,151 @@
+"""The robust tube (issue 23): a declared disturbance and sensor noise, certified.
+
+Inside the declaration: 0 violating inner steps and a worst margin of at least ``delta``, for
+any operator, with the worst-case disturbance (toward the nearest face at every step); the
+same plant without the declaration, or without the filter, leaves ``P_a``. A declaration the
+tube cannot hold is refused with the largest admissible one. The campaign at scale is
+``-m slow`` (``python evaluate.py campaign --robust``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import agents
+from evaluation.robust_campaign import run_robust_campaign
+from test_kernels import _compare, _run
+
+
+def _drive(env: gym.Env, operator: str = "wall_pusher", seeds=range(2), steps: int = 200) -> tuple[int, float]:
+    op = agents.make_operator(operator, env, seed=0)
+    viol, worst = 0, math.inf
+    for seed in seeds:
+        obs, _ = env.reset(seed=seed)
+        op.reset(seed=seed)
+        for _ in range(steps):
+            obs, _, term, trunc, info = env.step(op.predict(obs)[0])
+            viol += info["inner_violations"]
+            worst = min(worst, info["min_inner_margin"])
+            if term or trunc:
+                break
+    return viol, worst
+
+
+WALL = {"disturbance": 300.0, "disturbance_mode": "wall"}  # 300x Box-v0's stick, toward the nearest face
+
+
+@pytest.mark.parametrize("operator", ["wall_pusher", "bang_bang"])
+def test_a_declared_worst_case_disturbance_is_certified(operator):
+    env = gym.make("safeshare/Box-v0", safety_filter="state", filter_kwargs={"disturbance_bound": 300.0}, **WALL)
+    viol, worst = _drive(env, operator)
+    assert viol == 0 and worst >= env.unwrapped.input_law.delta, worst
+
+
+def test_the_same_disturbance_undeclared_leaves_the_set():
+    """What makes the declared test mean something: the nominal brake holds the stopping point,
+    and a persistent push moves it (about d / (m k_b) per second)."""
+    assert _drive(gym.make("safeshare/Box-v0", safety_filter="state", **WALL), seeds=[0])[0] > 0
+    assert _drive(gym.make("safeshare/Box-v0", **WALL), seeds=[0])[0] > 0
+
+
+def test_declared_noise_and_disturbance_together_are_certified():
+    env = gym.make("safeshare/Reach-v0", safety_filter="state",
+                   filter_kwargs={"disturbance_bound": 20.0, "noise_bound": 0.01},
+                   disturbance=20.0, disturbance_mode="wall", measurement_noise=0.01, noise="bounded")
+    law = env.unwrapped.input_law
+    assert law.tube.gap > 0.0 and law.tube.alpha > 0.0
+    for op in ("wall_pusher", "bang_bang", "velocity_pusher"):
+        viol, worst = _drive(env, op, seeds=[3])
+        assert viol == 0 and worst >= law.delta, (op, worst)
+
+
+def test_a_declaration_the_tube_cannot_hold_is_refused_with_the_largest_admissible_one():
+    with pytest.raises(ValueError, match=r"does not fit the certified set.*largest admissible declaration") as exc:
+        gym.make("safeshare/Box-v0", safety_filter="state", filter_kwargs={"disturbance_bound": 1e5})
+    bound = float(str(exc.value).split("disturbance_bound <= ")[1].split(",")[0])
+    assert 1e3 < bound < 1e5
+    gym.make("safeshare/Box-v0", safety_filter="state", filter_kwargs={"disturbance_bound": 0.98 * bound})
+
+
+@pytest.mark.parametrize(
+    "env_id, kw, match",
+    [
+        ("safeshare/Obstacle-v0", {"safety_filter": "state"}, "convex sets"),
+        ("safeshare/Box-v0", {"safety_filter": "output"}, "state feedback"),
+    ],
+)
+def test_what_the_tube_does_not_cover_yet_is_refused_by_name(env_id, kw, match):
+    with pytest.raises(ValueError, match=match):
+        gym.make(env_id, filter_kwargs={"disturbance_bound": 1.0}, **kw)
+    with pytest.raises(ValueError, match="disturbance_bound"):
+        gym.make("safeshare/Box-v0", safety_filter="state", filter_kwargs={"disturbance_bound": -1.0})
+
+
+@pytest.mark.parametrize("u_max", [None, 200.0])
+def test_the_compiled_tube_equals_the_numpy_reference(u_max):
+    kw = dict(disturbance=30.0, disturbance_mode="wall", measurement_noise=0.004, noise="bounded", u_max=u_max)
+    fk = {"disturbance_bound": 30.0, "noise_bound": 0.004}
+    a = _run("safeshare/Box-v0", "state", "compiled", "bang_bang", seed=2, steps=100, law_kw=fk, **kw)
+    b = _run("safeshare/Box-v0", "state", "numpy", "bang_bang", seed=2, steps=100, law_kw=fk, **kw)
+    assert any(step[2]["intervened"] for step in a[0])
+    _compare(a, b)
+
+
+def test_without_a_declaration_the_law_is_unchanged():
+    law = gym.make("safeshare/Box-v0", safety_filter="state").unwrapped.input_law
+    assert law.tube is None and not law.cert.f0.any()
+    np.testing.assert_array_equal(law.S, gym.make("safeshare/Box-v0").unwrapped.set.rows.S)
+
+
+def test_the_robust_campaign_prefix():
+    """The campaign's first cases (``-m slow``: 10,000 episodes per arm)."""
+    totals, cases, refused = run_robust_campaign(3, episodes_per_case=2, seed=0, max_steps=120)
+    assert len(cases) + refused == 3 and totals["declared"].episodes == 2 * len(cases) - totals["declared"].refused_starts
+    assert totals["declared"].violating_inner_steps == 0 and totals["declared"].worst_margin > 0.0
+    assert totals["unfiltered"].violating_inner_steps > 0
+
+
+@pytest.mark.slow
+def test_the_robust_campaign_at_scale():
+    totals, cases, refused = run_robust_campaign(1250, episodes_per_case=8, seed=0, workers=2,
+                                                 arms=("declared", "undeclared", "unfiltered"))
+    d = totals["declared"]
+    assert d.episodes >= 9_000, d.episodes
+    assert d.violating_inner_steps == 0 and d.worst_margin > 0.0, (d.failures[:5], d.worst_margin)
+    assert totals["undeclared"].violating_inner_steps > 0
+    assert totals["unfiltered"].violating_inner_steps > 0
+
+
+@pytest.mark.parametrize("operator", ["wall_pusher", "bang_bang"])
+def test_the_tube_with_an_actuator_bound_is_certified_and_bounded(operator):
+    """A declared disturbance and noise with ``u_max``: the robust backup's inputs along its own
+    stop are bounded by its four corners (tube.py, *Bounded inputs*)."""
+    env = gym.make("safeshare/Reach-v0", safety_filter="state",
+                   filter_kwargs={"disturbance_bound": 10.0, "noise_bound": 0.002},
+                   disturbance=10.0, disturbance_mode="wall", measurement_noise=0.002, noise="bounded", u_max=80.0)
+    law = env.unwrapped.input_law
+    viol, worst = _drive(env, operator, seeds=[0, 1])
+    assert viol == 0 and worst >= law.delta
+
+
+def test_the_corners_add_up_to_the_input_now():
+    """``u_rb = (U_0 + U_1) + (U_0 + U_2) - U_0``, ``U_0 = F_p c`` (the hold at the centre)."""
+    env = gym.make("safeshare/Box-v0", safety_filter="state", filter_kwargs={"disturbance_bound": 5.0}, u_max=60.0)
+    cert, tube = env.unwrapped.input_law.cert, env.unwrapped.input_law.tube
+    n = 2
+    y = np.random.default_rng(0).normal(size=(5, 2 * n))
+    now, c10, c01 = (y @ cert.Wr[k * n : (k + 1) * n].T + cert.w0[k * n : (k + 1) * n] for k in range(3))
+    np.testing.assert_allclose(now, y @ tube.F_r.T + tube.f0, atol=1e-9)
+    u0 = c10 + c01 - now
+    np.testing.assert_allclose(u0, np.broadcast_to(u0[0], u0.shape), atol=1e-9)  # a constant
+
+
+def test_an_actuator_too_weak_for_the_declaration_is_refused_with_the_smallest_admissible_bound():
+    with pytest.raises(ValueError, match=r"needs more input than u_max = 10.*smallest admissible u_max is (\d+\.?\d*)") as exc:
+        gym.make("safeshare/Box-v0", safety_filter="state", filter_kwargs={"disturbance_bound": 5.0}, u_max=10.0)
+    need = float(str(exc.value).split("smallest admissible u_max is ")[1].split(" ")[0])
+    gym.make("safeshare/Box-v0", safety_filter="state", filter_kwargs={"disturbance_bound": 5.0}, u_max=1.01 * need)
