@@ -5,19 +5,23 @@ Everything is drawn from one seed: case ``k`` from ``default_rng([seed, k])``. A
 plant -- ``safeshare/Box-v0`` (a share ``box_fraction``) or a random one (``n`` in {2, 3}, 4 to 8
 faces of :func:`~safeshare_env.sets.random_polytope`, half of them open-loop unstable, from
 :func:`~.campaign.random_plant`) -- and a declaration: a disturbance bound ``w`` (a force,
-log-uniform in ``disturbance_range`` times the plant's stick) and a noise bound ``ν`` (on ``p``
-and ``p'``, log-uniform in ``noise_range``; none in a third of the cases). A declaration the
-tube refuses (it does not fit ``P_a``) is counted and halved, up to three times.
+log-uniform in ``disturbance_range`` times the plant's stick), a noise bound ``ν`` (on ``p``
+and ``p'``, log-uniform in ``noise_range``; none in a third of the cases) and, in a third of the
+cases, an actuator bound ``u_max`` (40 sticks plus four times ``w``) with a model error ``ε``
+(log-uniform in ``model_range``: the plant's ``M, K, G`` entries off by up to ``ε`` of
+themselves). A declaration the tube refuses (it does not fit ``P_a``, or the actuator is too
+weak for it) is counted and halved, up to three times.
 
 Each case runs ``episodes_per_case`` episodes (env ``i`` seeded ``case seed + i``), the
 adversaries :data:`~.campaign.ADVERSARIES` in turn, in four arms on the same seeds:
 
 - ``declared``: the plant's disturbance is the worst case within the bound -- ``w`` toward the
-  nearest face at every step (``disturbance_mode="wall"``) -- and its sensor noise is uniform
-  within ``ν``; the filter declares both (``disturbance_bound``, ``noise_bound``);
+  nearest face at every step (``disturbance_mode="wall"``) --, its sensor noise is uniform
+  within ``ν`` and its model is off by ``ε``; the filter declares them (``disturbance_bound``,
+  ``noise_bound``, ``model_error``);
 - ``undeclared``: the same plant, the filter told nothing;
 - ``unfiltered``: the same plant, no filter (the campaign must leave ``P_a`` without one);
-- ``beyond``: the plant's disturbance and noise are ``beyond`` times the declaration (default 3):
+- ``beyond``: the plant's disturbance, noise and model error are ``beyond`` times the declaration (default 3):
   nothing is guaranteed; the campaign measures how gracefully (depth, speed, input).
 """
 
@@ -53,6 +57,7 @@ class RobustCase:
     env_kwargs: dict[str, Any]
     disturbance_bound: float
     noise_bound: float
+    model_error: float = 0.0
     refused_declarations: int = 0
 
 
@@ -95,20 +100,23 @@ class ArmTotals:
 
 
 def _arm_env(case: RobustCase, arm: str, beyond: float) -> gym.Env:
-    w, nu = case.disturbance_bound, case.noise_bound
+    w, nu, eps = case.disturbance_bound, case.noise_bound, case.model_error
     scale = beyond if arm == "beyond" else 1.0
     kw = dict(case.env_kwargs)
     kw.update(disturbance=scale * w, disturbance_mode="wall")
     if nu > 0.0:
         kw.update(measurement_noise=scale * nu, noise="bounded")
-    declared = {"disturbance_bound": w, "noise_bound": nu}
+    if eps > 0.0:
+        kw.update(model_mismatch=scale * eps, mismatch_seed=case.seed)
+    declared = {"disturbance_bound": w, "noise_bound": nu, "model_error": eps}
     filt, fk = {"declared": ("state", declared), "beyond": ("state", declared), "undeclared": ("state", None),
                 "unfiltered": (None, None)}[arm]
     return gym.make(case.env_id, safety_filter=filt, filter_kwargs=fk, **kw)
 
 
 def robust_case(seed: int, k: int, box_fraction: float = 0.25, disturbance_range: tuple[float, float] = (2.0, 300.0),
-                noise_range: tuple[float, float] = (1e-4, 5e-3)) -> RobustCase:
+                noise_range: tuple[float, float] = (1e-4, 5e-3),
+                model_range: tuple[float, float] = (1e-3, 2e-2)) -> RobustCase:
     """Case ``k`` of the campaign of ``seed`` (module docstring): the plant and a declaration the
     tube accepts (halved up to three times; ``refused_declarations`` counts the halvings)."""
     rng = np.random.default_rng([seed, k])
@@ -125,7 +133,12 @@ def robust_case(seed: int, k: int, box_fraction: float = 0.25, disturbance_range
         env_id, label = "safeshare/Box-v0", f"n={n} m={m} {'unstable' if unstable else 'stable'}"
     w = stick * float(np.exp(rng.uniform(*np.log(disturbance_range))))
     nu = float(np.exp(rng.uniform(*np.log(noise_range)))) if rng.random() < 2.0 / 3.0 else 0.0
-    case = RobustCase(k, case_seed, label, env_id, kw, w, nu)
+    eps = 0.0
+    if rng.random() < 1.0 / 3.0:
+        eps = float(np.exp(rng.uniform(*np.log(model_range))))
+        kw = {**kw, "u_max": 40.0 * stick + 4.0 * w}
+        label += f" u_max={kw['u_max']:.3g}"
+    case = RobustCase(k, case_seed, label, env_id, kw, w, nu, eps)
     for _ in range(3):
         try:
             _arm_env(case, "declared", 1.0)
@@ -134,6 +147,7 @@ def robust_case(seed: int, k: int, box_fraction: float = 0.25, disturbance_range
             case.refused_declarations += 1
             case.disturbance_bound *= 0.5
             case.noise_bound *= 0.5
+            case.model_error *= 0.5
     return case
 
 
@@ -217,9 +231,11 @@ def summary_lines(totals: dict[str, ArmTotals], cases: list[RobustCase], refused
     """The campaign's table, one row per arm (markdown)."""
     w = [c.disturbance_bound for c in cases]
     nu = [c.noise_bound for c in cases]
+    eps = [c.model_error for c in cases if c.model_error > 0.0]
     lines = [
         f"{len(cases)} cases run ({refused} refused: no declaration the tube accepts); declared disturbance "
-        f"{min(w, default=0):.3g}..{max(w, default=0):.3g}, noise {min(nu, default=0):.3g}..{max(nu, default=0):.3g}",
+        f"{min(w, default=0):.3g}..{max(w, default=0):.3g}, noise {min(nu, default=0):.3g}..{max(nu, default=0):.3g}, "
+        f"model error {min(eps, default=0):.3g}..{max(eps, default=0):.3g} ({len(eps)} cases, with u_max)",
         "",
         "| arm | episodes | inner steps | violating inner steps | episodes violating | worst margin | peak speed "
         "| peak ‖u_s‖∞ / stick | refused starts | diverged |",

@@ -149,3 +149,39 @@ def test_an_actuator_too_weak_for_the_declaration_is_refused_with_the_smallest_a
         gym.make("safeshare/Box-v0", safety_filter="state", filter_kwargs={"disturbance_bound": 5.0}, u_max=10.0)
     need = float(str(exc.value).split("smallest admissible u_max is ")[1].split(" ")[0])
     gym.make("safeshare/Box-v0", safety_filter="state", filter_kwargs={"disturbance_bound": 5.0}, u_max=1.01 * need)
+
+
+@pytest.mark.parametrize("mismatch_seed", [0, 1])
+def test_a_declared_model_error_is_certified(mismatch_seed):
+    """``model_error`` (the env's ``model_mismatch``, with ``u_max``): its equivalent force joins
+    the declaration, with the speed bound the tube's input rows give."""
+    env = gym.make("safeshare/Reach-v0", safety_filter="state",
+                   filter_kwargs={"model_error": 0.02, "disturbance_bound": 5.0}, model_mismatch=0.02,
+                   mismatch_seed=mismatch_seed, u_max=100.0, disturbance=5.0, disturbance_mode="wall")
+    law = env.unwrapped.input_law
+    assert law.tube.model_force > 0.0
+    for op in ("wall_pusher", "bang_bang"):
+        viol, worst = _drive(env, op, seeds=[mismatch_seed])
+        assert viol == 0 and worst >= law.delta, (op, worst)
+
+
+def test_a_model_error_without_an_actuator_bound_is_refused():
+    with pytest.raises(ValueError, match="actuator bound only"):
+        gym.make("safeshare/Box-v0", safety_filter="state", filter_kwargs={"model_error": 0.01})
+    with pytest.raises(ValueError, match="model_error"):
+        gym.make("safeshare/Box-v0", safety_filter="state", filter_kwargs={"model_error": -0.01}, u_max=50.0)
+
+
+def test_the_integral_norm_bounds_the_integral():
+    import scipy.linalg
+
+    from safeshare_env.filters.tube import integral_norm
+    from safeshare_env.system import paper_system_16
+
+    sysm = paper_system_16()
+    h = 0.005
+    H = np.random.default_rng(1).normal(size=(6, 4))
+    bound = integral_norm(H, sysm.A, sysm.B, h)
+    s = (np.arange(2000) + 0.5) * h / 2000  # a fine midpoint rule of the same integral
+    fine = sum(np.abs(H @ scipy.linalg.expm(sysm.A * t) @ sysm.B).sum(axis=1) for t in s) * h / 2000
+    assert (bound >= fine).all() and (bound <= 1.1 * fine).all(), (bound, fine)

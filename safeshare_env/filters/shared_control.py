@@ -94,12 +94,16 @@ def tube_set(law: Any, admissible_set: AdmissibleSet, guard: bool) -> Admissible
     is bounded, else cut to the box of ten Chebyshev radii around its centre (the robust backup
     pulls toward the centre, so the tube needs a bounded distance to it). Refuses what the tube
     does not cover yet: no certificate, output feedback, obstacles."""
-    what = f"disturbance_bound = {law.disturbance_bound:g}, noise_bound = {law.noise_bound:g}"
+    what = (f"disturbance_bound = {law.disturbance_bound:g}, noise_bound = {law.noise_bound:g}, "
+            f"model_error = {law.model_error:g}")
     if not guard:
         raise ValueError(f"{what} needs the certificate (guard=True)")
     if law.measurement != "state":
         raise ValueError(f"{what}: the robust tube is for state feedback; the output filter's error budget covers "
                          "its declared initial error only (use safety_filter='state')")
+    if law.model_error > 0.0 and law.u_max is None:
+        raise ValueError(f"{what}: a model error is certified with an actuator bound only (the error on M scales "
+                         "with the acceleration, which an unbounded input does not bound); give u_max")
     if admissible_set.obstacles:
         raise ValueError(f"{what}: the robust tube is for convex sets; this P_a has {len(admissible_set.obstacles)} "
                          "obstacle(s)")
@@ -161,7 +165,10 @@ class SharedControlLaw:
         disturbance_bound: a declared force ``|d|_inf <= disturbance_bound`` beyond the model
             (the env's ``disturbance`` axis), in the plant's force units; 0: none.
         noise_bound: a declared sensor error ``|ñ|_inf <= noise_bound`` on ``(p, p')`` (the env's
-            ``measurement_noise`` with ``noise="bounded"``); 0: none. With either declared the
+            ``measurement_noise`` with ``noise="bounded"``); 0: none.
+        model_error: a declared relative error of every entry of ``M, K, G`` (the env's
+            ``model_mismatch``), with ``u_max``: an equivalent force joins the declaration
+            (:func:`~safeshare_env.filters.tube.model_error_force`); 0: none. With any declared the
             certificate is a robust tube (:mod:`~safeshare_env.filters.tube`): 0 violations for
             any operator and any disturbance and noise within the bounds. State feedback on a
             convex set (with or without ``u_max``); an unbounded set is cut to the box of ten
@@ -220,12 +227,14 @@ class SharedControlLaw:
         u_max: float | None = None,
         disturbance_bound: float = 0.0,
         noise_bound: float = 0.0,
+        model_error: float = 0.0,
     ) -> None:
         control_dt, num_envs = check_law_arguments(system, admissible_set, control_dt, num_envs)
         self.u_max = None if u_max is None or u_max == np.inf else check_positive(u_max, "u_max")
         self.disturbance_bound = check_positive(disturbance_bound, "disturbance_bound", strict=False)
         self.noise_bound = check_positive(noise_bound, "noise_bound", strict=False)
-        declared = self.disturbance_bound > 0.0 or self.noise_bound > 0.0
+        self.model_error = check_positive(model_error, "model_error", strict=False)
+        declared = self.disturbance_bound > 0.0 or self.noise_bound > 0.0 or self.model_error > 0.0
         if declared:
             admissible_set = tube_set(self, admissible_set, guard)
         self.b1 = check_positive(b1, "b1")
@@ -289,7 +298,8 @@ class SharedControlLaw:
             c = deep_center(outer.S, outer.T, outer.chebyshev_radius)
             self.tube = build_tube(
                 self.cert, self.S, self.T, c, float(np.max(np.maximum(hi - c, c - lo))), self.delta,
-                self.disturbance_bound, self.noise_bound, u_bound,
+                self.disturbance_bound, self.noise_bound, u_bound, self.model_error, system,
+                float(np.max(np.maximum(np.abs(lo), np.abs(hi)))),
             )
             self.cert.set_backup(self.tube.F_r, self.tube.f0)
             if self.tube.input_rows is not None:

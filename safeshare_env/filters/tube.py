@@ -76,10 +76,88 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["RobustTube", "build_tube", "deep_center"]
+__all__ = ["Declaration", "RobustTube", "build_tube", "deep_center", "integral_norm", "model_error_force"]
 
 #: the margin by which alpha and gap exceed their least values (rounding, and room for the recovery)
 SAFETY = 1.25
+
+
+@dataclass(frozen=True)
+class Declaration:
+    """What the plant may do beyond the model, per period: a force ``|d|_inf <= w`` constant over
+    an operator step (the env's ``disturbance``), a sensor error ``|ñ|_inf <= nu``, and a force
+    ``|d_m(t)|_inf <= wv`` that may vary within a period (the model error's equivalent force)."""
+
+    Ad: NDArray
+    Bd: NDArray
+    A: NDArray
+    B: NDArray
+    h: float
+    w: float = 0.0
+    nu: float = 0.0
+    wv: float = 0.0
+
+    def scaled(self, k: float) -> "Declaration":
+        return Declaration(self.Ad, self.Bd, self.A, self.B, self.h, k * self.w, k * self.nu, k * self.wv)
+
+    def dev(self, H: NDArray) -> NDArray:
+        """Per row of ``H`` (a map of the state), the largest change of ``H x+`` the declaration
+        can cause between the filter's prediction and the true next state:
+        ``||H A_d||_1 nu + ||H B_d||_1 w + ∫_0^h ||H e^{A s} B||_1 ds wv``."""
+        l1 = lambda X: np.abs(X).sum(axis=1)  # noqa: E731
+        out = l1(H @ self.Ad) * self.nu + l1(H @ self.Bd) * self.w
+        if self.wv > 0.0:
+            out = out + integral_norm(H, self.A, self.B, self.h) * self.wv
+        return out
+
+
+def integral_norm(H: NDArray, A: NDArray, B: NDArray, h: float, pieces: int = 32) -> NDArray:
+    """An upper bound of ``∫_0^h ||H e^{A s} B||_1 ds`` per row of ``H``: on each of ``pieces``
+    intervals the larger end value plus half the interval times the Lipschitz constant
+    ``||H A||_1 e^{||A|| h} ||B||`` (the variation of ``H e^{A s} B`` in ``s``)."""
+    import scipy.linalg
+
+    step = h / pieces
+    Es = scipy.linalg.expm(A * step)
+    X = B.copy()
+    vals = [np.abs(H @ X).sum(axis=1)]
+    for _ in range(pieces):
+        X = Es @ X
+        vals.append(np.abs(H @ X).sum(axis=1))
+    v = np.array(vals)
+    lip = np.abs(H @ A).sum(axis=1) * np.exp(np.linalg.norm(A, np.inf) * h) * np.linalg.norm(B, np.inf)
+    return step * (np.maximum(v[:-1], v[1:]).sum(axis=0) + 0.5 * step * lip * pieces)
+
+
+def model_error_force(system, eps: float, p_max: float, v_max: float, u_max: float, w: float, h: float) -> float:
+    r"""The equivalent force of a relative model error ``eps`` (each entry of ``M, K, G`` off by at
+    most ``eps`` of itself, the env's ``model_mismatch``): the true plant
+    ``M_t p'' + K_t p' + G_t p = u + d`` is the model's with ``d_m = (M - M_t) p'' + (K - K_t) p'
+    + (G - G_t) p``, so ``|d_m|_inf <= eps (|||M||| a + |||K||| v + |||G||| p)`` (``|||.|||`` the
+    ∞-norm of the entries' absolute values), where ``p, v`` bound ``|p|_inf, |p'|_inf`` at the
+    samples (``p_max, v_max``) grown over a period ``h`` between them, and ``a`` bounds
+    ``|p''|_inf`` through ``||M_t^-1|| <= ||M^-1|| / (1 - eps ||M^-1|| |||M|||)`` and ``|u| <= u_max``.
+
+    Raises:
+        ValueError: ``eps`` large enough to make ``M_t`` singular, or the bound does not close
+            over a period (``h`` times the acceleration's growth rate ``>= 1``).
+    """
+    nrm = lambda X: float(np.abs(X).sum(axis=1).max())  # noqa: E731
+    M, K, G = system.M, system.K, system.G
+    Minv = nrm(np.linalg.inv(M))
+    shrink = 1.0 - eps * Minv * nrm(M)
+    if not shrink > 0.0:
+        raise ValueError(f"model_error = {eps:g} may make M singular (eps ||M^-1|| |||M||| = {1.0 - shrink:.3g} >= 1)")
+    # a = c0 + c1 v_c + c2 p_c with v_c = v + h a, p_c = p + h v + h^2 a (the state between samples)
+    c1 = Minv / shrink * (1.0 + eps) * nrm(K)
+    c2 = Minv / shrink * (1.0 + eps) * nrm(G)
+    c0 = Minv / shrink * (u_max + w)
+    grow = c1 * h + c2 * h * h
+    if not grow < 1.0:
+        raise ValueError(f"model_error: the acceleration bound does not close over a period ({grow:.3g} >= 1)")
+    a = (c0 + c1 * v_max + c2 * (p_max + h * v_max)) / (1.0 - grow)
+    v_c, p_c = v_max + h * a, p_max + h * v_max + h * h * a
+    return eps * (nrm(M) * a + nrm(K) * v_c + nrm(G) * p_c)
 
 
 @dataclass(frozen=True)
@@ -96,6 +174,7 @@ class RobustTube:
             ``<= -delta`` (``τ_p`` and ``τ_π + gap``).
         start_tp, start_tpi: what the start check adds (the measured start's rows, widened by
             ``||s||_1 ν`` and ``||s Π||_1 ν``; ``gap`` for ``π``).
+        model_force: the model error's equivalent force in the declaration (0 without one).
         input_rows: with an actuator bound, ``(Wr, w0, wtight, wstart)`` of the certificate's
             bounded-input rows (:meth:`~.certificate.BrakingCertificate.set_input_rows`: the
             corners ``u_rb``, ``U_0 + U_1``, ``U_0 + U_2``); None without one.
@@ -114,6 +193,7 @@ class RobustTube:
     start_tp: NDArray
     start_tpi: NDArray
     input_rows: tuple[NDArray, NDArray, NDArray, NDArray] | None = None
+    model_force: float = 0.0
 
 
 def deep_center(S: NDArray, T: NDArray, radius: float) -> NDArray:
@@ -134,7 +214,7 @@ def deep_center(S: NDArray, T: NDArray, radius: float) -> NDArray:
     return res.x[:n]
 
 
-def _terms(cert, S: NDArray, alpha: float, w: float, nu: float) -> dict[str, NDArray]:
+def _terms(cert, S: NDArray, alpha: float, decl: Declaration) -> dict[str, NDArray]:
     """The per-row terms of the two conditions at pull ``alpha``."""
     n = cert.n
     Ad, Bd = cert.Ad, cert.Bd
@@ -152,22 +232,22 @@ def _terms(cert, S: NDArray, alpha: float, w: float, nu: float) -> dict[str, NDA
     Xi = E1 - eps * np.eye(n)
     rp, rpi = S @ P, S @ Pi  # the row functionals of p and of π on the state
     l1 = lambda A: np.abs(A).sum(axis=1)  # noqa: E731
+    nu = decl.nu
     return {
         "G_c": G_c, "F_r": F_r, "eps": np.asarray(eps), "lam": np.asarray(cert.lam),
-        "tau_p": l1(rp @ Ad) * nu + l1(rp @ Bd) * w,
-        "tau_pi": l1(rpi @ Ad) * nu + l1(rpi @ Bd) * w,
+        "tau_p": decl.dev(rp), "tau_pi": decl.dev(rpi),
         "cl_p": l1(rp @ A_cl) * nu, "cl_pi": l1(rpi @ A_cl) * nu,
         "xi": l1(S @ Xi), "start_p": l1(rp[:, :n]) * nu, "start_pi": l1(rpi) * nu,
     }
 
 
-def _solve(cert, S: NDArray, T: NDArray, center: NDArray, rho: float, delta: float, w: float, nu: float):
-    """The least ``(alpha, gap)`` (times :data:`SAFETY`) for the declaration ``(w, nu)``, or the
+def _solve(cert, S: NDArray, T: NDArray, center: NDArray, rho: float, delta: float, decl: Declaration):
+    """The least ``(alpha, gap)`` (times :data:`SAFETY`) for the declaration ``decl``, or the
     reason it does not fit: ``(alpha, gap, terms, None)`` or ``(.., .., .., reason)``."""
     depth = -(S @ center + T)  # the centre's margin per row, > delta
     alpha, gap = 0.0, 0.0
     for _ in range(30):  # a fixed point: the closed loop's terms grow slowly with alpha
-        t = _terms(cert, S, alpha, w, nu)
+        t = _terms(cert, S, alpha, decl)
         room_pi = depth - (delta + gap)
         if not (room_pi > 0.0).all():
             return alpha, gap, t, (
@@ -189,10 +269,10 @@ def _solve(cert, S: NDArray, T: NDArray, center: NDArray, rho: float, delta: flo
         return alpha, gap, t, "the pull and the gap do not settle (the tube does not fit)"
     if alpha >= 1.0:
         return alpha, gap, t, f"the pull alpha = {alpha:.4g} per period is not below 1"
-    return alpha, gap, _terms(cert, S, alpha, w, nu), None
+    return alpha, gap, _terms(cert, S, alpha, decl), None
 
 
-def _input_rows(cert, alpha: float, center: NDArray, w: float, nu: float, u_max: float):
+def _input_rows(cert, alpha: float, center: NDArray, decl: Declaration):
     """The bounded-input rows of the robust backup (module docstring, *Bounded inputs*):
     ``(Wr, w0, wtight, wstart)``, and the smallest admissible ``u_max`` (``|U_0| + σ_1 + σ_2``)."""
     n = cert.n
@@ -219,7 +299,8 @@ def _input_rows(cert, alpha: float, center: NDArray, w: float, nu: float, u_max:
     h_01 = Q @ ED_inv @ center
     U0 = Fp @ center
     l1 = lambda A: np.abs(A).sum(axis=1)  # noqa: E731
-    dev = lambda H: l1(H @ A_cl) * nu + l1(H @ Ad) * nu + l1(H @ Bd) * w  # noqa: E731
+    nu = decl.nu
+    dev = lambda H: l1(H @ A_cl) * nu + decl.dev(H)  # noqa: E731
     sigma1 = SAFETY * dev(H_10) / (1.0 - lam)  # U_1's gain is H_10 (U_0 is constant)
     sigma2 = SAFETY * dev(H_01) / alpha
     eta = l1(F_r) * nu
@@ -237,7 +318,8 @@ def _input_rows(cert, alpha: float, center: NDArray, w: float, nu: float, u_max:
 
 
 def build_tube(cert, S: NDArray, T: NDArray, center: NDArray, rho: float, delta: float,
-               disturbance_bound: float, noise_bound: float, u_max: float = float("inf")) -> RobustTube:
+               disturbance_bound: float, noise_bound: float, u_max: float = float("inf"),
+               model_error: float = 0.0, system=None, p_max: float = 0.0) -> RobustTube:
     """The robust tube of ``cert`` on the convex set ``S p + T <= 0`` (module docstring).
 
     Args:
@@ -247,41 +329,70 @@ def build_tube(cert, S: NDArray, T: NDArray, center: NDArray, rho: float, delta:
             ``||c - p||_inf`` over the set.
         delta: the certified margin.
         disturbance_bound, noise_bound: the declaration, ``>= 0``.
+        u_max: the actuator's bound (``inf``: none).
+        model_error, system, p_max: a relative error of ``M, K, G`` (needs a finite ``u_max``),
+            the law's model, and the largest ``|p|_inf`` in the set: its equivalent force
+            (:func:`model_error_force`) joins the declaration, with the speed bound the backup's
+            input rows give (iterated to a fixed point).
 
     Raises:
         ValueError: the tube does not fit ``P_a``: the reason, the numbers, and the largest
-            admissible scale of the declaration.
+            admissible scale of the declaration; an actuator too weak for it, with the smallest
+            admissible ``u_max``.
     """
     w, nu = float(disturbance_bound), float(noise_bound)
-    alpha, gap, t, reason = _solve(cert, S, T, center, rho, delta, w, nu)
+    A = B = None
+    if system is not None:
+        A, B = system.A, system.B
+    else:
+        A, B = np.zeros_like(cert.Ad), np.zeros_like(cert.Bd)
+    decl = Declaration(cert.Ad, cert.Bd, A, B, cert.h, w, nu)
+    wv = 0.0
+    for _ in range(8):  # the model error's force needs a speed bound, which the tube's rows give
+        decl = Declaration(cert.Ad, cert.Bd, A, B, cert.h, w, nu, wv)
+        alpha, gap, t, reason = _solve(cert, S, T, center, rho, delta, decl)
+        if model_error <= 0.0 or reason is not None:
+            break
+        n = cert.n
+        Fr_v, Fr_p = t["F_r"][:, n:], t["F_r"][:, :n]
+        nrm = lambda X: float(np.abs(X).sum(axis=1).max())  # noqa: E731
+        # |F_r x + f0| <= u_max on the certified set bounds the speed at the samples
+        v_max = nrm(np.linalg.inv(Fr_v)) * (u_max + nrm(Fr_p) * p_max + float(np.abs(t["G_c"] @ center).max()))
+        wv_new = model_error_force(system, model_error, p_max, v_max, u_max, w, cert.h)
+        if wv_new <= wv * (1.0 + 1e-9):
+            break
+        wv = wv_new
     if reason is not None:
-        lo, hi = 0.0, 1.0  # the largest scale s of (w, nu) that fits, by bisection
+        lo, hi = 0.0, 1.0  # the largest scale s of the declaration that fits, by bisection
         for _ in range(40):
             mid = 0.5 * (lo + hi)
-            if _solve(cert, S, T, center, rho, delta, mid * w, mid * nu)[3] is None:
+            if _solve(cert, S, T, center, rho, delta, decl.scaled(mid))[3] is None:
                 lo = mid
             else:
                 hi = mid
+        extra = f", the model error's force {wv:.4g}" if wv > 0.0 else ""
         raise ValueError(
-            f"the declared uncertainty (disturbance_bound = {w:g}, noise_bound = {nu:g}) does not fit the certified "
-            f"set: {reason} (per period and row, the tube needs up to {float(np.max(t['tau_pi'] + t['cl_pi'])):.4g} "
-            f"on the stopping point and {float(np.max(t['tau_p'] + t['cl_p'])):.4g} on the position); the largest "
-            f"admissible declaration is {lo:.3g} times this one (disturbance_bound <= {lo * w:.4g}, noise_bound <= "
-            f"{lo * nu:.4g}), or use a larger P_a or a smaller delta"
+            f"the declared uncertainty (disturbance_bound = {w:g}, noise_bound = {nu:g}{extra}) does not fit the "
+            f"certified set: {reason} (per period and row, the tube needs up to "
+            f"{float(np.max(t['tau_pi'] + t['cl_pi'])):.4g} on the stopping point and "
+            f"{float(np.max(t['tau_p'] + t['cl_p'])):.4g} on the position); the largest admissible declaration is "
+            f"{lo:.3g} times this one (disturbance_bound <= {lo * w:.4g}, noise_bound <= {lo * nu:.4g}), or use a "
+            f"larger P_a or a smaller delta"
         )
     rows = None
     if np.isfinite(u_max):
-        rows, smallest = _input_rows(cert, alpha, np.asarray(center, dtype=np.float64), w, nu, u_max)
+        rows, smallest = _input_rows(cert, alpha, np.asarray(center, dtype=np.float64), decl)
         if not smallest <= u_max:
             raise ValueError(
-                f"the declared uncertainty (disturbance_bound = {w:g}, noise_bound = {nu:g}) needs more input than "
-                f"u_max = {u_max:g}: the robust backup holds the centre {np.round(center, 4).tolist()} with "
-                f"|F_p c|_inf = {float(np.max(np.abs(cert.F[:, :cert.n] @ center))):.4g} and keeps room for the "
-                f"deviations of the declaration along its stop; the smallest admissible u_max is {smallest:.4g} "
-                f"(or declare less)"
+                f"the declared uncertainty (disturbance_bound = {w:g}, noise_bound = {nu:g}"
+                + (f", model_error = {model_error:g}: an equivalent force {wv:.4g}" if wv > 0.0 else "")
+                + f") needs more input than u_max = {u_max:g}: the robust backup holds the centre "
+                f"{np.round(center, 4).tolist()} with |F_p c|_inf = "
+                f"{float(np.max(np.abs(cert.F[:, :cert.n] @ center))):.4g} and keeps room for the deviations of the "
+                f"declaration along its stop; the smallest admissible u_max is {smallest:.4g} (or declare less)"
             )
     return RobustTube(
         disturbance_bound=w, noise_bound=nu, alpha=alpha, gap=gap, center=np.asarray(center, dtype=np.float64),
         rho=float(rho), F_r=t["F_r"], f0=t["G_c"] @ center, tp=t["tau_p"], tpi=t["tau_pi"] + gap,
-        start_tp=t["start_p"], start_tpi=t["start_pi"] + gap, input_rows=rows,
+        start_tp=t["start_p"], start_tpi=t["start_pi"] + gap, input_rows=rows, model_force=wv,
     )
