@@ -66,7 +66,7 @@ import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 
 from .._validation import check_positive
-from ..system import LinearMechanicalSystem, zoh
+from ..system import LinearMechanicalSystem, expm_norm_sup, zoh
 from ..law.compiled import Column
 from ..law.layout import layout
 
@@ -225,17 +225,22 @@ def error_bound(
     beta: float | None = None,
     margin: float = 1.02,
     horizon: float | None = None,
+    max_points: int = 50_000,
 ) -> tuple[float, float]:
     r"""Constants ``(alpha, beta)`` of ``|e_i(t)| <= alpha exp(-beta t) ||e(0)||_inf`` (III-B).
 
     ``alpha = margin * sup_{t >= 0} ||expm(A_e t)||_inf exp(beta t)`` (row-abs-sum norm), the
-    smallest constant for this ``beta`` (up to ``margin``); the worst initial error attains it.
+    smallest constant for this ``beta`` (up to ``margin`` and a relative ``1e-3``); the worst
+    initial error attains it.
 
-    The supremum is computed on a grid of step ``dt = 1e-3 / (||A_e||_inf + beta)`` and is
-    certified, not just sampled:
+    The supremum is certified, not just sampled (:func:`~safeshare_env.system.expm_norm_sup` on
+    ``A_e + beta I``, whose exponential is ``expm(A_e t) e^{beta t}``):
 
-    - between grid points, ``f(t_j + s) <= f(t_j) exp((||A_e||_inf + beta) s)``, so the grid
-      maximum times ``exp(1e-3)`` bounds ``f`` on ``[0, T]``;
+    - between grid points, the chord of ``f`` plus its curvature bound (``(Δ²/8) ||f''||``,
+      ``f'' = (A_e + beta I)² f``) bounds ``f`` on the whole interval; the grid's steps adapt to
+      the curvature, so a non-normal ``A_e`` (``||A_e||_inf`` = 1e4 to 1e8 with slow
+      eigenvalues: a large observer gain on a stiff or fast plant) costs thousands of points,
+      not the ``1e10`` of a uniform step ``1 / ||A_e||``;
     - with ``f(t) = ||expm(A_e t)||_inf e^{beta t}`` submultiplicative, ``f(t + T) <= f(t) f(T)``;
       once ``f(T) <= 1``, the supremum over ``[0, T]`` is the supremum over ``[0, inf)``.
       The grid is marched until that happens (or to ``horizon`` if given).
@@ -251,6 +256,8 @@ def error_bound(
         Factor ``>= 1`` on ``alpha`` that covers round-off (default 1.02).
     horizon : float, optional
         Length of the grid. Default: automatic (until ``f(T) <= 1``, at most ``200 / decay``).
+    max_points : int
+        The most grid intervals (the construction's time bound: about 80 us each at ``n = 2``).
 
     Returns
     -------
@@ -260,12 +267,13 @@ def error_bound(
     ------
     ValueError
         ``A_e`` not square / not Hurwitz; ``beta`` not in ``(0, decay)``; ``margin < 1``; a
-        ``horizon`` too short for ``f`` to fall to 1 (the supremum would not be certified).
+        ``horizon`` too short for ``f`` to fall to 1 (the supremum would not be certified); a
+        bound that needs more than ``max_points`` grid intervals (with the numbers).
 
     Examples
     --------
     For the poles ``(-4, -4.5, -5, -5.5)`` on system (16): ``decay = 4``, ``beta = 3.2``,
-    ``alpha = 1.02 * 8.416 = 8.58``.
+    ``alpha = 1.02 * 8.42 = 8.59``.
     """
     A = _check_square(A_e)
     decay = _decay(A)
@@ -281,44 +289,25 @@ def error_bound(
     margin_ = check_positive(margin, "margin")
     if margin_ < 1.0:
         raise ValueError(f"margin must be >= 1 (it inflates alpha), got {margin!r}")
-    if horizon is not None:
-        horizon_ = check_positive(horizon, "horizon")
-        t_max = horizon_
-    else:
-        t_max = 200.0 / decay
-    norm_A = float(np.max(np.sum(np.abs(A), axis=1)))
-    dt = 1e-3 / (norm_A + beta_)
-    block = 1000
-    # powers Phi_dt^j e^{beta j dt}, j = 0..block-1, then advance block by block
-    step = scipy.linalg.expm(A * dt) * np.exp(beta_ * dt)
-    powers = np.empty((block,) + A.shape)
-    powers[0] = np.eye(A.shape[0])
-    for j in range(1, block):
-        powers[j] = powers[j - 1] @ step
-    jump = powers[-1] @ step  # advance by block * dt
-    base = np.eye(A.shape[0])
-    sup = 0.0
-    t0 = 0.0
-    certified = False
-    while t0 < t_max:
-        f = np.max(np.sum(np.abs(powers @ base), axis=2), axis=1)  # (block,)
-        if horizon is not None:
-            n_keep = int(min(block, np.ceil((t_max - t0) / dt) + 1))
-            f = f[:n_keep]
-        sup = max(sup, float(np.max(f)))
-        below = np.flatnonzero(f[1:] <= 1.0)
-        if below.size:
-            certified = True
-            if horizon is None:
-                break
-        base = jump @ base
-        t0 += block * dt
-    if not certified:
+    if isinstance(max_points, bool) or not isinstance(max_points, (int, np.integer)) or max_points < 1:
+        raise ValueError(f"max_points must be an int >= 1, got {max_points!r}")
+    t_max = 200.0 / decay if horizon is None else check_positive(horizon, "horizon")
+    sup = expm_norm_sup(A + beta_ * np.eye(A.shape[0]), t_max, stop_below_one=horizon is None, max_points=max_points)
+    if not sup.complete:
+        raise ValueError(
+            f"the observer's error bound needs more than max_points = {max_points} grid intervals: "
+            f"||A_e||_inf = {float(np.max(np.sum(np.abs(A), axis=1))):.3g} with decay {decay:.4g} 1/s "
+            f"(beta = {beta_:.4g}); at t = {sup.t:.4g} s (of up to {t_max:.4g} s) "
+            f"||expm(A_e t)||_inf e^(beta t) has not fallen to 1 and alpha >= {sup.lower:.3g}: the observer gain "
+            "is far from the plant (a fast or stiff mode placed at slow poles); choose observer_poles nearer the "
+            "plant's eigenvalues, a smaller beta, or a larger max_points"
+        )
+    if not sup.fell:
         raise ValueError(
             f"||expm(A_e t)||_inf exp(beta t) did not fall to 1 within t <= {t_max:.4g} s "
             f"(beta = {beta_:.4g}, decay = {decay:.4g}); give a longer horizon or a smaller beta"
         )
-    return margin_ * sup * float(np.exp(1e-3)), beta_
+    return margin_ * sup.upper, beta_
 
 
 def eigvec_bound(A_e: ArrayLike) -> float:
