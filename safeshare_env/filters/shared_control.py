@@ -63,7 +63,7 @@ from .barrier import row_danger, row_safe
 from .base import InterventionEvent, check_law_arguments, common_step_info
 from .certificate import BrakingCertificate
 from ..law.compiled import Column
-from .envelope import check_envelope
+from .envelope import check_envelope, check_time_scale
 from ..law.layout import RELEASE_RULES, layout
 
 __all__ = ["SharedControlLaw", "SHARED_CONTROL_DEFAULTS"]
@@ -219,6 +219,7 @@ class SharedControlLaw:
         self.member = np.zeros((len(self.groups), len(self.S)), dtype=bool)  # (G, R)
         np.put_along_axis(self.member, self.groups, True, axis=1)
         self._Ad, self._Bd = zoh(system.A, system.B, self.control_dt)
+        check_time_scale(system, self._Bd, self.control_dt)  # envelope condition 4, before the brake inverts B_v
         self._Ad_release, self._Bd_release = zoh(system.A, system.B, self.release_stride * self.control_dt)
         self.cert = BrakingCertificate(self._Ad, self._Bd, self.S, self.T, self.control_dt, self.brake_rate, self.delta)
         self.envelope = check_envelope(self, admissible_set)
