@@ -393,8 +393,12 @@ def envelope_rows() -> dict[str, float]:
 
     Keys: ``control_dt``, ``eta``, ``eta_max`` (``1 / control_dt``), ``eta_h``, ``eps``,
     ``delta``, ``delta_ratio`` (``delta / eps``), ``eps_per_h`` (``eps_min / control_dt``),
-    ``eps_min``, ``omega_b_h``, ``brake_rate``, ``stopping_distance_per_speed``.
+    ``eps_min``, ``omega_b_h``, ``brake_rate``, ``stopping_distance_per_speed``, ``mode_max``
+    (``MODE_LIMIT / control_dt``), ``mode_h``, ``brake_residual``,
+    ``intersample_overshoot_per_speed``, ``intersample_safe_speed``.
     """
+    from safeshare_env.filters.envelope import MODE_LIMIT
+
     import gymnasium as gym
 
     import safeshare_env  # noqa: F401  (registers the ids)
@@ -413,7 +417,15 @@ def envelope_rows() -> dict[str, float]:
         "eps": eps, "delta": delta, "delta_ratio": ratio, "eps_per_h": shape / ratio, "eps_min": h * shape / ratio,
         "omega_b_h": env_numbers["omega_b_h"], "brake_rate": law.brake_rate,
         "stopping_distance_per_speed": env_numbers["stopping_distance_per_speed"],
+        "mode_max": MODE_LIMIT / h, "mode_h": env_numbers["mode_h"], "brake_residual": env_numbers["brake_residual"],
+        "intersample_overshoot_per_speed": env_numbers["intersample_overshoot_per_speed"],
+        "intersample_safe_speed": env_numbers["intersample_safe_speed"],
     }
+
+
+def _residual(r: float) -> str:
+    """A round-off residual as the README shows it: its size, not its BLAS-dependent digits."""
+    return "below 1e-15 (round-off)" if r < 1e-15 else f"{r:.1g}"
 
 
 def render_envelope(e: dict[str, float]) -> list[str]:
@@ -428,6 +440,17 @@ def render_envelope(e: dict[str, float]) -> list[str]:
         f"{e['eps_min']:.2g}` (default {e['eps']:g}: `ω_b · control_dt = {e['omega_b_h']:.2f}`) |",
         f"| `0 < delta < eps`, a point `delta` from every face | room for the certificate "
         f"| `delta = eps / {1 / e['delta_ratio']:g}` (default {e['delta']:g}) |",
+        "| `ρ(A) · control_dt <= 1` (every eigenvalue of `A = [[0, I], [-M⁻¹G, -M⁻¹K]]`), `cond B_v <= 1e12` "
+        "| the sampling must resolve the plant: a resonance beyond it is invisible at the samples, an unstable "
+        f"mode runs the brake out of digits | modes up to {e['mode_max']:g} /s (Box-v0: `ρ(A) · control_dt = "
+        f"{e['mode_h']:.2g}`); refused: the largest admissible `control_dt = 1 / ρ(A)` |",
+        "| the brake's one-period map `A_d + B_d F` within `1e-9` of the proof's `[[I, B_λ], [0, λ I]]` "
+        "| the certificate's identity `A_pp - B_p B_v⁻¹ A_vp = I` must hold to round-off (an ill-conditioned `M` "
+        f"breaks it inside the time scale) | Box-v0: {_residual(e['brake_residual'])} |",
+        "| between samples (a number, not a condition): `p(t)` stays in `P_a` while `‖p'‖∞ <= delta / c` at both "
+        "ends of the period | every row of `p(t)` is within `c · max ‖p'‖∞` of the chord between the samples "
+        f"| Box-v0: `c = {e['intersample_overshoot_per_speed']:.3g} s` (`control_dt / 4`), "
+        f"`delta / c = {e['intersample_safe_speed']:.3g} m/s` |",
         "| the start's `p` and its stopping point `p + D p'` both `delta` inside (output: plus the error budget) "
         "| no input of the envelope can stop a faster start in time | at rest: `delta` from every face; "
         f"`D ≈ (1/brake_rate) I`, `brake_rate = {e['brake_rate']:g} /s` "
