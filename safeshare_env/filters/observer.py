@@ -233,14 +233,19 @@ def error_bound(
     smallest constant for this ``beta`` (up to ``margin`` and a relative ``1e-3``); the worst
     initial error attains it.
 
-    The supremum is certified, not just sampled (:func:`~safeshare_env.system.expm_norm_sup` on
-    ``A_e + beta I``, whose exponential is ``expm(A_e t) e^{beta t}``):
+    The supremum is computed on a grid and certified, not just sampled:
 
-    - between grid points, the chord of ``f`` plus its curvature bound (``(Δ²/8) ||f''||``,
-      ``f'' = (A_e + beta I)² f``) bounds ``f`` on the whole interval; the grid's steps adapt to
-      the curvature, so a non-normal ``A_e`` (``||A_e||_inf`` = 1e4 to 1e8 with slow
-      eigenvalues: a large observer gain on a stiff or fast plant) costs thousands of points,
-      not the ``1e10`` of a uniform step ``1 / ||A_e||``;
+    - between grid points: on a uniform grid of step ``dt = 1e-3 / (||A_e||_inf + beta)``,
+      ``f(t_j + s) <= f(t_j) exp((||A_e||_inf + beta) s)``, so the grid maximum times
+      ``exp(1e-3)`` bounds ``f`` on ``[0, T]``. That grid is marched for at most
+      ``UNIFORM_POINTS`` points (1e6, 0.3 s; every observer the campaign builds needs at most
+      2.3e5). A non-normal ``A_e`` (``||A_e||_inf`` = 1e4 to 1e8 with slow eigenvalues: a large
+      observer gain on a stiff or fast plant) would need ``1e10``; beyond the budget the bound
+      comes from the adaptive grid of :func:`~safeshare_env.system.expm_norm_sup` on
+      ``A_e + beta I`` instead (the chord of ``f`` plus its curvature ``(Δ²/8) ||f''||``, steps
+      fitted to the curvature: thousands of points), as rigorous and at most ``max_points``
+      intervals. The uniform grid is kept where it suffices so that every observer built
+      before has the same ``alpha`` to the bit;
     - with ``f(t) = ||expm(A_e t)||_inf e^{beta t}`` submultiplicative, ``f(t + T) <= f(t) f(T)``;
       once ``f(T) <= 1``, the supremum over ``[0, T]`` is the supremum over ``[0, inf)``.
       The grid is marched until that happens (or to ``horizon`` if given).
@@ -257,7 +262,8 @@ def error_bound(
     horizon : float, optional
         Length of the grid. Default: automatic (until ``f(T) <= 1``, at most ``200 / decay``).
     max_points : int
-        The most grid intervals (the construction's time bound: about 80 us each at ``n = 2``).
+        The most intervals of the adaptive grid (the construction's time bound: about 80 us each
+        at ``n = 2``).
 
     Returns
     -------
@@ -273,7 +279,7 @@ def error_bound(
     Examples
     --------
     For the poles ``(-4, -4.5, -5, -5.5)`` on system (16): ``decay = 4``, ``beta = 3.2``,
-    ``alpha = 1.02 * 8.42 = 8.59``.
+    ``alpha = 1.02 * 8.425 = 8.59`` (the grid's maximum: 8.416).
     """
     A = _check_square(A_e)
     decay = _decay(A)
@@ -292,6 +298,15 @@ def error_bound(
     if isinstance(max_points, bool) or not isinstance(max_points, (int, np.integer)) or max_points < 1:
         raise ValueError(f"max_points must be an int >= 1, got {max_points!r}")
     t_max = 200.0 / decay if horizon is None else check_positive(horizon, "horizon")
+    uniform = _uniform_sup(A, beta_, t_max, march_all=horizon is not None)
+    if uniform is not None:
+        sup_u, certified = uniform
+        if not certified:
+            raise ValueError(
+                f"||expm(A_e t)||_inf exp(beta t) did not fall to 1 within t <= {t_max:.4g} s "
+                f"(beta = {beta_:.4g}, decay = {decay:.4g}); give a longer horizon or a smaller beta"
+            )
+        return margin_ * sup_u, beta_
     sup = expm_norm_sup(A + beta_ * np.eye(A.shape[0]), t_max, stop_below_one=horizon is None, max_points=max_points)
     if not sup.complete:
         raise ValueError(
@@ -308,6 +323,45 @@ def error_bound(
             f"(beta = {beta_:.4g}, decay = {decay:.4g}); give a longer horizon or a smaller beta"
         )
     return margin_ * sup.upper, beta_
+
+
+#: the most points of :func:`error_bound`'s uniform grid before it takes the adaptive one
+UNIFORM_POINTS = 1_000_000
+
+
+def _uniform_sup(A: NDArray, beta: float, t_max: float, march_all: bool) -> tuple[float, bool] | None:
+    """:func:`error_bound`'s uniform grid: ``(bound of sup f on the grid's span, whether f fell to
+    1)``, or None when it would need more than ``UNIFORM_POINTS`` points."""
+    norm_A = float(np.max(np.sum(np.abs(A), axis=1)))
+    dt = 1e-3 / (norm_A + beta)
+    block = 1000
+    # powers Phi_dt^j e^{beta j dt}, j = 0..block-1, then advance block by block
+    step = scipy.linalg.expm(A * dt) * np.exp(beta * dt)
+    powers = np.empty((block,) + A.shape)
+    powers[0] = np.eye(A.shape[0])
+    for j in range(1, block):
+        powers[j] = powers[j - 1] @ step
+    jump = powers[-1] @ step  # advance by block * dt
+    base = np.eye(A.shape[0])
+    sup, t0, certified = 0.0, 0.0, False
+    for _ in range(UNIFORM_POINTS // block):
+        if t0 >= t_max:
+            break
+        f = np.max(np.sum(np.abs(powers @ base), axis=2), axis=1)  # (block,)
+        if march_all:
+            n_keep = int(min(block, np.ceil((t_max - t0) / dt) + 1))
+            f = f[:n_keep]
+        sup = max(sup, float(np.max(f)))
+        if np.flatnonzero(f[1:] <= 1.0).size:
+            certified = True
+            if not march_all:
+                return sup * float(np.exp(1e-3)), True
+        base = jump @ base
+        t0 += block * dt
+    else:
+        if t0 < t_max:
+            return None
+    return sup * float(np.exp(1e-3)), certified
 
 
 def eigvec_bound(A_e: ArrayLike) -> float:
