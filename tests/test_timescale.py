@@ -230,8 +230,10 @@ def test_expm_norm_sup_is_an_upper_bound_and_nearly_tight():
     A = error_matrix(system, *observer_gain(system, None)) + 3.2 * np.eye(4)
     r = expm_norm_sup(A, 50.0, stop_below_one=True)
     assert r.complete and r.fell and r.points < 2000
-    ts = np.linspace(0.0, r.t, 4001)
-    dense = max(float(np.abs(scipy.linalg.expm(A * t)).sum(axis=1).max()) for t in ts)
+    step, G, dense = scipy.linalg.expm(A * (r.t / 4000)), np.eye(4), 1.0
+    for _ in range(4000):  # expm(A t) on a dense uniform grid, by products (one expm: cheap)
+        G = step @ G
+        dense = max(dense, float(np.abs(G).sum(axis=1).max()))
     assert dense <= r.upper <= dense * 1.002
 
 
