@@ -66,7 +66,7 @@ import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 
 from .._validation import check_positive
-from ..system import LinearMechanicalSystem, zoh
+from ..system import LinearMechanicalSystem, expm_norm_sup, zoh
 from ..law.compiled import Column
 from ..law.layout import layout
 
@@ -225,17 +225,27 @@ def error_bound(
     beta: float | None = None,
     margin: float = 1.02,
     horizon: float | None = None,
+    max_points: int = 50_000,
 ) -> tuple[float, float]:
     r"""Constants ``(alpha, beta)`` of ``|e_i(t)| <= alpha exp(-beta t) ||e(0)||_inf`` (III-B).
 
     ``alpha = margin * sup_{t >= 0} ||expm(A_e t)||_inf exp(beta t)`` (row-abs-sum norm), the
-    smallest constant for this ``beta`` (up to ``margin``); the worst initial error attains it.
+    smallest constant for this ``beta`` (up to ``margin`` and a relative ``1e-3``); the worst
+    initial error attains it.
 
-    The supremum is computed on a grid of step ``dt = 1e-3 / (||A_e||_inf + beta)`` and is
-    certified, not just sampled:
+    The supremum is computed on a grid and certified, not just sampled:
 
-    - between grid points, ``f(t_j + s) <= f(t_j) exp((||A_e||_inf + beta) s)``, so the grid
-      maximum times ``exp(1e-3)`` bounds ``f`` on ``[0, T]``;
+    - between grid points: on a uniform grid of step ``dt = 1e-3 / (||A_e||_inf + beta)``,
+      ``f(t_j + s) <= f(t_j) exp((||A_e||_inf + beta) s)``, so the grid maximum times
+      ``exp(1e-3)`` bounds ``f`` on ``[0, T]``. That grid is marched for at most
+      ``UNIFORM_POINTS`` points (1e6, 0.3 s; every observer the campaign builds needs at most
+      2.3e5). A non-normal ``A_e`` (``||A_e||_inf`` = 1e4 to 1e8 with slow eigenvalues: a large
+      observer gain on a stiff or fast plant) would need ``1e10``; beyond the budget the bound
+      comes from the adaptive grid of :func:`~safeshare_env.system.expm_norm_sup` on
+      ``A_e + beta I`` instead (the chord of ``f`` plus its curvature ``(Δ²/8) ||f''||``, steps
+      fitted to the curvature: thousands of points), as rigorous and at most ``max_points``
+      intervals. The uniform grid is kept where it suffices so that every observer built
+      before has the same ``alpha`` to the bit;
     - with ``f(t) = ||expm(A_e t)||_inf e^{beta t}`` submultiplicative, ``f(t + T) <= f(t) f(T)``;
       once ``f(T) <= 1``, the supremum over ``[0, T]`` is the supremum over ``[0, inf)``.
       The grid is marched until that happens (or to ``horizon`` if given).
@@ -251,6 +261,9 @@ def error_bound(
         Factor ``>= 1`` on ``alpha`` that covers round-off (default 1.02).
     horizon : float, optional
         Length of the grid. Default: automatic (until ``f(T) <= 1``, at most ``200 / decay``).
+    max_points : int
+        The most intervals of the adaptive grid (the construction's time bound: about 80 us each
+        at ``n = 2``).
 
     Returns
     -------
@@ -260,12 +273,13 @@ def error_bound(
     ------
     ValueError
         ``A_e`` not square / not Hurwitz; ``beta`` not in ``(0, decay)``; ``margin < 1``; a
-        ``horizon`` too short for ``f`` to fall to 1 (the supremum would not be certified).
+        ``horizon`` too short for ``f`` to fall to 1 (the supremum would not be certified); a
+        bound that needs more than ``max_points`` grid intervals (with the numbers).
 
     Examples
     --------
     For the poles ``(-4, -4.5, -5, -5.5)`` on system (16): ``decay = 4``, ``beta = 3.2``,
-    ``alpha = 1.02 * 8.416 = 8.58``.
+    ``alpha = 1.02 * 8.425 = 8.59`` (the grid's maximum: 8.416).
     """
     A = _check_square(A_e)
     decay = _decay(A)
@@ -281,44 +295,73 @@ def error_bound(
     margin_ = check_positive(margin, "margin")
     if margin_ < 1.0:
         raise ValueError(f"margin must be >= 1 (it inflates alpha), got {margin!r}")
-    if horizon is not None:
-        horizon_ = check_positive(horizon, "horizon")
-        t_max = horizon_
-    else:
-        t_max = 200.0 / decay
+    if isinstance(max_points, bool) or not isinstance(max_points, (int, np.integer)) or max_points < 1:
+        raise ValueError(f"max_points must be an int >= 1, got {max_points!r}")
+    t_max = 200.0 / decay if horizon is None else check_positive(horizon, "horizon")
+    uniform = _uniform_sup(A, beta_, t_max, march_all=horizon is not None)
+    if uniform is not None:
+        sup_u, certified = uniform
+        if not certified:
+            raise ValueError(
+                f"||expm(A_e t)||_inf exp(beta t) did not fall to 1 within t <= {t_max:.4g} s "
+                f"(beta = {beta_:.4g}, decay = {decay:.4g}); give a longer horizon or a smaller beta"
+            )
+        return margin_ * sup_u, beta_
+    sup = expm_norm_sup(A + beta_ * np.eye(A.shape[0]), t_max, stop_below_one=horizon is None, max_points=max_points)
+    if not sup.complete:
+        raise ValueError(
+            f"the observer's error bound needs more than max_points = {max_points} grid intervals: "
+            f"||A_e||_inf = {float(np.max(np.sum(np.abs(A), axis=1))):.3g} with decay {decay:.4g} 1/s "
+            f"(beta = {beta_:.4g}); at t = {sup.t:.4g} s (of up to {t_max:.4g} s) "
+            f"||expm(A_e t)||_inf e^(beta t) has not fallen to 1 and alpha >= {sup.lower:.3g}: the observer gain "
+            "is far from the plant (a fast or stiff mode placed at slow poles); choose observer_poles nearer the "
+            "plant's eigenvalues, a smaller beta, or a larger max_points"
+        )
+    if not sup.fell:
+        raise ValueError(
+            f"||expm(A_e t)||_inf exp(beta t) did not fall to 1 within t <= {t_max:.4g} s "
+            f"(beta = {beta_:.4g}, decay = {decay:.4g}); give a longer horizon or a smaller beta"
+        )
+    return margin_ * sup.upper, beta_
+
+
+#: the most points of :func:`error_bound`'s uniform grid before it takes the adaptive one
+UNIFORM_POINTS = 1_000_000
+
+
+def _uniform_sup(A: NDArray, beta: float, t_max: float, march_all: bool) -> tuple[float, bool] | None:
+    """:func:`error_bound`'s uniform grid: ``(bound of sup f on the grid's span, whether f fell to
+    1)``, or None when it would need more than ``UNIFORM_POINTS`` points."""
     norm_A = float(np.max(np.sum(np.abs(A), axis=1)))
-    dt = 1e-3 / (norm_A + beta_)
+    dt = 1e-3 / (norm_A + beta)
     block = 1000
     # powers Phi_dt^j e^{beta j dt}, j = 0..block-1, then advance block by block
-    step = scipy.linalg.expm(A * dt) * np.exp(beta_ * dt)
+    step = scipy.linalg.expm(A * dt) * np.exp(beta * dt)
     powers = np.empty((block,) + A.shape)
     powers[0] = np.eye(A.shape[0])
     for j in range(1, block):
         powers[j] = powers[j - 1] @ step
     jump = powers[-1] @ step  # advance by block * dt
     base = np.eye(A.shape[0])
-    sup = 0.0
-    t0 = 0.0
-    certified = False
-    while t0 < t_max:
+    sup, t0, certified = 0.0, 0.0, False
+    for _ in range(UNIFORM_POINTS // block):
+        if t0 >= t_max:
+            break
         f = np.max(np.sum(np.abs(powers @ base), axis=2), axis=1)  # (block,)
-        if horizon is not None:
+        if march_all:
             n_keep = int(min(block, np.ceil((t_max - t0) / dt) + 1))
             f = f[:n_keep]
         sup = max(sup, float(np.max(f)))
-        below = np.flatnonzero(f[1:] <= 1.0)
-        if below.size:
+        if np.flatnonzero(f[1:] <= 1.0).size:
             certified = True
-            if horizon is None:
-                break
+            if not march_all:
+                return sup * float(np.exp(1e-3)), True
         base = jump @ base
         t0 += block * dt
-    if not certified:
-        raise ValueError(
-            f"||expm(A_e t)||_inf exp(beta t) did not fall to 1 within t <= {t_max:.4g} s "
-            f"(beta = {beta_:.4g}, decay = {decay:.4g}); give a longer horizon or a smaller beta"
-        )
-    return margin_ * sup * float(np.exp(1e-3)), beta_
+    else:
+        if t0 < t_max:
+            return None
+    return sup * float(np.exp(1e-3)), certified
 
 
 def eigvec_bound(A_e: ArrayLike) -> float:

@@ -64,7 +64,7 @@ from .base import InterventionEvent, check_law_arguments, common_step_info
 from .certificate import BrakingCertificate
 from ..law.backstepping import X_FLOOR
 from ..law.compiled import Column
-from .envelope import check_envelope
+from .envelope import check_envelope, check_time_scale
 from .tube import build_tube, deep_center
 from ..law.layout import RELEASE_RULES, layout
 
@@ -282,6 +282,7 @@ class SharedControlLaw:
         self.member = np.zeros((len(self.groups), len(self.S)), dtype=bool)  # (G, R)
         np.put_along_axis(self.member, self.groups, True, axis=1)
         self._Ad, self._Bd = zoh(system.A, system.B, self.control_dt)
+        check_time_scale(system, self._Bd, self.control_dt)  # envelope condition 4, before the brake inverts B_v
         self._Ad_release, self._Bd_release = zoh(system.A, system.B, self.release_stride * self.control_dt)
         u_bound = np.inf if self.u_max is None else self.u_max
         self.cert = BrakingCertificate(
