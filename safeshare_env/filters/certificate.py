@@ -153,6 +153,7 @@ class BrakingCertificate:
         lamI = self.lam * np.eye(n)
         self.F = Bv_inv @ np.hstack([-A_vp, lamI - A_vv])  # u_b = F x  (n, 2n)
         self.f0 = np.zeros(n)  # the backup's constant (the robust tube's pull, :meth:`set_backup`)
+        self.F_brake = self.F  # the brake itself (F is the backup: the robust tube may replace it)
         B_lam = A_pv + B_p @ Bv_inv @ (lamI - A_vv)
         self.D = B_lam / (1.0 - self.lam)
         self.SD = self.S @ self.D  # (R, n)

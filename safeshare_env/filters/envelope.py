@@ -130,7 +130,7 @@ def brake_residual(cert: Any) -> float:
     n = cert.n
     lam = float(cert.lam)
     target = np.block([[np.eye(n), (1.0 - lam) * cert.D], [np.zeros((n, n)), lam * np.eye(n)]])
-    R = cert.Ad + cert.Bd @ cert.F - target
+    R = cert.Ad + cert.Bd @ cert.F_brake - target
     W = np.concatenate([np.ones(n), np.full(n, float(cert.brake_rate))])
     return max(_inf_norm(R[:n] * W), _inf_norm((R[:n] + cert.D @ R[n:]) * W))
 
