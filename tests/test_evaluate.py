@@ -205,7 +205,9 @@ def test_robustness_sweep_cli(tmp_path):
     )
     assert res.returncode == 0, res.stderr[-2000:]
     doc = json.loads((out / "sweep.json").read_text())
-    assert doc["axis"] == "model_mismatch" and "does not hold" in doc["guarantee"]
+    assert doc["axis"] == "model_mismatch" and "measurements, not guarantees" in doc["guarantee"]
+    rows = {(r["value"], r["filter"]): r for r in doc["summary"]}
+    assert rows[(0.0, "state")]["guaranteed"] and not rows[(0.3, "state")]["guaranteed"]
     assert (out / "sweep_model_mismatch.png").stat().st_size > 1000
     nominal = {r["filter"]: r for r in doc["summary"] if r["value"] == 0.0}
     assert nominal["state"]["violating_inner_steps"] == 0 and nominal["none"]["violating_inner_steps"] > 0
