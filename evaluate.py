@@ -189,9 +189,12 @@ def _benchmark(ns: argparse.Namespace, parser: argparse.ArgumentParser, argv: li
                 raise ValueError(f"no default operators for {e}; give --operator")
             if len(set(ops)) != len(ops):
                 raise ValueError(f"--operator repeats a name: {ops}")
+        env_kwargs = {k: v for k, v in (("disturbance_mode", ns.disturbance_mode), ("noise", ns.noise)) if v}
+        if env_kwargs and not ns.sweep:
+            raise ValueError("--disturbance-mode and --noise go with --sweep")
         config = EvalConfig(envs=envs, operators=operators, filters=filters, episodes=ns.bench_episodes,
                             seed=ns.bench_seed, workers=workers, progress=not ns.quiet, backend=ns.backend,
-                            address=ns.address)
+                            address=ns.address, env_kwargs=env_kwargs)
         out = Path(ns.out) if ns.out else Path("reports") / time.strftime("%Y%m%d-%H%M%S", time.gmtime())
         if ns.sweep or ns.values:
             from evaluation.sweep import parse_values, run_sweep
@@ -346,6 +349,12 @@ def main(argv: list[str] | None = None) -> int:
                              "writes sweep.md, sweep.json, sweep_AXIS.png")
     parser.add_argument("--values", default=None, metavar="LIST",
                         help="the sweep's values, comma-separated (u_max: 'inf' for no saturation)")
+    parser.add_argument("--disturbance-mode", default=None, choices=("uniform", "wall"),
+                        help="with --sweep disturbance: uniform in [-d, d]^n (the env's default) or the worst case, "
+                             "d toward the nearest face at every step")
+    parser.add_argument("--noise", default=None, choices=("gaussian", "bounded"),
+                        help="with --sweep measurement_noise: Gaussian of that std (the env's default) or uniform "
+                             "within that bound (what a declared noise_bound covers)")
     _add_run_options(parser)
     sub = parser.add_subparsers(dest="command", metavar="{demo,paper,campaign,redteam}")
     p_demo = sub.add_parser("demo", help="adversaries on Box-v0, filtered vs unfiltered, printed table")

@@ -116,25 +116,39 @@ def test_a_state_off_the_certified_set_recovers_without_a_throw(floor_row, u_max
 
 
 @pytest.mark.parametrize(
-    "env_id, axis",
+    "env_id, filt, axis, fk",
     [
-        ("safeshare/Obstacle-v0", {"model_mismatch": 0.1}),
-        ("safeshare/Box-v0", {"disturbance": 50.0}),
-        ("safeshare/Reach-v0", {"measurement_noise": 0.01, "noise": "bounded"}),
+        ("safeshare/Obstacle-v0", "state", {"model_mismatch": 0.1}, None),
+        ("safeshare/Box-v0", "state", {"disturbance": 50.0}, None),
+        ("safeshare/Reach-v0", "state", {"measurement_noise": 0.01}, None),
+        ("safeshare/Obstacle-v0", "state", {"measurement_noise": 0.01}, None),
+        ("safeshare/Reach-v0", "output", {"model_mismatch": 0.005}, {"initial_error_bound": 0.05}),
+        ("safeshare/Box-v0", "output", {"model_mismatch": 0.005}, {"initial_error_bound": 0.05}),
+        ("safeshare/Reach-v0", "output", {"measurement_noise": 1e-4}, {"initial_error_bound": 0.05}),
     ],
 )
-def test_off_the_model_the_filter_stays_bounded(env_id, axis):
-    """``../shared/redteam/robustness_axes_kick.py``'s cases, undeclared to the filter: no
-    divergence and bounded speeds (before: 685 m/s to 1e6 m/s, |u_s| up to 2.5e9)."""
-    env = gym.make(env_id, safety_filter="state", **axis)
-    base = env.unwrapped
-    op = agents.make_operator("wall_pusher", env, seed=0)
-    speed, peak = 0.0, 0.0
-    obs, _ = env.reset(seed=0)
-    for _ in range(200):
-        obs, _, term, trunc, info = env.step(op.predict(obs)[0])
-        speed = max(speed, float(np.linalg.norm(base.state[2:])))
-        peak = max(peak, float(np.max(np.abs(info["u_s"]))))
-        if term or trunc:
-            break
-    assert speed < 50.0 and peak < 1e3, (speed, peak)
+def test_off_the_model_the_filter_stays_bounded(env_id, filt, axis, fk):
+    """``../shared/redteam/robustness_axes_kick.py``'s cases, undeclared to the filter (nothing is
+    guaranteed there): no divergence, bounded speeds and inputs, and -- measured, kept as a
+    regression -- at most a shallow violation (before: 685 m/s to 1e6 m/s, |u_s| up to 2.5e9, up
+    to 60 violating inner steps 4.0 deep)."""
+    viol, worst, speed, peak = 0, math.inf, 0.0, 0.0
+    for seed in range(2):
+        kw = dict(axis, mismatch_seed=seed) if "model_mismatch" in axis else axis
+        env = gym.make(env_id, safety_filter=filt, filter_kwargs=fk, **kw)
+        base = env.unwrapped
+        for name in ("wall_pusher", "bang_bang"):
+            op = agents.make_operator(name, env, seed=seed)
+            obs, _ = env.reset(seed=seed)
+            op.reset(seed=seed)
+            while True:
+                obs, _, term, trunc, info = env.step(op.predict(obs)[0])
+                viol += info["inner_violations"]
+                worst = min(worst, info["min_inner_margin"])
+                speed = max(speed, float(np.linalg.norm(base.state[base.n :])))
+                peak = max(peak, float(np.max(np.abs(info["u_s"]))))
+                assert not info.get("diverged", False)
+                if term or trunc:
+                    break
+    assert speed < 100.0 and peak < 2e3, (speed, peak)  # measured: up to 63 m/s and 880
+    assert worst > -0.05, (viol, worst)  # shallow where it leaves at all (Obstacle-v0, 10% mismatch)
