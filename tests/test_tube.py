@@ -75,12 +75,13 @@ def test_a_declaration_the_tube_cannot_hold_is_refused_with_the_largest_admissib
     "env_id, kw, match",
     [
         ("safeshare/Obstacle-v0", {"safety_filter": "state"}, "convex sets"),
-        ("safeshare/Box-v0", {"safety_filter": "output"}, "state feedback"),
     ],
 )
 def test_what_the_tube_does_not_cover_yet_is_refused_by_name(env_id, kw, match):
     with pytest.raises(ValueError, match=match):
         gym.make(env_id, filter_kwargs={"disturbance_bound": 1.0}, **kw)
+    with pytest.raises(ValueError, match="model error is certified for state feedback only"):
+        gym.make("safeshare/Box-v0", safety_filter="output", filter_kwargs={"model_error": 0.01}, u_max=100.0)
     with pytest.raises(ValueError, match="disturbance_bound"):
         gym.make("safeshare/Box-v0", safety_filter="state", filter_kwargs={"disturbance_bound": -1.0})
 
@@ -187,3 +188,64 @@ def test_the_integral_norm_bounds_the_integral():
     s = (np.arange(2000) + 0.5) * h / 2000  # a fine midpoint rule of the same integral
     fine = sum(np.abs(H @ scipy.linalg.expm(sysm.A * t) @ sysm.B).sum(axis=1) for t in s) * h / 2000
     assert (bound >= fine).all() and (bound <= 1.1 * fine).all(), (bound, fine)
+
+
+# -- output feedback: the tube on the estimate, with the observer's error bound as its noise -------
+P_FAST = [-40.0, -45.0, -50.0, -55.0]
+
+
+def test_the_observers_error_bound_holds_under_the_declaration():
+    """:func:`estimation_error_bound` against the observer driven by bounded disturbances and
+    noise that flip sign at random (and a constant push): the true error stays inside."""
+    from reference.numpy_law import observer_update
+    from safeshare_env.filters.observer import LuenbergerObserver
+    from safeshare_env.filters.tube import estimation_error_bound
+    from safeshare_env.system import paper_system_16
+
+    sysm = paper_system_16()
+    h, w, nu, e0 = 0.005, 2.0, 1e-3, 0.01
+    ob = LuenbergerObserver(sysm, h, 1, poles=P_FAST, e0_bound=e0)
+    bound = estimation_error_bound(ob, e0, nu, w)
+    Ad, Bd = sysm.discretize(h)
+    rng = np.random.default_rng(0)
+    worst = 0.0
+    for trial in range(6):
+        x = np.concatenate([rng.uniform(-1, 1, 2), rng.uniform(-e0, e0, 2)])
+        n0 = rng.uniform(-nu, nu, 2)
+        ob.reset((x[:2] + n0)[None, :], 0)
+        u = np.zeros(2)
+        for k in range(600):
+            d = w * (np.sign(rng.normal(size=2)) if trial % 2 else np.ones(2))
+            x = Ad @ x + Bd @ (u + d)
+            y = x[:2] + rng.uniform(-nu, nu, 2) * (1.0 if trial % 3 else np.sign(rng.normal()))
+            observer_update(ob, y[None, :], u[None, :])
+            worst = max(worst, float(np.max(np.abs(x - ob.x_hat[0]))))
+    assert 0.0 < worst <= bound, (worst, bound)
+
+
+def test_the_output_filter_with_a_declared_noise_is_certified():
+    env = gym.make("safeshare/Reach-v0", safety_filter="output",
+                   filter_kwargs={"noise_bound": 1e-4, "initial_error_bound": 0.01},
+                   measurement_noise=1e-4, noise="bounded")
+    law = env.unwrapped.input_law
+    assert law.tube is not None and law.tube.noise_bound > 1e-4  # the observer's error bound, not the sensor's
+    for op in ("wall_pusher", "bang_bang"):
+        viol, worst = _drive(env, op, seeds=[0])
+        assert viol == 0 and worst >= law.delta, (op, worst)
+
+
+def test_the_output_filter_with_a_declared_disturbance_is_certified():
+    env = gym.make("safeshare/Box-v0", safety_filter="output",
+                   filter_kwargs={"disturbance_bound": 0.5, "initial_error_bound": 0.01, "observer_poles": P_FAST},
+                   disturbance=0.5, disturbance_mode="wall")
+    viol, worst = _drive(env, "wall_pusher", seeds=[0, 1])
+    assert viol == 0 and worst >= env.unwrapped.input_law.delta
+
+
+def test_the_compiled_output_tube_equals_the_numpy_reference():
+    kw = dict(measurement_noise=1e-4, noise="bounded")
+    fk = {"noise_bound": 1e-4, "initial_error_bound": 0.01}
+    a = _run("safeshare/Reach-v0", "output", "compiled", "bang_bang", seed=2, steps=100, law_kw=fk, **kw)
+    b = _run("safeshare/Reach-v0", "output", "numpy", "bang_bang", seed=2, steps=100, law_kw=fk, **kw)
+    assert any(step[2]["intervened"] for step in a[0])
+    _compare(a, b, tol=1e-6)  # as the robustness axes' output case (test_kernels)

@@ -61,6 +61,7 @@ from .base import common_step_info
 from ..law.compiled import Column
 from .observer import LuenbergerObserver
 from .shared_control import SharedControlLaw
+from .tube import estimation_error_bound
 
 __all__ = ["OutputFeedbackLaw"]
 
@@ -102,11 +103,11 @@ class OutputFeedbackLaw(SharedControlLaw):
         initial_error_bound: float = 0.05,
         **kwargs: Any,
     ) -> None:
-        super().__init__(system, admissible_set, control_dt, num_envs, **kwargs)
         self.initial_error_bound = check_positive(initial_error_bound, "initial_error_bound", strict=False)
-        self.observer = LuenbergerObserver(
-            system, self.control_dt, self.num_envs, poles=observer_poles, e0_bound=self.initial_error_bound
-        )
+        self._observer_poles = observer_poles
+        super().__init__(system, admissible_set, control_dt, num_envs, **kwargs)
+        if getattr(self, "observer", None) is None:  # (a declared tube builds it first: _tube_noise)
+            self._build_observer()
         self.c = np.abs(self.S).sum(axis=1)  # row 1-norms (R,)
         self._setup_certificate_bounds()
         self._fresh = True
@@ -140,10 +141,26 @@ class OutputFeedbackLaw(SharedControlLaw):
         lo, hi = self.set.outer.bounding_box()
         self._e0_cap = max(float(np.max(hi - lo)), self.initial_error_bound)
 
+    def _build_observer(self) -> None:
+        self.observer = LuenbergerObserver(
+            self.system, self.control_dt, self.num_envs, poles=self._observer_poles, e0_bound=self.initial_error_bound
+        )
+
+    def _tube_noise(self) -> float:
+        """The robust tube's bound on ``||x - x̂||_inf``: the observer's error under the declared
+        disturbance and sensor noise, from the declared initial error
+        (:func:`~safeshare_env.filters.tube.estimation_error_bound`): the tube then treats the
+        estimate as a measurement with that error."""
+        self._build_observer()
+        return estimation_error_bound(self.observer, self.initial_error_bound, self.noise_bound,
+                                      self.disturbance_bound)
+
     def _start_tightening(self, idx: NDArray) -> tuple[NDArray, NDArray]:
         """At a reset ``p̂ = y`` exactly and ``||v - v̂||_inf <= initial_error_bound``: the true
         rows differ from the estimate's by at most ``|s D|_1 e0`` (stopping point), 0 (position);
-        the budget ``κ E(0)`` comes on top."""
+        the budget ``κ E(0)`` comes on top (with a declared tube: the tube's widening)."""
+        if self.tube is not None:
+            return self.tube.start_tp, self.tube.start_tpi
         E0 = self.observer.E()[idx][:, None]
         e0 = self.observer.e0_bound[idx][:, None]
         return self.kappa * E0, (self._c_sd * e0 + self.kappa * E0)

@@ -98,9 +98,9 @@ def tube_set(law: Any, admissible_set: AdmissibleSet, guard: bool) -> Admissible
             f"model_error = {law.model_error:g}")
     if not guard:
         raise ValueError(f"{what} needs the certificate (guard=True)")
-    if law.measurement != "state":
-        raise ValueError(f"{what}: the robust tube is for state feedback; the output filter's error budget covers "
-                         "its declared initial error only (use safety_filter='state')")
+    if law.measurement != "state" and law.model_error > 0.0:
+        raise ValueError(f"{what}: a model error is certified for state feedback only (the observer's error under "
+                         "it is not bounded yet); use safety_filter='state', or declare no model_error")
     if law.model_error > 0.0 and law.u_max is None:
         raise ValueError(f"{what}: a model error is certified with an actuator bound only (the error on M scales "
                          "with the acceleration, which an unbounded input does not bound); give u_max")
@@ -299,7 +299,7 @@ class SharedControlLaw:
             c = deep_center(outer.S, outer.T, outer.chebyshev_radius)
             self.tube = build_tube(
                 self.cert, self.S, self.T, c, float(np.max(np.maximum(hi - c, c - lo))), self.delta,
-                self.disturbance_bound, self.noise_bound, u_bound, self.model_error, system,
+                self.disturbance_bound, self._tube_noise(), u_bound, self.model_error, system,
                 float(np.max(np.maximum(np.abs(lo), np.abs(hi)))),
             )
             self.cert.set_backup(self.tube.F_r, self.tube.f0)
@@ -483,6 +483,11 @@ class SharedControlLaw:
             f"u_max = {self.u_max:g}: the certificate cannot guarantee safety from there; start slower or where "
             f"the springs need less force, or use u_max >= {need[k]:.4g}"
         )
+
+    def _tube_noise(self) -> float:
+        """The robust tube's bound on the error of the state the law measures: the declared
+        ``noise_bound`` (output feedback: the observer's error bound, which covers it)."""
+        return self.noise_bound
 
     def _start_tightening(self, idx: NDArray) -> tuple[NDArray | float, NDArray | float]:
         """What the start check adds to the rows of ``p`` and of the stopping point (0 on the

@@ -76,7 +76,10 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["Declaration", "RobustTube", "build_tube", "deep_center", "integral_norm", "model_error_force"]
+__all__ = [
+    "Declaration", "RobustTube", "build_tube", "deep_center", "estimation_error_bound", "integral_norm",
+    "model_error_force",
+]
 
 #: the margin by which alpha and gap exceed their least values (rounding, and room for the recovery)
 SAFETY = 1.25
@@ -158,6 +161,45 @@ def model_error_force(system, eps: float, p_max: float, v_max: float, u_max: flo
     a = (c0 + c1 * v_max + c2 * (p_max + h * v_max)) / (1.0 - grow)
     v_c, p_c = v_max + h * a, p_max + h * v_max + h * h * a
     return eps * (nrm(M) * a + nrm(K) * v_c + nrm(G) * p_c)
+
+
+def estimation_error_bound(observer, e0: float, noise_bound: float, disturbance_bound: float,
+                           tol: float = 1e-12, max_steps: int = 2_000_000) -> float:
+    r"""A bound ``Ē`` on ``||x - x̂||_inf`` at every sample for the observer (10) under a force
+    ``|d|_inf <= w`` held over each period and a sensor error ``|ñ|_inf <= ν`` on ``y = p + ñ``,
+    from a start ``p̂ = y(0)``, ``||v - v̂||_inf <= e0``: the observer's error obeys
+    ``e_{k+1} = Φ e_k + W B_d d_k - W J_0 ñ_k - W J_1 ñ_{k+1}`` (:mod:`.observer`,
+    ``W = (I + J_1 C)^-1``), so ``|e_k| <= |Φ^k| e(0) + Σ_j (|Φ^j W B_d| w + (|Φ^j W J_0| +
+    |Φ^j W J_1|) ν) 1`` elementwise; the sums run until ``||Φ^j||_inf`` falls below 1/2 and the
+    rest is bounded by the geometric tail of blocks of that length.
+
+    Raises:
+        ValueError: the observer's ``Φ`` does not contract within ``max_steps`` periods.
+    """
+    n = observer.n
+    Phi = observer.Phi
+    C = np.hstack([np.eye(n), np.zeros((n, n))])
+    W = np.linalg.inv(np.eye(2 * n) + observer.J1 @ C)
+    Ad, Bd = observer.system.discretize(observer.h)
+    drive = np.abs(W @ Bd).sum(axis=1) * disturbance_bound  # per step, |W B_d d|
+    noise = (np.abs(W @ observer.J0).sum(axis=1) + np.abs(W @ observer.J1).sum(axis=1)) * noise_bound
+    start = np.concatenate([np.full(n, noise_bound), np.full(n, e0)])
+    X = np.eye(2 * n)
+    transient = start.copy()
+    steady = np.zeros(2 * n)
+    for k in range(max_steps):
+        A = np.abs(X)
+        steady += A @ drive + A @ noise
+        X = Phi @ X
+        transient = np.maximum(transient, np.abs(X) @ start)
+        q = float(np.abs(X).sum(axis=1).max())
+        if q <= 0.5:
+            break
+    else:
+        raise ValueError(f"the observer's error map does not contract within {max_steps} periods")
+    # beyond k + 1 steps: every block of k + 1 powers is at most q times the previous one
+    steady *= 1.0 / (1.0 - q)
+    return float(np.max(transient) + np.max(steady))
 
 
 @dataclass(frozen=True)

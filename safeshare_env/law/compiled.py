@@ -145,8 +145,9 @@ class CompiledStep:
                 law.b1, law.b2, law.eta, law.gamma, law.eps, law.delta, law.face_hysteresis, law._intent_speed,
             )
             F["f0"] = cert.f0
-            if law.tube is not None:  # the robust tube's tightening of the state filter's test
+            if law.tube is not None:  # the robust tube's tightening of the test (output: per period, too)
                 F["tube_p"], F["tube_pi"] = law.tube.tp, law.tube.tpi
+                par[lay.P_TUBE] = 1.0
             par[lay.P_UBOUND] = cert.u_max
             par[lay.P_XFLOOR] = law.barrier_floor
             par[[lay.P_RELEASE, lay.P_RSAMPLES, lay.P_DWELL]] = (

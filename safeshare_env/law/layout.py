@@ -109,7 +109,7 @@ DIMS = ("n", "R", "G", "n_obs", "n_outer", "n_oface", "n_sobs", "guard", "rowc",
 PARAMS = (
     "b1", "b2", "eta", "gamma", "eps", "delta", "hyst", "ispd", "h", "umax",
     "alpha", "beta", "floor", "e0decl", "e0cap", "limit", "release", "rsamples", "dwell", "same_model",
-    "ubound", "xfloor",
+    "ubound", "xfloor", "tube",
 )
 N_PAR = len(PARAMS)
 

@@ -9,7 +9,8 @@ from numba import njit
 
 from .layout import (
     D_R, D_n, D_n_nu, D_n_obs, F_Ad, F_Bd, F_CAdp, F_Gu, F_Gy0, F_Gy1, F_L1, F_Phi, F_S, F_T, F_a_p, F_a_pi,
-    F_c, F_g_p, F_g_pi, F_kappa, F_nu_gain, F_par, JIT, N_PAR, P_ALPHA, P_BETA, P_E0CAP, P_E0DECL, P_FLOOR, P_H,
+    F_c, F_g_p, F_g_pi, F_kappa, F_nu_gain, F_par, F_tube_p, F_tube_pi, JIT, N_PAR, P_ALPHA, P_BETA, P_E0CAP,
+    P_E0DECL, P_FLOOR, P_H, P_TUBE,
     ZB_FRESH, ZB_STEP_FALLBACK, ZF_E, ZF_E_P, ZF_U_PREV, ZF_XH, ZF_XHD, ZI_TOTAL_BOUND_FALLBACKS, ZO_E0_BOUND,
     ZO_T, ZO_X_HAT, ZO_Y_PREV, col,
 )
@@ -104,6 +105,12 @@ def observe_period(CM, CV, CIM, CIV, DIM, i, y, ZF, ZI, ZB, ZO, p_hat, v_c, e_p,
     g_p = CV[F_g_p, :DIM[D_R]]
     g_pi = CV[F_g_pi, :DIM[D_R]]
     kap = CV[F_kappa, :DIM[D_R]]
+    if par[P_TUBE] != 0.0:  # a declared robust tube: its constant tightening, no relative test
+        for j in range(R):
+            tp[j] = CV[F_tube_p, j]
+            tpi[j] = CV[F_tube_pi, j]
+            rp[j] = rpi[j] = -1.0
+        return
     for j in range(R):
         tp[j] = a_p[j] * Ek + kap[j] * En
         tpi[j] = a_pi[j] * Ek + kap[j] * En

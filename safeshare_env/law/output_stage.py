@@ -276,7 +276,7 @@ class OutputPassStage(SingleEntry):
         law's model equal to the plant, no actuator limit (plant or law); else None."""
         same_model = np.array_equal(env._Ad, law._Ad) and np.array_equal(env._Bd, law._Bd)
         if (env.u_max is not None or law.u_max is not None or env.set.obstacles or law._obstacle_rows
-                or not law._guard or not same_model):
+                or not law._guard or not same_model or law.tube is not None):
             return None
         return cls(step, env, law)
 

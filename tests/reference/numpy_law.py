@@ -571,7 +571,9 @@ class NumpyOutputFeedbackLaw(OutputFeedbackLaw, NumpySharedControlLaw):
         ob = self.observer
         return ob.alpha * np.exp(-ob.beta * t) * self.initial_error_bound + ob.floor
 
-    def _cert_bounds(self, idx: NDArray) -> tuple[tuple[NDArray, NDArray], tuple[NDArray, NDArray]]:
+    def _cert_bounds(self, idx: NDArray) -> tuple[tuple[NDArray, NDArray], tuple[NDArray, NDArray] | None]:
+        if self.tube is not None:  # a declared robust tube: its tightening, no relative test
+            return (self.tube.tp, self.tube.tpi), None
         ob = self.observer
         t = ob.t[idx]
         Ek = self._declared_E(t)[:, None]
