@@ -164,7 +164,7 @@ def model_error_force(system, eps: float, p_max: float, v_max: float, u_max: flo
 
 
 def estimation_error_bound(observer, e0: float, noise_bound: float, disturbance_bound: float,
-                           tol: float = 1e-12, max_steps: int = 2_000_000) -> float:
+                           max_steps: int = 2_000_000) -> float:
     r"""A bound ``Ē`` on ``||x - x̂||_inf`` at every sample for the observer (10) under a force
     ``|d|_inf <= w`` held over each period and a sensor error ``|ñ|_inf <= ν`` on ``y = p + ñ``,
     from a start ``p̂ = y(0)``, ``||v - v̂||_inf <= e0``: the observer's error obeys
@@ -388,9 +388,8 @@ def build_tube(cert, S: NDArray, T: NDArray, center: NDArray, rho: float, delta:
         A, B = system.A, system.B
     else:
         A, B = np.zeros_like(cert.Ad), np.zeros_like(cert.Bd)
-    decl = Declaration(cert.Ad, cert.Bd, A, B, cert.h, w, nu)
     wv = 0.0
-    for _ in range(8):  # the model error's force needs a speed bound, which the tube's rows give
+    for _ in range(30):  # the model error's force needs a speed bound, which the tube's rows give
         decl = Declaration(cert.Ad, cert.Bd, A, B, cert.h, w, nu, wv)
         alpha, gap, t, reason = _solve(cert, S, T, center, rho, delta, decl)
         if model_error <= 0.0 or reason is not None:
@@ -401,9 +400,14 @@ def build_tube(cert, S: NDArray, T: NDArray, center: NDArray, rho: float, delta:
         # |F_r x + f0| <= u_max on the certified set bounds the speed at the samples
         v_max = nrm(np.linalg.inv(Fr_v)) * (u_max + nrm(Fr_p) * p_max + float(np.abs(t["G_c"] @ center).max()))
         wv_new = model_error_force(system, model_error, p_max, v_max, u_max, w, cert.h)
-        if wv_new <= wv * (1.0 + 1e-9):
+        if wv_new <= wv:
             break
-        wv = wv_new
+        wv = wv_new * (1.0 + 1e-6)  # a hair above: the fixed point is approached from above
+    else:
+        raise ValueError(
+            f"model_error = {model_error:g}: its equivalent force ({wv:.4g}) and the speed bound it needs do not settle "
+            f"(u_max = {u_max:g}); declare a smaller model_error or a larger P_a"
+        )
     if reason is not None:
         lo, hi = 0.0, 1.0  # the largest scale s of the declaration that fits, by bisection
         for _ in range(40):
