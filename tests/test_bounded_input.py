@@ -152,3 +152,28 @@ def test_off_the_model_the_filter_stays_bounded(env_id, filt, axis, fk):
                     break
     assert speed < 100.0 and peak < 2e3, (speed, peak)  # measured: up to 63 m/s and 880
     assert worst > -0.05, (viol, worst)  # shallow where it leaves at all (Obstacle-v0, 10% mismatch)
+
+
+def test_an_input_beyond_the_bound_is_never_passed_even_when_the_brake_exceeds_it():
+    """Off the certified set the brake itself can exceed ``u_max``; a row the brake leaves
+    outside accepts an input that moves it no farther out (recovery), but the applied input is a
+    hard bound: ``θ = 0`` and the brake saturated, not an operator input above the bound."""
+    from reference import kernels
+
+    law = gym.make("safeshare/Box-v0", safety_filter="state", filter_kwargs={"u_max": 20.0}).unwrapped.input_law
+    cert = law.cert
+    y = np.array([[1.0, 1.0, 0.0, -5.0]])  # falling at 5 m/s: the brake needs |F y| of about 200
+    u_b = y @ cert.F.T
+    assert np.abs(u_b).max() > 20.0
+    u_nom = 0.5 * u_b  # between the bound and the brake, on the brake's side
+    theta, u, _ = kernels.limit(cert, y, u_nom, np.ones((1, len(cert.S)), dtype=bool))
+    assert theta[0] == 0.0
+    assert np.abs(u).max() <= 20.0
+
+
+def test_the_paper_law_without_the_certificate_also_keeps_the_bound():
+    env = gym.make("safeshare/Box-v0", safety_filter="state", filter_kwargs={"u_max": 0.5, "guard": False})
+    env.reset(seed=0)
+    for _ in range(20):
+        _, _, _, _, info = env.step(np.ones(2, np.float32))
+        assert np.abs(info["u_s"]).max() <= 0.5

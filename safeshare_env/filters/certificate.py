@@ -190,17 +190,22 @@ class BrakingCertificate:
         self.F = np.asarray(F, dtype=np.float64)
         self.f0 = np.asarray(f0, dtype=np.float64)
 
-    def set_input_rows(self, Wr: NDArray, w0: NDArray, wtight: NDArray, wstart: NDArray | None = None) -> None:
-        """Install the bounded-input rows ``|Wr x + w0| <= u_max - wtight`` (class docstring)."""
+    def set_input_rows(self, Wr: NDArray, w0: NDArray, wtight: NDArray, wstart: NDArray | None = None,
+                       wdev: NDArray | None = None) -> None:
+        """Install the bounded-input rows: ``|Wr x + w0| <= u_max - wtight`` on the certified
+        set, tested on the filter's prediction with ``wdev`` more (the most the true next state's
+        rows can differ from the prediction's: the robust tube's; 0 on the exact model)."""
         self.Wr = np.ascontiguousarray(Wr, dtype=np.float64)
         self.w0 = np.asarray(w0, dtype=np.float64)
         self.wtight = np.asarray(wtight, dtype=np.float64)
         self.wstart = np.zeros_like(self.w0) if wstart is None else np.asarray(wstart, dtype=np.float64)
+        self.wdev = np.zeros_like(self.w0) if wdev is None else np.asarray(wdev, dtype=np.float64)
 
     @property
     def wlim(self) -> NDArray:
-        """Each bounded-input row's limit, ``u_max - wtight`` (``inf`` unbounded)."""
-        return self.u_max - self.wtight
+        """Each bounded-input row's limit in the test of a predicted state, ``u_max - wtight -
+        wdev`` (``inf`` unbounded)."""
+        return self.u_max - self.wtight - self.wdev
 
     def input_need(self, y: NDArray, start: bool = False) -> NDArray:
         """The input bound the backup from ``y`` ``(..., 2n)`` needs: ``max_r |Wr_r y + w0_r| +

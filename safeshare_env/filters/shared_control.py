@@ -474,9 +474,9 @@ class SharedControlLaw:
         if need[k] <= self.u_max:
             return
         n = self.n
-        u_now = float(np.abs(y[k] @ self.cert.F.T).max())
+        u_now = float(np.abs(y[k] @ self.cert.F.T + self.cert.f0).max())
         stop = y[k, :n] + self.cert.D @ y[k, n:]
-        hold = float(np.abs(self.cert.F[:, :n] @ stop).max())
+        hold = float(np.abs(self.cert.F_brake[:, :n] @ stop).max())
         raise ValueError(
             f"the start is outside the filter's bounded-input certified set: its brake needs |u|_inf = {u_now:.4g} "
             f"now and {hold:.4g} to hold its stopping point p + D p' = {np.round(stop, 4).tolist()}, more than "

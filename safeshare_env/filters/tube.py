@@ -59,7 +59,9 @@ period maps ``U_1`` to ``λ U_1`` and ``U_2`` to ``(1 - α) U_2``: the corners c
 ``U_0``, and the deviations of a period (``dev(H) = ||H A_cl||_1 ν + ||H A_d||_1 ν + ||H B_d||_1 w``
 for a corner's gain ``H``) are absorbed by tightening them:
 ``|U_0 + U_1| + σ_2 <= u_max``, ``|U_0 + U_2| + σ_1 <= u_max``, ``|u_rb| + ||F_r||_1 ν <= u_max``,
-with ``σ_1 = dev(H_1) / (1 - λ)``, ``σ_2 = dev(H_2) / α`` (times :data:`SAFETY`), and the
+with ``σ_1 = dev(H_1) / (1 - λ)``, ``σ_2 = dev(H_2) / α`` (times :data:`SAFETY`; each row is
+tested on the filter's prediction with its own deviation ``dev`` more, so that the true next
+state meets it), and the
 constant ``|U_0| + σ_1 + σ_2 <= u_max``, checked here: below it the declaration is refused with
 the smallest admissible ``u_max``. (Along the stop the tightened rows bound ``u_k + σ_k`` with
 ``σ_k <= σ_1 (1 - l_k) + σ_2 (1 - a_k)``, which is affine in ``(l_k, a_k)`` again: the four
@@ -217,7 +219,7 @@ class RobustTube:
         start_tp, start_tpi: what the start check adds (the measured start's rows, widened by
             ``||s||_1 ν`` and ``||s Π||_1 ν``; ``gap`` for ``π``).
         model_force: the model error's equivalent force in the declaration (0 without one).
-        input_rows: with an actuator bound, ``(Wr, w0, wtight, wstart)`` of the certificate's
+        input_rows: with an actuator bound, ``(Wr, w0, wtight, wstart, wdev)`` of the certificate's
             bounded-input rows (:meth:`~.certificate.BrakingCertificate.set_input_rows`: the
             corners ``u_rb``, ``U_0 + U_1``, ``U_0 + U_2``); None without one.
     """
@@ -234,7 +236,7 @@ class RobustTube:
     tpi: NDArray
     start_tp: NDArray
     start_tpi: NDArray
-    input_rows: tuple[NDArray, NDArray, NDArray, NDArray] | None = None
+    input_rows: tuple[NDArray, NDArray, NDArray, NDArray, NDArray] | None = None
     model_force: float = 0.0
 
 
@@ -356,7 +358,9 @@ def _input_rows(cert, alpha: float, center: NDArray, decl: Declaration):
     w0 = np.concatenate([G_c @ center, h_10, h_01])
     wtight = np.concatenate([eta, sigma2, sigma1])
     wstart = l1(Wr) * nu  # a measured start: the rows at the true state differ by up to this
-    return (Wr, w0, wtight, wstart), smallest
+    # the test runs on the prediction: the true next state's rows differ from it by up to this
+    wdev = decl.dev(Wr)
+    return (Wr, w0, wtight, wstart, wdev), smallest
 
 
 def build_tube(cert, S: NDArray, T: NDArray, center: NDArray, rho: float, delta: float,

@@ -27,7 +27,7 @@ def backstepping_acceleration(Sg, Si, x, xd, v, x_r, xr_d, xr_dd, eta, off, off_
     ``x_floor`` counts as ``-x_floor``: the barrier ``z / x`` and the virtual velocity ``v*`` keep
     their values at that distance (with the certificate, ``x_floor = delta``: every certified
     state is at least ``delta`` inside, so the clamp acts only off the model, where it bounds the
-    recovery's push by the largest barrier acceleration of the envelope, ``ln(eps/delta)/delta``).
+    barrier term by ``ln(max |x_r| / delta) / delta``).
     """
     n = x.shape[0]
     xs = wk[0:n]

@@ -148,6 +148,8 @@ def certified_limit(y, u_nom, active, S, T, SD, Ad, Bd, F, f0, SpA, SpiA, SpB, S
                 L = ub
             hair = -L * 1e-7
             th = min(row_theta(a - L, b, 0.0, hair), row_theta(-a - L, -b, 0.0, hair))
+            if r >= nw and th >= 1.0 and not abs(a + b) <= L:  # the input itself: a hard bound, no recovery
+                th = 0.0
             theta = min(theta, min(max(th, 0.0), 1.0))
     if not finite:
         theta = 0.0

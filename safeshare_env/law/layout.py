@@ -204,15 +204,29 @@ def workspace_sizes(n: int, R: int, G: int) -> tuple[int, int, int]:
     return 12 * n + 8 * R + 32 * (R + n) + 64, 3 * R + 1, G + 1
 
 
+#: the package's other modules with compiled kernels (besides ``law/``), whose sources key the cache
+KERNEL_FILES = ("_vector_kernels.py", "_set_kernels.py", "_jit.py")
+
+
 def _clear_stale_kernels() -> None:
     """Numba's cache keys a kernel by its own source file only, not by this table, which its
-    offsets and slots come from: when the table changes, drop the package's cached kernels (in
-    its ``__pycache__`` folders) before any is loaded, so that none keeps the old offsets. A
-    digest of the table, kept beside them, tells. Runs at import; nothing to do on a fresh
+    offsets and slots come from, nor by the sources of the kernels it calls: when the table or
+    a kernel's source changes, drop the package's cached kernels (in its ``__pycache__`` folders)
+    before any is loaded, so that none keeps old offsets or old callees. A digest of the table and
+    the sources, kept beside them, tells. Runs at import; nothing to do on a fresh
     install or an unchanged table (a read-only install keeps numba's own cache rules)."""
     table = (STORES, STAGE_TABLES, CONSTANTS, INT_CONSTANTS, DIMS, PARAMS, RELEASE_RULES, MODES)
-    digest = hashlib.sha1(repr(table).encode()).hexdigest()
     package = Path(__file__).resolve().parents[1]
+    # numba also keys a cached kernel by its own file only, not by the files of the kernels it
+    # calls (step_envs inlines switch_period, certified_limit, ...): the kernels' sources count too
+    sources = sorted((package / "law").glob("*.py")) + [package / f for f in KERNEL_FILES]
+    h = hashlib.sha1(repr(table).encode())
+    for f in sources:
+        try:
+            h.update(f.read_bytes())
+        except OSError:
+            pass
+    digest = h.hexdigest()
     stamp = Path(__file__).with_name("__pycache__") / "layout.sha1"
     try:
         if stamp.read_text() == digest:

@@ -130,7 +130,7 @@ def switch_period(CM, CV, CIM, CIV, DIM, i, t, p, v, x, xd, u_h, pd_ref, vd_ref,
         any_danger = any_danger or danger[j]
     if auth < 0 and not any_danger:  # the operator in authority, no danger: u_s = u_h exactly
         for c in range(n):
-            u_s[c] = u_h[c]
+            u_s[c] = u_h[c] if guard or not ub < INF else min(max(u_h[c], -ub), ub)  # guard=False: clipped
         return ne
     for j in range(R):
         safe[j] = row_safe(x[j], xd[j], b2) or not active[j]
@@ -189,7 +189,7 @@ def switch_period(CM, CV, CIM, CIV, DIM, i, t, p, v, x, xd, u_h, pd_ref, vd_ref,
     auth = ZI[i, c_auth]
     if auth < 0:
         for c in range(n):
-            u_s[c] = u_h[c]
+            u_s[c] = u_h[c] if guard or not ub < INF else min(max(u_h[c], -ub), ub)  # guard=False: clipped
         return ne
     # the backstepping controller (9) of the group in authority
     if not need:

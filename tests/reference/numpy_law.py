@@ -266,6 +266,9 @@ def certificate_limit(
         L = np.concatenate([cert.wlim, np.full(cert.n, um)])
         hair = -L * 1e-7
         th = np.minimum(row_theta(a - L, b, 0.0, hair), row_theta(-a - L, -b, 0.0, hair))
+        nw = len(cert.w0)  # the input itself (the last n rows): a hard bound, no recovery
+        th[..., nw:] = np.where((th[..., nw:] >= 1.0) & ~(np.abs(a[..., nw:] + b[..., nw:]) <= L[nw:]), 0.0,
+                                th[..., nw:])
         theta = np.minimum(theta, np.clip(th, 0.0, 1.0).min(axis=-1))
     theta = np.where(finite, theta, 0.0)
     u = u_b + theta[:, None] * du
@@ -368,7 +371,7 @@ class NumpySharedControlLaw(SharedControlLaw):
         op = auth < 0
         ctrl = ~op
         if not any_danger.any() and not ctrl.any():
-            return u_h  # every operator in authority, no danger: u_s = u_h exactly
+            return self._pass(u_h)  # every operator in authority, no danger: u_s = u_h exactly
         safe = row_safe(x, xd, self.b2) | ~self.active
         # controller -> operator: state in R_s^i and no danger anywhere (u_h keeps it certified)
         g = np.where(ctrl, auth, 0)
@@ -407,8 +410,8 @@ class NumpySharedControlLaw(SharedControlLaw):
             auth[release] = -1
         ctrl = auth >= 0
         if not ctrl.any():
-            return u_h
-        u_s = u_h.copy()
+            return self._pass(u_h)
+        u_s = self._pass(u_h).copy()
         ci = np.flatnonzero(ctrl)
         u = self._control(ci, p[ci], v[ci], x[ci], xd[ci], u_h[ci], reference)
         if self._guard:  # the largest step from the brake toward (9) that stays certified
@@ -429,6 +432,11 @@ class NumpySharedControlLaw(SharedControlLaw):
             self.p_d[ci] = np.clip(xs[:, :n], self._intent_lo, self._intent_hi)
             self.v_d[ci] = np.clip(xs[:, n:], -self._intent_speed, self._intent_speed)
         return u_s
+
+    def _pass(self, u_h: NDArray) -> NDArray:
+        """The operator's input as passed: exactly, with the certificate (it tests the bound);
+        clipped at ``u_max`` without it (``guard=False``)."""
+        return u_h if self._guard or self.u_max is None else np.clip(u_h, -self.u_max, self.u_max)
 
     def _release_holds(self, idx: NDArray, y: NDArray, u_h: NDArray, x: NDArray, xd: NDArray) -> NDArray:
         r"""The predictive release test for the envs ``idx`` ``(len(idx),)``: holding ``u_h`` from
