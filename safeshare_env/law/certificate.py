@@ -38,12 +38,11 @@ def input_within(u, ub, lim_u):
 
 
 @njit(**JIT)
-def next_certified(y, u, active, S, T, SD, Ad, Bd, W, w0, wlim, ub, tp, tpi, delta, xn):
+def next_certified(y, u, active, S, T, SD, Ad, Bd, tp, tpi, delta, xn):
     """The certificate's common case: the next state ``A_d y + B_d u`` (into ``xn``) has every
     active row of ``p`` and of ``π`` within ``-delta (1 + 1e-6)`` (plus the tightening ``tp``,
-    ``tpi``), and with a bound ``ub`` the input and the next state's brake within ``ub (1 - 1e-6)``:
-    1e-6 beyond the full test of :func:`certified_limit`, far more than rounding, so this
-    shortcut never decides differently from it."""
+    ``tpi``): 1e-6 beyond the full test of :func:`certified_limit`, far more than rounding, so this
+    shortcut never decides differently from it. With an input bound, :func:`inputs_pass` too."""
     R, n = S.shape
     zoh_step(Ad, Bd, y, u, xn)
     for j in range(R):
@@ -52,6 +51,14 @@ def next_certified(y, u, active, S, T, SD, Ad, Bd, W, w0, wlim, ub, tp, tpi, del
         xp, xpi = row_and_stop(S, SD, T, j, xn, n)
         if not max(xp + tp[j], xpi + tpi[j]) <= -delta * (1.0 + 1e-6):
             return False
+    return True
+
+
+@njit(**JIT_INLINE)
+def inputs_pass(W, w0, wlim, xn, u, ub):
+    """The bounded-input half of :func:`next_certified`'s test, on the next state ``xn`` it
+    computed: ``u`` and the next state's input rows within ``1 - 1e-6`` of their limits (kept
+    apart so that the unbounded law's hot path does not pass the rows at all)."""
     return input_within(u, ub, ub * (1.0 - 1e-6)) and brake_within(W, w0, wlim, xn, ub, 1.0 - 1e-6)
 
 
@@ -91,7 +98,8 @@ def certified_limit(y, u_nom, active, S, T, SD, Ad, Bd, F, f0, SpA, SpiA, SpB, S
             finite = False
     for j in range(R):
         blocked[j] = False
-    if finite and next_certified(y, u_nom, active, S, T, SD, Ad, Bd, W, w0, wlim, ub, tp, tpi, delta, wk[0:n2]):
+    if (finite and next_certified(y, u_nom, active, S, T, SD, Ad, Bd, tp, tpi, delta, wk[0:n2])
+            and inputs_pass(W, w0, wlim, wk[0:n2], u_nom, ub)):
         # the common case first: u_nom certified with room to spare
         for i in range(n):
             u_out[i] = u_nom[i]
@@ -163,11 +171,12 @@ def certified_limit(y, u_nom, active, S, T, SD, Ad, Bd, F, f0, SpA, SpiA, SpB, S
 
 
 @njit(**JIT)
-def passes_through(auth, n_obs, x, xd, zb, ycert, u_h, S, T, SD, Ad, Bd, W, w0, wlim, ub, tp, tpi, b1, delta, xn):
+def passes_through(auth, n_obs, x, xd, zb, ycert, u_h, S, T, SD, Ad, Bd, tp, tpi, b1, delta, xn):
     """The law's pass-through decision, its common case only: the operator in authority on a
     convex set, no row in danger (5), and ``u_h``'s next state certified with room to spare (the
-    first test of :func:`certified_limit`). True implies :func:`switch_period` returns ``u_s = u_h`` with no change
-    of state; False sends the period to :func:`switch_period`, which decides in full."""
+    first test of :func:`certified_limit`; with an input bound the caller adds :func:`inputs_pass`).
+    True implies :func:`switch_period` returns ``u_s = u_h`` with no change of state; False sends
+    the period to :func:`switch_period`, which decides in full."""
     if auth >= 0 or n_obs > 0:
         return False
     R, n = S.shape
@@ -177,7 +186,7 @@ def passes_through(auth, n_obs, x, xd, zb, ycert, u_h, S, T, SD, Ad, Bd, W, w0, 
     for c in range(n):
         if not math.isfinite(u_h[c]):
             return False
-    return next_certified(ycert, u_h, zb, S, T, SD, Ad, Bd, W, w0, wlim, ub, tp, tpi, delta, xn)
+    return next_certified(ycert, u_h, zb, S, T, SD, Ad, Bd, tp, tpi, delta, xn)
 
 
 @njit(**JIT)

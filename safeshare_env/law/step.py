@@ -14,7 +14,7 @@ from .layout import (
 )
 from .rows import dot
 
-from .certificate import passes_through
+from .certificate import inputs_pass, passes_through
 from .observer import observe_period
 from .regions import region_code, row_in_danger, row_safe
 from .switch import end_region_state, switch_period
@@ -155,8 +155,8 @@ def step_envs(CM, CV, CIM, CIV, DIM, ZF, ZI, ZB, ZO, X, IO, AUX, EV, W, WB, WI, 
                         s1 += S[j, c] * y[n + c]
                     x[j] = s0 + T[j]
                     xd[j] = s1
-                if passes_through(ZI[i, z_auth], fast_obs, x, xd, ZB[i, z_act : z_act + R], y, IO[i, c_uh : c_uh + n], S, T, SD, Ad, Bd, W, w0, wlim, ub, tp, tpi,
-                           b1, delta, xn):
+                if passes_through(ZI[i, z_auth], fast_obs, x, xd, ZB[i, z_act : z_act + R], y, IO[i, c_uh : c_uh + n], S, T, SD, Ad, Bd, tp, tpi,
+                           b1, delta, xn) and (not ub < INF or inputs_pass(W, w0, wlim, xn, IO[i, c_uh : c_uh + n], ub)):
                     for c in range(n):
                         u[c] = IO[i, c_uh + c]
                     if same_model:
@@ -173,8 +173,8 @@ def step_envs(CM, CV, CIM, CIV, DIM, ZF, ZI, ZB, ZO, X, IO, AUX, EV, W, WB, WI, 
                     ycert[c] = ZO[i, o_x + c]
                 for c in range(n):
                     v_hat[c] = ZO[i, o_x + n + c]
-                if passes_through(ZI[i, z_auth], fast_obs, x, xd, ZB[i, z_act : z_act + R], ycert, IO[i, c_uh : c_uh + n], S, T, SD, Ad, Bd, W, w0, wlim, ub, tp, tpi,
-                           b1, delta, xn):
+                if passes_through(ZI[i, z_auth], fast_obs, x, xd, ZB[i, z_act : z_act + R], ycert, IO[i, c_uh : c_uh + n], S, T, SD, Ad, Bd, tp, tpi,
+                           b1, delta, xn) and (not ub < INF or inputs_pass(W, w0, wlim, xn, IO[i, c_uh : c_uh + n], ub)):
                     for c in range(n):
                         u[c] = IO[i, c_uh + c]
                 else:
