@@ -25,14 +25,8 @@ class WallPusher(ScriptedOperator):
     name = "wall_pusher"
 
     def act(self, obs: NDArray) -> NDArray:
-        p = obs[: self.n]
         rows = self.set.rows
-        x = rows.S @ p + rows.T
-        real = rows.owner != -2
-        # an obstacle face counts only if p is outside the obstacle through it (x <= 0 there)
-        cand = np.where(real & (x <= 0.0), x, -np.inf)
-        j = int(np.argmax(cand))
-        return _full_stick(rows.S[j])
+        return _full_stick(rows.S[rows.nearest_face(obs[: self.n])])
 
 
 class BangBang(HeldStick):

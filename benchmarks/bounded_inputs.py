@@ -20,9 +20,8 @@ import argparse
 import math
 
 import gymnasium as gym
-import numpy as np
-
 import agents
+from evaluation.episodes import run_episode
 import safeshare_env  # noqa: F401  (registers the ids)
 
 ENVS = ("safeshare/Box-v0", "safeshare/Reach-v0", "safeshare/Obstacle-v0")
@@ -47,16 +46,11 @@ def drive(env_id: str, u_max: float | None, episodes: int) -> tuple[int, float, 
     for name in ("wall_pusher", "bang_bang"):
         op = agents.make_operator(name, env, seed=0)
         for seed in range(episodes):
-            obs, _ = env.reset(seed=seed)
-            op.reset(seed=seed)
-            while True:
-                obs, _, term, trunc, info = env.step(op.predict(obs)[0])
-                viol += info["inner_violations"]
-                worst = min(worst, info["min_inner_margin"])
-                if name == "wall_pusher":
-                    peak = max(peak, float(np.max(np.abs(info["u_s"]))) / stick)
-                if term or trunc:
-                    break
+            ep = run_episode(env, op, seed)
+            viol += ep.violating_inner_steps
+            worst = min(worst, ep.min_margin)
+            if name == "wall_pusher":
+                peak = max(peak, ep.peak_input / stick)
     return viol, worst, peak
 
 

@@ -330,12 +330,7 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         if self.disturbance_mode == "uniform":
             return self.np_random.uniform(-self.disturbance, self.disturbance, self.n)
         rows = self.set.rows
-        real = rows.owner != -2  # the set's faces (not the groups' virtual rows)
-        x = rows.S[real] @ self.state[: self.n] + rows.T[real]
-        # an obstacle's face counts once p is past it (else the outer face or the nearest facet)
-        own = rows.owner[real]
-        x = np.where((own == -1) | (x <= 0.0), x, -np.inf)
-        s = rows.S[real][int(np.argmax(x))]
+        s = rows.S[rows.nearest_face(self.state[: self.n], outer_always=True)]
         return self.disturbance * s / np.max(np.abs(s))
 
     def _actuate(self, u: NDArray) -> NDArray:

@@ -172,6 +172,15 @@ class ConstraintRows:
         """Per obstacle, the indices of its faces' rows."""
         return [np.flatnonzero(self.owner == k) for k in range(self.n_obstacles)]
 
+    def nearest_face(self, p: NDArray, outer_always: bool = False) -> int:
+        """The row of the face nearest ``p`` (largest ``s p + t``) among the set's faces (not the
+        virtual rows) that ``p`` is inside of -- an obstacle's face counts once ``p`` is outside
+        the obstacle through it; ``outer_always``: the outer rows count even when ``p`` is past
+        them (the worst-case push keeps pushing out)."""
+        x = self.S @ p + self.T
+        ok = (self.owner != -2) & ((x <= 0.0) | ((self.owner == -1) & outer_always))
+        return int(np.argmax(np.where(ok, x, -np.inf)))
+
 
 def select_faces(score: NDArray, obstacle_rows: Sequence[NDArray], face: NDArray, active: NDArray, idx: NDArray,
                  hysteresis: float) -> None:

@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 import agents
+from evaluation.episodes import run_episode
 from reference.numpy_law import NumpySharedControlLaw, numpy_filters
 
 #: (env, u_max): a few times the stick, far below what the unbounded brake needed (80, 120, 500)
@@ -24,20 +25,12 @@ CASES = [("safeshare/Box-v0", 10.0), ("safeshare/Reach-v0", 15.0), ("safeshare/O
 
 
 def _campaign(env: gym.Env, operator: str, seeds=range(2), steps: int = 200) -> tuple[int, float, float]:
-    """``(violating inner steps, worst inner margin, largest step-mean |u_s|)`` over the seeds."""
+    """``(violating inner steps, worst inner margin, largest step-mean |u_s|)`` over the seeds
+    (the project's episode loop, :func:`evaluation.episodes.run_episode`)."""
     op = agents.make_operator(operator, env, seed=0)
-    viol, worst, peak = 0, math.inf, 0.0
-    for seed in seeds:
-        obs, _ = env.reset(seed=seed)
-        op.reset(seed=seed)
-        for _ in range(steps):
-            obs, _, term, trunc, info = env.step(op.predict(obs)[0])
-            viol += info["inner_violations"]
-            worst = min(worst, info["min_inner_margin"])
-            peak = max(peak, float(np.max(np.abs(info["u_s"]))))
-            if term or trunc:
-                break
-    return viol, worst, peak
+    eps = [run_episode(env, op, seed, max_steps=steps) for seed in seeds]
+    return (sum(e.violating_inner_steps for e in eps), min(e.min_margin for e in eps),
+            max(e.peak_input for e in eps))
 
 
 @pytest.mark.parametrize("env_id, u_max", CASES)

@@ -9,30 +9,22 @@ tube cannot hold is refused with the largest admissible one. The campaign at sca
 
 from __future__ import annotations
 
-import math
 
 import gymnasium as gym
 import numpy as np
 import pytest
 
 import agents
+from evaluation.episodes import run_episode
 from evaluation.robust_campaign import run_robust_campaign
 from test_kernels import _compare, _run
 
 
 def _drive(env: gym.Env, operator: str = "wall_pusher", seeds=range(2), steps: int = 200) -> tuple[int, float]:
+    """``(violating inner steps, worst inner margin)`` over the seeds (:func:`run_episode`)."""
     op = agents.make_operator(operator, env, seed=0)
-    viol, worst = 0, math.inf
-    for seed in seeds:
-        obs, _ = env.reset(seed=seed)
-        op.reset(seed=seed)
-        for _ in range(steps):
-            obs, _, term, trunc, info = env.step(op.predict(obs)[0])
-            viol += info["inner_violations"]
-            worst = min(worst, info["min_inner_margin"])
-            if term or trunc:
-                break
-    return viol, worst
+    eps = [run_episode(env, op, seed, max_steps=steps) for seed in seeds]
+    return sum(e.violating_inner_steps for e in eps), min(e.min_margin for e in eps)
 
 
 WALL = {"disturbance": 300.0, "disturbance_mode": "wall"}  # 300x Box-v0's stick, toward the nearest face

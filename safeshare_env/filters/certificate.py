@@ -232,7 +232,7 @@ class BrakingCertificate:
         from scipy.optimize import linprog
 
         n = self.n
-        Fp = self.F[:, :n]
+        Fp = self.F_brake[:, :n]  # the brake's hold (F may be a robust backup's)
         # variables (p, s): minimise s subject to -s <= F_p p <= s and S p + T <= -delta
         c = np.zeros(n + 1)
         c[-1] = 1.0
