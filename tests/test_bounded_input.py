@@ -170,3 +170,53 @@ def test_the_paper_law_without_the_certificate_also_keeps_the_bound():
     for _ in range(20):
         _, _, _, _, info = env.step(np.ones(2, np.float32))
         assert np.abs(info["u_s"]).max() <= 0.5
+
+
+def _output_brake_need(env_id: str, u_max: float, seeds=range(6), steps: int = 80) -> tuple[float, int, float, int]:
+    """Output feedback with ``u_max``, starts moving at up to the declared initial error
+    (``|v(0)| <= 0.99 e_0``, the observer starting at ``v̂ = 0``), ``wall_pusher``: ``(largest
+    brake need of the estimate minus u_max at a step's end, violating inner steps, worst inner
+    margin, refused starts)``."""
+    env = gym.make(env_id, safety_filter="output", u_max=u_max, filter_kwargs={"initial_error_bound": 0.05})
+    cert = env.unwrapped.input_law.cert
+    over, viol, worst, refused = -math.inf, 0, math.inf, 0
+    for seed in seeds:
+        v0 = np.random.default_rng(seed).uniform(-0.0495, 0.0495, size=env.unwrapped.n)
+        try:
+            obs, _ = env.reset(seed=seed, options={"v0": v0})
+        except ValueError:
+            refused += 1
+            continue
+        op = agents.make_operator("wall_pusher", env, seed=seed)
+        op.reset(seed=seed)
+        for _ in range(steps):
+            obs, _, term, trunc, info = env.step(op.predict(obs)[0])
+            over = max(over, float(cert.input_need(np.asarray(info["estimate"])[None])[0]) - u_max)
+            viol += info["inner_violations"]
+            worst = min(worst, info["min_inner_margin"])
+            assert np.abs(info["u_s"]).max() <= u_max
+            if term or trunc:
+                break
+    return over, viol, worst, refused
+
+
+@pytest.mark.parametrize("env_id, u_max", [("safeshare/Box-v0", 10.0), ("safeshare/Reach-v0", 8.0)])
+def test_output_feedback_keeps_the_brake_of_its_estimate_within_the_bound(env_id, u_max, monkeypatch):
+    """The output filter brakes from its estimate, whose next value is the prediction plus the
+    observer's correction ``(A_d - Φ) e_k``; with the budget of the corrected estimate
+    (``OutputFeedbackLaw._setup_input_budget``) the estimate's brake stays within ``u_max`` at
+    every step, so the bounded-input induction holds under output feedback too. Without the
+    budget the same campaign takes the estimate's brake beyond the bound (measured: by 0.018),
+    where the proof no longer applies."""
+    over, viol, worst, refused = _output_brake_need(env_id, u_max)
+    assert refused < 6
+    assert over <= 0.0, over
+    assert viol == 0 and worst >= 0.01, (viol, worst)
+
+    from safeshare_env.filters.output_feedback import OutputFeedbackLaw
+
+    def no_budget(self, q):
+        self._w_budget = self._w_jump = np.zeros(3 * self.n)
+
+    monkeypatch.setattr(OutputFeedbackLaw, "_setup_input_budget", no_budget)
+    assert _output_brake_need(env_id, u_max)[0] > 1e-3

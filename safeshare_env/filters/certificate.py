@@ -88,7 +88,9 @@ Under the brake the true ``π`` drifts by ``P (A_d - I) e_k`` per period (the br
 from the estimate), so with ``g_j = ||s_j P_π (A_d - I)||_1`` (and the corresponding term for
 ``p``) and ``κ_j = g_j / (1 - q)`` (times a safety factor) the brake always passes the relative
 test, and either test keeps the true invariant: the induction goes through as for state
-feedback, as long as the declared error bound holds.
+feedback, as long as the declared error bound holds. With an input bound the rows ``W`` are
+kept on the corrected estimate ``x̂ + N e`` (``docs/math.md#bounded-inputs-under-output-feedback``),
+so the brake from the estimate stays within ``u_max`` too.
 
 References:
     Jiang and Astolfi, Theorem 1 (the continuous-time claim this makes hold at the samples);
@@ -220,10 +222,12 @@ class BrakingCertificate:
         ok = self.margin(y, active) >= self.delta
         return ok & self.inputs_ok(y) if np.isfinite(self.u_max) else ok
 
-    def inputs_ok(self, y: NDArray, scale: float = 1.0) -> NDArray:
+    def inputs_ok(self, y: NDArray, scale: float = 1.0, wlim: NDArray | None = None) -> NDArray:
         """Whether the states ``y`` ``(..., 2n)`` satisfy every bounded-input row,
-        ``|Wr y + w0| <= wlim scale`` (the kernels' test, in the same order of operations)."""
-        return (np.abs(y @ self.Wr.T + self.w0) <= self.wlim * scale).all(axis=-1)
+        ``|Wr y + w0| <= wlim scale`` (the kernels' test, in the same order of operations; ``wlim``
+        per state overrides :attr:`wlim`: output feedback's limits on its prediction)."""
+        lim = self.wlim if wlim is None else wlim
+        return (np.abs(y @ self.Wr.T + self.w0) <= lim * scale).all(axis=-1)
 
     def hold_bound(self, S: NDArray, T: NDArray) -> float:
         r"""The smallest ``u_max`` whose certified set has a state at rest in ``{S p + T <= -δ}``:

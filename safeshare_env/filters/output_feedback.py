@@ -51,6 +51,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 
 from .._validation import check_positive
@@ -140,6 +141,63 @@ class OutputFeedbackLaw(SharedControlLaw):
         self._nu_gain = np.array(gains)
         lo, hi = self.set.outer.bounding_box()
         self._e0_cap = max(float(np.max(hi - lo)), self.initial_error_bound)
+        self._setup_input_budget(q)
+
+    def _setup_input_budget(self, q: float) -> None:
+        r"""The bounded-input rows on the estimate (``docs/math.md#bounded-inputs-under-output-feedback``).
+
+        The brake is computed from ``x̂``, whose next value is the prediction plus the
+        observer's correction ``(A_d - Φ) e_k``. With ``N`` the solution of the Sylvester equation
+        ``A_b N - N Φ = A_d - Φ`` (``A_b = A_d + B_d F``, the brake's closed loop), the corrected
+        estimate ``z = x̂ + N e`` moves under the brake exactly as a state does, ``z+ = A_b z``, so
+        its rows ``W z`` keep the bounded-input induction; from it, ``|F x̂_k| <= |F z_k| +
+        |F N e_k|``. Since ``p̂(0) = y(0)`` the error is ``e_k = Φ^k [0; I] e_v(0)`` with
+        ``|e_v(0)|_inf <= e_0`` (the declared bound), so each row's gain is bounded by ``g_r q^k``
+        (``q = e^{-β h}``; past 10 s by the observer's ``α e^{-β t}``):
+
+        - ``w_budget``: ``b_i >= |F_i N Φ^k [0; I]|_1 q^-k`` (the brake's input error), shared
+          by the brake's row ``i`` and its hold's (their convex combination is the next brake);
+        - ``w_jump``: ``|W_r A_b N Φ^k [0; I]|_1 q^-k``, what the next ``W z`` can differ from
+          the estimate's prediction.
+
+        The kernel then tests a prediction with ``u_max - e_0 (b_r q^{k+1} + j_r q^k)``
+        (:func:`~safeshare_env.law.observer.observe_period`) and the start adds
+        ``(b_r + |W_r N [0; I]|_1) e_0`` (``wstart``). Nothing to do unbounded or with a tube (its
+        own rows cover the estimate's error)."""
+        cert, n = self.cert, self.n
+        self._w_budget = self._w_jump = np.zeros(3 * n)
+        if not np.isfinite(cert.u_max) or self.tube is not None:
+            return
+        Ad, Phi = self._Ad, self.observer.Phi
+        Ab = Ad + self._Bd @ cert.F
+        N = scipy.linalg.solve_sylvester(Ab, -Phi, Ad - Phi)
+        resid = float(np.abs(Ab @ N - N @ Phi - (Ad - Phi)).max())
+        if not np.isfinite(N).all() or resid > 1e-8 * max(1.0, float(np.abs(N).max())):
+            raise ValueError(
+                "output feedback with u_max needs the observer's error dynamics apart from the brake's: "
+                f"the Sylvester equation A_b N - N Phi = A_d - Phi has no accurate solution (residual {resid:.3g}; "
+                f"eigenvalues of Phi {np.round(np.linalg.eigvals(Phi), 6).tolist()}, of the brake "
+                f"{np.round(np.linalg.eigvals(Ab), 6).tolist()}); choose observer_poles away from -brake_rate "
+                f"= {-self.brake_rate:g} and from 0"
+            )
+        norm1 = lambda A: np.abs(A).sum(axis=-1)  # noqa: E731
+        X = np.vstack([np.zeros((n, n)), np.eye(n)])
+        FN, WAN = cert.F @ N, cert.Wr @ Ab @ N
+        budget, jump = norm1(FN @ X), norm1(WAN @ X)
+        scale = 1.0
+        for _ in range(int(10.0 / self.control_dt)):
+            X = Phi @ X
+            scale /= q
+            budget = np.maximum(budget, norm1(FN @ X) * scale)
+            jump = np.maximum(jump, norm1(WAN @ X) * scale)
+        # the tail: |Φ^j e|_inf <= α e^{-β j h} |e|_inf beyond the horizon
+        tail = self.observer.alpha * float(np.abs(X).sum(axis=-1).max()) * scale
+        budget = np.maximum(budget, norm1(FN) * tail)
+        jump = np.maximum(jump, norm1(WAN) * tail)
+        self._w_budget, self._w_jump = np.tile(budget, 3), jump
+        e0 = self.initial_error_bound
+        start = (self._w_budget + norm1(cert.Wr @ N @ np.vstack([np.zeros((n, n)), np.eye(n)]))) * e0
+        cert.set_input_rows(cert.Wr, cert.w0, cert.wtight, cert.wstart + start, cert.wdev)
 
     def _build_observer(self) -> None:
         self.observer = LuenbergerObserver(

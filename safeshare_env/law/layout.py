@@ -92,7 +92,7 @@ CONSTANTS: tuple[tuple[str, str, tuple[str, ...]], ...] = (
     ("g_p", "v", ("R",)), ("g_pi", "v", ("R",)), ("kappa", "v", ("R",)), ("c_sd", "v", ("R",)),
     ("nu_gain", "v", ("n_nu",)), ("CAdp", "v", ("one",)), ("Ar", "m", ("n2", "n2")), ("Br", "m", ("n2", "n")),
     ("W", "m", ("n3", "n2")), ("w0", "v", ("n3",)), ("wlim", "v", ("n3",)), ("f0", "v", ("n",)),
-    ("tube_p", "v", ("R",)), ("tube_pi", "v", ("R",)),
+    ("tube_p", "v", ("R",)), ("tube_pi", "v", ("R",)), ("w_budget", "v", ("n3",)), ("w_jump", "v", ("n3",)),
 )
 #: the int constants (their slots follow the float ones)
 INT_CONSTANTS: tuple[tuple[str, str, tuple[str, ...]], ...] = (
@@ -201,7 +201,7 @@ globals().update(GENERATED)
 def workspace_sizes(n: int, R: int, G: int) -> tuple[int, int, int]:
     """``(W, WB, WI)`` sizes of :func:`~safeshare_env.law.step.step_envs`' scratch for a problem of
     dimension ``n``, ``R`` rows and ``G`` groups."""
-    return 12 * n + 8 * R + 32 * (R + n) + 64, 3 * R + 1, G + 1
+    return 15 * n + 8 * R + 32 * (R + n) + 64, 3 * R + 1, G + 1
 
 
 #: the package's other modules with compiled kernels (besides ``law/``), whose sources key the cache

@@ -9,8 +9,8 @@ from numba import njit
 
 from .layout import (
     D_R, D_n, D_n_nu, D_n_obs, F_Ad, F_Bd, F_CAdp, F_Gu, F_Gy0, F_Gy1, F_L1, F_Phi, F_S, F_T, F_a_p, F_a_pi,
-    F_c, F_g_p, F_g_pi, F_kappa, F_nu_gain, F_par, F_tube_p, F_tube_pi, JIT, N_PAR, P_ALPHA, P_BETA, P_E0CAP,
-    P_E0DECL, P_FLOOR, P_H, P_TUBE,
+    F_c, F_g_p, F_g_pi, F_kappa, F_nu_gain, F_par, F_tube_p, F_tube_pi, F_w_budget, F_w_jump, F_wlim, INF, JIT, N_PAR,
+    P_ALPHA, P_BETA, P_E0CAP, P_E0DECL, P_FLOOR, P_H, P_TUBE, P_UBOUND,
     ZB_FRESH, ZB_STEP_FALLBACK, ZF_E, ZF_E_P, ZF_U_PREV, ZF_XH, ZF_XHD, ZI_TOTAL_BOUND_FALLBACKS, ZO_E0_BOUND,
     ZO_T, ZO_X_HAT, ZO_Y_PREV, col,
 )
@@ -19,11 +19,14 @@ from .rows import dot
 
 # -- output feedback: the observer (10), its bound and the innovation check -------------------------
 @njit(**JIT)
-def observe_period(CM, CV, CIM, CIV, DIM, i, y, ZF, ZI, ZB, ZO, p_hat, v_c, e_p, x, xd, off, off_d, tp, tpi, rp, rpi, wk):
+def observe_period(CM, CV, CIM, CIV, DIM, i, y, ZF, ZI, ZB, ZO, p_hat, v_c, e_p, x, xd, off, off_d, tp, tpi, rp, rpi, wl,
+                   wk):
     r"""Close the previous period with the sample ``y`` (the innovation check, then
     ``x̂+ = Φ x̂ + W B_d u + W J_0 y_k + W J_1 y_{k+1}``), then the law's inputs: the estimate,
     ``p̂' = v̂ + L_1 e_p``, the rows tightened by ``E c`` (11), their offsets, and the
-    certificate's budget (:mod:`.output_feedback`)."""
+    certificate's budget (:mod:`.output_feedback`), and with an input bound the limits ``wl`` of
+    the bounded-input rows on the estimate's prediction
+    (:meth:`~safeshare_env.filters.output_feedback.OutputFeedbackLaw._setup_input_budget`)."""
     n = DIM[D_n]
     R = DIM[D_R]
     n_obs = DIM[D_n_obs]
@@ -98,8 +101,19 @@ def observe_period(CM, CV, CIM, CIV, DIM, i, y, ZF, ZI, ZB, ZO, p_hat, v_c, e_p,
     # the certificate's budget on the declared bound
     t_ob = ZO[i, o_t]
     e0d = par[P_E0DECL]
-    Ek = alpha * math.exp(-beta * t_ob) * e0d + floor
-    En = alpha * math.exp(-beta * (t_ob + h)) * e0d + floor
+    qk = math.exp(-beta * t_ob)
+    qn = math.exp(-beta * (t_ob + h))
+    Ek = alpha * qk * e0d + floor
+    En = alpha * qn * e0d + floor
+    wlim = CV[F_wlim, : 3 * n]
+    if par[P_UBOUND] < INF and par[P_TUBE] == 0.0:  # the next W z within u_max less its budget
+        w_b = CV[F_w_budget, : 3 * n]
+        w_j = CV[F_w_jump, : 3 * n]
+        for r in range(3 * n):
+            wl[r] = wlim[r] - e0d * (w_b[r] * qn + w_j[r] * qk)
+    else:
+        for r in range(3 * n):
+            wl[r] = wlim[r]
     a_p = CV[F_a_p, :DIM[D_R]]
     a_pi = CV[F_a_pi, :DIM[D_R]]
     g_p = CV[F_g_p, :DIM[D_R]]

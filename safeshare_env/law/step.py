@@ -93,6 +93,7 @@ def step_envs(CM, CV, CIM, CIV, DIM, ZF, ZI, ZB, ZO, X, IO, AUX, EV, W, WB, WI, 
     ad_ref, o = W[o : o + n], o + n
     ycert, o = W[o : o + n2], o + n2
     v_hat, o = W[o : o + n], o + n
+    wl, o = W[o : o + 3 * n], o + 3 * n
     wk = W[o:]
     for j in range(R):
         off[j] = off_d[j] = tp[j] = tpi[j] = rp[j] = rpi[j] = 0.0
@@ -110,8 +111,10 @@ def step_envs(CM, CV, CIM, CIV, DIM, ZF, ZI, ZB, ZO, X, IO, AUX, EV, W, WB, WI, 
     b1, delta = par[P_B1], par[P_DELTA]
     W = CM[F_W, : 3 * n, :n2]
     w0 = CV[F_w0, : 3 * n]
-    wlim = CV[F_wlim, : 3 * n]
     ub = par[P_UBOUND]
+    wlim = CV[F_wlim, : 3 * n]
+    for r in range(3 * n):  # the bounded-input rows' limits (output feedback: per period)
+        wl[r] = wlim[r]
     # the pass-through fast path (:func:`passes_through`) on convex sets with the certificate; otherwise
     # the law decides every period
     fast_obs = n_obs if DIM[D_guard] != 0 else 1
@@ -156,7 +159,7 @@ def step_envs(CM, CV, CIM, CIV, DIM, ZF, ZI, ZB, ZO, X, IO, AUX, EV, W, WB, WI, 
                     x[j] = s0 + T[j]
                     xd[j] = s1
                 if passes_through(ZI[i, z_auth], fast_obs, x, xd, ZB[i, z_act : z_act + R], y, IO[i, c_uh : c_uh + n], S, T, SD, Ad, Bd, tp, tpi,
-                           b1, delta, xn) and (not ub < INF or inputs_pass(W, w0, wlim, xn, IO[i, c_uh : c_uh + n], ub)):
+                           b1, delta, xn) and (not ub < INF or inputs_pass(W, w0, wl, xn, IO[i, c_uh : c_uh + n], ub)):
                     for c in range(n):
                         u[c] = IO[i, c_uh + c]
                     if same_model:
@@ -165,21 +168,22 @@ def step_envs(CM, CV, CIM, CIV, DIM, ZF, ZI, ZB, ZO, X, IO, AUX, EV, W, WB, WI, 
                             predicted = predicted and IO[i, c_d + c] == 0.0
                 else:
                     ne = switch_period(CM, CV, CIM, CIV, DIM, i, t, y[:n], y[n:], x, xd, IO[i, c_uh : c_uh + n], pd_ref,
-                              vd_ref, ad_ref, has_ref, y, tp, tpi, rp, rpi, output, off, off_d, v_hat, e_p, ZF, ZI, ZB,
+                              vd_ref, ad_ref, has_ref, y, tp, tpi, rp, rpi, wl, output, off, off_d, v_hat, e_p, ZF, ZI, ZB,
                               EV, ne, u, wk, wb, wi)
             else:
-                observe_period(CM, CV, CIM, CIV, DIM, i, y[:n], ZF, ZI, ZB, ZO, p_hat, v_c, e_p, x, xd, off, off_d, tp, tpi, rp, rpi, wk)
+                observe_period(CM, CV, CIM, CIV, DIM, i, y[:n], ZF, ZI, ZB, ZO, p_hat, v_c, e_p, x, xd, off, off_d, tp, tpi, rp,
+                               rpi, wl, wk)
                 for c in range(n2):
                     ycert[c] = ZO[i, o_x + c]
                 for c in range(n):
                     v_hat[c] = ZO[i, o_x + n + c]
                 if passes_through(ZI[i, z_auth], fast_obs, x, xd, ZB[i, z_act : z_act + R], ycert, IO[i, c_uh : c_uh + n], S, T, SD, Ad, Bd, tp, tpi,
-                           b1, delta, xn) and (not ub < INF or inputs_pass(W, w0, wlim, xn, IO[i, c_uh : c_uh + n], ub)):
+                           b1, delta, xn) and (not ub < INF or inputs_pass(W, w0, wl, xn, IO[i, c_uh : c_uh + n], ub)):
                     for c in range(n):
                         u[c] = IO[i, c_uh + c]
                 else:
                     ne = switch_period(CM, CV, CIM, CIV, DIM, i, t, p_hat, v_c, x, xd, IO[i, c_uh : c_uh + n], pd_ref,
-                              vd_ref, ad_ref, has_ref, ycert, tp, tpi, rp, rpi, output, off, off_d, v_hat, e_p, ZF, ZI,
+                              vd_ref, ad_ref, has_ref, ycert, tp, tpi, rp, rpi, wl, output, off, off_d, v_hat, e_p, ZF, ZI,
                               ZB, EV, ne, u, wk, wb, wi)
                 for c in range(n):
                     ZF[i, z_u + c] = u[c]  # u_prev: what the observer integrates next period

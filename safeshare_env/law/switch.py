@@ -40,13 +40,14 @@ def select_faces(score, owner, face, active, n_obs, hyst):
 
 # -- the switching law (14) ---------------------------------------------------------------------
 @njit(**JIT)
-def switch_period(CM, CV, CIM, CIV, DIM, i, t, p, v, x, xd, u_h, pd_ref, vd_ref, ad_ref, has_ref, ycert, tp, tpi, rp, rpi, output,
+def switch_period(CM, CV, CIM, CIV, DIM, i, t, p, v, x, xd, u_h, pd_ref, vd_ref, ad_ref, has_ref, ycert, tp, tpi, rp, rpi, wlim, output,
          off, off_d, u_hat_v, e_p, ZF, ZI, ZB, EV, ne, u_s, wk, wb, wi):
     r"""One inner period of the hysteresis law (14) for env ``i``: writes ``u_s``, returns the
     number of events logged so far in this step (``ne``, updated).
 
     ``p, v`` are the state (or the estimate and ``p̂'``), ``x, xd`` the rows ``S p + T``, ``S v``
-    (or the tightened ``x̂, x̂'``), ``ycert`` the state the certificate predicts from.
+    (or the tightened ``x̂, x̂'``), ``ycert`` the state the certificate predicts from, ``wlim`` the
+    limits of its bounded-input rows (:func:`.observer.observe_period`'s, under output feedback).
     """
     n = DIM[D_n]
     R = DIM[D_R]
@@ -71,7 +72,6 @@ def switch_period(CM, CV, CIM, CIV, DIM, i, t, p, v, x, xd, u_h, pd_ref, vd_ref,
     F = CM[F_F, :DIM[D_n], : 2 * DIM[D_n]]
     W = CM[F_W, : 3 * DIM[D_n], : 2 * DIM[D_n]]
     w0 = CV[F_w0, : 3 * DIM[D_n]]
-    wlim = CV[F_wlim, : 3 * DIM[D_n]]
     f0 = CV[F_f0, :DIM[D_n]]
     ub = par[P_UBOUND]
     SpA = CM[F_SpA, :DIM[D_R], : 2 * DIM[D_n]]

@@ -207,6 +207,7 @@ def certificate_limit(
     active: NDArray,
     tighten: tuple[NDArray | float, NDArray | float] = (0.0, 0.0),
     relax: tuple[NDArray | float, NDArray | float] | None = None,
+    wlim: NDArray | None = None,
 ) -> tuple[NDArray, NDArray, NDArray]:
     r"""Largest ``θ ∈ [0, 1]`` per env with ``u_b + θ (u_nom - u_b)`` certified at the next sample.
 
@@ -235,7 +236,7 @@ def certificate_limit(
         ok = (worst[active] <= -cert.delta * (1.0 + 1e-6)).all()
         if ok and bounded:
             lim_u = um * (1.0 - 1e-6)
-            ok = bool((np.abs(u_nom) <= lim_u).all() and cert.inputs_ok(y1, 1.0 - 1e-6).all())
+            ok = bool((np.abs(u_nom) <= lim_u).all() and cert.inputs_ok(y1, 1.0 - 1e-6, wlim).all())
         if ok:
             return np.ones(len(y)), u_nom, np.zeros(active.shape, dtype=bool)
     u_b = brake(cert, y)
@@ -263,11 +264,12 @@ def certificate_limit(
         dy = du @ cert.Bd.T
         a = np.concatenate([yb @ cert.Wr.T + cert.w0, u_b], axis=-1)
         b = np.concatenate([dy @ cert.Wr.T, du], axis=-1)
-        L = np.concatenate([cert.wlim, np.full(cert.n, um)])
+        wl = np.broadcast_to(cert.wlim if wlim is None else wlim, a[..., : len(cert.w0)].shape)
+        L = np.concatenate([wl, np.full(a[..., len(cert.w0):].shape, um)], axis=-1)
         hair = -L * 1e-7
         th = np.minimum(row_theta(a - L, b, 0.0, hair), row_theta(-a - L, -b, 0.0, hair))
         nw = len(cert.w0)  # the input itself (the last n rows): a hard bound, no recovery
-        th[..., nw:] = np.where((th[..., nw:] >= 1.0) & ~(np.abs(a[..., nw:] + b[..., nw:]) <= L[nw:]), 0.0,
+        th[..., nw:] = np.where((th[..., nw:] >= 1.0) & ~(np.abs(a[..., nw:] + b[..., nw:]) <= L[..., nw:]), 0.0,
                                 th[..., nw:])
         theta = np.minimum(theta, np.clip(th, 0.0, 1.0).min(axis=-1))
     theta = np.where(finite, theta, 0.0)
@@ -330,7 +332,11 @@ class NumpySharedControlLaw(SharedControlLaw):
     def _certify(self, idx: NDArray, y: NDArray, u_nom: NDArray) -> tuple[NDArray, NDArray, NDArray]:
         """The certificate's limit of ``u_nom`` for the envs ``idx`` (state or estimate ``y``)."""
         tight, relax = self._cert_bounds(idx)
-        return certificate_limit(self.cert, y, u_nom, self.active[idx], tight, relax)
+        return certificate_limit(self.cert, y, u_nom, self.active[idx], tight, relax, self._input_limits(idx))
+
+    def _input_limits(self, idx: NDArray) -> NDArray | None:
+        """The bounded-input rows' limits per env (None: the certificate's ``wlim``)."""
+        return None
 
     def _cert_bounds(self, idx: NDArray) -> tuple[tuple[Any, Any], tuple[Any, Any] | None]:
         """Tightening of the absolute test (the robust tube's; output feedback's budget) and
@@ -464,7 +470,7 @@ class NumpySharedControlLaw(SharedControlLaw):
             certified = (np.maximum(xp + tp, xp + yk[:, n:] @ SD.T + tpi) <= -self.delta) | ~act
             ok &= ~danger.any(-1) & certified.all(-1)
             if self.u_max is not None:
-                ok &= self.cert.inputs_ok(yk)
+                ok &= self.cert.inputs_ok(yk, 1.0, self._input_limits(idx))
             if not ok.any():
                 break
         if self.u_max is not None:
@@ -590,6 +596,16 @@ class NumpyOutputFeedbackLaw(OutputFeedbackLaw, NumpySharedControlLaw):
         tight = (self._a_p * Ek + k * En, self._a_pi * Ek + k * En)
         relax = (k * (Ek - En) - self._g_p * Ek, k * (Ek - En) - self._g_pi * Ek)
         return tight, relax
+
+    def _input_limits(self, idx: NDArray) -> NDArray | None:
+        """The bounded-input rows' limits on the estimate's prediction: ``wlim - e_0 (b q^{k+1} +
+        j q^k)`` (the budget of the corrected estimate and the observer's correction)."""
+        if self.u_max is None or self.tube is not None:
+            return None
+        ob = self.observer
+        t = ob.t[idx][:, None]
+        qk, qn = np.exp(-ob.beta * t), np.exp(-ob.beta * (t + self.control_dt))
+        return self.cert.wlim - self.initial_error_bound * (self._w_budget * qn + self._w_jump * qk)
 
     def _check_innovation(self, y: NDArray) -> None:
         """The declared bound against the a-priori innovation ``ν = C A_d e_k`` (module docstring)."""
