@@ -323,7 +323,8 @@ def _add_run_options(p: argparse.ArgumentParser, prefix: str = "", workers_metav
 
 
 def main(argv: list[str] | None = None) -> int:
-    """The command line: the benchmark (no subcommand), ``demo``, ``paper``, ``campaign`` or ``redteam``."""
+    """The command line: the benchmark (no subcommand), ``demo``, ``paper``, ``campaign``, ``redteam`` or
+    ``conservatism``."""
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = argparse.ArgumentParser(prog="evaluate.py", description=description(),
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -356,7 +357,7 @@ def main(argv: list[str] | None = None) -> int:
                         help="with --sweep measurement_noise: Gaussian of that std (the env's default) or uniform "
                              "within that bound (what a declared noise_bound covers)")
     _add_run_options(parser)
-    sub = parser.add_subparsers(dest="command", metavar="{demo,paper,campaign,redteam}")
+    sub = parser.add_subparsers(dest="command", metavar="{demo,paper,campaign,redteam,conservatism}")
     p_demo = sub.add_parser("demo", help="adversaries on Box-v0, filtered vs unfiltered, printed table")
     d = DemoArgs()
     p_demo.add_argument("--env", default=d.env, help="environment id (default %(default)s)")
@@ -401,7 +402,14 @@ def main(argv: list[str] | None = None) -> int:
     p_red = sub.add_parser("redteam", help="train an RL attacker against each filter, evaluate it, describe it",
                            description=redteam.HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
     redteam.add_arguments(p_red)
+    from evaluation import conservatism
+
+    p_cons = sub.add_parser("conservatism", help="each filter's safe set against the HJ viability kernel (.[hj])",
+                            description=conservatism.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    conservatism.add_arguments(p_cons)
     ns = parser.parse_args(argv)
+    if ns.command == "conservatism":
+        return conservatism.main(ns, p_cons)
     if ns.command == "redteam":
         return redteam.main(ns, p_red, argv)
     if ns.command == "campaign":

@@ -131,11 +131,12 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
       filter_kwargs={"b1": 0.3, "b2": 0.6})``, and the same in ``gym.make_vec`` (``"sync"``,
       ``"async"``, ``"vector_entry_point"``). ``safety_filter``: None (unfiltered, the default) or
       a registered filter name, ``sorted(safeshare_env.filters.FILTERS)``: ``"cbf"``,
-      ``"output"``, ``"projection"``, ``"state"``; the env is then wrapped in
+      ``"hj"``, ``"output"``, ``"projection"``, ``"state"``; the env is then wrapped in
       :class:`~safeshare_env.SafetyFilter`, which installs the filter as the input law run every
       ``control_dt``. ``filter_kwargs``: a dict of the filter's parameters (``state``/``output``:
       ``b1, b2, eta, gamma, eps, delta, ...``, ``output`` also ``initial_error_bound``,
-      ``observer_poles``; ``cbf``: ``k1, k0, u_max, ...``; ``projection``: ``margin, u_max, ...``).
+      ``observer_poles``; ``cbf``: ``k1, k0, u_max, ...``; ``projection``: ``margin, u_max, ...``; ``hj``, the least-restrictive filter on the HJ viability kernel,
+      extra ``.[hj]``: ``u_max, shape, margin, ...``).
       An unknown name or parameter value raises ``ValueError``, an unknown parameter
       ``TypeError``, ``filter_kwargs`` without ``safety_filter`` ``ValueError``. The filtered ids
       ``safeshare/<Env>-<filter>-v0`` (``safeshare/Box-state-v0``, ...) fix ``safety_filter``

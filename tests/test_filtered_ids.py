@@ -9,10 +9,13 @@ import pytest
 from agents import make_operator
 from safeshare_env import filtered_id, register_filter, register_ids
 from safeshare_env.filters import FILTERS
+from safeshare_env.filters.baselines import EXTRA_FILTERS
 from safeshare_env.registration import BASE_IDS
 from safeshare_env.vector import SafeShareVectorEnv
 
 CASES = [(base, name) for base in BASE_IDS for name in sorted(FILTERS)]
+#: the rollouts: filters that need an extra (hj: its grid solve) have their own tests
+ROLLOUT_CASES = [(base, name) for base, name in CASES if name not in EXTRA_FILTERS]
 
 
 def test_every_base_id_and_filter_has_an_id():
@@ -49,7 +52,7 @@ def _assert_same(a, b):
             np.testing.assert_array_equal(x[-1][key], y[-1][key], err_msg=key)
 
 
-@pytest.mark.parametrize("base, name", CASES)
+@pytest.mark.parametrize("base, name", ROLLOUT_CASES)
 def test_make_equals_base_id_with_safety_filter(base, name):
     env = gym.make(filtered_id(base, name))
     assert env.unwrapped.input_law is not None and env.spec.max_episode_steps == gym.spec(base).max_episode_steps
@@ -70,7 +73,7 @@ def test_filter_kwargs_and_env_arguments_pass_through():
     assert gym.make("safeshare/Box-state-v0", safety_filter="state").unwrapped.input_law is not None
 
 
-@pytest.mark.parametrize("base, name", CASES)
+@pytest.mark.parametrize("base, name", ROLLOUT_CASES)
 def test_make_vec_equals_base_id_with_safety_filter(base, name):
     fid = filtered_id(base, name)
     pusher = make_operator("wall_pusher", gym.make(base))

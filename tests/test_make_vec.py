@@ -16,9 +16,10 @@ import pytest
 
 from agents import make_operator
 from safeshare_env.filters import FILTERS
+from safeshare_env.filters.baselines import EXTRA_FILTERS
 
 ENV_IDS = ["safeshare/Box-v0", "safeshare/Obstacle-v0"]
-FILTER_NAMES = [None, *FILTERS]
+FILTER_NAMES = [None, *(f for f in FILTERS if f not in EXTRA_FILTERS)]  # hj: tests/test_hj.py
 EPISODE = 30  # short episodes (max_episode_steps): a few dozen steps cross autoresets and walls
 STEPS = 64
 
