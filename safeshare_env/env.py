@@ -160,15 +160,19 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
       (an additive force, uniform in ``[-d, d]^n``, drawn each operator step; with
       ``disturbance_mode="wall"`` the worst case instead: ``d`` toward the nearest face). All off by default;
       with all off the results equal the nominal env exactly.
-    - ``render_mode``: ``"rgb_array"`` (n = 2): the plane with ``P_a`` and obstacles, the trail,
-      the position coloured by authority (green: operator, red: controller), goal or reference.
+    - ``render_mode``: ``"rgb_array"`` or ``"human"`` (n = 2; ``"human"`` opens a pygame
+      window, ``pip install -e ".[play]"``), the same frame (:mod:`safeshare_env.frame`): the plane
+      with ``P_a`` and obstacles, the trail, the position coloured by authority (green: operator,
+      red: controller), goal or reference, the stick ``u_h`` and the applied ``u_s`` as arrows, and
+      a panel with the time, who has authority, the region, the margin and a legend; the view
+      follows ``p`` when it leaves the fitted window.
 
     ## Version History
 
     - v0: initial version.
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 20}
 
     def __init__(
         self,
@@ -242,8 +246,10 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         self.render_mode = render_mode
-        self._renderer = None
+        self._renderer: Any = None
+        self._window: Any = None
         self._trail: list[NDArray] = []
+        self._last_info: dict[str, Any] = {}
 
         self.n = n
         self.model_mismatch = check_positive(model_mismatch, "model_mismatch", strict=False)
@@ -305,6 +311,28 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self.input_law = law
         self._bind_kernel()
 
+    def hand_over(self, law: InputLaw | None) -> None:
+        """Install ``law`` in the middle of an episode (``play.py``'s live filter change): as
+        :meth:`set_input_law`, then the law starts at the current measurement and time, as it
+        does at :meth:`reset`.
+
+        Raises:
+            ValueError: the law refuses the current state (e.g. a certificate that does not
+                hold here); the env then runs unfiltered until another law is handed over.
+        """
+        self.set_input_law(law)
+        if law is None:
+            return
+        ref = self.task.reference(self.t) if self.task.tracking else None
+        ref = None if ref is None else tuple(r[None, :] for r in ref)
+        try:
+            law.reset(self._measure(self.state), self.t, reference=ref)
+        except ValueError:
+            self.set_input_law(None)
+            raise
+        self._law_state = self.state.copy()
+        self._last_authority = -1
+
     def _measure(self, state: NDArray) -> NDArray:
         """What the law may read: ``p`` (output feedback) or ``(p, p')``, plus sensor noise."""
         y = state[None, : self.n] if self.input_law.measurement == "output" else state[None, :]
@@ -356,10 +384,15 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             self._law_state = self.state.copy()
         self._trail = [p0.copy()]
         self._last_authority = -1
+        self._last_info = {}
+        if self._renderer is not None:
+            self._renderer.view.reset()
         self.total_cost = 0.0
         self.total_violations = 0
         self.total_clipped = 0
         info = {"constraint_margin": float(self.set.margin(p0)), **self.task.info(0.0, p0, v0, self.goal)}
+        if self.render_mode == "human":
+            self.render()
         return self._obs(), info
 
     def draw_start(self, rng: np.random.Generator, options: dict[str, Any]) -> tuple[NDArray, NDArray]:
@@ -434,26 +467,37 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         return p0, v0, task.reset_batch(rngs, p0, options, head)
 
     def render(self) -> NDArray[np.uint8] | None:
-        """An ``(H, W, 3)`` uint8 picture of the plane (``render_mode="rgb_array"``, n = 2)."""
+        """The frame of :mod:`safeshare_env.frame` (n = 2): returned as an ``(H, W, 3)`` uint8
+        array (``render_mode="rgb_array"``), or shown in a pygame window (``"human"``, returns None)."""
         if self.render_mode is None:
-            gym.logger.warn("render() called without a render_mode; use render_mode='rgb_array'")
+            gym.logger.warn("render() called without a render_mode; use render_mode='rgb_array' or 'human'")
             return None
-        if self.n != 2:
-            raise ValueError(f"rgb_array rendering draws the plane: it needs n = 2, got n = {self.n}")
-        if self._renderer is None:
-            from .render import PlaneRenderer
+        frame = self.render_frame()
+        if self.render_mode == "human":
+            if self._window is None:
+                from .window import FrameWindow
 
-            lo, hi = self.start_region
-            pad = 0.25 * np.max(hi - lo)
-            self._renderer = PlaneRenderer(self.set, lo - pad, hi + pad)
-        info = self.task.info(self.t, self.state[:2], self.state[2:], self.goal)
-        return self._renderer.draw(
-            np.array(self._trail),
-            self.state[:2],
-            self._last_authority < 0,
-            goal=info.get("goal"),
-            reference=info.get("reference"),
-        )
+                self._window = FrameWindow(f"SafeShare {self.spec.id if self.spec else ''}", self.metadata["render_fps"])
+            self._window.show(frame)
+            return None
+        return frame
+
+    def render_frame(self, banner: str | None = None) -> NDArray[np.uint8]:
+        """The ``(H, W, 3)`` uint8 frame (:func:`safeshare_env.frame.env_frame`), whatever the
+        ``render_mode``; ``banner``: a line over the plane.
+
+        Raises:
+            ValueError: ``n != 2`` (the frame draws the plane).
+        """
+        from .frame import env_frame
+
+        return env_frame(self, banner)
+
+    def close(self) -> None:
+        if self._window is not None:
+            self._window.close()
+            self._window = None
+        super().close()
 
     def _obs(self, fields: Any = None, values: list[float] | None = None) -> NDArray[np.float32]:
         """The float32 observation: the state, then the task's ``fields`` (its
@@ -584,6 +628,7 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         info.update(task_info)
         if self.render_mode is not None:
             self._trail.append(p.copy())
+            self._last_info = info
         self._last_authority = info["authority"]
         terminated = diverged or (self.terminate_on_violation and bool(inner_violations))
         fields = task.observation(t, p, v, self.goal)

@@ -31,6 +31,8 @@ LAYERS: dict[str, int] = {
     "safeshare_env.python_step": 4,
     "safeshare_env.env": 5,
     "safeshare_env.render": 5,
+    "safeshare_env.frame": 5,  # the readable frame (rgb_array and human)
+    "safeshare_env.window": 5,  # the pygame window (optional extra .[play])
     "safeshare_env.wrappers": 6,
     "safeshare_env.vector": 6,
     "safeshare_env.registration": 7,
