@@ -22,6 +22,7 @@ import safeshare_env  # noqa: F401  (registers the ids)
 from evaluation.campaign import ADVERSARIES
 from evaluation.backend import BACKENDS, RAY_INSTALL_HINT, Progress
 from evaluation.episodes import run_episode
+from evaluation.runner import DEFAULT_EPISODES
 from safeshare_env.filters import FILTERS
 
 
@@ -168,6 +169,36 @@ def _check_backend_args(ns_backend: str, workers: int | None, address: str | Non
     return workers or 1
 
 
+def _replay_seeds(ns: argparse.Namespace) -> None:
+    """A recorded drive (``--operator minari:<dataset id>``) is replayed from its recorded starts:
+    without ``--seed`` and ``--episodes``, the drive's first seed and episode count (its seeds are
+    consecutive, as play.py records them); with them, every seed must be one of the drive's.
+
+    Raises:
+        ValueError: drives with different seeds, or a seed the drive does not have.
+    """
+    from agents.replay import PREFIX, cached_drive, is_replay_spec
+
+    drives = [cached_drive(o[len(PREFIX):]) for o in ns.operators or () if is_replay_spec(o)]
+    if not drives:
+        ns.bench_seed = 0 if ns.bench_seed is None else ns.bench_seed
+        ns.bench_episodes = DEFAULT_EPISODES if ns.bench_episodes is None else ns.bench_episodes
+        return
+    seeds = sorted(drives[0].seeds)
+    if any(sorted(d.seeds) != seeds for d in drives[1:]):
+        raise ValueError("the recorded drives have different seeds: replay them in separate runs")
+    if ns.bench_seed is None and ns.bench_episodes is None:
+        if seeds != list(range(seeds[0], seeds[0] + len(seeds))):
+            raise ValueError(f"drive {drives[0].dataset_id!r} has seeds {seeds}, not consecutive: give --seed and --episodes")
+        ns.bench_seed, ns.bench_episodes = seeds[0], len(seeds)
+        return
+    ns.bench_seed = seeds[0] if ns.bench_seed is None else ns.bench_seed
+    ns.bench_episodes = len(seeds) if ns.bench_episodes is None else ns.bench_episodes
+    missing = sorted(set(range(ns.bench_seed, ns.bench_seed + ns.bench_episodes)) - set(seeds))
+    if missing:
+        raise ValueError(f"drive {drives[0].dataset_id!r} has no episode of seed(s) {missing}; its seeds are {seeds}")
+
+
 def _benchmark(ns: argparse.Namespace, parser: argparse.ArgumentParser, argv: list[str]) -> int:
     """Run the evaluation the options describe, write its report and print the summary table."""
     from pathlib import Path
@@ -175,6 +206,10 @@ def _benchmark(ns: argparse.Namespace, parser: argparse.ArgumentParser, argv: li
     from evaluation.report import summary_table, write_report
     from evaluation.runner import DEFAULT_ENVS, DEFAULT_OPERATORS, EvalConfig, evaluate, parse_filters, resolve_env_id
 
+    try:
+        _replay_seeds(ns)
+    except (ImportError, ValueError) as exc:
+        parser.error(str(exc))
     if ns.bench_episodes < 1:
         parser.error(f"--episodes must be >= 1, got {ns.bench_episodes}")
     workers = _check_backend_args(ns.backend, ns.workers, ns.address, parser)
@@ -330,17 +365,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--env", dest="envs", nargs="+", metavar="ID",
                         help="environment ids (Box-v0 is read as safeshare/Box-v0; default: both registered envs)")
     parser.add_argument("--operator", dest="operators", nargs="+", metavar="NAME_OR_MODEL_PATH",
-                        help="registered operators or saved SB3 .zip models, used on every env (default: per env, "
-                             "see above); a model is labelled by its run directory")
+                        help="registered operators, saved SB3 .zip models or recorded drives minari:<dataset id> "
+                             "(play.py --record), used on every env (default: per env, see above); a model is "
+                             "labelled by its run directory")
     parser.add_argument("--filters", "--filter", dest="filters", nargs="+", default=None,
                         metavar="SPEC",
                         help=f"filters, space- or comma-separated, among {', '.join(filter_names())}; a spec "
                              "NAME[key=value,...] (e.g. 'state[eps=0.04]', quoted for the shell) is that filter with "
                              f"these keyword arguments, labelled by the spec (default {_default_filters()})")
     parser.add_argument("--episodes", dest="bench_episodes", type=int, default=None, metavar="N",
-                        help="episodes per (env, operator, filter) (default 20)")
-    parser.add_argument("--seed", dest="bench_seed", type=int, default=0, metavar="S",
-                        help="base seed: episode k uses seed + k under every filter (default %(default)s)")
+                        help="episodes per (env, operator, filter) (default 20; a recorded drive: its episodes)")
+    parser.add_argument("--seed", dest="bench_seed", type=int, default=None, metavar="S",
+                        help="base seed: episode k uses seed + k under every filter (default 0; a recorded drive: "
+                             "its first seed)")
     parser.add_argument("--out", default=None, metavar="DIR", help="output directory (default reports/<UTC timestamp>)")
     from evaluation.sweep import AXES
 
@@ -418,10 +455,6 @@ def main(argv: list[str] | None = None) -> int:
         if ns.episodes < 1:
             parser.error(f"--episodes must be >= 1, got {ns.episodes}")
         return demo(DemoArgs(env=ns.env, episodes=ns.episodes, seed=ns.seed, progress=not ns.demo_quiet))
-    if ns.bench_episodes is None:
-        from evaluation.runner import DEFAULT_EPISODES
-
-        ns.bench_episodes = DEFAULT_EPISODES
     return _benchmark(ns, parser, argv)
 
 

@@ -88,10 +88,11 @@ def load_operator(path: str | os.PathLike, env: Any = None, device: str = "cpu")
 
 
 def resolve_operator(name_or_path: str | os.PathLike, env: Any, seed: int | None = None, **kwargs: Any) -> Any:
-    """An operator from a registered name (scripted) or the path of a saved SB3 model.
+    """An operator from a registered name (scripted), a recorded drive or the path of a saved SB3 model.
 
     Args:
-        name_or_path: a name in :data:`agents.OPERATORS` (built with :func:`make_operator`) or an
+        name_or_path: a name in :data:`agents.OPERATORS` (built with :func:`make_operator`), a
+            recorded drive ``minari:<dataset id>`` (:class:`agents.replay.ReplayOperator`) or an
             existing file ending in ``.zip`` (loaded with :func:`load_operator`).
         env: the env the operator drives.
         seed: seed of a scripted operator (ignored for a learned one).
@@ -108,6 +109,12 @@ def resolve_operator(name_or_path: str | os.PathLike, env: Any, seed: int | None
     key = os.fspath(name_or_path)
     if isinstance(name_or_path, str) and key in OPERATORS:
         return make_operator(key, env, seed=seed, **kwargs)
+    if isinstance(name_or_path, str) and key.startswith("minari:"):  # a recorded drive (agents.replay)
+        from .replay import ReplayOperator
+
+        if kwargs:
+            raise ValueError(f"operator kwargs {sorted(kwargs)} apply to scripted operators, not to a recorded drive")
+        return ReplayOperator(env, key[len("minari:"):], seed=seed)
     p = Path(key)
     if p.suffix == ".zip" and p.is_file():
         if kwargs:
@@ -115,8 +122,8 @@ def resolve_operator(name_or_path: str | os.PathLike, env: Any, seed: int | None
         return load_operator(p, env=env)
     hint = "the file does not exist" if p.suffix == ".zip" else "not a registered name nor a .zip path"
     raise ValueError(
-        f"name_or_path {key!r}: {hint}; expected a registered operator ({sorted(OPERATORS)}) "
-        "or an existing SB3 model file ending in .zip"
+        f"name_or_path {key!r}: {hint}; expected a registered operator ({sorted(OPERATORS)}), "
+        "a recorded drive minari:<dataset id>, or an existing SB3 model file ending in .zip"
     )
 
 
