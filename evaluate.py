@@ -125,9 +125,10 @@ def description() -> str:
 
 {intro}
 
-filters: {', '.join(filter_names())} ('none': unfiltered; the registered safety filters);
-  NAME[key=value,...] is that filter with keyword arguments, e.g. 'state[eps=0.04,delta=0.01]'
-  (numbers, strings, true/false), labelled by the spec in tables, records and figures
+filters: {', '.join(filter_names())} ('none': unfiltered;
+  the others: the registered safety filters); NAME[key=value,...] is that filter with keyword
+  arguments, e.g. 'state[eps=0.04,delta=0.01]' (numbers, strings, true/false), labelled by the
+  spec in tables, records and figures
 sweep axes: {', '.join(AXES)}
 backends: local (default; --workers K processes) or ray (Ray tasks on a local Ray, or on the
   cluster at --address; needs: {RAY_INSTALL_HINT})
