@@ -20,7 +20,7 @@ import gymnasium as gym
 import agents
 import safeshare_env  # noqa: F401  (registers the ids)
 from evaluation.campaign import ADVERSARIES
-from evaluation.backend import BACKENDS, RAY_INSTALL_HINT, Progress
+from evaluation.backend import BACKENDS, RAY_INSTALL_HINT, Progress, default_workers
 from evaluation.episodes import run_episode
 from safeshare_env.filters import FILTERS
 
@@ -102,10 +102,11 @@ def filter_names() -> list[str]:
     return ["none", *FILTERS]
 
 
-def _default_filters() -> str:
+def _default_filters(sep: str = ",") -> str:
+    """The default filter specs joined by ``sep`` (``", "`` in help text, so it wraps between names)."""
     from evaluation.runner import DEFAULT_FILTERS
 
-    return ",".join("none" if f is None else f for f in DEFAULT_FILTERS)
+    return sep.join("none" if f is None else f for f in DEFAULT_FILTERS)
 
 
 def description() -> str:
@@ -118,8 +119,8 @@ def description() -> str:
         "With no command, runs the benchmark report: every env, operator and filter over paired seeds (episode k "
         "uses seed + k under every filter), writes metrics.json, metrics.csv, figures and report.md into --out "
         "(default reports/<UTC timestamp>/) and prints a summary table per env and filter. "
-        f"Defaults: envs {' '.join(DEFAULT_ENVS)}; operators {ops}; filters {_default_filters()}; "
-        f"{DEFAULT_EPISODES} episodes.", width=96)
+        f"Defaults: envs {' '.join(DEFAULT_ENVS)}; operators {ops}; filters {_default_filters(', ')}; "
+        f"{DEFAULT_EPISODES} episodes.", width=96, break_long_words=False, break_on_hyphens=False)
     return f"""SafeShare evaluation: filtered vs unfiltered operation of scripted and learned operators.
 
 {intro}
@@ -128,8 +129,9 @@ filters: {', '.join(filter_names())} ('none': unfiltered; the registered safety 
   NAME[key=value,...] is that filter with keyword arguments, e.g. 'state[eps=0.04,delta=0.01]'
   (numbers, strings, true/false), labelled by the spec in tables, records and figures
 sweep axes: {', '.join(AXES)}
-backends: local (default; --workers K processes) or ray (Ray tasks on a local Ray, or on the
-  cluster at --address; needs: {RAY_INSTALL_HINT})
+backends: local (the default; --workers K processes, by default one per CPU) or ray (Ray tasks
+  on a local Ray, or on the cluster at --address;
+  needs: {RAY_INSTALL_HINT})
 
 commands:
   demo       adversaries on Box-v0, filtered vs unfiltered, printed table
@@ -138,7 +140,8 @@ commands:
   redteam    train an RL attacker against each filter (python evaluate.py redteam --help)
 
 examples:
-  python evaluate.py --workers 2
+  python evaluate.py                                   # the default benchmark, one process per CPU
+  python evaluate.py --workers 1                       # the same in this process
   python evaluate.py --env Box-v0 --operator goal_reacher runs/ppo_box_state/model.zip \\
       --filters none,state,cbf --episodes 50 --seed 100 --workers 2 --out reports/ppo
   python evaluate.py --env Box-v0 --operator wall_pusher --filters none state "state[eps=0.04]" \\
@@ -151,8 +154,9 @@ examples:
 
 def _check_backend_args(ns_backend: str, workers: int | None, address: str | None,
                         parser: argparse.ArgumentParser) -> int:
-    """The workers to use; exits with status 2 on a backend that cannot run as asked."""
-    from evaluation.backend import check_backend
+    """The workers to use (default: :func:`~evaluation.backend.default_workers`, every CPU of the
+    machine, with the local backend); exits with status 2 on a backend that cannot run as asked."""
+    from evaluation.backend import check_backend, default_workers
 
     if workers is not None and workers < 1:
         parser.error(f"--workers must be >= 1, got {workers}")
@@ -161,11 +165,13 @@ def _check_backend_args(ns_backend: str, workers: int | None, address: str | Non
                      "(to use fewer, start one with `ray start --head --num-cpus K` and pass --address)")
     if ns_backend == "local" and address is not None:
         parser.error("--address needs --backend ray")
+    if workers is None:
+        workers = default_workers() if ns_backend == "local" else 1
     try:
-        check_backend(ns_backend, workers or 1, address)
+        check_backend(ns_backend, workers, address)
     except (ImportError, ValueError) as exc:
         parser.error(str(exc))
-    return workers or 1
+    return workers
 
 
 def _benchmark(ns: argparse.Namespace, parser: argparse.ArgumentParser, argv: list[str]) -> int:
@@ -312,7 +318,8 @@ def _robust_campaign(ns: argparse.Namespace, parser: argparse.ArgumentParser, wo
 def _add_run_options(p: argparse.ArgumentParser, prefix: str = "", workers_metavar: str = "K") -> None:
     """--workers, --backend, --address and --quiet (dests prefixed with ``prefix``)."""
     p.add_argument("--workers", dest=f"{prefix}workers", type=int, default=None, metavar=workers_metavar,
-                   help="local processes (--backend local; default 1)")
+                   help="local processes (--backend local; default: every CPU this process may use, "
+                        f"{default_workers()} here; --workers 1 runs in this process)")
     p.add_argument("--backend", dest=f"{prefix}backend", default="local", choices=BACKENDS,
                    help="where the episodes run: local processes, or Ray tasks (default %(default)s)")
     p.add_argument("--address", dest=f"{prefix}address", default=None, metavar="ADDR",
@@ -324,11 +331,14 @@ def _add_run_options(p: argparse.ArgumentParser, prefix: str = "", workers_metav
 
 def main(argv: list[str] | None = None) -> int:
     """The command line: the benchmark (no subcommand), ``demo``, ``paper``, ``campaign`` or ``redteam``."""
+    from evaluation.runner import DEFAULT_ENVS
+
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = argparse.ArgumentParser(prog="evaluate.py", description=description(),
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--env", dest="envs", nargs="+", metavar="ID",
-                        help="environment ids (Box-v0 is read as safeshare/Box-v0; default: both registered envs)")
+                        help="environment ids (Box-v0 is read as safeshare/Box-v0; default: "
+                             f"{' '.join(e.split('/')[-1] for e in DEFAULT_ENVS)})")
     parser.add_argument("--operator", dest="operators", nargs="+", metavar="NAME_OR_MODEL_PATH",
                         help="registered operators or saved SB3 .zip models, used on every env (default: per env, "
                              "see above); a model is labelled by its run directory")
@@ -336,7 +346,7 @@ def main(argv: list[str] | None = None) -> int:
                         metavar="SPEC",
                         help=f"filters, space- or comma-separated, among {', '.join(filter_names())}; a spec "
                              "NAME[key=value,...] (e.g. 'state[eps=0.04]', quoted for the shell) is that filter with "
-                             f"these keyword arguments, labelled by the spec (default {_default_filters()})")
+                             f"these keyword arguments, labelled by the spec (default: {_default_filters(', ')})")
     parser.add_argument("--episodes", dest="bench_episodes", type=int, default=None, metavar="N",
                         help="episodes per (env, operator, filter) (default 20)")
     parser.add_argument("--seed", dest="bench_seed", type=int, default=0, metavar="S",

@@ -32,7 +32,7 @@ from typing import Any, TextIO, TypeVar
 
 from tqdm import tqdm
 
-__all__ = ["BACKENDS", "RAY_INSTALL_HINT", "Progress", "check_backend", "dispatch", "ray_module"]
+__all__ = ["BACKENDS", "RAY_INSTALL_HINT", "Progress", "check_backend", "default_workers", "dispatch", "ray_module"]
 
 #: the backends of :func:`dispatch`
 BACKENDS: tuple[str, ...] = ("local", "ray")
@@ -41,6 +41,16 @@ RAY_INSTALL_HINT = 'pip install -e ".[ray]"  (or: pip install "ray>=2.9,<3")'
 
 U = TypeVar("U")
 R = TypeVar("R")
+
+
+def default_workers() -> int:
+    """The local processes a run uses unless told otherwise: the CPUs this process may run on
+    (``os.sched_getaffinity`` where the platform has it, else ``os.cpu_count()``), at least 1."""
+    try:
+        n = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # macOS, Windows
+        n = os.cpu_count() or 1
+    return max(int(n), 1)
 
 
 def ray_module() -> Any:
@@ -110,6 +120,7 @@ def _one_thread_per_worker() -> Iterator[None]:
 
 def _local(fn: Callable[[U], R], units: Sequence[U], workers: int, initializer: Callable[[], None] | None,
            chunksize: int) -> Iterator[R]:
+    workers = min(workers, max(len(units), 1))  # no idle processes to start for a short list
     if workers == 1:
         for u in units:
             yield fn(u)

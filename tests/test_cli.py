@@ -40,3 +40,46 @@ def test_paper_cli_writes_figures_and_report(tmp_path):
     for key, rec in summary.items():
         if not key.endswith("/none"):
             assert rec["violating_inner_steps"] == 0, key
+
+
+def _evaluate_module():
+    sys.path.insert(0, str(ROOT))
+    try:
+        import evaluate
+    finally:
+        sys.path.pop(0)
+    return evaluate
+
+
+def test_local_runs_default_to_every_cpu_and_one_worker_opts_out():
+    """Issue 25 item 1: no --workers means one local process per CPU this process may use."""
+    import argparse
+    import os
+
+    from evaluation.backend import default_workers
+
+    evaluate = _evaluate_module()
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    assert default_workers() == cpus >= 1
+    parser = argparse.ArgumentParser()
+    assert evaluate._check_backend_args("local", None, None, parser) == cpus
+    assert evaluate._check_backend_args("local", 1, None, parser) == 1
+
+
+def test_help_names_every_default_whole(monkeypatch, capsys):
+    """Issue 25 item 7: the help wraps between filter names, never inside one, and names the default envs."""
+    import pytest
+
+    from evaluation.runner import DEFAULT_ENVS, DEFAULT_FILTERS
+
+    evaluate = _evaluate_module()
+    monkeypatch.setenv("COLUMNS", "80")
+    with pytest.raises(SystemExit):
+        evaluate.main(["--help"])
+    text = capsys.readouterr().out
+    words = set(text.replace(",", " ").replace(";", " ").replace("(", " ").replace(")", " ").split())
+    for spec in DEFAULT_FILTERS:
+        assert spec is None or spec in words, spec
+    assert "both registered envs" not in text
+    assert all(e.split("/")[-1] in words for e in DEFAULT_ENVS)
+    assert "every CPU" in text and "--workers 1" in text
