@@ -491,7 +491,7 @@ BAR_PANELS: tuple[Panel, ...] = (
     Panel("return", "return", "sum of rewards", "signed"),
     Panel("task", "task", ""),
     Panel("path_deviation", "deviation from intended path", "mean $\\|p - p_{none}\\|$ (position units)"),
-    Panel("compute_us_per_inner_step", "compute (filter + integration)", "µs / inner step"),
+    Panel("compute_us_per_inner_step", "compute (filter + integration, warm)", "µs / inner step"),
 )
 
 _SUCCESS = Panel("success_rate", "task: success (95% Wilson)", "fraction of episodes", "rate", mark_zero=True)

@@ -29,7 +29,7 @@ __all__ = [
 ]
 
 #: fields that depend on the machine's speed; excluded when comparing runs
-TIMING_FIELDS = ("compute_us_per_inner_step_mean", "compute_us_per_inner_step_std")
+TIMING_FIELDS = ("compute_us_per_inner_step_mean", "compute_us_per_inner_step_std", "compile_s")
 
 #: one-line definitions, written into metrics.json and report.md ("mean ± std" = over episodes, ddof 0)
 METRIC_DEFINITIONS: dict[str, str] = {
@@ -52,7 +52,8 @@ METRIC_DEFINITIONS: dict[str, str] = {
     "path_deviation": "mean over steps k >= 1 before the unfiltered run (same operator, same seed) first leaves P_a of ||p_filtered(k dt) - p_unfiltered(k dt)||, mean ± std over episodes with such steps",
     "peak_input_over_stick": "largest |u_s|_inf of a step (u_s averaged over the step) over the episodes, as a multiple of the operator's full stick (the env's input_scale): what the filter asks of the actuator",
     "peak_speed": "largest |p'| at a step's end over the episodes",
-    "compute_us_per_inner_step": "wall-clock time of env.step (perf_counter) / inner periods, in microseconds: filter plus integration and bookkeeping (compare with the 'none' row), mean ± std",
+    "compute_us_per_inner_step": "wall-clock time of env.step (perf_counter) / inner periods, in microseconds: filter plus integration and bookkeeping (compare with the 'none' row), mean ± std; every episode is timed after a warm-up episode of its (env, filter) in its process, so compile time is not in it (compile_s)",
+    "compile_s": "one-time cost of the first use of an (env, filter) in a worker process (numba's compile or cache load, first calls): the env.step seconds of the warm-up episode (a wall_pusher episode run before any timed one) beyond what its inner periods cost warm (compute_us_per_inner_step), summed over processes; recorded on the first operator that process ran",
 }
 
 
@@ -85,6 +86,8 @@ class EpisodeResult:
             or None if not recorded (then ``input_smoothness`` is not reported).
         stick: the operator's full stick (the env's ``input_scale``: ``u_h = input_scale * action``).
         peak_speed: the largest ``|p'|`` at a step's end.
+        warmup_s, warmup_inner_steps: the ``env.step`` seconds and inner periods of the warm-up
+            episode this process ran before this one (:func:`~.runner.warm_up`; 0 if none).
     """
 
     env_id: str
@@ -108,6 +111,8 @@ class EpisodeResult:
     u_s: NDArray | None = None
     stick: float = 1.0
     peak_speed: float = 0.0
+    warmup_s: float = 0.0
+    warmup_inner_steps: int = 0
 
     @property
     def steps(self) -> int:
@@ -285,6 +290,8 @@ def aggregate(
             rec[f"{name}_mean"], rec[f"{name}_std"] = _mean_std(vals)
         succ = [float(m["success"]) for m in per if m["success"] is not None]
         rec["success_rate"], rec["success_std"] = _mean_std(succ)
+        warm_us = rec["compute_us_per_inner_step_mean"] or 0.0
+        rec["compile_s"] = float(sum(max(r.warmup_s - 1e-6 * warm_us * r.warmup_inner_steps, 0.0) for r in eps))
         rec["path_deviation_episodes"] = sum(1 for m in per if m["deviation"] is not None)
         rec["mean_intervention_length_episodes"] = sum(1 for m in per if m["intervention_length"] is not None)
         records.append(rec)

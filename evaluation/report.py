@@ -290,7 +290,11 @@ def reading(ev: Evaluation, env_id: str) -> list[str]:
             f"{_num(d['path_deviation_mean'])} on average of it at worst ({_op_label(d['operator'])}, `{d['filter']}`)."
         )
     comp = {f: np.mean([r["compute_us_per_inner_step_mean"] for r in recs if r["filter"] == f]) for f in filters}
-    out.append("Compute per inner step (filter + integration): " + ", ".join(f"`{f}` {_num(v)} µs" for f, v in comp.items()) + ".")
+    comp_s = {f: sum(r.get("compile_s", 0.0) for r in recs if r["filter"] == f) for f in filters}
+    out.append("Compute per inner step (filter + integration, timed after a warm-up episode per process): "
+               + ", ".join(f"`{f}` {_num(v)} µs" for f, v in comp.items())
+               + ". Compile time apart (numba's compile or cache load and first calls, summed over processes): "
+               + ", ".join(f"`{f}` {_num(v, 2)} s" for f, v in comp_s.items()) + ".")
     return out
 
 

@@ -50,6 +50,8 @@ __all__ = [
     "make_jobs",
     "run_job",
     "run_jobs",
+    "warm_up",
+    "WARMUP_OPERATOR",
     "evaluate",
 ]
 
@@ -386,11 +388,36 @@ def _env_and_operator(job: Job) -> tuple[gym.Env, Any]:
     return _CACHE[key]
 
 
+#: the operator of the warm-up episode: it drives into a wall, so the controller engages and every
+#: kernel of the filter is compiled (or loaded from numba's cache) before an episode is timed
+WARMUP_OPERATOR = "wall_pusher"
+# per process: the (env, filter, filter kwargs, env kwargs) already warmed up
+_WARM: set[tuple[Any, ...]] = set()
+
+
+def warm_up(env: gym.Env, seed: int) -> tuple[float, int]:
+    """One untimed :data:`WARMUP_OPERATOR` episode on ``env`` (seed ``seed``), before any timed one:
+    numba compiles a kernel (or loads it from its cache) at its first call, and a filter's
+    engaged path is first called when the controller first takes over, so without it the first
+    timed episode of a process would carry the compile time. Returns the seconds of its
+    ``env.step`` calls and its inner periods. The env is reset by the next episode; the
+    episode's results do not depend on it (``env.reset(seed)`` and ``operator.reset(seed)``)."""
+    op = agents.make_operator(WARMUP_OPERATOR, env, seed=seed)
+    ep = run_episode(env, op, seed, trace=True)
+    return ep.trace.compute_s, ep.steps * ep.n_inner
+
+
 def run_job(job: Job) -> EpisodeResult:
     """Run one episode (:func:`~.episodes.run_episode`: ``env.reset(seed)``, ``operator.reset(seed)``,
     then the operator's deterministic actions until the episode ends); record what
-    :class:`EpisodeResult` holds."""
+    :class:`EpisodeResult` holds. The first episode of an (env, filter) in a process comes after
+    :func:`warm_up`, whose time is recorded apart (``warmup_s``, ``warmup_inner_steps``)."""
     env, op = _env_and_operator(job)
+    warm_key = (job.env_id, job.safety_filter, job.filter_kwargs, job.env_kwargs)
+    warmup_s, warmup_inner = 0.0, 0
+    if warm_key not in _WARM:
+        warmup_s, warmup_inner = warm_up(env, job.seed)
+        _WARM.add(warm_key)
     ep = run_episode(env, op, job.seed, trace=True)
     tr = ep.trace
     base = env.unwrapped
@@ -416,6 +443,8 @@ def run_job(job: Job) -> EpisodeResult:
         u_s=np.array(tr.u_s).reshape(len(tr.u_s), -1),
         stick=float(base.input_scale),
         peak_speed=float(max((np.linalg.norm(v) for v in tr.velocities), default=0.0)),
+        warmup_s=warmup_s,
+        warmup_inner_steps=warmup_inner,
     )
 
 

@@ -17,7 +17,7 @@ from .metrics import METRIC_DEFINITIONS
 __all__ = ["SCHEMA", "SCHEMA_VERSION", "SchemaError", "validate", "validate_metrics"]
 
 #: the version of the benchmark report's metrics.json (the campaign's: ``.campaign_report.CAMPAIGN_SCHEMA_VERSION``)
-SCHEMA_VERSION = 3  # 2: input_smoothness, interventions_per_min, mean_intervention_length; filter specs; 3: peak_input_over_stick, peak_speed
+SCHEMA_VERSION = 4  # 2: input_smoothness, interventions_per_min, mean_intervention_length; filter specs; 3: peak_input_over_stick, peak_speed; 4: compile_s
 
 _NUM = {"type": "number"}
 _NUM_OR_NULL = {"type": ["number", "null"]}
@@ -61,6 +61,7 @@ _RECORD_PROPS: dict[str, dict[str, Any]] = {
     **_stat(_NONNEG_OR_NULL, "tracking_rmse"),
     **_stat(_NONNEG_OR_NULL, "path_deviation"),
     **_stat({"type": "number", "minimum": 0.0}, "compute_us_per_inner_step"),
+    "compile_s": {"type": "number", "minimum": 0.0, "description": METRIC_DEFINITIONS["compile_s"]},
     "success_rate": {**_FRACTION_OR_NULL, "description": METRIC_DEFINITIONS["success_rate"]},
     "success_std": {**_NONNEG_OR_NULL, "description": "std over episodes of the 0/1 success"},
     "path_deviation_episodes": {**_COUNT, "description": "episodes entering path_deviation"},

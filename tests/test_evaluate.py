@@ -214,3 +214,36 @@ def test_robustness_sweep_cli(tmp_path):
     bad = subprocess.run([sys.executable, "evaluate.py", "--sweep", "u_max", "--values", "0"], cwd=ROOT,
                          capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "u_max values must be" in bad.stderr
+
+
+def test_warm_up_changes_no_metric(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Issue 25 item 2: the untimed warm-up episode before a process's first (env, filter) leaves
+    every metric as it was without it; only the timing fields differ."""
+    from evaluation import runner
+
+    def config() -> runner.EvalConfig:
+        return runner.EvalConfig(envs=["safeshare/Box-v0"], operators={"safeshare/Box-v0": ["goal_reacher"]},
+                                 filters=[None, "state"], episodes=2, seed=5, workers=1, progress=False)
+
+    monkeypatch.setattr(runner, "_WARM", set())
+    warm = runner.evaluate(config())
+    assert all(r.warmup_inner_steps > 0 for r in warm.results if r.episode == 0)
+    assert all(r.warmup_s == 0.0 for r in warm.results if r.episode == 1)
+    monkeypatch.setattr(runner, "_WARM", set())
+    monkeypatch.setattr(runner, "warm_up", lambda env, seed: (0.0, 0))
+    cold = runner.evaluate(config())
+    assert "compile_s" in TIMING_FIELDS and all(r["compile_s"] >= 0.0 for r in warm.records)
+    assert strip_timing(warm.records) == strip_timing(cold.records)
+
+
+def test_compile_time_is_the_warm_up_beyond_its_warm_cost() -> None:
+    """compile_s: the warm-up's env.step seconds minus its inner periods at the warm rate."""
+    from evaluation.metrics import aggregate
+
+    first = _episode([[0, 0], [1, 0]], [0], "state")
+    first.compute_s, first.warmup_s, first.warmup_inner_steps = 10 * 1e-5, 2.0, 1000  # 10 µs per inner step warm
+    second = _episode([[0, 0], [1, 0]], [0], "state")
+    second.episode, second.seed, second.compute_s = 1, 1, 10 * 1e-5
+    (rec,) = aggregate([first, second])
+    assert rec["compute_us_per_inner_step_mean"] == pytest.approx(10.0)
+    assert rec["compile_s"] == pytest.approx(2.0 - 1000 * 10e-6)
