@@ -1,16 +1,17 @@
-"""The JSON schema of the benchmark report's ``metrics.json`` and a small validator (no
-``jsonschema`` dependency). The safety campaign's ``metrics.json`` is another document, with its
-own schema and version (:data:`.campaign_report.CAMPAIGN_SCHEMA`, validated here too).
+"""The JSON schema of the benchmark report's ``metrics.json`` and its validator. The safety
+campaign's ``metrics.json`` is another document, with its own schema and version
+(:data:`.campaign_report.CAMPAIGN_SCHEMA`, validated here too).
 
-:data:`SCHEMA` is a JSON Schema (draft 2020-12 subset); the report writes it next to the metrics
-as ``schema.json``. :func:`validate` checks a document against a schema using the keywords the
-schema uses: ``type`` (a name or a list of names), ``properties``, ``required``,
-``additionalProperties`` (bool or schema), ``items``, ``enum``, ``minimum``, ``maximum``.
+:data:`SCHEMA` is a JSON Schema (draft 2020-12); the report writes it next to the metrics as
+``schema.json``. :func:`validate` checks a document with ``jsonschema`` (numbers exclude NaN,
+integers exclude floats such as ``2.0``) and raises :class:`SchemaError` with the JSON path.
 """
 
 from __future__ import annotations
 
 from typing import Any
+
+import jsonschema
 
 from .metrics import METRIC_DEFINITIONS
 
@@ -121,54 +122,36 @@ class SchemaError(ValueError):
     """The document does not follow the schema; the message gives the JSON path."""
 
 
-_TYPES: dict[str, Any] = {
-    "object": dict,
-    "array": list,
-    "string": str,
-    "boolean": bool,
-    "null": type(None),
-}
+def _is_number(checker: Any, value: Any) -> bool:
+    """JSON numbers: ints and floats, not bools, not NaN (json.dumps would write it as ``NaN``)."""
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and value == value
 
 
-def _is_type(value: Any, name: str) -> bool:
-    if name == "integer":
-        return isinstance(value, int) and not isinstance(value, bool)
-    if name == "number":
-        return isinstance(value, (int, float)) and not isinstance(value, bool) and value == value  # no NaN
-    if name not in _TYPES:
-        raise ValueError(f"schema uses unsupported type {name!r}")
-    return isinstance(value, _TYPES[name])
+def _is_integer(checker: Any, value: Any) -> bool:
+    """Python ints only (not bools, not a float such as ``2.0``)."""
+    return isinstance(value, int) and not isinstance(value, bool)
 
 
-def validate(doc: Any, schema: dict[str, Any], path: str = "$") -> None:
-    """Check ``doc`` against ``schema``; raise :class:`SchemaError` naming the first bad path."""
-    if "type" in schema:
-        types = schema["type"] if isinstance(schema["type"], list) else [schema["type"]]
-        if not any(_is_type(doc, t) for t in types):
-            raise SchemaError(f"{path}: expected {' or '.join(types)}, got {type(doc).__name__} {doc!r:.60}")
-    if "enum" in schema and doc not in schema["enum"]:
-        raise SchemaError(f"{path}: {doc!r} is not one of {schema['enum']}")
-    if isinstance(doc, (int, float)) and not isinstance(doc, bool):
-        if "minimum" in schema and doc < schema["minimum"]:
-            raise SchemaError(f"{path}: {doc} < minimum {schema['minimum']}")
-        if "maximum" in schema and doc > schema["maximum"]:
-            raise SchemaError(f"{path}: {doc} > maximum {schema['maximum']}")
-    if isinstance(doc, dict):
-        missing = [k for k in schema.get("required", []) if k not in doc]
-        if missing:
-            raise SchemaError(f"{path}: missing required key(s) {missing}")
-        props = schema.get("properties", {})
-        extra = schema.get("additionalProperties", True)
-        for k, v in doc.items():
-            if k in props:
-                validate(v, props[k], f"{path}.{k}")
-            elif extra is False:
-                raise SchemaError(f"{path}: unexpected key {k!r}; allowed {sorted(props)}")
-            elif isinstance(extra, dict):
-                validate(v, extra, f"{path}.{k}")
-    if isinstance(doc, list) and "items" in schema:
-        for i, v in enumerate(doc):
-            validate(v, schema["items"], f"{path}[{i}]")
+#: draft 2020-12, with the number and integer types above
+_Validator = jsonschema.validators.extend(
+    jsonschema.Draft202012Validator,
+    type_checker=jsonschema.Draft202012Validator.TYPE_CHECKER.redefine_many(
+        {"number": _is_number, "integer": _is_integer}),
+)
+
+
+def validate(doc: Any, schema: dict[str, Any]) -> None:
+    """Check ``doc`` against ``schema`` (``jsonschema``, draft 2020-12); raise :class:`SchemaError`
+    naming the JSON path of the most relevant error.
+
+    Raises:
+        SchemaError: ``doc`` does not follow ``schema``.
+        jsonschema.SchemaError: ``schema`` itself is not a valid schema.
+    """
+    _Validator.check_schema(schema)
+    error = jsonschema.exceptions.best_match(_Validator(schema).iter_errors(doc))
+    if error is not None:
+        raise SchemaError(f"{error.json_path}: {error.message}") from error
 
 
 def validate_metrics(doc: Any) -> None:

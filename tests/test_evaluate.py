@@ -247,3 +247,14 @@ def test_compile_time_is_the_warm_up_beyond_its_warm_cost() -> None:
     (rec,) = aggregate([first, second])
     assert rec["compute_us_per_inner_step_mean"] == pytest.approx(10.0)
     assert rec["compile_s"] == pytest.approx(2.0 - 1000 * 10e-6)
+
+
+def test_validator_is_strict_about_json_numbers() -> None:
+    """jsonschema with the number types of metrics.json: NaN is no number, 2.0 no integer; the path is named."""
+    from evaluation.schema import validate
+
+    schema = {"type": "object", "properties": {"n": {"type": "integer"}, "x": {"type": "number", "maximum": 1}}}
+    validate({"n": 2, "x": 0.5}, schema)
+    for doc, where in (({"n": 2.0}, "$.n"), ({"x": float("nan")}, "$.x"), ({"x": 1.5}, "$.x"), ({"n": True}, "$.n")):
+        with pytest.raises(SchemaError, match=where.replace("$", r"\$")):
+            validate(doc, schema)
