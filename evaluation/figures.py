@@ -37,6 +37,7 @@ from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 from matplotlib.patches import Circle, Polygon, Rectangle  # noqa: E402
 from numpy.typing import ArrayLike, NDArray  # noqa: E402
+from scipy import stats  # noqa: E402
 
 __all__ = [
     "DPI",
@@ -119,24 +120,27 @@ def save_figure(fig: Figure, path: Path, dpi: int = DPI, formats: Sequence[str] 
 
 
 # -- rates and scales ----------------------------------------------------------------------------
-def wilson_interval(successes: float, trials: int, z: float = 1.96) -> tuple[float, float]:
-    """The Wilson score interval of a binomial rate (95% for ``z = 1.96``), inside ``[0, 1]``.
+def wilson_interval(successes: int, trials: int, z: float = 1.96) -> tuple[float, float]:
+    """The Wilson score interval of a binomial rate (95% for ``z = 1.96``), inside ``[0, 1]``:
+    ``scipy.stats.binomtest(successes, trials).proportion_ci(method="wilson")`` at the confidence
+    level of ``z``; ``(0, 1)`` for no trials.
 
     Unlike ``mean ± std`` it never leaves ``[0, 1]`` and is not empty at 0 or 1 successes.
 
     Raises:
-        ValueError: ``trials < 0`` or ``successes`` outside ``[0, trials]``.
+        ValueError: ``trials < 0``, ``successes`` outside ``[0, trials]`` or not a whole number,
+            or ``z <= 0``.
     """
-    if trials < 0 or not 0 <= successes <= trials:
-        raise ValueError(f"need 0 <= successes <= trials, got successes={successes}, trials={trials}")
+    if trials < 0 or not 0 <= successes <= trials or successes != int(successes):
+        raise ValueError(f"need whole 0 <= successes <= trials, got successes={successes}, trials={trials}")
+    if z <= 0:
+        raise ValueError(f"z must be > 0, got {z}")
     if trials == 0:
         return 0.0, 1.0
-    p = successes / trials
-    z2 = z * z / trials
-    centre = (p + z2 / 2) / (1 + z2)
-    half = z * np.sqrt(p * (1 - p) / trials + z2 / (4 * trials)) / (1 + z2)
-    lo = 0.0 if successes == 0 else max(0.0, float(centre - half))  # exact ends (no round-off past the rate)
-    hi = 1.0 if successes == trials else min(1.0, float(centre + half))
+    level = float(2.0 * stats.norm.cdf(z) - 1.0)
+    ci = stats.binomtest(int(successes), int(trials)).proportion_ci(confidence_level=level, method="wilson")
+    lo = 0.0 if successes == 0 else max(0.0, float(ci.low))  # exact ends (no round-off past the rate)
+    hi = 1.0 if successes == trials else min(1.0, float(ci.high))
     return lo, hi
 
 

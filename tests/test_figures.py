@@ -63,6 +63,9 @@ def test_wilson_interval_stays_in_unit_interval_and_covers_the_rate():
     assert figures.wilson_interval(0, 2)[0] == 0.0 and figures.wilson_interval(2, 2)[1] == 1.0
     with pytest.raises(ValueError, match="successes"):
         figures.wilson_interval(3, 2)
+    with pytest.raises(ValueError, match="whole"):
+        figures.wilson_interval(1.5, 3)
+    assert figures.wilson_interval(3, 20, z=2.576)[1] > figures.wilson_interval(3, 20)[1]  # 99% is wider
 
 
 def test_choose_scale_takes_log_only_when_values_span_decades():
