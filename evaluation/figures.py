@@ -2,8 +2,8 @@
 
 Conventions of every figure here:
 
-- one colour per filter (:data:`FILTER_COLORS`; a label with keyword arguments, such as
-  ``state[release=predictive]``, takes a tab10 colour the registered filters do not use);
+- one colour and one marker per filter, the same in every figure (:func:`filter_style`:
+  :data:`FILTER_STYLES` for the default benchmark's labels, a stable pick for any other);
 - legends outside the axes (they never cover a wall or a path);
 - planes fitted to ``P_a`` (:func:`fit_view`): a side where ``P_a`` has a wall shows the wall and
   a strip of the outside; an open side shows the env's region of play; walls and obstacles are
@@ -35,18 +35,21 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
-from matplotlib.patches import Circle, Polygon, Rectangle  # noqa: E402
+from matplotlib.patches import Circle, Rectangle  # noqa: E402
 from numpy.typing import ArrayLike, NDArray  # noqa: E402
 from scipy import stats  # noqa: E402
 
 __all__ = [
     "DPI",
     "FILTER_COLORS",
+    "FILTER_STYLES",
     "LOG_SPAN",
     "BAR_PANELS",
     "Panel",
     "Curve",
     "filter_color",
+    "filter_marker",
+    "filter_style",
     "filter_linestyle",
     "save_figure",
     "wilson_interval",
@@ -67,24 +70,67 @@ __all__ = [
 DPI = 150
 #: a metric panel takes a log (symlog) axis when its largest |value| exceeds its smallest non-zero one by this
 LOG_SPAN = 30.0
-#: colours of the filters in every figure (others: the tab10 colours these do not use)
-FILTER_COLORS: dict[str, str] = {
-    "none": "#d62728", "state": "#2ca02c", "output": "#1f77b4", "cbf": "#9467bd", "projection": "#ff7f0e",
+#: colour and marker of the default benchmark's filters, the same in every figure
+FILTER_STYLES: dict[str, tuple[str, str]] = {
+    "none": ("#d62728", "X"),
+    "state": ("#2ca02c", "o"),
+    "state[release=predictive]": ("#17becf", "^"),
+    "state[release=dwell]": ("#bcbd22", "v"),
+    "output": ("#1f77b4", "s"),
+    "output[release=predictive]": ("#8c564b", "D"),
+    "cbf": ("#9467bd", "P"),
+    "projection": ("#ff7f0e", "*"),
 }
-#: colour of the outside of ``P_a`` and of the obstacles
-OUTSIDE_COLOR = "#c9c9c9"
+#: colours of the filters (the colour of :data:`FILTER_STYLES`)
+FILTER_COLORS: dict[str, str] = {k: c for k, (c, _) in FILTER_STYLES.items()}
+#: the colours and markers another label draws from (a stable hash of the label picks the first it tries)
+_EXTRA_COLORS = ("#e377c2", "#7f7f7f", "#393b79", "#637939", "#8c6d31", "#843c39", "#7b4173", "#3182bd",
+                 "#e6550d", "#31a354", "#756bb1", "#636363")
+_EXTRA_MARKERS = ("h", "p", "<", ">", "d", "8", "H", "1")
 #: the configuration's coordinates (the model (16) has no physical units)
 P_LABELS = ("position $p_1$", "position $p_2$")
 
 
-def filter_color(label: str, labels: Sequence[str] = ()) -> Any:
-    """The colour of filter ``label``: :data:`FILTER_COLORS`, else the tab10 colours the
-    registered filters do not use, in the order of the other labels in ``labels``."""
-    if label in FILTER_COLORS:
-        return FILTER_COLORS[label]
-    others = [f for f in labels if f not in FILTER_COLORS]
-    i = others.index(label) if label in others else len(others)
-    return plt.get_cmap("tab10")((5 + i) % 10)
+def _stable_index(label: str, k: int) -> int:
+    import zlib
+
+    return zlib.crc32(label.encode()) % k
+
+
+def filter_style(label: str, labels: Sequence[str] = ()) -> tuple[str, str]:
+    """``(colour, marker)`` of filter ``label``, the same in every figure: :data:`FILTER_STYLES`
+    for the default benchmark's labels; another label (e.g. ``state[eps=0.04]``) takes the
+    colour and marker a stable hash of it picks, or, if another of ``labels`` (the figure's
+    labels, in order) already has that colour, the next free one, so a figure never shows two
+    filters alike."""
+    if label in FILTER_STYLES:
+        return FILTER_STYLES[label]
+    order = list(dict.fromkeys([*labels, label]))
+    taken_c = {FILTER_STYLES[f][0] for f in order if f in FILTER_STYLES}
+    taken_m = {FILTER_STYLES[f][1] for f in order if f in FILTER_STYLES}
+    for f in order:
+        if f in FILTER_STYLES:
+            continue
+        ci, mi = _stable_index(f, len(_EXTRA_COLORS)), _stable_index(f[::-1], len(_EXTRA_MARKERS))
+        colours = [_EXTRA_COLORS[(ci + j) % len(_EXTRA_COLORS)] for j in range(len(_EXTRA_COLORS))]
+        markers = [_EXTRA_MARKERS[(mi + j) % len(_EXTRA_MARKERS)] for j in range(len(_EXTRA_MARKERS))]
+        style = (next((c for c in colours if c not in taken_c), colours[0]),
+                 next((m for m in markers if m not in taken_m), markers[0]))
+        if f == label:
+            return style
+        taken_c.add(style[0])
+        taken_m.add(style[1])
+    raise AssertionError("unreachable: label is in order")
+
+
+def filter_color(label: str, labels: Sequence[str] = ()) -> str:
+    """The colour of :func:`filter_style`."""
+    return filter_style(label, labels)[0]
+
+
+def filter_marker(label: str, labels: Sequence[str] = ()) -> str:
+    """The marker of :func:`filter_style`."""
+    return filter_style(label, labels)[1]
 
 
 def _line_width(j: int, label: str, labels: Sequence[str]) -> float:
@@ -162,140 +208,16 @@ def choose_scale(values: ArrayLike, span: float = LOG_SPAN, decades: float = 4.0
     return "symlog", {"linthresh": float(max(mag.min(), mag.max() * 10.0 ** -decades))}
 
 
-# -- the plane: P_a and the view ---------------------------------------------------------------------
-def clip_polygon(poly: ArrayLike, S: ArrayLike, T: ArrayLike) -> NDArray:
-    """The convex polygon ``poly`` ``(k, 2)`` intersected with ``{p : S p + T <= 0}``
-    (Sutherland-Hodgman); an empty ``(0, 2)`` array if nothing is left."""
-    out = np.asarray(poly, dtype=np.float64)
-    S = np.atleast_2d(np.asarray(S, dtype=np.float64))
-    T = np.ravel(np.asarray(T, dtype=np.float64))
-    for s, t in zip(S, T):
-        if len(out) == 0:
-            break
-        val = out @ s + t
-        new = []
-        for i in range(len(out)):
-            a, b = out[i], out[(i + 1) % len(out)]
-            va, vb = val[i], val[(i + 1) % len(out)]
-            if va <= 0:
-                new.append(a)
-            if (va < 0 < vb) or (vb < 0 < va):
-                new.append(a + (b - a) * (va / (va - vb)))
-        out = np.array(new).reshape(-1, 2)
-    return out
-
-
-def _box(view: Sequence[float]) -> NDArray:
-    x0, x1, y0, y1 = view
-    return np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]], dtype=np.float64)
-
-
-def admissible_polygons(aset: Any, view: Sequence[float]) -> tuple[NDArray, list[NDArray]]:
-    """``(inside, obstacles)``: the outer polytope of ``aset`` (an
-    :class:`~safeshare_env.sets.AdmissibleSet` of the plane) clipped to ``view`` = ``(x0, x1,
-    y0, y1)``, and each obstacle's closure clipped to it (empty ones left out).
-
-    Raises:
-        ValueError: ``aset`` is not planar.
-    """
-    if aset.n != 2:
-        raise ValueError(f"the plane's figures need a planar P_a (n = 2), got n = {aset.n}")
-    box = _box(view)
-    inside = clip_polygon(box, aset.outer.S, aset.outer.T)
-    obstacles = [q for q in (clip_polygon(box, ob.S, ob.T) for ob in aset.obstacles) if len(q) >= 3]
-    return inside, obstacles
-
-
-def _wall_edges(poly: NDArray, S: NDArray, T: NDArray, tol: float = 1e-9) -> list[NDArray]:
-    """The edges of ``poly`` lying on a row of ``S p + T = 0`` (not on the view's border)."""
-    if len(poly) < 2:
-        return []
-    on = np.abs(poly @ S.T + T) <= tol * (1.0 + np.abs(T))  # (k, m): vertex on row
-    edges = []
-    for i in range(len(poly)):
-        j = (i + 1) % len(poly)
-        if np.any(on[i] & on[j]):
-            edges.append(np.array([poly[i], poly[j]]))
-    return edges
-
-
-def draw_admissible_set(ax: Any, aset: Any, view: Sequence[float], wall_width: float = 1.3) -> None:
-    """Shade the outside of ``P_a`` and the obstacles in ``view``, draw their walls in black, and
-    set the axes' limits to ``view`` with an equal aspect."""
-    inside, _ = admissible_polygons(aset, view)
-    x0, x1, y0, y1 = view
-    ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, facecolor=OUTSIDE_COLOR, edgecolor="none", zorder=0))
-    if len(inside) >= 3:
-        ax.add_patch(Polygon(inside, closed=True, facecolor="white", edgecolor="none", zorder=0.1))
-    walls = _wall_edges(inside, aset.outer.S, aset.outer.T)
-    for ob in aset.obstacles:
-        q = clip_polygon(_box(view), ob.S, ob.T)
-        if len(q) >= 3:
-            ax.add_patch(Polygon(q, closed=True, facecolor=OUTSIDE_COLOR, edgecolor="none", zorder=0.2))
-            walls += _wall_edges(q, ob.S, ob.T)
-    for e in walls:
-        ax.plot(e[:, 0], e[:, 1], color="k", lw=wall_width, zorder=1, solid_capstyle="butt")
-    ax.set_xlim(x0, x1)
-    ax.set_ylim(y0, y1)
-    ax.set_aspect("equal", adjustable="box")
-
-
-def fit_view(
-    aset: Any,
-    region: tuple[ArrayLike, ArrayLike],
-    points: ArrayLike | None = None,
-    margin: float = 0.08,
-    min_margin: float = 0.2,
-    reach: float = 0.25,
-) -> tuple[float, float, float, float]:
-    """The view ``(x0, x1, y0, y1)`` of the plane fitted to ``P_a``.
-
-    Per side: where ``P_a`` has a wall (its bounding box is finite there), the wall; where it is
-    open, the farthest of the env's region of play ``region = (low, high)``, the obstacles and
-    the ``points`` inside ``P_a`` (goals, references, filtered paths), but at most ``reach`` times
-    the region's size beyond it. Then ``margin`` of the size (at least ``min_margin``) on every
-    side, so a wall is seen with a strip of the outside. Points outside ``P_a`` (a violating path)
-    do not widen the view: how far they went is written on the panel instead.
-    """
-    far = 1e6
-    lo_pa, hi_pa = aset.outer.bounding_box(limit=far)
-    lo_r, hi_r = (np.asarray(b, dtype=np.float64) for b in region)
-    size_r = hi_r - lo_r
-    pts = [lo_r[None, :], hi_r[None, :]]
-    for ob in aset.obstacles:
-        lo_o, hi_o = ob.bounding_box(limit=far)
-        pts.append(np.array([lo_o, hi_o]))
-    if points is not None:
-        p = np.asarray(points, dtype=np.float64).reshape(-1, 2)
-        p = p[np.all(np.isfinite(p), axis=1)]
-        if len(p):
-            pts.append(p[aset.margin(p) >= 0.0])
-    allp = np.vstack(pts)
-    lo_i = np.maximum(allp.min(axis=0), lo_r - reach * size_r)
-    hi_i = np.minimum(allp.max(axis=0), hi_r + reach * size_r)
-    lo = np.where(lo_pa > -0.5 * far, lo_pa, lo_i)
-    hi = np.where(hi_pa < 0.5 * far, hi_pa, hi_i)
-    pad = np.maximum(margin * np.max(hi - lo), min_margin)
-    return (float(lo[0] - pad), float(hi[0] + pad), float(lo[1] - pad), float(hi[1] + pad))
-
-
-def violation_depth(aset: Any, path: ArrayLike) -> float:
-    """How far ``path`` ``(k, 2)`` went outside ``P_a`` at worst: ``max(0, -min margin)``."""
-    p = np.asarray(path, dtype=np.float64).reshape(-1, aset.n)
-    return max(0.0, -float(np.min(aset.margin(p)))) if len(p) else 0.0
-
-
-def violation_note(label: str, depth: float, violating_inner_steps: int) -> str:
-    """The line written on a panel for a violating curve: ``"none: left $P_a$ by up to 0.83 (874
-    violating inner steps)"``; an empty string for a curve that stayed in ``P_a``."""
-    if violating_inner_steps > 0 or depth > 0:
-        return f"{label}: left $P_a$ by up to {depth:.3g} ({violating_inner_steps} violating inner steps)"
-    return ""
-
-
-def _outside_view(path: NDArray, view: Sequence[float]) -> bool:
-    x0, x1, y0, y1 = view
-    return bool(np.any((path[:, 0] < x0) | (path[:, 0] > x1) | (path[:, 1] < y0) | (path[:, 1] > y1)))
+from .plane import (  # noqa: E402  (the plane's drawing, re-exported: figures.fit_view etc.)
+    OUTSIDE_COLOR,
+    _outside_view,
+    admissible_polygons,
+    clip_polygon,
+    draw_admissible_set,
+    fit_view,
+    violation_depth,
+    violation_note,
+)
 
 
 # -- paths in the plane ----------------------------------------------------------------------------
@@ -447,20 +369,23 @@ def paths_figure(
         by_f = episodes[op]
         curves = [
             Curve(f, np.asarray(by_f[f].positions, dtype=np.float64), int(np.sum(by_f[f].violations)),
-                  dict(color=filter_color(f, filters), ls=filter_linestyle(f), lw=_line_width(j, f, filters)))
+                  dict(color=filter_color(f, filters), ls=filter_linestyle(f), lw=_line_width(j, f, filters),
+                       marker=filter_marker(f, filters), markevery=[-1], ms=6, mec="k", mew=0.5))
             for j, f in enumerate(filters)
         ]
         goal, ref = marks[op]
-        _panel(ax, aset, view, curves, f"{label(op)} (seed {by_f[filters[0]].seed})",
+        _panel(ax, aset, view, curves, f"{label(op)} (episode {by_f[filters[0]].episode}, seed {by_f[filters[0]].seed})",
                curves[0].path[0], goal, radius, ref, fontsize=7.5)
     for ax in axes.ravel()[len(ops):]:
         ax.axis("off")
-    handles = [Line2D([], [], color=filter_color(f, filters), ls=filter_linestyle(f), lw=_line_width(j, f, filters), label=f)
+    handles = [Line2D([], [], color=filter_color(f, filters), ls=filter_linestyle(f), lw=_line_width(j, f, filters),
+                      marker=filter_marker(f, filters), ms=6, mec="k", mew=0.5, label=f"{f} (marker: end)")
                for j, f in enumerate(filters)]
     handles += _mark_handles(True, any(g is not None for g, _ in marks.values()), any(r is not None for _, r in marks.values()))
     handles.append(Rectangle((0, 0), 1, 1, facecolor=OUTSIDE_COLOR, edgecolor="k", lw=0.8, label="outside $P_a$"))
     fig.legend(handles=handles, loc="outside lower center", ncol=min(len(handles), 9), fontsize=8, frameon=False)
-    fig.suptitle(f"{env_id}: paths of episode 0 per operator and filter (view fitted to $P_a$)", fontsize=10)
+    fig.suptitle(f"{env_id}: paths per operator and filter, of the episode whose unfiltered run violated most "
+                 "(else where the filters intervened most; view fitted to $P_a$)", fontsize=10)
     return fig
 
 
@@ -572,11 +497,10 @@ def metrics_figure(
             err = np.where(np.isfinite(err), err, 0.0)
             ax.bar(xs, m[j], w, yerr=err, capsize=2, color=filter_color(f, filters), label=f,
                    error_kw=dict(lw=0.8, ecolor="0.15"))
-            if p.mark_zero:
-                for xi, v in zip(xs, m[j]):
-                    if v == 0:
-                        ax.annotate("0", (xi, 0), xytext=(0, 1.5), textcoords="offset points",
-                                    ha="center", va="bottom", fontsize=5.5, color="0.3")
+            zero = xs[m[j] == 0]
+            if p.mark_zero and len(zero):  # the filter's marker on the axis: a zero bar (no "0" texts to collide)
+                ax.plot(zero, np.zeros(len(zero)), ls="none", marker=filter_marker(f, filters), ms=4,
+                        color=filter_color(f, filters), mec="k", mew=0.4, clip_on=False, zorder=4)
         if p.kind in ("rate", "fraction"):
             ax.set_ylim(0.0, 1.05)
         else:
@@ -590,15 +514,19 @@ def metrics_figure(
             if p.kind == "mean" and scale != "log":
                 ax.set_ylim(bottom=0.0)
         ax.set_xticks(x)
-        ax.set_xticklabels([label(o) for o in operators], rotation=20, ha="right", fontsize=7)
-        ax.set_title(p.title + ("" if ax.get_yscale() == "linear" else f" ({ax.get_yscale()} axis)"), fontsize=9)
+        crowded = len(operators) > 3  # upright labels of many operators would run into each other
+        ax.set_xticklabels([label(o) for o in operators], rotation=90 if crowded else 20,
+                           ha="center" if crowded else "right", fontsize=7)
+        ax.set_title(p.title + ("" if ax.get_yscale() == "linear" else f" ({ax.get_yscale()} axis)")
+                     + ("\nmarker on the axis: 0" if p.mark_zero and np.any(m == 0) else ""), fontsize=9)
         ax.set_ylabel(p.ylabel, fontsize=7.5)
         ax.tick_params(axis="y", labelsize=7)
         ax.grid(axis="y", lw=0.3, alpha=0.6)
         ax.set_axisbelow(True)
     for ax in axes.ravel()[len(chosen):]:
         ax.axis("off")
-    handles = [Rectangle((0, 0), 1, 1, color=filter_color(f, filters), label=f) for f in filters]
+    handles = [Line2D([], [], color=filter_color(f, filters), lw=6, marker=filter_marker(f, filters), ms=5, mec="k",
+                      mew=0.4, label=f) for f in filters]
     fig.legend(handles=handles, loc="outside lower center", ncol=len(filters), fontsize=8, frameon=False)
     fig.suptitle(f"{env_id}: mean over {episodes} episodes; error bars: std over episodes "
                  "(clipped to the metric's range), rates: 95% Wilson interval", fontsize=10)
@@ -610,17 +538,20 @@ def authority_figure(
     rows: Sequence[tuple[str, str, float, float, Sequence[tuple[float, float]]]],
     filters: Sequence[str],
     title: str,
+    idle: Sequence[str] = (),
 ) -> Figure:
     """The authority timeline: per row ``(label, filter, duration s, shortest visible span s,
     controller intervals [(start, end)] s)`` a grey bar (operator) with the controller's
-    intervals in the filter's colour.
+    intervals in the filter's colour; ``idle`` names the runs left out because the operator had
+    authority throughout (written under the plot).
 
     Raises:
         ValueError: no rows.
     """
     if not rows:
         raise ValueError("authority_figure needs at least one row")
-    fig, ax = plt.subplots(figsize=(9.5, 0.32 * len(rows) + 1.3), layout="constrained")
+    fig, ax = plt.subplots(figsize=(9.5, 0.32 * len(rows) + 1.3 + 0.13 * (len(", ".join(idle)) // 140 + 1) * bool(idle)),
+                           layout="constrained")
     T = 0.0
     for i, (_, f, dur, shortest, spans) in enumerate(rows):
         T = max(T, dur)
@@ -632,7 +563,9 @@ def authority_figure(
     ax.set_ylim(len(rows) - 0.5, -0.5)
     ax.set_xlabel("time t (s)")
     ax.set_ylabel("operator / filter", fontsize=8)
-    ax.set_title(title, fontsize=10)
+    note = "" if not idle else "\n" + textwrap.fill(
+        f"not shown, the operator in authority throughout ({len(idle)}): " + ", ".join(idle), 140)
+    ax.set_title(title + note, fontsize=8 if idle else 10, loc="left")
     shown = list(dict.fromkeys(r[1] for r in rows))
     handles = [Rectangle((0, 0), 1, 1, color="#e6e6e6", label="operator in authority")]
     handles += [Rectangle((0, 0), 1, 1, color=filter_color(f, filters), label=f"controller ({f})") for f in shown]

@@ -28,6 +28,8 @@ from .figures import FILTER_COLORS, save_figure  # noqa: F401  (FILTER_COLORS: t
 from .metrics import METRIC_DEFINITIONS, EpisodeResult, controller_intervals, filter_label  # noqa: E402
 from .runner import Evaluation  # noqa: E402
 from .schema import SCHEMA, SCHEMA_VERSION, validate_metrics  # noqa: E402
+from .figures import wilson_interval
+from .tradeoff import SWITCHES_NOTE, mean_interval, pooled, structural_notes, tradeoff_sentence
 from .zoo import zoo_section  # noqa: E402
 
 __all__ = ["controller_intervals", "metrics_document", "write_report", "reading", "package_versions", "summary_rows",
@@ -104,17 +106,39 @@ def _write_csv(path: Path, records: list[dict[str, Any]]) -> None:
 
 
 # -- figures (drawn by .figures) -------------------------------------------------------------------
-def _first_episodes(ev: Evaluation, env_id: str) -> dict[tuple[str, str], EpisodeResult]:
-    """Episode 0 of every (operator, filter label) of ``env_id`` (unfiltered included)."""
-    return {(r.operator, filter_label(r.safety_filter)): r for r in ev.results if r.env_id == env_id and r.episode == 0}
+def shown_episodes(ev: Evaluation, env_id: str) -> dict[str, int]:
+    """Per operator of ``env_id``, the episode its path and authority figures show: the one whose
+    unfiltered run violated the most inner steps, then the one where the filters intervened the
+    most (summed over the filters), then the first; the same episode under every filter."""
+    score: dict[tuple[str, int], list[float]] = {}
+    for r in ev.results:
+        if r.env_id != env_id:
+            continue
+        sc = score.setdefault((r.operator, r.episode), [0.0, 0.0])
+        if r.safety_filter is None:
+            sc[0] += float(np.sum(r.violations))
+        else:
+            sc[1] += float(np.sum(r.intervened))
+    out = {}
+    for op in ev.config.operators[env_id]:
+        eps = sorted(k for o, k in score if o == op)
+        out[op] = max(eps, key=lambda k: (score[(op, k)][0], score[(op, k)][1], -k))
+    return out
+
+
+def _shown(ev: Evaluation, env_id: str) -> dict[tuple[str, str], EpisodeResult]:
+    """The :func:`shown_episodes` of every (operator, filter label) of ``env_id`` (unfiltered included)."""
+    pick = shown_episodes(ev, env_id)
+    return {(r.operator, filter_label(r.safety_filter)): r for r in ev.results
+            if r.env_id == env_id and r.episode == pick.get(r.operator)}
 
 
 def _fig_paths(out: Path, ev: Evaluation, env_id: str) -> Path | None:
     filters = [filter_label(f) for f in ev.config.filters]
-    first = _first_episodes(ev, env_id)
-    if next(iter(first.values())).positions.shape[1] != 2:
+    shown = _shown(ev, env_id)
+    if next(iter(shown.values())).positions.shape[1] != 2:
         return None  # paths are drawn in the plane
-    episodes = {op: {f: first[(op, f)] for f in filters} for op in ev.config.operators[env_id]}
+    episodes = {op: {f: shown[(op, f)] for f in filters} for op in ev.config.operators[env_id]}
     fig = figures.paths_figure(env_id, episodes, filters, ev.config.env_kwargs, label=_op_label)
     return save_figure(fig, out / f"paths_{_slug(env_id)}.png")
 
@@ -130,15 +154,28 @@ def _fig_authority(out: Path, ev: Evaluation, env_id: str) -> Path | None:
     filters = [filter_label(f) for f in ev.config.filters if f is not None]
     if not filters:
         return None
-    first = _first_episodes(ev, env_id)
-    rows = []
+    shown = _shown(ev, env_id)
+    rows, idle = [], []
     for o in ev.config.operators[env_id]:
         for f in filters:
-            r = first[(o, f)]
-            rows.append((f"{_op_label(o)} / {f}", f, r.steps * r.dt, r.dt / r.n_inner, controller_intervals(r)))
-    fig = figures.authority_figure(rows, ["none", *filters],
-                                   f"{env_id}: who has authority in episode 0 (operator or controller)")
+            r = shown[(o, f)]
+            spans = controller_intervals(r)
+            if spans:
+                rows.append((f"{_op_label(o)} / {f} (ep. {r.episode})", f, r.steps * r.dt, r.dt / r.n_inner, spans))
+            else:
+                idle.append(f"{_op_label(o)} / {f}")
+    title = f"{env_id}: who has authority (operator or controller), the episode of the paths figure"
+    if not rows:
+        return None
+    fig = figures.authority_figure(rows, ["none", *filters], title, idle=idle)
     return save_figure(fig, out / f"authority_{_slug(env_id)}.png")
+
+
+def _fig_tradeoff(out: Path, ev: Evaluation) -> Path:
+    from .tradeoff import tradeoff_figure
+
+    fig = tradeoff_figure(summary_rows(ev.records), [filter_label(f) for f in ev.config.filters])
+    return save_figure(fig, out / "tradeoff.png")
 
 
 # -- text ---------------------------------------------------------------------------------------
@@ -187,11 +224,29 @@ def _table(records: list[dict[str, Any]]) -> list[str]:
     return lines
 
 
-def _task_cell(row: dict[str, Any]) -> str:
+def _ci(v: float | None, ci: tuple[float, float] | None, pct: bool = False) -> str:
+    """``v`` and its 95% interval: ``0.544 (0.50–0.59)``, ``12.0% (9.1–15.3)``; ``-`` without ``v``."""
+    if v is None:
+        return "-"
+    f = (lambda x: f"{100 * x:.1f}") if pct else _num
+    text = f(v) + ("%" if pct else "")
+    if ci is None or ci[0] == ci[1] == v:
+        return text
+    return f"{text} ({f(max(ci[0], 0.0))}–{f(ci[1])})"
+
+
+def _violating_cell(row: dict[str, Any]) -> str:
+    lo, hi = row["failure_ci"]
+    return f"{row['episodes_violating']}/{row['episodes']} ({100 * lo:.0f}–{100 * hi:.0f}%)"
+
+
+def _task_cell(row: dict[str, Any], intervals: bool = False) -> str:
     if row["success_rate"] is not None:
-        return f"success {100 * row['success_rate']:.0f}%"
+        return "success " + (_ci(row["success_rate"], row["success_ci"], pct=True) if intervals
+                             else f"{100 * row['success_rate']:.0f}%")
     if row["tracking_rmse"] is not None:
-        return f"tracking RMSE {_num(row['tracking_rmse'])}"
+        return "tracking RMSE " + (_ci(row["tracking_rmse"], row.get("tracking_rmse_ci")) if intervals
+                                   else _num(row["tracking_rmse"]))
     return "-"
 
 
@@ -201,20 +256,23 @@ def _opt(v: float | None, fmt: str = "{}") -> str:
 
 def cost_table(records: list[dict[str, Any]]) -> list[str]:
     """The markdown table "What a filter costs the operator": one row per (env, filter label) of
-    :func:`summary_rows` (means over the env's operators, weighted by their episodes)."""
+    :func:`summary_rows` (means over the env's operators, weighted by their episodes), each with
+    its 95% interval in brackets (Wilson for episodes violating and success, Student-t for means)."""
     lines = [
         "| env | filter | episodes violating | violating inner steps | controller time | switches/min "
         "| interventions/min | mean intervention (s) | ‖u_s − u_h‖ | ‖Δu_s‖ / s | task |",
         "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---|",
     ]
     for r in summary_rows(records):
-        ct = r["controller_time_fraction"]
         lines.append(
-            f"| {_slug(r['env'])} | {r['filter']} | {r['episodes_violating']}/{r['episodes']} "
-            f"| {r['violating_inner_steps']}/{r['inner_steps']} | {'-' if ct is None else f'{100 * ct:.1f}%'} "
-            f"| {_opt(r['authority_switches_per_min'])} | {_opt(r['interventions_per_min'])} "
-            f"| {_opt(r['mean_intervention_length'])} | {_opt(r['intrusiveness'])} | {_opt(r['input_smoothness'])} "
-            f"| {_task_cell(r)} |"
+            f"| {_slug(r['env'])} | {r['filter']} | {_violating_cell(r)} "
+            f"| {r['violating_inner_steps']}/{r['inner_steps']} "
+            f"| {_ci(r['controller_time_fraction'], r['controller_time_fraction_ci'], pct=True)} "
+            f"| {_ci(r['authority_switches_per_min'], r['authority_switches_per_min_ci'])} "
+            f"| {_ci(r['interventions_per_min'], r['interventions_per_min_ci'])} "
+            f"| {_ci(r['mean_intervention_length'], r['mean_intervention_length_ci'])} "
+            f"| {_ci(r['intrusiveness'], r['intrusiveness_ci'])} | {_ci(r['input_smoothness'], r['input_smoothness_ci'])} "
+            f"| {_task_cell(r, intervals=True)} |"
         )
     return lines
 
@@ -323,12 +381,26 @@ def write_report(out: Path, ev: Evaluation, command: str | None = None) -> Path:
     if st["filter_kwargs"]:
         lines.append("Filter settings: " + "; ".join(f"`{k}`: `{v}`" for k, v in st["filter_kwargs"].items()) + ".")
     lines += ["", "Files: `metrics.json` (schema: `schema.json`), `metrics.csv`, the figures below.", ""]
+    rows = summary_rows(ev.records)
+    lines += ["## Which filter, at what cost?", "",
+              "Per env, the filters ranked: those that kept every episode inside P_a first, then by intrusiveness "
+              "(mean ‖u_s − u_h‖, what the filter changes in the operator's input), then by the task; in brackets "
+              "95% intervals over the env's episodes (Student-t for means, Wilson for rates).", ""]
+    for env_id in cfg.envs:
+        env_rows = [r for r in rows if r["env"] == env_id]
+        lines += [*tradeoff_sentence(_slug(env_id), env_rows), ""]
+        lines += [f"   {t}" for t in structural_notes(env_id, env_rows, cfg.seeds, cfg.env_kwargs)]
+        lines += [""] if structural_notes(env_id, env_rows, cfg.seeds, cfg.env_kwargs) else []
+    if any(f is not None for f in cfg.filters):
+        fig = _fig_tradeoff(out, ev)
+        lines += [f"![{fig.stem}]({fig.name})", ""]
     lines += [
         "## What a filter costs the operator", "",
-        "Per env and filter, means over the env's operators (weighted by their episodes): how often and how long "
+        "Per env and filter, means over the env's operators (weighted by their episodes), in brackets their 95% "
+        "intervals: how often and how long "
         "the controller takes authority, how far and how fast it changes the input (the `none` row is the "
         "operators' own input, `u_s = u_h`), the task, and the violations it prevents. "
-        "A label `name[key=value,...]` is that filter with these keyword arguments.", "",
+        f"A label `name[key=value,...]` is that filter with these keyword arguments. {SWITCHES_NOTE}", "",
         *cost_table(ev.records), "",
     ]
     for env_id in cfg.envs:
@@ -375,6 +447,9 @@ def summary_rows(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
     ``interventions_per_min``, ``intrusiveness``, ``input_smoothness`` and the task metric:
     ``success_rate`` (goal tasks) or ``tracking_rmse`` (tracking tasks), the other None;
     ``mean_intervention_length`` weighted by the episodes with an interval (None if none had one).
+    Their 95% intervals: ``failure_ci`` and ``success_ci`` (Wilson, over episodes; None without a
+    success rate), and ``<mean>_ci`` (Student-t over the pooled episodes,
+    :func:`~.tradeoff.mean_interval`; None without values).
 
     Raises:
         TypeError: ``records`` is not a list of record dicts (as in ``metrics.json``).
@@ -401,34 +476,49 @@ def summary_rows(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
             "violating_inner_steps": sum(r["violating_inner_steps"] for r in recs),
         }
         row.update({name: mean(recs, key, w) for name, (key, w) in _SUMMARY_MEANS.items()})
+        row["failure_ci"] = wilson_interval(row["episodes_violating"], row["episodes"])
+        succ = [(r["success_rate"], r["episodes"]) for r in recs if r.get("success_rate") is not None]
+        n_succ = sum(n for _, n in succ)
+        row["success_ci"] = wilson_interval(int(round(sum(v * n for v, n in succ))), n_succ) if succ else None
+        for name, (key, w) in _SUMMARY_MEANS.items():
+            if key.endswith("_mean"):
+                m, sd, n = pooled(recs, key[:-5], w)
+                ci = None if n == 0 else mean_interval(m, sd, n)
+                if ci is not None:  # every one of these metrics is >= 0; a fraction is <= 1
+                    ci = (max(ci[0], 0.0), min(ci[1], 1.0) if name == "controller_time_fraction" else ci[1])
+                row[f"{name}_ci"] = ci
         rows.append(row)
     return rows
 
 
 def summary_table(records: list[dict[str, Any]]) -> str:
-    """A plain-text table of :func:`summary_rows` for the terminal (aligned columns, no markup)."""
-    cells = []
-    for r in summary_rows(records):
-        ct = r["controller_time_fraction"]
-        sw = r["authority_switches_per_min"]
-        cells.append((
-            _slug(r["env"]), r["filter"], f"{r['episodes_violating']}/{r['episodes']}",
-            f"{r['violating_inner_steps']}/{r['inner_steps']}",
-            "-" if ct is None else f"{100 * ct:.1f}%", "-" if sw is None else f"{sw:.1f}",
-            _opt(r["mean_intervention_length"]), _opt(r["input_smoothness"]), _opt(r["intrusiveness"]),
-            _task_cell(r),
-        ))
-    widths = [max(len(h), *(len(c[i]) for c in cells)) for i, h in enumerate(SUMMARY_COLUMNS)]
-    right = {2, 3, 4, 5, 6, 7, 8}
+    """A plain-text table of :func:`summary_rows` for the terminal (a ``rich`` table rendered
+    without colour or markup: aligned columns, a rule under the header, a blank line between
+    envs), the 95% intervals in brackets as in report.md's cost table."""
+    import io
 
-    def line(row: tuple[str, ...]) -> str:
-        return "  ".join(c.rjust(w) if i in right else c.ljust(w) for i, (c, w) in enumerate(zip(row, widths))).rstrip()
+    from rich import box
+    from rich.console import Console
+    from rich.table import Table
 
-    out = [line(SUMMARY_COLUMNS), "  ".join("-" * w for w in widths)]
+    rule = box.Box("    \n    \n -- \n    \n    \n    \n    \n    \n", ascii=True)  # a dashed rule under the header
+    table = Table(box=rule, show_edge=False, pad_edge=False, header_style="", collapse_padding=True)
+    for i, h in enumerate(SUMMARY_COLUMNS):
+        table.add_column(h, justify="right" if 2 <= i <= 8 else "left", no_wrap=True)
     prev_env = None
-    for c in cells:
-        if prev_env is not None and c[0] != prev_env:
-            out.append("")
-        out.append(line(c))
-        prev_env = c[0]
-    return "\n".join(out)
+    for r in summary_rows(records):
+        if prev_env is not None and r["env"] != prev_env:
+            table.add_row(*[""] * len(SUMMARY_COLUMNS))  # a blank line between envs
+        prev_env = r["env"]
+        table.add_row(
+            _slug(r["env"]), r["filter"], _violating_cell(r), f"{r['violating_inner_steps']}/{r['inner_steps']}",
+            _ci(r["controller_time_fraction"], r["controller_time_fraction_ci"], pct=True),
+            _ci(r["authority_switches_per_min"], r["authority_switches_per_min_ci"]),
+            _ci(r["mean_intervention_length"], r["mean_intervention_length_ci"]),
+            _ci(r["input_smoothness"], r["input_smoothness_ci"]), _ci(r["intrusiveness"], r["intrusiveness_ci"]),
+            _task_cell(r, intervals=True),
+        )
+    buf = io.StringIO()
+    Console(file=buf, width=100_000, color_system=None, force_terminal=False, highlight=False,
+            emoji=False, markup=False).print(table)
+    return "\n".join(ln.rstrip() for ln in buf.getvalue().splitlines()).strip("\n")

@@ -61,10 +61,11 @@ def test_summary_table_is_printed_at_the_end(tiny_run: tuple[Path, subprocess.Co
     for filt, row in rows.items():
         recs = [x for x in doc["records"] if x["filter"] == filt]
         bad, viol = sum(x["episodes_violating"] for x in recs), sum(x["violating_inner_steps"] for x in recs)
-        assert row[2] == f"{bad}/4" and row[3] == f"{viol}/8000", row
-        assert row[-2] == "success"  # Box-v0 is a goal task
-    assert rows["state"][2] == "0/4" and rows["none"][2] == "4/4"
-    assert "\x1b" not in r.stdout and "|" not in lines[head]  # plain text, no markup
+        assert row[2] == f"{bad}/4" and row[4] == f"{viol}/8000", row
+        assert row[-3] == "success"  # Box-v0 is a goal task
+    # the 95% Wilson interval of the episodes violating (0 of 4: 0-49%, 4 of 4: 51-100%)
+    assert rows["state"][2:4] == ["0/4", "(0–49%)"] and rows["none"][2:4] == ["4/4", "(51–100%)"]
+    assert "\x1b" not in r.stdout and "|" not in lines[head] and set(lines[head + 1]) == {"-"}  # plain text
     assert lines[-1].startswith("wrote ")
 
 
@@ -77,6 +78,16 @@ def test_cli_writes_every_output(tiny: Path) -> None:
         assert f"]({fig})" in report
     assert "| wall_pusher | none |" in report and "Safety: under `state`, 0 of 4 episodes violated" in report
     assert "`path_deviation`:" in report  # the definitions
+    # issue 25 item 4: the report opens with the ranked trade-off and its figure, the cost table has intervals
+    head = report.index("## Which filter, at what cost?")
+    assert head < report.index("## What a filter costs the operator") < report.index("## safeshare/Box-v0")
+    opening = report[head:report.index("## What a filter costs the operator")]
+    assert "**Box-v0**: unfiltered, 4 of 4 episodes left P_a" in opening
+    assert "every filter kept all 4 episodes inside P_a. The one that costs the operator least is `" in opening
+    assert "1. `" in opening and "2. `" in opening and "![tradeoff](tradeoff.png)" in opening
+    assert (tiny / "tradeoff.png").stat().st_size > 1000
+    assert "| Box-v0 | state | 0/4 (0–49%) |" in report
+    assert "switches/min is about twice interventions/min" in report
     rows = list(csv.DictReader((tiny / "metrics.csv").open()))
     assert len(rows) == 6 and {r["filter"] for r in rows} == {"none", "state", "output"}
 

@@ -133,7 +133,8 @@ def test_paths_figure_marks_goal_walls_depth_and_keeps_the_legend_outside():
         goal = gym.make(BOX).unwrapped.reset(seed=0)[1]["goal"]
         stars = [ln for ln in ax.get_lines() if ln.get_marker() == "*"]
         assert len(stars) == 1 and np.allclose(np.ravel(stars[0].get_xydata()), goal)
-        assert any(ln.get_marker() == "o" and np.allclose(np.ravel(ln.get_xydata()), [1.5, 1.0]) for ln in ax.get_lines())
+        assert any(ln.get_marker() == "o" and len(ln.get_xydata()) == 1
+                   and np.allclose(np.ravel(ln.get_xydata()), [1.5, 1.0]) for ln in ax.get_lines())
         # how deep the violating path went, on the panel; the filtered one is clean
         title = ax.get_title(loc="left")
         assert "none: left $P_a$ by up to 0.83 (" + str(int(eps["op"]["none"].violations.sum())) in title
@@ -218,8 +219,11 @@ def test_metrics_figure_clips_rates_and_chooses_log_scales():
         assert compute.get_yscale() == "log" and lo < 20.0 and hi > 2000.0
         # non-negative metrics: no error bar below 0
         assert _error_bar_ends(_panel(fig, "intrusiveness")).min() >= 0.0
-        # zero bars are labelled, the legend is outside every panel, no panel of a metric the records lack
-        assert any(t.get_text() == "0" for t in _panel(fig, "violations").texts)
+        # zero bars carry the filter's marker on the axis, the legend is outside every panel, no panel of a
+        # metric the records lack
+        viol = _panel(fig, "violations")
+        zeros = [ln for ln in viol.lines if ln.get_marker() == figures.filter_marker("state")]
+        assert zeros and all(np.all(ln.get_ydata() == 0) for ln in zeros) and not viol.texts
         fig.canvas.draw()
         for ax in fig.axes:
             if ax.get_visible() and ax.axison:
@@ -262,7 +266,71 @@ def test_filter_colours_are_fixed_per_filter():
     assert figures.filter_color("state") == figures.FILTER_COLORS["state"]
     a = figures.filter_color("state[release=predictive]", ["none", "state", "state[release=predictive]", "x"])
     b = figures.filter_color("x", ["none", "state", "state[release=predictive]", "x"])
-    assert a != b and a not in figures.FILTER_COLORS.values()
+    assert a != b and b not in figures.FILTER_COLORS.values()
+
+
+DEFAULT_LABELS = ["none", "state", "state[release=predictive]", "state[release=dwell]", "output",
+                  "output[release=predictive]", "cbf", "projection"]
+
+
+def test_every_filter_has_its_own_colour_and_marker_in_every_figure():
+    """Issue 25 item 5: one fixed (colour, marker) per filter, distinct within a figure, the same whatever
+    the other labels of the figure are; other specs take free ones."""
+    extra = ["state[eps=0.04]", "state[eps=0.05]", "cbf[gamma=2]", "output[guard=false]"]
+    labels = DEFAULT_LABELS + extra
+    styles = [figures.filter_style(f, labels) for f in labels]
+    assert len({c for c, _ in styles}) == len(labels) and len({m for _, m in styles}) == len(labels)
+    for f in DEFAULT_LABELS:
+        assert figures.filter_style(f, labels) == figures.filter_style(f) == figures.filter_style(f, [f, "none"])
+    assert figures.filter_style("state[eps=0.04]") == figures.filter_style("state[eps=0.04]", ["none", "state"])
+
+
+def _crowded_records() -> tuple[list[dict], list[str]]:
+    """Reach-v0's default figure: 7 operators with long names, 8 filters, zero bars everywhere."""
+    ops = ["goal_reacher", "reckless_reacher", "noisy", "sb3_ppo_reach", "sb3_ppo_reach_state", "sb3_sac_reach",
+           "sb3_sac_reach_state"]
+    recs = []
+    for op in ops:
+        for f in DEFAULT_LABELS:
+            rec = {r: v for r, v in _records()[0].items() if r not in ("operator", "filter")}
+            rec.update(operator=op, filter=f, episodes_violating=0, failure_rate=0.0,
+                       violating_inner_steps_per_episode_mean=0.0, violating_inner_steps_per_episode_std=0.0)
+            recs.append(rec)
+    return recs, ops
+
+
+def _tick_labels(ax) -> list:
+    return [t for t in ax.get_xticklabels() + ax.get_yticklabels() if t.get_visible() and t.get_text()]
+
+
+def test_no_tick_label_overlaps_another_in_a_crowded_metrics_figure():
+    """Issue 25 item 5: with 7 operators and 8 filters no two tick labels of a panel overlap (text extents
+    after drawing), and no "0" texts pile up on zero bars."""
+    recs, ops = _crowded_records()
+    fig = figures.metrics_figure(recs, BOX, ops, DEFAULT_LABELS, episodes=20)
+    try:
+        fig.canvas.draw()
+        for ax in fig.axes:
+            if not ax.axison:
+                continue
+            boxes = [_bbox(t, fig) for t in _tick_labels(ax)]
+            assert boxes, ax.get_title()
+            for i, a in enumerate(boxes):
+                for b in boxes[i + 1:]:
+                    assert not _overlaps(a, b), (ax.get_title(), a, b)
+            assert not [t for t in ax.texts if t.get_text() == "0"]
+    finally:
+        plt.close(fig)
+
+
+def test_authority_figure_leaves_out_the_runs_without_a_controller_interval():
+    rows = [("a / state (ep. 3)", "state", 10.0, 0.005, [(1.0, 2.0)])]
+    fig = figures.authority_figure(rows, ["none", "state", "cbf"], "authority", idle=["a / cbf", "b / cbf"])
+    try:
+        assert len(fig.axes[0].get_yticklabels()) == 1
+        assert "not shown, the operator in authority throughout (2): a / cbf, b / cbf" in fig.axes[0].get_title(loc="left")
+    finally:
+        plt.close(fig)
 
 
 def test_save_figure_writes_png_and_pdf_and_closes(tmp_path):

@@ -110,7 +110,7 @@ def test_summary_rows_weight_the_length_by_the_episodes_with_an_interval() -> No
     assert row["mean_intervention_length"] == pytest.approx((0.1 * 1 + 0.4 * 2) / 3)
     assert row["input_smoothness"] == pytest.approx((2.0 * 4 + 5.0 * 2) / 6)
     assert row["interventions_per_min"] == pytest.approx(4.0)
-    assert cost_table(recs)[2].startswith("| Box-v0 | state | 0/6 | 0/200 |")
+    assert cost_table(recs)[2].startswith("| Box-v0 | state | 0/6 (0–39%) | 0/200 |")  # with its Wilson interval
 
 
 # -- filter specs --------------------------------------------------------------------------------
@@ -280,3 +280,75 @@ def test_report_labels_variants_and_shows_the_new_metrics(tiny_variants: tuple[P
     assert "- `mean_intervention_length`: " in report
     rows = [ln.split() for ln in stdout.splitlines() if ln.startswith("Box-v0")]
     assert [r[1] for r in rows] == labels
+
+
+def _row(filt: str, violating: int, intr: float, success: float, n: int = 20) -> dict:
+    from evaluation.figures import wilson_interval
+
+    return {"env": "safeshare/Box-v0", "filter": filt, "episodes": n, "episodes_violating": violating,
+            "violating_inner_steps": 10 * violating, "intrusiveness": intr, "intrusiveness_ci": (0.9 * intr, 1.1 * intr),
+            "controller_time_fraction": 0.1, "success_rate": success,
+            "success_ci": wilson_interval(round(success * n), n), "tracking_rmse": None}
+
+
+def test_the_ranked_trade_off_puts_safe_filters_first_then_the_least_intrusive() -> None:
+    """Issue 25 item 4: the sentence a user would write, from the numbers."""
+    from evaluation.tradeoff import rank_filters, tradeoff_sentence
+
+    rows = [_row("none", 12, 0.0, 0.5), _row("cbf", 0, 0.8, 0.4), _row("state", 0, 0.3, 0.5),
+            _row("projection", 2, 0.1, 0.5)]
+    assert [r["filter"] for r in rank_filters(rows)] == ["state", "cbf", "projection"]
+    text = tradeoff_sentence("Box-v0", rows)
+    assert text[0].startswith("**Box-v0**: unfiltered, 12 of 20 episodes left P_a (120 violating inner steps); "
+                              "2 of 3 filters kept all 20 episodes inside P_a. The one that costs the operator "
+                              "least is `state`: ‖u_s − u_h‖ 0.3 (0.27–0.33)")
+    assert "against success 50% (30–70%) unfiltered" in text[0] and "The costliest safe one is `cbf`" in text[0]
+    assert "Violations under `projection` (2/20 episodes, 20 inner steps)." in text[0]
+    assert text[2].startswith("1. `state`: 0/20 episodes violating") and text[4].startswith("3. `projection`")
+
+
+def test_a_success_rate_of_zero_everywhere_is_explained_as_structural() -> None:
+    """Box-v0's weak stick: the note counts the goals the full stick can hold at rest."""
+    from evaluation.tradeoff import holdable_goals, structural_notes
+
+    rows = [_row("none", 12, 0.0, 0.0), _row("state", 0, 0.3, 0.0)]
+    k, n = holdable_goals("safeshare/Box-v0", range(20))
+    assert n == 20 and 0 <= k < n
+    (note,) = structural_notes("safeshare/Box-v0", rows, range(20))
+    assert note.startswith("Success is 0% under every filter, `none` included: a structural zero")
+    assert f"in only {k} of the 20 episodes' goals" in note
+    assert structural_notes("safeshare/Box-v0", [_row("none", 0, 0.0, 0.1), _row("state", 0, 0.3, 0.0)], range(3)) == []
+
+
+def test_mean_interval_is_the_t_interval_of_the_episodes() -> None:
+    from scipy import stats
+
+    from evaluation.tradeoff import mean_interval, pooled
+
+    x = np.array([1.0, 2.0, 4.0, 7.0])
+    lo, hi = mean_interval(float(x.mean()), float(x.std()), len(x))
+    ref = stats.t.interval(0.95, len(x) - 1, loc=x.mean(), scale=stats.sem(x))
+    assert (lo, hi) == pytest.approx(ref)
+    recs = [{"episodes": 2, "m_mean": 1.5, "m_std": 0.5}, {"episodes": 2, "m_mean": 5.5, "m_std": 1.5}]
+    m, s, n = pooled(recs, "m")
+    assert (m, s, n) == (pytest.approx(x.mean()), pytest.approx(x.std()), 4)
+    assert mean_interval(None, None, 3) is None and mean_interval(2.0, 0.0, 1) == (2.0, 2.0)
+    with pytest.raises(ValueError):
+        mean_interval(1.0, 1.0, 0)
+
+
+def test_summary_rows_carry_intervals() -> None:
+    from evaluation.report import summary_rows
+
+    rec = {"env": "e", "operator": "o", "filter": "state", "episodes": 10, "episodes_violating": 0, "inner_steps": 10,
+           "violating_inner_steps": 0, "success_rate": 0.3, "tracking_rmse_mean": None,
+           "mean_intervention_length_episodes": 10}
+    for k in ("controller_time_fraction", "authority_switches_per_min", "interventions_per_min",
+              "mean_intervention_length", "intrusiveness", "input_smoothness"):
+        rec[f"{k}_mean"], rec[f"{k}_std"] = 0.5, 0.9  # t interval 0.5 ± 0.68: clipped to [0, 1] for a fraction
+    (row,) = summary_rows([rec])
+    assert row["failure_ci"][0] == 0.0 and 0.25 < row["failure_ci"][1] < 0.35
+    assert row["success_ci"][0] < 0.3 < row["success_ci"][1]
+    lo, hi = row["controller_time_fraction_ci"]
+    assert (lo, hi) == (0.0, 1.0) and row["intrusiveness_ci"][0] == 0.0 and row["intrusiveness_ci"][1] > 1.0
+    assert row["tracking_rmse_ci"] is None
