@@ -134,7 +134,7 @@ def _shown(ev: Evaluation, env_id: str) -> dict[tuple[str, str], EpisodeResult]:
 
 
 def _fig_paths(out: Path, ev: Evaluation, env_id: str) -> Path | None:
-    filters = [filter_label(f) for f in ev.config.filters]
+    filters = ev.config.labels(env_id)
     shown = _shown(ev, env_id)
     if next(iter(shown.values())).positions.shape[1] != 2:
         return None  # paths are drawn in the plane
@@ -144,14 +144,14 @@ def _fig_paths(out: Path, ev: Evaluation, env_id: str) -> Path | None:
 
 
 def _fig_bars(out: Path, ev: Evaluation, env_id: str) -> Path:
-    filters = [filter_label(f) for f in ev.config.filters]
+    filters = ev.config.labels(env_id)
     fig = figures.metrics_figure(ev.records, env_id, ev.config.operators[env_id], filters, ev.config.episodes,
                                  label=_op_label)
     return save_figure(fig, out / f"metrics_{_slug(env_id)}.png")
 
 
 def _fig_authority(out: Path, ev: Evaluation, env_id: str) -> Path | None:
-    filters = [filter_label(f) for f in ev.config.filters if f is not None]
+    filters = [f for f in ev.config.labels(env_id) if f != "none"]
     if not filters:
         return None
     shown = _shown(ev, env_id)
@@ -174,7 +174,8 @@ def _fig_authority(out: Path, ev: Evaluation, env_id: str) -> Path | None:
 def _fig_tradeoff(out: Path, ev: Evaluation) -> Path:
     from .tradeoff import tradeoff_figure
 
-    fig = tradeoff_figure(summary_rows(ev.records), [filter_label(f) for f in ev.config.filters])
+    labels = list(dict.fromkeys(f for e in ev.config.envs for f in ev.config.labels(e)))
+    fig = tradeoff_figure(summary_rows(ev.records), labels)
     return save_figure(fig, out / "tradeoff.png")
 
 
@@ -280,7 +281,7 @@ def cost_table(records: list[dict[str, Any]]) -> list[str]:
 def reading(ev: Evaluation, env_id: str) -> list[str]:
     """A few sentences on ``env_id``'s records, generated from the numbers."""
     recs = [r for r in ev.records if r["env"] == env_id]
-    filters = [filter_label(f) for f in ev.config.filters]
+    filters = ev.config.labels(env_id)
     out: list[str] = []
     filtered = [f for f in filters if f != "none"]
     parts = []

@@ -207,6 +207,15 @@ def _canonical(spec: str) -> str:
     return f"{name.strip()}[{','.join(f'{k.strip()}={v.strip()}' for k, _, v in items)}]"
 
 
+def _spec_value(v: Any) -> str:
+    """A keyword's value as a spec writes it (read back by :func:`_literal`)."""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str) and _BARE.fullmatch(v) and v not in ("true", "false", "inf", "+inf", "-inf"):
+        return v
+    return repr(v)
+
+
 def split_filter_specs(spec: str | Sequence[str]) -> list[str]:
     """The specs of ``"none,state,state[eps=0.04,delta=0.01]"`` (commas inside brackets stay) or of a
     list of such strings (e.g. argparse's ``nargs="+"``), stripped."""
@@ -334,9 +343,27 @@ class EvalConfig:
             return {}
         return {**self.filter_kwargs.get((env_id, name), {}), **kwargs}
 
+    def label(self, env_id: str, spec: str | None) -> str | None:
+        """The label of ``spec`` on ``env_id`` in records, tables and figures: the spec with the
+        (env, name) ``filter_kwargs`` it does not set appended, so no setting hides behind a
+        name (Obstacle-v0's ``output`` is ``output[initial_error_bound=0.01]``); None unfiltered."""
+        if spec is None:
+            return None
+        name, kwargs = parse_filter_spec(spec)
+        hidden = {k: v for k, v in self.filter_kwargs.get((env_id, name), {}).items() if k not in kwargs}
+        if name is None or not hidden:
+            return spec
+        items = [*(_split_top(spec.partition("[")[2][:-1], "filter spec") if kwargs else []),
+                 *(f"{k}={_spec_value(v)}" for k, v in hidden.items())]
+        return f"{name}[{','.join(i.strip() for i in items)}]"
+
+    def labels(self, env_id: str) -> list[str]:
+        """:meth:`label` of every filter on ``env_id`` (``"none"`` unfiltered), in order."""
+        return [filter_label(self.label(env_id, f)) for f in self.filters]
+
     def record_keys(self) -> list[tuple[str, str, str]]:
         """(env, operator, filter label) of every reported record, in report order."""
-        return [(e, o, filter_label(f)) for e in self.envs for o in self.operators[e] for f in self.filters]
+        return [(e, o, lab) for e in self.envs for o in self.operators[e] for lab in self.labels(e)]
 
 
 @dataclass(frozen=True)
@@ -367,7 +394,7 @@ def make_jobs(config: EvalConfig) -> list[Job]:
                 kw = tuple(sorted(config.effective_filter_kwargs(env_id, f).items()))
                 ekw = tuple(sorted(config.env_kwargs.items()))
                 for k, s in enumerate(config.seeds):
-                    jobs.append(Job(len(jobs), env_id, op, f, kw, s, k, ekw))
+                    jobs.append(Job(len(jobs), env_id, op, config.label(env_id, f), kw, s, k, ekw))
     return jobs
 
 

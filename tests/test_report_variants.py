@@ -352,3 +352,24 @@ def test_summary_rows_carry_intervals() -> None:
     lo, hi = row["controller_time_fraction_ci"]
     assert (lo, hi) == (0.0, 1.0) and row["intrusiveness_ci"][0] == 0.0 and row["intrusiveness_ci"][1] > 1.0
     assert row["tracking_rmse_ci"] is None
+
+
+def test_a_per_env_default_shows_in_the_label() -> None:
+    """Issue 25 item 6: Obstacle-v0's output runs with initial_error_bound = 0.01, and its label says so."""
+    from evaluation.runner import EvalConfig, make_jobs, parse_filter_spec
+
+    cfg = EvalConfig(envs=["safeshare/Box-v0", "safeshare/Obstacle-v0"],
+                     operators={"safeshare/Box-v0": ["wall_pusher"], "safeshare/Obstacle-v0": ["wall_pusher"]},
+                     filters=[None, "output", "output[release=predictive]", "output[initial_error_bound=0.02]"],
+                     episodes=1, workers=1)
+    assert cfg.labels("safeshare/Box-v0") == ["none", "output", "output[release=predictive]",
+                                              "output[initial_error_bound=0.02]"]
+    obstacle = cfg.labels("safeshare/Obstacle-v0")
+    assert obstacle == ["none", "output[initial_error_bound=0.01]",
+                        "output[release=predictive,initial_error_bound=0.01]", "output[initial_error_bound=0.02]"]
+    for label in obstacle[1:]:  # the label reads back as what runs
+        name, kw = parse_filter_spec(label)
+        assert kw == cfg.effective_filter_kwargs("safeshare/Obstacle-v0", label)
+    jobs = {(j.env_id, j.safety_filter) for j in make_jobs(cfg)}
+    assert ("safeshare/Obstacle-v0", "output[initial_error_bound=0.01]") in jobs
+    assert {k[2] for k in cfg.record_keys() if k[0] == "safeshare/Obstacle-v0"} == set(obstacle)
