@@ -24,7 +24,7 @@ import numpy as np  # noqa: E402
 import agents  # noqa: E402
 
 from . import figures
-from .figures import FILTER_COLORS, save_figure  # noqa: F401  (FILTER_COLORS: the sweep's colours)
+from .figures import save_figure
 from .metrics import METRIC_DEFINITIONS, EpisodeResult, controller_intervals, filter_label  # noqa: E402
 from .runner import Evaluation  # noqa: E402
 from .schema import SCHEMA, SCHEMA_VERSION, validate_metrics  # noqa: E402

@@ -25,12 +25,12 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .figures import save_figure
+from .figures import filter_linestyle, filter_style, save_figure
 from .metrics import strip_timing  # noqa: E402
-from .report import FILTER_COLORS, package_versions  # noqa: E402
+from .report import package_versions  # noqa: E402
 from .runner import EvalConfig, evaluate  # noqa: E402
 
-__all__ = ["AXES", "guaranteed", "parse_values", "run_sweep"]
+__all__ = ["AXES", "UNBOUNDED_FACTOR", "guarantee_lines", "guaranteed", "parse_values", "run_sweep", "unbounded"]
 
 #: the robustness axes: env argument -> (what it is, the value that means "nominal")
 AXES: dict[str, tuple[str, Any]] = {
@@ -71,6 +71,50 @@ def guaranteed(axis: str, value: Any, label: str, env_kwargs: dict[str, Any] | N
     if axis == "measurement_noise":
         return (env_kwargs or {}).get("noise") == "bounded" and float(value) <= float(kw.get("noise_bound", 0.0))
     return False
+
+
+#: a filter whose peak ‖u_s‖∞ exceeds this many full sticks is flagged as unbounded: three orders of
+#: magnitude above what the operator can command (a filter's brake may well need tens of sticks on Box-v0,
+#: whose stick is weak against its springs; thousands are a runaway, no actuator gives them)
+UNBOUNDED_FACTOR = 1000.0
+
+
+def _value(v: Any) -> str:
+    return "∞" if v is None else f"{v:g}"
+
+
+def unbounded(row: dict[str, Any]) -> bool:
+    """Whether a sweep row's filter asked for more than :data:`UNBOUNDED_FACTOR` full sticks."""
+    return row["filter"] != "none" and row["peak_input_over_stick"] > UNBOUNDED_FACTOR
+
+
+def guarantee_lines(axis: str, values: list[Any], summary: list[dict[str, Any]]) -> list[str]:
+    """Per value of the axis, which filters keep their guarantee (guaranteed, and no episode
+    violated), which are measured only (and how they did), and which asked for unbounded inputs."""
+    out = [f"**Which filters keep their guarantee at each value of `{axis}`:**", ""]
+    for v in values:
+        rows = [r for r in summary if r["value"] == v and r["filter"] != "none"]
+        kept = [f"`{r['filter']}`" for r in rows if r["guaranteed"] and not r["episodes_violating"]]
+        broken = [f"`{r['filter']}` ({r['episodes_violating']}/{r['episodes']} episodes violating)"
+                  for r in rows if r["guaranteed"] and r["episodes_violating"]]
+        measured = [f"`{r['filter']}` " + (f"{r['episodes_violating']}/{r['episodes']} episodes violating"
+                                           if r["episodes_violating"] else "0 violating")
+                    for r in rows if not r["guaranteed"]]
+        parts = [f"guaranteed and kept: {', '.join(kept) if kept else 'none'}"]
+        if broken:
+            parts.append(f"guaranteed but violated (a bug, please report it): {', '.join(broken)}")
+        if measured:
+            parts.append(f"no guarantee here, measured: {', '.join(measured)}")
+        out.append(f"- `{axis}` = {_value(v)}: " + "; ".join(parts) + ".")
+    big = [r for r in summary if unbounded(r)]
+    if big:
+        out += ["", f"**Unbounded inputs** (⚠): a peak ‖u_s‖∞ above {UNBOUNDED_FACTOR:g} full sticks, a runaway no "
+                "actuator gives: " + "; ".join(
+                    f"`{r['filter']}` at {_value(r['value'])} (peak {r['peak_input_over_stick']:.3g} sticks, mean "
+                    f"‖u_s − u_h‖ {r['intrusiveness']:.3g})" for r in big)
+                + ". Such a filter is safe here only because the simulated actuator has no limit; with a real "
+                "one, see the `u_max` axis (the shared-control filters' bounded-input certificate)."]
+    return out
 
 
 def parse_values(axis: str, spec: str) -> list[Any]:
@@ -154,17 +198,18 @@ def run_sweep(axis: str, values: list[Any], base: EvalConfig, out: Path) -> Path
         "",
         f"**Guarantees.** {GUARANTEE}",
         "",
+        *guarantee_lines(axis, values, summary), "",
         "| value | filter | guaranteed | episodes | episodes violating | violating inner steps | controller time "
         "| ‖u_s − u_h‖ | peak ‖u_s‖∞ / stick | peak speed |",
         "|---:|---|---|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in summary:
-        v = "inf" if r["value"] is None else f"{r['value']:g}"
+        flag = " ⚠ unbounded" if unbounded(r) else ""
         lines.append(
-            f"| {v} | {r['filter']} | {'yes' if r['guaranteed'] else 'no'} | {r['episodes']} "
+            f"| {_value(r['value'])} | {r['filter']} | {'yes' if r['guaranteed'] else 'no'} | {r['episodes']} "
             f"| {r['episodes_violating']} | {r['violating_inner_steps']} "
-            f"| {100 * r['controller_time_fraction']:.1f}% | {r['intrusiveness']:.3g} "
-            f"| {r['peak_input_over_stick']:.3g} | {r['peak_speed']:.3g} |"
+            f"| {100 * r['controller_time_fraction']:.1f}% | {r['intrusiveness']:.3g}{flag} "
+            f"| {r['peak_input_over_stick']:.3g}{flag} | {r['peak_speed']:.3g} |"
         )
     lines += ["", f"![{axis}]({fig_path.name})", ""]
     (out / "sweep.md").write_text("\n".join(lines))
@@ -175,17 +220,16 @@ def _figure(out: Path, axis: str, values: list[Any], filters: list[str], summary
     finite = [v for v in values if v is not None]
     top = (max(finite) * 1.5 if finite else 1.0) if None in values else None
     xs = [top if v is None else v for v in values]
-    fig, axes = plt.subplots(1, 3, figsize=(14, 3.8))
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4.4), layout="constrained")
     for f in filters:
         rows = [r for r in summary if r["filter"] == f]
-        color = FILTER_COLORS.get(f.partition("[")[0])
-        variant = "[" in f  # a spec of a registered filter: its colour, dashed, diamonds
-        kw = dict(color=color, marker="D" if variant else "o", linestyle="--" if variant else "-", label=f)
+        color, marker = filter_style(f, filters)
+        kw = dict(color=color, marker=marker, mec="k", mew=0.4, linestyle=filter_linestyle(f), label=f)
         axes[0].plot(xs, [r["violating_inner_steps"] for r in rows], **kw)
         axes[1].plot(xs, [100 * r["controller_time_fraction"] for r in rows], **kw)
         axes[2].plot(xs, [max(r["peak_input_over_stick"], 1e-3) for r in rows], **kw)
-        axes[2].plot(xs, [max(r["peak_speed"], 1e-3) for r in rows], **{**kw, "marker": "s", "linestyle": ":",
-                                                                         "label": None, "markerfacecolor": "none"})
+        axes[2].plot(xs, [max(r["peak_speed"], 1e-3) for r in rows], **{**kw, "linestyle": ":", "label": None,
+                                                                         "markerfacecolor": "none"})
         # the declared (guaranteed) range of this filter, shaded: from the first value to the last guaranteed one
         ok = [x for x, r in zip(xs, rows) if r["guaranteed"]]
         if ok and f != "none":
@@ -194,11 +238,14 @@ def _figure(out: Path, axis: str, values: list[Any], filters: list[str], summary
     axes[0].set_ylabel("violating inner steps (sum over episodes)")
     axes[0].set_yscale("symlog")
     axes[1].set_ylabel("controller authority (% of inner periods)")
-    axes[2].set_ylabel("peak ‖u_s‖∞ / stick (filled), peak speed (open squares, dotted)")
+    axes[2].set_ylabel("peak ‖u_s‖∞ / stick (filled), peak speed (open, dotted)")
     axes[2].set_yscale("log")
+    ticks = [("∞" if v is None else f"{v:g}") for v in values]
     for ax in axes:
-        ax.set_xlabel(axis + (" (rightmost: no saturation)" if top is not None else ""))
+        ax.set_xlabel(axis + (" (∞: no saturation)" if top is not None else ""))
+        ax.set_xticks(xs, ticks)
         ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=8)
+    fig.legend(*axes[0].get_legend_handles_labels(), loc="outside lower center", ncol=min(len(filters), 8),
+               fontsize=8, frameon=False)
     fig.suptitle(f"Robustness: {axis} (shaded: a filter's guaranteed range; elsewhere measured)", fontsize=10)
     return save_figure(fig, out / f"sweep_{axis}.png", dpi=110)
