@@ -303,15 +303,19 @@ def plane_paths_figure(
     if reference is not None:
         pts.append(np.asarray(reference, dtype=np.float64))
     view = fit_view(aset, region, np.vstack(pts))
-    fig, ax = plt.subplots(figsize=figsize, layout="constrained")
     ref = None if reference is None else np.asarray(reference, dtype=np.float64)
     st = None if start is None else np.asarray(start, dtype=np.float64)
     gl = None if goal is None else np.asarray(goal, dtype=np.float64)
-    _panel(ax, aset, view, curves, title, st, gl, None, ref, fontsize=9)
     handles = [Line2D([], [], **c.style, label=c.label) for c in curves]
     handles += _mark_handles(st is not None, gl is not None, ref is not None)
     handles.append(Rectangle((0, 0), 1, 1, facecolor=OUTSIDE_COLOR, edgecolor="k", lw=0.8, label="outside $P_a$"))
-    fig.legend(handles=handles, loc="outside lower center", ncol=2, fontsize=8, frameon=False)
+    # a tight layout above a strip kept for the legend: constrained layout with the equal aspect let the
+    # legend run into the x label
+    strip = (0.2 * -(-len(handles) // 2) + 0.1) / figsize[1]
+    fig, ax = plt.subplots(figsize=figsize)
+    fig.set_layout_engine("tight", rect=(0.0, strip, 1.0, 1.0))
+    _panel(ax, aset, view, curves, title, st, gl, None, ref, fontsize=9)
+    fig.legend(handles=handles, loc="lower center", bbox_to_anchor=(0.5, 0.0), ncol=2, fontsize=8, frameon=False)
     return fig
 
 

@@ -215,10 +215,13 @@ def write_paper_report(out: Path) -> Path:
         "of centre (3, 2.3), radius sqrt(1.25), period 6 s, with feed-forward plus PD(25, 10), for 12 s.",
         "",
         "Each figure is saved as `.png` and `.pdf`. \"Deepest\" is how far the path went outside `P_a` at worst "
-        "(at the step ends).",
+        "(at the step ends). Two clocks, two column groups: violations are counted per inner period of the "
+        "filter (`control_dt` = 5 ms), the controller's share per operator step (`dt` = 50 ms, a step counts if "
+        "the controller had authority in any part of it).",
         "",
-        "| figure | curve | violating inner steps | deepest | inner steps | intervened steps | intervention fraction |",
-        "|---|---|---:|---:|---:|---:|---:|",
+        "| figure | curve | deepest | inner periods (5 ms): violating | inner periods: total "
+        "| operator steps (50 ms): intervened | operator steps: total | share of operator steps intervened |",
+        "|---|---|---:|---:|---:|---:|---:|---:|",
     ]
     summary = {}
     for fig, env_id, res in (("fig2", "safeshare/Box-v0", r2), ("fig3", "safeshare/Obstacle-v0", r3)):
@@ -226,8 +229,8 @@ def write_paper_report(out: Path) -> Path:
         for r in res:
             name = CURVES[r.safety_filter]["label"]
             depth = violation_depth(aset, r.path)
-            lines.append(f"| {fig} | {name} | {r.violating_inner_steps} | {depth:.3g} | {r.inner_steps} "
-                         f"| {r.intervened_steps} | {r.intervention_fraction:.3f} |")
+            lines.append(f"| {fig} | {name} | {depth:.3g} | {r.violating_inner_steps} | {r.inner_steps} "
+                         f"| {r.intervened_steps} | {r.steps} | {r.intervention_fraction:.3f} |")
             summary[f"{fig}/{r.safety_filter or 'none'}"] = {
                 "violating_inner_steps": r.violating_inner_steps,
                 "deepest_violation": depth,

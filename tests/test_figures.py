@@ -365,6 +365,8 @@ def test_paper_paths_figure_notes_the_h_loop_depth_below_a_legend_outside():
         fig.canvas.draw()
         leg = _bbox(fig.legends[0], fig)
         assert leg.y1 <= _bbox(ax, fig).y0  # below the axes
+        for text in [ax.xaxis.label, *ax.get_xticklabels()]:  # issue 25 item 5: not over the axis label
+            assert not _overlaps(leg, _bbox(text, fig)), text.get_text()
         styles = {ln.get_label(): ln.get_linestyle() for ln in fig.legends[0].get_lines()}
         assert styles["h-loop, state feedback (unfiltered)"] == "-." and styles["s-loop, state feedback"] == ":"
     finally:
