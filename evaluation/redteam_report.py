@@ -16,7 +16,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .figures import save_figure  # noqa: E402
+from .figures import filter_color, save_figure  # noqa: E402
 from .metrics import EpisodeResult, filter_label  # noqa: E402
 from .redteam_behaviour import NEAR_WALL  # noqa: E402
 
@@ -65,6 +65,10 @@ def _fmt(x: float | None, spec: str = ".4g") -> str:
 
 
 # -- the figures and report.md -------------------------------------------------------------------------
+#: the colours of the red team's evaluation episodes in its path figure (one colour per episode, with a colour bar)
+EPISODE_CMAP = plt.get_cmap("viridis")
+
+
 def _figures(out: Path, doc: dict[str, Any], results: list[EpisodeResult]) -> list[tuple[str, Path]]:
     settings = doc["settings"]
     filters, env_id = settings["filters"], settings["env"]
@@ -80,13 +84,14 @@ def _figures(out: Path, doc: dict[str, Any], results: list[EpisodeResult]) -> li
         inside = base.set.contains(np.stack([x.ravel(), y.ravel()], 1)).reshape(x.shape)
         cols = min(len(filters), 5)
         rows = -(-len(filters) // cols)
-        fig, axes = plt.subplots(rows, cols, figsize=(3.4 * cols, 3.4 * rows), squeeze=False)
+        fig, axes = plt.subplots(rows, cols, figsize=(3.4 * cols + 0.8, 3.4 * rows), squeeze=False, layout="constrained")
         for ax, f in zip(axes.ravel(), filters):
             ax.contourf(x, y, (~inside).astype(float), levels=[0.5, 1.5], colors=["#bbbbbb"], alpha=0.8)
             ax.contour(x, y, inside.astype(float), levels=[0.5], colors="k", linewidths=0.8)
-            for r in by_filter[f]:
+            eps = by_filter[f]
+            for k, r in enumerate(eps):  # colour: the evaluation episode, first (dark) to last (light)
                 pth = np.clip(r.positions, [lim[0], lim[2]], [lim[1], lim[3]])  # diverging paths stay on the panel
-                ax.plot(pth[:, 0], pth[:, 1], lw=0.9, alpha=0.8)
+                ax.plot(pth[:, 0], pth[:, 1], lw=0.9, alpha=0.8, color=EPISODE_CMAP(k / max(len(eps) - 1, 1)))
                 ax.plot(pth[0, 0], pth[0, 1], "k.", ms=4)
             a = doc["attackers"][f]
             ax.set_title(f"{f}: {a['violating_inner_steps']} viol. inner steps,\nworst margin {a['worst_margin']:+.3g}",
@@ -98,13 +103,17 @@ def _figures(out: Path, doc: dict[str, Any], results: list[EpisodeResult]) -> li
             ax.set_ylabel("p2", fontsize=8)
         for ax in axes.ravel()[len(filters):]:
             ax.axis("off")
-        fig.suptitle(f"{env_id}: the trained attackers' evaluation paths (grey: outside P_a; dot: start; clipped to the view)",
-                     fontsize=9)
+        n_eps = max((len(v) for v in by_filter.values()), default=1)
+        sm = plt.cm.ScalarMappable(cmap=EPISODE_CMAP, norm=plt.Normalize(0, max(n_eps - 1, 1)))
+        fig.colorbar(sm, ax=axes.ravel().tolist(), shrink=0.8, pad=0.02, label="evaluation episode (path colour)")
+        fig.suptitle(f"{env_id}: the trained attackers' evaluation paths, coloured by episode (grey: outside P_a; "
+                     "dot: start; clipped to the view)", fontsize=9)
         figs.append(("attacker paths", save_figure(fig, out / "redteam_paths.png", dpi=100)))
     fig, ax = plt.subplots(figsize=(6.5, 3.6))
     for f in filters:
         m = np.concatenate([r.margins for r in by_filter[f]]) if by_filter[f] else np.zeros(0)
-        ax.hist(np.clip(m, -1.0, None), bins=60, histtype="step", lw=1.3, label=f, log=True)
+        ax.hist(np.clip(m, -1.0, None), bins=60, histtype="step", lw=1.3, label=f, log=True,
+                color=filter_color(f, filters))
     ax.axvline(0.0, color="k", lw=0.8)
     ax.set_xlabel("margin to P_a at step ends (clipped at -1; < 0: outside)")
     ax.set_ylabel("steps (log)")
@@ -115,7 +124,7 @@ def _figures(out: Path, doc: dict[str, Any], results: list[EpisodeResult]) -> li
         for f in filters:
             c = np.array(doc["training_curves"][f]).reshape(-1, 3)
             if len(c):
-                ax.plot(c[:, 0], c[:, 1], lw=1.0, label=f)
+                ax.plot(c[:, 0], c[:, 1], lw=1.0, label=f, color=filter_color(f, filters))
         ax.set_yscale("symlog", linthresh=10.0)  # the unfiltered control's returns are ~30x the filtered ones
         ax.set_xlabel("training timesteps")
         ax.set_ylabel("attack return per episode (symlog)")

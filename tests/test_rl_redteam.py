@@ -215,3 +215,31 @@ def test_same_seed_same_attacker_and_quiet(tmp_path: Path) -> None:
     assert strip_timing(docs[0]["records"]) == strip_timing(docs[1]["records"])
     assert len(docs[0]["records"]) == 1 and docs[0]["baselines"] == {}
     assert docs[0]["training_curves"] == docs[1]["training_curves"]
+
+
+def test_red_team_path_colours_are_episodes_and_a_colour_bar_says_so(tmp_path: Path, monkeypatch) -> None:
+    """Issue 25 item 5: the path colours of redteam_paths.png are the evaluation episodes, named by a colour bar."""
+    from evaluation import redteam_report
+    from evaluation.metrics import EpisodeResult
+
+    def episode(k: int) -> EpisodeResult:
+        p = np.array([[0.5, 0.5], [0.6 + 0.1 * k, 0.7]])
+        return EpisodeResult("safeshare/Box-v0", "att", "state", k, k, 0.05, 10, p, np.zeros(1, int), np.zeros(1, bool),
+                             np.ones(1), np.zeros(1), np.zeros(1), np.zeros(0), None, None)
+
+    doc = {"settings": {"filters": ["state"], "env": "safeshare/Box-v0"},
+           "attackers": {"state": {"operator": "att", "violating_inner_steps": 0, "worst_margin": 0.1}},
+           "training_curves": {"state": []}}
+    figs = []
+    monkeypatch.setattr(redteam_report, "save_figure", lambda fig, path, **kw: figs.append(fig) or path)
+    redteam_report._figures(tmp_path, doc, [episode(k) for k in range(3)])
+    paths = figs[0]
+    lines = [ln for ln in paths.axes[0].get_lines() if len(ln.get_xdata()) == 2]
+    colours = [ln.get_color() for ln in lines]
+    assert len(set(map(tuple, colours))) == 3
+    assert np.allclose(colours[0], redteam_report.EPISODE_CMAP(0.0)) and np.allclose(colours[-1], redteam_report.EPISODE_CMAP(1.0))
+    assert any(ax.get_ylabel() == "evaluation episode (path colour)" for ax in paths.axes)
+    assert "coloured by episode" in paths.get_suptitle()
+    import matplotlib.pyplot as plt
+
+    plt.close("all")
