@@ -35,6 +35,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
+from matplotlib.ticker import FixedLocator  # noqa: E402
 from matplotlib.patches import Circle, Rectangle  # noqa: E402
 from numpy.typing import ArrayLike, NDArray  # noqa: E402
 from scipy import stats  # noqa: E402
@@ -458,6 +459,24 @@ def _bar_values(rec: Mapping[str, Any], panel: Panel) -> tuple[float, float, flo
     return float(m), float(lo), float(hi)
 
 
+def _symlog_ticks(values: NDArray, linthresh: float, most: int = 6) -> list[float]:
+    """The ticks of a symlog axis: 0 and the decades above ``linthresh`` (the decade at
+    ``linthresh`` itself would sit on top of the 0 label), of either sign as the values need,
+    thinned to at most ``most`` a side."""
+    v = np.asarray(values, dtype=np.float64)
+    v = v[np.isfinite(v)]
+    ticks = [0.0]
+    first = int(np.floor(np.log10(linthresh))) + 1
+    for sign in (1.0, -1.0):
+        big = np.max(sign * v, initial=0.0)
+        if big <= 0:
+            continue
+        decades = list(range(first, int(np.ceil(np.log10(big))) + 1))
+        step = -(-len(decades) // most) if decades else 1
+        ticks += [sign * 10.0 ** d for d in decades[::step]]
+    return sorted(ticks)
+
+
 def metrics_figure(
     records: Sequence[Mapping[str, Any]],
     env_id: str,
@@ -517,10 +536,12 @@ def metrics_figure(
                 ax.set_ylim(low.min() / 2.0, pos.max() * 2.0)
             if p.kind == "mean" and scale != "log":
                 ax.set_ylim(bottom=0.0)
+            if scale == "symlog":
+                ax.yaxis.set_major_locator(FixedLocator(_symlog_ticks(np.concatenate([lo, m, hi]), kw["linthresh"])))
         ax.set_xticks(x)
-        crowded = len(operators) > 3  # upright labels of many operators would run into each other
-        ax.set_xticklabels([label(o) for o in operators], rotation=90 if crowded else 20,
-                           ha="center" if crowded else "right", fontsize=7)
+        # upright labels, each under its group: slanted ones run into each other (many operators) or into
+        # the y tick labels (the first operator's, slanting left)
+        ax.set_xticklabels([label(o) for o in operators], rotation=90, ha="center", fontsize=7)
         ax.set_title(p.title + ("" if ax.get_yscale() == "linear" else f" ({ax.get_yscale()} axis)")
                      + ("\nmarker on the axis: 0" if p.mark_zero and np.any(m == 0) else ""), fontsize=9)
         ax.set_ylabel(p.ylabel, fontsize=7.5)

@@ -390,8 +390,7 @@ def write_report(out: Path, ev: Evaluation, command: str | None = None) -> Path:
     for env_id in cfg.envs:
         env_rows = [r for r in rows if r["env"] == env_id]
         lines += [*tradeoff_sentence(_slug(env_id), env_rows), ""]
-        lines += [f"   {t}" for t in structural_notes(env_id, env_rows, cfg.seeds, cfg.env_kwargs)]
-        lines += [""] if structural_notes(env_id, env_rows, cfg.seeds, cfg.env_kwargs) else []
+        lines += [f"*Note.* {t}\n" for t in structural_notes(env_id, env_rows, cfg.seeds, cfg.env_kwargs)]
     if any(f is not None for f in cfg.filters):
         fig = _fig_tradeoff(out, ev)
         lines += [f"![{fig.stem}]({fig.name})", ""]

@@ -176,8 +176,9 @@ def structural_notes(env_id: str, rows: Sequence[Mapping[str, Any]], seeds: Sequ
     if not succ or len(succ) != len(rows) or max(succ) > 0:
         return []
     k, n = holdable_goals(env_id, seeds, env_kwargs)
-    why = (f" The full stick can hold the goal at rest (‖G g‖∞ ≤ input_scale) in only {k} of the {n} episodes' "
-           "goals, and none of the operators reached and held one." if n else "")
+    why = (f" The full stick can hold the goal at rest (‖G g‖∞ ≤ input_scale) for only {k} of the {n} goals "
+           "(one per seed, the same for every operator and filter), and no operator reached and held one."
+           if n else "")
     return [f"Success is 0% under every filter, `none` included: a structural zero of {env_id}'s task, not a "
             f"cost of any filter, so the filters are compared here on intrusiveness and safety.{why}"]
 

@@ -285,30 +285,39 @@ def test_every_filter_has_its_own_colour_and_marker_in_every_figure():
     assert figures.filter_style("state[eps=0.04]") == figures.filter_style("state[eps=0.04]", ["none", "state"])
 
 
-def _crowded_records() -> tuple[list[dict], list[str]]:
-    """Reach-v0's default figure: 7 operators with long names, 8 filters, zero bars everywhere."""
-    ops = ["goal_reacher", "reckless_reacher", "noisy", "sb3_ppo_reach", "sb3_ppo_reach_state", "sb3_sac_reach",
-           "sb3_sac_reach_state"]
+def _crowded_records(ops: list[str]) -> list[dict]:
+    """The default figures' records: 8 filters, zero bars everywhere, values spanning decades from 0
+    (symlog axes, of both signs), tiny positive values (log axes)."""
     recs = []
-    for op in ops:
-        for f in DEFAULT_LABELS:
+    for i, op in enumerate(ops):
+        for j, f in enumerate(DEFAULT_LABELS):
             rec = {r: v for r, v in _records()[0].items() if r not in ("operator", "filter")}
             rec.update(operator=op, filter=f, episodes_violating=0, failure_rate=0.0,
-                       violating_inner_steps_per_episode_mean=0.0, violating_inner_steps_per_episode_std=0.0)
+                       violating_inner_steps_per_episode_mean=0.0, violating_inner_steps_per_episode_std=0.0,
+                       intrusiveness_mean=[0.0, 1e-4, 10.0][(i + j) % 3], intrusiveness_std=0.0,
+                       path_deviation_mean=[0.0, 1e-6, 0.1][(i + j) % 3], path_deviation_std=0.0,
+                       return_mean=[-0.1, 0.0, -300.0][(i + j) % 3], return_std=0.0,
+                       mean_intervention_length_mean=[1e-3, 0.3, 10.0][(i + j) % 3], mean_intervention_length_std=0.0)
             recs.append(rec)
-    return recs, ops
+    return recs
+
+
+REACH_OPERATORS = ["goal_reacher", "reckless_reacher", "noisy", "sb3_ppo_reach", "sb3_ppo_reach_state",
+                   "sb3_sac_reach", "sb3_sac_reach_state"]
 
 
 def _tick_labels(ax) -> list:
     return [t for t in ax.get_xticklabels() + ax.get_yticklabels() if t.get_visible() and t.get_text()]
 
 
-def test_no_tick_label_overlaps_another_in_a_crowded_metrics_figure():
-    """Issue 25 item 5: with 7 operators and 8 filters no two tick labels of a panel overlap (text extents
-    after drawing), and no "0" texts pile up on zero bars."""
-    recs, ops = _crowded_records()
-    fig = figures.metrics_figure(recs, BOX, ops, DEFAULT_LABELS, episodes=20)
+@pytest.mark.parametrize("ops", [REACH_OPERATORS, ["circle_tracker", "random_joystick", "wall_pusher"]])
+def test_no_tick_label_overlaps_another_in_a_crowded_metrics_figure(ops: list[str]):
+    """Issue 25 item 5: with Reach-v0's 7 operators (or Obstacle-v0's 3) and 8 filters, on linear, log and
+    symlog axes, no two tick labels of a panel overlap (text extents after drawing), and no "0" texts
+    pile up on zero bars."""
+    fig = figures.metrics_figure(_crowded_records(ops), BOX, ops, DEFAULT_LABELS, episodes=20)
     try:
+        assert {"symlog", "log"} <= {ax.get_yscale() for ax in fig.axes}
         fig.canvas.draw()
         for ax in fig.axes:
             if not ax.axison:

@@ -316,7 +316,7 @@ def test_a_success_rate_of_zero_everywhere_is_explained_as_structural() -> None:
     assert n == 20 and 0 <= k < n
     (note,) = structural_notes("safeshare/Box-v0", rows, range(20))
     assert note.startswith("Success is 0% under every filter, `none` included: a structural zero")
-    assert f"in only {k} of the 20 episodes' goals" in note
+    assert f"for only {k} of the 20 goals (one per seed" in note
     assert structural_notes("safeshare/Box-v0", [_row("none", 0, 0.0, 0.1), _row("state", 0, 0.3, 0.0)], range(3)) == []
 
 
