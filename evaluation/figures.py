@@ -568,14 +568,14 @@ def authority_figure(
     """The authority timeline: per row ``(label, filter, duration s, shortest visible span s,
     controller intervals [(start, end)] s)`` a grey bar (operator) with the controller's
     intervals in the filter's colour; ``idle`` names the runs left out because the operator had
-    authority throughout (written under the plot).
+    authority throughout (written under the title).
 
     Raises:
         ValueError: no rows.
     """
     if not rows:
         raise ValueError("authority_figure needs at least one row")
-    fig, ax = plt.subplots(figsize=(9.5, 0.32 * len(rows) + 1.3 + 0.13 * (len(", ".join(idle)) // 140 + 1) * bool(idle)),
+    fig, ax = plt.subplots(figsize=(9.5, 0.32 * len(rows) + 1.3 + 0.13 * (len("; ".join(idle)) // 110 + 1) * bool(idle)),
                            layout="constrained")
     T = 0.0
     for i, (_, f, dur, shortest, spans) in enumerate(rows):
@@ -589,7 +589,7 @@ def authority_figure(
     ax.set_xlabel("time t (s)")
     ax.set_ylabel("operator / filter", fontsize=8)
     note = "" if not idle else "\n" + textwrap.fill(
-        f"not shown, the operator in authority throughout ({len(idle)}): " + ", ".join(idle), 140)
+        "not shown, the operator in authority throughout: " + "; ".join(idle), 110)
     ax.set_title(title + note, fontsize=8 if idle else 10, loc="left")
     shown = list(dict.fromkeys(r[1] for r in rows))
     handles = [Rectangle((0, 0), 1, 1, color="#e6e6e6", label="operator in authority")]

@@ -157,13 +157,16 @@ def _fig_authority(out: Path, ev: Evaluation, env_id: str) -> Path | None:
     shown = _shown(ev, env_id)
     rows, idle = [], []
     for o in ev.config.operators[env_id]:
+        quiet = []
         for f in filters:
             r = shown[(o, f)]
             spans = controller_intervals(r)
             if spans:
                 rows.append((f"{_op_label(o)} / {f} (ep. {r.episode})", f, r.steps * r.dt, r.dt / r.n_inner, spans))
             else:
-                idle.append(f"{_op_label(o)} / {f}")
+                quiet.append(f)
+        if quiet:
+            idle.append(f"{_op_label(o)} ({'every filter' if len(quiet) == len(filters) else ', '.join(quiet)})")
     title = f"{env_id}: who has authority (operator or controller), the episode of the paths figure"
     if not rows:
         return None

@@ -334,10 +334,10 @@ def test_no_tick_label_overlaps_another_in_a_crowded_metrics_figure(ops: list[st
 
 def test_authority_figure_leaves_out_the_runs_without_a_controller_interval():
     rows = [("a / state (ep. 3)", "state", 10.0, 0.005, [(1.0, 2.0)])]
-    fig = figures.authority_figure(rows, ["none", "state", "cbf"], "authority", idle=["a / cbf", "b / cbf"])
+    fig = figures.authority_figure(rows, ["none", "state", "cbf"], "authority", idle=["a (cbf)", "b (every filter)"])
     try:
         assert len(fig.axes[0].get_yticklabels()) == 1
-        assert "not shown, the operator in authority throughout (2): a / cbf, b / cbf" in fig.axes[0].get_title(loc="left")
+        assert "not shown, the operator in authority throughout: a (cbf); b (every filter)" in fig.axes[0].get_title(loc="left")
     finally:
         plt.close(fig)
 

@@ -373,3 +373,24 @@ def test_a_per_env_default_shows_in_the_label() -> None:
     jobs = {(j.env_id, j.safety_filter) for j in make_jobs(cfg)}
     assert ("safeshare/Obstacle-v0", "output[initial_error_bound=0.01]") in jobs
     assert {k[2] for k in cfg.record_keys() if k[0] == "safeshare/Obstacle-v0"} == set(obstacle)
+
+
+def test_the_figures_show_the_episode_where_the_filters_matter_most() -> None:
+    """Issue 25 item 5: not episode 0 everywhere: the unfiltered run's most violating episode, else the
+    one the filters intervened in most, per operator."""
+    from evaluation.report import shown_episodes
+    from evaluation.runner import EvalConfig, Evaluation
+
+    def ep(op: str, filt: str | None, k: int, viol: int, iv: int) -> EpisodeResult:
+        return EpisodeResult("safeshare/Box-v0", op, filt, k, k, 0.05, 10, np.zeros((5, 2)),
+                             np.array([viol, 0, 0, 0]), np.array([True] * iv + [False] * (4 - iv)), np.zeros(4),
+                             np.zeros(4), np.zeros(4), np.zeros(0), None, None)
+
+    cfg = EvalConfig(envs=["safeshare/Box-v0"], operators={"safeshare/Box-v0": ["a", "b"]}, filters=[None, "state"],
+                     episodes=3, workers=1)
+    results = [ep("a", None, 0, 0, 0), ep("a", None, 1, 7, 0), ep("a", None, 2, 3, 0),
+               ep("a", "state", 0, 0, 4), ep("a", "state", 1, 0, 1), ep("a", "state", 2, 0, 1),
+               ep("b", None, 0, 0, 0), ep("b", None, 1, 0, 0), ep("b", None, 2, 0, 0),
+               ep("b", "state", 0, 0, 1), ep("b", "state", 1, 0, 0), ep("b", "state", 2, 0, 3)]
+    ev = Evaluation(cfg, results, [], 0.0, "")
+    assert shown_episodes(ev, "safeshare/Box-v0") == {"a": 1, "b": 2}
