@@ -71,6 +71,8 @@ for _p in (str(ROOT), str(BENCHMARKS)):
     if _p not in sys.path:
         sys.path.insert(0, _p)
 
+from readme_freshness import stale_runs  # noqa: E402  (benchmarks/ is on sys.path now)
+
 #: the README this script maintains
 README = ROOT / "README.md"
 #: the saved outputs whose numbers the README shows (``--saved``)
@@ -617,15 +619,11 @@ def render_blocks(names: Sequence[str], args: argparse.Namespace) -> dict[str, l
         elif args.saved:
             data[kind] = source.load(source.saved)
         elif args.out is not None:
-            data[kind] = source.load(source.run(args, _out_for(Path(args.out), kind, len(kinds))))
+            data[kind] = source.load(source.run(args, Path(args.out) / kind if len(kinds) > 1 else Path(args.out)))
         else:
             with tempfile.TemporaryDirectory(prefix=f"readme_{kind}_") as tmp:
                 data[kind] = source.load(source.run(args, Path(tmp) / kind))
     return {b.name: b.render(envelope_rows() if b.source is None else data[b.source]) for b in blocks}
-
-
-def _out_for(out: Path, kind: str, n_kinds: int) -> Path:
-    return out / kind if n_kinds > 1 else out
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -679,12 +677,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"readme_tables: error: {exc}", file=sys.stderr)
         return 2
     if args.check:
-        diffs = [d for d in (block_diff(text, n, lines) for n, lines in rendered.items()) if d]
-        for d in diffs:
-            sys.stdout.write(d)
-        stale = [n for n, lines in rendered.items() if block_diff(text, n, lines)]
-        print(f"{'stale' if stale else 'up to date'}: "
-              + (", ".join(stale) if stale else ", ".join(rendered)), file=sys.stderr)
+        diffs = {n: d for n, lines in rendered.items() if (d := block_diff(text, n, lines))}
+        sys.stdout.write("".join(diffs.values()))
+        kinds = dict.fromkeys(BLOCKS[n].source for n in rendered if BLOCKS[n].source) if args.saved else {}
+        old = stale_runs((k, SOURCES[k].saved) for k in kinds)  # a saved run older than the code it describes
+        stale = [*diffs, *(f"\n  {s}" for s in old)]
+        print(f"{'stale' if stale else 'up to date'}: " + (", ".join(stale) if stale else ", ".join(rendered)),
+              file=sys.stderr)
         return 1 if stale else 0
     new = text
     for n, lines in rendered.items():

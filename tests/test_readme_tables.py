@@ -357,3 +357,20 @@ def test_omnisafe_200k_block_is_the_compact_table_of_its_saved_runs(tmp_path, ca
     assert lines[0].startswith("| arm | steps | EpRet (last epoch) |") and "algorithm" not in lines[0]
     assert all(ln.count("|") == 10 for ln in lines) and "±" not in "".join(lines)  # one seed: no spread
     _stale_check(tmp_path, capsys, "omnisafe-200k", lines[3], lines[3].replace(" 0.0 |", " 7.7 |", 1))
+
+
+def test_saved_runs_older_than_the_code_are_stale(tmp_path, monkeypatch):
+    """Issue 25 item 7: --saved --check names a saved run whose commit predates a change of the code."""
+    import readme_freshness as fresh
+
+    run = tmp_path / "report"
+    run.mkdir()
+    (run / "metrics.json").write_text(json.dumps({"settings": {"git_commit": "61ad75e723aab5b783c986eba30a05863788df1f"}}))
+    assert fresh.saved_commit(run) == "61ad75e723aab5b783c986eba30a05863788df1f"
+    assert fresh.saved_commit(tmp_path / "missing.json") is None
+    assert fresh.code_changes("0" * 40) is None  # git cannot tell: no claim
+    monkeypatch.setattr(fresh, "code_changes", lambda commit, *a, **k: ["evaluation/report.py"])
+    (note,) = fresh.stale_runs([("report", run)])
+    assert note.startswith("report: the saved run") and "from 61ad75e723" in note and "evaluation/report.py" in note
+    monkeypatch.setattr(fresh, "code_changes", lambda commit, *a, **k: [])
+    assert fresh.stale_runs([("report", run)]) == []
