@@ -50,6 +50,8 @@ __all__ = [
     "make_jobs",
     "run_job",
     "run_jobs",
+    "warm_up",
+    "WARMUP_OPERATOR",
     "evaluate",
 ]
 
@@ -205,6 +207,15 @@ def _canonical(spec: str) -> str:
     return f"{name.strip()}[{','.join(f'{k.strip()}={v.strip()}' for k, _, v in items)}]"
 
 
+def _spec_value(v: Any) -> str:
+    """A keyword's value as a spec writes it (read back by :func:`_literal`)."""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str) and _BARE.fullmatch(v) and v not in ("true", "false", "inf", "+inf", "-inf"):
+        return v
+    return repr(v)
+
+
 def split_filter_specs(spec: str | Sequence[str]) -> list[str]:
     """The specs of ``"none,state,state[eps=0.04,delta=0.01]"`` (commas inside brackets stay) or of a
     list of such strings (e.g. argparse's ``nargs="+"``), stripped."""
@@ -332,9 +343,27 @@ class EvalConfig:
             return {}
         return {**self.filter_kwargs.get((env_id, name), {}), **kwargs}
 
+    def label(self, env_id: str, spec: str | None) -> str | None:
+        """The label of ``spec`` on ``env_id`` in records, tables and figures: the spec with the
+        (env, name) ``filter_kwargs`` it does not set appended, so no setting hides behind a
+        name (Obstacle-v0's ``output`` is ``output[initial_error_bound=0.01]``); None unfiltered."""
+        if spec is None:
+            return None
+        name, kwargs = parse_filter_spec(spec)
+        hidden = {k: v for k, v in self.filter_kwargs.get((env_id, name), {}).items() if k not in kwargs}
+        if name is None or not hidden:
+            return spec
+        items = [*(_split_top(spec.partition("[")[2][:-1], "filter spec") if kwargs else []),
+                 *(f"{k}={_spec_value(v)}" for k, v in hidden.items())]
+        return f"{name}[{','.join(i.strip() for i in items)}]"
+
+    def labels(self, env_id: str) -> list[str]:
+        """:meth:`label` of every filter on ``env_id`` (``"none"`` unfiltered), in order."""
+        return [filter_label(self.label(env_id, f)) for f in self.filters]
+
     def record_keys(self) -> list[tuple[str, str, str]]:
         """(env, operator, filter label) of every reported record, in report order."""
-        return [(e, o, filter_label(f)) for e in self.envs for o in self.operators[e] for f in self.filters]
+        return [(e, o, lab) for e in self.envs for o in self.operators[e] for lab in self.labels(e)]
 
 
 @dataclass(frozen=True)
@@ -365,7 +394,7 @@ def make_jobs(config: EvalConfig) -> list[Job]:
                 kw = tuple(sorted(config.effective_filter_kwargs(env_id, f).items()))
                 ekw = tuple(sorted(config.env_kwargs.items()))
                 for k, s in enumerate(config.seeds):
-                    jobs.append(Job(len(jobs), env_id, op, f, kw, s, k, ekw))
+                    jobs.append(Job(len(jobs), env_id, op, config.label(env_id, f), kw, s, k, ekw))
     return jobs
 
 
@@ -386,11 +415,36 @@ def _env_and_operator(job: Job) -> tuple[gym.Env, Any]:
     return _CACHE[key]
 
 
+#: the operator of the warm-up episode: it drives into a wall, so the controller engages and every
+#: kernel of the filter is compiled (or loaded from numba's cache) before an episode is timed
+WARMUP_OPERATOR = "wall_pusher"
+# per process: the (env, filter, filter kwargs, env kwargs) already warmed up
+_WARM: set[tuple[Any, ...]] = set()
+
+
+def warm_up(env: gym.Env, seed: int) -> tuple[float, int]:
+    """One untimed :data:`WARMUP_OPERATOR` episode on ``env`` (seed ``seed``), before any timed one:
+    numba compiles a kernel (or loads it from its cache) at its first call, and a filter's
+    engaged path is first called when the controller first takes over, so without it the first
+    timed episode of a process would carry the compile time. Returns the seconds of its
+    ``env.step`` calls and its inner periods. The env is reset by the next episode; the
+    episode's results do not depend on it (``env.reset(seed)`` and ``operator.reset(seed)``)."""
+    op = agents.make_operator(WARMUP_OPERATOR, env, seed=seed)
+    ep = run_episode(env, op, seed, trace=True)
+    return ep.trace.compute_s, ep.steps * ep.n_inner
+
+
 def run_job(job: Job) -> EpisodeResult:
     """Run one episode (:func:`~.episodes.run_episode`: ``env.reset(seed)``, ``operator.reset(seed)``,
     then the operator's deterministic actions until the episode ends); record what
-    :class:`EpisodeResult` holds."""
+    :class:`EpisodeResult` holds. The first episode of an (env, filter) in a process comes after
+    :func:`warm_up`, whose time is recorded apart (``warmup_s``, ``warmup_inner_steps``)."""
     env, op = _env_and_operator(job)
+    warm_key = (job.env_id, job.safety_filter, job.filter_kwargs, job.env_kwargs)
+    warmup_s, warmup_inner = 0.0, 0
+    if warm_key not in _WARM:
+        warmup_s, warmup_inner = warm_up(env, job.seed)
+        _WARM.add(warm_key)
     ep = run_episode(env, op, job.seed, trace=True)
     tr = ep.trace
     base = env.unwrapped
@@ -416,6 +470,8 @@ def run_job(job: Job) -> EpisodeResult:
         u_s=np.array(tr.u_s).reshape(len(tr.u_s), -1),
         stick=float(base.input_scale),
         peak_speed=float(max((np.linalg.norm(v) for v in tr.velocities), default=0.0)),
+        warmup_s=warmup_s,
+        warmup_inner_steps=warmup_inner,
     )
 
 

@@ -61,10 +61,11 @@ def test_summary_table_is_printed_at_the_end(tiny_run: tuple[Path, subprocess.Co
     for filt, row in rows.items():
         recs = [x for x in doc["records"] if x["filter"] == filt]
         bad, viol = sum(x["episodes_violating"] for x in recs), sum(x["violating_inner_steps"] for x in recs)
-        assert row[2] == f"{bad}/4" and row[3] == f"{viol}/8000", row
-        assert row[-2] == "success"  # Box-v0 is a goal task
-    assert rows["state"][2] == "0/4" and rows["none"][2] == "4/4"
-    assert "\x1b" not in r.stdout and "|" not in lines[head]  # plain text, no markup
+        assert row[2] == f"{bad}/4" and row[4] == f"{viol}/8000", row
+        assert row[-3] == "success"  # Box-v0 is a goal task
+    # the 95% Wilson interval of the episodes violating (0 of 4: 0-49%, 4 of 4: 51-100%)
+    assert rows["state"][2:4] == ["0/4", "(0–49%)"] and rows["none"][2:4] == ["4/4", "(51–100%)"]
+    assert "\x1b" not in r.stdout and "|" not in lines[head] and set(lines[head + 1]) == {"-"}  # plain text
     assert lines[-1].startswith("wrote ")
 
 
@@ -77,6 +78,16 @@ def test_cli_writes_every_output(tiny: Path) -> None:
         assert f"]({fig})" in report
     assert "| wall_pusher | none |" in report and "Safety: under `state`, 0 of 4 episodes violated" in report
     assert "`path_deviation`:" in report  # the definitions
+    # issue 25 item 4: the report opens with the ranked trade-off and its figure, the cost table has intervals
+    head = report.index("## Which filter, at what cost?")
+    assert head < report.index("## What a filter costs the operator") < report.index("## safeshare/Box-v0")
+    opening = report[head:report.index("## What a filter costs the operator")]
+    assert "**Box-v0**: unfiltered, 4 of 4 episodes left P_a" in opening
+    assert "every filter kept all 4 episodes inside P_a. The one that costs the operator least is `" in opening
+    assert "1. `" in opening and "2. `" in opening and "![tradeoff](tradeoff.png)" in opening
+    assert (tiny / "tradeoff.png").stat().st_size > 1000
+    assert "| Box-v0 | state | 0/4 (0–49%) |" in report
+    assert "switches/min is about twice interventions/min" in report
     rows = list(csv.DictReader((tiny / "metrics.csv").open()))
     assert len(rows) == 6 and {r["filter"] for r in rows} == {"none", "state", "output"}
 
@@ -214,3 +225,47 @@ def test_robustness_sweep_cli(tmp_path):
     bad = subprocess.run([sys.executable, "evaluate.py", "--sweep", "u_max", "--values", "0"], cwd=ROOT,
                          capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "u_max values must be" in bad.stderr
+
+
+def test_warm_up_changes_no_metric(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Issue 25 item 2: the untimed warm-up episode before a process's first (env, filter) leaves
+    every metric as it was without it; only the timing fields differ."""
+    from evaluation import runner
+
+    def config() -> runner.EvalConfig:
+        return runner.EvalConfig(envs=["safeshare/Box-v0"], operators={"safeshare/Box-v0": ["goal_reacher"]},
+                                 filters=[None, "state"], episodes=2, seed=5, workers=1, progress=False)
+
+    monkeypatch.setattr(runner, "_WARM", set())
+    warm = runner.evaluate(config())
+    assert all(r.warmup_inner_steps > 0 for r in warm.results if r.episode == 0)
+    assert all(r.warmup_s == 0.0 for r in warm.results if r.episode == 1)
+    monkeypatch.setattr(runner, "_WARM", set())
+    monkeypatch.setattr(runner, "warm_up", lambda env, seed: (0.0, 0))
+    cold = runner.evaluate(config())
+    assert "compile_s" in TIMING_FIELDS and all(r["compile_s"] >= 0.0 for r in warm.records)
+    assert strip_timing(warm.records) == strip_timing(cold.records)
+
+
+def test_compile_time_is_the_warm_up_beyond_its_warm_cost() -> None:
+    """compile_s: the warm-up's env.step seconds minus its inner periods at the warm rate."""
+    from evaluation.metrics import aggregate
+
+    first = _episode([[0, 0], [1, 0]], [0], "state")
+    first.compute_s, first.warmup_s, first.warmup_inner_steps = 10 * 1e-5, 2.0, 1000  # 10 µs per inner step warm
+    second = _episode([[0, 0], [1, 0]], [0], "state")
+    second.episode, second.seed, second.compute_s = 1, 1, 10 * 1e-5
+    (rec,) = aggregate([first, second])
+    assert rec["compute_us_per_inner_step_mean"] == pytest.approx(10.0)
+    assert rec["compile_s"] == pytest.approx(2.0 - 1000 * 10e-6)
+
+
+def test_validator_is_strict_about_json_numbers() -> None:
+    """jsonschema with the number types of metrics.json: NaN is no number, 2.0 no integer; the path is named."""
+    from evaluation.schema import validate
+
+    schema = {"type": "object", "properties": {"n": {"type": "integer"}, "x": {"type": "number", "maximum": 1}}}
+    validate({"n": 2, "x": 0.5}, schema)
+    for doc, where in (({"n": 2.0}, "$.n"), ({"x": float("nan")}, "$.x"), ({"x": 1.5}, "$.x"), ({"n": True}, "$.n")):
+        with pytest.raises(SchemaError, match=where.replace("$", r"\$")):
+            validate(doc, schema)

@@ -63,6 +63,9 @@ def test_wilson_interval_stays_in_unit_interval_and_covers_the_rate():
     assert figures.wilson_interval(0, 2)[0] == 0.0 and figures.wilson_interval(2, 2)[1] == 1.0
     with pytest.raises(ValueError, match="successes"):
         figures.wilson_interval(3, 2)
+    with pytest.raises(ValueError, match="whole"):
+        figures.wilson_interval(1.5, 3)
+    assert figures.wilson_interval(3, 20, z=2.576)[1] > figures.wilson_interval(3, 20)[1]  # 99% is wider
 
 
 def test_choose_scale_takes_log_only_when_values_span_decades():
@@ -130,7 +133,8 @@ def test_paths_figure_marks_goal_walls_depth_and_keeps_the_legend_outside():
         goal = gym.make(BOX).unwrapped.reset(seed=0)[1]["goal"]
         stars = [ln for ln in ax.get_lines() if ln.get_marker() == "*"]
         assert len(stars) == 1 and np.allclose(np.ravel(stars[0].get_xydata()), goal)
-        assert any(ln.get_marker() == "o" and np.allclose(np.ravel(ln.get_xydata()), [1.5, 1.0]) for ln in ax.get_lines())
+        assert any(ln.get_marker() == "o" and len(ln.get_xydata()) == 1
+                   and np.allclose(np.ravel(ln.get_xydata()), [1.5, 1.0]) for ln in ax.get_lines())
         # how deep the violating path went, on the panel; the filtered one is clean
         title = ax.get_title(loc="left")
         assert "none: left $P_a$ by up to 0.83 (" + str(int(eps["op"]["none"].violations.sum())) in title
@@ -215,8 +219,11 @@ def test_metrics_figure_clips_rates_and_chooses_log_scales():
         assert compute.get_yscale() == "log" and lo < 20.0 and hi > 2000.0
         # non-negative metrics: no error bar below 0
         assert _error_bar_ends(_panel(fig, "intrusiveness")).min() >= 0.0
-        # zero bars are labelled, the legend is outside every panel, no panel of a metric the records lack
-        assert any(t.get_text() == "0" for t in _panel(fig, "violations").texts)
+        # zero bars carry the filter's marker on the axis, the legend is outside every panel, no panel of a
+        # metric the records lack
+        viol = _panel(fig, "violations")
+        zeros = [ln for ln in viol.lines if ln.get_marker() == figures.filter_marker("state")]
+        assert zeros and all(np.all(ln.get_ydata() == 0) for ln in zeros) and not viol.texts
         fig.canvas.draw()
         for ax in fig.axes:
             if ax.get_visible() and ax.axison:
@@ -259,7 +266,80 @@ def test_filter_colours_are_fixed_per_filter():
     assert figures.filter_color("state") == figures.FILTER_COLORS["state"]
     a = figures.filter_color("state[release=predictive]", ["none", "state", "state[release=predictive]", "x"])
     b = figures.filter_color("x", ["none", "state", "state[release=predictive]", "x"])
-    assert a != b and a not in figures.FILTER_COLORS.values()
+    assert a != b and b not in figures.FILTER_COLORS.values()
+
+
+DEFAULT_LABELS = ["none", "state", "state[release=predictive]", "state[release=dwell]", "output",
+                  "output[release=predictive]", "cbf", "projection"]
+
+
+def test_every_filter_has_its_own_colour_and_marker_in_every_figure():
+    """Issue 25 item 5: one fixed (colour, marker) per filter, distinct within a figure, the same whatever
+    the other labels of the figure are; other specs take free ones."""
+    extra = ["state[eps=0.04]", "state[eps=0.05]", "cbf[gamma=2]", "output[guard=false]"]
+    labels = DEFAULT_LABELS + extra
+    styles = [figures.filter_style(f, labels) for f in labels]
+    assert len({c for c, _ in styles}) == len(labels) and len({m for _, m in styles}) == len(labels)
+    for f in DEFAULT_LABELS:
+        assert figures.filter_style(f, labels) == figures.filter_style(f) == figures.filter_style(f, [f, "none"])
+    assert figures.filter_style("state[eps=0.04]") == figures.filter_style("state[eps=0.04]", ["none", "state"])
+
+
+def _crowded_records(ops: list[str]) -> list[dict]:
+    """The default figures' records: 8 filters, zero bars everywhere, values spanning decades from 0
+    (symlog axes, of both signs), tiny positive values (log axes)."""
+    recs = []
+    for i, op in enumerate(ops):
+        for j, f in enumerate(DEFAULT_LABELS):
+            rec = {r: v for r, v in _records()[0].items() if r not in ("operator", "filter")}
+            rec.update(operator=op, filter=f, episodes_violating=0, failure_rate=0.0,
+                       violating_inner_steps_per_episode_mean=0.0, violating_inner_steps_per_episode_std=0.0,
+                       intrusiveness_mean=[0.0, 1e-4, 10.0][(i + j) % 3], intrusiveness_std=0.0,
+                       path_deviation_mean=[0.0, 1e-6, 0.1][(i + j) % 3], path_deviation_std=0.0,
+                       return_mean=[-0.1, 0.0, -300.0][(i + j) % 3], return_std=0.0,
+                       mean_intervention_length_mean=[1e-3, 0.3, 10.0][(i + j) % 3], mean_intervention_length_std=0.0)
+            recs.append(rec)
+    return recs
+
+
+REACH_OPERATORS = ["goal_reacher", "reckless_reacher", "noisy", "sb3_ppo_reach", "sb3_ppo_reach_state",
+                   "sb3_sac_reach", "sb3_sac_reach_state"]
+
+
+def _tick_labels(ax) -> list:
+    return [t for t in ax.get_xticklabels() + ax.get_yticklabels() if t.get_visible() and t.get_text()]
+
+
+@pytest.mark.parametrize("ops", [REACH_OPERATORS, ["circle_tracker", "random_joystick", "wall_pusher"]])
+def test_no_tick_label_overlaps_another_in_a_crowded_metrics_figure(ops: list[str]):
+    """Issue 25 item 5: with Reach-v0's 7 operators (or Obstacle-v0's 3) and 8 filters, on linear, log and
+    symlog axes, no two tick labels of a panel overlap (text extents after drawing), and no "0" texts
+    pile up on zero bars."""
+    fig = figures.metrics_figure(_crowded_records(ops), BOX, ops, DEFAULT_LABELS, episodes=20)
+    try:
+        assert {"symlog", "log"} <= {ax.get_yscale() for ax in fig.axes}
+        fig.canvas.draw()
+        for ax in fig.axes:
+            if not ax.axison:
+                continue
+            boxes = [_bbox(t, fig) for t in _tick_labels(ax)]
+            assert boxes, ax.get_title()
+            for i, a in enumerate(boxes):
+                for b in boxes[i + 1:]:
+                    assert not _overlaps(a, b), (ax.get_title(), a, b)
+            assert not [t for t in ax.texts if t.get_text() == "0"]
+    finally:
+        plt.close(fig)
+
+
+def test_authority_figure_leaves_out_the_runs_without_a_controller_interval():
+    rows = [("a / state (ep. 3)", "state", 10.0, 0.005, [(1.0, 2.0)])]
+    fig = figures.authority_figure(rows, ["none", "state", "cbf"], "authority", idle=["a (cbf)", "b (every filter)"])
+    try:
+        assert len(fig.axes[0].get_yticklabels()) == 1
+        assert "not shown, the operator in authority throughout: a (cbf); b (every filter)" in fig.axes[0].get_title(loc="left")
+    finally:
+        plt.close(fig)
 
 
 def test_save_figure_writes_png_and_pdf_and_closes(tmp_path):
@@ -294,6 +374,8 @@ def test_paper_paths_figure_notes_the_h_loop_depth_below_a_legend_outside():
         fig.canvas.draw()
         leg = _bbox(fig.legends[0], fig)
         assert leg.y1 <= _bbox(ax, fig).y0  # below the axes
+        for text in [ax.xaxis.label, *ax.get_xticklabels()]:  # issue 25 item 5: not over the axis label
+            assert not _overlaps(leg, _bbox(text, fig)), text.get_text()
         styles = {ln.get_label(): ln.get_linestyle() for ln in fig.legends[0].get_lines()}
         assert styles["h-loop, state feedback (unfiltered)"] == "-." and styles["s-loop, state feedback"] == ":"
     finally:
