@@ -234,31 +234,24 @@ examples:
 
 def _campaign(ns: argparse.Namespace, parser: argparse.ArgumentParser, argv: list[str]) -> int:
     """Run the safety campaign the options describe, write its report, print the summary."""
-    import json
     from pathlib import Path
 
     from evaluation.campaign import CampaignConfig, run_safety_campaign
     from evaluation.campaign_report import summary_table, write_campaign_report
 
+    from safeshare_env.filters.spec import merge_filter_kwargs, parse_filter_kwargs_json, parse_filter_spec
+
     try:
-        fk = json.loads(ns.camp_filter_kwargs) if ns.camp_filter_kwargs else None
-    except json.JSONDecodeError as exc:
-        parser.error(f"--filter-kwargs must be a JSON object: {exc}")
-    if fk is not None and not isinstance(fk, dict):
-        parser.error(f"--filter-kwargs must be a JSON object, got {ns.camp_filter_kwargs!r}")
+        fk = parse_filter_kwargs_json(ns.camp_filter_kwargs)
+    except ValueError as exc:
+        parser.error(str(exc))
     workers = _check_backend_args(ns.camp_backend, ns.camp_workers, ns.camp_address, parser)
     if ns.camp_robust:
         return _robust_campaign(ns, parser, workers)
     try:
-        from evaluation.runner import parse_filter_spec
-
-        name, spec_kw = parse_filter_spec(ns.camp_filter)  # NAME or NAME[key=value,...]
-        if name is None:
+        if parse_filter_spec(ns.camp_filter)[0] is None:  # NAME or NAME[key=value,...]
             raise ValueError("--filter needs a safety filter (the campaign runs the unfiltered arm itself)")
-        both = sorted(set(spec_kw) & set(fk or {}))
-        if both:
-            raise ValueError(f"--filter {ns.camp_filter!r} and --filter-kwargs both set {both}")
-        fk = {**spec_kw, **(fk or {})} or None
+        name, fk = merge_filter_kwargs(ns.camp_filter, fk)  # the spec's keywords and the JSON's
         config = CampaignConfig(
             episodes=ns.camp_episodes, seed=ns.camp_seed, safety_filter=name, filter_kwargs=fk,
             episodes_per_case=ns.camp_per_case, workers=workers, box_fraction=ns.camp_box,

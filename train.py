@@ -2,8 +2,10 @@
 
     python train.py --env safeshare/Box-v0 --algo ppo --filter state --timesteps 100000 --seed 0 --out runs/ppo_state
 
-``--filter`` takes ``none`` or any registered filter (``state``, ``output``, ``cbf``,
-``projection``). Writes to ``--out``:
+``--filter`` takes ``none``, any registered filter (``state``, ``output``, ``cbf``,
+``projection``) or a spec with keyword arguments, ``--filter "state[release=predictive]"``, as
+``evaluate.py`` does; ``--filter-kwargs '{"eps": 0.05}'`` adds keywords as a JSON object.
+Writes to ``--out``:
 
 - ``model.zip``: the final model (loads back with ``agents.load_operator``/``resolve_operator``);
 - ``config.json``: every setting, the algorithm's hyperparameters, package versions, the seed,

@@ -13,9 +13,7 @@ from timing).
 
 from __future__ import annotations
 
-import ast
 import os
-import re
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -26,7 +24,7 @@ import numpy as np
 import agents
 import safeshare_env  # noqa: F401  (registers the ids)
 
-from safeshare_env.filters import FILTERS
+from safeshare_env.filters.spec import canonical_spec, parse_filter_spec, split_top
 from .backend import Progress, check_backend, dispatch
 from .episodes import run_episode
 from .metrics import EpisodeResult, aggregate, filter_label
@@ -102,109 +100,6 @@ def resolve_env_id(name: str) -> str:
     raise ValueError(f"unknown env {name!r}; expected one of {allowed}")
 
 
-_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
-_BARE = re.compile(r"[A-Za-z_][A-Za-z0-9_.\-]*")
-_CLOSE = {"[": "]", "(": ")", "{": "}"}
-
-
-def _split_top(text: str, what: str) -> list[str]:
-    """``text`` split at the commas outside brackets and quotes.
-
-    Raises:
-        ValueError: unbalanced brackets or quotes (the message starts with ``what``).
-    """
-    parts, opened, quote, cur = [], [], None, []
-    for ch in text:
-        if quote:
-            quote = None if ch == quote else quote
-        elif ch in "'\"":
-            quote = ch
-        elif ch in _CLOSE:
-            opened.append(ch)
-        elif ch in "])}":
-            if not opened or _CLOSE[opened.pop()] != ch:
-                raise ValueError(f"{what}: unbalanced {ch!r} in {text!r}")
-        elif ch == "," and not opened:
-            parts.append("".join(cur))
-            cur = []
-            continue
-        cur.append(ch)
-    if quote or opened:
-        raise ValueError(f"{what}: unclosed {quote or opened[-1]!r} in {text!r}")
-    parts.append("".join(cur))
-    return parts
-
-
-def _literal(text: str, spec: str) -> Any:
-    """A keyword's value: a Python literal (``0.04``, ``2``, ``'a b'``, ``True``, ``(1, 2)``),
-    ``true``/``false``, ``inf``, or a bare word read as a string (``predictive``)."""
-    try:
-        return ast.literal_eval(text)
-    except (ValueError, SyntaxError, TypeError, MemoryError, RecursionError):
-        pass
-    if text in ("true", "false"):
-        return text == "true"
-    if text in ("inf", "+inf", "-inf"):
-        return float(text)
-    if _BARE.fullmatch(text):
-        return text
-    raise ValueError(f"filter spec {spec!r}: value {text!r} is not a number, string, bool or literal")
-
-
-def parse_filter_spec(spec: str) -> tuple[str | None, dict[str, Any]]:
-    """``(name, kwargs)`` of a filter spec: ``"none"`` (unfiltered), a registered name
-    (``"state"``), or a name with keyword arguments, ``"state[eps=0.04,delta=0.01]"`` or
-    ``"state[release=predictive]"``.
-
-    Values are Python literals (numbers, quoted strings, ``True``/``False``, tuples), ``true`` /
-    ``false``, ``inf``, or bare words read as strings. The kwargs go to the filter over the run's
-    ``filter_kwargs`` for that (env, name) (:meth:`EvalConfig.effective_filter_kwargs`).
-
-    Raises:
-        TypeError: ``spec`` is not a string.
-        ValueError: bad syntax (the message says what), keyword arguments on ``none``, or an
-            unknown filter (the message lists the registered ones).
-    """
-    if not isinstance(spec, str):
-        raise TypeError(f"a filter spec must be a string, got {type(spec).__name__}")
-    text = spec.strip()
-    allowed = ["none", *sorted(FILTERS)]
-    name, sep, rest = text.partition("[")
-    name = name.strip()
-    if not _NAME.fullmatch(name):
-        raise ValueError(f"filter spec {spec!r}: expected NAME or NAME[key=value,...] with NAME among {allowed}")
-    if name not in allowed:
-        raise ValueError(f"unknown filter(s) {[name]}; expected names among {allowed} (spec {spec!r})")
-    if not sep:
-        return (None if name == "none" else name), {}
-    if not rest.endswith("]"):
-        raise ValueError(f"filter spec {spec!r}: expected NAME[key=value,...] ending with ']'")
-    body = rest[:-1]
-    if name == "none":
-        raise ValueError(f"filter spec {spec!r}: 'none' (unfiltered) takes no keyword arguments")
-    if not body.strip():
-        raise ValueError(f"filter spec {spec!r}: empty keyword list (write {name!r} for the defaults)")
-    kwargs: dict[str, Any] = {}
-    for item in _split_top(body, f"filter spec {spec!r}"):
-        key, eq, value = item.partition("=")
-        key, value = key.strip(), value.strip()
-        if not eq or not _NAME.fullmatch(key) or not value:
-            raise ValueError(f"filter spec {spec!r}: expected key=value, got {item.strip()!r}")
-        if key in kwargs:
-            raise ValueError(f"filter spec {spec!r}: keyword {key!r} given twice")
-        kwargs[key] = _literal(value, spec)
-    return name, kwargs
-
-
-def _canonical(spec: str) -> str:
-    """The label of a spec: without blanks around the name, the keys and the values."""
-    name, sep, rest = spec.strip().partition("[")
-    if not sep:
-        return name.strip()
-    items = [i.partition("=") for i in _split_top(rest[:-1], "filter spec")]
-    return f"{name.strip()}[{','.join(f'{k.strip()}={v.strip()}' for k, _, v in items)}]"
-
-
 def split_filter_specs(spec: str | Sequence[str]) -> list[str]:
     """The specs of ``"none,state,state[eps=0.04,delta=0.01]"`` (commas inside brackets stay) or of a
     list of such strings (e.g. argparse's ``nargs="+"``), stripped."""
@@ -213,7 +108,7 @@ def split_filter_specs(spec: str | Sequence[str]) -> list[str]:
     for item in items:
         if not isinstance(item, str):
             raise TypeError(f"filters must be strings, got {type(item).__name__} {item!r}")
-        out += [s.strip() for s in _split_top(item, "--filters")]
+        out += [s.strip() for s in split_top(item, "--filters")]
     return out
 
 
@@ -232,7 +127,7 @@ def parse_filters(spec: str | Sequence[str]) -> list[str | None]:
     labels: list[str | None] = []
     for s in names:
         name, _ = parse_filter_spec(s)
-        labels.append(None if name is None else _canonical(s))
+        labels.append(None if name is None else canonical_spec(s))
     if len(set(labels)) != len(labels):
         raise ValueError(f"--filters repeats a name: {spec!r}")
     return labels

@@ -207,7 +207,46 @@ def test_filter_choices_are_the_registry():
     assert filter_choices() == ("none", *sorted(FILTERS))
     assert {"state", "output", "cbf", "projection"} <= set(filter_choices())
     action = next(a for a in build_parser()._actions if a.dest == "filter")
-    assert tuple(action.choices) == filter_choices()
+    assert action.choices is None  # a spec NAME[key=value,...] is not a choice: validated by the config
+    assert all(name in action.help for name in filter_choices()) and "NAME[key=value,...]" in action.help
+
+
+def test_filter_spec_and_filter_kwargs_reach_the_filter(tmp_path):
+    """--filter "state[release=predictive]" and --filter-kwargs, as evaluate.py takes them: the envs
+    trained on are built with them (config.json records the name and the merged kwargs)."""
+    from safeshare_env.training import TrainConfig
+    from safeshare_env.training.run import make_env
+
+    cfg = TrainConfig(filter="state[release=predictive]", filter_kwargs='{"eps": 0.05}')
+    cfg.validate()
+    assert cfg.filter_spec() == ("state", {"release": "predictive", "eps": 0.05}) and cfg.filter_name == "state"
+    assert TrainConfig().filter_spec() == (None, None) and TrainConfig().filter_name == "none"
+    for batched in (False, True):
+        venv = make_env(TrainConfig.from_settings(cfg, batched=batched, n_envs=2))
+        law = venv.venv.venv.law if batched else venv.envs[0].get_wrapper_attr("law")
+        assert law.release == "predictive" and float(law.eps) == 0.05
+        venv.close()
+    summary = train(cfg, timesteps=128, n_steps=64, checkpoint_freq=128, out=str(tmp_path), progress_bar=False)
+    doc = json.loads((tmp_path / "config.json").read_text())
+    assert doc["settings"]["filter"] == "state[release=predictive]" and doc["filter_name"] == "state"
+    assert doc["filter_kwargs"] == {"release": "predictive", "eps": 0.05}
+    assert doc["monitor_info_keywords"][-1] == "total_interventions" and summary["trained_timesteps"] == 128
+
+
+@pytest.mark.parametrize("args, expected", [
+    (["--filter", "state[release=bogus]"], "--filter 'state[release=bogus]'"),
+    (["--filter", "state[nope=1]"], "nope"),
+    (["--filter", "state[eps=0.04", ], "ending with ']'"),
+    (["--filter", "none", "--filter-kwargs", '{"eps": 0.04}'], "unfiltered"),
+    (["--filter", "state[eps=0.04]", "--filter-kwargs", '{"eps": 0.05}'], "both set ['eps']"),
+    (["--filter-kwargs", "[1, 2]", "--filter", "state"], "--filter-kwargs must be a JSON object"),
+    (["--filter-kwargs", "{eps: 1}", "--filter", "state"], "--filter-kwargs must be a JSON object"),
+])
+def test_bad_filter_specs_are_refused_once_by_name(tmp_path, args, expected):
+    res = _train(tmp_path / "x", *args, "--timesteps", "10")
+    assert res.returncode == 2 and expected in res.stderr, res.stderr
+    assert res.stderr.count("error:") == 1 and "Traceback" not in res.stderr
+    assert not (tmp_path / "x").exists()
 
 
 def test_a_filter_registered_later_is_accepted(monkeypatch):
@@ -243,7 +282,7 @@ def test_unknown_filter_is_refused_with_the_registered_names(tmp_path):
     assert res.returncode == 2 and "bogus" in res.stderr
     assert all(name in res.stderr for name in filter_choices())
     assert not (tmp_path / "x").exists()
-    with pytest.raises(ValueError, match=r"filter must be one of \['none', 'cbf'"):
+    with pytest.raises(ValueError, match=r"unknown filter.*expected names among \['none', 'cbf'"):
         train(filter="bogus", out=str(tmp_path / "y"))
     with pytest.raises(TypeError, match="unknown training setting.*'filters'.*expected some of"):
         train(filters="cbf", out=str(tmp_path / "y"))

@@ -36,8 +36,10 @@ class TrainConfig:
     """Gymnasium id of the environment (``safeshare/...``)."""
     algo: str = field(default="ppo", metadata={"choices": lambda: ALGOS})
     """SB3 algorithm: ppo (on-policy), sac or td3 (off-policy)."""
-    filter: str = field(default="none", metadata={"choices": filter_choices})
-    """Safety filter between the agent and the plant: none, or a registered filter name."""
+    filter: str = "none"
+    """Safety filter between the agent and the plant: none, a registered filter name, or a spec NAME[key=value,...] such as state[release=predictive] (as evaluate.py takes them)."""
+    filter_kwargs: str = ""
+    """The filter's keyword arguments as a JSON object, e.g. '{"release": "predictive"}' (added to the spec's own; a keyword given in both is an error)."""
     timesteps: int = 100_000
     """Environment steps to train (with --resume: steps to train in addition to the checkpoint's)."""
     seed: int = 0
@@ -98,10 +100,34 @@ class TrainConfig:
         if not (math.isfinite(self.learning_rate) and self.learning_rate > 0):
             raise ValueError(f"--learning-rate must be finite and > 0, got {self.learning_rate}")
         net_arch_layers(self.net_arch)
+        self.filter_spec()
         if not self.env:
             raise ValueError("--env must be a non-empty Gymnasium id")
         if not self.out:
             raise ValueError("--out must be a non-empty directory path")
+
+    @property
+    def filter_name(self) -> str:
+        """The registered name of ``--filter`` (``"none"`` unfiltered), without the spec's keywords."""
+        name, _ = self.filter_spec()
+        return "none" if name is None else name
+
+    def filter_spec(self) -> tuple[str | None, dict[str, Any] | None]:
+        """``(name, kwargs)`` of the filter: ``--filter``'s spec with ``--filter-kwargs`` added
+        (``(None, None)`` unfiltered), as ``gym.make(env, safety_filter=name, filter_kwargs=kwargs)``
+        takes them.
+
+        Raises:
+            ValueError: a bad spec or JSON, an unknown filter (the message lists the registered
+                ones and the spec syntax), kwargs for ``none``, or a keyword set in both.
+        """
+        from ..filters.spec import merge_filter_kwargs, parse_filter_kwargs_json
+
+        kwargs = parse_filter_kwargs_json(self.filter_kwargs)  # its errors name --filter-kwargs
+        try:
+            return merge_filter_kwargs(self.filter, kwargs)
+        except ValueError as exc:
+            raise ValueError(f"--filter {self.filter!r}: {exc}") from None
 
     @classmethod
     def from_settings(cls, base: TrainConfig | None = None, **settings: Any) -> TrainConfig:
@@ -165,8 +191,9 @@ def _field_docs(cls: type) -> dict[str, str]:
 def build_parser(prog: str = "train.py") -> argparse.ArgumentParser:
     """argparse parser with one option per :class:`TrainConfig` field (help = the field's docstring).
 
-    The ``--algo`` and ``--filter`` choices are the algorithms and the registered filters
-    (:func:`filter_choices`) at the time of the call.
+    The ``--algo`` choices are the algorithms; ``--filter``'s help lists the registered filters
+    (:func:`filter_choices`) at the time of the call (a spec ``NAME[key=value,...]`` is checked
+    when the config is validated).
     """
     parser = argparse.ArgumentParser(
         prog=prog,
@@ -180,6 +207,8 @@ def build_parser(prog: str = "train.py") -> argparse.ArgumentParser:
         flag = "--" + f.name.replace("_", "-")
         helptext = docs.get(f.name, "").replace("``", "")  # plain text in --help, not RST
         choices = _choices(f)
+        if f.name == "filter":
+            helptext += f" Registered: {', '.join(filter_choices())}."
         if str(f.type) == "bool":
             parser.add_argument(flag, dest=f.name, action=argparse.BooleanOptionalAction, default=f.default,
                                 help=helptext)

@@ -53,19 +53,26 @@ def check_env_and_filter(cfg: TrainConfig) -> None:
     """Make (and close) one env of ``cfg.env`` behind ``cfg.filter``: fail early, before torch is imported.
 
     Raises:
-        ValueError: an unknown env id or filter (the message lists the registered ones), or an
-            env the filter refuses (e.g. outside its envelope).
+        ValueError: an unknown env id or filter (the message lists the registered ones), a bad
+            spec or ``--filter-kwargs``, or an env the filter refuses (an unknown keyword, a value
+            out of range, an env outside its envelope); the message names the filter once.
     """
     import gymnasium as gym
-
-    from .config import filter_choices
 
     if cfg.env not in gym.registry:
         raise ValueError(f"--env {cfg.env!r} is not a registered Gymnasium id; safeshare ids: "
                          f"{sorted(k for k in gym.registry if k.startswith('safeshare/'))}")
-    if cfg.filter not in filter_choices():
-        raise ValueError(f"--filter must be one of {list(filter_choices())}, got {cfg.filter!r}")
-    gym.make(cfg.env, safety_filter=None if cfg.filter == "none" else cfg.filter).close()
+    name, kwargs = cfg.filter_spec()
+    try:
+        gym.make(cfg.env, safety_filter=name, filter_kwargs=kwargs).close()
+    except (TypeError, ValueError) as exc:
+        if name is None:
+            raise
+        # the filter's own message, not gym.make's copy of it ("... was raised from the environment
+        # creator for ID with kwargs (...)", which repeats the kwargs)
+        cause = exc.__cause__ if isinstance(exc.__cause__, (TypeError, ValueError)) else exc
+        raise ValueError(f"--filter {cfg.filter!r} on {cfg.env}"
+                         + (f" (filter_kwargs {kwargs})" if kwargs else "") + f": {cause}") from None
 
 
 def make_env(cfg: TrainConfig, n_envs: int | None = None, seed: int | None = None) -> Any:
@@ -83,7 +90,7 @@ def make_env(cfg: TrainConfig, n_envs: int | None = None, seed: int | None = Non
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     check_env_and_filter(cfg)
-    safety_filter = None if cfg.filter == "none" else cfg.filter
+    safety_filter, filter_kwargs = cfg.filter_spec()
     env_id = cfg.env
     if cfg.batched:
         from stable_baselines3.common.vec_env import VecMonitor
@@ -95,8 +102,9 @@ def make_env(cfg: TrainConfig, n_envs: int | None = None, seed: int | None = Non
             cfg.n_envs if n_envs is None else n_envs,
             seed=cfg.seed if seed is None else seed,
             safety_filter=safety_filter,
+            filter_kwargs=filter_kwargs,
         )
-        return VecMonitor(venv, info_keywords=monitor_keywords(cfg.filter))
+        return VecMonitor(venv, info_keywords=monitor_keywords(cfg.filter_name))
 
     def _make(**kwargs: Any) -> gym.Env:
         # a callable, not the id: make_vec_env would add render_mode="rgb_array", which the
@@ -107,8 +115,8 @@ def make_env(cfg: TrainConfig, n_envs: int | None = None, seed: int | None = Non
         _make,
         n_envs=cfg.n_envs if n_envs is None else n_envs,
         seed=cfg.seed if seed is None else seed,
-        env_kwargs={"safety_filter": safety_filter},
-        monitor_kwargs={"info_keywords": monitor_keywords(cfg.filter)},
+        env_kwargs={"safety_filter": safety_filter, "filter_kwargs": filter_kwargs},
+        monitor_kwargs={"info_keywords": monitor_keywords(cfg.filter_name)},
         vec_env_cls=DummyVecEnv,
     )
 
@@ -307,7 +315,7 @@ def train(config: TrainConfig | None = None, /, **settings: Any) -> dict[str, An
     curves = plot_training_curves(
         metrics_csv, out / "training_curves.png",
         title=f"{cls.__name__} on {cfg.env}, filter: {cfg.filter}, seed {cfg.seed}",
-        filtered=cfg.filter != "none",
+        filtered=cfg.filter_name != "none",
     )
     episodes, final_return, final_cost, final_iv = _final_means(metrics_csv, FINAL_EPISODES)
     cfg_path = out / "config.json"
@@ -335,7 +343,9 @@ def train(config: TrainConfig | None = None, /, **settings: Any) -> dict[str, An
         "settings": dataclasses.asdict(cfg),
         "algo_class": cls.__name__,
         "algo_kwargs": kwargs,
-        "monitor_info_keywords": list(monitor_keywords(cfg.filter)),
+        "filter_name": cfg.filter_name,
+        "filter_kwargs": cfg.filter_spec()[1] or {},
+        "monitor_info_keywords": list(monitor_keywords(cfg.filter_name)),
         "logger_formats": formats,
         "progress_bar": progress,
         "resumed_from": None if resume_from is None else str(resume_from[0]),
