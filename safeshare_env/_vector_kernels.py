@@ -104,7 +104,7 @@ def finish(X, IO, live, limit, K, u_max_none, terminate_on_violation, max_steps,
         diverged[i] = div
         term = div or (terminate_on_violation and vi > 0)
         terminated[i] = term
-        truncated[i] = (max_steps > 0 and elapsed[i] >= max_steps) and not term
+        truncated[i] = max_steps > 0 and elapsed[i] >= max_steps  # as TimeLimit: also when it terminates
         for c in range(n2):
             obs[i, c] = X[i, c]
     return n_div

@@ -3,9 +3,13 @@
 ``gym.make_vec("safeshare/Box-v0", num_envs=N, vectorization_mode="vector_entry_point",
 safety_filter="state")`` returns :class:`SafeShareVectorEnv`. Every sub-env has the plant, the set
 and the task of the single env; the filter is the same law object with ``num_envs = N`` (the
-same array functions, no second copy of the math). Gymnasium's conventions: next-step
-autoreset by default (``autoreset_mode="same_step"`` for SB3, see :func:`make_sb3_vec_env`),
-per-env ``info`` arrays with their ``_key`` masks, seeds ``seed + i``. With the same seeds, the
+same array functions, no second copy of the math). Gymnasium's conventions, as its
+``SyncVectorEnv`` has them: ``autoreset_mode`` a :class:`gymnasium.vector.AutoresetMode` or its
+string, next-step autoreset by default; same-step autoreset (what SB3 needs, see
+:func:`make_sb3_vec_env`) with the finished episodes' last observation and info in
+``info["final_obs"]`` and ``info["final_info"]`` and the new episodes' reset info at the top
+level; ``DISABLED``, where the caller resets ended envs with ``reset(options={"reset_mask": m})``;
+per-env ``info`` arrays with their ``_key`` masks; seeds ``seed + i``. With the same seeds, the
 vector env equals N single envs step for step: discrete outcomes exactly, continuous values up
 to floating-point rounding (BLAS products round differently for different batch sizes).
 
@@ -32,7 +36,7 @@ from .env import SafeShareEnv, step_info
 from .python_step import python_law_periods
 from .filters.base import make_filter
 
-__all__ = ["SafeShareVectorEnv", "make_sb3_vec_env"]
+__all__ = ["SafeShareVectorEnv", "autoreset_mode_of", "make_sb3_vec_env"]
 
 # numpy's SeedSequence constants (numpy/random/bit_generator.pyx): its pool of 4 words, mixed
 _INIT_A, _MULT_A, _INIT_B, _MULT_B = 0x43B0D7E5, 0x931E8875, 0x8B51F9DD, 0x58F38DED
@@ -123,7 +127,9 @@ class SafeShareVectorEnv(VectorEnv):
         make_single: factory of the single env (unfiltered), called once as a template.
         safety_filter, filter_kwargs: the filter, built with ``num_envs = N``.
         max_episode_steps: truncation (from the registration).
-        autoreset_mode: ``"next_step"`` (Gymnasium's default) or ``"same_step"``.
+        autoreset_mode: a :class:`gymnasium.vector.AutoresetMode` (``NEXT_STEP``, Gymnasium's
+            default, ``SAME_STEP`` or ``DISABLED``), its value (``"NextStep"``, as ``SyncVectorEnv``
+            takes it) or its snake-case name (``"next_step"``, ``"same_step"``, ``"disabled"``).
         **env_kwargs: the single env's arguments.
     """
 
@@ -134,14 +140,12 @@ class SafeShareVectorEnv(VectorEnv):
         safety_filter: str | None = None,
         filter_kwargs: dict[str, Any] | None = None,
         max_episode_steps: int | None = None,
-        autoreset_mode: str = "next_step",
+        autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP,
         **env_kwargs: Any,
     ) -> None:
         if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise ValueError(f"num_envs must be an int >= 1, got {num_envs!r}")
-        modes = {"next_step": AutoresetMode.NEXT_STEP, "same_step": AutoresetMode.SAME_STEP}
-        if autoreset_mode not in modes:
-            raise ValueError(f"autoreset_mode must be one of {sorted(modes)}, got {autoreset_mode!r}")
+        mode = autoreset_mode_of(autoreset_mode)
         self.env = make_single(**env_kwargs)
         if not isinstance(self.env, SafeShareEnv):
             raise TypeError(f"make_single must return a SafeShareEnv, got {type(self.env).__name__}")
@@ -152,7 +156,8 @@ class SafeShareVectorEnv(VectorEnv):
                 f"(got measurement_noise={e.measurement_noise}, disturbance={e.disturbance})"
             )
         self.num_envs = int(num_envs)
-        self.metadata = {"autoreset_mode": modes[autoreset_mode], "render_modes": []}
+        self.autoreset_mode = mode
+        self.metadata = {"autoreset_mode": mode, "render_modes": []}
         self.render_mode = None
         self.single_observation_space = e.observation_space
         self.single_action_space = e.action_space
@@ -209,6 +214,17 @@ class SafeShareVectorEnv(VectorEnv):
     def reset(
         self, *, seed: int | list[int] | None = None, options: dict[str, Any] | None = None
     ) -> tuple[NDArray, dict[str, Any]]:
+        """Start new episodes in every env, or with ``options={"reset_mask": m}`` (a bool array of
+        N, as Gymnasium's vector envs take it) in the envs ``m`` marks only (the others go on).
+
+        Seeds as ``SyncVectorEnv``: an int gives env ``i`` the seed ``seed + i``, a list one seed
+        per env (with a mask, only the masked envs' seeds are used). The info is the single env's
+        reset info (``constraint_margin`` and the task's keys), batched, with its ``_key`` masks.
+
+        Raises:
+            TypeError: a bad ``seed``, or a ``reset_mask`` not a numpy bool array.
+            ValueError: a seed list or mask of the wrong length, or a mask with no True entry.
+        """
         N = self.num_envs
         seeds = None
         if seed is not None:
@@ -222,13 +238,36 @@ class SafeShareVectorEnv(VectorEnv):
                 raise TypeError(f"seed must be an int, a list of {N} ints (or None) or None, got {seed!r}")
             if len(seeds) != N:
                 raise ValueError(f"seed must be an int or a list of {N} ints, got a list of {len(seeds)}")
+        opts = None if options is None else dict(options)
+        mask = _reset_mask(opts.pop("reset_mask"), N) if opts and "reset_mask" in opts else None
+        idx = np.arange(N) if mask is None else np.flatnonzero(mask)
         # Gymnasium's own generator from the first seed (VectorEnv.reset takes an int only)
-        super().reset(seed=None if seeds is None else seeds[0])
+        super().reset(seed=None if seeds is None else seeds[int(idx[0])])
         if seeds is not None:
-            self._rngs = _generators(seeds)
-        self._reset_envs(np.arange(N), options)
-        self._autoreset[:] = False
-        return self._obs(), {}
+            fresh = _generators([seeds[i] for i in idx.tolist()])
+            for i, rng in zip(idx.tolist(), fresh):
+                self._rngs[i] = rng
+        self._reset_envs(idx, opts)
+        self._autoreset[idx] = False
+        info = self._reset_info(idx)
+        if mask is None:
+            info.update(self._masks(info))
+        else:  # the envs not reset have no reset info
+            full = {}
+            for k, v in info.items():
+                full[k] = np.zeros((N, *v.shape[1:]), dtype=v.dtype)
+                full[k][idx] = v
+                full[f"_{k}"] = mask.copy()
+            info = full
+        return self._obs(), info
+
+    def _reset_info(self, idx: NDArray) -> dict[str, NDArray]:
+        """The single env's reset info of the envs ``idx`` (just reset), batched: the margin at the
+        start and the task's keys (``SafeShareEnv.reset``)."""
+        p, v = self.state[idx, : self.n], self.state[idx, self.n :]
+        info = {"constraint_margin": np.asarray(self.env.set.margin(p), dtype=np.float64)}
+        info.update(self.env.task.info_batch(self.t[idx], p, v, self.goals[idx]))
+        return info
 
     # -- stepping ---------------------------------------------------------------------------
     def _measure(self, state: NDArray) -> NDArray:
@@ -247,6 +286,12 @@ class SafeShareVectorEnv(VectorEnv):
         return self.env.task.reference_batch(t)
 
     def step(self, actions: NDArray) -> tuple[NDArray, NDArray, NDArray, NDArray, dict[str, Any]]:
+        if self.autoreset_mode is AutoresetMode.DISABLED and self._autoreset.any():
+            ended = np.flatnonzero(self._autoreset).tolist()
+            raise ValueError(
+                f"env(s) {ended} ended their episode and autoreset_mode is DISABLED: reset them first with "
+                f"reset(options={{'reset_mask': mask}}) (mask a bool array of {self.num_envs}, True for them)"
+            )
         if self._kernel is not None:
             return self._step_compiled(actions)
         return self._step_numpy(actions)
@@ -330,23 +375,26 @@ class SafeShareVectorEnv(VectorEnv):
         self, obs: NDArray, reward: NDArray, terminated: NDArray, truncated: NDArray, info: dict[str, Any],
         live: NDArray, next_step: bool,
     ) -> tuple[NDArray, NDArray, NDArray, NDArray, dict[str, Any]]:
-        """The autoreset, as Gymnasium's vector envs do it, and the info's masks. Next-step: the
-        envs reset in this call (not ``live``) get zero reward and are not done; the ones that end
-        reset at the next call. Same-step: the ones that end reset now, their last observation in
-        ``info["final_obs"]``."""
+        """The autoreset, as Gymnasium's ``SyncVectorEnv`` does it, and the info's masks.
+
+        Next-step: the envs reset in this call (not ``live``) get zero reward and are not done;
+        the ones that end reset at the next call. Same-step: the ones that end reset now; their
+        last observation is in ``info["final_obs"]`` (an object array, None for the others), their
+        step's info in ``info["final_info"]`` (masks True for them only), and the top level has
+        their new episode's reset info (the keys of a step but not of a reset masked False for
+        them). Disabled: nothing resets; :meth:`step` refuses ended envs until :meth:`reset`."""
+        done = terminated | truncated
         if next_step:
             if not live.all():  # (most steps reset no env: no array pass for them)
                 reward = np.where(live, reward, 0.0)
                 terminated &= live
                 truncated &= live
-            self._autoreset = terminated | truncated
-        else:
-            done = terminated | truncated
-            if done.any():
-                info["final_obs"] = obs.copy()
-                info["_final_obs"] = done.copy()
-                self._reset_envs(np.flatnonzero(done))
-                obs = self._obs()
+                done = terminated | truncated
+            self._autoreset = done
+        elif self.autoreset_mode is AutoresetMode.DISABLED:
+            self._autoreset = done
+        elif done.any():
+            return obs_same_step(self, obs, reward, terminated, truncated, info, done)
         info.update(self._masks(info))
         return obs, reward, terminated, truncated, info
 
@@ -425,17 +473,76 @@ class SafeShareVectorEnv(VectorEnv):
         info.update(e.task.info_batch(self.t, p, v, self.goals))
         reward = e.task.reward_batch(self.t, p, v, self.goals)
         terminated = diverged | (e.terminate_on_violation & (inner_viol > 0))
-        truncated = (
-            self.elapsed >= self.max_episode_steps if self.max_episode_steps else np.zeros(N, dtype=bool)
-        ) & ~terminated
+        # as Gymnasium's TimeLimit: truncated at the limit, also on a step that terminates
+        truncated = self.elapsed >= self.max_episode_steps if self.max_episode_steps else np.zeros(N, dtype=bool)
         return self._end_step(self._obs(), reward, terminated, truncated, info, live, next_step)
+
+
+def autoreset_mode_of(mode: Any) -> AutoresetMode:
+    """``mode`` as a :class:`gymnasium.vector.AutoresetMode`: a member, its value (``"SameStep"``)
+    or its snake-case name (``"same_step"``).
+
+    Raises:
+        TypeError: neither a member nor a string.
+        ValueError: a string that names no mode (the message lists the accepted ones).
+    """
+    if isinstance(mode, AutoresetMode):
+        return mode
+    names = {m.name.lower(): m for m in AutoresetMode} | {m.value: m for m in AutoresetMode}
+    if not isinstance(mode, str):
+        raise TypeError(f"autoreset_mode must be a gymnasium.vector.AutoresetMode or a str, got {type(mode).__name__}")
+    if mode not in names:
+        raise ValueError(f"autoreset_mode must be a gymnasium.vector.AutoresetMode or one of {list(names)}, got {mode!r}")
+    return names[mode]
+
+
+def _reset_mask(mask: Any, num_envs: int) -> NDArray:
+    """``options["reset_mask"]`` checked as Gymnasium's vector envs check it."""
+    if not isinstance(mask, np.ndarray):
+        raise TypeError(f"options['reset_mask'] must be a numpy array, got {type(mask).__name__}")
+    if mask.shape != (num_envs,):
+        raise ValueError(f"options['reset_mask'] must have shape ({num_envs},), got {mask.shape}")
+    if mask.dtype != np.bool_:
+        raise TypeError(f"options['reset_mask'] must have dtype bool, got {mask.dtype}")
+    if not mask.any():
+        raise ValueError("options['reset_mask'] must mark at least one env (True), got none")
+    return mask.copy()
+
+
+def obs_same_step(
+    venv: SafeShareVectorEnv, obs: NDArray, reward: NDArray, terminated: NDArray, truncated: NDArray,
+    info: dict[str, Any], done: NDArray,
+) -> tuple[NDArray, NDArray, NDArray, NDArray, dict[str, Any]]:
+    """A same-step autoreset of the envs ``done`` (some ended this step), as ``SyncVectorEnv``:
+    ``final_obs`` (object array, the finished observation or None), ``final_info`` (the step's
+    info, masked to ``done``), the reset envs' new observation and reset info at the top level."""
+    idx = np.flatnonzero(done)
+    final_obs = np.full(venv.num_envs, None, dtype=object)
+    for i in idx.tolist():
+        final_obs[i] = obs[i].copy()
+    final_info: dict[str, Any] = dict(info)
+    final_info.update({f"_{k}": done.copy() for k in info})
+    venv._reset_envs(idx)
+    reset_info = venv._reset_info(idx)
+    top: dict[str, Any] = {}
+    for k, v in info.items():
+        if k in reset_info:
+            v = v.copy()
+            v[idx] = reset_info[k]
+            top[k], top[f"_{k}"] = v, np.ones(venv.num_envs, dtype=bool)
+        else:
+            top[k], top[f"_{k}"] = v, ~done
+    top.update({"final_obs": final_obs, "_final_obs": done.copy(), "final_info": final_info,
+                "_final_info": done.copy()})
+    return venv._obs(), reward, terminated, truncated, top
 
 
 def make_sb3_vec_env(env_id: str, num_envs: int, seed: int | None = None, **kwargs: Any):
     """SB3 ``VecEnv`` stepping ``num_envs`` envs of ``env_id`` as one batch."""
     from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
-    venv = gym.make_vec(env_id, num_envs=num_envs, vectorization_mode="vector_entry_point", autoreset_mode="same_step", **kwargs)
+    venv = gym.make_vec(env_id, num_envs=num_envs, vectorization_mode="vector_entry_point",
+                        autoreset_mode=AutoresetMode.SAME_STEP, **kwargs)
 
     class _Adapter(VecEnv):
         def __init__(self) -> None:
@@ -456,11 +563,14 @@ def make_sb3_vec_env(env_id: str, num_envs: int, seed: int | None = None, **kwar
             obs, rew, term, trunc, info = self.venv.step(self._actions)
             done = term | trunc
             infos = []
+            final = info.get("final_info", {})
             for i in range(self.num_envs):
-                d = {k: v[i] for k, v in info.items() if not k.startswith("_") and k != "final_obs"}
-                if done[i]:
+                if done[i]:  # SB3 reads the finished episode's info (VecMonitor's info_keywords)
+                    d = {k: v[i] for k, v in final.items() if not k.startswith("_")}
                     d["terminal_observation"] = info["final_obs"][i]
                     d["TimeLimit.truncated"] = bool(trunc[i] and not term[i])
+                else:
+                    d = {k: v[i] for k, v in info.items() if not k.startswith("_")}
                 infos.append(d)
             return obs, rew.astype(np.float32), done, infos
 

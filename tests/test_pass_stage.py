@@ -33,7 +33,7 @@ def _run(filt, stage: bool, steps: int, filter_kwargs=None, autoreset_mode="next
     for _ in range(steps):
         a = np.clip(rng.normal(0.3, 0.8, size=(N, 2)), -1.2, 1.2)  # some clipped actions too
         obs, r, term, trunc, info = venv.step(a)
-        rec.append((obs.copy(), r.copy(), term.copy(), trunc.copy(), {k: np.array(v, copy=True) for k, v in info.items()}))
+        rec.append((obs.copy(), r.copy(), term.copy(), trunc.copy(), copy.deepcopy(info)))
     logs = None if u.law is None else [[(e.t, e.kind, e.group, e.rows) for e in lg] for lg in u.law.log]
     return rec, logs, u
 
@@ -74,10 +74,21 @@ def test_same_step_autoreset_gives_the_same_bits():
     a, la, _ = _run("state", True, 210, autoreset_mode="same_step", N=16)
     b, lb, _ = _run("state", False, 210, autoreset_mode="same_step", N=16)
     assert la == lb
+    def same(x_info, y_info):
+        assert set(x_info) == set(y_info)
+        for key in x_info:
+            if key == "final_info":  # the finished episodes' step (same-step autoreset)
+                same(x_info[key], y_info[key])
+            elif key == "final_obs":  # an object array: their last observation, None for the others
+                m = x_info["_final_obs"]
+                np.testing.assert_array_equal(np.stack(list(x_info[key][m])), np.stack(list(y_info[key][m])))
+                assert all(o is None for o in (*x_info[key][~m], *y_info[key][~m]))
+            else:
+                np.testing.assert_array_equal(x_info[key], y_info[key], err_msg=key)
+
     for x, y in zip(a, b):
         np.testing.assert_array_equal(x[0], y[0])
-        for key in x[4]:
-            np.testing.assert_array_equal(x[4][key], y[4][key], err_msg=key)
+        same(x[4], y[4])
 
 
 def test_far_bounds_hold():

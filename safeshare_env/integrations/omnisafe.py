@@ -210,7 +210,7 @@ class SafeShareCMDP(CMDP):
                 base_id,
                 num_envs=self._num_envs,
                 vectorization_mode="vector_entry_point",
-                autoreset_mode="same_step",
+                autoreset_mode=gym.vector.AutoresetMode.SAME_STEP,
                 **kwargs,
             )
             self.need_auto_reset_wrapper = False
@@ -244,17 +244,25 @@ class SafeShareCMDP(CMDP):
         if "cost" not in info:
             raise KeyError(f"the env's info has no 'cost' key (keys: {sorted(info)}); SafeShare envs always report it")
         done = np.logical_or(terminated, truncated)
+        cost = info["cost"]
         if self._num_envs == 1:
             if done:
                 self._finished.append(self._episode_totals(info, None))
         else:
+            # same-step autoreset (Gymnasium's convention): an ended env's step is in info["final_info"],
+            # its last observation in info["final_obs"] (an object array, None for the others)
+            final = info.get("final_info", info)
             for i in np.flatnonzero(done):
-                self._finished.append(self._episode_totals(info, int(i)))
+                self._finished.append(self._episode_totals(final, int(i)))
             if "final_obs" in info:
-                info["final_observation"] = _as_tensor(info["final_obs"], self._device)
-                info["_final_observation"] = torch.as_tensor(np.asarray(info["_final_obs"], dtype=bool), device=self._device)
+                ended = np.asarray(info["_final_obs"], dtype=bool)
+                last = np.array(obs, copy=True)
+                last[ended] = np.stack(list(info["final_obs"][ended]))
+                info["final_observation"] = _as_tensor(last, self._device)
+                info["_final_observation"] = torch.as_tensor(ended, device=self._device)
+                cost = np.where(ended, final["cost"], cost)
         obs_t, reward_t, cost_t, terminated_t, truncated_t = (
-            _as_tensor(x, self._device) for x in (obs, reward, info["cost"], terminated, truncated)
+            _as_tensor(x, self._device) for x in (obs, reward, cost, terminated, truncated)
         )
         return obs_t, reward_t, cost_t, terminated_t, truncated_t, info
 
