@@ -327,28 +327,51 @@ def test_curves_without_episodes_and_bad_input(tmp_path):
 
 # -- rl_zoo3's hyperparameter file (checked where PyYAML / rl_zoo3 are installed) ---------------
 def test_rl_zoo3_hyperparams_make_the_monitored_env():
+    """One entry per registered id; a filtered id carries its filter (no env_kwargs: rl_zoo3 would
+    not pass them to its evaluation env), and Monitor's keywords are in every step's info."""
     yaml = pytest.importorskip("yaml")
     conf = yaml.safe_load((ROOT / "hyperparams" / "ppo.yml").read_text())
-    assert set(conf) == {"safeshare/Box-v0", "safeshare/Obstacle-v0"}
+    assert set(conf) == {k for k in gym.registry if k.startswith("safeshare/")}
     for env_id, hp in conf.items():
-        assert hp["policy"] == "MlpPolicy" and hp["n_timesteps"] > 0
+        assert hp["policy"] == "MlpPolicy" and hp["n_timesteps"] > 0 and "env_kwargs" not in hp
         keywords = eval(hp["monitor_kwargs"])["info_keywords"]  # rl_zoo3 evals this string too
-        assert "total_cost" in keywords and "total_interventions" in keywords
-        env = gym.make(env_id, **hp["env_kwargs"])
+        filtered = "fixed_filter" in gym.spec(env_id).kwargs
+        assert keywords == ("total_cost", "total_violations") + (("total_interventions",) if filtered else ())
+        env = gym.make(env_id)
         env.reset(seed=0)
         *_, info = env.step(env.action_space.sample())
         assert all(k in info for k in keywords), (env_id, keywords)
         env.close()
 
 
-def test_rl_zoo3_trains_with_the_hyperparams(tmp_path):
+def _zoo(tmp_path, env_id, *extra):
     pytest.importorskip("rl_zoo3")
-    cmd = [sys.executable, "-m", "rl_zoo3.train", "--algo", "ppo", "--env", "safeshare/Box-v0",
+    cmd = [sys.executable, "-m", "rl_zoo3.train", "--algo", "ppo", "--env", env_id,
            "--gym-packages", "safeshare_env", "--conf-file", "hyperparams/ppo.yml", "--num-threads", "1",
-           "--device", "cpu", "--seed", "0", "-f", str(tmp_path), "-n", "400", "--eval-freq", "-1",
-           "--hyperparams", "n_steps:200", "batch_size:50"]
-    _ok(subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=120))
-    (monitor,) = tmp_path.glob("ppo/safeshare-Box-v0_*/0.monitor.csv")
-    lines = monitor.read_text().splitlines()
+           "--device", "cpu", "--seed", "0", "-f", str(tmp_path), "-n", "400",
+           "--hyperparams", "n_steps:200", "batch_size:50", *extra]
+    return _ok(subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=180))
+
+
+def test_rl_zoo3_trains_and_evaluates_behind_the_filter(tmp_path):
+    """The README's command (a filtered id), with rl_zoo3's evaluation on: the evaluation env is
+    behind the same filter (its Monitor finds total_interventions; no KeyError at the first one)."""
+    _zoo(tmp_path, "safeshare/Box-state-v0", "--eval-freq", "200", "--eval-episodes", "1")
+    (run,) = tmp_path.glob("ppo/safeshare-Box-state-v0_*")
+    lines = (run / "0.monitor.csv").read_text().splitlines()
     assert lines[1] == "r,l,t,total_cost,total_violations,total_interventions" and len(lines) == 4
     assert all(float(line.split(",")[3]) == 0.0 for line in lines[2:])  # behind `state`: no cost
+    evaluations = np.load(run / "evaluations.npz")
+    assert evaluations["timesteps"].tolist() == [200, 400] and evaluations["results"].shape == (2, 1)
+
+
+@pytest.mark.slow
+def test_rl_zoo3_trains_unfiltered_and_with_filter_kwargs(tmp_path):
+    """The base id (unfiltered, no total_interventions), and a filtered id with --env-kwargs filter_kwargs."""
+    _zoo(tmp_path / "a", "safeshare/Obstacle-v0", "--eval-freq", "200", "--eval-episodes", "1")
+    (monitor,) = (tmp_path / "a").glob("ppo/safeshare-Obstacle-v0_*/0.monitor.csv")
+    assert monitor.read_text().splitlines()[1] == "r,l,t,total_cost,total_violations"
+    _zoo(tmp_path / "b", "safeshare/Reach-state-v0", "--eval-freq", "200", "--eval-episodes", "1",
+         "--env-kwargs", "filter_kwargs:dict(eps=0.05)")
+    (monitor,) = (tmp_path / "b").glob("ppo/safeshare-Reach-state-v0_*/0.monitor.csv")
+    assert monitor.read_text().splitlines()[1].endswith("total_interventions")
