@@ -15,7 +15,7 @@ from typing import Any
 
 from .base import OPERATORS, make_operator
 
-__all__ = ["SB3_ALGOS", "detect_algo", "load_operator", "operator_label", "resolve_operator"]
+__all__ = ["SB3_ALGOS", "config_algo", "detect_algo", "load_operator", "operator_label", "resolve_operator"]
 
 #: algorithms tried, in this order, when the zip does not say which one saved it
 SB3_ALGOS = ("PPO", "SAC", "TD3", "A2C", "DDPG", "DQN")
@@ -56,11 +56,32 @@ def detect_algo(path: str | os.PathLike) -> str | None:
     return None
 
 
+def config_algo(path: str | os.PathLike) -> str | None:
+    """The algorithm ``train.py`` recorded for the model at ``path``: ``algo_class`` of the
+    ``config.json`` beside it, or of the run directory for a checkpoint in ``RUN/checkpoints/``
+    (None without one, or if it names no algorithm of :data:`SB3_ALGOS`)."""
+    p = Path(path)
+    candidates = [p.parent / "config.json"]
+    if p.parent.name == "checkpoints":
+        candidates.append(p.parent.parent / "config.json")
+    for cfg in candidates:
+        try:
+            algo = json.loads(cfg.read_text()).get("algo_class")
+        except (OSError, ValueError, AttributeError):
+            continue
+        if algo in SB3_ALGOS:
+            return algo
+    return None
+
+
 def load_operator(path: str | os.PathLike, env: Any = None, device: str = "cpu") -> Any:
     """Load the SB3 model saved at ``path`` (a ``.zip``) and return it as an operator.
 
-    The algorithm is read from the zip (:func:`detect_algo`); if that fails, each of
-    :data:`SB3_ALGOS` is tried in turn.
+    The algorithm is the one ``train.py`` recorded in the run's ``config.json``
+    (:func:`config_algo`), else the one read from the zip (:func:`detect_algo`); the model is
+    loaded with that algorithm alone, so an error (a model trained on another env: its spaces do
+    not match ``env``) is reported once. Only when neither says is each of :data:`SB3_ALGOS`
+    tried in turn.
 
     Args:
         path: the model zip written by ``model.save`` (``train.py`` writes ``DIR/model.zip``).
@@ -76,10 +97,17 @@ def load_operator(path: str | os.PathLike, env: Any = None, device: str = "cpu")
     p = Path(path)
     if not p.is_file():
         raise ValueError(f"path {str(p)!r} is not an existing file (expected a saved SB3 model .zip)")
-    algo = detect_algo(p)
-    order = ([algo] if algo else []) + [a for a in SB3_ALGOS if a != algo]
+    from_config = config_algo(p)
+    algo = from_config or detect_algo(p)
+    if algo is not None:
+        try:
+            return _algo_class(algo).load(p, env=env, device=device)
+        except Exception as exc:  # noqa: BLE001 - SB3 raises ValueError, KeyError, RuntimeError ...
+            where = "its config.json says" if from_config else "the zip's hyperparameters say"
+            raise ValueError(f"could not load {str(p)!r} as an SB3 {algo} model ({where} {algo}): "
+                             f"{type(exc).__name__}: {exc}") from exc
     errors: list[str] = []
-    for name in order:
+    for name in SB3_ALGOS:
         try:
             return _algo_class(name).load(p, env=env, device=device)
         except Exception as exc:  # noqa: BLE001 - try the next algorithm, report all at the end

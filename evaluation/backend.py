@@ -213,25 +213,29 @@ class Progress:
         total: units of work (episodes).
         desc: what runs (``"evaluate"``, ``"campaign"``).
         enabled: False shows nothing (``--quiet``).
-        unit: the unit's name.
+        unit: the unit's name (plural: ``"episodes"``).
+        counts_unit: what the counts given to :meth:`update` count (``"episodes violating"``).
         file: where to write (default ``sys.stderr``).
         tty: force the terminal (True) or plain-line (False) form; default: ``file.isatty()``.
 
     On a terminal, the bar's postfix shows the counts given to :meth:`update`; elsewhere one line
-    ``desc: done/total unit (pct%), counts, elapsed`` is written at every tenth of the work and at
-    the end, so logs stay short.
+    ``desc: done/total unit (pct%); counts_unit: name value, ...; elapsed`` is written after the
+    first update (the first case or episode: a long run shows it is running), at every tenth of
+    the work and at the end, so logs stay short.
     """
 
-    def __init__(self, total: int, desc: str, enabled: bool = True, unit: str = "ep",
-                 file: TextIO | None = None, tty: bool | None = None) -> None:
+    def __init__(self, total: int, desc: str, enabled: bool = True, unit: str = "episodes",
+                 file: TextIO | None = None, tty: bool | None = None, counts_unit: str = "") -> None:
         if isinstance(total, bool) or not isinstance(total, int) or total < 0:
             raise ValueError(f"total must be an int >= 0, got {total!r}")
         self.total, self.desc, self.unit, self.enabled = total, desc, unit, bool(enabled)
+        self.counts_unit = counts_unit
         self.file = file if file is not None else sys.stderr
         self.tty = bool(getattr(self.file, "isatty", lambda: False)()) if tty is None else bool(tty)
         self.n = 0
         self.counts: dict[str, int] = {}
         self._next_line = 1
+        self._line_n = -1  # the n of the last plain line written
         self._bar: tqdm | None = None
         self._t0 = time.perf_counter()
         if self.enabled and self.tty:
@@ -246,17 +250,22 @@ class Progress:
             return
         if self._bar is not None:
             if counts:
-                self._bar.set_postfix(self.counts, refresh=False)
+                suffix = f" {self.counts_unit}" if self.counts_unit else ""
+                self._bar.set_postfix({f"{k}{suffix}": v for k, v in self.counts.items()}, refresh=False)
             self._bar.update(n)
             return
-        if self.total and self.n * 10 >= self._next_line * self.total:
-            self._next_line = self.n * 10 // self.total + 1
+        first = self.n == n  # the first update: one line at once, not after a tenth of the work
+        if self.total and (first or self.n * 10 >= self._next_line * self.total):
+            self._next_line = max(self.n * 10 // self.total + 1, self._next_line)
             self._line()
 
     def _line(self) -> None:
         pct = 100.0 * self.n / self.total if self.total else 100.0
-        extra = "".join(f", {k} {v}" for k, v in self.counts.items())
-        self.file.write(f"{self.desc}: {self.n}/{self.total} {self.unit} ({pct:.0f}%){extra}, "
+        self._line_n = self.n
+        extra = ", ".join(f"{k} {v}" for k, v in self.counts.items())
+        if extra:
+            extra = f"; {self.counts_unit}: {extra}" if self.counts_unit else f"; {extra}"
+        self.file.write(f"{self.desc}: {self.n}/{self.total} {self.unit} ({pct:.0f}%){extra}; "
                         f"{time.perf_counter() - self._t0:.1f} s\n")
         self.file.flush()
 
@@ -265,7 +274,7 @@ class Progress:
         if self._bar is not None:
             self._bar.close()
             self._bar = None
-        elif self.enabled and not self.tty and self.n < self.total:
+        elif self.enabled and not self.tty and self.n < self.total and self._line_n != self.n:
             self._line()
 
     def __enter__(self) -> Progress:

@@ -522,12 +522,12 @@ def run_cases(config: CampaignConfig, with_lookahead: bool) -> list[CaseResult]:
     out: dict[int, CaseResult] = {}
     results = dispatch(_run_indexed, jobs, backend=config.backend, workers=config.workers,
                        address=config.address, initializer=_init_worker)
-    with Progress(config.episodes, "campaign", enabled=config.progress) as bar:
+    with Progress(config.episodes, "campaign", enabled=config.progress, counts_unit="episodes violating") as bar:
         for k, res in results:
             out[k] = res
             bar.update(res.case.episodes,
-                       filtered_violating=sum(v > 0 for v in res.filtered.violating_inner_steps),
-                       unfiltered_violating=sum(v > 0 for v in res.unfiltered.violating_inner_steps))
+                       filtered=sum(v > 0 for v in res.filtered.violating_inner_steps),
+                       unfiltered=sum(v > 0 for v in res.unfiltered.violating_inner_steps))
     return [out[k] for k in sorted(out)]
 
 

@@ -24,7 +24,7 @@ import numpy as np
 import agents
 import safeshare_env  # noqa: F401  (registers the ids)
 
-from safeshare_env.filters.spec import canonical_spec, parse_filter_spec, split_top
+from safeshare_env.filters.spec import canonical_spec, creator_error, parse_filter_spec, split_top
 from .backend import Progress, check_backend, dispatch
 from .episodes import run_episode
 from .metrics import EpisodeResult, aggregate, filter_label
@@ -164,8 +164,8 @@ def check_filter(env_id: str, spec: str, kwargs: dict[str, Any]) -> None:
     name, _ = parse_filter_spec(spec)
     try:
         gym.make(env_id, safety_filter=name, filter_kwargs=kwargs or None).close()
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"filter {spec!r} on {env_id} (filter_kwargs {kwargs}): {exc}") from exc
+    except (TypeError, ValueError) as exc:  # the filter's message once (not gym.make's copy with the kwargs again)
+        raise ValueError(f"filter {spec!r} on {env_id} (filter_kwargs {kwargs}): {creator_error(exc)}") from exc
 
 
 @dataclass
@@ -346,12 +346,11 @@ def run_jobs(
     out: dict[int, EpisodeResult] = {}
     results = dispatch(_run_indexed, jobs, backend=backend, workers=workers, address=address,
                        initializer=_init_worker, chunksize=2)
-    with Progress(len(jobs), desc, enabled=progress) as bar:
+    with Progress(len(jobs), desc, enabled=progress, counts_unit="episodes violating") as bar:
         for i, res in results:
             out[i] = res
             bad = int(res.violations.sum() > 0)
-            bar.update(filtered_violating=bad if res.safety_filter else 0,
-                       unfiltered_violating=0 if res.safety_filter else bad)
+            bar.update(filtered=bad if res.safety_filter else 0, unfiltered=0 if res.safety_filter else bad)
     return [out[j.index] for j in jobs]
 
 

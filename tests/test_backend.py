@@ -59,16 +59,24 @@ def test_ray_missing_cli_exits_2_with_the_pip_command() -> None:
     assert r.returncode == 2 and 'pip install -e ".[ray]"' in r.stderr, r.stderr
 
 
-def test_plain_progress_writes_one_line_per_tenth() -> None:
+def test_plain_progress_writes_a_line_at_once_then_one_per_tenth() -> None:
+    """The first update writes a line (a long run shows progress from its first case), then one
+    line per tenth; the lines name their units: the episodes, and what the counts count."""
     buf = io.StringIO()
-    with Progress(40, "campaign", file=buf) as bar:  # StringIO is not a tty
+    with Progress(40, "campaign", file=buf, counts_unit="episodes violating") as bar:  # StringIO is not a tty
         for i in range(40):
-            bar.update(1, filtered_violating=0, unfiltered_violating=int(i % 2 == 0))
+            bar.update(1, filtered=0, unfiltered=int(i % 2 == 0))
     lines = buf.getvalue().splitlines()
-    assert len(lines) == 10 and "\r" not in buf.getvalue()
-    assert lines[0].startswith("campaign: 4/40 ep (10%), filtered_violating 0, unfiltered_violating 2, ")
-    assert lines[-1].startswith("campaign: 40/40 ep (100%), filtered_violating 0, unfiltered_violating 20, ")
-    assert bar.counts == {"filtered_violating": 0, "unfiltered_violating": 20}
+    assert len(lines) == 11 and "\r" not in buf.getvalue()
+    assert lines[0].startswith("campaign: 1/40 episodes (2%); episodes violating: filtered 0, unfiltered 1; ")
+    assert lines[1].startswith("campaign: 4/40 episodes (10%); episodes violating: filtered 0, unfiltered 2; ")
+    assert lines[-1].startswith("campaign: 40/40 episodes (100%); episodes violating: filtered 0, unfiltered 20; ")
+    assert bar.counts == {"filtered": 0, "unfiltered": 20}
+    big = io.StringIO()
+    with Progress(50, "campaign", file=big) as bar:  # a first case of 10 episodes: one line, not two
+        bar.update(10)
+    assert big.getvalue().splitlines()[0].startswith("campaign: 10/50 episodes (20%); ")
+    assert len(big.getvalue().splitlines()) == 1
 
 
 def test_plain_progress_ends_with_a_line_when_cut_short_and_quiet_writes_nothing() -> None:
@@ -76,7 +84,7 @@ def test_plain_progress_ends_with_a_line_when_cut_short_and_quiet_writes_nothing
     with Progress(100, "evaluate", file=buf) as bar:
         bar.update(3)
     assert buf.getvalue().splitlines() == [buf.getvalue().splitlines()[-1]]
-    assert buf.getvalue().startswith("evaluate: 3/100 ep (3%)")
+    assert buf.getvalue().startswith("evaluate: 3/100 episodes (3%)")
     quiet = io.StringIO()
     with Progress(5, "evaluate", enabled=False, file=quiet, tty=True) as bar:
         bar.update(5, filtered_violating=1)
@@ -87,11 +95,11 @@ def test_plain_progress_ends_with_a_line_when_cut_short_and_quiet_writes_nothing
 
 def test_terminal_progress_is_a_tqdm_bar_with_the_counts() -> None:
     buf = io.StringIO()
-    with Progress(3, "evaluate", file=buf, tty=True) as bar:
+    with Progress(3, "evaluate", file=buf, tty=True, counts_unit="episodes violating") as bar:
         for _ in range(3):
-            bar.update(1, unfiltered_violating=1)
+            bar.update(1, unfiltered=1)
     text = buf.getvalue()
-    assert "\r" in text and "evaluate: 100%" in text and "3/3" in text and "unfiltered_violating=3" in text
+    assert "\r" in text and "evaluate: 100%" in text and "3/3" in text and "unfiltered episodes violating=3" in text
 
 
 @pytest.mark.parametrize(

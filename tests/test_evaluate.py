@@ -39,13 +39,14 @@ def tiny(tiny_run: tuple[Path, subprocess.CompletedProcess]) -> Path:
 
 
 def test_progress_lines_off_a_terminal(tiny_run: tuple[Path, subprocess.CompletedProcess]) -> None:
-    """Captured stderr is not a tty: one plain line per tenth of the 12 episodes, the last at 100%."""
+    """Captured stderr is not a tty: a plain line after the first episode and per tenth of the 12, the last at 100%."""
     lines = [ln for ln in tiny_run[1].stderr.splitlines() if ln.startswith("evaluate: ")]
     assert 2 <= len(lines) <= 11 and "\r" not in tiny_run[1].stderr
     last = lines[-1]
-    assert last.startswith("evaluate: 12/12 ep (100%)"), last
+    assert last.startswith("evaluate: 12/12 episodes (100%)"), last
     # 2 operators x 2 seeds unfiltered: wall_pusher and goal_reacher both leave P_a (test below)
-    assert "filtered_violating 0" in last and "unfiltered_violating 4" in last
+    assert "; episodes violating: filtered 0, unfiltered 4; " in last
+    assert lines[0].startswith("evaluate: 1/12 episodes (8%)")  # from the first episode on
 
 
 def test_summary_table_is_printed_at_the_end(tiny_run: tuple[Path, subprocess.CompletedProcess]) -> None:

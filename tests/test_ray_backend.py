@@ -91,5 +91,5 @@ def test_cli_runs_on_the_cluster_at_address(local_ray: str, tmp_path: Path) -> N
     (ray_doc, ray_run), (local_doc, local_run) = runs["ray"], runs["local"]
     assert ray_doc["settings"]["backend"] == "ray" and local_doc["settings"]["backend"] == "local"
     assert strip_timing(ray_doc["records"]) == strip_timing(local_doc["records"])
-    assert "evaluate: 4/4 ep (100%)" in ray_run.stderr and "evaluate:" not in local_run.stderr  # --quiet
+    assert "evaluate: 4/4 episodes (100%)" in ray_run.stderr and "evaluate:" not in local_run.stderr  # --quiet
     assert "Ray tasks" in (tmp_path / "ray" / "report.md").read_text()

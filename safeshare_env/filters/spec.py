@@ -14,7 +14,10 @@ from typing import Any
 
 from .base import FILTERS
 
-__all__ = ["parse_filter_spec", "canonical_spec", "split_top", "parse_filter_kwargs_json", "merge_filter_kwargs"]
+__all__ = [
+    "parse_filter_spec", "canonical_spec", "split_top", "parse_filter_kwargs_json", "merge_filter_kwargs",
+    "creator_error",
+]
 
 _NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
 _BARE = re.compile(r"[A-Za-z_][A-Za-z0-9_.\-]*")
@@ -155,3 +158,14 @@ def merge_filter_kwargs(spec: str, filter_kwargs: dict[str, Any] | None) -> tupl
         raise ValueError(f"filter spec {spec!r} and the filter kwargs both set {both}; give each keyword once")
     merged = {**own, **(filter_kwargs or {})}
     return name, (merged or None)
+
+
+def creator_error(exc: BaseException) -> BaseException:
+    """The error an env's creator raised, without ``gym.make``'s copy of it: Gymnasium re-raises a
+    creator's ``TypeError``/``ValueError`` as the same type with "... was raised from the
+    environment creator for ID with kwargs (...)" appended (the kwargs a second time), chained
+    ``from`` the original, which this returns (``exc`` itself if it is not such a copy)."""
+    cause = exc.__cause__
+    if isinstance(cause, type(exc)) and str(exc).startswith(str(cause)) and "environment creator" in str(exc):
+        return cause
+    return exc

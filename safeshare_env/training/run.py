@@ -68,9 +68,9 @@ def check_env_and_filter(cfg: TrainConfig) -> None:
     except (TypeError, ValueError) as exc:
         if name is None:
             raise
-        # the filter's own message, not gym.make's copy of it ("... was raised from the environment
-        # creator for ID with kwargs (...)", which repeats the kwargs)
-        cause = exc.__cause__ if isinstance(exc.__cause__, (TypeError, ValueError)) else exc
+        from ..filters.spec import creator_error
+
+        cause = creator_error(exc)  # the filter's own message, not gym.make's copy with the kwargs again
         raise ValueError(f"--filter {cfg.filter!r} on {cfg.env}"
                          + (f" (filter_kwargs {kwargs})" if kwargs else "") + f": {cause}") from None
 
