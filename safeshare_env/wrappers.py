@@ -4,7 +4,8 @@
   env's input law;
 - :class:`SafetyGymnasiumStep`: safety-gymnasium's step API,
   ``(obs, reward, cost, terminated, truncated, info)``, for safe-RL libraries written against it
-  (OmniSafe and its CMDP algorithms: PPO-Lag, CPO, ...).
+  (OmniSafe and its CMDP algorithms: PPO-Lag, CPO, ...); :class:`SafetyGymnasiumVectorStep` the
+  same for vector envs, with a batched ``cost``.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from numpy.typing import NDArray
 from .env import SafeShareEnv
 from .filters.base import make_filter
 
-__all__ = ["SafetyFilter", "SafetyGymnasiumStep", "SharedControlFilter"]
+__all__ = ["SafetyFilter", "SafetyGymnasiumStep", "SafetyGymnasiumVectorStep", "SharedControlFilter"]
 
 
 class SafetyGymnasiumStep(gym.Wrapper):
@@ -45,6 +46,9 @@ class SafetyGymnasiumStep(gym.Wrapper):
     """
 
     def __init__(self, env: gym.Env) -> None:
+        if isinstance(env, gym.vector.VectorEnv):
+            raise TypeError("SafetyGymnasiumStep wraps a single gymnasium.Env; for a vector env use "
+                            f"SafetyGymnasiumVectorStep (got {type(env).__name__})")
         if not isinstance(env, gym.Env):
             raise TypeError(f"SafetyGymnasiumStep wraps a gymnasium.Env, got {type(env).__name__}")
         super().__init__(env)
@@ -60,6 +64,63 @@ class SafetyGymnasiumStep(gym.Wrapper):
                 f"reports it); got info keys {sorted(info)}"
             )
         return obs, reward, float(info["cost"]), terminated, truncated, info
+
+
+class SafetyGymnasiumVectorStep(gym.vector.VectorWrapper):
+    """safety-gymnasium's vector step API: ``(obs, reward, cost, terminated, truncated, info)``,
+    ``cost`` a float64 array of ``num_envs`` (each env's ``info["cost"]``).
+
+    For any Gymnasium vector env of SafeShare envs: the native one
+    (``vectorization_mode="vector_entry_point"``) or ``sync``/``async``, in every autoreset mode.
+    An env's cost is read where its info has it (the ``_cost`` mask): at the top level, or, for an
+    env that ended in a same-step autoreset, in ``info["final_info"]`` (the top level then holds
+    its next episode's reset info). An env with neither (one that only reset, next-step) costs 0::
+
+        venv = SafetyGymnasiumVectorStep(gym.make_vec("safeshare/Box-v0", num_envs=8, safety_filter="state"))
+        obs, info = venv.reset(seed=0)
+        obs, reward, cost, terminated, truncated, info = venv.step(venv.action_space.sample())
+
+    Raises:
+        TypeError: ``env`` is not a ``gymnasium.vector.VectorEnv``.
+        ValueError: (at ``step``) an env's info has no ``"cost"`` after a real step.
+    """
+
+    def __init__(self, env: gym.vector.VectorEnv) -> None:
+        if not isinstance(env, gym.vector.VectorEnv):
+            raise TypeError(f"SafetyGymnasiumVectorStep wraps a gymnasium.vector.VectorEnv, got {type(env).__name__}"
+                            + ("; for a single env use SafetyGymnasiumStep" if isinstance(env, gym.Env) else ""))
+        super().__init__(env)
+        self._seen_cost = False  # a step with no cost at all is refused until one had it
+
+    def step(  # type: ignore[override]
+        self, actions: Any
+    ) -> tuple[Any, NDArray, NDArray[np.float64], NDArray, NDArray, dict[str, Any]]:
+        """Step the wrapped vector env; return ``(obs, reward, cost, terminated, truncated, info)``."""
+        obs, reward, terminated, truncated, info = self.env.step(actions)
+        # (a next-step autoreset of every env at once has no cost key at all: fine once one step had it)
+        cost = batched_cost(info, self.num_envs, missing_ok=self._seen_cost)
+        self._seen_cost = True
+        return obs, reward, cost, terminated, truncated, info
+
+
+def batched_cost(info: dict[str, Any], num_envs: int, missing_ok: bool = False) -> NDArray[np.float64]:
+    """Each env's ``cost`` from a vector env's ``info``: the top level where its ``_cost`` mask is
+    set, else ``info["final_info"]`` (an env that ended under same-step autoreset), else 0.
+
+    Raises:
+        ValueError: neither the top level nor ``final_info`` has ``"cost"`` (unless ``missing_ok``).
+    """
+    cost = np.zeros(num_envs)
+    found = False
+    for part in (info, info.get("final_info")):
+        if isinstance(part, dict) and "cost" in part:
+            found = True
+            mask = np.asarray(part.get("_cost", np.ones(num_envs, dtype=bool)), dtype=bool)
+            cost[mask] = np.asarray(part["cost"], dtype=np.float64)[mask]
+    if not found and not missing_ok:
+        raise ValueError("SafetyGymnasiumVectorStep needs info['cost'] from the vector env's step (SafeShare "
+                         f"envs report it); got info keys {sorted(info)}")
+    return cost
 
 
 class SafetyFilter(gym.Wrapper[NDArray[np.float32], NDArray[np.float32], NDArray[np.float32], NDArray[np.float32]]):

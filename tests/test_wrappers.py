@@ -1,4 +1,5 @@
-"""``SafetyGymnasiumStep``: safety-gymnasium's ``(obs, reward, cost, terminated, truncated, info)``."""
+"""``SafetyGymnasiumStep`` and ``SafetyGymnasiumVectorStep``: safety-gymnasium's
+``(obs, reward, cost, terminated, truncated, info)``, the vector one with a batched cost."""
 
 from __future__ import annotations
 
@@ -7,7 +8,9 @@ import numpy as np
 import pytest
 
 from agents import make_operator
-from safeshare_env.wrappers import SafetyGymnasiumStep
+from gymnasium.vector import AutoresetMode
+
+from safeshare_env.wrappers import SafetyGymnasiumStep, SafetyGymnasiumVectorStep
 
 
 @pytest.mark.parametrize("safety_filter", [None, "state"])
@@ -48,3 +51,48 @@ def test_rejects_what_it_cannot_adapt():
     env.reset(seed=0)
     with pytest.raises(ValueError, match=r"info\['cost'\]"):
         env.step(0)
+
+
+@pytest.mark.parametrize("mode", ["vector_entry_point", "sync"])
+@pytest.mark.parametrize("autoreset", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
+def test_vector_six_tuple_cost_is_each_envs_cost(mode, autoreset):
+    """The batched cost equals each single env's ``info["cost"]`` step for step, across autoresets
+    (same-step: an ended env's cost from ``final_info``; next-step: 0 on its reset call)."""
+    n, steps, limit = 3, 70, 30
+    kw = {"num_envs": n, "max_episode_steps": limit}
+    mode_kw = {"autoreset_mode": autoreset} if mode == "vector_entry_point" else {"vector_kwargs": {"autoreset_mode": autoreset}}
+    venv = SafetyGymnasiumVectorStep(gym.make_vec("safeshare/Box-v0", vectorization_mode=mode, **mode_kw, **kw))
+    singles = [SafetyGymnasiumStep(gym.make("safeshare/Box-v0", max_episode_steps=limit)) for _ in range(n)]
+    venv.reset(seed=11)
+    for i, e in enumerate(singles):
+        e.reset(seed=11 + i)
+    action = np.array([[1.0, 0.6]] * n, dtype=np.float32)  # into a wall: costs in every episode
+    pending = [False] * n
+    total = 0.0
+    for k in range(steps):
+        obs, reward, cost, terminated, truncated, info = venv.step(action)
+        assert cost.shape == (n,) and cost.dtype == np.float64
+        for i, e in enumerate(singles):
+            if pending[i]:  # next-step: this call only resets env i
+                e.reset()
+                expected, done = 0.0, False
+            else:
+                _, _, expected, te, tr, _ = e.step(action[i])
+                done = te or tr
+                if done and autoreset is AutoresetMode.SAME_STEP:
+                    e.reset()
+            pending[i] = done and autoreset is AutoresetMode.NEXT_STEP
+            assert cost[i] == expected, (k, i)
+        total += cost.sum()
+    assert total > 0
+
+
+def test_vector_step_rejects_what_it_cannot_adapt():
+    with pytest.raises(TypeError, match="SafetyGymnasiumVectorStep wraps a gymnasium.vector.VectorEnv.*SafetyGymnasiumStep"):
+        SafetyGymnasiumVectorStep(gym.make("safeshare/Box-v0"))
+    with pytest.raises(TypeError, match="for a vector env use SafetyGymnasiumVectorStep"):
+        SafetyGymnasiumStep(gym.make_vec("safeshare/Box-v0", num_envs=2))
+    venv = SafetyGymnasiumVectorStep(gym.make_vec("CartPole-v1", num_envs=2, vectorization_mode="sync"))
+    venv.reset(seed=0)
+    with pytest.raises(ValueError, match=r"needs info\['cost'\]"):
+        venv.step(np.zeros(2, dtype=np.int64))
