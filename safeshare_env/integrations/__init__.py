@@ -4,4 +4,6 @@
   (``import safeshare_env.integrations.omnisafe`` before ``omnisafe.Agent(...)``). It needs OmniSafe,
   installed as the README's section "OmniSafe" says (``pip install omnisafe`` cannot work next to
   Gymnasium 1.x); importing it without OmniSafe raises an ``ImportError`` with that recipe.
+- :mod:`safeshare_env.integrations.rllib`: ``register()`` puts the SafeShare ids in RLlib's env
+  registry, so its env runners (other processes) can make them (``pip install "ray[rllib]"``).
 """
