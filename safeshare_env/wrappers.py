@@ -5,7 +5,9 @@
 - :class:`SafetyGymnasiumStep`: safety-gymnasium's step API,
   ``(obs, reward, cost, terminated, truncated, info)``, for safe-RL libraries written against it
   (OmniSafe and its CMDP algorithms: PPO-Lag, CPO, ...); :class:`SafetyGymnasiumVectorStep` the
-  same for vector envs, with a batched ``cost``.
+  same for vector envs, with a batched ``cost``;
+- :class:`ArrayInfo`: ``info`` values as numpy arrays (0-d for scalars), for readers that call
+  ``.dtype`` on them (TorchRL's ``default_info_dict_reader``).
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from numpy.typing import NDArray
 from .env import SafeShareEnv
 from .filters.base import make_filter
 
-__all__ = ["SafetyFilter", "SafetyGymnasiumStep", "SafetyGymnasiumVectorStep", "SharedControlFilter"]
+__all__ = ["ArrayInfo", "SafetyFilter", "SafetyGymnasiumStep", "SafetyGymnasiumVectorStep", "SharedControlFilter"]
 
 
 class SafetyGymnasiumStep(gym.Wrapper):
@@ -121,6 +123,46 @@ def batched_cost(info: dict[str, Any], num_envs: int, missing_ok: bool = False) 
         raise ValueError("SafetyGymnasiumVectorStep needs info['cost'] from the vector env's step (SafeShare "
                          f"envs report it); got info keys {sorted(info)}")
     return cost
+
+
+class ArrayInfo(gym.Wrapper):
+    """``info`` of ``reset`` and ``step`` with numpy values: a Python ``float``, ``int`` or
+    ``bool`` becomes a 0-d array of its type (``np.asarray``), arrays stay as they are.
+
+    SafeShare's single env reports Python scalars (Gymnasium's vector envs batch them by type);
+    readers written for vector envs' arrays call ``.dtype`` on every value, as TorchRL's
+    ``default_info_dict_reader`` does ("'float' object has no attribute 'dtype'" without this
+    wrapper; :func:`safeshare_env.integrations.torchrl.make_env` uses it)::
+
+        env = ArrayInfo(gym.make("safeshare/Box-state-v0"), keys=("cost", "total_interventions"))
+
+    Args:
+        env: any Gymnasium env.
+        keys: the keys to convert (None: every key); other keys pass unchanged.
+
+    Raises:
+        TypeError: ``env`` is not a ``gymnasium.Env``, or ``keys`` not strings.
+    """
+
+    def __init__(self, env: gym.Env, keys: tuple[str, ...] | list[str] | None = None) -> None:
+        if not isinstance(env, gym.Env):
+            raise TypeError(f"ArrayInfo wraps a gymnasium.Env, got {type(env).__name__}")
+        if keys is not None and (isinstance(keys, str) or not all(isinstance(k, str) for k in keys)):
+            raise TypeError(f"keys must be a sequence of info key names (str) or None, got {keys!r}")
+        super().__init__(env)
+        self.keys = None if keys is None else tuple(keys)
+
+    def _arrays(self, info: dict[str, Any]) -> dict[str, Any]:
+        return {k: (np.asarray(v) if (self.keys is None or k in self.keys) and isinstance(v, (bool, int, float, np.generic))
+                    else v) for k, v in info.items()}
+
+    def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
+        obs, info = self.env.reset(**kwargs)
+        return obs, self._arrays(info)
+
+    def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        return obs, reward, terminated, truncated, self._arrays(info)
 
 
 class SafetyFilter(gym.Wrapper[NDArray[np.float32], NDArray[np.float32], NDArray[np.float32], NDArray[np.float32]]):

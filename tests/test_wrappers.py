@@ -96,3 +96,28 @@ def test_vector_step_rejects_what_it_cannot_adapt():
     venv.reset(seed=0)
     with pytest.raises(ValueError, match=r"needs info\['cost'\]"):
         venv.step(np.zeros(2, dtype=np.int64))
+
+
+def test_array_info_gives_numpy_values():
+    """ArrayInfo: scalars become 0-d arrays of their type (a reader may call .dtype), arrays stay."""
+    from safeshare_env.wrappers import ArrayInfo
+
+    plain = gym.make("safeshare/Reach-state-v0")
+    env = ArrayInfo(gym.make("safeshare/Reach-state-v0"))
+    (_, info_p), (_, info) = plain.reset(seed=1), env.reset(seed=1)
+    assert info.keys() == info_p.keys() and all(isinstance(v, np.ndarray) for v in info.values())
+    a = np.array([0.3, -0.2], dtype=np.float32)
+    *_, info_p = plain.step(a)
+    *_, info = env.step(a)
+    assert info.keys() == info_p.keys()
+    for k, v in info_p.items():
+        assert isinstance(info[k], np.ndarray) and info[k].tolist() == np.asarray(v).tolist(), k
+    assert info["cost"].dtype == np.float64 and info["intervened"].dtype == np.bool_ and info["authority"].dtype.kind == "i"
+    some = ArrayInfo(gym.make("safeshare/Box-v0"), keys=["cost"])
+    some.reset(seed=0)
+    *_, info = some.step(a)
+    assert isinstance(info["cost"], np.ndarray) and type(info["inner_violations"]) is int
+    with pytest.raises(TypeError, match="keys must be a sequence of info key names"):
+        ArrayInfo(gym.make("safeshare/Box-v0"), keys="cost")
+    with pytest.raises(TypeError, match="ArrayInfo wraps a gymnasium.Env"):
+        ArrayInfo("safeshare/Box-v0")
