@@ -226,7 +226,12 @@ a refusal. Writes DIR/metrics.json (with schema.json), report.md, episodes.csv a
 worst_margins.png, and prints the summary table. The numbers depend neither on --workers nor
 on --backend.
 
+quick: --lookahead-fraction 0 leaves out lookahead_attacker, the slow model-based adversary (it
+plans on a copy of the env, one single env per episode; its cases run first and take most of a
+small campaign's time); with --max-steps T for shorter episodes, a check takes seconds.
+
 examples:
+  python evaluate.py campaign --episodes 50 --lookahead-fraction 0 --out /tmp/camp       # quick
   python evaluate.py campaign --episodes 400 --out /tmp/camp --workers 2
   python evaluate.py campaign --episodes 10000 --out /tmp/camp --backend ray --address auto
 """
@@ -379,7 +384,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="cut episodes after T steps (default: the registered max_episode_steps)")
     p_camp.add_argument("--lookahead-fraction", dest="camp_lookahead", type=float, default=c.lookahead_fraction,
                         metavar="F",
-                        help="share of cases driven by lookahead_attacker, if registered (default %(default)s)")
+                        help="share of cases driven by lookahead_attacker, if registered (default %(default)s; "
+                             "0: the quick campaign, without this slow adversary)")
     p_camp.add_argument("--box-fraction", dest="camp_box", type=float, default=c.box_fraction, metavar="F",
                         help="share of safeshare/Box-v0 cases (default %(default)s)")
     p_camp.add_argument("--obstacle-fraction", dest="camp_obstacle", type=float, default=c.obstacle_fraction,

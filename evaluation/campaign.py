@@ -29,8 +29,12 @@ Cases
     The adversaries are :data:`ADVERSARIES`, cycled over the cases, and
     ``lookahead_attacker`` on a share ``lookahead_fraction`` of the cases if it is registered in
     :data:`agents.OPERATORS` (checked at run time; it runs on single envs, one episode after the
-    other). Whether it is registered does not change the other cases. The cases of a campaign
-    are a prefix of those of a longer campaign with the same seed.
+    other). The lookahead cases are spread evenly, not drawn: case ``k`` is one when
+    ``floor((k + 1) f) > floor(k f)``, so the first ``n`` cases hold ``floor(n f)`` of them and a
+    campaign never has more than its share (a 50-episode campaign of 7 cases at 0.05 has none,
+    where a draw could give it one case of 8 episodes: 16%). Whether it is registered does not
+    change the other cases. The cases of a campaign are a prefix of those of a longer campaign
+    with the same seed.
 
 Arms
     Every case runs twice over the same seeds: *filtered* (the chosen filter, default
@@ -63,10 +67,12 @@ Workers
 from __future__ import annotations
 
 import importlib
+import math
 import os
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from fractions import Fraction
 from typing import Any
 
 import gymnasium as gym
@@ -358,6 +364,14 @@ def n_cases(config: CampaignConfig) -> int:
     return -(-config.episodes // config.episodes_per_case)
 
 
+def is_lookahead_case(k: int, fraction: float) -> bool:
+    """Whether case ``k`` is one of the evenly spread lookahead cases of share ``fraction``:
+    ``floor((k + 1) f) > floor(k f)`` (with ``f`` as an exact fraction), so that the first ``n``
+    cases hold ``floor(n f)`` lookahead cases."""
+    f = Fraction(fraction).limit_denominator(10**6)
+    return math.floor((k + 1) * f) > math.floor(k * f)
+
+
 def _plan(config: CampaignConfig, k: int, with_lookahead: bool) -> tuple[np.random.Generator, int, str, str]:
     """Case ``k``'s generator (after its first draws), seed, family and adversary.
 
@@ -366,9 +380,9 @@ def _plan(config: CampaignConfig, k: int, with_lookahead: bool) -> tuple[np.rand
     rng = np.random.default_rng([config.seed, k])
     seed = int(rng.integers(0, 2**31 - 2**16))
     u_family = float(rng.random())
-    u_look = float(rng.random())  # drawn whether or not the lookahead attacker is registered
+    rng.random()  # (a draw that once chose the lookahead cases: kept, so the cases' systems stay the same)
     op = ADVERSARIES[k % len(ADVERSARIES)]
-    if with_lookahead and u_look < config.lookahead_fraction:
+    if with_lookahead and is_lookahead_case(k, config.lookahead_fraction):
         op = LOOKAHEAD
     if u_family < config.box_fraction:
         family = "Box-v0"

@@ -124,6 +124,25 @@ def test_cases_are_drawn_from_the_seed() -> None:
     assert all(o == LOOKAHEAD or o == c.operator for o, c in zip(ops, cases))
 
 
+@pytest.mark.parametrize("episodes, fraction, expected", [
+    (50, 0.05, 0),  # 7 cases: none (a draw gave one case of 8 episodes, 16%, at 0.05)
+    (400, 0.05, 2), (10_000, 0.02, 25), (196, 0.3, 7), (80, 0.0, 0), (80, 1.0, 10),
+])
+def test_lookahead_cases_respect_their_share(episodes: int, fraction: float, expected: int) -> None:
+    """The lookahead cases are spread evenly: floor(n f) of the n cases, at most the share of the
+    episodes, and the same in a longer campaign's prefix."""
+    from evaluation.campaign import is_lookahead_case, n_cases
+
+    cfg = CampaignConfig(episodes=episodes, lookahead_fraction=fraction, progress=False)
+    cases = make_cases(cfg, with_lookahead=True)
+    look = [c for c in cases if c.operator == LOOKAHEAD]
+    assert len(look) == expected == int(n_cases(cfg) * fraction + 1e-9)
+    assert sum(c.episodes for c in look) <= fraction * episodes + 1e-9
+    longer = dataclasses.replace(cfg, episodes=4 * episodes)
+    assert [make_case(longer, c.index, True).operator for c in cases] == [c.operator for c in cases]
+    assert [is_lookahead_case(k, fraction) for k in range(len(cases))] == [c.operator == LOOKAHEAD for c in cases]
+
+
 def test_unfiltered_wall_pusher_on_an_unstable_plant_violates() -> None:
     res = run_case(_unstable_case(), "state", max_steps=60)
     assert res.filtered.refused is None and res.unfiltered.refused is None
