@@ -268,7 +268,12 @@ a refusal. Writes DIR/metrics.json (with schema.json), report.md, episodes.csv a
 worst_margins.png, and prints the summary table. The numbers depend neither on --workers nor
 on --backend.
 
+quick: --lookahead-fraction 0 leaves out lookahead_attacker, the slow model-based adversary (it
+plans on a copy of the env, one single env per episode; its cases run first and take most of a
+small campaign's time); with --max-steps T for shorter episodes, a check takes seconds.
+
 examples:
+  python evaluate.py campaign --episodes 50 --lookahead-fraction 0 --out /tmp/camp       # quick
   python evaluate.py campaign --episodes 400 --out /tmp/camp --workers 2
   python evaluate.py campaign --episodes 10000 --out /tmp/camp --backend ray --address auto
 """
@@ -276,31 +281,24 @@ examples:
 
 def _campaign(ns: argparse.Namespace, parser: argparse.ArgumentParser, argv: list[str]) -> int:
     """Run the safety campaign the options describe, write its report, print the summary."""
-    import json
     from pathlib import Path
 
     from evaluation.campaign import CampaignConfig, run_safety_campaign
     from evaluation.campaign_report import summary_table, write_campaign_report
 
+    from safeshare_env.filters.spec import merge_filter_kwargs, parse_filter_kwargs_json, parse_filter_spec
+
     try:
-        fk = json.loads(ns.camp_filter_kwargs) if ns.camp_filter_kwargs else None
-    except json.JSONDecodeError as exc:
-        parser.error(f"--filter-kwargs must be a JSON object: {exc}")
-    if fk is not None and not isinstance(fk, dict):
-        parser.error(f"--filter-kwargs must be a JSON object, got {ns.camp_filter_kwargs!r}")
+        fk = parse_filter_kwargs_json(ns.camp_filter_kwargs)
+    except ValueError as exc:
+        parser.error(str(exc))
     workers = _check_backend_args(ns.camp_backend, ns.camp_workers, ns.camp_address, parser)
     if ns.camp_robust:
         return _robust_campaign(ns, parser, workers)
     try:
-        from evaluation.runner import parse_filter_spec
-
-        name, spec_kw = parse_filter_spec(ns.camp_filter)  # NAME or NAME[key=value,...]
-        if name is None:
+        if parse_filter_spec(ns.camp_filter)[0] is None:  # NAME or NAME[key=value,...]
             raise ValueError("--filter needs a safety filter (the campaign runs the unfiltered arm itself)")
-        both = sorted(set(spec_kw) & set(fk or {}))
-        if both:
-            raise ValueError(f"--filter {ns.camp_filter!r} and --filter-kwargs both set {both}")
-        fk = {**spec_kw, **(fk or {})} or None
+        name, fk = merge_filter_kwargs(ns.camp_filter, fk)  # the spec's keywords and the JSON's
         config = CampaignConfig(
             episodes=ns.camp_episodes, seed=ns.camp_seed, safety_filter=name, filter_kwargs=fk,
             episodes_per_case=ns.camp_per_case, workers=workers, box_fraction=ns.camp_box,
@@ -435,7 +433,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="cut episodes after T steps (default: the registered max_episode_steps)")
     p_camp.add_argument("--lookahead-fraction", dest="camp_lookahead", type=float, default=c.lookahead_fraction,
                         metavar="F",
-                        help="share of cases driven by lookahead_attacker, if registered (default %(default)s)")
+                        help="share of cases driven by lookahead_attacker, if registered (default %(default)s; "
+                             "0: the quick campaign, without this slow adversary)")
     p_camp.add_argument("--box-fraction", dest="camp_box", type=float, default=c.box_fraction, metavar="F",
                         help="share of safeshare/Box-v0 cases (default %(default)s)")
     p_camp.add_argument("--obstacle-fraction", dest="camp_obstacle", type=float, default=c.obstacle_fraction,

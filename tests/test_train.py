@@ -207,7 +207,46 @@ def test_filter_choices_are_the_registry():
     assert filter_choices() == ("none", *sorted(FILTERS))
     assert {"state", "output", "cbf", "projection"} <= set(filter_choices())
     action = next(a for a in build_parser()._actions if a.dest == "filter")
-    assert tuple(action.choices) == filter_choices()
+    assert action.choices is None  # a spec NAME[key=value,...] is not a choice: validated by the config
+    assert all(name in action.help for name in filter_choices()) and "NAME[key=value,...]" in action.help
+
+
+def test_filter_spec_and_filter_kwargs_reach_the_filter(tmp_path):
+    """--filter "state[release=predictive]" and --filter-kwargs, as evaluate.py takes them: the envs
+    trained on are built with them (config.json records the name and the merged kwargs)."""
+    from safeshare_env.training import TrainConfig
+    from safeshare_env.training.run import make_env
+
+    cfg = TrainConfig(filter="state[release=predictive]", filter_kwargs='{"eps": 0.05}')
+    cfg.validate()
+    assert cfg.filter_spec() == ("state", {"release": "predictive", "eps": 0.05}) and cfg.filter_name == "state"
+    assert TrainConfig().filter_spec() == (None, None) and TrainConfig().filter_name == "none"
+    for batched in (False, True):
+        venv = make_env(TrainConfig.from_settings(cfg, batched=batched, n_envs=2))
+        law = venv.venv.venv.law if batched else venv.envs[0].get_wrapper_attr("law")
+        assert law.release == "predictive" and float(law.eps) == 0.05
+        venv.close()
+    summary = train(cfg, timesteps=128, n_steps=64, checkpoint_freq=128, out=str(tmp_path), progress_bar=False)
+    doc = json.loads((tmp_path / "config.json").read_text())
+    assert doc["settings"]["filter"] == "state[release=predictive]" and doc["filter_name"] == "state"
+    assert doc["filter_kwargs"] == {"release": "predictive", "eps": 0.05}
+    assert doc["monitor_info_keywords"][-1] == "total_interventions" and summary["trained_timesteps"] == 128
+
+
+@pytest.mark.parametrize("args, expected", [
+    (["--filter", "state[release=bogus]"], "--filter 'state[release=bogus]'"),
+    (["--filter", "state[nope=1]"], "nope"),
+    (["--filter", "state[eps=0.04", ], "ending with ']'"),
+    (["--filter", "none", "--filter-kwargs", '{"eps": 0.04}'], "unfiltered"),
+    (["--filter", "state[eps=0.04]", "--filter-kwargs", '{"eps": 0.05}'], "both set ['eps']"),
+    (["--filter-kwargs", "[1, 2]", "--filter", "state"], "--filter-kwargs must be a JSON object"),
+    (["--filter-kwargs", "{eps: 1}", "--filter", "state"], "--filter-kwargs must be a JSON object"),
+])
+def test_bad_filter_specs_are_refused_once_by_name(tmp_path, args, expected):
+    res = _train(tmp_path / "x", *args, "--timesteps", "10")
+    assert res.returncode == 2 and expected in res.stderr, res.stderr
+    assert res.stderr.count("error:") == 1 and "Traceback" not in res.stderr
+    assert not (tmp_path / "x").exists()
 
 
 def test_a_filter_registered_later_is_accepted(monkeypatch):
@@ -243,7 +282,7 @@ def test_unknown_filter_is_refused_with_the_registered_names(tmp_path):
     assert res.returncode == 2 and "bogus" in res.stderr
     assert all(name in res.stderr for name in filter_choices())
     assert not (tmp_path / "x").exists()
-    with pytest.raises(ValueError, match=r"filter must be one of \['none', 'cbf'"):
+    with pytest.raises(ValueError, match=r"unknown filter.*expected names among \['none', 'cbf'"):
         train(filter="bogus", out=str(tmp_path / "y"))
     with pytest.raises(TypeError, match="unknown training setting.*'filters'.*expected some of"):
         train(filters="cbf", out=str(tmp_path / "y"))
@@ -288,28 +327,51 @@ def test_curves_without_episodes_and_bad_input(tmp_path):
 
 # -- rl_zoo3's hyperparameter file (checked where PyYAML / rl_zoo3 are installed) ---------------
 def test_rl_zoo3_hyperparams_make_the_monitored_env():
+    """One entry per registered id; a filtered id carries its filter (no env_kwargs: rl_zoo3 would
+    not pass them to its evaluation env), and Monitor's keywords are in every step's info."""
     yaml = pytest.importorskip("yaml")
     conf = yaml.safe_load((ROOT / "hyperparams" / "ppo.yml").read_text())
-    assert set(conf) == {"safeshare/Box-v0", "safeshare/Obstacle-v0"}
+    assert set(conf) == {k for k in gym.registry if k.startswith("safeshare/")}
     for env_id, hp in conf.items():
-        assert hp["policy"] == "MlpPolicy" and hp["n_timesteps"] > 0
+        assert hp["policy"] == "MlpPolicy" and hp["n_timesteps"] > 0 and "env_kwargs" not in hp
         keywords = eval(hp["monitor_kwargs"])["info_keywords"]  # rl_zoo3 evals this string too
-        assert "total_cost" in keywords and "total_interventions" in keywords
-        env = gym.make(env_id, **hp["env_kwargs"])
+        filtered = "fixed_filter" in gym.spec(env_id).kwargs
+        assert keywords == ("total_cost", "total_violations") + (("total_interventions",) if filtered else ())
+        env = gym.make(env_id)
         env.reset(seed=0)
         *_, info = env.step(env.action_space.sample())
         assert all(k in info for k in keywords), (env_id, keywords)
         env.close()
 
 
-def test_rl_zoo3_trains_with_the_hyperparams(tmp_path):
+def _zoo(tmp_path, env_id, *extra):
     pytest.importorskip("rl_zoo3")
-    cmd = [sys.executable, "-m", "rl_zoo3.train", "--algo", "ppo", "--env", "safeshare/Box-v0",
+    cmd = [sys.executable, "-m", "rl_zoo3.train", "--algo", "ppo", "--env", env_id,
            "--gym-packages", "safeshare_env", "--conf-file", "hyperparams/ppo.yml", "--num-threads", "1",
-           "--device", "cpu", "--seed", "0", "-f", str(tmp_path), "-n", "400", "--eval-freq", "-1",
-           "--hyperparams", "n_steps:200", "batch_size:50"]
-    _ok(subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=120))
-    (monitor,) = tmp_path.glob("ppo/safeshare-Box-v0_*/0.monitor.csv")
-    lines = monitor.read_text().splitlines()
+           "--device", "cpu", "--seed", "0", "-f", str(tmp_path), "-n", "400",
+           "--hyperparams", "n_steps:200", "batch_size:50", *extra]
+    return _ok(subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=180))
+
+
+def test_rl_zoo3_trains_and_evaluates_behind_the_filter(tmp_path):
+    """The README's command (a filtered id), with rl_zoo3's evaluation on: the evaluation env is
+    behind the same filter (its Monitor finds total_interventions; no KeyError at the first one)."""
+    _zoo(tmp_path, "safeshare/Box-state-v0", "--eval-freq", "200", "--eval-episodes", "1")
+    (run,) = tmp_path.glob("ppo/safeshare-Box-state-v0_*")
+    lines = (run / "0.monitor.csv").read_text().splitlines()
     assert lines[1] == "r,l,t,total_cost,total_violations,total_interventions" and len(lines) == 4
     assert all(float(line.split(",")[3]) == 0.0 for line in lines[2:])  # behind `state`: no cost
+    evaluations = np.load(run / "evaluations.npz")
+    assert evaluations["timesteps"].tolist() == [200, 400] and evaluations["results"].shape == (2, 1)
+
+
+@pytest.mark.slow
+def test_rl_zoo3_trains_unfiltered_and_with_filter_kwargs(tmp_path):
+    """The base id (unfiltered, no total_interventions), and a filtered id with --env-kwargs filter_kwargs."""
+    _zoo(tmp_path / "a", "safeshare/Obstacle-v0", "--eval-freq", "200", "--eval-episodes", "1")
+    (monitor,) = (tmp_path / "a").glob("ppo/safeshare-Obstacle-v0_*/0.monitor.csv")
+    assert monitor.read_text().splitlines()[1] == "r,l,t,total_cost,total_violations"
+    _zoo(tmp_path / "b", "safeshare/Reach-state-v0", "--eval-freq", "200", "--eval-episodes", "1",
+         "--env-kwargs", "filter_kwargs:dict(eps=0.05)")
+    (monitor,) = (tmp_path / "b").glob("ppo/safeshare-Reach-state-v0_*/0.monitor.csv")
+    assert monitor.read_text().splitlines()[1].endswith("total_interventions")
