@@ -44,11 +44,14 @@ safeshare/Box-state-v0: &ppo_filtered
 safeshare/Box-output-v0: *ppo_filtered
 safeshare/Box-cbf-v0: *ppo_filtered
 safeshare/Box-projection-v0: *ppo_filtered
+safeshare/Box-hj-v0: *ppo_filtered  # needs the .[hj] extra
 safeshare/Reach-state-v0: *ppo_filtered
 safeshare/Reach-output-v0: *ppo_filtered
 safeshare/Reach-cbf-v0: *ppo_filtered
 safeshare/Reach-projection-v0: *ppo_filtered
+safeshare/Reach-hj-v0: *ppo_filtered  # needs the .[hj] extra
 safeshare/Obstacle-state-v0: *ppo_filtered
 safeshare/Obstacle-output-v0: *ppo_filtered
 safeshare/Obstacle-cbf-v0: *ppo_filtered
 safeshare/Obstacle-projection-v0: *ppo_filtered
+safeshare/Obstacle-hj-v0: *ppo_filtered  # needs the .[hj] extra

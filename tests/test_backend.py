@@ -149,7 +149,7 @@ def test_summary_rows_sum_counts_and_average_over_the_envs_operators() -> None:
     assert rows[1]["authority_switches_per_min"] == pytest.approx(50.0) and rows[1]["success_rate"] == 0.75
     assert rows[2]["tracking_rmse"] == 0.184 and rows[2]["success_rate"] is None
     text = summary_table(recs).splitlines()
-    assert text[0].split()[:2] == ["env", "filter"] and set(text[1]) == {"-", " "}
+    assert text[0].split()[:2] == ["env", "filter"] and set(text[1]) == {"-"}
     # intervention length, smoothness and intrusiveness: "-" in records without them
     assert text[2].split() == ["Box-v0", "none", "3/4", "400/8000", "0.0%", "0.0", "-", "-", "-", "success", "25%"]
     assert text[3].split() == ["Box-v0", "state", "0/4", "0/8000", "3.0%", "50.0", "-", "-", "-", "success", "75%"]

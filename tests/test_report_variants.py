@@ -180,12 +180,14 @@ def test_spec_kwargs_merge_over_the_defaults_and_reach_the_filter() -> None:
         "initial_error_bound": 0.02}
     assert cfg.effective_filter_kwargs("safeshare/Obstacle-v0", None) == {}
     jobs = {j.safety_filter: j for j in make_jobs(cfg)}
-    assert set(jobs) == {None, "state", "state[eps=0.04]", "output[b1=0.3]", "output[initial_error_bound=0.02]"}
+    # a job carries its label: the spec with the (env, name) defaults it does not set appended
+    assert set(jobs) == {None, "state", "state[eps=0.04]", "output[b1=0.3,initial_error_bound=0.01]",
+                         "output[initial_error_bound=0.02]"}
     law = _env_and_operator(jobs["state[eps=0.04]"])[0].unwrapped.input_law
     plain = _env_and_operator(jobs["state"])[0].unwrapped.input_law
     assert law.eps == 0.04 and plain.eps != 0.04 and type(law) is type(plain)
-    out = _env_and_operator(jobs["output[b1=0.3]"])[0].unwrapped.input_law
-    assert out.b1 == 0.3 and out.measurement == "output"
+    out = _env_and_operator(jobs["output[b1=0.3,initial_error_bound=0.01]"])[0].unwrapped.input_law
+    assert out.b1 == 0.3 and out.measurement == "output" and out.initial_error_bound == 0.01
 
 
 def test_an_unknown_keyword_is_refused_before_anything_runs() -> None:

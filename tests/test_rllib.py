@@ -15,6 +15,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
+from safeshare_env.filters import FILTERS
 from safeshare_env.integrations import rllib as ss_rllib
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -27,7 +28,7 @@ def test_the_creator_makes_the_id_with_env_config():
         *_, truncated, info = env.step(np.zeros(2, dtype=np.float32))
     assert truncated and "total_interventions" in info  # behind the filter, cut at 7 steps
     assert ss_rllib.safeshare_ids() == sorted(k for k in gym.registry if k.startswith("safeshare/"))
-    assert len(ss_rllib.safeshare_ids()) == 15
+    assert len(ss_rllib.safeshare_ids()) == 3 * (1 + len(FILTERS))  # each env bare and behind each filter
     with pytest.raises(ValueError, match=r"'CartPole-v1' is not a SafeShare id; expected one of \['safeshare/"):
         ss_rllib.make_env("CartPole-v1")
     with pytest.raises(TypeError, match="env_config must be a mapping"):

@@ -124,9 +124,20 @@ def test_cases_are_drawn_from_the_seed() -> None:
     assert all(o == LOOKAHEAD or o == c.operator for o, c in zip(ops, cases))
 
 
+@pytest.mark.parametrize("fraction", [0.02, 0.05, 0.3, 1 / 3, 0.999])
+def test_lookahead_share_formula_at_scale(fraction: float) -> None:
+    """Over a 10,000-episode campaign's 1,250 cases (and each prefix), floor(n f) lookahead cases:
+    the rule alone, without building the cases (make_case draws a system per case)."""
+    from evaluation.campaign import is_lookahead_case
+
+    picked = np.cumsum([is_lookahead_case(k, fraction) for k in range(1250)])
+    expected = [int((n + 1) * fraction + 1e-9) for n in range(1250)]
+    assert picked.tolist() == expected
+
+
 @pytest.mark.parametrize("episodes, fraction, expected", [
     (50, 0.05, 0),  # 7 cases: none (a draw gave one case of 8 episodes, 16%, at 0.05)
-    (400, 0.05, 2), (10_000, 0.02, 25), (196, 0.3, 7), (80, 0.0, 0), (80, 1.0, 10),
+    (400, 0.05, 2), (196, 0.3, 7), (80, 0.0, 0), (80, 1.0, 10),
 ])
 def test_lookahead_cases_respect_their_share(episodes: int, fraction: float, expected: int) -> None:
     """The lookahead cases are spread evenly: floor(n f) of the n cases, at most the share of the

@@ -13,6 +13,7 @@ import pytest
 
 from agents import resolve_operator
 from safeshare_env.filters import FILTERS
+from safeshare_env.filters.baselines import EXTRA_FILTERS
 from safeshare_env.training import (
     CURVE_COLUMNS,
     build_parser,
@@ -337,6 +338,8 @@ def test_rl_zoo3_hyperparams_make_the_monitored_env():
         keywords = eval(hp["monitor_kwargs"])["info_keywords"]  # rl_zoo3 evals this string too
         filtered = "fixed_filter" in gym.spec(env_id).kwargs
         assert keywords == ("total_cost", "total_violations") + (("total_interventions",) if filtered else ())
+        if gym.spec(env_id).kwargs.get("fixed_filter") in EXTRA_FILTERS:
+            continue  # built in tests/test_hj.py: its HJ solve takes a minute the first time
         env = gym.make(env_id)
         env.reset(seed=0)
         *_, info = env.step(env.action_space.sample())
