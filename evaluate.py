@@ -375,9 +375,9 @@ def main(argv: list[str] | None = None) -> int:
                         help="environment ids (Box-v0 is read as safeshare/Box-v0; default: "
                              f"{' '.join(e.split('/')[-1] for e in DEFAULT_ENVS)})")
     parser.add_argument("--operator", dest="operators", nargs="+", metavar="NAME_OR_MODEL_PATH",
-                        help="registered operators, saved SB3 .zip models or recorded drives minari:<dataset id> "
-                             "(play.py --record), used on every env (default: per env, see above); a model is "
-                             "labelled by its run directory")
+                        help="registered operators, saved SB3 .zip models, recorded drives minari:<dataset id> "
+                             "(play.py --record) or their behaviour clones bc:<dataset id>, used on every env "
+                             "(default: per env, see above); a model is labelled by its run directory")
     parser.add_argument("--filters", "--filter", dest="filters", nargs="+", default=None,
                         metavar="SPEC",
                         help=f"filters, space- or comma-separated, among {', '.join(filter_names())}; a spec "

@@ -149,6 +149,8 @@ class Drive:
         actions: each episode's actions, ``(T_k, n)`` float32.
         metadata: the ``"safeshare"`` metadata (env id, filters, device, seed, date).
         infos: each episode's infos (:data:`INFO_KEYS`; one entry more than actions: the reset's).
+        observations: each episode's observations, ``(T_k + 1, obs_dim)`` float32 (the reset's
+            first: step ``k``'s action was taken at observation ``k``).
     """
 
     dataset_id: str
@@ -157,6 +159,7 @@ class Drive:
     actions: list[NDArray[np.float32]]
     metadata: dict[str, Any] = field(default_factory=dict)
     infos: list[dict[str, NDArray]] = field(default_factory=list)
+    observations: list[NDArray[np.float32]] = field(default_factory=list)
 
     def episode_of_seed(self, seed: int) -> int:
         """The episode recorded with reset seed ``seed``.
@@ -194,4 +197,5 @@ def load_drive(dataset_id: str) -> Drive:
         dataset_id=dataset_id, env_id=str(meta["env_id"]), seeds=[int(s) for s in seeds],
         actions=[np.asarray(e.actions, dtype=np.float32) for e in episodes], metadata=meta,
         infos=[dict(e.infos) for e in episodes],
+        observations=[np.asarray(e.observations, dtype=np.float32) for e in episodes],
     )

@@ -120,7 +120,8 @@ def resolve_operator(name_or_path: str | os.PathLike, env: Any, seed: int | None
 
     Args:
         name_or_path: a name in :data:`agents.OPERATORS` (built with :func:`make_operator`), a
-            recorded drive ``minari:<dataset id>`` (:class:`agents.replay.ReplayOperator`) or an
+            recorded drive ``minari:<dataset id>`` (:class:`agents.replay.ReplayOperator`), the
+            behaviour clone of one ``bc:<dataset id>`` (:class:`agents.clone.ClonedOperator`) or an
             existing file ending in ``.zip`` (loaded with :func:`load_operator`).
         env: the env the operator drives.
         seed: seed of a scripted operator (ignored for a learned one).
@@ -143,6 +144,12 @@ def resolve_operator(name_or_path: str | os.PathLike, env: Any, seed: int | None
         if kwargs:
             raise ValueError(f"operator kwargs {sorted(kwargs)} apply to scripted operators, not to a recorded drive")
         return ReplayOperator(env, key[len("minari:"):], seed=seed)
+    if isinstance(name_or_path, str) and key.startswith("bc:"):  # a behaviour clone of a drive (agents.clone)
+        from .clone import ClonedOperator
+
+        if kwargs:
+            raise ValueError(f"operator kwargs {sorted(kwargs)} apply to scripted operators, not to a behaviour clone")
+        return ClonedOperator(env, key[len("bc:"):], seed=seed)
     p = Path(key)
     if p.suffix == ".zip" and p.is_file():
         if kwargs:
@@ -151,7 +158,8 @@ def resolve_operator(name_or_path: str | os.PathLike, env: Any, seed: int | None
     hint = "the file does not exist" if p.suffix == ".zip" else "not a registered name nor a .zip path"
     raise ValueError(
         f"name_or_path {key!r}: {hint}; expected a registered operator ({sorted(OPERATORS)}), "
-        "a recorded drive minari:<dataset id>, or an existing SB3 model file ending in .zip"
+        "a recorded drive minari:<dataset id>, its behaviour clone bc:<dataset id>, "
+        "or an existing SB3 model file ending in .zip"
     )
 
 
