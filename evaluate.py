@@ -148,6 +148,8 @@ examples:
       --filters none,state,cbf --episodes 50 --seed 100 --workers 2 --out reports/ppo
   python evaluate.py --env Box-v0 --operator wall_pusher --filters none state "state[eps=0.04]" \\
       --episodes 5 --out reports/eps
+  python evaluate.py --env Box-v0 --operator wall_pusher --filters none,state --episodes 2 --max-steps 100 \\
+      --video 1 --out reports/film                     # + videos/Box-v0_wall_pusher_state_ep0.gif (or .mp4)
   python evaluate.py --sweep model_mismatch --values 0,0.1,0.2 --episodes 5 --out reports/mm
   python evaluate.py --backend ray                     # a local Ray, every CPU
   python evaluate.py --backend ray --address auto      # the cluster started by `ray start --head`
@@ -234,6 +236,14 @@ def _benchmark(ns: argparse.Namespace, parser: argparse.ArgumentParser, argv: li
         env_kwargs = {k: v for k, v in (("disturbance_mode", ns.disturbance_mode), ("noise", ns.noise)) if v}
         if env_kwargs and not ns.sweep:
             raise ValueError("--disturbance-mode and --noise go with --sweep")
+        if ns.bench_max_steps is not None:
+            if ns.bench_max_steps < 1:
+                raise ValueError(f"--max-steps must be >= 1, got {ns.bench_max_steps}")
+            env_kwargs["max_episode_steps"] = ns.bench_max_steps  # gym.make's TimeLimit
+        if ns.bench_video < 0:
+            raise ValueError(f"--video N needs N >= 0 episodes per (env, operator, filter), got {ns.bench_video}")
+        if ns.bench_video and (ns.sweep or ns.values):
+            raise ValueError("--video films the benchmark report's episodes, not a --sweep")
         config = EvalConfig(envs=envs, operators=operators, filters=filters, episodes=ns.bench_episodes,
                             seed=ns.bench_seed, workers=workers, progress=not ns.quiet, backend=ns.backend,
                             address=ns.address, env_kwargs=env_kwargs)
@@ -250,9 +260,13 @@ def _benchmark(ns: argparse.Namespace, parser: argparse.ArgumentParser, argv: li
         ev = evaluate(config)
     except ValueError as exc:
         parser.error(str(exc))
-    report = write_report(out, ev, command=" ".join(["python evaluate.py", *argv]))
+    from evaluation.video import write_videos
+
+    videos = write_videos(ev.config, ns.bench_video, out)
+    report = write_report(out, ev, command=" ".join(["python evaluate.py", *argv]), videos=videos)
     print(f"\n{summary_table(ev.records)}\n")
-    print(f"wrote {report} (and metrics.json, metrics.csv, figures) in {ev.wall_time_s:.1f} s")
+    print(f"wrote {report} (and metrics.json, metrics.csv, figures{f', {len(videos)} video(s)' if videos else ''}) "
+          f"in {ev.wall_time_s:.1f} s")
     return 0
 
 
@@ -389,6 +403,11 @@ def main(argv: list[str] | None = None) -> int:
                         help="base seed: episode k uses seed + k under every filter (default 0; a recorded drive: "
                              "its first seed)")
     parser.add_argument("--out", default=None, metavar="DIR", help="output directory (default reports/<UTC timestamp>)")
+    parser.add_argument("--max-steps", dest="bench_max_steps", type=int, default=None, metavar="T",
+                        help="cut every episode after T steps (default: the env's registered max_episode_steps)")
+    parser.add_argument("--video", dest="bench_video", type=int, default=0, metavar="N",
+                        help="film the first N episodes of every (env, operator, filter) into DIR/videos, as MP4 "
+                             "with moviepy (.[video]) else as GIF, named in report.md (default 0: none)")
     from evaluation.sweep import AXES
 
     parser.add_argument("--sweep", default=None, metavar="AXIS", choices=list(AXES),

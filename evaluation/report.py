@@ -15,6 +15,7 @@ import json
 import platform
 import subprocess
 import sys
+from collections.abc import Sequence
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -360,8 +361,9 @@ def reading(ev: Evaluation, env_id: str) -> list[str]:
     return out
 
 
-def write_report(out: Path, ev: Evaluation, command: str | None = None) -> Path:
-    """Write every output of ``ev`` into ``out``; return the path of report.md."""
+def write_report(out: Path, ev: Evaluation, command: str | None = None, videos: Sequence[Path] = ()) -> Path:
+    """Write every output of ``ev`` into ``out``; return the path of report.md. ``videos`` (files under
+    ``out``, :func:`~.video.write_videos`) are named in a section of their own."""
     out.mkdir(parents=True, exist_ok=True)
     doc = metrics_document(ev, command)
     (out / "metrics.json").write_text(json.dumps(doc, indent=2))
@@ -415,6 +417,11 @@ def write_report(out: Path, ev: Evaluation, command: str | None = None) -> Path:
             if fig is not None:
                 lines += [f"![{fig.stem}]({fig.name})", ""]
     lines += zoo_section(ev)  # the SB3 zoo: trained unfiltered vs trained behind the filter
+    if videos:
+        lines += ["## Videos", "", "The first episodes of each (env, operator, filter), run again with "
+                  "`render_mode=\"rgb_array\"` (`evaluate.py --video N`):", ""]
+        lines += [f"- [`{Path(v).relative_to(out).as_posix()}`]({Path(v).relative_to(out).as_posix()})"
+                  for v in videos] + [""]
     lines += ["## Metrics", "", "Mean ± std are over episodes (ddof 0).", ""]
     lines += [f"- `{k}`: {v}" for k, v in METRIC_DEFINITIONS.items()]
     lines.append("")
