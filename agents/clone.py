@@ -185,15 +185,24 @@ def _fit(obs: NDArray, acts: NDArray, config: CloneConfig) -> tuple[list[NDArray
         net = torch.nn.Sequential(*layers)
     x = torch.from_numpy(obs)
     y = torch.from_numpy(acts)
-    opt = torch.optim.Adam(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    params = list(net.parameters())
+    # Adam (torch.optim.Adam's update, written out: torch.optim imports torch._dynamo, seconds per process)
+    beta1, beta2, eps = 0.9, 0.999, 1e-8
+    m = [torch.zeros_like(q) for q in params]
+    v = [torch.zeros_like(q) for q in params]
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # small matrices: one thread is faster, and the fit does not depend on the machine
     try:
-        for _ in range(config.epochs):
-            opt.zero_grad()
-            loss = torch.mean((net(x) - y) ** 2)
-            loss.backward()
-            opt.step()
+        for t in range(1, config.epochs + 1):
+            grads = torch.autograd.grad(torch.mean((net(x) - y) ** 2), params)
+            with torch.no_grad():
+                for q, g, mq, vq in zip(params, grads, m, v):
+                    if config.weight_decay:
+                        g = g + config.weight_decay * q
+                    mq.mul_(beta1).add_(g, alpha=1 - beta1)
+                    vq.mul_(beta2).addcmul_(g, g, value=1 - beta2)
+                    step = config.lr / (1 - beta1 ** t)
+                    q.addcdiv_(mq, (vq / (1 - beta2 ** t)).sqrt_().add_(eps), value=-step)
         with torch.no_grad():
             rmse = float(torch.sqrt(torch.mean((net(x).clamp(-1.0, 1.0) - y) ** 2)))
     finally:
