@@ -138,7 +138,8 @@ class OutputFeedbackLaw(SharedControlLaw):
         for _ in range(int(10.0 / self.control_dt)):
             gains.append(float(norm1(Ad[:n] @ X).max()))
             X = Phi @ X
-        self._nu_gain = np.array(gains)
+        # (floored: a fast observer's gain underflows to 0, and the fallback divides by it)
+        self._nu_gain = np.maximum(np.array(gains), 1e-300)
         lo, hi = self.set.outer.bounding_box()
         self._e0_cap = max(float(np.max(hi - lo)), self.initial_error_bound)
         self._setup_input_budget(q)
@@ -186,11 +187,13 @@ class OutputFeedbackLaw(SharedControlLaw):
         budget, jump = norm1(FN @ X), norm1(WAN @ X)
         scale = 1.0
         for _ in range(int(10.0 / self.control_dt)):
+            if scale > 1e150:  # a fast observer (q^-k overflows before 10 s): the tail below takes over here
+                break
             X = Phi @ X
             scale /= q
             budget = np.maximum(budget, norm1(FN @ X) * scale)
             jump = np.maximum(jump, norm1(WAN @ X) * scale)
-        # the tail: |Φ^j e|_inf <= α e^{-β j h} |e|_inf beyond the horizon
+        # the tail: |Φ^j e|_inf <= α e^{-β (j - k) h} |Φ^k e|_inf beyond the last k
         tail = self.observer.alpha * float(np.abs(X).sum(axis=-1).max()) * scale
         budget = np.maximum(budget, norm1(FN) * tail)
         jump = np.maximum(jump, norm1(WAN) * tail)
