@@ -72,8 +72,8 @@ def test_a_declaration_the_tube_cannot_hold_is_refused_with_the_largest_admissib
 def test_what_the_tube_does_not_cover_yet_is_refused_by_name(env_id, kw, match):
     with pytest.raises(ValueError, match=match):
         gym.make(env_id, filter_kwargs={"disturbance_bound": 1.0}, **kw)
-    with pytest.raises(ValueError, match="model error is certified for state feedback only"):
-        gym.make("safeshare/Box-v0", safety_filter="output", filter_kwargs={"model_error": 0.01}, u_max=100.0)
+    with pytest.raises(ValueError, match="actuator bound only"):  # (output feedback: tests/test_output_model_error.py)
+        gym.make("safeshare/Box-v0", safety_filter="output", filter_kwargs={"model_error": 0.01})
     with pytest.raises(ValueError, match="disturbance_bound"):
         gym.make("safeshare/Box-v0", safety_filter="state", filter_kwargs={"disturbance_bound": -1.0})
 

@@ -42,12 +42,19 @@ the declared error, against 0 this way). Beyond the declaration nothing is guara
 ``p̂(0) = y(0)``, the innovation ``k`` periods after a reset is ``C A_d Φ^k (0, e_v(0))``: its
 gain per ``k`` gives the tight test (the ``α`` bound is loose by ``α`` at the start).
 
+Declared uncertainty (``disturbance_bound``, ``noise_bound``, ``model_error`` with ``u_max``): the
+robust tube of :mod:`.tube` runs on the estimate, with the observer's error bound per component of
+``(p, p')`` as its noise; a model error's equivalent force drives that bound too, and the tube
+iterates the force, the bound and its certified set's speeds to a fixed point
+(``docs/math.md#output-feedback-under-model-error``).
+
 References:
     Jiang and Astolfi, eq. (10)-(12), (15), Theorem 1.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -207,14 +214,36 @@ class OutputFeedbackLaw(SharedControlLaw):
             self.system, self.control_dt, self.num_envs, poles=self._observer_poles, e0_bound=self.initial_error_bound
         )
 
-    def _tube_noise(self) -> float:
-        """The robust tube's bound on ``||x - x̂||_inf``: the observer's error under the declared
-        disturbance and sensor noise, from the declared initial error
+    def _tube_noise(self) -> tuple[Callable[[float], NDArray], str]:
+        """The robust tube's bound on ``|x - x̂|`` per component of ``(p, p')`` as a function of the
+        model error's equivalent force ``wv``: the observer's error under the declared disturbance,
+        sensor noise and that force, from the declared initial error
         (:func:`~safeshare_env.filters.tube.estimation_error_bound`): the tube then treats the
-        estimate as a measurement with that error."""
+        estimate as a measurement with that error, and iterates ``wv`` to its fixed point with
+        this bound inside (docs/math.md#output-feedback-under-model-error)."""
         self._build_observer()
-        return estimation_error_bound(self.observer, self.initial_error_bound, self.noise_bound,
-                                      self.disturbance_bound)
+        args = (self.observer, self.initial_error_bound, self.noise_bound, self.disturbance_bound)
+        bound = lambda wv: estimation_error_bound(*args, model_force=wv, per_component=True)  # noqa: E731
+        base = bound(0.0)
+        # per component (p, then p'): the force's share per unit of force (for the messages)
+        unit = bound(1.0) - base if self.model_error > 0.0 else np.zeros_like(base)
+        self._error_budget = (base, unit)
+        return (lambda wv: bound(wv) if wv > 0.0 else base), "the observer's error bound E"
+
+    def _tube_refusal_context(self) -> str:
+        """Where the observer's error bound of a refused tube comes from (its terms, the poles)."""
+        n = self.system.n
+        base, unit = getattr(self, "_error_budget", (np.zeros(2 * n), np.zeros(2 * n)))
+        poles = np.round(np.linalg.eigvals(self.observer.A_e).real, 3)
+        force = (f" plus up to {float(unit[:n].max()):.4g} on p and {float(unit[n:].max()):.4g} on p' per unit of "
+                 "the model error's equivalent force") if unit.any() else ""
+        return (
+            f" [output feedback: E = {float(base[:n].max()):.4g} on p and {float(base[n:].max()):.4g} on p' from "
+            f"initial_error_bound = {self.initial_error_bound:g}, "
+            f"noise_bound = {self.noise_bound:g} and disturbance_bound = {self.disturbance_bound:g}{force}, "
+            f"with observer poles {sorted(set(poles.tolist()))} (faster poles or a smaller initial_error_bound "
+            "shrink it)]"
+        )
 
     def _start_tightening(self, idx: NDArray) -> tuple[NDArray, NDArray]:
         """At a reset ``p̂ = y`` exactly and ``||v - v̂||_inf <= initial_error_bound``: the true

@@ -51,6 +51,7 @@ References:
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any, Literal
 
 import numpy as np
@@ -93,14 +94,11 @@ def tube_set(law: Any, admissible_set: AdmissibleSet, guard: bool) -> Admissible
     """The set a declared disturbance or noise is certified on: ``admissible_set`` itself if it
     is bounded, else cut to the box of ten Chebyshev radii around its centre (the robust backup
     pulls toward the centre, so the tube needs a bounded distance to it). Refuses what the tube
-    does not cover yet: no certificate, output feedback, obstacles."""
+    does not cover: no certificate, a model error without ``u_max``, obstacles."""
     what = (f"disturbance_bound = {law.disturbance_bound:g}, noise_bound = {law.noise_bound:g}, "
             f"model_error = {law.model_error:g}")
     if not guard:
         raise ValueError(f"{what} needs the certificate (guard=True)")
-    if law.measurement != "state" and law.model_error > 0.0:
-        raise ValueError(f"{what}: a model error is certified for state feedback only (the observer's error under "
-                         "it is not bounded yet); use safety_filter='state', or declare no model_error")
     if law.model_error > 0.0 and law.u_max is None:
         raise ValueError(f"{what}: a model error is certified with an actuator bound only (the error on M scales "
                          "with the acceleration, which an unbounded input does not bound); give u_max")
@@ -170,8 +168,9 @@ class SharedControlLaw:
             ``model_mismatch``), with ``u_max``: an equivalent force joins the declaration
             (:func:`~safeshare_env.filters.tube.model_error_force`); 0: none. With any declared the
             certificate is a robust tube (:mod:`~safeshare_env.filters.tube`): 0 violations for
-            any operator and any disturbance and noise within the bounds. State feedback on a
-            convex set (with or without ``u_max``); an unbounded set is cut to the box of ten
+            any operator and any disturbance and noise within the bounds. State or output feedback
+            (docs/math.md#output-feedback-under-model-error) on a convex set (with or without
+            ``u_max``; a model error needs it); an unbounded set is cut to the box of ten
             Chebyshev radii around its centre (the part the tube certifies).
 
     Raises:
@@ -297,11 +296,15 @@ class SharedControlLaw:
             outer = admissible_set.outer
             lo, hi = outer.bounding_box(limit=_BOX_LIMIT)
             c = deep_center(outer.S, outer.T, outer.chebyshev_radius)
-            self.tube = build_tube(
-                self.cert, self.S, self.T, c, float(np.max(np.maximum(hi - c, c - lo))), self.delta,
-                self.disturbance_bound, self._tube_noise(), u_bound, self.model_error, system,
-                float(np.max(np.maximum(np.abs(lo), np.abs(hi)))),
-            )
+            noise, noise_name = self._tube_noise()
+            try:
+                self.tube = build_tube(
+                    self.cert, self.S, self.T, c, float(np.max(np.maximum(hi - c, c - lo))), self.delta,
+                    self.disturbance_bound, noise, u_bound, self.model_error, system,
+                    float(np.max(np.maximum(np.abs(lo), np.abs(hi)))), noise_name=noise_name,
+                )
+            except ValueError as exc:
+                raise ValueError(f"{exc}{self._tube_refusal_context()}") from None
             self.cert.set_backup(self.tube.F_r, self.tube.f0)
             if self.tube.input_rows is not None:
                 self.cert.set_input_rows(*self.tube.input_rows)
@@ -484,10 +487,15 @@ class SharedControlLaw:
             f"the springs need less force, or use u_max >= {need[k]:.4g}"
         )
 
-    def _tube_noise(self) -> float:
-        """The robust tube's bound on the error of the state the law measures: the declared
-        ``noise_bound`` (output feedback: the observer's error bound, which covers it)."""
-        return self.noise_bound
+    def _tube_noise(self) -> tuple[float | Callable[[float], float | NDArray], str]:
+        """The robust tube's bound on the error of the state the law measures, and its name in
+        messages: the declared ``noise_bound`` (output feedback: the observer's error bound, a
+        function of the model error's force, which covers the noise)."""
+        return self.noise_bound, "noise_bound"
+
+    def _tube_refusal_context(self) -> str:
+        """What a refused tube's message adds (output feedback: where the observer's bound comes from)."""
+        return ""
 
     def _start_tightening(self, idx: NDArray) -> tuple[NDArray | float, NDArray | float]:
         """What the start check adds to the rows of ``p`` and of the stopping point (0 on the

@@ -67,20 +67,31 @@ the smallest admissible ``u_max``. (Along the stop the tightened rows bound ``u_
 ``σ_k <= σ_1 (1 - l_k) + σ_2 (1 - a_k)``, which is affine in ``(l_k, a_k)`` again: the four
 corners decide it.)
 
+Model error and output feedback
+-------------------------------
+A relative model error ``ε`` (with ``u_max``) is a force ``d_m`` that may vary within a period
+(:func:`model_error_force`): it joins the declaration as ``wv``, bounded from the largest ``|p|``
+and ``|p'|`` of the certified set (the polytope of its rows and input rows, :func:`certified_state_bounds`,
+or the box and the backup's input row), and :func:`build_tube` iterates ``wv`` to a fixed point.
+Under output feedback the noise is the observer's error bound per component of ``(p, p')``
+(:func:`estimation_error_bound`), which the same force drives: ``noise_bound`` is then a function of
+``wv``, evaluated in the same iteration (``docs/math.md#output-feedback-under-model-error``).
+
 References: Mayne, Seron and Raković (2005), robust tube MPC's constraint tightening; the
 certificate it extends, ``docs/math.md#sampled-data-certificate``.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
 __all__ = [
-    "Declaration", "RobustTube", "build_tube", "deep_center", "estimation_error_bound", "integral_norm",
-    "model_error_force",
+    "Declaration", "RobustTube", "build_tube", "certified_state_bounds", "deep_center", "estimation_error_bound",
+    "integral_norm", "model_error_force",
 ]
 
 #: the margin by which alpha and gap exceed their least values (rounding, and room for the recovery)
@@ -91,7 +102,9 @@ SAFETY = 1.25
 class Declaration:
     """What the plant may do beyond the model, per period: a force ``|d|_inf <= w`` constant over
     an operator step (the env's ``disturbance``), a sensor error ``|ñ|_inf <= nu``, and a force
-    ``|d_m(t)|_inf <= wv`` that may vary within a period (the model error's equivalent force)."""
+    ``|d_m(t)|_inf <= wv`` that may vary within a period (the model error's equivalent force).
+    ``nu`` may be a ``(2n,)`` array, a bound per component of ``(p, p')`` (output feedback: the
+    observer's error is far smaller in ``p`` than in ``p'``, :func:`estimation_error_bound`)."""
 
     Ad: NDArray
     Bd: NDArray
@@ -99,18 +112,24 @@ class Declaration:
     B: NDArray
     h: float
     w: float = 0.0
-    nu: float = 0.0
+    nu: float | NDArray = 0.0
     wv: float = 0.0
 
     def scaled(self, k: float) -> "Declaration":
         return Declaration(self.Ad, self.Bd, self.A, self.B, self.h, k * self.w, k * self.nu, k * self.wv)
 
+    def noise(self, X: NDArray) -> NDArray:
+        """Per row of ``X`` (a map of the state, or of its first ``X.shape[1]`` components), the
+        most a sensor error within ``nu`` changes it: ``|X| nu`` (``||X||_1 nu`` for a scalar)."""
+        nuv = np.broadcast_to(np.asarray(self.nu, dtype=np.float64), (self.Ad.shape[0],))
+        return np.abs(X) @ nuv[: X.shape[-1]]
+
     def dev(self, H: NDArray) -> NDArray:
         """Per row of ``H`` (a map of the state), the largest change of ``H x+`` the declaration
         can cause between the filter's prediction and the true next state:
-        ``||H A_d||_1 nu + ||H B_d||_1 w + ∫_0^h ||H e^{A s} B||_1 ds wv``."""
+        ``|H A_d| nu + ||H B_d||_1 w + ∫_0^h ||H e^{A s} B||_1 ds wv``."""
         l1 = lambda X: np.abs(X).sum(axis=1)  # noqa: E731
-        out = l1(H @ self.Ad) * self.nu + l1(H @ self.Bd) * self.w
+        out = self.noise(H @ self.Ad) + l1(H @ self.Bd) * self.w
         if self.wv > 0.0:
             out = out + integral_norm(H, self.A, self.B, self.h) * self.wv
         return out
@@ -166,17 +185,25 @@ def model_error_force(system, eps: float, p_max: float, v_max: float, u_max: flo
 
 
 def estimation_error_bound(observer, e0: float, noise_bound: float, disturbance_bound: float,
-                           max_steps: int = 2_000_000) -> float:
+                           max_steps: int = 2_000_000, model_force: float = 0.0,
+                           per_component: bool = False) -> float | NDArray:
     r"""A bound ``Ē`` on ``||x - x̂||_inf`` at every sample for the observer (10) under a force
-    ``|d|_inf <= w`` held over each period and a sensor error ``|ñ|_inf <= ν`` on ``y = p + ñ``,
-    from a start ``p̂ = y(0)``, ``||v - v̂||_inf <= e0``: the observer's error obeys
-    ``e_{k+1} = Φ e_k + W B_d d_k - W J_0 ñ_k - W J_1 ñ_{k+1}`` (:mod:`.observer`,
-    ``W = (I + J_1 C)^-1``), so ``|e_k| <= |Φ^k| e(0) + Σ_j (|Φ^j W B_d| w + (|Φ^j W J_0| +
-    |Φ^j W J_1|) ν) 1`` elementwise; the sums run until ``||Φ^j||_inf`` falls below 1/2 and the
-    rest is bounded by the geometric tail of blocks of that length.
+    ``|d|_inf <= w`` held over each period, a force ``|d_m(t)|_inf <= wv`` that may vary within a
+    period (a model error's, :func:`model_error_force`) and a sensor error ``|ñ|_inf <= ν`` on
+    ``y = p + ñ``, from a start ``p̂ = y(0)``, ``||v - v̂||_inf <= e0``: the observer's error obeys
+    ``e_{k+1} = Φ e_k + W δ_k - W J_0 ñ_k - W J_1 ñ_{k+1}`` (:mod:`.observer`,
+    ``W = (I + J_1 C)^-1``, ``δ_k = ∫_0^h e^{A (h - s)} B (d + d_m(t_k + s)) ds`` what the forces
+    add to the model's next state, so ``|W δ_k| <= |W B_d| w + ∫_0^h |W e^{A s} B| ds wv``), hence
+    ``|e_k| <= |Φ^k| e(0) + Σ_j |Φ^j| (|W δ| + (|W J_0| + |W J_1|) ν 1)`` elementwise; the sums run
+    until ``||Φ^j||_inf`` falls below 1/2 and the rest is bounded by the geometric tail of blocks
+    of that length (docs/math.md#robust-tube, *Output feedback*; #output-feedback-under-model-error).
 
     Raises:
         ValueError: the observer's ``Φ`` does not contract within ``max_steps`` periods.
+
+    With ``per_component`` the bound is returned per component of ``(p, p')`` (a ``(2n,)`` array:
+    the position's is far smaller, the estimator uses ``y_{k+1}``); the sums then run until
+    ``||Φ^j||_inf <= 1e-9`` and each component adds the tails' ``q / (1 - q)`` times the largest.
     """
     n = observer.n
     Phi = observer.Phi
@@ -184,22 +211,28 @@ def estimation_error_bound(observer, e0: float, noise_bound: float, disturbance_
     W = np.linalg.inv(np.eye(2 * n) + observer.J1 @ C)
     Ad, Bd = observer.system.discretize(observer.h)
     drive = np.abs(W @ Bd).sum(axis=1) * disturbance_bound  # per step, |W B_d d|
+    if model_force > 0.0:  # per step, |W ∫ e^{A s} B d_m|: the force may vary within the period
+        drive = drive + integral_norm(W, observer.system.A, observer.system.B, observer.h) * model_force
     noise = (np.abs(W @ observer.J0).sum(axis=1) + np.abs(W @ observer.J1).sum(axis=1)) * noise_bound
     start = np.concatenate([np.full(n, noise_bound), np.full(n, e0)])
     X = np.eye(2 * n)
     transient = start.copy()
     steady = np.zeros(2 * n)
+    stop = 1e-9 if per_component else 0.5
     for k in range(max_steps):
         A = np.abs(X)
         steady += A @ drive + A @ noise
         X = Phi @ X
         transient = np.maximum(transient, np.abs(X) @ start)
         q = float(np.abs(X).sum(axis=1).max())
-        if q <= 0.5:
+        if q <= stop:
             break
     else:
         raise ValueError(f"the observer's error map does not contract within {max_steps} periods")
     # beyond k + 1 steps: every block of k + 1 powers is at most q times the previous one
+    if per_component:  # elementwise |Φ^{m(k+1)} X| <= q^m max(X) 1: the tails of both sums
+        tail = q / (1.0 - q) * (float(np.max(steady)) + float(np.max(transient)))
+        return transient + steady + tail
     steady *= 1.0 / (1.0 - q)
     return float(np.max(transient) + np.max(steady))
 
@@ -276,12 +309,11 @@ def _terms(cert, S: NDArray, alpha: float, decl: Declaration) -> dict[str, NDArr
     Xi = E1 - eps * np.eye(n)
     rp, rpi = S @ P, S @ Pi  # the row functionals of p and of π on the state
     l1 = lambda A: np.abs(A).sum(axis=1)  # noqa: E731
-    nu = decl.nu
     return {
         "G_c": G_c, "F_r": F_r, "eps": np.asarray(eps), "lam": np.asarray(cert.lam),
         "tau_p": decl.dev(rp), "tau_pi": decl.dev(rpi),
-        "cl_p": l1(rp @ A_cl) * nu, "cl_pi": l1(rpi @ A_cl) * nu,
-        "xi": l1(S @ Xi), "start_p": l1(rp[:, :n]) * nu, "start_pi": l1(rpi) * nu,
+        "cl_p": decl.noise(rp @ A_cl), "cl_pi": decl.noise(rpi @ A_cl),
+        "xi": l1(S @ Xi), "start_p": decl.noise(rp[:, :n]), "start_pi": decl.noise(rpi),
     }
 
 
@@ -342,12 +374,10 @@ def _input_rows(cert, alpha: float, center: NDArray, decl: Declaration):
     H_01 = Fp @ Pi - Q @ ED_inv @ Pi
     h_01 = Q @ ED_inv @ center
     U0 = Fp @ center
-    l1 = lambda A: np.abs(A).sum(axis=1)  # noqa: E731
-    nu = decl.nu
-    dev = lambda H: l1(H @ A_cl) * nu + decl.dev(H)  # noqa: E731
+    dev = lambda H: decl.noise(H @ A_cl) + decl.dev(H)  # noqa: E731
     sigma1 = SAFETY * dev(H_10) / (1.0 - lam)  # U_1's gain is H_10 (U_0 is constant)
     sigma2 = SAFETY * dev(H_01) / alpha
-    eta = l1(F_r) * nu
+    eta = decl.noise(F_r)
     # the input now must also absorb its own deviation: α σ_2 + (1 - λ) σ_1 >= dev(F_r) + η (1 - λ (1 - α))
     need = dev(F_r) + eta * (1.0 - lam * (1.0 - alpha))
     have = alpha * sigma2 + (1.0 - lam) * sigma1
@@ -357,15 +387,47 @@ def _input_rows(cert, alpha: float, center: NDArray, decl: Declaration):
     Wr = np.vstack([F_r, H_10, H_01])
     w0 = np.concatenate([G_c @ center, h_10, h_01])
     wtight = np.concatenate([eta, sigma2, sigma1])
-    wstart = l1(Wr) * nu  # a measured start: the rows at the true state differ by up to this
+    wstart = decl.noise(Wr)  # a measured start: the rows at the true state differ by up to this
     # the test runs on the prediction: the true next state's rows differ from it by up to this
     wdev = decl.dev(Wr)
     return (Wr, w0, wtight, wstart, wdev), smallest
 
 
+def certified_state_bounds(cert, S: NDArray, T: NDArray, delta: float, gap: float, rows, u_max: float
+                           ) -> tuple[float, float]:
+    r"""The largest ``|p|_inf`` and ``|p'|_inf`` over the tube's certified set, the polytope
+    ``{s p + t <= -δ, s π + t <= -δ - gap, |Wr x + w0| <= u_max - wtight}`` (``rows`` from
+    :func:`_input_rows`), by ``4n`` linear programs: every true sample lies in it while the
+    declaration holds (the tube's induction), so these bound the state the model error's force
+    depends on (:func:`model_error_force`; docs/math.md#output-feedback-under-model-error). ``inf``
+    when a program is unbounded or the set is empty (then the caller's norm bound stands)."""
+    from scipy.optimize import linprog
+
+    n = cert.n
+    Wr, w0, wtight = rows[0], rows[1], rows[2]
+    P = np.hstack([np.eye(n), np.zeros((n, n))])
+    Pi = np.hstack([np.eye(n), cert.D])
+    lim = u_max - wtight
+    A = np.vstack([S @ P, S @ Pi, Wr, -Wr])
+    b = np.concatenate([-delta - T, -delta - gap - T, lim - w0, lim + w0])
+    out = []
+    for k in range(2 * n):
+        best = 0.0
+        for sign in (1.0, -1.0):
+            c = np.zeros(2 * n)
+            c[k] = -sign  # maximise sign * x_k
+            res = linprog(c, A_ub=A, b_ub=b, bounds=[(None, None)] * (2 * n), method="highs")
+            if res.status != 0:
+                return float("inf"), float("inf")
+            best = max(best, -float(res.fun))
+        out.append(best)
+    return max(out[:n]), max(out[n:])
+
+
 def build_tube(cert, S: NDArray, T: NDArray, center: NDArray, rho: float, delta: float,
-               disturbance_bound: float, noise_bound: float, u_max: float = float("inf"),
-               model_error: float = 0.0, system=None, p_max: float = 0.0) -> RobustTube:
+               disturbance_bound: float, noise_bound: float | Callable[[float], float | NDArray],
+               u_max: float = float("inf"), model_error: float = 0.0, system=None, p_max: float = 0.0,
+               noise_name: str = "noise_bound") -> RobustTube:
     """The robust tube of ``cert`` on the convex set ``S p + T <= 0`` (module docstring).
 
     Args:
@@ -374,7 +436,11 @@ def build_tube(cert, S: NDArray, T: NDArray, center: NDArray, rho: float, delta:
         center: ``c``, a point deep inside (the Chebyshev centre); rho: the largest
             ``||c - p||_inf`` over the set.
         delta: the certified margin.
-        disturbance_bound, noise_bound: the declaration, ``>= 0``.
+        disturbance_bound, noise_bound: the declaration, ``>= 0``. ``noise_bound`` may be a
+            function of the model error's equivalent force ``wv`` (output feedback: the
+            observer's error bound, which that force drives, :func:`estimation_error_bound`):
+            it is then re-evaluated at every step of the fixed point below.
+        noise_name: what the messages call ``noise_bound`` (output feedback: the observer's bound).
         u_max: the actuator's bound (``inf``: none).
         model_error, system, p_max: a relative error of ``M, K, G`` (needs a finite ``u_max``),
             the law's model, and the largest ``|p|_inf`` in the set: its equivalent force
@@ -386,7 +452,8 @@ def build_tube(cert, S: NDArray, T: NDArray, center: NDArray, rho: float, delta:
             admissible scale of the declaration; an actuator too weak for it, with the smallest
             admissible ``u_max``.
     """
-    w, nu = float(disturbance_bound), float(noise_bound)
+    noise_of = noise_bound if callable(noise_bound) else (lambda wv, nu=float(noise_bound): nu)
+    w, nu = float(disturbance_bound), noise_of(0.0)
     A = B = None
     if system is not None:
         A, B = system.A, system.B
@@ -394,6 +461,7 @@ def build_tube(cert, S: NDArray, T: NDArray, center: NDArray, rho: float, delta:
         A, B = np.zeros_like(cert.Ad), np.zeros_like(cert.Bd)
     wv = 0.0
     for _ in range(30):  # the model error's force needs a speed bound, which the tube's rows give
+        nu = noise_of(wv)
         decl = Declaration(cert.Ad, cert.Bd, A, B, cert.h, w, nu, wv)
         alpha, gap, t, reason = _solve(cert, S, T, center, rho, delta, decl)
         if model_error <= 0.0 or reason is not None:
@@ -403,15 +471,23 @@ def build_tube(cert, S: NDArray, T: NDArray, center: NDArray, rho: float, delta:
         nrm = lambda X: float(np.abs(X).sum(axis=1).max())  # noqa: E731
         # |F_r x + f0| <= u_max on the certified set bounds the speed at the samples
         v_max = nrm(np.linalg.inv(Fr_v)) * (u_max + nrm(Fr_p) * p_max + float(np.abs(t["G_c"] @ center).max()))
-        wv_new = model_error_force(system, model_error, p_max, v_max, u_max, w, cert.h)
+        p_set = p_max
+        if np.isfinite(u_max) and alpha > 0.0:  # tighter: the largest |p|, |p'| over the certified polytope
+            rows, smallest = _input_rows(cert, alpha, np.asarray(center, dtype=np.float64), decl)
+            if not smallest <= u_max:
+                break  # the actuator is too weak already at this force: refused below, with the numbers
+            p_lp, v_lp = certified_state_bounds(cert, S, T, delta, gap, rows, u_max)
+            p_set, v_max = min(p_max, p_lp), min(v_max, v_lp)
+        wv_new = model_error_force(system, model_error, p_set, v_max, u_max, w, cert.h)
         if wv_new <= wv:
             break
         wv = wv_new * (1.0 + 1e-6)  # a hair above: the fixed point is approached from above
     else:
         raise ValueError(
-            f"model_error = {model_error:g}: its equivalent force ({wv:.4g}) and the speed bound it needs do not settle "
-            f"(u_max = {u_max:g}); declare a smaller model_error or a larger P_a"
+            f"model_error = {model_error:g}: its equivalent force ({wv:.4g}) and the speed bound it needs do not "
+            f"settle (u_max = {u_max:g}); declare a smaller model_error or a larger P_a"
         )
+    nu = float(np.max(nu))  # (the messages and the report: the largest component)
     if reason is not None:
         lo, hi = 0.0, 1.0  # the largest scale s of the declaration that fits, by bisection
         for _ in range(40):
@@ -420,13 +496,13 @@ def build_tube(cert, S: NDArray, T: NDArray, center: NDArray, rho: float, delta:
                 lo = mid
             else:
                 hi = mid
-        extra = f", the model error's force {wv:.4g}" if wv > 0.0 else ""
+        extra = f", model_error = {model_error:g}: the model error's force {wv:.4g}" if model_error > 0.0 else ""
         raise ValueError(
-            f"the declared uncertainty (disturbance_bound = {w:g}, noise_bound = {nu:g}{extra}) does not fit the "
+            f"the declared uncertainty (disturbance_bound = {w:g}, {noise_name} = {nu:.4g}{extra}) does not fit the "
             f"certified set: {reason} (per period and row, the tube needs up to "
             f"{float(np.max(t['tau_pi'] + t['cl_pi'])):.4g} on the stopping point and "
             f"{float(np.max(t['tau_p'] + t['cl_p'])):.4g} on the position); the largest admissible declaration is "
-            f"{lo:.3g} times this one (disturbance_bound <= {lo * w:.4g}, noise_bound <= {lo * nu:.4g}), or use a "
+            f"{lo:.3g} times this one (disturbance_bound <= {lo * w:.4g}, {noise_name} <= {lo * nu:.4g}), or use a "
             f"larger P_a or a smaller delta"
         )
     rows = None
@@ -434,8 +510,8 @@ def build_tube(cert, S: NDArray, T: NDArray, center: NDArray, rho: float, delta:
         rows, smallest = _input_rows(cert, alpha, np.asarray(center, dtype=np.float64), decl)
         if not smallest <= u_max:
             raise ValueError(
-                f"the declared uncertainty (disturbance_bound = {w:g}, noise_bound = {nu:g}"
-                + (f", model_error = {model_error:g}: an equivalent force {wv:.4g}" if wv > 0.0 else "")
+                f"the declared uncertainty (disturbance_bound = {w:g}, {noise_name} = {nu:.4g}"
+                + (f", model_error = {model_error:g}: an equivalent force {wv:.4g}" if model_error > 0.0 else "")
                 + f") needs more input than u_max = {u_max:g}: the robust backup holds the centre "
                 f"{np.round(center, 4).tolist()} with |F_p c|_inf = "
                 f"{float(np.max(np.abs(cert.F[:, :cert.n] @ center))):.4g} and keeps room for the deviations of the "
