@@ -135,3 +135,38 @@ def test_a_model_error_under_output_feedback_still_needs_an_actuator_bound():
     with pytest.raises(ValueError, match="actuator bound only"):
         gym.make("safeshare/Box-v0", safety_filter="output",
                  filter_kwargs={"model_error": 0.01, "observer_poles": POLES}, u_max=None)
+
+
+def test_the_compiled_output_tube_under_model_error_equals_the_numpy_reference():
+    from test_kernels import _compare, _run
+
+    kw = dict(model_mismatch=0.01, mismatch_seed=1, u_max=U_MAX)
+    fk = {"model_error": 0.01, "initial_error_bound": 0.0, "observer_poles": POLES}
+    a = _run("safeshare/Box-v0", "output", "compiled", "wall_pusher", seed=2, steps=100, law_kw=fk, **kw)
+    b = _run("safeshare/Box-v0", "output", "numpy", "wall_pusher", seed=2, steps=100, law_kw=fk, **kw)
+    assert any(step[2]["intervened"] for step in a[0])
+    _compare(a, b, tol=1e-6)  # as the output tube's noise case (tests/test_tube.py)
+
+
+@pytest.mark.slow
+def test_the_output_model_error_campaign():
+    """Both envs, four operators, plants drawn within the declaration (``model_mismatch`` at and
+    below it, six mismatch seeds): 0 violating inner steps and a worst margin of at least delta;
+    the same episodes unfiltered violate. Measured: 96 episodes, 0 violating inner steps, worst
+    margin 0.0147 (delta 0.0125); unfiltered 136,915 violating inner steps."""
+    total, worst, episodes, unfiltered = 0, np.inf, 0, 0
+    for env_id in ("safeshare/Box-v0", "safeshare/Reach-v0"):
+        for ms in range(6):
+            mm = 0.02 * (1.0 if ms % 2 == 0 else 0.5)
+            env = _declared(env_id, 0.02, model_mismatch=mm, mismatch_seed=ms)
+            unf = gym.make(env_id, u_max=U_MAX, model_mismatch=mm, mismatch_seed=ms)
+            delta = env.unwrapped.input_law.delta
+            for operator in ("wall_pusher", "bang_bang", "reckless_reacher", "velocity_pusher"):
+                for seed in (ms, ms + 100):
+                    viol, w, _ = _drive(env, operator, seed)
+                    total, worst, episodes = total + viol, min(worst, w), episodes + 1
+                    unfiltered += _drive(unf, operator, seed)[0]
+    print(f"\n{episodes} episodes: {total} violating inner steps, worst margin {worst:.4f}; "
+          f"unfiltered {unfiltered} violating inner steps")
+    assert total == 0 and worst >= delta, (total, worst)
+    assert unfiltered > 0
