@@ -22,7 +22,9 @@ __all__ = [
     "TIMING_FIELDS",
     "aggregate",
     "controller_intervals",
+    "controller_time_fraction",
     "input_smoothness",
+    "intrusiveness",
     "path_deviation",
     "filter_label",
     "strip_timing",
@@ -156,6 +158,19 @@ def input_smoothness(r: EpisodeResult) -> float | None:
     return float(np.mean(np.linalg.norm(np.diff(u, axis=0), axis=1)) / r.dt)
 
 
+def controller_time_fraction(r: EpisodeResult) -> float:
+    """The episode's share of inner periods with the controller in authority: the filter's count
+    (``controller_inner_steps``) over the inner periods, else (no count) the share of intervened steps."""
+    if r.controller_inner_steps is not None:
+        return r.controller_inner_steps / max(r.inner_steps, 1)
+    return float(np.mean(r.intervened)) if r.steps else 0.0
+
+
+def intrusiveness(r: EpisodeResult) -> float:
+    """The episode's mean over steps of ``||u_s - u_h||`` (0 without steps)."""
+    return float(np.mean(r.intrusion)) if r.steps else 0.0
+
+
 def controller_intervals(r: EpisodeResult) -> list[tuple[float, float]]:
     """Intervals ``(start, end)`` (s) of controller authority.
 
@@ -204,20 +219,16 @@ def _episode_metrics(r: EpisodeResult, intended: EpisodeResult | None) -> dict[s
     else:  # no log: operator <-> controller changes of the per-step flags (a coarser count)
         flags = np.concatenate([[False], np.asarray(r.intervened, dtype=bool)])
         switches = int(np.count_nonzero(flags[1:] != flags[:-1]))
-    if r.controller_inner_steps is not None:
-        ctrl = r.controller_inner_steps / max(r.inner_steps, 1)
-    else:
-        ctrl = float(np.mean(r.intervened)) if r.steps else 0.0
     min_margin = float(np.min(r.margins)) if r.steps else 0.0
     rmse = float(np.sqrt(np.mean(np.square(r.tracking_errors)))) if len(r.tracking_errors) else None
     spans = controller_intervals(r)
     return {
         "violating": int(np.sum(r.violations)),
         "deepest": max(0.0, -min_margin),
-        "ctrl": ctrl,
+        "ctrl": controller_time_fraction(r),
         "intervened": float(np.mean(r.intervened)) if r.steps else 0.0,
         "switches_per_min": switches / minutes if minutes > 0 else 0.0,
-        "intrusiveness": float(np.mean(r.intrusion)) if r.steps else 0.0,
+        "intrusiveness": intrusiveness(r),
         "smoothness": input_smoothness(r),
         "interventions_per_min": len(spans) / minutes if minutes > 0 else 0.0,
         "intervention_length": float(np.mean([b - a for a, b in spans])) if spans else None,
