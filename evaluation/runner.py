@@ -324,14 +324,23 @@ def run_job(job: Job) -> EpisodeResult:
     """Run one episode (:func:`~.episodes.run_episode`: ``env.reset(seed)``, ``operator.reset(seed)``,
     then the operator's deterministic actions until the episode ends); record what
     :class:`EpisodeResult` holds. The first episode of an (env, filter) in a process comes after
-    :func:`warm_up`, whose time is recorded apart (``warmup_s``, ``warmup_inner_steps``)."""
+    :func:`warm_up`, whose time is recorded apart (``warmup_s``, ``warmup_inner_steps``).
+
+    Raises:
+        ValueError: the filter refuses the episode (``hj``: a start outside its kernel); the message
+            names the env, operator, filter and seed before the filter's own.
+    """
     env, op = _env_and_operator(job)
     warm_key = (job.env_id, job.safety_filter, job.filter_kwargs, job.env_kwargs)
     warmup_s, warmup_inner = 0.0, 0
-    if warm_key not in _WARM:
-        warmup_s, warmup_inner = warm_up(env, job.seed)
-        _WARM.add(warm_key)
-    ep = run_episode(env, op, job.seed, trace=True)
+    try:  # a filter that refuses a start (hj outside its kernel, state uncertified) names the job
+        if warm_key not in _WARM:
+            warmup_s, warmup_inner = warm_up(env, job.seed)
+            _WARM.add(warm_key)
+        ep = run_episode(env, op, job.seed, trace=True)
+    except ValueError as exc:
+        raise ValueError(f"{job.env_id}, operator {job.operator}, filter {filter_label(job.safety_filter)}, "
+                         f"seed {job.seed}: {exc}") from exc
     tr = ep.trace
     base = env.unwrapped
     return EpisodeResult(
