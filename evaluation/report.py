@@ -5,7 +5,10 @@ authority, intervention length, intrusiveness, input smoothness, task, violation
 then has one table per env, the figures (paths of every filter over ``P_a`` for one episode per
 operator, bar charts of the main metrics with std over episodes as error bars and Wilson
 intervals for rates, and an authority timeline of one episode; drawn by :mod:`.figures`), a short
-reading generated from the numbers and the one-line definition of each metric.
+reading generated from the numbers and the one-line definition of each metric. When ``hj`` (the least
+restrictive filter) is in the run, the opening reads every filter's controller time and
+intrusiveness as ratios to ``hj``'s on the same paired episodes, and a section tables them
+(:mod:`.hj_ratios`; metrics.json's ``ratios_to_least_restrictive``).
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ import numpy as np  # noqa: E402
 import agents  # noqa: E402
 
 from . import figures
+from . import hj_ratios
 from .figures import save_figure
 from .metrics import METRIC_DEFINITIONS, EpisodeResult, controller_intervals, filter_label  # noqa: E402
 from .runner import Evaluation  # noqa: E402
@@ -32,8 +36,8 @@ from .figures import wilson_interval
 from .tradeoff import SWITCHES_NOTE, mean_interval, pooled, structural_notes, tradeoff_sentence
 from .zoo import zoo_section  # noqa: E402
 
-__all__ = ["controller_intervals", "metrics_document", "write_report", "reading", "package_versions", "summary_rows",
-           "summary_table", "cost_table"]
+__all__ = ["controller_intervals", "least_restrictive", "metrics_document", "write_report", "reading",
+           "package_versions", "summary_rows", "summary_table", "cost_table"]
 
 _PACKAGES = ("safeshare", "numpy", "scipy", "gymnasium", "stable-baselines3", "torch", "matplotlib", "tqdm")
 
@@ -67,8 +71,24 @@ def _slug(env_id: str) -> str:
     return env_id.split("/")[-1]
 
 
-def metrics_document(ev: Evaluation, command: str | None = None) -> dict[str, Any]:
-    """The content of metrics.json (validated against :data:`SCHEMA`)."""
+def least_restrictive(ev: Evaluation) -> tuple[list[dict[str, Any]], list[dict[str, Any]], dict[str, dict[str, Any]]]:
+    """The ratios to ``hj`` of :func:`.hj_ratios.ratio_rows` (``rows``, ``env_rows``) and, per env
+    with ``hj``, the bound it ran under (:func:`.hj_ratios.reference_bound`); empty without ``hj``."""
+    cfg = ev.config
+    labels = {e: cfg.labels(e) for e in cfg.envs}
+    rows, env_rows = hj_ratios.ratio_rows(ev.results, labels)
+    bounds = {}
+    for env in dict.fromkeys(r["env"] for r in env_rows):
+        ref = next(r["reference"] for r in env_rows if r["env"] == env)
+        spec = next(f for f in cfg.filters if f is not None and cfg.label(env, f) == ref)
+        bounds[env] = hj_ratios.reference_bound(env, cfg.effective_filter_kwargs(env, spec), cfg.env_kwargs)
+    return rows, env_rows, bounds
+
+
+def metrics_document(ev: Evaluation, command: str | None = None, ratios: tuple[Any, Any, Any] | None = None
+                     ) -> dict[str, Any]:
+    """The content of metrics.json (validated against :data:`SCHEMA`); ``ratios``: the run's
+    :func:`least_restrictive` if already computed."""
     cfg = ev.config
     doc = {
         "schema_version": SCHEMA_VERSION,
@@ -91,6 +111,7 @@ def metrics_document(ev: Evaluation, command: str | None = None) -> dict[str, An
         "versions": package_versions(),
         "metric_definitions": dict(METRIC_DEFINITIONS),
         "records": ev.records,
+        "ratios_to_least_restrictive": hj_ratios.ratios_document(*(ratios or least_restrictive(ev))),
     }
     validate_metrics(doc)
     return doc
@@ -363,7 +384,8 @@ def reading(ev: Evaluation, env_id: str) -> list[str]:
 def write_report(out: Path, ev: Evaluation, command: str | None = None) -> Path:
     """Write every output of ``ev`` into ``out``; return the path of report.md."""
     out.mkdir(parents=True, exist_ok=True)
-    doc = metrics_document(ev, command)
+    lr = least_restrictive(ev)
+    doc = metrics_document(ev, command, lr)
     (out / "metrics.json").write_text(json.dumps(doc, indent=2))
     (out / "schema.json").write_text(json.dumps(SCHEMA, indent=2))
     _write_csv(out / "metrics.csv", ev.records)
@@ -394,6 +416,9 @@ def write_report(out: Path, ev: Evaluation, command: str | None = None) -> Path:
         env_rows = [r for r in rows if r["env"] == env_id]
         lines += [*tradeoff_sentence(_slug(env_id), env_rows), ""]
         lines += [f"*Note.* {t}\n" for t in structural_notes(env_id, env_rows, cfg.seeds, cfg.env_kwargs)]
+        lr_env = [r for r in lr[1] if r["env"] == env_id]
+        if lr_env:
+            lines += [*hj_ratios.opening_sentence(_slug(env_id), lr_env, lr[2][env_id]), ""]
     if any(f is not None for f in cfg.filters):
         fig = _fig_tradeoff(out, ev)
         lines += [f"![{fig.stem}]({fig.name})", ""]
@@ -405,6 +430,7 @@ def write_report(out: Path, ev: Evaluation, command: str | None = None) -> Path:
         "operators' own input, `u_s = u_h`), the task, and the violations it prevents. "
         f"A label `name[key=value,...]` is that filter with these keyword arguments. {SWITCHES_NOTE}", "",
         *cost_table(ev.records), "",
+        *hj_ratios.ratio_section(lr[0], lr[1], lr[2], op_label=_op_label),
     ]
     for env_id in cfg.envs:
         recs = [r for r in ev.records if r["env"] == env_id]

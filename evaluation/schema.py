@@ -18,7 +18,8 @@ from .metrics import METRIC_DEFINITIONS
 __all__ = ["SCHEMA", "SCHEMA_VERSION", "SchemaError", "validate", "validate_metrics"]
 
 #: the version of the benchmark report's metrics.json (the campaign's: ``.campaign_report.CAMPAIGN_SCHEMA_VERSION``)
-SCHEMA_VERSION = 4  # 2: input_smoothness, interventions_per_min, mean_intervention_length; filter specs; 3: peak_input_over_stick, peak_speed; 4: compile_s
+SCHEMA_VERSION = 5  # 2: input_smoothness, interventions_per_min, mean_intervention_length; filter specs;
+# 3: peak_input_over_stick, peak_speed; 4: compile_s; 5: ratios_to_least_restrictive (issue 27, item 3)
 
 _NUM = {"type": "number"}
 _NUM_OR_NULL = {"type": ["number", "null"]}
@@ -70,12 +71,61 @@ _RECORD_PROPS: dict[str, dict[str, Any]] = {
                                           "(those entering mean_intervention_length)"},
 }
 
+_RATIO = {"type": ["number", "null"], "minimum": 0.0,
+          "description": "the filter's mean over the paired episodes / the reference's; null where the reference's "
+                         "mean is 0 (infinite if the filter's is above 0, undefined if both are 0)"}
+_RATIO_PROPS: dict[str, dict[str, Any]] = {
+    "env": {"type": "string"},
+    "filter": {"type": "string", "description": "the compared filter's label"},
+    "reference": {"type": "string", "description": "the least restrictive filter's label ('hj' or an hj[...] spec)"},
+    "episodes": {"type": "integer", "minimum": 1, "description": "paired episodes (the seeds both ran)"},
+    "seeds": {"type": "array", "items": {"type": "integer"}},
+    "controller_time": {**_FRACTION, "description": "mean controller time fraction of the filter"},
+    "reference_controller_time": {**_FRACTION, "description": "the same mean of the reference"},
+    "controller_time_ratio": _RATIO,
+    "intrusiveness": {"type": "number", "minimum": 0.0, "description": "mean intrusiveness of the filter"},
+    "reference_intrusiveness": {"type": "number", "minimum": 0.0, "description": "the same mean of the reference"},
+    "intrusiveness_ratio": _RATIO,
+}
+_RATIO_ROW = {"type": "object", "required": sorted(_RATIO_PROPS), "additionalProperties": False,
+              "properties": {**_RATIO_PROPS, "operator": {"type": "string"}}}
+_RATIO_ENV_ROW = {**_RATIO_ROW, "properties": _RATIO_PROPS}
+#: metrics.json's ratios to the least restrictive filter (evaluation.hj_ratios): empty lists without hj in the run
+_RATIOS = {
+    "type": "object",
+    "required": ["reference", "zero_rule", "envs", "rows"],
+    "additionalProperties": False,
+    "properties": {
+        "reference": {"type": "string"},
+        "zero_rule": {"type": "string"},
+        "envs": {"type": "array", "items": {
+            "type": "object", "required": ["env", "reference", "bound", "filters"], "additionalProperties": False,
+            "properties": {
+                "env": {"type": "string"},
+                "reference": {"type": "string"},
+                "bound": {"type": "object", "required": ["u_max", "env_u_max", "input_scale", "source"],
+                          "additionalProperties": False,
+                          "description": "the input bound the reference ran under: its u_max, the env's (null: the "
+                                         "other filters ran unbounded), the stick's full scale, where u_max came from",
+                          "properties": {"u_max": {"type": "number", "exclusiveMinimum": 0.0},
+                                         "env_u_max": {"type": ["number", "null"]},
+                                         "input_scale": {"type": "number"},
+                                         "source": {"enum": ["filter_kwargs", "env", "stick"]}}},
+                "filters": {"type": "array", "items": _RATIO_ENV_ROW,
+                            "description": "per filter, the env's operators pooled"},
+            }}},
+        "rows": {"type": "array", "items": {**_RATIO_ROW, "required": sorted([*_RATIO_PROPS, "operator"])},
+                 "description": "per (env, operator, filter)"},
+    },
+}
+
 #: the schema of metrics.json
 SCHEMA: dict[str, Any] = {
     "$schema": "https://json-schema.org/draft/2020-12/schema",
     "title": "SafeShare evaluation metrics",
     "type": "object",
-    "required": ["schema_version", "settings", "versions", "metric_definitions", "records"],
+    "required": ["schema_version", "settings", "versions", "metric_definitions", "records",
+                 "ratios_to_least_restrictive"],
     "additionalProperties": False,
     "properties": {
         "schema_version": {"type": "integer", "enum": [SCHEMA_VERSION]},
@@ -114,6 +164,7 @@ SCHEMA: dict[str, Any] = {
                 "properties": _RECORD_PROPS,
             },
         },
+        "ratios_to_least_restrictive": _RATIOS,
     },
 }
 
