@@ -184,7 +184,8 @@ def reference_bound(env_id: str, kwargs: dict[str, Any], env_kwargs: dict[str, A
 def _bound_text(bound: dict[str, Any], ref: str) -> str:
     u, env_u = _g(bound["u_max"]), bound["env_u_max"]
     if env_u is None:
-        why = "the stick's full scale" if bound["source"] == "stick" else "its filter_kwargs"
+        why = "the stick's full scale" if bound["source"] == "stick" else "its filter_kwargs" + (
+            ", the stick's full scale" if bound["u_max"] == bound["input_scale"] else "")
         return f"`{ref}` runs under |u|∞ ≤ {u} ({why}) while the other filters run without an input bound"
     if bound["u_max"] == env_u:
         return f"every filter runs under the env's bound |u|∞ ≤ {u}"
@@ -208,12 +209,15 @@ def ratios_document(rows: list[dict[str, Any]], env_rows: list[dict[str, Any]],
 
 def opening_sentence(env_slug: str, env_rows: list[dict[str, Any]], bound: dict[str, Any]) -> list[str]:
     """The report's opening reading of the ratios on one env (empty without rows): ``state holds
-    authority 1.40× as long as the least restrictive filter and changes the input 2.10× as much``."""
+    authority 1.40× as long as the least restrictive filter and changes the input 2.10× as much;
+    cbf 9.00× and 0.58×``."""
     if not env_rows:
         return []
     ref = env_rows[0]["reference"]
-    parts = [f"`{r['filter']}` holds authority {_times(r, 'controller_time')} as long as the least restrictive filter "
-             f"and changes the input {_times(r, 'intrusiveness')} as much" for r in env_rows]
+    first, rest = env_rows[0], env_rows[1:]
+    parts = [f"`{first['filter']}` holds authority {_times(first, 'controller_time')} as long as the least restrictive "
+             f"filter and changes the input {_times(first, 'intrusiveness')} as much",
+             *(f"`{r['filter']}` {_times(r, 'controller_time')} and {_times(r, 'intrusiveness')}" for r in rest)]
     eps = max(r["episodes"] for r in env_rows)
     return [f"**{env_slug}, against `{ref}`** (the least restrictive filter, on the same {eps} paired episodes; "
             f"{_bound_text(bound, ref)}): " + "; ".join(parts) + "."]

@@ -119,7 +119,7 @@ def test_report_has_the_ratio_table_and_the_opening_sentence_when_hj_is_in_the_r
     assert ("**Box-v0, against `hj`** (the least restrictive filter, on the same 2 paired episodes; `hj` runs under "
             "|u|∞ ≤ 1 (the stick's full scale) while the other filters run without an input bound): `state` holds "
             "authority 1.50× as long as the least restrictive filter and changes the input 2.00× as much; `cbf` "
-            "holds authority 0.00× as long") in opening
+            "0.00× and 0.00×.") in opening
     section = report[report.index("## Against the least restrictive filter (hj)"):report.index("## safeshare/Box-v0")]
     assert "Zero denominator: where `hj`'s mean is 0, the ratio is `∞`" in section
     assert "| Box-v0 | wall_pusher | state | 2 | 30.0% / 20.0% | 1.50× | 2 / 1 | 2.00× |" in section
