@@ -7,6 +7,7 @@ over 1.5 s), solved once per session into a temporary cache; the default grid's 
 
 from __future__ import annotations
 
+import itertools
 import os
 
 import gymnasium as gym
@@ -149,6 +150,50 @@ def test_no_violating_inner_step_under_adversaries(reach_hj, operator):
             done = terminated or truncated
     assert violations == 0
     assert 0 < intervened < steps
+
+
+def test_negative_value_states_violate_under_every_braking_input(reach_hj):
+    """Item 4, the negative sign on the 4-D grid: the states the kernel calls unsafe by more than the
+    grid error (``V < -1.5`` cells; in a 4,000-state exploration the states a candidate below saves
+    all had ``V > -1.3`` cells, on this grid and on the default one) leave the set the kernel is computed for, ``K`` = ``P_a``,
+    the position box ``D`` and ``|p'|_inf <= w`` (hj_grid's docstring), within 3 s under every
+    bounded input tried: the filter's own optimal input, full braking toward rest (a damped hold
+    ``u = G p + K p' - c p'``, clipped, at three gains), and each vertex of the box held for 0.1, 0.2
+    or 0.4 s before that hold."""
+    env = reach_hj()
+    law, aset, plant = env.unwrapped.input_law, env.unwrapped.set, env.unwrapped.system
+    lo, hi = law.domain
+    rng = np.random.default_rng(1)
+    y = np.column_stack([rng.uniform(lo, hi, (2000, 2)), rng.uniform(-law.speed, law.speed, (2000, 2))])
+    V = law.values(y)
+    x0 = y[(V < -1.5 * law.margin) & (aset.margin(y[:, :2]) >= 0)]
+    assert len(x0) > 150  # both the sample and the unsafe part of it are large
+    Ad, Bd = zoh(plant.A, plant.B, DT)
+
+    def in_K(x: np.ndarray) -> np.ndarray:
+        p = x[:, :2]
+        return (aset.margin(p) >= 0) & np.all((p >= lo) & (p <= hi), 1) & (np.abs(x[:, 2:]).max(1) <= law.speed)
+
+    def stays(policy) -> np.ndarray:
+        x, ok = x0.copy(), in_K(x0)
+        for k in range(int(3.0 / DT)):
+            x = x @ Ad.T + np.clip(policy(k, x), -law.u_max, law.u_max) @ Bd.T
+            ok &= in_K(x)
+        return ok
+
+    def hold(x: np.ndarray, c: float) -> np.ndarray:
+        return x[:, :2] @ plant.G.T + x[:, 2:] @ plant.K.T - c * x[:, 2:]
+
+    policies = [lambda k, x: law.optimal_input(x), *(lambda k, x, c=c: hold(x, c) for c in (5.0, 20.0, 1e3))]
+    for v in itertools.product((-1.0, 1.0), repeat=2):
+        for ts in (0.1, 0.2, 0.4):
+            corner = law.u_max * np.array(v)
+            policies.append(lambda k, x, corner=corner, ts=ts: np.broadcast_to(corner, x.shape[:1] + (2,))
+                            if k * DT < ts else hold(x, 20.0))
+    saved = np.zeros(len(x0), bool)
+    for policy in policies:
+        saved |= stays(policy)
+    assert not saved.any(), (x0[saved][:5], law.values(x0[saved][:5]) / law.margin)
 
 
 def test_info_keys_are_the_other_filters(reach_hj):
