@@ -270,3 +270,17 @@ def test_validator_is_strict_about_json_numbers() -> None:
     for doc, where in (({"n": 2.0}, "$.n"), ({"x": float("nan")}, "$.x"), ({"x": 1.5}, "$.x"), ({"n": True}, "$.n")):
         with pytest.raises(SchemaError, match=where.replace("$", r"\$")):
             validate(doc, schema)
+
+
+def test_a_refused_episode_names_the_job(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A filter's ValueError inside an episode (hj: a start outside its kernel) comes back with the job."""
+    from evaluation import runner
+
+    def refuse(*args, **kwargs):
+        raise ValueError("the start (p, p') = [1.5, 0.7, 0.0, 0.0] is outside the viability kernel")
+
+    monkeypatch.setattr(runner, "run_episode", refuse)
+    job = runner.Job(0, "safeshare/Box-v0", "wall_pusher", None, (), 3, 0)
+    with pytest.raises(ValueError, match=r"^safeshare/Box-v0, operator wall_pusher, filter none, seed 3: the start "
+                                         r"\(p, p'\) = .* is outside the viability kernel$"):
+        runner.run_job(job)
