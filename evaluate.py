@@ -149,6 +149,8 @@ examples:
   python evaluate.py --env Box-v0 --operator wall_pusher --filters none state "state[eps=0.04]" \\
       --episodes 5 --out reports/eps
   python evaluate.py --sweep model_mismatch --values 0,0.1,0.2 --episodes 5 --out reports/mm
+  python evaluate.py --env Box-v0 Reach-v0 --filters "none,state,cbf,hj[u_max=10]" --episodes 5 \\
+      --out reports/hj                                 # + ratios to the least restrictive hj (.[hj])
   python evaluate.py --backend ray                     # a local Ray, every CPU
   python evaluate.py --backend ray --address auto      # the cluster started by `ray start --head`
 """
