@@ -66,11 +66,13 @@ def paired_ratio(value: float, reference: float) -> float | None:
 
 
 def ratio_cell(value: float, reference: float) -> str:
-    """The report's cell of :func:`paired_ratio`: ``1.40×`` (two decimals below 10, one below 100),
-    ``∞`` (``reference`` 0, ``value`` > 0) or ``–`` (both 0)."""
+    """The report's cell of :func:`paired_ratio`: ``1.40×`` (two decimals below 10, one below 100;
+    ``<0.01×`` above 0 but below 0.005), ``∞`` (``reference`` 0, ``value`` > 0) or ``–`` (both 0)."""
     r = paired_ratio(value, reference)
     if r is None:
         return "∞" if value > 0 else "–"
+    if 0 < r < 0.005:  # not rounded to a zero it is not
+        return "<0.01×"
     return f"{r:.2f}×" if r < 10 else f"{r:.1f}×" if r < 100 else f"{r:.0f}×"
 
 

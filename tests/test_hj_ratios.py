@@ -42,7 +42,7 @@ def _ep(flt: str | None, seed: int, ctrl: int, intr: float, op: str = "wall_push
 def test_paired_ratio_and_its_cell_with_zero_denominators() -> None:
     assert paired_ratio(0.14, 0.1) == pytest.approx(1.4) and ratio_cell(0.14, 0.1) == "1.40×"
     assert paired_ratio(0.0, 0.2) == 0.0 and ratio_cell(0.0, 0.2) == "0.00×"
-    assert ratio_cell(3.0, 0.2) == "15.0×" and ratio_cell(30.0, 0.2) == "150×"
+    assert ratio_cell(3.0, 0.2) == "15.0×" and ratio_cell(30.0, 0.2) == "150×" and ratio_cell(1e-4, 0.3) == "<0.01×"
     assert paired_ratio(0.3, 0.0) is None and ratio_cell(0.3, 0.0) == "∞"  # it acted where hj never had to
     assert paired_ratio(0.0, 0.0) is None and ratio_cell(0.0, 0.0) == "–"  # neither acted
     assert paired_ratio(np.float64(1.0), np.int64(2)) == 0.5
