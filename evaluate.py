@@ -148,11 +148,11 @@ examples:
       --filters none,state,cbf --episodes 50 --seed 100 --workers 2 --out reports/ppo
   python evaluate.py --env Box-v0 --operator wall_pusher --filters none state "state[eps=0.04]" \\
       --episodes 5 --out reports/eps
-  python evaluate.py --env Box-v0 --operator wall_pusher --filters none,state --episodes 2 --max-steps 100 \\
-      --video 1 --out reports/film                     # + videos/Box-v0_wall_pusher_state_ep0.gif (or .mp4)
+  python evaluate.py --env Box-v0 --operator wall_pusher --filters none,state --episodes 2 \\
+      --max-steps 100 --video 1 --out reports/film     # + videos/<env>_<operator>_<filter>_ep0.gif
   python evaluate.py --sweep model_mismatch --values 0,0.1,0.2 --episodes 5 --out reports/mm
   python evaluate.py --env Box-v0 Reach-v0 --filters "none,state,cbf,hj[u_max=10]" --episodes 5 \\
-      --out reports/hj                                 # + ratios to the least restrictive hj (.[hj])
+      --out reports/hj                                 # + ratios to the least restrictive (.[hj])
   python evaluate.py --backend ray                     # a local Ray, every CPU
   python evaluate.py --backend ray --address auto      # the cluster started by `ray start --head`
 """

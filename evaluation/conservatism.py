@@ -1,4 +1,5 @@
-r"""Conservatism, measured against the viability kernel: how much of the safe state space each filter gives up.
+r"""Conservatism, measured against the viability kernel: how much of the safe state space each
+filter gives up.
 
 ``python evaluate.py conservatism --out DIR`` (needs the extra ``.[hj]`` unless the grids are
 cached). Box-v0 and Reach-v0 share the plant (16) and the set (17); they differ only in the

@@ -427,7 +427,8 @@ def run_redteam(cfg: RedTeamConfig) -> dict[str, Any]:
 
 
 # -- the command line --------------------------------------------------------------------------------
-HELP = """The RL red team: per filter, train an SB3 attacker against it, evaluate it, describe what it learned.
+HELP = """The RL red team: per filter, train an SB3 attacker against it, evaluate it, describe what it
+learned.
 
 The attacker's reward replaces the task's: r = -clip(m, -depth_cap, inf) + bonus * v, m the
 step's worst inner margin to P_a (info['min_inner_margin']), v its violating inner periods
@@ -438,7 +439,8 @@ benchmark's records and the attacker summaries), DIR/report.md and its figures.
 examples:
   python evaluate.py redteam --env safeshare/Box-v0 --filters none,state,output,cbf,projection \\
       --timesteps 20000 --episodes 10 --out /tmp/redteam
-  python evaluate.py redteam --filters state --timesteps 5000 --episodes 5 --algo sac --out /tmp/rt_sac
+  python evaluate.py redteam --filters state --timesteps 5000 --episodes 5 --algo sac \\
+      --out /tmp/rt_sac
 """
 
 

@@ -304,19 +304,24 @@ def _env_and_operator(job: Job) -> tuple[gym.Env, Any]:
 #: the operator of the warm-up episode: it drives into a wall, so the controller engages and every
 #: kernel of the filter is compiled (or loaded from numba's cache) before an episode is timed
 WARMUP_OPERATOR = "wall_pusher"
+#: operator steps of the warm-up: on every default env and filter the controller first engages by
+#: step 18 and hands back within a few steps, so every path is compiled well before 50 (an episode
+#: is 200-240 steps: a full warm-up episode doubled the cost of a one-episode run)
+WARMUP_STEPS = 50
 # per process: the (env, filter, filter kwargs, env kwargs) already warmed up
 _WARM: set[tuple[Any, ...]] = set()
 
 
 def warm_up(env: gym.Env, seed: int) -> tuple[float, int]:
-    """One untimed :data:`WARMUP_OPERATOR` episode on ``env`` (seed ``seed``), before any timed one:
+    """One untimed :data:`WARMUP_OPERATOR` episode of at most :data:`WARMUP_STEPS` steps on ``env``
+    (seed ``seed``), before any timed one:
     numba compiles a kernel (or loads it from its cache) at its first call, and a filter's
     engaged path is first called when the controller first takes over, so without it the first
     timed episode of a process would carry the compile time. Returns the seconds of its
     ``env.step`` calls and its inner periods. The env is reset by the next episode; the
     episode's results do not depend on it (``env.reset(seed)`` and ``operator.reset(seed)``)."""
     op = agents.make_operator(WARMUP_OPERATOR, env, seed=seed)
-    ep = run_episode(env, op, seed, trace=True)
+    ep = run_episode(env, op, seed, max_steps=WARMUP_STEPS, trace=True)
     return ep.trace.compute_s, ep.steps * ep.n_inner
 
 

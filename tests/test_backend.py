@@ -150,17 +150,21 @@ def test_summary_rows_sum_counts_and_average_over_the_envs_operators() -> None:
     assert rows[2]["tracking_rmse"] == 0.184 and rows[2]["success_rate"] is None
     text = summary_table(recs).splitlines()
     assert text[0].split()[:2] == ["env", "filter"] and set(text[1]) == {"-"}
-    # intervention length, smoothness and intrusiveness: "-" in records without them
-    assert text[2].split() == ["Box-v0", "none", "3/4", "400/8000", "0.0%", "0.0", "-", "-", "-", "success", "25%"]
-    assert text[3].split() == ["Box-v0", "state", "0/4", "0/8000", "3.0%", "50.0", "-", "-", "-", "success", "75%"]
+    # 95% intervals: Wilson for the counts and the success rate, Student-t for the means over
+    # records; intervention length, smoothness and intrusiveness: "-" in records without them
+    assert text[2].split() == ["Box-v0", "none", "3/4", "(30–95%)", "400/8000", "0.0%", "0", "-", "-", "-",
+                               "success", "25.0%", "(4.6–69.9)"]
+    assert text[3].split() == ["Box-v0", "state", "0/4", "(0–49%)", "0/8000", "3.0%", "(1.2–4.8)", "50.0",
+                               "(31.6–68.4)", "-", "-", "-", "success", "75.0%", "(30.1–95.4)"]
     assert text[4] == ""  # a blank line between envs
-    assert text[5].split() == ["Obstacle-v0", "state", "0/2", "0/4000", "10.0%", "700.0", "-", "-", "-", "tracking",
-                               "RMSE", "0.184"]
+    assert text[5].split() == ["Obstacle-v0", "state", "0/2", "(0–66%)", "0/4000", "10.0%", "700", "-", "-", "-",
+                               "tracking", "RMSE", "0.184"]
     # aligned columns: the left-aligned ones start, the right-aligned ones end, under their headers
     head = text[0]
     for line in (text[2], text[3], text[5]):
         assert line.index(line.split()[1]) == head.index("filter")
-        assert line.index(line.split()[2]) + len(line.split()[2]) == head.index("episodes violating") + 18
+        violating = line.index("%)") + 2  # the count's interval closes the right-aligned column
+        assert violating == head.index("episodes violating") + len("episodes violating")
         assert line.rindex("success" if "success" in line else "tracking") == head.index("task")
     with pytest.raises(TypeError, match="list of record dicts"):
         summary_rows("records")
