@@ -244,3 +244,24 @@ def test_observer_input_validation():
         LuenbergerObserver(sys, -0.1)
     with pytest.raises(TypeError, match="num_envs"):
         LuenbergerObserver(sys, H_INNER, num_envs=2.0)
+
+
+def test_the_memoised_gain_and_bound_are_the_computed_ones_and_cannot_be_poisoned() -> None:
+    """observer_gain and error_bound's grid march are memoised per process (pure functions of their
+    inputs' bits): a hit gives the same bits as the first call, and a caller that writes into the
+    gains it got does not change what the next caller gets."""
+    from safeshare_env.filters import observer as obs
+
+    system = paper_system_16()
+    obs._GAINS.clear()
+    obs._UNIFORM_SUPS.clear()
+    L1, L2 = obs.observer_gain(system)
+    first = (L1.copy(), L2.copy(), obs.error_bound(obs.error_matrix(system, L1, L2)))
+    L1[:] = 1e9  # the caller's copy
+    L1b, L2b = obs.observer_gain(system)
+    assert np.array_equal(L1b, first[0]) and np.array_equal(L2b, first[1])
+    assert obs.error_bound(obs.error_matrix(system, L1b, L2b)) == first[2]
+    assert len(obs._GAINS) == 1 and len(obs._UNIFORM_SUPS) == 1
+    obs._GAINS.clear()
+    obs._UNIFORM_SUPS.clear()
+    assert obs.error_bound(obs.error_matrix(system, *obs.observer_gain(system))) == first[2]  # recomputed: same

@@ -61,6 +61,8 @@ References:
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
@@ -173,16 +175,19 @@ def observer_gain(
     n = system.n
     P = _check_poles(default_poles(n) if poles is None else poles, n)
     C = np.hstack([np.eye(n), np.zeros((n, n))])
-    try:
-        import scipy.signal  # here: importing it costs a process 0.4 s, and only output feedback needs it
+    key = (system.A.shape, system.A.tobytes(), P.dtype.str, P.tobytes())  # memoised per process: a pure function
+    if key not in _GAINS:
+        try:
+            import scipy.signal  # here: importing it costs a process 0.4 s, and only output feedback needs it
 
-        res = scipy.signal.place_poles(system.A.T, C.T, P)
-    except ValueError as exc:
-        raise ValueError(f"observer pole placement failed for poles {P.tolist()}: {exc}") from exc
-    H = np.real_if_close(res.gain_matrix.T)
-    if np.iscomplexobj(H):  # pragma: no cover - place_poles returns real gains for conjugate poles
-        raise ValueError("observer pole placement returned a complex gain")
-    H = np.asarray(H, dtype=np.float64)
+            res = scipy.signal.place_poles(system.A.T, C.T, P)
+        except ValueError as exc:
+            raise ValueError(f"observer pole placement failed for poles {P.tolist()}: {exc}") from exc
+        H = np.real_if_close(res.gain_matrix.T)
+        if np.iscomplexobj(H):  # pragma: no cover - place_poles returns real gains for conjugate poles
+            raise ValueError("observer pole placement returned a complex gain")
+        _memo_put(_GAINS, key, np.asarray(H, dtype=np.float64))
+    H = _GAINS[key]
     return H[:n].copy(), H[n:].copy()
 
 
@@ -329,9 +334,34 @@ def error_bound(
 UNIFORM_POINTS = 1_000_000
 
 
+#: the most entries of each per-process memo of this module (a plain dict, emptied when full)
+MEMO_SIZE = 256
+# per process: results of the pure functions below keyed by their inputs' bits, so that the many
+# envs of a run (every evaluate.py worker, every vector env, every test) that build the same
+# observer pay its grid march and pole placement once
+_UNIFORM_SUPS: dict[tuple, tuple[float, bool] | None] = {}
+_GAINS: dict[tuple, NDArray[np.float64]] = {}
+
+
+def _memo_put(memo: dict, key: tuple, value: Any) -> Any:
+    if len(memo) >= MEMO_SIZE:
+        memo.clear()
+    memo[key] = value
+    return value
+
+
 def _uniform_sup(A: NDArray, beta: float, t_max: float, march_all: bool) -> tuple[float, bool] | None:
     """:func:`error_bound`'s uniform grid: ``(bound of sup f on the grid's span, whether f fell to
-    1)``, or None when it would need more than ``UNIFORM_POINTS`` points."""
+    1)``, or None when it would need more than ``UNIFORM_POINTS`` points (memoised per process
+    on the bits of its inputs: a pure function)."""
+    key = (A.shape, A.tobytes(), float(beta), float(t_max), bool(march_all), UNIFORM_POINTS)
+    if key not in _UNIFORM_SUPS:
+        _memo_put(_UNIFORM_SUPS, key, _uniform_sup_march(A, beta, t_max, march_all))
+    return _UNIFORM_SUPS[key]
+
+
+def _uniform_sup_march(A: NDArray, beta: float, t_max: float, march_all: bool) -> tuple[float, bool] | None:
+    """:func:`_uniform_sup` without the memo."""
     norm_A = float(np.max(np.sum(np.abs(A), axis=1)))
     dt = 1e-3 / (norm_A + beta)
     block = 1000
