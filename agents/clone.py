@@ -30,6 +30,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from safeshare_env._paths import user_cache_dir
+
 from .drives import Drive
 from .replay import cached_drive
 
@@ -53,10 +55,7 @@ def is_clone_spec(spec: Any) -> bool:
 def cache_dir() -> Path:
     """Where fitted clones are kept: ``$SAFESHARE_BC_CACHE``, else ``$XDG_CACHE_HOME/safeshare/bc``,
     else ``~/.cache/safeshare/bc`` (never inside the repository)."""
-    if os.environ.get(CACHE_ENV):
-        return Path(os.environ[CACHE_ENV]).expanduser()
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(base) / "safeshare" / "bc"
+    return user_cache_dir("bc", CACHE_ENV)
 
 
 @dataclass(frozen=True)

@@ -20,6 +20,7 @@ PACKAGE = "safeshare_env"
 #: the longest prefix of the module's dotted name.
 LAYERS: dict[str, int] = {
     "safeshare_env._validation": 0,
+    "safeshare_env._paths": 0,
     "safeshare_env.system": 0,
     "safeshare_env._set_kernels": 0,
     "safeshare_env._jit": 0,

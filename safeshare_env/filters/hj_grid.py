@@ -63,6 +63,7 @@ from numpy.typing import NDArray
 
 from ..sets import AdmissibleSet
 from ..system import LinearMechanicalSystem
+from .._paths import user_cache_dir
 
 __all__ = ["KernelGrid", "cache_dir", "solve_kernel", "default_domain", "SPEED_TAU", "CACHE_ENV"]
 
@@ -79,10 +80,7 @@ _FORMAT = 1
 def cache_dir() -> Path:
     """Where solved grids are kept: ``$SAFESHARE_HJ_CACHE``, else ``$XDG_CACHE_HOME/safeshare/hj``,
     else ``~/.cache/safeshare/hj`` (never inside the repository)."""
-    if os.environ.get(CACHE_ENV):
-        return Path(os.environ[CACHE_ENV]).expanduser()
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(base) / "safeshare" / "hj"
+    return user_cache_dir("hj", CACHE_ENV)
 
 
 def default_domain(admissible_set: AdmissibleSet, region: tuple[NDArray, NDArray] | None = None,
