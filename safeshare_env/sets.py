@@ -204,6 +204,18 @@ def select_faces(score: NDArray, obstacle_rows: Sequence[NDArray], face: NDArray
         active[idx, best] = True
 
 
+def _subsets(m: int, k: int, owner: NDArray) -> NDArray:
+    """Every ``k``-subset of ``range(m)`` in lexicographic order, as rows of an ``(N, k)`` array,
+    less those holding two faces of one obstacle (``owner >= 0`` names the obstacle of a row)."""
+    idx = np.array(list(itertools.combinations(range(m), k)), dtype=np.intp).reshape(-1, k)
+    own = owner[idx]
+    clash = np.zeros(len(idx), dtype=bool)
+    for a in range(k):
+        for b in range(a + 1, k):
+            clash |= (own[:, a] >= 0) & (own[:, a] == own[:, b])
+    return idx[~clash]
+
+
 class AdmissibleSet:
     r"""Admissible configuration set: an outer polytope minus convex polytopic obstacles.
 
@@ -484,34 +496,27 @@ class AdmissibleSet:
             own = np.concatenate([own, np.full(len(comp), -2)])
         S_outer = np.vstack([self.outer.S, S[own == -2]])
         T_outer = np.concatenate([self.outer.T, T[own == -2]])
-        groups, invs = [], []
-        n_invertible = 0
-        for idx in itertools.combinations(range(len(S)), n):
-            obs = own[list(idx)]
-            obs = obs[obs >= 0]
-            if len(np.unique(obs)) != len(obs):
-                continue  # two faces of one obstacle never act together
-            Si = S[list(idx)]
-            if np.linalg.cond(Si) >= GROUP_CONDITION_LIMIT:
-                continue
-            n_invertible += 1
-            Si_inv = np.linalg.inv(Si)
-            vertex = -Si_inv @ T[list(idx)]
-            # a group is a corner of the set: its rows meet at a vertex of the outer polytope
-            # (for (17): {p1>=-1, p2>=-0.5} and {p1>=-1, p2<=4}). Opposite faces never pair:
-            # tracking in their coordinates would amplify lateral motion without bound.
-            if np.max(S_outer @ vertex + T_outer) <= 1e-7 * max(1.0, float(np.max(np.abs(vertex)))):
-                groups.append(idx)
-                invs.append(Si_inv)
-        if not groups:
+        idx = _subsets(len(S), n, own)  # every n-subset with at most one face per obstacle
+        Si = S[idx]
+        cond = np.linalg.cond(Si) if len(idx) else np.empty(0)
+        ok = cond < GROUP_CONDITION_LIMIT  # (NaN for an exactly singular subset: not ok)
+        n_invertible = int(np.count_nonzero(ok))
+        idx, Si = idx[ok], Si[ok]
+        invs = np.linalg.inv(Si) if len(idx) else np.empty((0, n, n))
+        vertex = -np.einsum("gij,gj->gi", invs, T[idx])
+        # a group is a corner of the set: its rows meet at a vertex of the outer polytope
+        # (for (17): {p1>=-1, p2>=-0.5} and {p1>=-1, p2<=4}). Opposite faces never pair:
+        # tracking in their coordinates would amplify lateral motion without bound.
+        excess = np.max(vertex @ S_outer.T + T_outer, axis=1, initial=-np.inf)
+        corner = excess <= 1e-7 * np.maximum(1.0, np.max(np.abs(vertex), axis=1, initial=0.0))
+        groups, invs = idx[corner], invs[corner]
+        if not len(groups):
             raise ValueError(
                 f"no invertible constraint group: no {n} rows of S meet at a vertex of P_a with an "
                 f"invertible, well-conditioned S^i ({n_invertible} invertible {n}-subsets of rows; rank "
                 f"of S is {rank}, n = {n}); Lemma 1 needs one"
             )
-        return ConstraintRows(
-            S=S, T=T, owner=own, groups=np.asarray(groups, dtype=np.intp), group_S_inv=np.asarray(invs)
-        )
+        return ConstraintRows(S=S, T=T, owner=own, groups=groups.astype(np.intp), group_S_inv=invs)
 
     def _check_assumption_1(self, tol: float = 1e-9) -> None:
         """Refuse ``n + 1`` faces through one point (Assumption 1: rank S_sub < rank [S_sub T_sub]).
@@ -522,19 +527,21 @@ class AdmissibleSet:
         rows = self.rows
         n = self.n
         real = np.flatnonzero(rows.owner != -2)
-        for idx in itertools.combinations(real, n + 1):
-            obs = rows.owner[list(idx)]
-            obs = obs[obs >= 0]
-            if len(np.unique(obs)) != len(obs):
-                continue
-            Ssub, Tsub = rows.S[list(idx)], rows.T[list(idx)]
-            sol, *_ = np.linalg.lstsq(Ssub, -Tsub, rcond=None)
-            if np.max(np.abs(Ssub @ sol + Tsub)) < tol:
-                raise ValueError(
-                    f"Assumption 1 is broken: constraint rows {list(map(int, idx))} "
-                    f"({n + 1} faces) pass through one point {np.round(sol, 6).tolist()}; "
-                    f"the shared-control law needs at most n = {n} faces through any point"
-                )
+        idx = real[_subsets(len(real), n + 1, rows.owner[real])]
+        if not len(idx):
+            return
+        Ssub, Tsub = rows.S[idx], rows.T[idx]
+        # least squares of every subset at once (lstsq's own cut-off of small singular values)
+        sol = -np.einsum("kij,kj->ki", np.linalg.pinv(Ssub, rcond=np.finfo(np.float64).eps * (n + 1)), Tsub)
+        residual = np.max(np.abs(np.einsum("kij,kj->ki", Ssub, sol) + Tsub), axis=1)
+        hit = np.flatnonzero(residual < tol)
+        if len(hit):
+            k = hit[0]
+            raise ValueError(
+                f"Assumption 1 is broken: constraint rows {list(map(int, idx[k]))} "
+                f"({n + 1} faces) pass through one point {np.round(sol[k], 6).tolist()}; "
+                f"the shared-control law needs at most n = {n} faces through any point"
+            )
 
     def __repr__(self) -> str:
         return f"AdmissibleSet(n={self.n}, outer rows={self.outer.m}, obstacles={len(self.obstacles)})"

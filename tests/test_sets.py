@@ -67,3 +67,47 @@ def test_random_polytopes_are_bounded(n, m, rng):
     lo, hi = A.outer.bounding_box(limit=100.0)
     assert np.all(np.abs(lo) < 50) and np.all(np.abs(hi) < 50)
     assert A.contains(np.zeros(n))
+
+
+def _groups_by_loop(P):
+    """The definition of the groups, one subset at a time (the oracle of the batched search)."""
+    import itertools
+
+    from safeshare_env.sets import GROUP_CONDITION_LIMIT
+
+    rows, n = P.rows, P.n
+    outer = np.isin(rows.owner, (-1, -2))
+    out = []
+    for idx in itertools.combinations(range(len(rows.S)), n):
+        own = rows.owner[list(idx)]
+        own = own[own >= 0]
+        Si = rows.S[list(idx)]
+        if len(np.unique(own)) != len(own) or np.linalg.cond(Si) >= GROUP_CONDITION_LIMIT:
+            continue
+        vertex = -np.linalg.inv(Si) @ rows.T[list(idx)]
+        if np.max(rows.S[outer] @ vertex + rows.T[outer]) <= 1e-7 * max(1.0, float(np.max(np.abs(vertex)))):
+            out.append(idx)
+    return out
+
+
+def test_the_batched_group_search_finds_the_groups_of_the_definition():
+    rng = np.random.default_rng(3)
+    checked = 0
+    for _ in range(40):
+        n = int(rng.integers(2, 5))
+        S = rng.normal(size=(int(rng.integers(n + 1, 9)), n))
+        obstacles = [(rng.normal(size=(n + 1, n)), rng.uniform(-1.0, -0.1, size=n + 1))] if rng.random() < 0.4 else []
+        try:
+            P = AdmissibleSet(S, -rng.uniform(0.5, 2.0, size=len(S)), obstacles)
+        except ValueError:
+            continue
+        assert [tuple(g) for g in P.rows.groups] == _groups_by_loop(P)
+        np.testing.assert_array_equal(P.rows.group_S_inv, np.linalg.inv(P.rows.S[P.rows.groups]))
+        checked += 1
+    assert checked >= 20
+
+
+def test_assumption_1_names_the_first_rows_through_one_point():
+    S = np.array([[1.0, 0.0], [0.0, 1.0], [1.0, 1.0], [-1.0, -1.0]])
+    with pytest.raises(ValueError, match=r"constraint rows \[0, 1, 2\] \(3 faces\) pass through one point \[1.0, 1.0\]"):
+        AdmissibleSet(S, np.array([-1.0, -1.0, -2.0, -5.0]))
