@@ -110,8 +110,8 @@ def test_infeasible_bounded_qp_falls_back_to_slack_finite():
     assert law.total_infeasible[0] == 1
 
 
-# the default suite: the campaign's first 20 episodes (the same cases); the 60 under -m slow
-@pytest.mark.parametrize("episodes", [20, pytest.param(60, marks=pytest.mark.slow)])
+# the default suite: the campaign's first 10 episodes (the same cases); the 60 under -m slow
+@pytest.mark.parametrize("episodes", [10, pytest.param(60, marks=pytest.mark.slow)])
 def test_campaign_zero_violations(episodes):
     totals = run_campaign(episodes, seed=2026, safety_filter="cbf")
     print(f"\ncbf campaign {totals}")

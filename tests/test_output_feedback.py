@@ -12,8 +12,8 @@ from evaluation.campaign import run_campaign
 E0 = 0.02  # declared ||e(0)||_inf of the campaign
 
 
-# the default suite: the campaign's first 40 episodes (the same cases); the 120 under -m slow
-@pytest.mark.parametrize("episodes", [40, pytest.param(120, marks=pytest.mark.slow)])
+# the default suite: the campaign's first 20 episodes (the same cases); the 120 under -m slow
+@pytest.mark.parametrize("episodes", [20, pytest.param(120, marks=pytest.mark.slow)])
 def test_output_campaign_zero_true_violations_and_error_inside_bound(episodes):
     filt = run_campaign(episodes, 77, "output", {"initial_error_bound": E0}, initial_speed=E0)
     unf = run_campaign(episodes, 77, None, initial_speed=E0)

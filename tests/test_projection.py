@@ -62,8 +62,8 @@ def test_expected_failure_under_saturation():
     assert cbf == 0
 
 
-# the default suite: the campaign's first 20 episodes (the same cases); the 60 under -m slow
-@pytest.mark.parametrize("episodes", [20, pytest.param(60, marks=pytest.mark.slow)])
+# the default suite: the campaign's first 10 episodes (the same cases); the 60 under -m slow
+@pytest.mark.parametrize("episodes", [10, pytest.param(60, marks=pytest.mark.slow)])
 def test_campaign_zero_violations_unsaturated(episodes):
     totals = run_campaign(episodes, seed=2026, safety_filter="projection")
     print(f"\nprojection campaign {totals}")

@@ -45,10 +45,10 @@ def test_large_campaign(seed):
     assert filt.min_margin >= EPS / 20, filt.min_margin
 
 
-# the default suite: the first 2 of the 6 episodes (an unstable and a stable 3-D plant), state
-# feedback; the 6 under -m slow
+# the default suite: the first of the 6 episodes (an unstable 3-D plant), state feedback; the 6
+# under -m slow
 @pytest.mark.parametrize("filt, episodes", [
-    ("state", 2),
+    ("state", 1),
     pytest.param("state", 6, marks=pytest.mark.slow),
     pytest.param("output", 6, marks=pytest.mark.slow),
 ])

@@ -1,11 +1,14 @@
 """train.py / safeshare_env.training: tiny training runs (PPO, SAC, TD3), metrics, curves, resume, reproducibility."""
 
+import contextlib
 import csv
+import io
 import json
 import shutil
 import subprocess
 import sys
 from pathlib import Path
+from types import SimpleNamespace
 
 import gymnasium as gym
 import numpy as np
@@ -30,10 +33,19 @@ ROOT = Path(__file__).resolve().parents[1]
 QUIET = ["--no-progress-bar", "--torch-threads", "1"]
 
 
-def _train(out, *args, timeout=120):
-    cmd = [sys.executable, "train.py", "--out", str(out), *QUIET, *args]
-    res = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
-    return res
+def _train(out, *args):
+    """train.py's ``main`` on these arguments in this process (what the script runs, without the
+    2-3 s of importing torch and SB3 again per run): its exit status, stdout and stderr.
+    ``test_help_lists_every_setting`` and the cbf run take the script itself through a subprocess."""
+    from safeshare_env.training import main
+
+    stdout, stderr = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(stdout), contextlib.redirect_stderr(stderr):
+        try:
+            code = main(["--out", str(out), *QUIET, *args])
+        except SystemExit as exc:  # argparse's own errors
+            code = exc.code
+    return SimpleNamespace(returncode=code, stdout=stdout.getvalue(), stderr=stderr.getvalue())
 
 
 def _ok(res):
@@ -170,26 +182,18 @@ def test_off_policy_tiny_run_and_resume_with_replay_buffer(algo, tmp_path):
     assert cfg["replay_buffer_loaded"].endswith("model_replay_buffer_400_steps.pkl")
 
 
-def _train_in_process(out, capsys, *args) -> tuple[int, str]:
-    """train.py's ``main`` in this process (what the script runs): its exit status and stderr.
-    ``test_help`` and the runs below take the script itself through a subprocess."""
-    from safeshare_env.training import main
-
-    try:
-        code = main(["--out", str(out), *QUIET, *args])
-    except SystemExit as exc:  # argparse's own errors
-        code = exc.code
-    return code, capsys.readouterr().err
-
-
-def test_bad_arguments_exit_with_clear_message(tmp_path, capsys):
-    code, err = _train_in_process(tmp_path, capsys, "--timesteps", "0")
+def test_bad_arguments_exit_with_clear_message(tmp_path):
+    res = _train(tmp_path, "--timesteps", "0")
+    code, err = res.returncode, res.stderr
     assert code == 2 and "--timesteps must be >= 1" in err
-    code, err = _train_in_process(tmp_path, capsys, "--resume", "--timesteps", "10")
+    res = _train(tmp_path, "--resume", "--timesteps", "10")
+    code, err = res.returncode, res.stderr
     assert code == 2 and "no checkpoint" in err
-    code, err = _train_in_process(tmp_path, capsys, "--n-steps", "1", "--timesteps", "10")
+    res = _train(tmp_path, "--n-steps", "1", "--timesteps", "10")
+    code, err = res.returncode, res.stderr
     assert code == 2 and "--n-steps must be >= 2" in err
-    code, err = _train_in_process(tmp_path, capsys, "--env", "safeshare/Nope-v0", "--timesteps", "10")
+    res = _train(tmp_path, "--env", "safeshare/Nope-v0", "--timesteps", "10")
+    code, err = res.returncode, res.stderr
     assert code == 2 and "not a registered Gymnasium id" in err and "safeshare/Box-v0" in err
 
 
