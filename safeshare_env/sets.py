@@ -183,20 +183,27 @@ class ConstraintRows:
 
 
 def select_faces(score: NDArray, obstacle_rows: Sequence[NDArray], face: NDArray, active: NDArray, idx: NDArray,
-                 hysteresis: float) -> None:
+                 hysteresis: float, admit: NDArray | None = None, reset: bool = False) -> None:
     """The local constraint set of every obstacle (Remark 1, docs/math.md), for the envs ``idx``.
 
     Per obstacle ``k``, of the envs' faces ``obstacle_rows[k]`` keep the one of least ``score``
     ``(len(idx), R)``; another face takes over only when it beats the current one ``face[idx, k]``
     by ``hysteresis``. Writes ``face[idx]`` and the rows ``active[idx]`` (only the kept face of each
     obstacle active). A filter that scores by its certified margin keeps a certified state
-    certified across a switch of faces. The compiled law's twin is
-    :func:`safeshare_env.law.switch.select_faces` (one env per call).
+    certified across a switch of faces. ``admit`` ``(len(idx), R)`` (a robust tube,
+    docs/math.md#robust-tube, *Non-convex sets*): only the faces it admits, and the current one,
+    may be chosen; at a ``reset`` (no current face) the admitted ones, or all if none is. The
+    compiled law's twin is :func:`safeshare_env.law.switch.select_faces` (one env per call).
     """
     ar = np.arange(len(idx))
     for k, R in enumerate(obstacle_rows):
-        best = R[np.argmin(score[:, R], axis=1)]
         cur = face[idx, k]
+        sc = score[:, R]
+        if admit is not None:
+            ok = admit[:, R] if reset else admit[:, R] | (R[None, :] == cur[:, None])
+            ok = ok | ~ok.any(axis=1, keepdims=True)
+            sc = np.where(ok, sc, np.inf)
+        best = R[np.argmin(sc, axis=1)]
         if hysteresis > 0.0:
             best = np.where(score[ar, best] < score[ar, cur] - hysteresis, best, cur)
         face[idx, k] = best

@@ -209,25 +209,28 @@ class BrakingCertificate:
         wdev`` (``inf`` unbounded)."""
         return self.u_max - self.wtight - self.wdev
 
-    def input_need(self, y: NDArray, start: bool = False) -> NDArray:
+    def input_need(self, y: NDArray, start: bool = False, w0: NDArray | None = None) -> NDArray:
         """The input bound the backup from ``y`` ``(..., 2n)`` needs: ``max_r |Wr_r y + w0_r| +
         wtight_r`` (its input now and the largest of its stop, with the rows' tightening; plus
-        ``wstart`` at a measured ``start``)."""
-        need = np.abs(y @ self.Wr.T + self.w0) + self.wtight + (self.wstart if start else 0.0)
+        ``wstart`` at a measured ``start``; ``w0`` per state: a non-convex tube's local sets')."""
+        need = np.abs(y @ self.Wr.T + (self.w0 if w0 is None else w0)) + self.wtight + (self.wstart if start else 0.0)
         return need.max(axis=-1)
 
-    def passes(self, y: NDArray, active: NDArray | None = None) -> NDArray:
+    def passes(self, y: NDArray, active: NDArray | None = None, w0: NDArray | None = None) -> NDArray:
         """Whether the states ``y`` ``(..., 2n)`` are certified (state feedback): the region test
-        and the fast paths', where the next samples under a held ``u_h`` are already computed."""
+        and the fast paths', where the next samples under a held ``u_h`` are already computed
+        (``w0`` per state: a non-convex tube's local sets')."""
         ok = self.margin(y, active) >= self.delta
-        return ok & self.inputs_ok(y) if np.isfinite(self.u_max) else ok
+        return ok & self.inputs_ok(y, w0=w0) if np.isfinite(self.u_max) else ok
 
-    def inputs_ok(self, y: NDArray, scale: float = 1.0, wlim: NDArray | None = None) -> NDArray:
+    def inputs_ok(self, y: NDArray, scale: float = 1.0, wlim: NDArray | None = None,
+                  w0: NDArray | None = None) -> NDArray:
         """Whether the states ``y`` ``(..., 2n)`` satisfy every bounded-input row,
         ``|Wr y + w0| <= wlim scale`` (the kernels' test, in the same order of operations; ``wlim``
-        per state overrides :attr:`wlim`: output feedback's limits on its prediction)."""
+        per state overrides :attr:`wlim`: output feedback's limits on its prediction; ``w0`` per
+        state: a non-convex tube's local sets')."""
         lim = self.wlim if wlim is None else wlim
-        return (np.abs(y @ self.Wr.T + self.w0) <= lim * scale).all(axis=-1)
+        return (np.abs(y @ self.Wr.T + (self.w0 if w0 is None else w0)) <= lim * scale).all(axis=-1)
 
     def hold_bound(self, S: NDArray, T: NDArray) -> float:
         r"""The smallest ``u_max`` whose certified set has a state at rest in ``{S p + T <= -δ}``:

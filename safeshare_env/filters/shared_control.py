@@ -66,7 +66,7 @@ from .certificate import BrakingCertificate
 from ..law.backstepping import X_FLOOR
 from ..law.compiled import Column
 from .envelope import check_envelope, check_time_scale
-from .tube import build_tube, deep_center
+from .tube import build_tube, deep_center, local_sets
 from ..law.layout import RELEASE_RULES, layout
 
 __all__ = ["SharedControlLaw", "SHARED_CONTROL_DEFAULTS"]
@@ -90,11 +90,18 @@ SHARED_CONTROL_DEFAULTS: dict[str, float] = {
 _BOX_LIMIT = 1e6
 
 
+#: an unbounded set with obstacles: the tube's box is the obstacles' bounding box grown by this
+#: many times its largest side on every side (cut by the outer rows)
+_OBSTACLE_BOX = 10.0
+
+
 def tube_set(law: Any, admissible_set: AdmissibleSet, guard: bool) -> AdmissibleSet:
     """The set a declared disturbance or noise is certified on: ``admissible_set`` itself if it
-    is bounded, else cut to the box of ten Chebyshev radii around its centre (the robust backup
-    pulls toward the centre, so the tube needs a bounded distance to it). Refuses what the tube
-    does not cover: no certificate, a model error without ``u_max``, obstacles."""
+    is bounded, else cut to a box: of ten Chebyshev radii around its centre (convex), or, with
+    obstacles, the obstacles' bounding box grown by :data:`_OBSTACLE_BOX` times its largest side
+    (its rows where the outer polytope reaches beyond). The robust backup pulls toward a centre,
+    so the tube needs a bounded distance to it (docs/math.md#robust-tube). Refuses what the tube
+    does not cover: no certificate, a model error without ``u_max``."""
     what = (f"disturbance_bound = {law.disturbance_bound:g}, noise_bound = {law.noise_bound:g}, "
             f"model_error = {law.model_error:g}")
     if not guard:
@@ -102,18 +109,25 @@ def tube_set(law: Any, admissible_set: AdmissibleSet, guard: bool) -> Admissible
     if law.model_error > 0.0 and law.u_max is None:
         raise ValueError(f"{what}: a model error is certified with an actuator bound only (the error on M scales "
                          "with the acceleration, which an unbounded input does not bound); give u_max")
-    if admissible_set.obstacles:
-        raise ValueError(f"{what}: the robust tube is for convex sets; this P_a has {len(admissible_set.obstacles)} "
-                         "obstacle(s)")
     outer = admissible_set.outer
     lo, hi = outer.bounding_box(limit=_BOX_LIMIT)
     if np.all(hi < _BOX_LIMIT) and np.all(lo > -_BOX_LIMIT):
         return admissible_set
     n = outer.n
-    c, r = deep_center(outer.S, outer.T, outer.chebyshev_radius), 10.0 * outer.chebyshev_radius
-    S = np.vstack([outer.S, np.eye(n), -np.eye(n)])
-    T = np.concatenate([outer.T, -(c + r), c - r])
-    return AdmissibleSet(S, T)
+    eye = np.eye(n)
+    if not admissible_set.obstacles:
+        c, r = deep_center(outer.S, outer.T, outer.chebyshev_radius), 10.0 * outer.chebyshev_radius
+        S = np.vstack([outer.S, eye, -eye])
+        T = np.concatenate([outer.T, -(c + r), c - r])
+        return AdmissibleSet(S, T)
+    boxes = [ob.bounding_box() for ob in admissible_set.obstacles]
+    olo, ohi = np.min([b[0] for b in boxes], axis=0), np.max([b[1] for b in boxes], axis=0)
+    grow = _OBSTACLE_BOX * float(np.max(ohi - olo))
+    blo, bhi = olo - grow, ohi + grow
+    up, down = hi > bhi, lo < blo  # the box's rows that cut the outer polytope
+    S = np.vstack([outer.S, eye[up], -eye[down]])
+    T = np.concatenate([outer.T, -bhi[up], blo[down]])
+    return AdmissibleSet(S, T, [(ob.S, ob.T) for ob in admissible_set.obstacles])
 
 
 class SharedControlLaw:
@@ -295,13 +309,21 @@ class SharedControlLaw:
         if declared:
             outer = admissible_set.outer
             lo, hi = outer.bounding_box(limit=_BOX_LIMIT)
-            c = deep_center(outer.S, outer.T, outer.chebyshev_radius)
+            masks = labels = None
             noise, noise_name = self._tube_noise()
             try:
+                if rows.obstacle_rows:  # one centre per local set (docs/math.md#robust-tube, *Non-convex sets*)
+                    local = local_sets(self.S, self.T, rows.owner, lo, hi, self.delta)
+                    c, rho, masks, labels = local.centers, local.rho, local.masks, local.labels
+                    self._combo_weight = local.weight
+                else:
+                    c = deep_center(outer.S, outer.T, outer.chebyshev_radius)
+                    rho = float(np.max(np.maximum(hi - c, c - lo)))
                 self.tube = build_tube(
-                    self.cert, self.S, self.T, c, float(np.max(np.maximum(hi - c, c - lo))), self.delta,
+                    self.cert, self.S, self.T, c, rho, self.delta,
                     self.disturbance_bound, noise, u_bound, self.model_error, system,
-                    float(np.max(np.maximum(np.abs(lo), np.abs(hi)))), noise_name=noise_name,
+                    float(np.max(np.maximum(np.abs(lo), np.abs(hi)))), noise_name=noise_name, masks=masks,
+                    labels=labels,
                 )
             except ValueError as exc:
                 raise ValueError(f"{exc}{self._tube_refusal_context()}") from None
@@ -417,7 +439,7 @@ class SharedControlLaw:
         self.v_d[idx] = v
         self.active[idx] = True
         if self._obstacle_rows:
-            self._select_faces(self._scores(y), idx, hysteresis=0.0)
+            self._select_faces(self._scores(y), idx, hysteresis=0.0, admit=self._face_admit(y), reset=True)
         self._epoch[idx] += 1  # events still pending for these envs belong to the old episode
         for i in idx.tolist():
             self._log[int(i)] = []
@@ -442,7 +464,7 @@ class SharedControlLaw:
         bad = ((xp > -self.delta) | (xpi > -self.delta)) & act
         if not bad.any():
             if self.u_max is not None:
-                self._check_start_input(y)
+                self._check_start_input(y, self._backup_pull(idx))
             return
         k, j = (int(a) for a in np.argwhere(bad)[0])
         n = self.n
@@ -470,14 +492,16 @@ class SharedControlLaw:
             f"guarantee safety from there; {fix}"
         )
 
-    def _check_start_input(self, y: NDArray) -> None:
-        """Refuse a start whose brake exceeds ``u_max`` (now or at its stopping point's hold)."""
-        need = self.cert.input_need(y, start=True)
+    def _check_start_input(self, y: NDArray, pull: tuple[NDArray | None, NDArray | None] = (None, None)) -> None:
+        """Refuse a start whose brake exceeds ``u_max`` (now or at its stopping point's hold);
+        ``pull``: :meth:`_backup_pull` of the starts (a non-convex tube's local sets)."""
+        f0, w0 = pull
+        need = self.cert.input_need(y, start=True, w0=w0)
         k = int(np.argmax(need))
         if need[k] <= self.u_max:
             return
         n = self.n
-        u_now = float(np.abs(y[k] @ self.cert.F.T + self.cert.f0).max())
+        u_now = float(np.abs(y[k] @ self.cert.F.T + (self.cert.f0 if f0 is None else f0[k])).max())
         stop = y[k, :n] + self.cert.D @ y[k, n:]
         hold = float(np.abs(self.cert.F_brake[:, :n] @ stop).max())
         raise ValueError(
@@ -510,9 +534,33 @@ class SharedControlLaw:
         xp, xpi = self.cert.rows(y)
         return np.maximum(xp, xpi) if self._guard else xp
 
-    def _select_faces(self, score: NDArray, idx: NDArray, hysteresis: float) -> None:
-        """The local constraint set (:func:`~safeshare_env.sets.select_faces`) of the envs ``idx``."""
-        select_faces(score, self._obstacle_rows, self._face, self.active, idx, hysteresis)
+    def _select_faces(self, score: NDArray, idx: NDArray, hysteresis: float, admit: NDArray | None = None,
+                      reset: bool = False) -> None:
+        """The local constraint set (:func:`~safeshare_env.sets.select_faces`) of the envs ``idx``;
+        ``admit`` (:meth:`_face_admit`): the faces a robust tube lets the state enter."""
+        select_faces(score, self._obstacle_rows, self._face, self.active, idx, hysteresis, admit, reset)
+
+    def _face_admit(self, y: NDArray) -> NDArray | None:
+        """Per row, whether the state measured at ``y`` may enter it (a non-convex robust tube,
+        docs/math.md#robust-tube, *Non-convex sets*): ``p`` and ``π`` within ``-delta`` with the
+        start check's widening (the true state is then in the row's certified set). None
+        without such a tube (every face may be chosen)."""
+        if self.tube is None or self.tube.f0s is None:
+            return None
+        xp, xpi = self.cert.rows(y)
+        return np.maximum(xp + self.tube.start_tp, xpi + self.tube.start_tpi) <= -self.delta
+
+    def _local_set(self, idx: NDArray) -> NDArray:
+        """The number of the local set (the combination of faces) of the envs ``idx``."""
+        return self._combo_weight[self._face[idx]].sum(axis=-1)
+
+    def _backup_pull(self, idx: NDArray) -> tuple[NDArray | None, NDArray | None]:
+        """The robust backup's ``f0`` and input rows' ``w0`` per env of ``idx`` (each env's local
+        set's, a non-convex tube), or None (the certificate's own)."""
+        if self.tube is None or self.tube.f0s is None:
+            return None, None
+        k = self._local_set(idx)
+        return self.tube.f0s[k], None if self.tube.w0s is None else self.tube.w0s[k]
 
     def begin_step(self) -> None:
         """Clear the step's flags (the envs' Python path, before an operator step's inner periods)."""
@@ -526,13 +574,14 @@ class SharedControlLaw:
         Danger: some active row in danger (5) or, with the certificate, the state outside the
         certified set; safe: every active row safe (5) and the state certified.
         """
-        active = self.active if index is None else self.active[index]
+        idx = np.arange(self.num_envs) if index is None else np.asarray(index)
+        active = self.active[idx]
         x = p @ self.S.T + self.T
         xd = v @ self.S.T
         danger = (row_danger(x, xd, self.b1) & active).any(-1)
         safe = (row_safe(x, xd, self.b2) | ~active).all(-1)
         if self._guard:
-            cert = self.cert.passes(np.concatenate([p, v], axis=-1), active)
+            cert = self.cert.passes(np.concatenate([p, v], axis=-1), active, self._backup_pull(idx)[1])
             danger |= ~cert
             safe &= cert
         return np.where(danger, 2, np.where(safe, 0, 1))
@@ -546,7 +595,8 @@ class SharedControlLaw:
         if region is None:
             y_end = np.asarray(y_end, dtype=np.float64)
             if self._obstacle_rows:  # the region of the end state on the faces it selects
-                self._select_faces(self._scores(y_end), np.arange(self.num_envs), self.face_hysteresis)
+                self._select_faces(self._scores(y_end), np.arange(self.num_envs), self.face_hysteresis,
+                                   self._face_admit(y_end))
             p, v = self._split(y_end)
             region = self.classify(p, v)
         self._end_region = None

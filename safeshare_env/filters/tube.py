@@ -91,11 +91,13 @@ from numpy.typing import NDArray
 
 __all__ = [
     "Declaration", "RobustTube", "build_tube", "certified_state_bounds", "deep_center", "estimation_error_bound",
-    "integral_norm", "model_error_force",
+    "integral_norm", "local_sets", "model_error_force", "MAX_LOCAL_SETS",
 ]
 
 #: the margin by which alpha and gap exceed their least values (rounding, and room for the recovery)
 SAFETY = 1.25
+#: the most local sets (combinations of one face per obstacle) a non-convex tube covers: one centre each
+MAX_LOCAL_SETS = 64
 
 
 @dataclass(frozen=True)
@@ -252,6 +254,10 @@ class RobustTube:
         start_tp, start_tpi: what the start check adds (the measured start's rows, widened by
             ``||s||_1 ν`` and ``||s Π||_1 ν``; ``gap`` for ``π``).
         model_force: the model error's equivalent force in the declaration (0 without one).
+        centers, f0s, w0s: a non-convex set (docs/math.md#robust-tube, *Non-convex sets*): per
+            combination of faces (:func:`local_sets`), ``(K, n)`` the centre of its local set, the
+            pull ``f0 = G_c c`` and, with an actuator bound, ``(K, 3n)`` the input rows' ``w0``;
+            ``center``, ``f0`` and ``input_rows`` are the first combination's. None on a convex set.
         input_rows: with an actuator bound, ``(Wr, w0, wtight, wstart, wdev)`` of the certificate's
             bounded-input rows (:meth:`~.certificate.BrakingCertificate.set_input_rows`: the
             corners ``u_rb``, ``U_0 + U_1``, ``U_0 + U_2``); None without one.
@@ -271,6 +277,9 @@ class RobustTube:
     start_tpi: NDArray
     input_rows: tuple[NDArray, NDArray, NDArray, NDArray, NDArray] | None = None
     model_force: float = 0.0
+    centers: NDArray | None = None
+    f0s: NDArray | None = None
+    w0s: NDArray | None = None
 
 
 def deep_center(S: NDArray, T: NDArray, radius: float) -> NDArray:
@@ -289,6 +298,81 @@ def deep_center(S: NDArray, T: NDArray, radius: float) -> NDArray:
     if res.status != 0:  # pragma: no cover (the Chebyshev LP found such a point)
         raise ValueError(f"no point {0.99 * radius:.4g} inside every face of P_a (linprog status {res.status})")
     return res.x[:n]
+
+
+@dataclass(frozen=True)
+class LocalSets:
+    """The local sets of a non-convex set (docs/math.md#robust-tube, *Non-convex sets*): one per
+    combination of faces (one per obstacle), numbered ``sum_k (face_k - first_k) stride_k``.
+
+    Attributes:
+        centers: ``(K, n)`` each local set's centre (:func:`deep_center`; zeros where empty).
+        masks: ``(K, R)`` its rows (the outer and virtual rows and its faces; none where empty).
+        weight: ``(R,)`` each face's term of the combination's number (0 on other rows).
+        labels: each combination's face rows, for the messages.
+        rho: the largest ``||c - p||_inf`` over a local set and its centre (within ``lo, hi``).
+        empty: ``(K,)`` the local sets with no point ``delta`` inside every row: their certified
+            set is empty, no state is ever admitted to them, and the tube leaves them out.
+    """
+
+    centers: NDArray
+    masks: NDArray
+    weight: NDArray
+    labels: list[str]
+    rho: float
+    empty: NDArray
+
+
+def local_sets(S: NDArray, T: NDArray, owner: NDArray, lo: NDArray, hi: NDArray, delta: float,
+               max_sets: int = MAX_LOCAL_SETS) -> LocalSets:
+    """The local sets of the rows ``S p + T <= 0`` whose ``owner`` marks the obstacles' faces
+    (``k >= 0``; ``-1`` outer rows, ``-2`` virtual ones), the set within the box ``lo, hi``.
+
+    Raises:
+        ValueError: more than ``max_sets`` combinations of faces, or none with room for ``delta``.
+    """
+    from ..sets import Polytope
+
+    n_obs = int(owner.max()) + 1 if (owner >= 0).any() else 0
+    faces = [np.flatnonzero(owner == k) for k in range(n_obs)]
+    sizes = [len(f) for f in faces]
+    count = int(np.prod(sizes)) if sizes else 1
+    if count > max_sets:
+        raise ValueError(
+            f"the robust tube needs one centre per combination of faces (one per obstacle): {n_obs} obstacles with "
+            f"{sizes} faces make {count} local sets, more than the {max_sets} it covers; use fewer obstacles or faces"
+        )
+    weight = np.zeros(len(S), dtype=np.int64)
+    strides = []
+    stride = 1
+    for f in faces:
+        weight[f] = np.arange(len(f)) * stride
+        strides.append(stride)
+        stride *= len(f)
+    n = S.shape[1]
+    centers, masks = np.zeros((count, n)), np.zeros((count, len(S)), dtype=bool)
+    empty = np.zeros(count, dtype=bool)
+    labels, rho = [], 0.0
+    for k in range(count):
+        chosen = [int(f[(k // st) % len(f)]) for f, st in zip(faces, strides)]
+        labels.append(f"of face rows {chosen}")
+        m = owner < 0
+        m[chosen] = True
+        real = m & (owner != -2)
+        try:
+            P = Polytope(S[real], T[real], name="the local set")
+        except ValueError:
+            P = None
+        if P is None or not P.chebyshev_radius >= delta:
+            empty[k] = True
+            continue
+        c = deep_center(P.S, P.T, P.chebyshev_radius)
+        centers[k], masks[k] = c, m
+        rho = max(rho, float(np.max(np.maximum(hi - c, c - lo))))
+    if empty.all():
+        raise ValueError(f"no local set of P_a (outer rows and one face per obstacle) has a point delta = {delta:g} "
+                         "inside every row: the robust tube has nowhere to hold")
+    return LocalSets(centers, masks, weight, labels, rho, empty)
 
 
 def _terms(cert, S: NDArray, alpha: float, decl: Declaration) -> dict[str, NDArray]:
@@ -317,25 +401,31 @@ def _terms(cert, S: NDArray, alpha: float, decl: Declaration) -> dict[str, NDArr
     }
 
 
-def _solve(cert, S: NDArray, T: NDArray, center: NDArray, rho: float, delta: float, decl: Declaration):
+def _solve(cert, S: NDArray, T: NDArray, centers: NDArray, masks: NDArray, rho: float, delta: float,
+           decl: Declaration, labels: list[str] | None = None):
     """The least ``(alpha, gap)`` (times :data:`SAFETY`) for the declaration ``decl``, or the
-    reason it does not fit: ``(alpha, gap, terms, None)`` or ``(.., .., .., reason)``."""
-    depth = -(S @ center + T)  # the centre's margin per row, > delta
+    reason it does not fit: ``(alpha, gap, terms, None)`` or ``(.., .., .., reason)``. ``centers``
+    ``(K, n)`` and ``masks`` ``(K, R)``: each local set's centre and rows (one on a convex set);
+    one ``alpha`` and one ``gap`` for all, the worst over them (docs/math.md#robust-tube)."""
+    depth = np.where(masks, -(centers @ S.T + T), np.inf)  # each centre's margin per row of its set, > delta
+    where = lambda k: f" (local set {labels[k]})" if labels else ""  # noqa: E731
     alpha, gap = 0.0, 0.0
     for _ in range(30):  # a fixed point: the closed loop's terms grow slowly with alpha
         t = _terms(cert, S, alpha, decl)
         room_pi = depth - (delta + gap)
         if not (room_pi > 0.0).all():
+            k = int(np.argmin(depth.min(axis=1)))
             return alpha, gap, t, (
                 f"the stopping point's rows need a margin delta + gap = {delta + gap:.4g}, more than the centre's "
-                f"{float(depth.min()):.4g}"
+                f"{float(depth[k].min()):.4g}{where(k)}"
             )
         a_new = SAFETY * float(np.max((t["cl_pi"] + t["tau_pi"]) / room_pi))
         coef = float(1.0 - t["lam"] - a_new * t["eps"])
         if not coef > 0.0:
             return a_new, gap, t, f"the pull alpha = {a_new:.4g} per period exceeds (1 - lambda) / eps = " \
                 f"{float((1.0 - t['lam']) / t['eps']):.4g}"
-        need = a_new * t["xi"] * rho + t["cl_p"] + t["tau_p"] - a_new * t["eps"] * (depth - delta)
+        need = np.where(masks, a_new * t["xi"] * rho + t["cl_p"] + t["tau_p"] - a_new * t["eps"] * (depth - delta),
+                        -np.inf)
         g_new = SAFETY * max(0.0, float(np.max(need))) / coef
         if abs(a_new - alpha) <= 1e-12 * max(1.0, a_new) and abs(g_new - gap) <= 1e-12 * max(1.0, g_new):
             alpha, gap = a_new, g_new
@@ -424,17 +514,32 @@ def certified_state_bounds(cert, S: NDArray, T: NDArray, delta: float, gap: floa
     return max(out[:n]), max(out[n:])
 
 
+def _input_rows_all(cert, alpha: float, centers: NDArray, decl: Declaration):
+    """:func:`_input_rows` for every local set's centre: the first centre's rows, ``(K, 3n)`` the
+    ``w0`` of each (only ``w0`` depends on the centre) and the smallest admissible ``u_max`` (the
+    largest over the centres) with the centre that needs it."""
+    out = [_input_rows(cert, alpha, c, decl) for c in centers]
+    need = [sm for _, sm in out]
+    k = int(np.argmax(need))
+    return out[0][0], np.array([rows[1] for rows, _ in out]), float(need[k]), k
+
+
 def build_tube(cert, S: NDArray, T: NDArray, center: NDArray, rho: float, delta: float,
                disturbance_bound: float, noise_bound: float | Callable[[float], float | NDArray],
                u_max: float = float("inf"), model_error: float = 0.0, system=None, p_max: float = 0.0,
-               noise_name: str = "noise_bound") -> RobustTube:
-    """The robust tube of ``cert`` on the convex set ``S p + T <= 0`` (module docstring).
+               noise_name: str = "noise_bound", masks: NDArray | None = None,
+               labels: list[str] | None = None) -> RobustTube:
+    """The robust tube of ``cert`` on the set ``S p + T <= 0`` (module docstring), or on the
+    local sets of a non-convex one (docs/math.md#robust-tube, *Non-convex sets*).
 
     Args:
         cert: the :class:`~.certificate.BrakingCertificate` of the law (its brake, ``D``, ZOH).
-        S, T: the law's unit rows (a bounded convex set).
-        center: ``c``, a point deep inside (the Chebyshev centre); rho: the largest
-            ``||c - p||_inf`` over the set.
+        S, T: the law's unit rows (a bounded convex set, or the outer rows and every obstacle's faces).
+        center: ``c``, a point deep inside (the Chebyshev centre), or ``(K, n)`` one per local set
+            (:func:`local_sets`); rho: the largest ``||c - p||_inf`` over the set (over every
+            local set and its centre).
+        masks: ``(K, R)`` the rows of each local set (None: every row, one set).
+        labels: what the messages call each local set (its faces).
         delta: the certified margin.
         disturbance_bound, noise_bound: the declaration, ``>= 0``. ``noise_bound`` may be a
             function of the model error's equivalent force ``wv`` (output feedback: the
@@ -448,10 +553,13 @@ def build_tube(cert, S: NDArray, T: NDArray, center: NDArray, rho: float, delta:
             input rows give (iterated to a fixed point).
 
     Raises:
-        ValueError: the tube does not fit ``P_a``: the reason, the numbers, and the largest
-            admissible scale of the declaration; an actuator too weak for it, with the smallest
-            admissible ``u_max``.
+        ValueError: the tube does not fit ``P_a`` (or one of its local sets): the reason, the
+            numbers, and the largest admissible scale of the declaration; an actuator too weak
+            for it, with the smallest admissible ``u_max``.
     """
+    centers = np.atleast_2d(np.asarray(center, dtype=np.float64))
+    several = centers.shape[0] > 1 or masks is not None
+    masks = np.ones((len(centers), len(S)), dtype=bool) if masks is None else np.asarray(masks, dtype=bool)
     noise_of = noise_bound if callable(noise_bound) else (lambda wv, nu=float(noise_bound): nu)
     w, nu = float(disturbance_bound), noise_of(0.0)
     A = B = None
@@ -463,20 +571,23 @@ def build_tube(cert, S: NDArray, T: NDArray, center: NDArray, rho: float, delta:
     for _ in range(30):  # the model error's force needs a speed bound, which the tube's rows give
         nu = noise_of(wv)
         decl = Declaration(cert.Ad, cert.Bd, A, B, cert.h, w, nu, wv)
-        alpha, gap, t, reason = _solve(cert, S, T, center, rho, delta, decl)
+        alpha, gap, t, reason = _solve(cert, S, T, centers, masks, rho, delta, decl, labels)
         if model_error <= 0.0 or reason is not None:
             break
         n = cert.n
         Fr_v, Fr_p = t["F_r"][:, n:], t["F_r"][:, :n]
         nrm = lambda X: float(np.abs(X).sum(axis=1).max())  # noqa: E731
         # |F_r x + f0| <= u_max on the certified set bounds the speed at the samples
-        v_max = nrm(np.linalg.inv(Fr_v)) * (u_max + nrm(Fr_p) * p_max + float(np.abs(t["G_c"] @ center).max()))
+        pull = max(float(np.abs(t["G_c"] @ c).max()) for c in centers)
+        v_max = nrm(np.linalg.inv(Fr_v)) * (u_max + nrm(Fr_p) * p_max + pull)
         p_set = p_max
-        if np.isfinite(u_max) and alpha > 0.0:  # tighter: the largest |p|, |p'| over the certified polytope
-            rows, smallest = _input_rows(cert, alpha, np.asarray(center, dtype=np.float64), decl)
+        if np.isfinite(u_max) and alpha > 0.0:  # tighter: the largest |p|, |p'| over the certified polytope(s)
+            rows, w0s, smallest, _ = _input_rows_all(cert, alpha, centers, decl)
             if not smallest <= u_max:
                 break  # the actuator is too weak already at this force: refused below, with the numbers
-            p_lp, v_lp = certified_state_bounds(cert, S, T, delta, gap, rows, u_max)
+            bounds = [certified_state_bounds(cert, S[m], T[m], delta, gap, (rows[0], w0k, *rows[2:]), u_max)
+                      for m, w0k in zip(masks, w0s)]
+            p_lp, v_lp = max(b[0] for b in bounds), max(b[1] for b in bounds)
             p_set, v_max = min(p_max, p_lp), min(v_max, v_lp)
         wv_new = model_error_force(system, model_error, p_set, v_max, u_max, w, cert.h)
         if wv_new <= wv:
@@ -492,7 +603,7 @@ def build_tube(cert, S: NDArray, T: NDArray, center: NDArray, rho: float, delta:
         lo, hi = 0.0, 1.0  # the largest scale s of the declaration that fits, by bisection
         for _ in range(40):
             mid = 0.5 * (lo + hi)
-            if _solve(cert, S, T, center, rho, delta, decl.scaled(mid))[3] is None:
+            if _solve(cert, S, T, centers, masks, rho, delta, decl.scaled(mid))[3] is None:
                 lo = mid
             else:
                 hi = mid
@@ -505,20 +616,24 @@ def build_tube(cert, S: NDArray, T: NDArray, center: NDArray, rho: float, delta:
             f"{lo:.3g} times this one (disturbance_bound <= {lo * w:.4g}, {noise_name} <= {lo * nu:.4g}), or use a "
             f"larger P_a or a smaller delta"
         )
-    rows = None
+    rows, w0s = None, None
     if np.isfinite(u_max):
-        rows, smallest = _input_rows(cert, alpha, np.asarray(center, dtype=np.float64), decl)
+        rows, w0s, smallest, k = _input_rows_all(cert, alpha, centers, decl)
         if not smallest <= u_max:
+            c = centers[k]
             raise ValueError(
                 f"the declared uncertainty (disturbance_bound = {w:g}, {noise_name} = {nu:.4g}"
                 + (f", model_error = {model_error:g}: an equivalent force {wv:.4g}" if model_error > 0.0 else "")
                 + f") needs more input than u_max = {u_max:g}: the robust backup holds the centre "
-                f"{np.round(center, 4).tolist()} with |F_p c|_inf = "
-                f"{float(np.max(np.abs(cert.F[:, :cert.n] @ center))):.4g} and keeps room for the deviations of the "
+                f"{np.round(c, 4).tolist()}{f' (local set {labels[k]})' if labels else ''} with |F_p c|_inf = "
+                f"{float(np.max(np.abs(cert.F[:, :cert.n] @ c))):.4g} and keeps room for the deviations of the "
                 f"declaration along its stop; the smallest admissible u_max is {smallest:.4g} (or declare less)"
             )
+    f0s = np.array([t["G_c"] @ c for c in centers])
     return RobustTube(
-        disturbance_bound=w, noise_bound=nu, alpha=alpha, gap=gap, center=np.asarray(center, dtype=np.float64),
-        rho=float(rho), F_r=t["F_r"], f0=t["G_c"] @ center, tp=t["tau_p"], tpi=t["tau_pi"] + gap,
+        disturbance_bound=w, noise_bound=nu, alpha=alpha, gap=gap, center=centers[0],
+        rho=float(rho), F_r=t["F_r"], f0=t["G_c"] @ centers[0], tp=t["tau_p"], tpi=t["tau_pi"] + gap,
         start_tp=t["start_p"], start_tpi=t["start_pi"] + gap, input_rows=rows, model_force=wv,
+        centers=centers if several else None, f0s=f0s if several else None,
+        w0s=w0s if several and rows is not None else None,
     )

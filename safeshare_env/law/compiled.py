@@ -127,7 +127,7 @@ class CompiledStep:
         mode = lay.MODE_NONE
         R = G = n_obs = 0
         guard = rowc = 0
-        n_nu = 0
+        n_nu = n_combo = 0
         if law is not None:
             mode = lay.MODE_OUTPUT if law.measurement == "output" else lay.MODE_STATE
             R, G = len(law.S), len(law.groups)
@@ -148,6 +148,13 @@ class CompiledStep:
             if law.tube is not None:  # the robust tube's tightening of the test (output: per period, too)
                 F["tube_p"], F["tube_pi"] = law.tube.tp, law.tube.tpi
                 par[lay.P_TUBE] = 1.0
+                if law.tube.f0s is not None:  # non-convex: each local set's pull, and a face's admission test
+                    F["f0s"] = law.tube.f0s
+                    F["tube_sp"], F["tube_spi"] = law.tube.start_tp, law.tube.start_tpi
+                    I["combo_w"] = law._combo_weight
+                    n_combo = len(law.tube.f0s)
+                    if law.tube.w0s is not None:
+                        F["w0s"] = law.tube.w0s
             par[lay.P_UBOUND] = cert.u_max
             par[lay.P_XFLOOR] = law.barrier_floor
             par[[lay.P_RELEASE, lay.P_RSAMPLES, lay.P_DWELL]] = (
@@ -171,7 +178,7 @@ class CompiledStep:
         F["par"] = par
         dims = dict(
             n=n, R=R, G=G, n_obs=n_obs, n_outer=env.set.outer.m, n_oface=len(F.get("Oc", ())),
-            n_sobs=len(obs), guard=guard, rowc=rowc, mode=mode, n_nu=n_nu,
+            n_sobs=len(obs), guard=guard, rowc=rowc, mode=mode, n_nu=n_nu, n_combo=n_combo,
         )
         self.CM, self.CV, self.CIM, self.CIV = _pack({**F, **I}, dims)
         self.DIM = np.array([dims[k] for k in lay.DIMS], dtype=np.int64)

@@ -93,18 +93,20 @@ CONSTANTS: tuple[tuple[str, str, tuple[str, ...]], ...] = (
     ("nu_gain", "v", ("n_nu",)), ("CAdp", "v", ("one",)), ("Ar", "m", ("n2", "n2")), ("Br", "m", ("n2", "n")),
     ("W", "m", ("n3", "n2")), ("w0", "v", ("n3",)), ("wlim", "v", ("n3",)), ("f0", "v", ("n",)),
     ("tube_p", "v", ("R",)), ("tube_pi", "v", ("R",)), ("w_budget", "v", ("n3",)), ("w_jump", "v", ("n3",)),
+    ("f0s", "m", ("n_combo", "n")), ("w0s", "m", ("n_combo", "n3")), ("tube_sp", "v", ("R",)),
+    ("tube_spi", "v", ("R",)),
 )
 #: the int constants (their slots follow the float ones)
 INT_CONSTANTS: tuple[tuple[str, str, tuple[str, ...]], ...] = (
     ("groups", "m", ("G", "n")), ("member", "m", ("G", "R")), ("group_ok", "v", ("G",)), ("owner", "v", ("R",)),
-    ("ob_owner", "v", ("n_oface",)),
+    ("ob_owner", "v", ("n_oface",)), ("combo_w", "v", ("R",)),
 )
 #: the number of float slots
 NF = len(CONSTANTS)
 #: name -> ``(slot, kind, shape)`` (an int constant's slot counts from ``NF``)
 SHAPES = {name: (k, kind, shape) for k, (name, kind, shape) in enumerate(CONSTANTS + INT_CONSTANTS)}
 #: dimensions and flags, in ``DIM``
-DIMS = ("n", "R", "G", "n_obs", "n_outer", "n_oface", "n_sobs", "guard", "rowc", "mode", "n_nu")
+DIMS = ("n", "R", "G", "n_obs", "n_outer", "n_oface", "n_sobs", "guard", "rowc", "mode", "n_nu", "n_combo")
 #: scalar parameters, in the ``par`` vector
 PARAMS = (
     "b1", "b2", "eta", "gamma", "eps", "delta", "hyst", "ispd", "h", "umax",
@@ -201,7 +203,7 @@ globals().update(GENERATED)
 def workspace_sizes(n: int, R: int, G: int) -> tuple[int, int, int]:
     """``(W, WB, WI)`` sizes of :func:`~safeshare_env.law.step.step_envs`' scratch for a problem of
     dimension ``n``, ``R`` rows and ``G`` groups."""
-    return 15 * n + 8 * R + 32 * (R + n) + 64, 3 * R + 1, G + 1
+    return 15 * n + 9 * R + 32 * (R + n) + 64, 3 * R + 1, G + 1
 
 
 #: the package's other modules with compiled kernels (besides ``law/``), whose sources key the cache

@@ -5,8 +5,8 @@ from __future__ import annotations
 from numba import njit
 
 from .layout import (
-    D_G, D_R, D_guard, D_n, D_n_obs, D_rowc, F_Ad, F_Ar, F_Bd, F_Br, F_F, F_Gm, F_Km, F_L2, F_M, F_S, F_SD,
-    F_SpA, F_SpB, F_SpiA, F_SpiB, F_T, F_W, F_f0, F_gS, F_w0, F_wlim, F_gSi, F_ihi, F_ilo, F_par, INF, I_group_ok, I_groups, I_member,
+    D_G, D_R, D_guard, D_n, D_n_combo, D_n_obs, D_rowc, F_Ad, F_Ar, F_Bd, F_Br, F_F, F_Gm, F_Km, F_L2, F_M, F_S, F_SD,
+    F_SpA, F_SpB, F_SpiA, F_SpiB, F_T, F_W, F_f0, F_f0s, F_gS, F_tube_sp, F_tube_spi, F_w0s, I_combo_w, F_w0, F_wlim, F_gSi, F_ihi, F_ilo, F_par, INF, I_group_ok, I_groups, I_member,
     I_owner, JIT, NF, N_PAR, P_B1, P_B2, P_DELTA, P_DWELL, P_ETA, P_HYST, P_ISPD, P_RELEASE, P_RSAMPLES, P_UBOUND, P_XFLOOR,
     REL_DWELL, REL_PREDICTIVE, ZB_ACTIVE, ZB_STEP_ENGAGED, ZB_STEP_INTERVENED, ZF_P_D, ZF_V_D, ZI_AUTHORITY,
     ZI_FACE, ZI_HELD, ZI_TOTAL_CONTROLLER_INNER_STEPS, ZI_TOTAL_EMERGENCIES, ZI_TOTAL_GUARD_FIRES,
@@ -20,22 +20,65 @@ from .reference import reference_on_rows
 from .regions import region_code, row_in_danger, row_safe
 
 @njit(**JIT)
-def select_faces(score, owner, face, active, n_obs, hyst):
+def select_faces(score, owner, face, active, n_obs, hyst, entry, lim):
     """Remark 1 (docs/math.md#obstacles): per obstacle keep the face of least ``score``; another face takes over
-    only when it beats the current one by ``hyst``."""
+    only when it beats the current one by ``hyst`` and, with a robust tube (``lim < inf``), only when the state
+    is admitted to its local set, ``entry <= lim`` (docs/math.md#robust-tube, *Non-convex sets*: the measured
+    state, widened by the noise, in the new face's certified set). ``lim = inf``: ``entry`` is not read."""
     R = score.shape[0]
+    tube = lim < INF
     for k in range(n_obs):
+        cur = face[k]
         best = -1
         for j in range(R):
-            if owner[j] == k and (best < 0 or score[j] < score[best]):
+            if owner[j] == k and (best < 0 or score[j] < score[best]) and (not tube or j == cur or entry[j] <= lim):
                 best = j
-        cur = face[k]
         if hyst > 0.0 and not score[best] < score[cur] - hyst:
             best = cur
         face[k] = best
         for j in range(R):
             if owner[j] == k:
                 active[j] = j == best
+
+
+@njit(**JIT)
+def choose_faces(CM, CV, CIM, CIV, DIM, i, y, x, ZI, ZB, score, entry):
+    """The faces of env ``i`` at the state (or estimate) ``y`` (rows ``x``: the score without the
+    certificate), by :func:`select_faces`; returns the local set's number (the robust tube's
+    combination of faces, ``-1`` without a non-convex tube). The one face choice of the kernels:
+    :func:`switch_period` and :func:`end_region_state` call it."""
+    n = DIM[D_n]
+    R = DIM[D_R]
+    n_obs = DIM[D_n_obs]
+    guard = DIM[D_guard] != 0
+    S = CM[F_S, :DIM[D_R], :DIM[D_n]]
+    T = CV[F_T, :DIM[D_R]]
+    SD = CM[F_SD, :DIM[D_R], :DIM[D_n]]
+    par = CV[F_par, :N_PAR]
+    owner = CIV[I_owner - NF, :DIM[D_R]]
+    c_face = col(ZI_FACE, n, R, n_obs)
+    c_act = col(ZB_ACTIVE, n, R, n_obs)
+    tube = DIM[D_n_combo] > 0
+    stp = CV[F_tube_sp, :DIM[D_R]]
+    stpi = CV[F_tube_spi, :DIM[D_R]]
+    for j in range(R):
+        if guard:
+            xp, xpi = row_and_stop(S, SD, T, j, y, n)
+            score[j] = max(xp, xpi)
+            if tube:
+                entry[j] = max(xp + stp[j], xpi + stpi[j])
+        else:
+            score[j] = x[j]
+    face = ZI[i, c_face : c_face + n_obs]
+    select_faces(score, owner, face, ZB[i, c_act : c_act + R], n_obs, par[P_HYST], entry,
+                 -par[P_DELTA] if tube else INF)
+    if not tube:
+        return -1
+    combo_w = CIV[I_combo_w - NF, :DIM[D_R]]
+    combo = 0
+    for k in range(n_obs):
+        combo += combo_w[face[k]]
+    return combo
 
 
 # -- the switching law (14) ---------------------------------------------------------------------
@@ -104,18 +147,17 @@ def switch_period(CM, CV, CIM, CIV, DIM, i, t, p, v, x, xd, u_h, pd_ref, vd_ref,
     og, odg, a, ac, unom = wk[o + 5 * n : o + 6 * n], wk[o + 6 * n : o + 7 * n], wk[o + 7 * n : o + 8 * n], \
         wk[o + 8 * n : o + 9 * n], wk[o + 9 * n : o + 10 * n]
     xs = wk[o + 10 * n : o + 12 * n]
-    rest = wk[o + 12 * n :]
+    entry = wk[o + 12 * n : o + 12 * n + R]
+    rest = wk[o + 12 * n + R :]
     danger = wb[0:R]
     blocked = wb[R : 2 * R]
     safe = wb[2 * R : 3 * R]
     if n_obs > 0:
-        for j in range(R):
-            if guard:
-                xp, xpi = row_and_stop(S, SD, T, j, ycert, n)
-                score[j] = max(xp, xpi)
-            else:
-                score[j] = x[j]
-        select_faces(score, owner, ZI[i, c_face : c_face + n_obs], active, n_obs, par[P_HYST])
+        combo = choose_faces(CM, CV, CIM, CIV, DIM, i, ycert, x, ZI, ZB, score, entry)
+        if combo >= 0:  # a non-convex tube: the local set's pull toward its centre, and its input rows
+            f0 = CM[F_f0s, combo, :DIM[D_n]]
+            if ub < INF:
+                w0 = CM[F_w0s, combo, : 3 * DIM[D_n]]
     # danger (5), and the rows that u_h, held one period, would take out of the certified set
     any_danger = False
     for j in range(R):
@@ -268,12 +310,16 @@ def end_region_state(CM, CV, CIM, CIV, DIM, i, y, ZI, ZB, wk):
     x = wk[0:R]
     xd = wk[R : 2 * R]
     score = wk[2 * R : 3 * R]
+    entry = wk[3 * R : 4 * R]
     for j in range(R):
         x[j], xd[j] = row_and_rate(S, T, j, y, n)
-        score[j] = max(x[j], dot(SD, j, y, n, n) + x[j]) if guard else x[j]
+    w0 = CV[F_w0, : 3 * n]
     if n_obs > 0:
-        owner = CIV[I_owner - NF, :DIM[D_R]]
-        select_faces(score, owner, ZI[i, c_face : c_face + n_obs], active, n_obs, par[P_HYST])
+        combo = choose_faces(CM, CV, CIM, CIV, DIM, i, y, x, ZI, ZB, score, entry)
+        if combo >= 0 and par[P_UBOUND] < INF:
+            w0 = CM[F_w0s, combo, : 3 * n]
+    for j in range(R):
+        score[j] = max(x[j], dot(SD, j, y, n, n) + x[j]) if guard else x[j]
     danger = False
     safe = True
     worst = -INF
@@ -284,7 +330,7 @@ def end_region_state(CM, CV, CIM, CIV, DIM, i, y, ZI, ZB, wk):
         safe = safe and row_safe(x[j], xd[j], par[P_B2])
         worst = max(worst, score[j])
     if guard:
-        cert = -worst >= par[P_DELTA] and brake_within(CM[F_W, : 3 * n, : 2 * n], CV[F_w0, : 3 * n], CV[F_wlim, : 3 * n], y, par[P_UBOUND], 1.0)
+        cert = -worst >= par[P_DELTA] and brake_within(CM[F_W, : 3 * n, : 2 * n], w0, CV[F_wlim, : 3 * n], y, par[P_UBOUND], 1.0)
         danger = danger or not cert
         safe = safe and cert
     return region_code(danger, safe)
