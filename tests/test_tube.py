@@ -66,7 +66,7 @@ def test_a_declaration_the_tube_cannot_hold_is_refused_with_the_largest_admissib
 @pytest.mark.parametrize(
     "env_id, kw, match",
     [
-        ("safeshare/Obstacle-v0", {"safety_filter": "state"}, "convex sets"),
+        ("safeshare/Obstacle-v0", {"safety_filter": "output"}, "certified under state feedback"),
     ],
 )
 def test_what_the_tube_does_not_cover_yet_is_refused_by_name(env_id, kw, match):

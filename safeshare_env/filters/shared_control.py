@@ -101,7 +101,7 @@ def tube_set(law: Any, admissible_set: AdmissibleSet, guard: bool) -> Admissible
     obstacles, the obstacles' bounding box grown by :data:`_OBSTACLE_BOX` times its largest side
     (its rows where the outer polytope reaches beyond). The robust backup pulls toward a centre,
     so the tube needs a bounded distance to it (docs/math.md#robust-tube). Refuses what the tube
-    does not cover: no certificate, a model error without ``u_max``."""
+    does not cover: no certificate, a model error without ``u_max``, obstacles under output feedback."""
     what = (f"disturbance_bound = {law.disturbance_bound:g}, noise_bound = {law.noise_bound:g}, "
             f"model_error = {law.model_error:g}")
     if not guard:
@@ -109,6 +109,9 @@ def tube_set(law: Any, admissible_set: AdmissibleSet, guard: bool) -> Admissible
     if law.model_error > 0.0 and law.u_max is None:
         raise ValueError(f"{what}: a model error is certified with an actuator bound only (the error on M scales "
                          "with the acceleration, which an unbounded input does not bound); give u_max")
+    if admissible_set.obstacles and law.measurement == "output":
+        raise ValueError(f"{what}: the robust tube on a set with obstacles ({len(admissible_set.obstacles)} here) is "
+                         "certified under state feedback (safety_filter='state'); output feedback is convex sets only")
     outer = admissible_set.outer
     lo, hi = outer.bounding_box(limit=_BOX_LIMIT)
     if np.all(hi < _BOX_LIMIT) and np.all(lo > -_BOX_LIMIT):
@@ -122,12 +125,18 @@ def tube_set(law: Any, admissible_set: AdmissibleSet, guard: bool) -> Admissible
         return AdmissibleSet(S, T)
     boxes = [ob.bounding_box() for ob in admissible_set.obstacles]
     olo, ohi = np.min([b[0] for b in boxes], axis=0), np.max([b[1] for b in boxes], axis=0)
-    grow = _OBSTACLE_BOX * float(np.max(ohi - olo))
-    blo, bhi = olo - grow, ohi + grow
-    up, down = hi > bhi, lo < blo  # the box's rows that cut the outer polytope
-    S = np.vstack([outer.S, eye[up], -eye[down]])
-    T = np.concatenate([outer.T, -bhi[up], blo[down]])
-    return AdmissibleSet(S, T, [(ob.S, ob.T) for ob in admissible_set.obstacles])
+    for k in range(4):  # a box corner on a face's line breaks Assumption 1: grow the axes a little apart
+        grow = _OBSTACLE_BOX * (1.0 + 0.0731 * k * np.arange(1, n + 1)) * float(np.max(ohi - olo))
+        blo, bhi = olo - grow, ohi + grow
+        up, down = hi > bhi, lo < blo  # the box's rows that cut the outer polytope
+        S = np.vstack([outer.S, eye[up], -eye[down]])
+        T = np.concatenate([outer.T, -bhi[up], blo[down]])
+        try:
+            return AdmissibleSet(S, T, [(ob.S, ob.T) for ob in admissible_set.obstacles])
+        except ValueError as exc:
+            if "Assumption 1" not in str(exc) or k == 3:
+                raise
+    raise AssertionError("unreachable")  # pragma: no cover
 
 
 class SharedControlLaw:
@@ -439,7 +448,7 @@ class SharedControlLaw:
         self.v_d[idx] = v
         self.active[idx] = True
         if self._obstacle_rows:
-            self._select_faces(self._scores(y), idx, hysteresis=0.0, admit=self._face_admit(y), reset=True)
+            self._select_faces(self._scores(y), idx, hysteresis=0.0, y=y, reset=True)
         self._epoch[idx] += 1  # events still pending for these envs belong to the old episode
         for i in idx.tolist():
             self._log[int(i)] = []
@@ -534,10 +543,11 @@ class SharedControlLaw:
         xp, xpi = self.cert.rows(y)
         return np.maximum(xp, xpi) if self._guard else xp
 
-    def _select_faces(self, score: NDArray, idx: NDArray, hysteresis: float, admit: NDArray | None = None,
+    def _select_faces(self, score: NDArray, idx: NDArray, hysteresis: float, y: NDArray | None = None,
                       reset: bool = False) -> None:
         """The local constraint set (:func:`~safeshare_env.sets.select_faces`) of the envs ``idx``;
-        ``admit`` (:meth:`_face_admit`): the faces a robust tube lets the state enter."""
+        ``y``: their states (or estimates), whose faces a robust tube admits (:meth:`_face_admit`)."""
+        admit = None if y is None else self._face_admit(y)
         select_faces(score, self._obstacle_rows, self._face, self.active, idx, hysteresis, admit, reset)
 
     def _face_admit(self, y: NDArray) -> NDArray | None:
@@ -595,8 +605,7 @@ class SharedControlLaw:
         if region is None:
             y_end = np.asarray(y_end, dtype=np.float64)
             if self._obstacle_rows:  # the region of the end state on the faces it selects
-                self._select_faces(self._scores(y_end), np.arange(self.num_envs), self.face_hysteresis,
-                                   self._face_admit(y_end))
+                self._select_faces(self._scores(y_end), np.arange(self.num_envs), self.face_hysteresis, y_end)
             p, v = self._split(y_end)
             region = self.classify(p, v)
         self._end_region = None

@@ -67,6 +67,14 @@ the smallest admissible ``u_max``. (Along the stop the tightened rows bound ``u_
 ``σ_k <= σ_1 (1 - l_k) + σ_2 (1 - a_k)``, which is affine in ``(l_k, a_k)`` again: the four
 corners decide it.)
 
+Non-convex sets
+---------------
+With obstacles the law's set is a local set (the outer rows and one face per obstacle), convex,
+one per combination of faces (:func:`local_sets`). Each has its own centre; ``α`` and ``gap``
+are the worst over them, so only ``f0 = G_c c`` (and the input rows' ``w0``) depend on the faces,
+and a face is entered only when the measured state, widened as at the start, is in its certified
+set: the induction holds on the current local set (``docs/math.md#robust-tube``, *Non-convex sets*).
+
 Model error and output feedback
 -------------------------------
 A relative model error ``ε`` (with ``u_max``) is a force ``d_m`` that may vary within a period

@@ -6,11 +6,11 @@ from numba import njit
 
 from .layout import (
     D_G, D_R, D_guard, D_n, D_n_combo, D_n_obs, D_rowc, F_Ad, F_Ar, F_Bd, F_Br, F_F, F_Gm, F_Km, F_L2, F_M, F_S, F_SD,
-    F_SpA, F_SpB, F_SpiA, F_SpiB, F_T, F_W, F_f0, F_f0s, F_gS, F_tube_sp, F_tube_spi, F_w0s, I_combo_w, F_w0, F_wlim, F_gSi, F_ihi, F_ilo, F_par, INF, I_group_ok, I_groups, I_member,
-    I_owner, JIT, NF, N_PAR, P_B1, P_B2, P_DELTA, P_DWELL, P_ETA, P_HYST, P_ISPD, P_RELEASE, P_RSAMPLES, P_UBOUND, P_XFLOOR,
-    REL_DWELL, REL_PREDICTIVE, ZB_ACTIVE, ZB_STEP_ENGAGED, ZB_STEP_INTERVENED, ZF_P_D, ZF_V_D, ZI_AUTHORITY,
-    ZI_FACE, ZI_HELD, ZI_TOTAL_CONTROLLER_INNER_STEPS, ZI_TOTAL_EMERGENCIES, ZI_TOTAL_GUARD_FIRES,
-    ZI_TOTAL_INTERVENTIONS, col,
+    F_SpA, F_SpB, F_SpiA, F_SpiB, F_T, F_W, F_f0, F_f0s, F_gS, F_gSi, F_ihi, F_ilo, F_par, F_tube_sp, F_tube_spi,
+    F_w0, F_w0s, F_wlim, INF, I_combo_w, I_group_ok, I_groups, I_member, I_owner, JIT, NF, N_PAR, P_B1, P_B2, P_DELTA,
+    P_DWELL, P_ETA, P_HYST, P_ISPD, P_RELEASE, P_RSAMPLES, P_UBOUND, P_XFLOOR, REL_DWELL, REL_PREDICTIVE, ZB_ACTIVE,
+    ZB_STEP_ENGAGED, ZB_STEP_INTERVENED, ZF_P_D, ZF_V_D, ZI_AUTHORITY, ZI_FACE, ZI_HELD,
+    ZI_TOTAL_CONTROLLER_INNER_STEPS, ZI_TOTAL_EMERGENCIES, ZI_TOTAL_GUARD_FIRES, ZI_TOTAL_INTERVENTIONS, col,
 )
 from .rows import dot, row_and_rate, row_and_stop
 

@@ -197,8 +197,7 @@ def lyapunov(
 
 # -- the certificate's projection (formerly BrakingCertificate.brake / .limit) ----------------
 def brake(cert: BrakingCertificate, y: NDArray, f0: NDArray | None = None) -> NDArray:
-    """The backup input ``u_b`` ``(..., n)`` at states ``y`` ``(..., 2n)`` (``f0`` per state: a
-    non-convex tube's pull toward each local set's centre)."""
+    """The backup ``u_b`` at ``y`` (``f0``, like :func:`certificate_limit`'s ``w0``: a non-convex tube's)."""
     return y @ cert.F.T + (cert.f0 if f0 is None else f0)
 
 def certificate_limit(
@@ -208,9 +207,7 @@ def certificate_limit(
     active: NDArray,
     tighten: tuple[NDArray | float, NDArray | float] = (0.0, 0.0),
     relax: tuple[NDArray | float, NDArray | float] | None = None,
-    wlim: NDArray | None = None,
-    f0: NDArray | None = None,
-    w0: NDArray | None = None,
+    wlim: NDArray | None = None, f0: NDArray | None = None, w0: NDArray | None = None,
 ) -> tuple[NDArray, NDArray, NDArray]:
     r"""Largest ``θ ∈ [0, 1]`` per env with ``u_b + θ (u_nom - u_b)`` certified at the next sample.
 
@@ -222,8 +219,6 @@ def certificate_limit(
             every predicted row (the absolute test's ``(a_j + κ_j q) E_k``; 0 for state feedback).
         relax: for the rows of ``p`` and of ``π``: the relative test's allowance
             ``(κ_j (1 - q) - g_j) E_k`` (output feedback); None: the absolute test alone.
-        f0, w0: ``(N, n)``, ``(N, 3n)`` the backup's constant and its input rows' per env (a
-            non-convex tube's local sets); None: the certificate's.
 
     Returns:
         ``(theta, u, blocked)``: ``θ`` ``(N,)``, the certified input ``(N, n)`` and ``(N, R)``
@@ -245,7 +240,6 @@ def certificate_limit(
         if ok:
             return np.ones(len(y)), u_nom, np.zeros(active.shape, dtype=bool)
     u_b = brake(cert, y, f0)
-    w0 = cert.w0 if w0 is None else w0
     du = np.where(finite[:, None], u_nom - u_b, 0.0)  # a non-finite nominal input: the brake
     # aim a hair inside -delta: a state the limit produced then passes every later test by
     # far more than rounding (the fast paths predict the same state by other products)
@@ -268,7 +262,7 @@ def certificate_limit(
     if bounded:  # the input itself, and the next state's brake and hold, within u_max
         yb = y @ cert.Ad.T + u_b @ cert.Bd.T
         dy = du @ cert.Bd.T
-        a = np.concatenate([yb @ cert.Wr.T + w0, u_b], axis=-1)
+        a = np.concatenate([yb @ cert.Wr.T + (cert.w0 if w0 is None else w0), u_b], axis=-1)
         b = np.concatenate([dy @ cert.Wr.T, du], axis=-1)
         wl = np.broadcast_to(cert.wlim if wlim is None else wlim, a[..., : len(cert.w0)].shape)
         L = np.concatenate([wl, np.full(a[..., len(cert.w0):].shape, um)], axis=-1)
@@ -338,8 +332,8 @@ class NumpySharedControlLaw(SharedControlLaw):
     def _certify(self, idx: NDArray, y: NDArray, u_nom: NDArray) -> tuple[NDArray, NDArray, NDArray]:
         """The certificate's limit of ``u_nom`` for the envs ``idx`` (state or estimate ``y``)."""
         tight, relax = self._cert_bounds(idx)
-        f0, w0 = self._backup_pull(idx)
-        return certificate_limit(self.cert, y, u_nom, self.active[idx], tight, relax, self._input_limits(idx), f0, w0)
+        return certificate_limit(self.cert, y, u_nom, self.active[idx], tight, relax, self._input_limits(idx),
+                                 *self._backup_pull(idx))
 
     def _input_limits(self, idx: NDArray) -> NDArray | None:
         """The bounded-input rows' limits per env (None: the certificate's ``wlim``)."""
@@ -372,8 +366,7 @@ class NumpySharedControlLaw(SharedControlLaw):
         N = self.num_envs
         all_idx = np.arange(N)
         if self._obstacle_rows:
-            self._select_faces(self._scores(y_cert) if self._guard else x, all_idx, self.face_hysteresis,
-                               self._face_admit(y_cert))
+            self._select_faces(self._scores(y_cert) if self._guard else x, all_idx, self.face_hysteresis, y_cert)
         danger = row_danger(x, xd, self.b1) & self.active
         any_danger = np.zeros(N, dtype=bool)
         if self._guard:  # the rows (or the input bound) that u_h, held one period, would break
