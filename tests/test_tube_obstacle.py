@@ -135,7 +135,8 @@ def test_the_adversarial_campaign_at_scale(u_max):
                        u_max=u_max, **plant)
         declared = _campaign(env, ops, range(10), 240, invariant=True)
         assert declared["viol"] == 0 and declared["worst"] >= env.unwrapped.input_law.delta, (d, declared)
-        assert declared["slack"] >= 0.0 and declared["episodes"] >= 0.8 * len(ops) * 10, (d, declared)
+        # with u_max the certified set's input rows refuse the faster starts (the pull toward a far centre)
+        assert declared["slack"] >= 0.0 and declared["episodes"] >= 0.4 * len(ops) * 10, (d, declared)
         unfiltered = _campaign(gym.make(ID, u_max=u_max, **plant), ops, range(10), 240)
         assert unfiltered["viol"] > 0
 

@@ -92,9 +92,8 @@ CONSTANTS: tuple[tuple[str, str, tuple[str, ...]], ...] = (
     ("g_p", "v", ("R",)), ("g_pi", "v", ("R",)), ("kappa", "v", ("R",)), ("c_sd", "v", ("R",)),
     ("nu_gain", "v", ("n_nu",)), ("CAdp", "v", ("one",)), ("Ar", "m", ("n2", "n2")), ("Br", "m", ("n2", "n")),
     ("W", "m", ("n3", "n2")), ("w0", "v", ("n3",)), ("wlim", "v", ("n3",)), ("f0", "v", ("n",)),
-    ("tube_p", "v", ("R",)), ("tube_pi", "v", ("R",)), ("w_budget", "v", ("n3",)), ("w_jump", "v", ("n3",)),
-    ("f0s", "m", ("n_combo", "n")), ("w0s", "m", ("n_combo", "n3")), ("tube_sp", "v", ("R",)),
-    ("tube_spi", "v", ("R",)),
+    ("tube_p", "v", ("R",)), ("tube_pi", "v", ("R",)), ("f0s", "m", ("n_combo", "n")), ("w0s", "m", ("n_combo", "n3")),
+    ("tube_sp", "v", ("R",)), ("tube_spi", "v", ("R",)), ("w_budget", "v", ("n3",)), ("w_jump", "v", ("n3",)),
 )
 #: the int constants (their slots follow the float ones)
 INT_CONSTANTS: tuple[tuple[str, str, tuple[str, ...]], ...] = (
