@@ -31,9 +31,9 @@ POLES = [-800.0, -900.0, -1000.0, -1100.0]
 U_MAX = 20.0  # the state filter's tube needs 12.7 at ε = 0.02 on these envs (its hold at the centre: 3.9)
 
 
-def _declared(env_id: str, eps: float, **kw) -> gym.Env:
+def _declared(env_id: str, eps: float, u_max_: float = U_MAX, **kw) -> gym.Env:
     fk = {"model_error": eps, "initial_error_bound": 0.0, "observer_poles": POLES}
-    return gym.make(env_id, safety_filter="output", filter_kwargs=fk, u_max=U_MAX, **kw)
+    return gym.make(env_id, safety_filter="output", filter_kwargs=fk, u_max=u_max_, **kw)
 
 
 def _drive(env: gym.Env, operator: str, seed: int, steps: int = 200) -> tuple[int, float, float]:
@@ -119,9 +119,15 @@ def test_a_model_error_too_large_is_refused_with_the_numbers():
     with pytest.raises(ValueError, match=r"observer's error bound E = [\d.e+-]+, model_error = 0.03") as exc:
         _declared("safeshare/Box-v0", 0.03)
     msg = str(exc.value)
-    assert re.search(r"equivalent force \d", msg), msg
-    need = float(msg.split("smallest admissible u_max is ")[1].split(" ")[0])  # measured: 21.9
-    assert need > U_MAX, msg
+    assert re.search(r"equivalent force of at least \d", msg), msg
+    # the force grows with u_max: the need at the refused bound's force (21.9) is a lower bound, and the
+    # message gives the u_max at which the force it allows fits (measured: 22.14, the force 4.43)
+    need = float(msg.split("smallest admissible u_max is ")[1].split(",")[0])
+    at_own = float(msg.split(" at this one's force)")[0].rsplit("(", 1)[1])
+    assert U_MAX < at_own < need, msg
+    _declared("safeshare/Box-v0", 0.03, u_max_=need)  # accepted there
+    with pytest.raises(ValueError, match="needs more input"):
+        _declared("safeshare/Box-v0", 0.03, u_max_=0.5 * (at_own + need))  # refused between the two
     assert "per unit of the model error's equivalent force" in msg and "observer poles" in msg, msg
 
 

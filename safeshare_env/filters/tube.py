@@ -90,7 +90,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 __all__ = [
-    "Declaration", "RobustTube", "build_tube", "certified_state_bounds", "deep_center", "estimation_error_bound",
+    "ActuatorTooWeak", "Declaration", "RobustTube", "build_tube", "certified_state_bounds", "deep_center", "estimation_error_bound",
     "integral_norm", "model_error_force",
 ]
 
@@ -202,14 +202,24 @@ def estimation_error_bound(observer, e0: float, noise_bound: float, disturbance_
         ValueError: the observer's ``Φ`` does not contract within ``max_steps`` periods.
 
     With ``per_component`` the bound is returned per component of ``(p, p')`` (a ``(2n,)`` array:
-    the position's is far smaller, the estimator uses ``y_{k+1}``); the sums then run until
-    ``||Φ^j||_inf <= 1e-9`` and each component adds the tails' ``q / (1 - q)`` times the largest.
+    the position's is far smaller, the estimator uses ``y_{k+1}``), from the exact convolution
+    instead of ``|Φ^j| |W J|``: the noise ``ñ_m`` (``0 < m < k``) enters ``e_k`` once through
+    ``J_1`` and once through ``J_0``, with the coefficient ``Φ^{k-1-m} Z``, ``Z = Φ W J_1 + W J_0``,
+    and ``ñ_0`` (the reset's ``p̂ = y_0``, which the first update reads again as ``y_k``) with
+    ``Φ^{k-1} Z_0``, ``Z_0 = Φ [I; 0] + W J_0``; so ``|e_k| <= |Φ^k [0; I]| e0 + |Φ^{k-1} Z_0| ν 1 +
+    |W J_1| ν 1 + Σ_{j<k-1} |Φ^j Z| ν 1 + Σ_{j<k} (|Φ^j W B_d| w 1 + |Φ^j| ∫|W e^{A s} B| wv)``,
+    the largest over ``k`` returned; the sums run until
+    ``||Φ^j||_inf <= 1e-9`` and each component adds the tails' ``q / (1 - q)`` times the largest
+    (docs/math.md#output-feedback-under-model-error: 17% below the entrywise bound on ``p'`` at the
+    poles ``-800 .. -1100``, 3.3 times at ``-200 .. -275``).
     """
     n = observer.n
     Phi = observer.Phi
     C = np.hstack([np.eye(n), np.zeros((n, n))])
     W = np.linalg.inv(np.eye(2 * n) + observer.J1 @ C)
     Ad, Bd = observer.system.discretize(observer.h)
+    if per_component:
+        return _per_component_error_bound(observer, W, Bd, e0, noise_bound, disturbance_bound, model_force, max_steps)
     drive = np.abs(W @ Bd).sum(axis=1) * disturbance_bound  # per step, |W B_d d|
     if model_force > 0.0:  # per step, |W ∫ e^{A s} B d_m|: the force may vary within the period
         drive = drive + integral_norm(W, observer.system.A, observer.system.B, observer.h) * model_force
@@ -218,23 +228,52 @@ def estimation_error_bound(observer, e0: float, noise_bound: float, disturbance_
     X = np.eye(2 * n)
     transient = start.copy()
     steady = np.zeros(2 * n)
-    stop = 1e-9 if per_component else 0.5
     for k in range(max_steps):
         A = np.abs(X)
         steady += A @ drive + A @ noise
         X = Phi @ X
         transient = np.maximum(transient, np.abs(X) @ start)
         q = float(np.abs(X).sum(axis=1).max())
-        if q <= stop:
+        if q <= 0.5:
             break
     else:
         raise ValueError(f"the observer's error map does not contract within {max_steps} periods")
     # beyond k + 1 steps: every block of k + 1 powers is at most q times the previous one
-    if per_component:  # elementwise |Φ^{m(k+1)} X| <= q^m max(X) 1: the tails of both sums
-        tail = q / (1.0 - q) * (float(np.max(steady)) + float(np.max(transient)))
-        return transient + steady + tail
     steady *= 1.0 / (1.0 - q)
     return float(np.max(transient) + np.max(steady))
+
+
+def _per_component_error_bound(observer, W: NDArray, Bd: NDArray, e0: float, nu: float, w: float, wv: float,
+                               max_steps: int) -> NDArray:
+    """:func:`estimation_error_bound` per component of ``(p, p')``, from the exact convolution
+    (its docstring): ``(2n,)``, the largest over ``k`` of the bound on ``|e_k|``."""
+    n = observer.n
+    Phi = observer.Phi
+    l1 = lambda X: np.abs(X).sum(axis=1)  # noqa: E731
+    WJ0, WJ1, WB = W @ observer.J0, W @ observer.J1, W @ Bd
+    Z = Phi @ WJ1 + WJ0  # a sample's coefficient, once through J_1 and once through J_0
+    Z0 = Phi[:, :n] + WJ0  # the first sample's: the reset's p̂ = y_0 and the first update's J_0 y_0
+    wint = integral_norm(W, observer.system.A, observer.system.B, observer.h) * wv if wv > 0.0 else np.zeros(2 * n)
+    last = l1(WJ1) * nu  # the newest sample, y_k through J_1
+    best = np.concatenate([np.full(n, nu), np.full(n, e0)])  # e_0 = (-ñ_0, e_v(0))
+    s_z = np.zeros(2 * n)  # Σ_{j <= k-2} |Φ^j Z| ν 1: the samples between the first and the newest
+    s_d = np.zeros(2 * n)  # Σ_{j <= k-1} |Φ^j W B_d| w 1 + |Φ^j| ∫|W e^{As} B| wv: the forces
+    X = np.eye(2 * n)  # Φ^{k-1}
+    for _ in range(max_steps):
+        s_d = s_d + l1(X @ WB) * w + np.abs(X) @ wint
+        first = l1((Phi @ X)[:, n:]) * e0 + l1(X @ Z0) * nu  # e_v(0) through Φ^k, ñ_0 through Φ^{k-1} Z0
+        best = np.maximum(best, first + last + s_z + s_d)  # the bound on |e_k|
+        s_z = s_z + l1(X @ Z) * nu
+        X = Phi @ X
+        q = float(np.abs(X).sum(axis=1).max())
+        if q <= 1e-9:
+            break
+    else:
+        raise ValueError(f"the observer's error map does not contract within {max_steps} periods")
+    # beyond: the sums' blocks of as many powers are q times the previous one, elementwise
+    # |Φ^{mK} Y| <= q^m max(Y) 1, and the start's terms the same (they are in best)
+    tail = q / (1.0 - q) * (float(np.max(s_z)) + float(np.max(s_d)) + float(np.max(best)))
+    return np.maximum(best, last + s_z + s_d) + tail
 
 
 @dataclass(frozen=True)
@@ -424,10 +463,46 @@ def certified_state_bounds(cert, S: NDArray, T: NDArray, delta: float, gap: floa
     return max(out[:n]), max(out[n:])
 
 
+class ActuatorTooWeak(ValueError):
+    """A declaration that needs more input than ``u_max``; ``smallest`` is the least ``u_max`` at
+    the force the refused bound allows (with a model error: a lower bound of the admissible ones)."""
+
+    def __init__(self, message: str, smallest: float) -> None:
+        super().__init__(message)
+        self.smallest = float(smallest)
+
+
+def _model_error_u_max(smallest: float, build: Callable[[float], RobustTube], tries: int = 8) -> str:
+    r"""The smallest admissible ``u_max`` under a model error, as a sentence. The equivalent force
+    grows with ``u_max`` (``a`` from ``|u| <= u_max``, the speeds from the input rows), so the
+    ``u_max`` the refused tube needs at its own force is only a lower bound. With ``g(u)`` the
+    need at the force ``u`` allows (increasing in ``u``), every ``u < u_k`` of ``u_{k+1} = g(u_k)``
+    is refused (``g(u) >= g(u_k) > u``); the iteration stops at a ``u`` the tube accepts
+    (docs/math.md#output-feedback-under-model-error, *What it costs*)."""
+    lo = smallest
+    for _ in range(tries):
+        u = lo * (1.0 + 1e-3)
+        try:
+            tube = build(u)
+        except ActuatorTooWeak as exc:
+            if not exc.smallest > lo:  # (rounding: the need did not grow)
+                lo = u
+            else:
+                lo = exc.smallest
+            continue
+        except ValueError as exc:
+            return (f"no u_max certifies it: at u_max = {u:.4g} (the least the force allows) the tube no longer fits "
+                    f"({str(exc).split(': ', 1)[-1][:160]}...)")
+        return (f"the smallest admissible u_max is {u:.4g}, where the model error's force is {tube.model_force:.4g} "
+                f"({smallest:.4g} at this one's force)")
+    return (f"the smallest admissible u_max is above {lo:.4g} ({smallest:.4g} at this one's force; the force grows "
+            f"with u_max, and {tries} rounds did not settle it: the model error may be beyond every actuator)")
+
+
 def build_tube(cert, S: NDArray, T: NDArray, center: NDArray, rho: float, delta: float,
                disturbance_bound: float, noise_bound: float | Callable[[float], float | NDArray],
                u_max: float = float("inf"), model_error: float = 0.0, system=None, p_max: float = 0.0,
-               noise_name: str = "noise_bound") -> RobustTube:
+               noise_name: str = "noise_bound", search_u_max: bool = True) -> RobustTube:
     """The robust tube of ``cert`` on the convex set ``S p + T <= 0`` (module docstring).
 
     Args:
@@ -441,6 +516,8 @@ def build_tube(cert, S: NDArray, T: NDArray, center: NDArray, rho: float, delta:
             observer's error bound, which that force drives, :func:`estimation_error_bound`):
             it is then re-evaluated at every step of the fixed point below.
         noise_name: what the messages call ``noise_bound`` (output feedback: the observer's bound).
+        search_u_max: with a model error, an actuator refusal searches the smallest admissible
+            ``u_max`` (the force grows with it: :func:`_model_error_u_max`); False inside that search.
         u_max: the actuator's bound (``inf``: none).
         model_error, system, p_max: a relative error of ``M, K, G`` (needs a finite ``u_max``),
             the law's model, and the largest ``|p|_inf`` in the set: its equivalent force
@@ -449,8 +526,9 @@ def build_tube(cert, S: NDArray, T: NDArray, center: NDArray, rho: float, delta:
 
     Raises:
         ValueError: the tube does not fit ``P_a``: the reason, the numbers, and the largest
-            admissible scale of the declaration; an actuator too weak for it, with the smallest
-            admissible ``u_max``.
+            admissible scale of the declaration; an actuator too weak for it
+            (:class:`ActuatorTooWeak`), with the smallest admissible ``u_max`` -- with a model error,
+            the one at which the force that bound allows fits, or the statement that none does.
     """
     noise_of = noise_bound if callable(noise_bound) else (lambda wv, nu=float(noise_bound): nu)
     w, nu = float(disturbance_bound), noise_of(0.0)
@@ -509,14 +587,20 @@ def build_tube(cert, S: NDArray, T: NDArray, center: NDArray, rho: float, delta:
     if np.isfinite(u_max):
         rows, smallest = _input_rows(cert, alpha, np.asarray(center, dtype=np.float64), decl)
         if not smallest <= u_max:
-            raise ValueError(
-                f"the declared uncertainty (disturbance_bound = {w:g}, {noise_name} = {nu:.4g}"
-                + (f", model_error = {model_error:g}: an equivalent force {wv:.4g}" if model_error > 0.0 else "")
-                + f") needs more input than u_max = {u_max:g}: the robust backup holds the centre "
+            force, need = "", f"the smallest admissible u_max is {smallest:.4g}"
+            if model_error > 0.0:
+                force = (f", model_error = {model_error:g}: an equivalent force of at least {wv:.4g} at this u_max"
+                         if wv > 0.0 else f", model_error = {model_error:g}, short already before its equivalent force")
+                if search_u_max:
+                    need = _model_error_u_max(smallest, lambda u: build_tube(
+                        cert, S, T, center, rho, delta, disturbance_bound, noise_bound, u, model_error, system, p_max,
+                        noise_name, search_u_max=False))
+            raise ActuatorTooWeak(
+                f"the declared uncertainty (disturbance_bound = {w:g}, {noise_name} = {nu:.4g}{force}) needs more "
+                f"input than u_max = {u_max:g}: the robust backup holds the centre "
                 f"{np.round(center, 4).tolist()} with |F_p c|_inf = "
                 f"{float(np.max(np.abs(cert.F[:, :cert.n] @ center))):.4g} and keeps room for the deviations of the "
-                f"declaration along its stop; the smallest admissible u_max is {smallest:.4g} (or declare less)"
-            )
+                f"declaration along its stop; {need} (or declare less)", smallest)
     return RobustTube(
         disturbance_bound=w, noise_bound=nu, alpha=alpha, gap=gap, center=np.asarray(center, dtype=np.float64),
         rho=float(rho), F_r=t["F_r"], f0=t["G_c"] @ center, tp=t["tau_p"], tpi=t["tau_pi"] + gap,
