@@ -227,22 +227,31 @@ class OutputFeedbackLaw(SharedControlLaw):
         base = bound(0.0)
         # per component (p, then p'): the force's share per unit of force (for the messages)
         unit = bound(1.0) - base if self.model_error > 0.0 else np.zeros_like(base)
-        self._error_budget = (base, unit)
+        noise = (estimation_error_bound(self.observer, 0.0, self.noise_bound, 0.0, per_component=True)
+                 if self.noise_bound > 0.0 else np.zeros_like(base))
+        self._error_budget = (base, unit, noise)
         return (lambda wv: bound(wv) if wv > 0.0 else base), "the observer's error bound E"
 
     def _tube_refusal_context(self) -> str:
         """Where the observer's error bound of a refused tube comes from (its terms, the poles)."""
         n = self.system.n
-        base, unit = getattr(self, "_error_budget", (np.zeros(2 * n), np.zeros(2 * n)))
+        zero = np.zeros(2 * n)
+        base, unit, noise = getattr(self, "_error_budget", (zero, zero, zero))
         poles = np.round(np.linalg.eigvals(self.observer.A_e).real, 3)
         force = (f" plus up to {float(unit[:n].max()):.4g} on p and {float(unit[n:].max()):.4g} on p' per unit of "
                  "the model error's equivalent force") if unit.any() else ""
+        # the sensor noise's share: the observer differentiates y, so faster poles grow it
+        hint = "faster poles or a smaller initial_error_bound shrink it"
+        if noise.any():
+            hint = (f"of it, {float(noise[n:].max()):.4g} on p' is the sensor noise's ({float(noise[n:].max()) / self.noise_bound:.4g} "
+                    "per unit of noise_bound): the observer differentiates y, so faster poles grow that share and "
+                    "shrink the others" + ("; a smaller initial_error_bound shrinks it" if self.initial_error_bound > 0.0
+                                           else ""))
         return (
             f" [output feedback: E = {float(base[:n].max()):.4g} on p and {float(base[n:].max()):.4g} on p' from "
             f"initial_error_bound = {self.initial_error_bound:g}, "
             f"noise_bound = {self.noise_bound:g} and disturbance_bound = {self.disturbance_bound:g}{force}, "
-            f"with observer poles {sorted(set(poles.tolist()))} (faster poles or a smaller initial_error_bound "
-            "shrink it)]"
+            f"with observer poles {sorted(set(poles.tolist()))} ({hint})]"
         )
 
     def _start_tightening(self, idx: NDArray) -> tuple[NDArray, NDArray]:
