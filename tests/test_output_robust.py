@@ -93,15 +93,15 @@ def test_the_same_plant_undeclared_leaves_the_set_under_output_feedback():
 def test_a_combination_the_actuator_cannot_hold_is_refused_with_the_u_max_it_needs():
     """The noisy declaration at ``u_max = 20``: the observer's error on ``p'`` is mostly the sensor
     noise's (387 per unit of ``noise_bound`` at these poles: the observer differentiates ``y``),
-    and the tube's input rows need 31.4 at the force ``u_max = 20`` allows; the force grows with
-    ``u_max`` and the message gives the bound where it fits."""
+    and the tube's input rows need 31.39 at the force ``u_max = 20`` allows; the force grows with
+    ``u_max`` and the message gives the bound where it fits (measured: 35.58, the force 1.44)."""
     w, nu, eps, _ = NOISY
     with pytest.raises(ValueError, match=r"needs more input than u_max = 20") as exc:
         _env("safeshare/Box-v0", (w, nu, eps, 20.0))
     msg = str(exc.value)
     assert "model_error = 0.01" in msg and f"noise_bound = {nu:g}" in msg, msg
     assert "is the sensor noise's" in msg and "faster poles grow that share" in msg, msg
-    need = float(msg.split("smallest admissible u_max is ")[1].split(",")[0])  # measured: 31.4 .. 40
+    need = float(msg.split("smallest admissible u_max is ")[1].split(",")[0])  # measured: 35.58
     assert 20.0 < need <= NOISY[3], msg
     law = _env("safeshare/Box-v0", (w, nu, eps, need)).unwrapped.input_law  # accepted there
     assert law.tube.model_force > 0.0
@@ -161,7 +161,8 @@ def test_the_observers_per_component_bound_is_attained_by_a_worst_case_noise():
 def test_the_output_robust_campaign():
     """Both envs, four operators, both declarations, plants drawn within them (``model_mismatch``
     at and below the declared ``ε``, three mismatch seeds): 0 violating inner steps and a worst
-    margin of at least delta; the same episodes unfiltered violate."""
+    margin of at least delta; the same episodes unfiltered violate. Measured: 96 episodes, 0
+    violating inner steps, worst margin 0.0147 (delta 0.0125); unfiltered 141,333 (40 s)."""
     total, worst, episodes, unfiltered, delta = 0, np.inf, 0, 0, np.inf
     for env_id in ("safeshare/Box-v0", "safeshare/Reach-v0"):
         for decl in (SMALL, NOISY):
