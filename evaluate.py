@@ -338,27 +338,39 @@ def _robust_campaign(ns: argparse.Namespace, parser: argparse.ArgumentParser, wo
     import time
     from pathlib import Path
 
-    from evaluation.robust_campaign import run_robust_campaign, summary_lines
+    from evaluation.robust_campaign import MEASUREMENTS, run_robust_campaign, summary_lines
 
     if ns.camp_backend != "local":
         parser.error("--robust runs on local processes only (--backend local)")
     if ns.camp_episodes < 1 or ns.camp_per_case < 1:
         parser.error("--episodes and --episodes-per-case must be >= 1")
+    measurements = tuple(m.strip() for m in ns.camp_measurement.split(",") if m.strip())
+    if not measurements or set(measurements) - set(MEASUREMENTS):
+        parser.error(f"--measurement takes some of {','.join(MEASUREMENTS)} (comma-separated), got "
+                     f"{ns.camp_measurement!r}")
     cases = max(1, ns.camp_episodes // ns.camp_per_case)
     t0 = time.perf_counter()
-    totals, done, refused = run_robust_campaign(
+    camp = run_robust_campaign(
         cases, ns.camp_per_case, seed=ns.camp_seed, max_steps=ns.camp_max_steps, workers=workers or 1,
-        progress=not ns.camp_quiet,
+        progress=not ns.camp_quiet, measurements=measurements,
     )
     wall = time.perf_counter() - t0
-    lines = summary_lines(totals, done, refused)
+    lines = summary_lines(camp)
     out = Path(ns.camp_out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "robust.md").write_text("# Robustness campaign\n\n" + "\n".join(lines) + "\n")
-    doc = {"seed": ns.camp_seed, "cases": len(done), "refused_cases": refused, "wall_time_s": wall,
-           "arms": {a: {k: v for k, v in dataclasses.asdict(t).items() if k != "failures"} | {
-               "failures": [list(f) for f in t.failures[:50]]} for a, t in totals.items()},
-           "declarations": [[c.label, c.disturbance_bound, c.noise_bound] for c in done]}
+
+    def arm_doc(t) -> dict:
+        return {k: v for k, v in dataclasses.asdict(t).items() if k != "failures"} | {
+            "failures": [list(f) for f in t.failures[:50]]}
+
+    doc = {"seed": ns.camp_seed, "measurements": list(measurements), "cases": len(camp.cases),
+           "refused_cases": len(camp.refused), "wall_time_s": wall,
+           "arms": {a: arm_doc(t) for a, t in camp.totals.items()},
+           "by_feedback": {m: {a: arm_doc(t) for a, t in per.items()} for m, per in camp.by_feedback().items()},
+           "declarations": [[c.label, c.measurement, c.disturbance_bound, c.noise_bound, c.model_error]
+                            for c in camp.cases],
+           "refused": [[c.index, c.label, c.measurement, c.refusal] for c in camp.refused]}
     (out / "robust.json").write_text(json.dumps(doc, indent=2, default=float))
     print("\n".join(lines))
     print(f"\nwrote {out / 'robust.md'} and robust.json in {wall:.1f} s")
@@ -464,6 +476,10 @@ def main(argv: list[str] | None = None) -> int:
                         help="the robustness campaign instead: random plants under a declared worst-case "
                              "disturbance and sensor noise, in four arms (declared, undeclared, unfiltered, "
                              "beyond: 3x the declaration); writes DIR/robust.md and robust.json")
+    p_camp.add_argument("--measurement", dest="camp_measurement", default="state,output", metavar="MODES",
+                        help="--robust: the feedback modes its cases draw from, comma-separated: state (the "
+                             "state filter), output (the output filter on its observer's estimate); default "
+                             "%(default)s")
     _add_run_options(p_camp, prefix="camp_", workers_metavar="W")
     from evaluation import redteam
 

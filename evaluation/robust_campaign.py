@@ -10,7 +10,20 @@ and ``p'``, log-uniform in ``noise_range``; none in a third of the cases) and, i
 cases, an actuator bound ``u_max`` (40 sticks plus four times ``w``) with a model error ``ε``
 (log-uniform in ``model_range``: the plant's ``M, K, G`` entries off by up to ``ε`` of
 themselves). A declaration the tube refuses (it does not fit ``P_a``, or the actuator is too
-weak for it) is counted and halved, up to three times.
+weak for it) is counted and halved, up to three times; a case refused three times is counted
+as refused, with the last refusal's reason.
+
+The feedback mode (``measurements``, default both): a case's ``"state"`` or ``"output"`` is drawn
+from its own stream, ``default_rng([seed, k, 1])``, so the plant and declaration draws of case
+``k`` do not depend on it (``measurements=("state",)`` is the state-only campaign, case for
+case). An output case runs ``safety_filter="output"`` with the observer poles
+:data:`OUTPUT_POLES` (``2n`` of them) and ``initial_error_bound = 0`` (the envs start at rest) in
+every filtered arm; the robust tube runs on the estimate with the observer's error bound as its
+noise (docs/math.md#disturbance-noise-and-model-error-under-output-feedback). The observer
+differentiates ``y``: its error on ``p'`` is about 387 times the sensor noise at these poles, and
+the tube's input rows pay for it, so with an actuator bound (the model-error cases) an output
+case's noise is :data:`OUTPUT_NOISE_SCALE` of the drawn one and its ``u_max`` is
+``40 stick + 8 w`` (the estimate's error per unit of force is paid for on the input rows too).
 
 Each case runs ``episodes_per_case`` episodes (env ``i`` seeded ``case seed + i``), the
 adversaries :data:`~.campaign.ADVERSARIES` in turn, in four arms on the same seeds:
@@ -40,10 +53,18 @@ from safeshare_env.sets import random_polytope
 from .campaign import ADVERSARIES, random_plant
 from .episodes import Refusal, run_episode
 
-__all__ = ["ARMS", "ArmTotals", "RobustCase", "robust_case", "run_robust_case", "run_robust_campaign", "summary_lines"]
+__all__ = ["ARMS", "MEASUREMENTS", "ArmTotals", "RobustCampaign", "RobustCase", "robust_case", "run_robust_case",
+           "run_robust_campaign", "summary_lines"]
 
 #: the campaign's arms (module docstring)
 ARMS = ("declared", "undeclared", "unfiltered", "beyond")
+#: the feedback modes a case may draw (module docstring)
+MEASUREMENTS = ("state", "output")
+#: the output cases' observer poles, spread over ``2n`` (fast: the tube needs a small error bound;
+#: docs/math.md#output-feedback-under-model-error)
+OUTPUT_POLES = (-800.0, -1100.0)
+#: an output case's share of the drawn sensor noise when it has an actuator bound (module docstring)
+OUTPUT_NOISE_SCALE = 0.01
 
 
 @dataclass
@@ -59,6 +80,21 @@ class RobustCase:
     noise_bound: float
     model_error: float = 0.0
     refused_declarations: int = 0
+    measurement: str = "state"
+    n: int = 2
+    refusal: str = ""
+    totals: dict[str, "ArmTotals"] = field(default_factory=dict)
+
+    def filter_kwargs(self, declared: bool) -> dict[str, Any] | None:
+        """The filtered arms' ``filter_kwargs``: the declaration (``declared``) and, for an output
+        case, its observer (every filtered arm: the arms differ in the declaration only)."""
+        fk: dict[str, Any] = {}
+        if declared:
+            fk.update(disturbance_bound=self.disturbance_bound, noise_bound=self.noise_bound,
+                      model_error=self.model_error)
+        if self.measurement == "output":
+            fk.update(observer_poles=np.linspace(*OUTPUT_POLES, 2 * self.n).tolist(), initial_error_bound=0.0)
+        return fk or None
 
 
 @dataclass
@@ -108,24 +144,28 @@ def _arm_env(case: RobustCase, arm: str, beyond: float) -> gym.Env:
         kw.update(measurement_noise=scale * nu, noise="bounded")
     if eps > 0.0:
         kw.update(model_mismatch=scale * eps, mismatch_seed=case.seed)
-    declared = {"disturbance_bound": w, "noise_bound": nu, "model_error": eps}
-    filt, fk = {"declared": ("state", declared), "beyond": ("state", declared), "undeclared": ("state", None),
-                "unfiltered": (None, None)}[arm]
+    filt = None if arm == "unfiltered" else case.measurement
+    fk = None if filt is None else case.filter_kwargs(declared=arm != "undeclared")
     return gym.make(case.env_id, safety_filter=filt, filter_kwargs=fk, **kw)
 
 
 def robust_case(seed: int, k: int, box_fraction: float = 0.25, disturbance_range: tuple[float, float] = (2.0, 300.0),
                 noise_range: tuple[float, float] = (1e-4, 5e-3),
-                model_range: tuple[float, float] = (1e-3, 2e-2)) -> RobustCase:
+                model_range: tuple[float, float] = (1e-3, 2e-2),
+                measurements: tuple[str, ...] = MEASUREMENTS) -> RobustCase:
     """Case ``k`` of the campaign of ``seed`` (module docstring): the plant and a declaration the
-    tube accepts (halved up to three times; ``refused_declarations`` counts the halvings)."""
+    tube accepts (halved up to three times; ``refused_declarations`` counts the halvings, and
+    ``refusal`` keeps the last reason), in one of ``measurements``."""
+    measurements = _check_measurements(measurements)
+    measurement = measurements[int(np.random.default_rng([seed, k, 1]).integers(len(measurements)))]
     rng = np.random.default_rng([seed, k])
     case_seed = int(rng.integers(2**31))
+    n = 2
     if rng.random() < box_fraction:
         env_id, kw, label, stick = "safeshare/Box-v0", {}, "Box-v0", 1.0
     else:
         n = int(rng.choice([2, 3]))
-        m = int(rng.integers(max(4, n + 1), 9))
+        m = int(rng.integers(max(4, n + 1), 9))  # (n: the case's, for an output case's 2n poles)
         unstable = bool(rng.random() < 0.5)
         S, T = random_polytope(rng, n, m)
         stick = float(rng.choice([1.0, 2.0, 5.0]))
@@ -136,14 +176,17 @@ def robust_case(seed: int, k: int, box_fraction: float = 0.25, disturbance_range
     eps = 0.0
     if rng.random() < 1.0 / 3.0:
         eps = float(np.exp(rng.uniform(*np.log(model_range))))
-        kw = {**kw, "u_max": 40.0 * stick + 4.0 * w}
+        output = measurement == "output"
+        kw = {**kw, "u_max": 40.0 * stick + (8.0 if output else 4.0) * w}
+        nu *= OUTPUT_NOISE_SCALE if output else 1.0
         label += f" u_max={kw['u_max']:.3g}"
-    case = RobustCase(k, case_seed, label, env_id, kw, w, nu, eps)
+    case = RobustCase(k, case_seed, label, env_id, kw, w, nu, eps, measurement=measurement, n=n)
     for _ in range(3):
         try:
             _arm_env(case, "declared", 1.0)
             return case
-        except ValueError:
+        except ValueError as exc:
+            case.refusal = str(exc)
             case.refused_declarations += 1
             case.disturbance_bound *= 0.5
             case.noise_bound *= 0.5
@@ -152,10 +195,12 @@ def robust_case(seed: int, k: int, box_fraction: float = 0.25, disturbance_range
 
 
 def run_robust_case(seed: int, k: int, episodes_per_case: int = 8, beyond: float = 3.0,
-                    max_steps: int | None = None, arms: tuple[str, ...] = ARMS) -> tuple[RobustCase, dict[str, ArmTotals]]:
-    """Case ``k``'s episodes in every arm (none if its declaration is refused three times)."""
-    case = robust_case(seed, k)
-    totals = {arm: ArmTotals() for arm in arms}
+                    max_steps: int | None = None, arms: tuple[str, ...] = ARMS,
+                    measurements: tuple[str, ...] = MEASUREMENTS) -> tuple[RobustCase, dict[str, ArmTotals]]:
+    """Case ``k``'s episodes in every arm (none if its declaration is refused three times); the
+    totals are also the case's ``totals``."""
+    case = robust_case(seed, k, measurements=measurements)
+    totals = case.totals = {arm: ArmTotals() for arm in arms}
     if case.refused_declarations >= 3:
         return case, totals
     for arm in arms:
@@ -174,8 +219,39 @@ def run_robust_case(seed: int, k: int, episodes_per_case: int = 8, beyond: float
     return case, totals
 
 
-def _run_job(job: tuple[int, int, int, float, int | None, tuple[str, ...]]):
+def _run_job(job: tuple[int, int, int, float, int | None, tuple[str, ...], tuple[str, ...]]):
     return run_robust_case(*job)
+
+
+def _check_measurements(measurements: tuple[str, ...] | list[str]) -> tuple[str, ...]:
+    out = tuple(measurements)
+    unknown = sorted(set(out) - set(MEASUREMENTS))
+    if not out or unknown:
+        raise ValueError(f"measurements must be some of {list(MEASUREMENTS)}, got {list(out)!r}")
+    return tuple(m for m in MEASUREMENTS if m in out)
+
+
+@dataclass
+class RobustCampaign:
+    """The campaign's result: the totals per arm over every case run, the cases run (each with
+    its own ``totals``) and the refused ones (``refusal``: the last reason). Unpacks as
+    ``(totals, cases, number of refused cases)``."""
+
+    totals: dict[str, ArmTotals]
+    cases: list[RobustCase]
+    refused: list[RobustCase]
+
+    def __iter__(self):
+        return iter((self.totals, self.cases, len(self.refused)))
+
+    def by_feedback(self) -> dict[str, dict[str, ArmTotals]]:
+        """The totals per feedback mode and arm (the modes that have a case run or refused)."""
+        out: dict[str, dict[str, ArmTotals]] = {}
+        for case in self.cases + self.refused:
+            per = out.setdefault(case.measurement, {arm: ArmTotals() for arm in self.totals})
+            for arm, t in case.totals.items():
+                per[arm].merge(t)
+        return {m: out[m] for m in MEASUREMENTS if m in out}
 
 
 def run_robust_campaign(
@@ -187,16 +263,19 @@ def run_robust_campaign(
     arms: tuple[str, ...] = ARMS,
     workers: int = 1,
     progress: bool = False,
-) -> tuple[dict[str, ArmTotals], list[RobustCase], int]:
-    """Run the campaign (module docstring): ``(totals per arm, the cases run, refused cases)``;
-    a case whose declaration the tube refuses three times is refused (not run). The numbers do
-    not depend on ``workers`` (processes, each case in one)."""
+    measurements: tuple[str, ...] = MEASUREMENTS,
+) -> RobustCampaign:
+    """Run the campaign (module docstring): a :class:`RobustCampaign`, which unpacks as ``(totals
+    per arm, the cases run, refused cases)``; a case whose declaration the tube refuses three
+    times is refused (not run). ``measurements``: the feedback modes the cases draw from. The
+    numbers do not depend on ``workers`` (processes, each case in one)."""
     unknown = sorted(set(arms) - set(ARMS))
     if unknown:
         raise ValueError(f"unknown arm(s) {unknown}; expected some of {list(ARMS)}")
     if not isinstance(workers, int) or workers < 1:
         raise ValueError(f"workers must be an int >= 1, got {workers!r}")
-    jobs = [(seed, k, episodes_per_case, beyond, max_steps, tuple(arms)) for k in range(cases)]
+    measurements = _check_measurements(measurements)
+    jobs = [(seed, k, episodes_per_case, beyond, max_steps, tuple(arms), measurements) for k in range(cases)]
     if workers == 1:
         results = map(_run_job, jobs)
         pool = None
@@ -211,11 +290,11 @@ def run_robust_campaign(
         results = tqdm(results, total=cases, desc="robust campaign", unit="case")
     totals = {arm: ArmTotals() for arm in arms}
     done: list[RobustCase] = []
-    refused = 0
+    refused: list[RobustCase] = []
     try:
         for case, tot in results:
             if case.refused_declarations >= 3:
-                refused += 1
+                refused.append(case)
                 continue
             done.append(case)
             for arm in arms:
@@ -224,27 +303,42 @@ def run_robust_campaign(
         if pool is not None:
             pool.close()
             pool.join()
-    return totals, done, refused
+    return RobustCampaign(totals, done, refused)
 
 
-def summary_lines(totals: dict[str, ArmTotals], cases: list[RobustCase], refused: int) -> list[str]:
-    """The campaign's table, one row per arm (markdown)."""
+def _declared_range(cases: list[RobustCase]) -> str:
     w = [c.disturbance_bound for c in cases]
     nu = [c.noise_bound for c in cases]
     eps = [c.model_error for c in cases if c.model_error > 0.0]
-    lines = [
-        f"{len(cases)} cases run ({refused} refused: no declaration the tube accepts); declared disturbance "
-        f"{min(w, default=0):.3g}..{max(w, default=0):.3g}, noise {min(nu, default=0):.3g}..{max(nu, default=0):.3g}, "
-        f"model error {min(eps, default=0):.3g}..{max(eps, default=0):.3g} ({len(eps)} cases, with u_max)",
+    return (f"declared disturbance {min(w, default=0):.3g}..{max(w, default=0):.3g}, noise "
+            f"{min(nu, default=0):.3g}..{max(nu, default=0):.3g}, model error {min(eps, default=0):.3g}.."
+            f"{max(eps, default=0):.3g} ({len(eps)} cases, with u_max)")
+
+
+def summary_lines(camp: RobustCampaign) -> list[str]:
+    """The campaign's table, one row per feedback mode and arm (markdown), and the refused cases'
+    reasons."""
+    lines = [f"{len(camp.cases)} cases run ({len(camp.refused)} refused: no declaration the tube accepts)", ""]
+    for m in MEASUREMENTS:
+        run = [c for c in camp.cases if c.measurement == m]
+        ref = sum(c.measurement == m for c in camp.refused)
+        if run or ref:
+            lines.append(f"- {m} feedback: {len(run)} cases run, {ref} refused; {_declared_range(run)}")
+    lines += [
         "",
-        "| arm | episodes | inner steps | violating inner steps | episodes violating | worst margin | peak speed "
-        "| peak ‖u_s‖∞ / stick | refused starts | diverged |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| feedback | arm | episodes | inner steps | violating inner steps | episodes violating | worst margin "
+        "| peak speed | peak ‖u_s‖∞ / stick | refused starts | diverged |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
-    for arm, t in totals.items():
-        lines.append(
-            f"| {arm} | {t.episodes} | {t.inner_steps} | {t.violating_inner_steps} | {t.episodes_violating} "
-            f"| {t.worst_margin:+.4g} | {t.peak_speed:.3g} | {t.peak_input_over_stick:.3g} | {t.refused_starts} "
-            f"| {t.diverged} |"
-        )
+    for m, per in camp.by_feedback().items():
+        for arm, t in per.items():
+            lines.append(
+                f"| {m} | {arm} | {t.episodes} | {t.inner_steps} | {t.violating_inner_steps} | {t.episodes_violating} "
+                f"| {t.worst_margin:+.4g} | {t.peak_speed:.3g} | {t.peak_input_over_stick:.3g} | {t.refused_starts} "
+                f"| {t.diverged} |"
+            )
+    if camp.refused:
+        lines += ["", "Refused cases (the last of three halvings):", ""]
+        for c in camp.refused:
+            lines.append(f"- case {c.index} ({c.measurement}, {c.label}): {c.refusal[:300]}")
     return lines

@@ -95,17 +95,61 @@ def test_without_a_declaration_the_law_is_unchanged():
 
 
 def test_the_robust_campaign_prefix():
-    """The campaign's first cases (``-m slow``: 10,000 episodes per arm)."""
-    totals, cases, refused = run_robust_campaign(3, episodes_per_case=2, seed=0, max_steps=120)
+    """The campaign's first cases, state feedback only (``-m slow``: 10,000 episodes per arm)."""
+    totals, cases, refused = run_robust_campaign(3, episodes_per_case=2, seed=0, max_steps=120,
+                                                 measurements=("state",))
     assert len(cases) + refused == 3 and totals["declared"].episodes == 2 * len(cases) - totals["declared"].refused_starts
+    assert all(c.measurement == "state" for c in cases)
     assert totals["declared"].violating_inner_steps == 0 and totals["declared"].worst_margin > 0.0
     assert totals["unfiltered"].violating_inner_steps > 0
 
 
+def test_the_robust_campaign_draws_output_cases():
+    """An output case of the default campaign (both feedback modes): case 4 of seed 0 is Box-v0
+    under the output filter with all three declared (measured: w = 15.7, ν = 2.0e-5, ε = 0.0079,
+    u_max = 165; declared 0 violating inner steps, worst margin 0.0183; unfiltered 2,196). The
+    mode is drawn from its own stream: the plant and the disturbance are the state campaign's."""
+    from evaluation.robust_campaign import RobustCampaign, _arm_env, run_robust_case, summary_lines
+
+    case, tot = run_robust_case(0, 4, episodes_per_case=2, max_steps=120, arms=("declared", "unfiltered"))
+    assert case.measurement == "output" and case.refused_declarations == 0
+    assert case.disturbance_bound > 0.0 and case.noise_bound > 0.0 and case.model_error > 0.0
+    env = _arm_env(case, "declared", 3.0)
+    law = env.unwrapped.input_law
+    assert law.measurement == "output" and law.tube is not None and law.tube.model_force > 0.0
+    assert tot["declared"].episodes == 2 and tot["declared"].violating_inner_steps == 0
+    assert tot["declared"].worst_margin >= law.delta
+    assert tot["unfiltered"].violating_inner_steps > 0
+    lines = summary_lines(RobustCampaign(tot, [case], []))
+    assert any(line.startswith("| output | declared | 2 |") for line in lines), lines
+    with pytest.raises(ValueError, match="measurements must be some of"):
+        run_robust_campaign(1, measurements=("estimate",))
+
+
+def test_the_robust_campaign_cli_with_output_cases(tmp_path):
+    """``campaign --robust --measurement output``: the feedback mode in robust.md and robust.json
+    (seed 22's first case: Box-v0 under the output filter)."""
+    import json
+
+    from evaluate import main
+
+    out = tmp_path / "r"
+    assert main(["campaign", "--robust", "--measurement", "output", "--seed", "22", "--episodes", "1",
+                 "--episodes-per-case", "1", "--max-steps", "40", "--out", str(out), "--quiet"]) == 0
+    doc = json.loads((out / "robust.json").read_text())
+    assert doc["measurements"] == ["output"] and set(doc["by_feedback"]) == {"output"}
+    assert doc["cases"] + doc["refused_cases"] == 1 and doc["declarations"][0][1] == "output"
+    assert doc["by_feedback"]["output"]["declared"]["violating_inner_steps"] == 0
+    assert "| output | declared |" in (out / "robust.md").read_text()
+    with pytest.raises(SystemExit):
+        main(["campaign", "--robust", "--measurement", "state,estimate", "--out", str(out)])
+
+
 @pytest.mark.slow
 def test_the_robust_campaign_at_scale():
-    """10,000 declared episodes (about 16 min on one core; 2 workers here); the arms that must
-    violate on the first 100 cases."""
+    """10,000 declared episodes, about half of the cases under output feedback (the state-only
+    campaign took about 16 min on one core; 2 workers here); the arms that must violate on the
+    first 100 cases."""
     totals, cases, refused = run_robust_campaign(1250, episodes_per_case=8, seed=0, workers=2, arms=("declared",))
     d = totals["declared"]
     assert d.episodes + d.refused_starts >= 9_000, d.episodes
