@@ -243,10 +243,11 @@ class OutputFeedbackLaw(SharedControlLaw):
         # the sensor noise's share: the observer differentiates y, so faster poles grow it
         hint = "faster poles or a smaller initial_error_bound shrink it"
         if noise.any():
-            hint = (f"of it, {float(noise[n:].max()):.4g} on p' is the sensor noise's ({float(noise[n:].max()) / self.noise_bound:.4g} "
-                    "per unit of noise_bound): the observer differentiates y, so faster poles grow that share and "
-                    "shrink the others" + ("; a smaller initial_error_bound shrinks it" if self.initial_error_bound > 0.0
-                                           else ""))
+            share = float(noise[n:].max())
+            e0_hint = "; a smaller initial_error_bound shrinks it" if self.initial_error_bound > 0.0 else ""
+            hint = (f"of it, {share:.4g} on p' is the sensor noise's ({share / self.noise_bound:.4g} per unit of "
+                    "noise_bound): the observer differentiates y, so faster poles grow that share and shrink the "
+                    f"others{e0_hint}")
         return (
             f" [output feedback: E = {float(base[:n].max()):.4g} on p and {float(base[n:].max()):.4g} on p' from "
             f"initial_error_bound = {self.initial_error_bound:g}, "

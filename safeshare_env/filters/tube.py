@@ -90,8 +90,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 __all__ = [
-    "ActuatorTooWeak", "Declaration", "RobustTube", "build_tube", "certified_state_bounds", "deep_center", "estimation_error_bound",
-    "integral_norm", "model_error_force",
+    "ActuatorTooWeak", "Declaration", "RobustTube", "build_tube", "certified_state_bounds", "deep_center",
+    "estimation_error_bound", "integral_norm", "model_error_force",
 ]
 
 #: the margin by which alpha and gap exceed their least values (rounding, and room for the recovery)
