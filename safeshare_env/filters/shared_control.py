@@ -189,7 +189,7 @@ class SharedControlLaw:
             ``measurement_noise`` with ``noise="bounded"``); 0: none.
         model_error: a declared relative error of every entry of ``M, K, G`` (the env's
             ``model_mismatch``), with ``u_max``: an equivalent force joins the declaration
-            (:func:`~safeshare_env.filters.tube.model_error_force`); 0: none. With any declared the
+            (:func:`~safeshare_env.filters.uncertainty.model_error_force`); 0: none. With any declared the
             certificate is a robust tube (:mod:`~safeshare_env.filters.tube`): 0 violations for
             any operator and any disturbance and noise within the bounds. State or output feedback
             (docs/math.md#output-feedback-under-model-error) on a convex set (with or without

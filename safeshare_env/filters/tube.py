@@ -97,9 +97,11 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from .uncertainty import estimation_error_bound, integral_norm, model_error_force
+
 __all__ = [
-    "Declaration", "RobustTube", "build_tube", "certified_state_bounds", "deep_center", "estimation_error_bound",
-    "integral_norm", "local_sets", "model_error_force", "MAX_LOCAL_SETS",
+    "ActuatorTooWeak", "Declaration", "RobustTube", "build_tube", "certified_state_bounds", "deep_center",
+    "local_sets", "MAX_LOCAL_SETS",
 ]
 
 #: the margin by which alpha and gap exceed their least values (rounding, and room for the recovery)
@@ -143,108 +145,6 @@ class Declaration:
         if self.wv > 0.0:
             out = out + integral_norm(H, self.A, self.B, self.h) * self.wv
         return out
-
-
-def integral_norm(H: NDArray, A: NDArray, B: NDArray, h: float, pieces: int = 32) -> NDArray:
-    """An upper bound of ``∫_0^h ||H e^{A s} B||_1 ds`` per row of ``H``: on each of ``pieces``
-    intervals the larger end value plus half the interval times the Lipschitz constant
-    ``||H A||_1 e^{||A|| h} ||B||`` (the variation of ``H e^{A s} B`` in ``s``)."""
-    import scipy.linalg
-
-    step = h / pieces
-    Es = scipy.linalg.expm(A * step)
-    X = B.copy()
-    vals = [np.abs(H @ X).sum(axis=1)]
-    for _ in range(pieces):
-        X = Es @ X
-        vals.append(np.abs(H @ X).sum(axis=1))
-    v = np.array(vals)
-    lip = np.abs(H @ A).sum(axis=1) * np.exp(np.linalg.norm(A, np.inf) * h) * np.linalg.norm(B, np.inf)
-    return step * (np.maximum(v[:-1], v[1:]).sum(axis=0) + 0.5 * step * lip * pieces)
-
-
-def model_error_force(system, eps: float, p_max: float, v_max: float, u_max: float, w: float, h: float) -> float:
-    r"""The equivalent force of a relative model error ``eps`` (each entry of ``M, K, G`` off by at
-    most ``eps`` of itself, the env's ``model_mismatch``): the true plant
-    ``M_t p'' + K_t p' + G_t p = u + d`` is the model's with ``d_m = (M - M_t) p'' + (K - K_t) p'
-    + (G - G_t) p``, so ``|d_m|_inf <= eps (|||M||| a + |||K||| v + |||G||| p)`` (``|||.|||`` the
-    ∞-norm of the entries' absolute values), where ``p, v`` bound ``|p|_inf, |p'|_inf`` at the
-    samples (``p_max, v_max``) grown over a period ``h`` between them, and ``a`` bounds
-    ``|p''|_inf`` through ``||M_t^-1|| <= ||M^-1|| / (1 - eps ||M^-1|| |||M|||)`` and ``|u| <= u_max``.
-
-    Raises:
-        ValueError: ``eps`` large enough to make ``M_t`` singular, or the bound does not close
-            over a period (``h`` times the acceleration's growth rate ``>= 1``).
-    """
-    nrm = lambda X: float(np.abs(X).sum(axis=1).max())  # noqa: E731
-    M, K, G = system.M, system.K, system.G
-    Minv = nrm(np.linalg.inv(M))
-    shrink = 1.0 - eps * Minv * nrm(M)
-    if not shrink > 0.0:
-        raise ValueError(f"model_error = {eps:g} may make M singular (eps ||M^-1|| |||M||| = {1.0 - shrink:.3g} >= 1)")
-    # a = c0 + c1 v_c + c2 p_c with v_c = v + h a, p_c = p + h v + h^2 a (the state between samples)
-    c1 = Minv / shrink * (1.0 + eps) * nrm(K)
-    c2 = Minv / shrink * (1.0 + eps) * nrm(G)
-    c0 = Minv / shrink * (u_max + w)
-    grow = c1 * h + c2 * h * h
-    if not grow < 1.0:
-        raise ValueError(f"model_error: the acceleration bound does not close over a period ({grow:.3g} >= 1)")
-    a = (c0 + c1 * v_max + c2 * (p_max + h * v_max)) / (1.0 - grow)
-    v_c, p_c = v_max + h * a, p_max + h * v_max + h * h * a
-    return eps * (nrm(M) * a + nrm(K) * v_c + nrm(G) * p_c)
-
-
-def estimation_error_bound(observer, e0: float, noise_bound: float, disturbance_bound: float,
-                           max_steps: int = 2_000_000, model_force: float = 0.0,
-                           per_component: bool = False) -> float | NDArray:
-    r"""A bound ``Ē`` on ``||x - x̂||_inf`` at every sample for the observer (10) under a force
-    ``|d|_inf <= w`` held over each period, a force ``|d_m(t)|_inf <= wv`` that may vary within a
-    period (a model error's, :func:`model_error_force`) and a sensor error ``|ñ|_inf <= ν`` on
-    ``y = p + ñ``, from a start ``p̂ = y(0)``, ``||v - v̂||_inf <= e0``: the observer's error obeys
-    ``e_{k+1} = Φ e_k + W δ_k - W J_0 ñ_k - W J_1 ñ_{k+1}`` (:mod:`.observer`,
-    ``W = (I + J_1 C)^-1``, ``δ_k = ∫_0^h e^{A (h - s)} B (d + d_m(t_k + s)) ds`` what the forces
-    add to the model's next state, so ``|W δ_k| <= |W B_d| w + ∫_0^h |W e^{A s} B| ds wv``), hence
-    ``|e_k| <= |Φ^k| e(0) + Σ_j |Φ^j| (|W δ| + (|W J_0| + |W J_1|) ν 1)`` elementwise; the sums run
-    until ``||Φ^j||_inf`` falls below 1/2 and the rest is bounded by the geometric tail of blocks
-    of that length (docs/math.md#robust-tube, *Output feedback*; #output-feedback-under-model-error).
-
-    Raises:
-        ValueError: the observer's ``Φ`` does not contract within ``max_steps`` periods.
-
-    With ``per_component`` the bound is returned per component of ``(p, p')`` (a ``(2n,)`` array:
-    the position's is far smaller, the estimator uses ``y_{k+1}``); the sums then run until
-    ``||Φ^j||_inf <= 1e-9`` and each component adds the tails' ``q / (1 - q)`` times the largest.
-    """
-    n = observer.n
-    Phi = observer.Phi
-    C = np.hstack([np.eye(n), np.zeros((n, n))])
-    W = np.linalg.inv(np.eye(2 * n) + observer.J1 @ C)
-    Ad, Bd = observer.system.discretize(observer.h)
-    drive = np.abs(W @ Bd).sum(axis=1) * disturbance_bound  # per step, |W B_d d|
-    if model_force > 0.0:  # per step, |W ∫ e^{A s} B d_m|: the force may vary within the period
-        drive = drive + integral_norm(W, observer.system.A, observer.system.B, observer.h) * model_force
-    noise = (np.abs(W @ observer.J0).sum(axis=1) + np.abs(W @ observer.J1).sum(axis=1)) * noise_bound
-    start = np.concatenate([np.full(n, noise_bound), np.full(n, e0)])
-    X = np.eye(2 * n)
-    transient = start.copy()
-    steady = np.zeros(2 * n)
-    stop = 1e-9 if per_component else 0.5
-    for k in range(max_steps):
-        A = np.abs(X)
-        steady += A @ drive + A @ noise
-        X = Phi @ X
-        transient = np.maximum(transient, np.abs(X) @ start)
-        q = float(np.abs(X).sum(axis=1).max())
-        if q <= stop:
-            break
-    else:
-        raise ValueError(f"the observer's error map does not contract within {max_steps} periods")
-    # beyond k + 1 steps: every block of k + 1 powers is at most q times the previous one
-    if per_component:  # elementwise |Φ^{m(k+1)} X| <= q^m max(X) 1: the tails of both sums
-        tail = q / (1.0 - q) * (float(np.max(steady)) + float(np.max(transient)))
-        return transient + steady + tail
-    steady *= 1.0 / (1.0 - q)
-    return float(np.max(transient) + np.max(steady))
 
 
 @dataclass(frozen=True)
@@ -532,11 +432,47 @@ def _input_rows_all(cert, alpha: float, centers: NDArray, decl: Declaration):
     return out[0][0], np.array([rows[1] for rows, _ in out]), float(need[k]), k
 
 
+class ActuatorTooWeak(ValueError):
+    """A declaration that needs more input than ``u_max``; ``smallest`` is the least ``u_max`` at
+    the force the refused bound allows (with a model error: a lower bound of the admissible ones)."""
+
+    def __init__(self, message: str, smallest: float) -> None:
+        super().__init__(message)
+        self.smallest = float(smallest)
+
+
+def _model_error_u_max(smallest: float, build: Callable[[float], RobustTube], tries: int = 8) -> str:
+    r"""The smallest admissible ``u_max`` under a model error, as a sentence. The equivalent force
+    grows with ``u_max`` (``a`` from ``|u| <= u_max``, the speeds from the input rows), so the
+    ``u_max`` the refused tube needs at its own force is only a lower bound. With ``g(u)`` the
+    need at the force ``u`` allows (increasing in ``u``), every ``u < u_k`` of ``u_{k+1} = g(u_k)``
+    is refused (``g(u) >= g(u_k) > u``); the iteration stops at a ``u`` the tube accepts
+    (docs/math.md#output-feedback-under-model-error, *What it costs*)."""
+    lo = smallest
+    for _ in range(tries):
+        u = lo * (1.0 + 1e-3)
+        try:
+            tube = build(u)
+        except ActuatorTooWeak as exc:
+            if not exc.smallest > lo:  # (rounding: the need did not grow)
+                lo = u
+            else:
+                lo = exc.smallest
+            continue
+        except ValueError as exc:
+            return (f"no u_max certifies it: at u_max = {u:.4g} (the least the force allows) the tube no longer fits "
+                    f"({str(exc).split(': ', 1)[-1][:160]}...)")
+        return (f"the smallest admissible u_max is {u:.4g}, where the model error's force is {tube.model_force:.4g} "
+                f"({smallest:.4g} at this one's force)")
+    return (f"the smallest admissible u_max is above {lo:.4g} ({smallest:.4g} at this one's force; the force grows "
+            f"with u_max, and {tries} rounds did not settle it: the model error may be beyond every actuator)")
+
+
 def build_tube(cert, S: NDArray, T: NDArray, center: NDArray, rho: float, delta: float,
                disturbance_bound: float, noise_bound: float | Callable[[float], float | NDArray],
                u_max: float = float("inf"), model_error: float = 0.0, system=None, p_max: float = 0.0,
                noise_name: str = "noise_bound", masks: NDArray | None = None,
-               labels: list[str] | None = None) -> RobustTube:
+               labels: list[str] | None = None, search_u_max: bool = True) -> RobustTube:
     """The robust tube of ``cert`` on the set ``S p + T <= 0`` (module docstring), or on the
     local sets of a non-convex one (docs/math.md#robust-tube, *Non-convex sets*).
 
@@ -554,6 +490,8 @@ def build_tube(cert, S: NDArray, T: NDArray, center: NDArray, rho: float, delta:
             observer's error bound, which that force drives, :func:`estimation_error_bound`):
             it is then re-evaluated at every step of the fixed point below.
         noise_name: what the messages call ``noise_bound`` (output feedback: the observer's bound).
+        search_u_max: with a model error, an actuator refusal searches the smallest admissible
+            ``u_max`` (the force grows with it: :func:`_model_error_u_max`); False inside that search.
         u_max: the actuator's bound (``inf``: none).
         model_error, system, p_max: a relative error of ``M, K, G`` (needs a finite ``u_max``),
             the law's model, and the largest ``|p|_inf`` in the set: its equivalent force
@@ -563,7 +501,9 @@ def build_tube(cert, S: NDArray, T: NDArray, center: NDArray, rho: float, delta:
     Raises:
         ValueError: the tube does not fit ``P_a`` (or one of its local sets): the reason, the
             numbers, and the largest admissible scale of the declaration; an actuator too weak
-            for it, with the smallest admissible ``u_max``.
+            for it (:class:`ActuatorTooWeak`), with the smallest admissible ``u_max`` -- with a
+            model error, the one at which the force that bound allows fits, or the statement that
+            none does.
     """
     centers = np.atleast_2d(np.asarray(center, dtype=np.float64))
     several = centers.shape[0] > 1 or masks is not None
@@ -629,14 +569,20 @@ def build_tube(cert, S: NDArray, T: NDArray, center: NDArray, rho: float, delta:
         rows, w0s, smallest, k = _input_rows_all(cert, alpha, centers, decl)
         if not smallest <= u_max:
             c = centers[k]
-            raise ValueError(
-                f"the declared uncertainty (disturbance_bound = {w:g}, {noise_name} = {nu:.4g}"
-                + (f", model_error = {model_error:g}: an equivalent force {wv:.4g}" if model_error > 0.0 else "")
-                + f") needs more input than u_max = {u_max:g}: the robust backup holds the centre "
+            force, need = "", f"the smallest admissible u_max is {smallest:.4g}"
+            if model_error > 0.0:
+                force = (f", model_error = {model_error:g}: an equivalent force of at least {wv:.4g} at this u_max"
+                         if wv > 0.0 else f", model_error = {model_error:g}, short already before its equivalent force")
+                if search_u_max:
+                    need = _model_error_u_max(smallest, lambda u: build_tube(
+                        cert, S, T, center, rho, delta, disturbance_bound, noise_bound, u, model_error, system, p_max,
+                        noise_name, masks, labels, search_u_max=False))
+            raise ActuatorTooWeak(
+                f"the declared uncertainty (disturbance_bound = {w:g}, {noise_name} = {nu:.4g}{force}) needs more "
+                f"input than u_max = {u_max:g}: the robust backup holds the centre "
                 f"{np.round(c, 4).tolist()}{f' (local set {labels[k]})' if labels else ''} with |F_p c|_inf = "
                 f"{float(np.max(np.abs(cert.F[:, :cert.n] @ c))):.4g} and keeps room for the deviations of the "
-                f"declaration along its stop; the smallest admissible u_max is {smallest:.4g} (or declare less)"
-            )
+                f"declaration along its stop; {need} (or declare less)", smallest)
     f0s = np.array([t["G_c"] @ c for c in centers])
     return RobustTube(
         disturbance_bound=w, noise_bound=nu, alpha=alpha, gap=gap, center=centers[0],
