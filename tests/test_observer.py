@@ -265,3 +265,22 @@ def test_the_memoised_gain_and_bound_are_the_computed_ones_and_cannot_be_poisone
     obs._GAINS.clear()
     obs._UNIFORM_SUPS.clear()
     assert obs.error_bound(obs.error_matrix(system, *obs.observer_gain(system))) == first[2]  # recomputed: same
+
+
+def test_pole_placement_is_checked_and_quiet_where_yt_stops_early():
+    """scipy's YT iteration stops short of its robustness target for n = 3 with fast poles (a
+    UserWarning per build); the poles are placed all the same, which the gain is checked for."""
+    import warnings
+
+    from safeshare_env.filters.observer import observer_gain
+    from safeshare_env.system import LinearMechanicalSystem
+
+    rng = np.random.default_rng(0)
+    system = LinearMechanicalSystem(np.diag(rng.uniform(0.5, 2.0, 3)), np.eye(3), -np.eye(3))
+    poles = -np.linspace(800.0, 1100.0, 6)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        L1, L2 = observer_gain(system, poles)
+    C = np.hstack([np.eye(3), np.zeros((3, 3))])
+    placed = np.sort(np.linalg.eigvals(system.A - np.vstack([L1, L2]) @ C).real)
+    np.testing.assert_allclose(placed, np.sort(poles), rtol=1e-8)

@@ -61,6 +61,7 @@ References:
 
 from __future__ import annotations
 
+import warnings
 from typing import Any
 
 import numpy as np
@@ -180,15 +181,34 @@ def observer_gain(
         try:
             import scipy.signal  # here: importing it costs a process 0.4 s, and only output feedback needs it
 
-            res = scipy.signal.place_poles(system.A.T, C.T, P)
+            with warnings.catch_warnings():
+                # YT's iteration toward the most robust placement may stop early: the poles are
+                # placed all the same, which the check below verifies instead of a warning
+                warnings.filterwarnings("ignore", message="Convergence was not reached", category=UserWarning)
+                res = scipy.signal.place_poles(system.A.T, C.T, P)
         except ValueError as exc:
             raise ValueError(f"observer pole placement failed for poles {P.tolist()}: {exc}") from exc
         H = np.real_if_close(res.gain_matrix.T)
         if np.iscomplexobj(H):  # pragma: no cover - place_poles returns real gains for conjugate poles
             raise ValueError("observer pole placement returned a complex gain")
+        miss = _placement_error(np.linalg.eigvals(system.A - H @ C), P)
+        if miss > 1e-6 * max(1.0, float(np.max(np.abs(P)))):
+            raise ValueError(f"observer pole placement failed for poles {P.tolist()}: the error dynamics' "
+                             f"eigenvalues are up to {miss:.3g} away from them")
         _memo_put(_GAINS, key, np.asarray(H, dtype=np.float64))
     H = _GAINS[key]
     return H[:n].copy(), H[n:].copy()
+
+
+def _placement_error(placed: NDArray, wanted: NDArray) -> float:
+    """The largest distance from a wanted pole to the placed eigenvalue matched to it (greedily,
+    each used once)."""
+    left = list(np.asarray(placed, dtype=np.complex128))
+    worst = 0.0
+    for p in np.asarray(wanted, dtype=np.complex128):
+        k = int(np.argmin([abs(q - p) for q in left]))
+        worst = max(worst, abs(left.pop(k) - p))
+    return worst
 
 
 def error_matrix(system: LinearMechanicalSystem, L1: ArrayLike, L2: ArrayLike) -> NDArray[np.float64]:
