@@ -171,9 +171,9 @@ def _check_backend_args(ns_backend: str, workers: int | None, address: str | Non
                      "(to use fewer, start one with `ray start --head --num-cpus K` and pass --address)")
     if ns_backend == "local" and address is not None:
         parser.error("--address needs --backend ray")
-    if workers is None:
-        workers = default_workers() if ns_backend == "local" else 1
     try:
+        if workers is None:
+            workers = default_workers() if ns_backend == "local" else 1
         check_backend(ns_backend, workers, address)
     except (ImportError, ValueError) as exc:
         parser.error(str(exc))
@@ -377,11 +377,18 @@ def _robust_campaign(ns: argparse.Namespace, parser: argparse.ArgumentParser, wo
     return 0
 
 
+def _default_workers_text() -> str:
+    try:
+        return str(default_workers())
+    except ValueError as exc:  # a bad $SAFESHARE_WORKERS: said when a run needs it, not by --help
+        return f"none ({exc})"
+
+
 def _add_run_options(p: argparse.ArgumentParser, prefix: str = "", workers_metavar: str = "K") -> None:
     """--workers, --backend, --address and --quiet (dests prefixed with ``prefix``)."""
     p.add_argument("--workers", dest=f"{prefix}workers", type=int, default=None, metavar=workers_metavar,
-                   help="local processes (--backend local; default: every CPU this process may use, "
-                        f"{default_workers()} here; --workers 1 runs in this process)")
+                   help="local processes (--backend local; default: $SAFESHARE_WORKERS, else every CPU this "
+                        f"process may use, {_default_workers_text()} here; --workers 1 runs in this process)")
     p.add_argument("--backend", dest=f"{prefix}backend", default="local", choices=BACKENDS,
                    help="where the episodes run: local processes, or Ray tasks (default %(default)s)")
     p.add_argument("--address", dest=f"{prefix}address", default=None, metavar="ADDR",

@@ -44,8 +44,19 @@ R = TypeVar("R")
 
 
 def default_workers() -> int:
-    """The local processes a run uses unless told otherwise: the CPUs this process may run on
-    (``os.sched_getaffinity`` where the platform has it, else ``os.cpu_count()``), at least 1."""
+    """The local processes a run uses unless told otherwise: ``$SAFESHARE_WORKERS`` if set (a
+    shared machine, a CI runner, the test suite: spawned workers each import the package again),
+    else the CPUs this process may run on (``os.sched_getaffinity`` where the platform has it,
+    else ``os.cpu_count()``), at least 1.
+
+    Raises:
+        ValueError: ``$SAFESHARE_WORKERS`` is not a whole number >= 1.
+    """
+    text = os.environ.get("SAFESHARE_WORKERS", "").strip()
+    if text:
+        if not text.isdigit() or int(text) < 1:
+            raise ValueError(f"SAFESHARE_WORKERS must be a whole number >= 1 (the default worker count), got {text!r}")
+        return int(text)
     try:
         n = len(os.sched_getaffinity(0))
     except (AttributeError, OSError):  # macOS, Windows

@@ -1,3 +1,4 @@
+import pytest
 import subprocess
 import sys
 from pathlib import Path
@@ -51,13 +52,15 @@ def _evaluate_module():
     return evaluate
 
 
-def test_local_runs_default_to_every_cpu_and_one_worker_opts_out():
-    """Issue 25 item 1: no --workers means one local process per CPU this process may use."""
+def test_local_runs_default_to_every_cpu_and_one_worker_opts_out(monkeypatch):
+    """Issue 25 item 1: no --workers means one local process per CPU this process may use
+    (``$SAFESHARE_WORKERS`` unset: the suite sets it to 1)."""
     import argparse
     import os
 
     from evaluation.backend import default_workers
 
+    monkeypatch.delenv("SAFESHARE_WORKERS")
     evaluate = _evaluate_module()
     cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     assert default_workers() == cpus >= 1
@@ -83,3 +86,14 @@ def test_help_names_every_default_whole(monkeypatch, capsys):
     assert "both registered envs" not in text
     assert all(e.split("/")[-1] in words for e in DEFAULT_ENVS)
     assert "every CPU" in text and "--workers 1" in text
+
+
+def test_the_default_worker_count_can_be_set_for_a_machine(monkeypatch):
+    from evaluation.backend import default_workers
+
+    monkeypatch.setenv("SAFESHARE_WORKERS", "3")
+    assert default_workers() == 3
+    for bad in ("0", "two", "-1", "1.5"):
+        monkeypatch.setenv("SAFESHARE_WORKERS", bad)
+        with pytest.raises(ValueError, match=f"SAFESHARE_WORKERS must be a whole number >= 1.*got '{bad}'"):
+            default_workers()
