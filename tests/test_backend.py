@@ -52,10 +52,11 @@ def test_ray_missing_says_the_pip_command(monkeypatch: pytest.MonkeyPatch) -> No
     assert 'pip install -e ".[ray]"' in str(err.value) and RAY_INSTALL_HINT in str(err.value)
 
 
-def test_ray_missing_cli_exits_2_with_the_pip_command() -> None:
-    code = ("import sys; sys.modules['ray'] = None; "
-            "sys.argv = ['evaluate.py', '--backend', 'ray', '--out', '/nonexistent/x']; import evaluate; evaluate.main()")
-    r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
+def test_ray_missing_cli_exits_2_with_the_pip_command(monkeypatch: pytest.MonkeyPatch) -> None:
+    from inprocess import run_main
+
+    monkeypatch.setitem(sys.modules, "ray", None)  # import ray raises ImportError
+    r = run_main("evaluate", ["--backend", "ray", "--out", "/nonexistent/x"])
     assert r.returncode == 2 and 'pip install -e ".[ray]"' in r.stderr, r.stderr
 
 

@@ -1,7 +1,9 @@
-import pytest
 import subprocess
 import sys
 from pathlib import Path
+
+import pytest
+from inprocess import run_main
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -22,14 +24,12 @@ def test_demo_cli_prints_filtered_zero_and_unfiltered_violations():
 
 
 def test_demo_rejects_bad_episodes():
-    out = subprocess.run([sys.executable, "evaluate.py", "demo", "--episodes", "0"], cwd=ROOT, capture_output=True, text=True)
+    out = run_main("evaluate", ["demo", "--episodes", "0"])
     assert out.returncode == 2 and "--episodes must be >= 1" in out.stderr
 
 
 def test_paper_cli_writes_figures_and_report(tmp_path):
-    out = subprocess.run(
-        [sys.executable, "evaluate.py", "paper", "--out", str(tmp_path)], cwd=ROOT, capture_output=True, text=True, timeout=300
-    )
+    out = run_main("evaluate", ["paper", "--out", str(tmp_path)])
     assert out.returncode == 0, out.stderr
     for name in ("fig1.png", "fig2.png", "fig3.png", "paper.md"):
         assert (tmp_path / name).stat().st_size > 1000 or name == "paper.md"

@@ -5,9 +5,9 @@ from __future__ import annotations
 import copy
 import csv
 import json
-import subprocess
 import sys
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -15,18 +15,20 @@ import pytest
 from evaluation.metrics import TIMING_FIELDS, EpisodeResult, path_deviation, strip_timing
 from evaluation.runner import parse_filters, resolve_env_id
 from evaluation.schema import SchemaError, validate_metrics
+from inprocess import run_main
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ["--env", "safeshare/Box-v0", "--operator", "goal_reacher", "wall_pusher",
         "--filters", "none,state,output", "--episodes", "2", "--seed", "3"]
 
 
-def _cli(args: list[str], timeout: float = 300) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "evaluate.py", *args], cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+def _cli(args: list[str]) -> SimpleNamespace:
+    """evaluate.py on ``args``, in this process (tests/inprocess.py)."""
+    return run_main("evaluate", args)
 
 
 @pytest.fixture(scope="module")
-def tiny_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, subprocess.CompletedProcess]:
+def tiny_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, SimpleNamespace]:
     out = tmp_path_factory.mktemp("eval") / "w1"
     r = _cli([*TINY, "--workers", "1", "--out", str(out)])
     assert r.returncode == 0, r.stderr
@@ -34,11 +36,11 @@ def tiny_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, subprocess
 
 
 @pytest.fixture(scope="module")
-def tiny(tiny_run: tuple[Path, subprocess.CompletedProcess]) -> Path:
+def tiny(tiny_run: tuple[Path, SimpleNamespace]) -> Path:
     return tiny_run[0]
 
 
-def test_progress_lines_off_a_terminal(tiny_run: tuple[Path, subprocess.CompletedProcess]) -> None:
+def test_progress_lines_off_a_terminal(tiny_run: tuple[Path, SimpleNamespace]) -> None:
     """Captured stderr is not a tty: a plain line after the first episode and per tenth of the 12, the last at 100%."""
     lines = [ln for ln in tiny_run[1].stderr.splitlines() if ln.startswith("evaluate: ")]
     assert 2 <= len(lines) <= 11 and "\r" not in tiny_run[1].stderr
@@ -49,7 +51,7 @@ def test_progress_lines_off_a_terminal(tiny_run: tuple[Path, subprocess.Complete
     assert lines[0].startswith("evaluate: 1/12 episodes (8%)")  # from the first episode on
 
 
-def test_summary_table_is_printed_at_the_end(tiny_run: tuple[Path, subprocess.CompletedProcess]) -> None:
+def test_summary_table_is_printed_at_the_end(tiny_run: tuple[Path, SimpleNamespace]) -> None:
     out, r = tiny_run
     lines = r.stdout.splitlines()
     head = next(i for i, ln in enumerate(lines) if ln.startswith("env "))
@@ -206,15 +208,10 @@ def test_path_deviation_counts_only_steps_before_the_unfiltered_run_leaves() -> 
 def test_robustness_sweep_cli(tmp_path):
     """--sweep writes sweep.md/json/png; the nominal value equals a plain evaluation's numbers."""
     import json
-    import subprocess
-    import sys
 
     out = tmp_path / "sweep"
-    res = subprocess.run(
-        [sys.executable, "evaluate.py", "--sweep", "model_mismatch", "--values", "0,0.3", "--env", "Box-v0",
-         "--operator", "wall_pusher", "--filters", "none,state", "--episodes", "1", "--out", str(out)],
-        cwd=ROOT, capture_output=True, text=True, timeout=300,
-    )
+    res = _cli(["--sweep", "model_mismatch", "--values", "0,0.3", "--env", "Box-v0", "--operator", "wall_pusher",
+                "--filters", "none,state", "--episodes", "1", "--out", str(out)])
     assert res.returncode == 0, res.stderr[-2000:]
     doc = json.loads((out / "sweep.json").read_text())
     assert doc["axis"] == "model_mismatch" and "measurements, not guarantees" in doc["guarantee"]
@@ -223,8 +220,7 @@ def test_robustness_sweep_cli(tmp_path):
     assert (out / "sweep_model_mismatch.png").stat().st_size > 1000
     nominal = {r["filter"]: r for r in doc["summary"] if r["value"] == 0.0}
     assert nominal["state"]["violating_inner_steps"] == 0 and nominal["none"]["violating_inner_steps"] > 0
-    bad = subprocess.run([sys.executable, "evaluate.py", "--sweep", "u_max", "--values", "0"], cwd=ROOT,
-                         capture_output=True, text=True, timeout=60)
+    bad = _cli(["--sweep", "u_max", "--values", "0"])
     assert bad.returncode == 2 and "u_max values must be" in bad.stderr
 
 
