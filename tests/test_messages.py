@@ -2,8 +2,6 @@
 
 import json
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import gymnasium as gym
@@ -52,9 +50,10 @@ def test_the_config_comes_before_the_zip_and_the_zip_before_trying_all(tmp_path)
 
 
 def test_a_bad_filter_keyword_is_reported_once():
-    res = subprocess.run([sys.executable, "evaluate.py", "--env", "Box-v0", "--operator", "wall_pusher", "--filters",
-                          "none", "state[bogus=1]", "--episodes", "1", "--quiet", "--out", "/nonexistent/never"],
-                         cwd=ROOT, capture_output=True, text=True, timeout=120)
+    from inprocess import run_main
+
+    res = run_main("evaluate", ["--env", "Box-v0", "--operator", "wall_pusher", "--filters", "none", "state[bogus=1]",
+                                "--episodes", "1", "--quiet", "--out", "/nonexistent/never"])
     assert res.returncode == 2 and "unknown keyword(s) ['bogus']" in res.stderr
     assert res.stderr.count("bogus") == 3, res.stderr  # the spec, its kwargs, the filter's message: once each
     assert "environment creator" not in res.stderr
