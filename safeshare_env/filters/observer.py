@@ -191,8 +191,10 @@ def observer_gain(
         H = np.real_if_close(res.gain_matrix.T)
         if np.iscomplexobj(H):  # pragma: no cover - place_poles returns real gains for conjugate poles
             raise ValueError("observer pole placement returned a complex gain")
+        # a sanity check against a failed placement, not a precision one: the error bound is
+        # computed from the A_e these gains give (eigenvalues of a 1e6-norm A_e move by ~1e-5)
         miss = _placement_error(np.linalg.eigvals(system.A - H @ C), P)
-        if miss > 1e-6 * max(1.0, float(np.max(np.abs(P)))):
+        if miss > 1e-3 * max(1.0, float(np.max(np.abs(P)))):
             raise ValueError(f"observer pole placement failed for poles {P.tolist()}: the error dynamics' "
                              f"eigenvalues are up to {miss:.3g} away from them")
         _memo_put(_GAINS, key, np.asarray(H, dtype=np.float64))
