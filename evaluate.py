@@ -265,9 +265,11 @@ def _benchmark(ns: argparse.Namespace, parser: argparse.ArgumentParser, argv: li
     from evaluation.video import write_videos
 
     videos = write_videos(ev.config, ns.bench_video, out)
-    report = write_report(out, ev, command=" ".join(["python evaluate.py", *argv]), videos=videos)
+    report = write_report(out, ev, command=" ".join(["python evaluate.py", *argv]), videos=videos,
+                          figures=not ns.bench_no_figures)
     print(f"\n{summary_table(ev.records)}\n")
-    print(f"wrote {report} (and metrics.json, metrics.csv, figures{f', {len(videos)} video(s)' if videos else ''}) "
+    drawn = "" if ns.bench_no_figures else ", figures"
+    print(f"wrote {report} (and metrics.json, metrics.csv{drawn}{f', {len(videos)} video(s)' if videos else ''}) "
           f"in {ev.wall_time_s:.1f} s")
     return 0
 
@@ -426,6 +428,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", default=None, metavar="DIR", help="output directory (default reports/<UTC timestamp>)")
     parser.add_argument("--max-steps", dest="bench_max_steps", type=int, default=None, metavar="T",
                         help="cut every episode after T steps (default: the env's registered max_episode_steps)")
+    parser.add_argument("--no-figures", dest="bench_no_figures", action="store_true",
+                        help="write metrics.json, metrics.csv and report.md without the PNGs (a quick or batch run)")
     parser.add_argument("--video", dest="bench_video", type=int, default=0, metavar="N",
                         help="film the first N episodes of every (env, operator, filter) into DIR/videos, as MP4 "
                              "with moviepy (.[video]) else as GIF, named in report.md (default 0: none)")

@@ -382,9 +382,11 @@ def reading(ev: Evaluation, env_id: str) -> list[str]:
     return out
 
 
-def write_report(out: Path, ev: Evaluation, command: str | None = None, videos: Sequence[Path] = ()) -> Path:
+def write_report(out: Path, ev: Evaluation, command: str | None = None, videos: Sequence[Path] = (),
+                 figures: bool = True) -> Path:
     """Write every output of ``ev`` into ``out``; return the path of report.md. ``videos`` (files under
-    ``out``, :func:`~.video.write_videos`) are named in a section of their own."""
+    ``out``, :func:`~.video.write_videos`) are named in a section of their own. ``figures=False``
+    (``evaluate.py --no-figures``) skips the PNGs, most of the time of a small run, and says so."""
     out.mkdir(parents=True, exist_ok=True)
     lr = least_restrictive(ev)
     doc = metrics_document(ev, command, lr)
@@ -408,7 +410,8 @@ def write_report(out: Path, ev: Evaluation, command: str | None = None, videos: 
     ]
     if st["filter_kwargs"]:
         lines.append("Filter settings: " + "; ".join(f"`{k}`: `{v}`" for k, v in st["filter_kwargs"].items()) + ".")
-    lines += ["", "Files: `metrics.json` (schema: `schema.json`), `metrics.csv`, the figures below.", ""]
+    lines += ["", "Files: `metrics.json` (schema: `schema.json`), `metrics.csv`, "
+              + ("the figures below." if figures else "no figures (`--no-figures`)."), ""]
     rows = summary_rows(ev.records)
     lines += ["## Which filter, at what cost?", "",
               "Per env, the filters ranked: those that kept every episode inside P_a first, then by intrusiveness "
@@ -421,7 +424,7 @@ def write_report(out: Path, ev: Evaluation, command: str | None = None, videos: 
         lr_env = [r for r in lr[1] if r["env"] == env_id]
         if lr_env:
             lines += [*hj_ratios.opening_sentence(_slug(env_id), lr_env, lr[2][env_id]), ""]
-    if any(f is not None for f in cfg.filters):
+    if figures and any(f is not None for f in cfg.filters):
         fig = _fig_tradeoff(out, ev)
         lines += [f"![{fig.stem}]({fig.name})", ""]
     lines += [
@@ -439,7 +442,8 @@ def write_report(out: Path, ev: Evaluation, command: str | None = None, videos: 
         lines += [f"## {env_id}", ""]
         lines += [f"- {s}" for s in reading(ev, env_id)]
         lines += ["", *_table(recs), ""]
-        for fig in (_fig_paths(out, ev, env_id), _fig_bars(out, ev, env_id), _fig_authority(out, ev, env_id)):
+        drawn = (_fig_paths(out, ev, env_id), _fig_bars(out, ev, env_id), _fig_authority(out, ev, env_id)) if figures else ()
+        for fig in drawn:
             if fig is not None:
                 lines += [f"![{fig.stem}]({fig.name})", ""]
     lines += zoo_section(ev)  # the SB3 zoo: trained unfiltered vs trained behind the filter

@@ -111,7 +111,7 @@ def test_evaluate_runs_the_clone_under_none_and_state(drive, tmp_path):
 
     out = tmp_path / "bc"
     rc = evaluate.main(["--env", "Box-v0", "--operator", f"bc:{DRIVE}", "--filters", "none,state", "--episodes", "1",
-                        "--workers", "1", "--quiet", "--out", str(out)])
+                        "--workers", "1", "--no-figures", "--quiet", "--out", str(out)])
     assert rc == 0
     doc = json.loads((out / "metrics.json").read_text())
     recs = {r["filter"]: r for r in (doc["records"] if isinstance(doc, dict) else doc)}

@@ -132,7 +132,7 @@ def test_schema_rejects_broken_documents(tiny: Path) -> None:
 
 
 def test_workers_give_the_same_metrics(tiny: Path, tmp_path: Path) -> None:
-    r = _cli([*TINY, "--workers", "2", "--out", str(tmp_path)])
+    r = _cli([*TINY, "--workers", "2", "--no-figures", "--out", str(tmp_path)])
     assert r.returncode == 0, r.stderr
     one = json.loads((tiny / "metrics.json").read_text())["records"]
     two = json.loads((tmp_path / "metrics.json").read_text())["records"]
@@ -148,7 +148,7 @@ def test_saved_sb3_model_is_evaluated(tmp_path: Path) -> None:
     model = tmp_path / "runs" / "ppo_box_state" / "model.zip"  # where train.py --out runs/ppo_box_state saves it
     model.parent.mkdir(parents=True)
     PPO("MlpPolicy", env, n_steps=64, batch_size=64, seed=0, device="cpu").learn(64).save(model)
-    r = _cli(["--env", "Box-v0", "--operator", str(model), "--filters", "none,state", "--episodes", "1",
+    r = _cli(["--env", "Box-v0", "--operator", str(model), "--filters", "none,state", "--episodes", "1", "--no-figures",
               "--out", str(tmp_path / "rep")])
     assert r.returncode == 0, r.stderr
     doc = json.loads((tmp_path / "rep" / "metrics.json").read_text())
@@ -280,3 +280,13 @@ def test_a_refused_episode_names_the_job(monkeypatch: pytest.MonkeyPatch) -> Non
     with pytest.raises(ValueError, match=r"^safeshare/Box-v0, operator wall_pusher, filter none, seed 3: the start "
                                          r"\(p, p'\) = .* is outside the viability kernel$"):
         runner.run_job(job)
+
+
+def test_no_figures_writes_the_report_without_pngs(tmp_path: Path) -> None:
+    r = _cli(["--env", "Box-v0", "--operator", "wall_pusher", "--filters", "none,state", "--episodes", "1",
+              "--max-steps", "20", "--no-figures", "--quiet", "--out", str(tmp_path)])
+    assert r.returncode == 0, r.stderr
+    assert not list(tmp_path.glob("*.png")) and (tmp_path / "metrics.json").is_file()
+    report = (tmp_path / "report.md").read_text()
+    assert "no figures (`--no-figures`)" in report and "![" not in report
+    assert "(and metrics.json, metrics.csv) in" in r.stdout

@@ -113,7 +113,7 @@ def _synthetic_evaluation(filters: list[str | None]) -> Evaluation:
 
 
 def test_report_has_the_ratio_table_and_the_opening_sentence_when_hj_is_in_the_run(tmp_path: Path) -> None:
-    report = write_report(tmp_path, _synthetic_evaluation([None, "state", "cbf", "hj"]), command="test").read_text()
+    report = write_report(tmp_path, _synthetic_evaluation([None, "state", "cbf", "hj"]), command="test", figures=False).read_text()
     head = report.index("## Which filter, at what cost?")
     opening = report[head:report.index("## What a filter costs the operator")]
     assert ("**Box-v0, against `hj`** (the least restrictive filter, on the same 2 paired episodes; `hj` runs under "
@@ -135,12 +135,12 @@ def test_zero_denominators_in_the_report_and_no_section_without_hj(tmp_path: Pat
     ev = _synthetic_evaluation([None, "state", "hj"])
     ev.results = [_ep(r.safety_filter, r.seed, 0, 0.0) if r.safety_filter == "hj" else r for r in ev.results]
     ev.records = aggregate(ev.results, ev.config.record_keys())
-    report = write_report(tmp_path / "zero", ev).read_text()
+    report = write_report(tmp_path / "zero", ev, figures=False).read_text()
     assert "| Box-v0 | wall_pusher | state | 2 | 30.0% / 0.0% | ∞ | 2 / 0 | ∞ |" in report
     assert "holds authority ∞× (`hj`: 0) as long" in report
     doc = json.loads((tmp_path / "zero" / "metrics.json").read_text())
     assert doc["ratios_to_least_restrictive"]["rows"][0]["controller_time_ratio"] is None
-    report = write_report(tmp_path / "none", _synthetic_evaluation([None, "state"])).read_text()
+    report = write_report(tmp_path / "none", _synthetic_evaluation([None, "state"]), figures=False).read_text()
     assert "least restrictive" not in report
     doc = json.loads((tmp_path / "none" / "metrics.json").read_text())
     assert doc["ratios_to_least_restrictive"] == {**doc["ratios_to_least_restrictive"], "envs": [], "rows": []}
@@ -160,7 +160,7 @@ def test_a_tiny_run_with_hj_reports_the_ratios(hj_tmp_cache: Path, tmp_path: Pat
     cfg = EvalConfig(envs=[BOX], operators={BOX: ["wall_pusher"]}, filters=[None, "state", "hj"], episodes=1,
                      filter_kwargs={(BOX, "hj"): dict(COARSE)}, env_kwargs={"max_episode_steps": 30}, progress=False)
     ev = evaluate(cfg)
-    report = write_report(tmp_path / "out", ev).read_text()
+    report = write_report(tmp_path / "out", ev, figures=False).read_text()
     ref = cfg.label(BOX, "hj")
     assert ref.startswith("hj[u_max=10")
     assert f"**Box-v0, against `{ref}`** (the least restrictive filter, on the same 1 paired episodes; `{ref}` " \

@@ -118,7 +118,7 @@ def test_evaluate_replays_the_drive_under_none_and_state(keyboard_drive, tmp_pat
 
     out = tmp_path / "rep"
     rc = evaluate.main(["--env", "Box-v0", "--operator", "minari:safeshare/Box/kb-v0", "--filters", "none,state",
-                        "--quiet", "--out", str(out)])
+                        "--no-figures", "--quiet", "--out", str(out)])
     assert rc == 0
     doc = json.loads((out / "metrics.json").read_text())
     recs = doc["records"] if isinstance(doc, dict) and "records" in doc else doc

@@ -232,7 +232,7 @@ def _evaluate_cli(args: list[str]) -> tuple[int, str, str]:
 def tiny_variants(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, str]:
     out = tmp_path_factory.mktemp("variants")
     code, stdout, stderr = _evaluate_cli(["--env", "safeshare/Box-v0", "--operator", "wall_pusher", "--filters", "none",
-                                          "state", "state[eps=0.04]", "--episodes", "1", "--quiet", "--out", str(out)])
+                                          "state", "state[eps=0.04]", "--episodes", "1", "--no-figures", "--quiet", "--out", str(out)])
     assert code == 0, stderr
     return out, stdout
 

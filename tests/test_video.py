@@ -39,7 +39,7 @@ def test_evaluate_video_films_each_filter(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(video, "video_format", lambda: "gif")  # the GIF path, with or without moviepy
     out = tmp_path / "film"
     rc = evaluate.main(["--env", "Box-v0", "--operator", "wall_pusher", "--filters", "none,state", "--episodes", "2",
-                        "--max-steps", "8", "--video", "1", "--workers", "1", "--quiet", "--out", str(out)])
+                        "--max-steps", "8", "--video", "1", "--workers", "1", "--no-figures", "--quiet", "--out", str(out)])
     assert rc == 0
     env = gym.make("safeshare/Box-v0", render_mode="rgb_array")
     env.reset(seed=0)

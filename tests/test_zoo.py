@@ -159,7 +159,7 @@ def test_zoo_section_in_a_tiny_report(tmp_path):
     assert rows[1]["interventions_per_min_mean"] >= 0.0 and rows[1]["violating_inner_steps"] == 0
     (ep,) = [r for r in ev.results if r.operator == "sb3_ppo_reach" and r.safety_filter == "state"]
     assert rows[1]["interventions_per_min_mean"] == interventions_per_min(ep)
-    report = write_report(tmp_path, ev, command="test").read_text()
+    report = write_report(tmp_path, ev, command="test", figures=False).read_text()
     assert "## Learned operators: trained unfiltered vs trained behind the filter" in report
     assert "| PPO | none | none |" in report and "| PPO | none | state |" in report
     with pytest.raises(TypeError, match="ev must be an Evaluation"):
