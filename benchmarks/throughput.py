@@ -317,7 +317,9 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.seconds <= 0 or args.ppo_steps <= 0:
         ap.error("--seconds and --ppo-steps must be > 0")
-    filters = ["state", "output"] + sorted(f for f in FILTERS if f not in ("state", "output"))
+    # hj is the least-restrictive yardstick (a grid look-up, optional extra .[hj]) and refuses most
+    # of Box-v0's starts at the stick's bound: evaluate.py's ratios measure it, not this benchmark
+    filters = ["state", "output"] + sorted(f for f in FILTERS if f not in ("state", "output", "hj"))
     result: dict = {"machine": f"{platform.machine()}, {os.cpu_count()} cpus, numpy {np.__version__}"}
     print(f"{ENV_ID}; {result['machine']}; every ratio against a reference measured in this run\n", flush=True)
 
