@@ -3,19 +3,17 @@
 Case 73 of ``python evaluate.py campaign --robust --seed 2`` (Box-v0, output feedback at the
 campaign's poles ``-800 .. -1100``, ``initial_error_bound = 0``): a force of 170 toward the nearest
 face and a sensor noise of 9.4e-4 that the filter is not told about. The innovation check falls
-back at the first period (``e0`` 0 -> 1.01 -> 11, the cap) and the raised bound
-``E = alpha e^{-beta t} e0`` (``alpha = 1188``, ``beta = 640``) tightens every row by 49: the rows
-are all beyond their walls, the controller's rate offset ``o' = beta^2 E c`` is 2e7 and its
-nominal input 1.7e7; the certificate passes ``theta = 1.5e-3`` of it (2.6e4 sticks). The speeds
-that creates feed the reference (``rho x_r''``, ``rho`` = 8e3) and Box-v0's open side lets the
-certificate pass ever larger steps: peak speed 1.0e5 and ``|u_s|`` 2.1e6 in 200 steps, against
-1.3e3 speed unfiltered. Not fixed yet: the test pins the throw (strict xfail) until it is.
+back at the first period (``e0`` 0 -> 1.01 -> 11, the cap). Tightened by ``alpha e^{-beta t} e0``
+(``alpha = 1188``) every row was beyond its wall (by 47), the controller's rate offset
+``beta^2 E c`` was 2e7 and the certificate passed 2.6e4 sticks of it; the speeds that created fed
+the reference and Box-v0's open side: peak speed 1.0e5 and ``|u_s|`` 2.1e6 in 200 steps, against
+1.2e3 unfiltered. Tightened by the position error the inferred start error gives
+(``|(Phi^k)_pv| e0``, 5.8e-5 per unit at the first period): speed 8.6, ``|u_s|`` 282.
 """
 
 from __future__ import annotations
 
 import numpy as np
-import pytest
 import gymnasium as gym
 
 import agents
@@ -26,9 +24,9 @@ FK = dict(observer_poles=np.linspace(-800.0, -1100.0, 4).tolist(), initial_error
 SEED = 1147876500  # case 73's seed + 3: its bang_bang episode
 
 
-def _peaks(safety_filter):
+def _peaks(safety_filter, fk=None):
     env = gym.make("safeshare/Box-v0", safety_filter=safety_filter,
-                   filter_kwargs=FK if safety_filter else None, **KW)
+                   filter_kwargs=(fk or FK) if safety_filter else None, **KW)
     op = agents.make_operator("bang_bang", env, seed=SEED)
     obs, _ = env.reset(seed=SEED)
     op.reset(seed=SEED)
@@ -44,9 +42,16 @@ def _peaks(safety_filter):
     return speed, u, viol
 
 
-@pytest.mark.xfail(strict=True, reason="the undeclared output filter throws (docs/math.md#declared-bound-and-innovation)")
+
 def test_undeclared_output_filter_does_not_throw():
     speed0, _, _ = _peaks(None)
     speed, u, _ = _peaks("output")
-    # no filter: the bang-bang operator and the force; the filter must not do worse than that
-    assert speed <= 2.0 * max(speed0, 1.0) and u <= 1e4, (speed, u, speed0)
+    # before: speed 1.0e5 and |u_s| 2.1e6 against 1.2e3 unfiltered; now 8.6 and 282
+    assert speed <= 0.1 * speed0 and u <= 1e3, (speed, u, speed0)
+
+
+def test_declared_arm_keeps_zero_violations():
+    """The same episode with the force and the noise declared (the robust tube on the estimate): 0 violations."""
+    fk = {**FK, "disturbance_bound": KW["disturbance"], "noise_bound": KW["measurement_noise"]}
+    _, _, viol = _peaks("output", fk)
+    assert viol == 0

@@ -33,7 +33,9 @@ innovation ``ν = y_{k+1} - C (A_d x̂_k + B_d u_k) = C A_d e_k`` is known to th
 ``||ν||_inf <= ||C A_d||_inf E_k`` whenever the declaration holds. When it does not, the filter
 says so (``info["error_bound_fallback"]``, ``total_bound_fallbacks``) and falls back to a
 conservative bound: the env's bound is raised to twice the smallest initial error the innovation
-proves (and at least twice the old bound). The raised bound tightens the regions (5) and the
+proves (and at least twice the old bound). The raised bound -- the declared one plus the position
+error the inferred start error gives, ``|(Phi^k)_pv| (e0 - e0_decl)``, not ``alpha e^{-beta t}`` times it
+(``docs/math.md#declared-bound-and-innovation``) -- tightens the regions (5) and the
 controller (12) -- the law engages earlier and pushes harder -- and is what ``info["error_bound"]``
 reports; the certificate keeps the declared one: with a bound that large no input passes its
 absolute test, and its relative test would pin the input to a brake computed from the very
@@ -141,10 +143,14 @@ class OutputFeedbackLaw(SharedControlLaw):
         # the reset; its inf-norm gain per k, until the alpha bound is as tight (at most 10 s)
         Phi = self.observer.Phi
         X = np.vstack([np.zeros((n, n)), np.eye(n)])
-        gains = []
+        gains, pos = [], []
         for _ in range(int(10.0 / self.control_dt)):
             gains.append(float(norm1(Ad[:n] @ X).max()))
+            pos.append(float(norm1(X[:n]).max()))
             X = Phi @ X
+        # the same start error's position error, |e_p,k| <= |(Phi^k)_pv|_inf e_v0: the tightening of
+        # a raised bound (docs/math.md#declared-bound-and-innovation; 0 at k = 0, e_p(0) = 0)
+        self._e_pos = np.array(pos)
         # (floored: a fast observer's gain underflows to 0, and the fallback divides by it)
         self._nu_gain = np.maximum(np.array(gains), 1e-300)
         lo, hi = self.set.outer.bounding_box()

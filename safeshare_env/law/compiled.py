@@ -169,7 +169,7 @@ class CompiledStep:
                     Phi=ob.Phi, Gu=ob._Gu_T.T, Gy0=ob._Gy0_T.T, Gy1=ob._Gy1_T.T, L1=ob.L1, L2=ob.L2, c=law.c,
                     a_p=law._a_p, a_pi=law._a_pi, g_p=law._g_p, g_pi=law._g_pi, kappa=law.kappa,
                     c_sd=law._c_sd, nu_gain=law._nu_gain, CAdp=np.array([law._CAd_norm]),
-                    w_budget=law._w_budget, w_jump=law._w_jump,
+                    w_budget=law._w_budget, w_jump=law._w_jump, e_pos=law._e_pos,
                 )
                 n_nu = len(law._nu_gain)
                 par[[lay.P_ALPHA, lay.P_BETA, lay.P_FLOOR, lay.P_E0DECL, lay.P_E0CAP]] = (

@@ -94,6 +94,7 @@ CONSTANTS: tuple[tuple[str, str, tuple[str, ...]], ...] = (
     ("W", "m", ("n3", "n2")), ("w0", "v", ("n3",)), ("wlim", "v", ("n3",)), ("f0", "v", ("n",)),
     ("tube_p", "v", ("R",)), ("tube_pi", "v", ("R",)), ("f0s", "m", ("n_combo", "n")), ("w0s", "m", ("n_combo", "n3")),
     ("tube_sp", "v", ("R",)), ("tube_spi", "v", ("R",)), ("w_budget", "v", ("n3",)), ("w_jump", "v", ("n3",)),
+    ("e_pos", "v", ("n_nu",)),
 )
 #: the int constants (their slots follow the float ones)
 INT_CONSTANTS: tuple[tuple[str, str, tuple[str, ...]], ...] = (

@@ -9,7 +9,7 @@ from numba import njit
 
 from .layout import (
     D_R, D_n, D_n_nu, D_n_obs, F_Ad, F_Bd, F_CAdp, F_Gu, F_Gy0, F_Gy1, F_L1, F_Phi, F_S, F_T, F_a_p, F_a_pi,
-    F_c, F_g_p, F_g_pi, F_kappa, F_nu_gain, F_par, F_tube_p, F_tube_pi, F_w_budget, F_w_jump, F_wlim, INF, JIT, N_PAR,
+    F_c, F_e_pos, F_g_p, F_g_pi, F_kappa, F_nu_gain, F_par, F_tube_p, F_tube_pi, F_w_budget, F_w_jump, F_wlim, INF, JIT, N_PAR,
     P_ALPHA, P_BETA, P_E0CAP, P_E0DECL, P_FLOOR, P_H, P_TUBE, P_UBOUND,
     ZB_FRESH, ZB_STEP_FALLBACK, ZF_E, ZF_E_P, ZF_U_PREV, ZF_XH, ZF_XHD, ZI_TOTAL_BOUND_FALLBACKS, ZO_E0_BOUND,
     ZO_T, ZO_X_HAT, ZO_Y_PREV, col,
@@ -87,15 +87,33 @@ def observe_period(CM, CV, CIM, CIV, DIM, i, y, ZF, ZI, ZB, ZO, p_hat, v_c, e_p,
         e_p[c] = y[c] - ZO[i, o_x + c]
     for r in range(n):
         v_c[r] = ZO[i, o_x + n + r] + dot(L1, r, e_p, 0, n)
-    ZF[i, zf_E] = E
-    for c in range(n):
-        ZF[i, zf_ep + c] = e_p[c]
+    ZF[i, zf_E] = E  # the bound the filter reports (info["error_bound"]), raised or not
+    # a raised bound (the fallback) tightens the rows by the declared bound plus the raised part's
+    # position error, |e_p,k| <= |(Phi^k)_pv| (e0 - e0_decl), with its rates (differences over h):
+    # the start error the fallback infers, read through the same model (docs/math.md#declared-bound-and-innovation)
+    raised = ZO[i, o_e0] - par[P_E0DECL]
+    Er = Or = Odr = 0.0
+    if raised != 0.0:
+        E = alpha * math.exp(-beta * ZO[i, o_t]) * par[P_E0DECL] + floor
+        n_nu = DIM[D_n_nu]
+        ep = CV[F_e_pos, :n_nu]
+        k0 = min(int(np.rint(ZO[i, o_t] / h)), n_nu - 1)
+        k1 = min(k0 + 1, n_nu - 1)
+        k2 = min(k0 + 2, n_nu - 1)
+        Er = raised * ep[k0]
+        Or = raised * (ep[k1] - ep[k0]) / h
+        Odr = raised * ((ep[k2] - ep[k1]) - (ep[k1] - ep[k0])) / (h * h)
     for j in range(R):
         Ec = E * cc[j]
         x[j] = (dot(S, j, p_hat, 0, n) + T[j]) + Ec
         xd[j] = dot(S, j, v_c, 0, n) - beta * Ec
         off[j] = -beta * Ec
         off_d[j] = beta * beta * Ec
+        if raised != 0.0:
+            x[j] += Er * cc[j]
+            xd[j] += Or * cc[j]
+            off[j] += Or * cc[j]
+            off_d[j] += Odr * cc[j]
         ZF[i, zf_xh + j] = x[j]
         ZF[i, zf_xhd + j] = xd[j]
     # the certificate's budget on the declared bound

@@ -94,7 +94,8 @@ def output_stage_kernel(n: int, R: int, m: int) -> Callable:
         nc = 0
         for ii in range(envs.shape[0]):
             i = envs[ii]
-            if ZI[i, z_auth] >= 0 or ZB[i, z_fresh]:  # the controller in authority, or a fresh episode
+            # the controller in authority, a fresh episode, or a raised bound (its tightening: observe_period)
+            if ZI[i, z_auth] >= 0 or ZB[i, z_fresh] or ZO[i, z_e0] != e0d:
                 rest[n_rest] = i
                 n_rest += 1
                 continue

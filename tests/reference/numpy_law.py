@@ -646,11 +646,21 @@ class NumpyOutputFeedbackLaw(OutputFeedbackLaw, NumpySharedControlLaw):
         E = ob.E()
         e_p = y - p_hat
         v_c = v_hat + e_p @ ob.L1.T  # p̂' = v̂ + L1 e_p
-        Ec = E[:, None] * self.c
-        xh = p_hat @ self.S.T + self.T + Ec
-        xhd = v_c @ self.S.T - ob.beta * Ec
+        # a raised bound: the declared one plus the raised part's position error |(Phi^k)_pv| (e0 - e0_decl)
+        # and its rates (differences over h) (docs/math.md#declared-bound-and-innovation)
+        raised = ob.e0_bound - self.initial_error_bound
+        h, ep = self.control_dt, self._e_pos
+        k0 = np.minimum(np.rint(ob.t / h).astype(np.intp), len(ep) - 1)
+        k1, k2 = np.minimum(k0 + 1, len(ep) - 1), np.minimum(k0 + 2, len(ep) - 1)
+        E_law = np.where(raised != 0.0, self._declared_E(ob.t), E)
+        Er = (raised * ep[k0])[:, None] * self.c
+        Or = (raised * (ep[k1] - ep[k0]) / h)[:, None] * self.c
+        Odr = (raised * ((ep[k2] - ep[k1]) - (ep[k1] - ep[k0])) / (h * h))[:, None] * self.c
+        Ec = E_law[:, None] * self.c
+        xh = p_hat @ self.S.T + self.T + Ec + Er
+        xhd = v_c @ self.S.T - ob.beta * Ec + Or
         self._E, self._e_p, self._xh, self._xhd = E, e_p, xh, xhd  # in place (packed store)
-        self._Ec = Ec
+        self._Ec, self._Or, self._Odr = Ec, Or, Odr
         u_s = self._law(t, p_hat, v_c, u_h, reference, xh, xhd, y_cert=ob.x_hat.copy())
         self._u_prev = np.array(u_s, dtype=np.float64, copy=True)
         return u_s
@@ -658,7 +668,7 @@ class NumpyOutputFeedbackLaw(OutputFeedbackLaw, NumpySharedControlLaw):
     def _row_rate_offset(self, idx: NDArray) -> tuple[NDArray, NDArray]:
         beta = self.observer.beta
         Ec = self._Ec[idx]
-        return -beta * Ec, beta * beta * Ec
+        return -beta * Ec + self._Or[idx], beta * beta * Ec + self._Odr[idx]
 
     def _to_input(self, idx: NDArray, p: NDArray, v: NDArray, a: NDArray) -> NDArray:
         """``u = M (a - L2 e_p) + K v̂ + G p̂`` so that ``v̂' = a``."""
