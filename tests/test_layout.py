@@ -74,7 +74,7 @@ def test_the_state_feedback_store_drops_the_output_columns():
 def test_the_constant_slots_and_codes_are_generated_from_the_table():
     slots = [slot for slot, _, _ in lay.SHAPES.values()]
     assert slots == list(range(len(lay.CONSTANTS) + len(lay.INT_CONSTANTS)))
-    assert lay.F_S == 0 and lay.F_w_jump == lay.NF - 1 and lay.I_groups == lay.NF
+    assert lay.F_S == 0 and lay.F_e_pos == lay.NF - 1 and lay.I_groups == lay.NF
     assert [lay.GENERATED[f"D_{d}"] for d in lay.DIMS] == list(range(len(lay.DIMS)))
     assert [lay.GENERATED[f"P_{p.upper()}"] for p in lay.PARAMS] == list(range(lay.N_PAR))
     assert lay.RELEASE_RULES[lay.REL_DWELL] == "dwell" and lay.MODES[lay.MODE_OUTPUT] == "output"
