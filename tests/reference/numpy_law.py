@@ -36,8 +36,9 @@ from safeshare_env.filters.base import class_factory
 from safeshare_env.filters.barrier import row_danger, row_safe
 from safeshare_env.filters.base import InterventionEvent
 from safeshare_env.filters.certificate import BrakingCertificate
-from safeshare_env.filters.observer import LuenbergerObserver
 from safeshare_env.law.backstepping import X_FLOOR
+
+from .numpy_observer import observer_update
 
 __all__ = [
     "NumpySharedControlLaw",
@@ -289,26 +290,6 @@ def row_theta(r_b: NDArray, slope: NDArray, ok: float, hair: float) -> NDArray:
     inside = np.where(pos, room, 1.0)
     recover = np.where(slope <= 0.0, 1.0, 0.0)
     return np.where(r_b + slope <= ok, 1.0, np.where(r_b <= hair, inside, recover))
-
-
-# -- the observer's update (10) (formerly LuenbergerObserver.update) --------------------------
-def observer_update(obs: LuenbergerObserver, y: ArrayLike, u: ArrayLike) -> None:
-    """Advance one inner period: ``u`` was held over ``[t_k, t_k + h]``, ``y = p(t_k + h)``.
-
-    Parameters
-    ----------
-    y : array_like, shape (N, n)
-        New measurement ``y_{k+1}``.
-    u : array_like, shape (N, n)
-        Input ``u_s`` applied over the period that just ended.
-    """
-    y_ = obs._batch(y, "y", obs.num_envs)
-    u_ = obs._batch(u, "u", obs.num_envs)
-    obs.x_hat = (
-        obs.x_hat @ obs._Phi_T + u_ @ obs._Gu_T + obs._y_prev @ obs._Gy0_T + y_ @ obs._Gy1_T
-    )
-    obs._y_prev = y_.copy()
-    obs.t += obs.h
 
 
 # -- the law (formerly SharedControlLaw.__call__ ... and OutputFeedbackLaw.__call__ ...) -------
