@@ -29,7 +29,7 @@ from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import NDArray
 
 from safeshare_env.filters import FILTERS, OutputFeedbackLaw, SharedControlLaw
 from safeshare_env.filters.base import class_factory
