@@ -22,7 +22,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-import agents
+from rollouts import drive, paired_campaign
 from safeshare_env.filters.tube import certified_state_bounds
 from safeshare_env.filters.uncertainty import estimation_error_bound, integral_norm
 
@@ -35,23 +35,6 @@ U_MAX = 20.0  # the state filter's tube needs 12.7 at ε = 0.02 on these envs (i
 def _declared(env_id: str, eps: float, u_max_: float = U_MAX, **kw) -> gym.Env:
     fk = {"model_error": eps, "initial_error_bound": 0.0, "observer_poles": POLES}
     return gym.make(env_id, safety_filter="output", filter_kwargs=fk, u_max=u_max_, **kw)
-
-
-def _drive(env: gym.Env, operator: str, seed: int, steps: int = 200) -> tuple[int, float, float]:
-    """``(violating inner steps, worst inner margin, largest |p'|_inf at the steps)`` of one episode."""
-    base = env.unwrapped
-    op = agents.make_operator(operator, env, seed=seed)
-    obs, _ = env.reset(seed=seed)
-    op.reset(seed=seed)
-    viol, worst, speed = 0, np.inf, 0.0
-    for _ in range(steps):
-        obs, _, term, trunc, info = env.step(op.predict(obs)[0])
-        viol += info["inner_violations"]
-        worst = min(worst, info["min_inner_margin"])
-        speed = max(speed, float(np.max(np.abs(base.state[base.n:]))))
-        if term or trunc:
-            break
-    return viol, worst, speed
 
 
 @pytest.mark.parametrize(
@@ -70,8 +53,9 @@ def test_a_declared_model_error_is_certified_under_output_feedback(env_id, opera
     assert law.measurement == "output" and law.tube is not None
     assert law.tube.model_force > 0.0 and law.tube.noise_bound > 0.0  # the force drives the observer's bound
     seeds = (mismatch_seed, mismatch_seed + 10)
-    runs = [_drive(env, operator, seed) for seed in seeds]
-    viol, worst, speed = sum(r[0] for r in runs), min(r[1] for r in runs), max(r[2] for r in runs)
+    runs = [drive(env, operator, seed) for seed in seeds]
+    viol, worst = sum(r.violations for r in runs), min(r.worst_margin for r in runs)
+    speed = max(r.peak_speed for r in runs)
     assert viol == 0 and worst >= law.delta, (viol, worst)
     # the speed bound the force needs holds along the trajectory (it is implied by the certificate)
     _, v_bound = certified_state_bounds(law.cert, law.S, law.T, law.delta, law.tube.gap, law.tube.input_rows,
@@ -79,7 +63,7 @@ def test_a_declared_model_error_is_certified_under_output_feedback(env_id, opera
     assert speed <= v_bound, (speed, v_bound)
     # the same episodes unfiltered leave P_a (else the test proves nothing)
     unf = gym.make(env_id, u_max=U_MAX, **kw)
-    assert sum(_drive(unf, operator, seed)[0] for seed in seeds) > 0
+    assert sum(drive(unf, operator, seed).violations for seed in seeds) > 0
 
 
 def test_the_observers_error_bound_covers_a_force_that_varies_within_a_period():
@@ -161,18 +145,11 @@ def test_the_output_model_error_campaign():
     below it, six mismatch seeds): 0 violating inner steps and a worst margin of at least delta;
     the same episodes unfiltered violate. Measured: 96 episodes, 0 violating inner steps, worst
     margin 0.0147 (delta 0.0125); unfiltered 136,915 violating inner steps."""
-    total, worst, episodes, unfiltered = 0, np.inf, 0, 0
-    for env_id in ("safeshare/Box-v0", "safeshare/Reach-v0"):
-        for ms in range(6):
-            mm = 0.02 * (1.0 if ms % 2 == 0 else 0.5)
-            env = _declared(env_id, 0.02, model_mismatch=mm, mismatch_seed=ms)
-            unf = gym.make(env_id, u_max=U_MAX, model_mismatch=mm, mismatch_seed=ms)
-            delta = env.unwrapped.input_law.delta
-            for operator in ("wall_pusher", "bang_bang", "reckless_reacher", "velocity_pusher"):
-                for seed in (ms, ms + 100):
-                    viol, w, _ = _drive(env, operator, seed)
-                    total, worst, episodes = total + viol, min(worst, w), episodes + 1
-                    unfiltered += _drive(unf, operator, seed)[0]
+    pairs = [(_declared(env_id, 0.02, model_mismatch=mm, mismatch_seed=ms),
+              gym.make(env_id, u_max=U_MAX, model_mismatch=mm, mismatch_seed=ms), (ms, ms + 100))
+             for env_id in ("safeshare/Box-v0", "safeshare/Reach-v0") for ms in range(6)
+             for mm in [0.02 * (1.0 if ms % 2 == 0 else 0.5)]]
+    total, worst, episodes, unfiltered, delta = paired_campaign(pairs)
     print(f"\n{episodes} episodes: {total} violating inner steps, worst margin {worst:.4f}; "
           f"unfiltered {unfiltered} violating inner steps")
     assert total == 0 and worst >= delta, (total, worst)

@@ -20,7 +20,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-import agents
+from rollouts import drive, paired_campaign
 from safeshare_env.filters.uncertainty import estimation_error_bound
 
 POLES = [-800.0, -900.0, -1000.0, -1100.0]
@@ -41,23 +41,6 @@ def _env(env_id: str, decl: tuple[float, float, float, float], declare: bool = T
     return gym.make(env_id, safety_filter=filt, filter_kwargs=fk, **kw)
 
 
-def _drive(env: gym.Env, operator: str, seed: int, steps: int = 200) -> tuple[int, float, np.ndarray]:
-    """``(violating inner steps, worst inner margin, largest |x - x̂| per component)`` of one episode."""
-    op = agents.make_operator(operator, env, seed=seed)
-    obs, _ = env.reset(seed=seed)
-    op.reset(seed=seed)
-    viol, worst, err = 0, np.inf, np.zeros(2 * env.unwrapped.n)
-    for _ in range(steps):
-        obs, _, term, trunc, info = env.step(op.predict(obs)[0])
-        viol += info["inner_violations"]
-        worst = min(worst, info["min_inner_margin"])
-        if "estimation_error" in info:
-            err = np.maximum(err, np.abs(info["estimation_error"]))
-        if term or trunc:
-            break
-    return viol, worst, err
-
-
 def _error_bound(law) -> np.ndarray:
     """The observer's error bound the tube was built with, per component of ``(p, p')``."""
     return estimation_error_bound(law.observer, law.initial_error_bound, law.noise_bound, law.disturbance_bound,
@@ -73,13 +56,13 @@ def test_disturbance_noise_and_model_error_together_are_certified_under_output_f
     assert law.tube.model_force > 0.0 and law.tube.alpha > 0.0  # all three are in the tube
     bound = _error_bound(law)
     assert bound.max() == pytest.approx(law.tube.noise_bound)
-    runs = [_drive(env, operator, seed) for seed in (0, 1)]
-    viol, worst = sum(r[0] for r in runs), min(r[1] for r in runs)
+    runs = [drive(env, operator, seed) for seed in (0, 1)]
+    viol, worst = sum(r.violations for r in runs), min(r.worst_margin for r in runs)
     assert viol == 0 and worst >= law.delta, (viol, worst)  # measured: 0.0382 (Box), 0.698 (Reach)
-    err = np.max([r[2] for r in runs], axis=0)
+    err = np.max([r.peak_error for r in runs], axis=0)
     assert (err <= bound).all() and err.max() > 0.0, (err, bound)  # the tube's premise held along the episodes
     unf = _env(env_id, SMALL, filt=None)
-    assert sum(_drive(unf, operator, seed)[0] for seed in (0, 1)) > 0  # measured: 3,078 (Box), 420 (Reach)
+    assert sum(drive(unf, operator, seed).violations for seed in (0, 1)) > 0  # measured: 3,078 (Box), 420 (Reach)
 
 
 def test_the_same_plant_undeclared_leaves_the_set_under_output_feedback():
@@ -87,7 +70,7 @@ def test_the_same_plant_undeclared_leaves_the_set_under_output_feedback():
     violating inner steps on these episodes."""
     env = _env("safeshare/Box-v0", SMALL, declare=False)
     assert env.unwrapped.input_law.tube is None
-    assert sum(_drive(env, "wall_pusher", seed)[0] for seed in (0, 1)) > 0
+    assert sum(drive(env, "wall_pusher", seed).violations for seed in (0, 1)) > 0
 
 
 def test_a_combination_the_actuator_cannot_hold_is_refused_with_the_u_max_it_needs():
@@ -163,19 +146,11 @@ def test_the_output_robust_campaign():
     at and below the declared ``ε``, three mismatch seeds): 0 violating inner steps and a worst
     margin of at least delta; the same episodes unfiltered violate. Measured: 96 episodes, 0
     violating inner steps, worst margin 0.0147 (delta 0.0125); unfiltered 141,333 (40 s)."""
-    total, worst, episodes, unfiltered, delta = 0, np.inf, 0, 0, np.inf
-    for env_id in ("safeshare/Box-v0", "safeshare/Reach-v0"):
-        for decl in (SMALL, NOISY):
-            for ms in range(3):
-                mm = decl[2] * (1.0 if ms % 2 == 0 else 0.5)
-                env = _env(env_id, decl, mismatch=mm, mismatch_seed=ms)
-                unf = _env(env_id, decl, filt=None, mismatch=mm, mismatch_seed=ms)
-                delta = min(delta, env.unwrapped.input_law.delta)
-                for operator in ("wall_pusher", "bang_bang", "reckless_reacher", "velocity_pusher"):
-                    for seed in (ms, ms + 100):
-                        viol, w, _ = _drive(env, operator, seed)
-                        total, worst, episodes = total + viol, min(worst, w), episodes + 1
-                        unfiltered += _drive(unf, operator, seed)[0]
+    pairs = [(_env(env_id, decl, mismatch=mm, mismatch_seed=ms), _env(env_id, decl, filt=None, mismatch=mm,
+                                                                        mismatch_seed=ms), (ms, ms + 100))
+             for env_id in ("safeshare/Box-v0", "safeshare/Reach-v0") for decl in (SMALL, NOISY) for ms in range(3)
+             for mm in [decl[2] * (1.0 if ms % 2 == 0 else 0.5)]]
+    total, worst, episodes, unfiltered, delta = paired_campaign(pairs)
     print(f"\n{episodes} episodes: {total} violating inner steps, worst margin {worst:.4f} (delta {delta:.4f}); "
           f"unfiltered {unfiltered} violating inner steps")
     assert total == 0 and worst >= delta, (total, worst)
