@@ -350,11 +350,13 @@ def _robust_campaign(ns: argparse.Namespace, parser: argparse.ArgumentParser, wo
     if not measurements or set(measurements) - set(MEASUREMENTS):
         parser.error(f"--measurement takes some of {','.join(MEASUREMENTS)} (comma-separated), got "
                      f"{ns.camp_measurement!r}")
+    if not 0.0 <= ns.camp_obstacle <= 1.0:
+        parser.error(f"--obstacle-fraction must be in [0, 1], got {ns.camp_obstacle}")
     cases = max(1, ns.camp_episodes // ns.camp_per_case)
     t0 = time.perf_counter()
     camp = run_robust_campaign(
         cases, ns.camp_per_case, seed=ns.camp_seed, max_steps=ns.camp_max_steps, workers=workers or 1,
-        progress=not ns.camp_quiet, measurements=measurements,
+        progress=not ns.camp_quiet, measurements=measurements, obstacle_fraction=ns.camp_obstacle,
     )
     wall = time.perf_counter() - t0
     lines = summary_lines(camp)
@@ -366,7 +368,8 @@ def _robust_campaign(ns: argparse.Namespace, parser: argparse.ArgumentParser, wo
         return {k: v for k, v in dataclasses.asdict(t).items() if k != "failures"} | {
             "failures": [list(f) for f in t.failures[:50]]}
 
-    doc = {"seed": ns.camp_seed, "measurements": list(measurements), "cases": len(camp.cases),
+    doc = {"seed": ns.camp_seed, "measurements": list(measurements), "obstacle_fraction": ns.camp_obstacle,
+           "cases": len(camp.cases),
            "refused_cases": len(camp.refused), "wall_time_s": wall,
            "arms": {a: arm_doc(t) for a, t in camp.totals.items()},
            "by_feedback": {m: {a: arm_doc(t) for a, t in per.items()} for m, per in camp.by_feedback().items()},
@@ -482,7 +485,8 @@ def main(argv: list[str] | None = None) -> int:
     p_camp.add_argument("--box-fraction", dest="camp_box", type=float, default=c.box_fraction, metavar="F",
                         help="share of safeshare/Box-v0 cases (default %(default)s)")
     p_camp.add_argument("--obstacle-fraction", dest="camp_obstacle", type=float, default=c.obstacle_fraction,
-                        metavar="F", help="share of safeshare/Obstacle-v0 cases (default %(default)s)")
+                        metavar="F", help="share of safeshare/Obstacle-v0 cases (--robust: of the state-feedback "
+                             "cases; default %(default)s)")
     p_camp.add_argument("--robust", dest="camp_robust", action="store_true",
                         help="the robustness campaign instead: random plants under a declared worst-case "
                              "disturbance and sensor noise, in four arms (declared, undeclared, unfiltered, "

@@ -2,9 +2,11 @@
 certified by the robust tube (:mod:`safeshare_env.filters.tube`), and beyond the declaration.
 
 Everything is drawn from one seed: case ``k`` from ``default_rng([seed, k])``. A case is one
-plant -- ``safeshare/Box-v0`` (a share ``box_fraction``) or a random one (``n`` in {2, 3}, 4 to 8
-faces of :func:`~safeshare_env.sets.random_polytope`, half of them open-loop unstable, from
-:func:`~.campaign.random_plant`) -- and a declaration: a disturbance bound ``w`` (a force,
+plant -- ``safeshare/Box-v0`` (a share ``box_fraction``), ``safeshare/Obstacle-v0`` (a share
+``obstacle_fraction`` of the state-feedback cases, drawn from its own stream ``default_rng([seed,
+k, 2])``: the robust tube on a non-convex set is certified under state feedback only) or a random
+one (``n`` in {2, 3}, 4 to 8 faces of :func:`~safeshare_env.sets.random_polytope`, half of them
+open-loop unstable, from :func:`~.campaign.random_plant`) -- and a declaration: a disturbance bound ``w`` (a force,
 log-uniform in ``disturbance_range`` times the plant's stick), a noise bound ``ν`` (on ``p``
 and ``p'``, log-uniform in ``noise_range``; none in a third of the cases) and, in a third of the
 cases, an actuator bound ``u_max`` (40 sticks plus four times ``w``) with a model error ``ε``
@@ -60,6 +62,8 @@ __all__ = ["ARMS", "MEASUREMENTS", "ArmTotals", "RobustCampaign", "RobustCase", 
 ARMS = ("declared", "undeclared", "unfiltered", "beyond")
 #: the feedback modes a case may draw (module docstring)
 MEASUREMENTS = ("state", "output")
+#: the non-convex env a share of the state-feedback cases runs on
+OBSTACLE_ID = "safeshare/Obstacle-v0"
 #: the output cases' observer poles, spread over ``2n`` (fast: the tube needs a small error bound;
 #: docs/math.md#output-feedback-under-model-error)
 OUTPUT_POLES = (-800.0, -1100.0)
@@ -149,7 +153,8 @@ def _arm_env(case: RobustCase, arm: str, beyond: float) -> gym.Env:
     return gym.make(case.env_id, safety_filter=filt, filter_kwargs=fk, **kw)
 
 
-def robust_case(seed: int, k: int, box_fraction: float = 0.25, disturbance_range: tuple[float, float] = (2.0, 300.0),
+def robust_case(seed: int, k: int, box_fraction: float = 0.25, obstacle_fraction: float = 0.1,
+                disturbance_range: tuple[float, float] = (2.0, 300.0),
                 noise_range: tuple[float, float] = (1e-4, 5e-3),
                 model_range: tuple[float, float] = (1e-3, 2e-2),
                 measurements: tuple[str, ...] = MEASUREMENTS) -> RobustCase:
@@ -161,7 +166,10 @@ def robust_case(seed: int, k: int, box_fraction: float = 0.25, disturbance_range
     rng = np.random.default_rng([seed, k])
     case_seed = int(rng.integers(2**31))
     n = 2
-    if rng.random() < box_fraction:
+    if measurement == "state" and np.random.default_rng([seed, k, 2]).random() < obstacle_fraction:
+        env_id, kw, label = OBSTACLE_ID, {}, "Obstacle-v0"
+        stick = float(gym.spec(OBSTACLE_ID).kwargs.get("input_scale", 20.0))
+    elif rng.random() < box_fraction:
         env_id, kw, label, stick = "safeshare/Box-v0", {}, "Box-v0", 1.0
     else:
         n = int(rng.choice([2, 3]))
@@ -196,10 +204,11 @@ def robust_case(seed: int, k: int, box_fraction: float = 0.25, disturbance_range
 
 def run_robust_case(seed: int, k: int, episodes_per_case: int = 8, beyond: float = 3.0,
                     max_steps: int | None = None, arms: tuple[str, ...] = ARMS,
-                    measurements: tuple[str, ...] = MEASUREMENTS) -> tuple[RobustCase, dict[str, ArmTotals]]:
+                    measurements: tuple[str, ...] = MEASUREMENTS,
+                    obstacle_fraction: float = 0.1) -> tuple[RobustCase, dict[str, ArmTotals]]:
     """Case ``k``'s episodes in every arm (none if its declaration is refused three times); the
     totals are also the case's ``totals``."""
-    case = robust_case(seed, k, measurements=measurements)
+    case = robust_case(seed, k, obstacle_fraction=obstacle_fraction, measurements=measurements)
     totals = case.totals = {arm: ArmTotals() for arm in arms}
     if case.refused_declarations >= 3:
         return case, totals
@@ -219,7 +228,7 @@ def run_robust_case(seed: int, k: int, episodes_per_case: int = 8, beyond: float
     return case, totals
 
 
-def _run_job(job: tuple[int, int, int, float, int | None, tuple[str, ...], tuple[str, ...]]):
+def _run_job(job: tuple[int, int, int, float, int | None, tuple[str, ...], tuple[str, ...], float]):
     return run_robust_case(*job)
 
 
@@ -264,18 +273,23 @@ def run_robust_campaign(
     workers: int = 1,
     progress: bool = False,
     measurements: tuple[str, ...] = MEASUREMENTS,
+    obstacle_fraction: float = 0.1,
 ) -> RobustCampaign:
     """Run the campaign (module docstring): a :class:`RobustCampaign`, which unpacks as ``(totals
     per arm, the cases run, refused cases)``; a case whose declaration the tube refuses three
-    times is refused (not run). ``measurements``: the feedback modes the cases draw from. The
-    numbers do not depend on ``workers`` (processes, each case in one)."""
+    times is refused (not run). ``measurements``: the feedback modes the cases draw from;
+    ``obstacle_fraction``: the share of Obstacle-v0 among the state-feedback cases. The numbers do
+    not depend on ``workers`` (processes, each case in one)."""
     unknown = sorted(set(arms) - set(ARMS))
     if unknown:
         raise ValueError(f"unknown arm(s) {unknown}; expected some of {list(ARMS)}")
     if not isinstance(workers, int) or workers < 1:
         raise ValueError(f"workers must be an int >= 1, got {workers!r}")
     measurements = _check_measurements(measurements)
-    jobs = [(seed, k, episodes_per_case, beyond, max_steps, tuple(arms), measurements) for k in range(cases)]
+    if not 0.0 <= obstacle_fraction <= 1.0:
+        raise ValueError(f"obstacle_fraction must be in [0, 1], got {obstacle_fraction!r}")
+    jobs = [(seed, k, episodes_per_case, beyond, max_steps, tuple(arms), measurements, float(obstacle_fraction))
+            for k in range(cases)]
     if workers == 1:
         results = map(_run_job, jobs)
         pool = None
@@ -306,6 +320,13 @@ def run_robust_campaign(
     return RobustCampaign(totals, done, refused)
 
 
+def _arm_brief(arm: str, totals: list[ArmTotals]) -> str:
+    t = ArmTotals()
+    for x in totals:
+        t.merge(x)
+    return f"{arm} {t.episodes} episodes, {t.violating_inner_steps} violating inner steps, worst margin {t.worst_margin:+.4g}"
+
+
 def _declared_range(cases: list[RobustCase]) -> str:
     w = [c.disturbance_bound for c in cases]
     nu = [c.noise_bound for c in cases]
@@ -324,6 +345,10 @@ def summary_lines(camp: RobustCampaign) -> list[str]:
         ref = sum(c.measurement == m for c in camp.refused)
         if run or ref:
             lines.append(f"- {m} feedback: {len(run)} cases run, {ref} refused; {_declared_range(run)}")
+    obstacle = [c for c in camp.cases if c.env_id == OBSTACLE_ID]
+    if obstacle:
+        lines.append(f"- of them on Obstacle-v0 (non-convex, state feedback): {len(obstacle)} cases; "
+                     + "; ".join(_arm_brief(arm, [c.totals[arm] for c in obstacle]) for arm in camp.totals))
     lines += [
         "",
         "| feedback | arm | episodes | inner steps | violating inner steps | episodes violating | worst margin "

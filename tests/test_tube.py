@@ -126,6 +126,26 @@ def test_the_robust_campaign_draws_output_cases():
         run_robust_campaign(1, measurements=("estimate",))
 
 
+def test_the_robust_campaign_draws_obstacle_cases():
+    """A state case on the non-convex set: case 13 of seed 1 is Obstacle-v0 with all three declared
+    behind an actuator bound (drawn w = 3,950 halved twice to 987, ν = 2.9e-5, ε = 0.002; measured:
+    declared 0 violating inner steps, worst margin 0.0181; undeclared 2,228, unfiltered 1,519).
+    Which cases are Obstacle-v0 comes from its own stream: the other cases are unchanged."""
+    from evaluation.robust_campaign import OBSTACLE_ID, RobustCampaign, robust_case, run_robust_case, summary_lines
+
+    case, tot = run_robust_case(1, 13, episodes_per_case=2, max_steps=120, arms=("declared", "undeclared", "unfiltered"))
+    assert case.env_id == OBSTACLE_ID and case.measurement == "state" and case.model_error > 0.0
+    assert case.env_kwargs["u_max"] > 0.0 and case.refused_declarations < 3
+    assert tot["declared"].episodes == 2 and tot["declared"].violating_inner_steps == 0
+    assert tot["declared"].worst_margin > 0.0
+    assert tot["undeclared"].violating_inner_steps > 0 and tot["unfiltered"].violating_inner_steps > 0
+    lines = summary_lines(RobustCampaign(tot, [case], []))
+    assert any(line.startswith("- of them on Obstacle-v0") for line in lines), lines
+    plain = robust_case(1, 13, obstacle_fraction=0.0)
+    assert plain.env_id != OBSTACLE_ID
+    assert robust_case(1, 12, obstacle_fraction=0.0).disturbance_bound == robust_case(1, 12).disturbance_bound
+
+
 def test_the_robust_campaign_cli_with_output_cases(tmp_path):
     """``campaign --robust --measurement output``: the feedback mode in robust.md and robust.json
     (seed 22's first case: Box-v0 under the output filter)."""

@@ -123,6 +123,21 @@ def test_the_adversarial_campaign_holds_and_the_same_episodes_violate_without_it
     assert undeclared["viol"] > 0 and unfiltered["viol"] > 0, (undeclared, unfiltered)
 
 
+def test_a_declared_model_error_on_obstacles_is_certified_with_the_actuator_bound():
+    """Obstacle-v0's plant 5% off (``M, K, G``) under the campaign's wall force, behind an actuator
+    bound: declared, 0 violating inner steps and the worst margin at least ``delta`` (the tube's
+    model force in effect); the same plant and episodes with nothing declared leave ``P_a``."""
+    plant = {"disturbance": D, "disturbance_mode": "wall", "model_mismatch": 0.05, "mismatch_seed": 3, "u_max": 1200.0}
+    env = gym.make(ID, safety_filter="state", filter_kwargs={"disturbance_bound": D, "model_error": 0.05}, **plant)
+    law = env.unwrapped.input_law
+    assert law.tube is not None and law.tube.model_force > 0.0
+    declared = _campaign(env, OPERATORS, range(2), 150, invariant=True)
+    assert declared["refused"] == 0 and declared["viol"] == 0 and declared["worst"] >= law.delta, declared
+    assert declared["slack"] >= 0.0, declared
+    undeclared = _campaign(gym.make(ID, safety_filter="state", **plant), OPERATORS, range(2), 150)
+    assert undeclared["viol"] > 0, undeclared
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("u_max", [None, 600.0])
 def test_the_adversarial_campaign_at_scale(u_max):
