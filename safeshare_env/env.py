@@ -530,7 +530,7 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             io[0], io[1] = uh_vals
         else:
             io[:n] = u_h
-        d = self._draw_disturbance()
+        d = self._draw_disturbance() if self.disturbance > 0.0 else None
         if d is not None:
             io[n : 2 * n] = d
         io[2 * n] = self.t

@@ -403,7 +403,16 @@ class SharedControlLaw:
         counts = np.asarray(counts).astype(np.int64)
         used = np.arange(rows.shape[1]) < counts[:, None]
         env_ids = np.repeat(envs, counts)
-        self._pending_events.append((env_ids, rows[used], self._epoch[env_ids]))
+        self._keep_pending(env_ids, rows[used], self._epoch[env_ids])
+
+    def defer_env_events(self, i: int, rows: NDArray) -> None:
+        """:meth:`defer_events` for one env ``i`` (the single env's step): ``rows``, its events in
+        time order, are kept as given (the caller's copy)."""
+        k = len(rows)
+        self._keep_pending(np.full(k, i), rows, np.full(k, self._epoch[i]))
+
+    def _keep_pending(self, env_ids: NDArray, flat: NDArray, epochs: NDArray) -> None:
+        self._pending_events.append((env_ids, flat, epochs))
         if len(self._pending_events) > self._MAX_PENDING:  # drop the events of ended episodes
             ids, flat, ep = (np.concatenate(x) for x in zip(*self._pending_events))
             keep = ep == self._epoch[ids]

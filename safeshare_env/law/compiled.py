@@ -293,7 +293,7 @@ class CompiledStep:
 
     def _log_events(self, i: int, ne: int) -> None:
         """Env ``i``'s ``ne`` events of this step, to the law's log (turned into events on read)."""
-        self.law.defer_events(np.array([i]), self.EV[i : i + 1].copy(), np.array([ne]))
+        self.law.defer_env_events(i, self.EV[i, :ne].copy())
 
 
 def build_stage(step: CompiledStep, env: Any, law: Any | None) -> PassStage | OutputPassStage | None:
