@@ -485,8 +485,7 @@ def main(argv: list[str] | None = None) -> int:
     p_camp.add_argument("--box-fraction", dest="camp_box", type=float, default=c.box_fraction, metavar="F",
                         help="share of safeshare/Box-v0 cases (default %(default)s)")
     p_camp.add_argument("--obstacle-fraction", dest="camp_obstacle", type=float, default=c.obstacle_fraction,
-                        metavar="F", help="share of safeshare/Obstacle-v0 cases (--robust: of the state-feedback "
-                             "cases; default %(default)s)")
+                        metavar="F", help="share of safeshare/Obstacle-v0 cases (default %(default)s)")
     p_camp.add_argument("--robust", dest="camp_robust", action="store_true",
                         help="the robustness campaign instead: random plants under a declared worst-case "
                              "disturbance and sensor noise, in four arms (declared, undeclared, unfiltered, "

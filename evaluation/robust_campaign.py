@@ -3,9 +3,8 @@ certified by the robust tube (:mod:`safeshare_env.filters.tube`), and beyond the
 
 Everything is drawn from one seed: case ``k`` from ``default_rng([seed, k])``. A case is one
 plant -- ``safeshare/Box-v0`` (a share ``box_fraction``), ``safeshare/Obstacle-v0`` (a share
-``obstacle_fraction`` of the state-feedback cases, drawn from its own stream ``default_rng([seed,
-k, 2])``: the robust tube on a non-convex set is certified under state feedback only) or a random
-one (``n`` in {2, 3}, 4 to 8 faces of :func:`~safeshare_env.sets.random_polytope`, half of them
+``obstacle_fraction``, drawn from its own stream ``default_rng([seed, k, 2])``, so that the other
+cases' draws do not depend on it) or a random one (``n`` in {2, 3}, 4 to 8 faces of :func:`~safeshare_env.sets.random_polytope`, half of them
 open-loop unstable, from :func:`~.campaign.random_plant`) -- and a declaration: a disturbance bound ``w`` (a force,
 log-uniform in ``disturbance_range`` times the plant's stick), a noise bound ``ν`` (on ``p``
 and ``p'``, log-uniform in ``noise_range``; none in a third of the cases) and, in a third of the
@@ -166,7 +165,7 @@ def robust_case(seed: int, k: int, box_fraction: float = 0.25, obstacle_fraction
     rng = np.random.default_rng([seed, k])
     case_seed = int(rng.integers(2**31))
     n = 2
-    if measurement == "state" and np.random.default_rng([seed, k, 2]).random() < obstacle_fraction:
+    if np.random.default_rng([seed, k, 2]).random() < obstacle_fraction:
         env_id, kw, label = OBSTACLE_ID, {}, "Obstacle-v0"
         stick = float(gym.spec(OBSTACLE_ID).kwargs.get("input_scale", 20.0))
     elif rng.random() < box_fraction:
@@ -278,8 +277,8 @@ def run_robust_campaign(
     """Run the campaign (module docstring): a :class:`RobustCampaign`, which unpacks as ``(totals
     per arm, the cases run, refused cases)``; a case whose declaration the tube refuses three
     times is refused (not run). ``measurements``: the feedback modes the cases draw from;
-    ``obstacle_fraction``: the share of Obstacle-v0 among the state-feedback cases. The numbers do
-    not depend on ``workers`` (processes, each case in one)."""
+    ``obstacle_fraction``: the share of Obstacle-v0 cases. The numbers do not depend on
+    ``workers`` (processes, each case in one)."""
     unknown = sorted(set(arms) - set(ARMS))
     if unknown:
         raise ValueError(f"unknown arm(s) {unknown}; expected some of {list(ARMS)}")
@@ -347,8 +346,11 @@ def summary_lines(camp: RobustCampaign) -> list[str]:
             lines.append(f"- {m} feedback: {len(run)} cases run, {ref} refused; {_declared_range(run)}")
     obstacle = [c for c in camp.cases if c.env_id == OBSTACLE_ID]
     if obstacle:
-        lines.append(f"- of them on Obstacle-v0 (non-convex, state feedback): {len(obstacle)} cases; "
-                     + "; ".join(_arm_brief(arm, [c.totals[arm] for c in obstacle]) for arm in camp.totals))
+        for m in MEASUREMENTS:
+            on = [c for c in obstacle if c.measurement == m]
+            if on:
+                lines.append(f"- of them on Obstacle-v0 (non-convex), {m} feedback: {len(on)} cases; "
+                             + "; ".join(_arm_brief(arm, [c.totals[arm] for c in on]) for arm in camp.totals))
     lines += [
         "",
         "| feedback | arm | episodes | inner steps | violating inner steps | episodes violating | worst margin "

@@ -63,15 +63,9 @@ def test_a_declaration_the_tube_cannot_hold_is_refused_with_the_largest_admissib
     gym.make("safeshare/Box-v0", safety_filter="state", filter_kwargs={"disturbance_bound": 0.98 * bound})
 
 
-@pytest.mark.parametrize(
-    "env_id, kw, match",
-    [
-        ("safeshare/Obstacle-v0", {"safety_filter": "output"}, "certified under state feedback"),
-    ],
-)
-def test_what_the_tube_does_not_cover_yet_is_refused_by_name(env_id, kw, match):
-    with pytest.raises(ValueError, match=match):
-        gym.make(env_id, filter_kwargs={"disturbance_bound": 1.0}, **kw)
+def test_what_the_tube_does_not_cover_is_refused_by_name():
+    with pytest.raises(ValueError, match=r"needs the certificate \(guard=True\)"):
+        gym.make("safeshare/Obstacle-v0", safety_filter="output", filter_kwargs={"disturbance_bound": 1.0, "guard": False})
     with pytest.raises(ValueError, match="actuator bound only"):  # (output feedback: tests/test_output_model_error.py)
         gym.make("safeshare/Box-v0", safety_filter="output", filter_kwargs={"model_error": 0.01})
     with pytest.raises(ValueError, match="disturbance_bound"):

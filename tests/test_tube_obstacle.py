@@ -2,7 +2,8 @@
 
 One centre per local set (the outer rows and one face per obstacle), one pull ``alpha`` and one
 ``gap`` for all, and a face entered only when the measured state, widened by the noise, is in
-its certified set (docs/math.md#robust-tube, *Non-convex sets*). Shown here: the declaration
+its certified set (docs/math.md#robust-tube, *Non-convex sets*); under output feedback the same on
+the observer's estimate, with its error bound as the noise. Shown here: the declaration
 builds, the adversarial campaign has 0 violating inner steps (and the true state in the tube's
 invariant of the current local set at every step's end) while the same episodes violate
 without the declaration or without the filter, the compiled kernel equals the numpy reference,
@@ -193,9 +194,39 @@ def test_too_many_local_sets_are_refused_with_the_count():
         gym.make(ID, safety_filter="state", obstacles=obstacles, filter_kwargs={"disturbance_bound": 1.0})
 
 
-def test_output_feedback_on_obstacles_is_refused_by_name():
-    with pytest.raises(ValueError, match=r"obstacles \(1 here\) is certified under state feedback"):
-        gym.make(ID, safety_filter="output", filter_kwargs={"disturbance_bound": 1.0})
+#: the output filter of the robust campaign: fast observer poles over 2n, the envs start at rest and the estimate with them
+OUTPUT_FK = {"observer_poles": np.linspace(-800.0, -1100.0, 4).tolist(), "initial_error_bound": 0.0}
+
+
+def test_output_feedback_on_obstacles_holds_the_declaration():
+    """The tube on the estimate, the observer's error bound per component as its noise: the face
+    test admits a face when the estimate, widened by that bound, is in its certified set. 0
+    violating inner steps, the worst margin at least ``delta`` and the true state in the tube's
+    invariant of the current local set at every step's end; the same episodes violate with the
+    output filter told nothing, and without a filter."""
+    plant = {**PLANT, "measurement_noise": 1e-5}
+    env = gym.make(ID, safety_filter="output", filter_kwargs={**OUTPUT_FK, "disturbance_bound": D, "noise_bound": 1e-5},
+                   **plant)
+    law = env.unwrapped.input_law
+    assert law.measurement == "output" and law.tube is not None and law.tube.centers is not None
+    declared = _campaign(env, OPERATORS, range(2), 200, invariant=True)
+    assert declared["refused"] == 0 and declared["viol"] == 0 and declared["worst"] >= law.delta, declared
+    assert declared["slack"] >= 0.0 and declared["switches"] > 0, declared
+    undeclared = _campaign(gym.make(ID, safety_filter="output", filter_kwargs=OUTPUT_FK, **plant), OPERATORS,
+                           range(2), 200)
+    unfiltered = _campaign(gym.make(ID, **plant), OPERATORS, range(2), 200)
+    assert undeclared["viol"] > 0 and unfiltered["viol"] > 0, (undeclared, unfiltered)
+
+
+@pytest.mark.parametrize("u_max, model_error", [(None, 0.0), (1200.0, 0.01)])
+def test_the_compiled_output_obstacle_tube_equals_the_numpy_reference(u_max, model_error):
+    kw = dict(PLANT, disturbance=20.0, measurement_noise=1e-5, u_max=u_max, model_mismatch=model_error)
+    fk = {**OUTPUT_FK, "disturbance_bound": 20.0, "noise_bound": 1e-5, "model_error": model_error}
+    a = _run(ID, "output", "compiled", "reckless_reacher", seed=1, steps=100, law_kw=fk, **kw)
+    b = _run(ID, "output", "numpy", "reckless_reacher", seed=1, steps=100, law_kw=fk, **kw)
+    assert any(step[2]["intervened"] for step in a[0])
+    assert a[0][-1][2]["total_violations"] == 0
+    _compare(a, b, tol=1e-6)  # the fast observer amplifies rounding, as in the convex output tube's test
 
 
 def test_without_a_declaration_the_obstacle_law_is_unchanged():

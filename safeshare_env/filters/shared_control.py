@@ -101,7 +101,7 @@ def tube_set(law: Any, admissible_set: AdmissibleSet, guard: bool) -> Admissible
     obstacles, the obstacles' bounding box grown by :data:`_OBSTACLE_BOX` times its largest side
     (its rows where the outer polytope reaches beyond). The robust backup pulls toward a centre,
     so the tube needs a bounded distance to it (docs/math.md#robust-tube). Refuses what the tube
-    does not cover: no certificate, a model error without ``u_max``, obstacles under output feedback."""
+    does not cover: no certificate, a model error without ``u_max``."""
     what = (f"disturbance_bound = {law.disturbance_bound:g}, noise_bound = {law.noise_bound:g}, "
             f"model_error = {law.model_error:g}")
     if not guard:
@@ -109,9 +109,6 @@ def tube_set(law: Any, admissible_set: AdmissibleSet, guard: bool) -> Admissible
     if law.model_error > 0.0 and law.u_max is None:
         raise ValueError(f"{what}: a model error is certified with an actuator bound only (the error on M scales "
                          "with the acceleration, which an unbounded input does not bound); give u_max")
-    if admissible_set.obstacles and law.measurement == "output":
-        raise ValueError(f"{what}: the robust tube on a set with obstacles ({len(admissible_set.obstacles)} here) is "
-                         "certified under state feedback (safety_filter='state'); output feedback is convex sets only")
     outer = admissible_set.outer
     lo, hi = outer.bounding_box(limit=_BOX_LIMIT)
     if np.all(hi < _BOX_LIMIT) and np.all(lo > -_BOX_LIMIT):
