@@ -352,14 +352,19 @@ def _robust_campaign(ns: argparse.Namespace, parser: argparse.ArgumentParser, wo
                      f"{ns.camp_measurement!r}")
     if not 0.0 <= ns.camp_obstacle <= 1.0:
         parser.error(f"--obstacle-fraction must be in [0, 1], got {ns.camp_obstacle}")
+    if ns.camp_comparison is not None and ns.camp_comparison < 0:
+        parser.error(f"--comparison-cases must be >= 0, got {ns.camp_comparison}")
     cases = max(1, ns.camp_episodes // ns.camp_per_case)
     t0 = time.perf_counter()
     camp = run_robust_campaign(
         cases, ns.camp_per_case, seed=ns.camp_seed, max_steps=ns.camp_max_steps, workers=workers or 1,
         progress=not ns.camp_quiet, measurements=measurements, obstacle_fraction=ns.camp_obstacle,
+        comparison_cases=ns.camp_comparison,
     )
     wall = time.perf_counter() - t0
     lines = summary_lines(camp)
+    if ns.camp_comparison is not None and ns.camp_comparison < cases:
+        lines.insert(1, f"(the undeclared, unfiltered and beyond arms on the first {ns.camp_comparison} cases only)")
     out = Path(ns.camp_out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "robust.md").write_text("# Robustness campaign\n\n" + "\n".join(lines) + "\n")
@@ -369,6 +374,7 @@ def _robust_campaign(ns: argparse.Namespace, parser: argparse.ArgumentParser, wo
             "failures": [list(f) for f in t.failures[:50]]}
 
     doc = {"seed": ns.camp_seed, "measurements": list(measurements), "obstacle_fraction": ns.camp_obstacle,
+           "comparison_cases": ns.camp_comparison,
            "cases": len(camp.cases),
            "refused_cases": len(camp.refused), "wall_time_s": wall,
            "arms": {a: arm_doc(t) for a, t in camp.totals.items()},
@@ -494,6 +500,9 @@ def main(argv: list[str] | None = None) -> int:
                         help="--robust: the feedback modes its cases draw from, comma-separated: state (the "
                              "state filter), output (the output filter on its observer's estimate); default "
                              "%(default)s")
+    p_camp.add_argument("--comparison-cases", dest="camp_comparison", type=int, default=None, metavar="K",
+                        help="--robust: run the undeclared, unfiltered and beyond arms on the first K cases only "
+                             "(they must violate, which few cases show; default: every case)")
     _add_run_options(p_camp, prefix="camp_", workers_metavar="W")
     from evaluation import redteam
 

@@ -273,12 +273,14 @@ def run_robust_campaign(
     progress: bool = False,
     measurements: tuple[str, ...] = MEASUREMENTS,
     obstacle_fraction: float = 0.1,
+    comparison_cases: int | None = None,
 ) -> RobustCampaign:
     """Run the campaign (module docstring): a :class:`RobustCampaign`, which unpacks as ``(totals
     per arm, the cases run, refused cases)``; a case whose declaration the tube refuses three
     times is refused (not run). ``measurements``: the feedback modes the cases draw from;
-    ``obstacle_fraction``: the share of Obstacle-v0 cases. The numbers do not depend on
-    ``workers`` (processes, each case in one)."""
+    ``obstacle_fraction``: the share of Obstacle-v0 cases; ``comparison_cases``: the arms other
+    than ``declared`` run on the first that many cases only (None: every case). The numbers do
+    not depend on ``workers`` (processes, each case in one)."""
     unknown = sorted(set(arms) - set(ARMS))
     if unknown:
         raise ValueError(f"unknown arm(s) {unknown}; expected some of {list(ARMS)}")
@@ -287,7 +289,15 @@ def run_robust_campaign(
     measurements = _check_measurements(measurements)
     if not 0.0 <= obstacle_fraction <= 1.0:
         raise ValueError(f"obstacle_fraction must be in [0, 1], got {obstacle_fraction!r}")
-    jobs = [(seed, k, episodes_per_case, beyond, max_steps, tuple(arms), measurements, float(obstacle_fraction))
+    if comparison_cases is not None and (not isinstance(comparison_cases, int) or comparison_cases < 0):
+        raise ValueError(f"comparison_cases must be None or an int >= 0, got {comparison_cases!r}")
+
+    def case_arms(k: int) -> tuple[str, ...]:
+        if comparison_cases is None or k < comparison_cases:
+            return tuple(arms)
+        return tuple(a for a in arms if a == "declared")
+
+    jobs = [(seed, k, episodes_per_case, beyond, max_steps, case_arms(k), measurements, float(obstacle_fraction))
             for k in range(cases)]
     if workers == 1:
         results = map(_run_job, jobs)
@@ -310,8 +320,8 @@ def run_robust_campaign(
                 refused.append(case)
                 continue
             done.append(case)
-            for arm in arms:
-                totals[arm].merge(tot[arm])
+            for arm, t in tot.items():
+                totals[arm].merge(t)
     finally:
         if pool is not None:
             pool.close()

@@ -142,15 +142,18 @@ def test_the_robust_campaign_draws_obstacle_cases():
 
 def test_the_robust_campaign_cli_with_output_cases(tmp_path):
     """``campaign --robust --measurement output``: the feedback mode in robust.md and robust.json
-    (seed 22's first case: Box-v0 under the output filter)."""
+    (seed 22's first case: Box-v0 under the output filter); ``--comparison-cases 0``: the declared
+    arm alone."""
     import json
 
     from evaluate import main
 
     out = tmp_path / "r"
     assert main(["campaign", "--robust", "--measurement", "output", "--seed", "22", "--episodes", "1",
-                 "--episodes-per-case", "1", "--max-steps", "40", "--out", str(out), "--quiet"]) == 0
+                 "--episodes-per-case", "1", "--max-steps", "40", "--comparison-cases", "0", "--out", str(out),
+                 "--quiet"]) == 0
     doc = json.loads((out / "robust.json").read_text())
+    assert doc["comparison_cases"] == 0 and doc["by_feedback"]["output"]["unfiltered"]["episodes"] == 0
     assert doc["measurements"] == ["output"] and set(doc["by_feedback"]) == {"output"}
     assert doc["cases"] + doc["refused_cases"] == 1 and doc["declarations"][0][1] == "output"
     assert doc["by_feedback"]["output"]["declared"]["violating_inner_steps"] == 0
@@ -161,14 +164,14 @@ def test_the_robust_campaign_cli_with_output_cases(tmp_path):
 
 @pytest.mark.slow
 def test_the_robust_campaign_at_scale():
-    """10,000 declared episodes, about half of the cases under output feedback (the state-only
-    campaign took about 16 min on one core; 2 workers here); the arms that must violate on the
-    first 100 cases."""
-    totals, cases, refused = run_robust_campaign(1250, episodes_per_case=8, seed=0, workers=2, arms=("declared",))
-    d = totals["declared"]
+    """10,000 declared episodes, about half of the cases under output feedback, a tenth on
+    Obstacle-v0 (2 workers); the arms that must violate on the first 100 cases."""
+    camp = run_robust_campaign(1250, episodes_per_case=8, seed=0, workers=2, arms=("declared", "undeclared", "unfiltered"),
+                               comparison_cases=100)
+    d, others = camp.totals["declared"], camp.totals
     assert d.episodes + d.refused_starts >= 9_000, d.episodes
     assert d.violating_inner_steps == 0 and d.worst_margin > 0.0, (d.failures[:5], d.worst_margin)
-    others, _, _ = run_robust_campaign(100, episodes_per_case=8, seed=0, workers=2, arms=("undeclared", "unfiltered"))
+    assert any(c.env_id == "safeshare/Obstacle-v0" and c.measurement == "output" for c in camp.cases)
     assert others["undeclared"].violating_inner_steps > 0
     assert others["unfiltered"].violating_inner_steps > 0
 
