@@ -447,15 +447,16 @@ class SharedControlLaw:
                 largest admissible speed along the start's velocity.
         """
         idx = np.arange(self.num_envs) if index is None else np.asarray(index)
+        sel = slice(None) if index is None else idx  # every env: a slice writes the columns in place, cheaper
         y = np.asarray(y, dtype=np.float64).reshape(len(idx), -1)
         p, v = self._split(y)
-        self.authority[idx] = -1
-        self.p_d[idx] = p
-        self.v_d[idx] = v
-        self.active[idx] = True
+        self.authority[sel] = -1
+        self.p_d[sel] = p
+        self.v_d[sel] = v
+        self.active[sel] = True
         if self._obstacle_rows:
             self._select_faces(self._scores(y), idx, hysteresis=0.0, y=y, reset=True)
-        self._epoch[idx] += 1  # events still pending for these envs belong to the old episode
+        self._epoch[sel] += 1  # events still pending for these envs belong to the old episode
         for i in idx.tolist():
             self._log[int(i)] = []
         for arr in (
@@ -466,7 +467,7 @@ class SharedControlLaw:
             self.total_guard_fires,
             self._held,
         ):
-            arr[idx] = 0
+            arr[sel] = 0
         if self._guard:
             self._check_start(idx, y)
 
