@@ -10,7 +10,7 @@ from .layout import (
     F_w0, F_w0s, F_wlim, INF, I_combo_w, I_group_ok, I_groups, I_member, I_owner, JIT, NF, N_PAR, P_B1, P_B2, P_DELTA,
     P_DWELL, P_ETA, P_HYST, P_ISPD, P_RELEASE, P_RSAMPLES, P_UBOUND, P_XFLOOR, REL_DWELL, REL_PREDICTIVE, ZB_ACTIVE,
     ZB_STEP_ENGAGED, ZB_STEP_INTERVENED, ZF_P_D, ZF_V_D, ZI_AUTHORITY, ZI_FACE, ZI_HELD,
-    ZI_TOTAL_CONTROLLER_INNER_STEPS, ZI_TOTAL_EMERGENCIES, ZI_TOTAL_GUARD_FIRES, ZI_TOTAL_INTERVENTIONS, col,
+    ZI_TOTAL_CONTROLLER_INNER_STEPS, ZI_TOTAL_EMERGENCIES, ZI_TOTAL_GUARD_FIRES, ZI_TOTAL_INTERVENTIONS, JIT_INLINE, col,
 )
 from .rows import dot, row_and_rate, row_and_stop
 
@@ -18,6 +18,15 @@ from .backstepping import backstepping_acceleration, select_group
 from .certificate import brake_within, certified_limit, release_holds
 from .reference import reference_on_rows
 from .regions import region_code, row_in_danger, row_safe
+
+@njit(**JIT_INLINE)
+def face_constants(CM, CV, DIM):
+    """What a face choice and a region read of the constants: ``(n, R, n_obs, guard, S, T, SD, par)``
+    (views; inlined, so the tuple costs nothing)."""
+    R, n = DIM[D_R], DIM[D_n]
+    return (n, R, DIM[D_n_obs], DIM[D_guard] != 0, CM[F_S, :R, :n], CV[F_T, :R], CM[F_SD, :R, :n],
+            CV[F_par, :N_PAR])
+
 
 @njit(**JIT)
 def select_faces(score, owner, face, active, n_obs, hyst, entry, lim):
@@ -47,14 +56,7 @@ def choose_faces(CM, CV, CIM, CIV, DIM, i, y, x, ZI, ZB, score, entry):
     certificate), by :func:`select_faces`; returns the local set's number (the robust tube's
     combination of faces, ``-1`` without a non-convex tube). The one face choice of the kernels:
     :func:`switch_period` and :func:`end_region_state` call it."""
-    n = DIM[D_n]
-    R = DIM[D_R]
-    n_obs = DIM[D_n_obs]
-    guard = DIM[D_guard] != 0
-    S = CM[F_S, :DIM[D_R], :DIM[D_n]]
-    T = CV[F_T, :DIM[D_R]]
-    SD = CM[F_SD, :DIM[D_R], :DIM[D_n]]
-    par = CV[F_par, :N_PAR]
+    n, R, n_obs, guard, S, T, SD, par = face_constants(CM, CV, DIM)
     owner = CIV[I_owner - NF, :DIM[D_R]]
     c_face = col(ZI_FACE, n, R, n_obs)
     c_act = col(ZB_ACTIVE, n, R, n_obs)
@@ -295,14 +297,7 @@ def switch_period(CM, CV, CIM, CIV, DIM, i, t, p, v, x, xd, u_h, pd_ref, vd_ref,
 def end_region_state(CM, CV, CIM, CIV, DIM, i, y, ZI, ZB, wk):
     """Region of the state ``y`` on the faces ``y`` selects: danger if a row is in danger (5) or
     the state is not certified, safe if every row is safe and it is."""
-    n = DIM[D_n]
-    R = DIM[D_R]
-    n_obs = DIM[D_n_obs]
-    guard = DIM[D_guard] != 0
-    S = CM[F_S, :DIM[D_R], :DIM[D_n]]
-    T = CV[F_T, :DIM[D_R]]
-    SD = CM[F_SD, :DIM[D_R], :DIM[D_n]]
-    par = CV[F_par, :N_PAR]
+    n, R, n_obs, guard, S, T, SD, par = face_constants(CM, CV, DIM)
     c_auth = col(ZI_AUTHORITY, n, R, n_obs)
     c_face = col(ZI_FACE, n, R, n_obs)
     c_act = col(ZB_ACTIVE, n, R, n_obs)
