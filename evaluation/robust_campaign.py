@@ -359,8 +359,8 @@ def summary_lines(camp: RobustCampaign) -> list[str]:
         for m in MEASUREMENTS:
             on = [c for c in obstacle if c.measurement == m]
             if on:
-                lines.append(f"- of them on Obstacle-v0 (non-convex), {m} feedback: {len(on)} cases; "
-                             + "; ".join(_arm_brief(arm, [c.totals[arm] for c in on]) for arm in camp.totals))
+                arms = (_arm_brief(arm, [c.totals[arm] for c in on if arm in c.totals]) for arm in camp.totals)
+                lines.append(f"- of them on Obstacle-v0 (non-convex), {m} feedback: {len(on)} cases; " + "; ".join(arms))
     lines += [
         "",
         "| feedback | arm | episodes | inner steps | violating inner steps | episodes violating | worst margin "

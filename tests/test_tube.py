@@ -9,6 +9,8 @@ tube cannot hold is refused with the largest admissible one. The campaign at sca
 
 from __future__ import annotations
 
+import dataclasses
+
 
 import gymnasium as gym
 import numpy as np
@@ -135,6 +137,9 @@ def test_the_robust_campaign_draws_obstacle_cases():
     assert tot["undeclared"].violating_inner_steps > 0 and tot["unfiltered"].violating_inner_steps > 0
     lines = summary_lines(RobustCampaign(tot, [case], []))
     assert any(line.startswith("- of them on Obstacle-v0") for line in lines), lines
+    only_declared = dataclasses.replace(case, totals={"declared": tot["declared"]})  # past --comparison-cases
+    lines = summary_lines(RobustCampaign(tot, [only_declared], []))
+    assert any("unfiltered 0 episodes" in line for line in lines), lines
     plain = robust_case(1, 13, obstacle_fraction=0.0)
     assert plain.env_id != OBSTACLE_ID
     assert robust_case(1, 12, obstacle_fraction=0.0).disturbance_bound == robust_case(1, 12).disturbance_bound
