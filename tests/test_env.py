@@ -164,6 +164,7 @@ def test_bad_env_arguments(kwargs, exc, match):
     "kwargs, exc, match",
     [
         ({"safety_filter": "nope"}, ValueError, "unknown safety filter 'nope'"),
+        ({"safety_filter": "none"}, ValueError, r"the unfiltered env is safety_filter=None, not the string"),
         ({"safety_filter": "state", "filter_kwargs": {"b3": 1.0}}, TypeError, r"unknown keyword\(s\) \['b3'\]"),
         ({"safety_filter": "state", "filter_kwargs": {"b1": 1.0, "b2": 0.5}}, ValueError, "b2 must be larger than b1"),
         ({"safety_filter": "state", "filter_kwargs": {"eta": -1.0}}, ValueError, "eta must be finite and > 0"),

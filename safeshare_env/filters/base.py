@@ -124,7 +124,9 @@ def make_filter(name: str, env: Any, **kwargs: Any) -> InputLaw:
     if not isinstance(name, str):
         raise TypeError(f"safety filter name must be a str, got {type(name).__name__}")
     if name not in FILTERS:
-        raise ValueError(f"unknown safety filter {name!r}; expected one of {sorted(FILTERS)}")
+        # the reports call the unfiltered arm "none"; gym.make takes None for it
+        hint = " (the unfiltered env is safety_filter=None, not the string)" if name.lower() == "none" else ""
+        raise ValueError(f"unknown safety filter {name!r}; expected one of {sorted(FILTERS)}{hint}")
     return FILTERS[name](env, **kwargs)
 
 
