@@ -211,6 +211,12 @@ class CompiledStep:
         rows = max(R, env.set.outer.m)
         if N == 1 and rows <= SINGLE_STAGE_MAX_ROWS:
             self.single_stage = build_stage(self, env, law)
+        # numba loads a kernel from its disk cache (or compiles it) at the first call: make that
+        # call here, on no env (it only writes its scratch), so that the first step the stage
+        # leaves -- an intervention -- does not pay it mid-episode (about 75 ms from the cache)
+        step_envs(self.CM, self.CV, self.CIM, self.CIV, self.DIM, self.ZF, self.ZI, self.ZB, self.ZO,
+                  np.zeros((1, 2 * n)), self.IO, self.AUX, self.EV, self.W, self.WB, self.WI,
+                  self.all_envs[:0], self.K, False, False)
 
     def run(
         self,
