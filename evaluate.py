@@ -374,8 +374,7 @@ def _robust_campaign(ns: argparse.Namespace, parser: argparse.ArgumentParser, wo
             "failures": [list(f) for f in t.failures[:50]]}
 
     doc = {"seed": ns.camp_seed, "measurements": list(measurements), "obstacle_fraction": ns.camp_obstacle,
-           "comparison_cases": ns.camp_comparison,
-           "cases": len(camp.cases),
+           "comparison_cases": ns.camp_comparison, "cases": len(camp.cases),
            "refused_cases": len(camp.refused), "wall_time_s": wall,
            "arms": {a: arm_doc(t) for a, t in camp.totals.items()},
            "by_feedback": {m: {a: arm_doc(t) for a, t in per.items()} for m, per in camp.by_feedback().items()},

@@ -4,8 +4,9 @@ certified by the robust tube (:mod:`safeshare_env.filters.tube`), and beyond the
 Everything is drawn from one seed: case ``k`` from ``default_rng([seed, k])``. A case is one
 plant -- ``safeshare/Box-v0`` (a share ``box_fraction``), ``safeshare/Obstacle-v0`` (a share
 ``obstacle_fraction``, drawn from its own stream ``default_rng([seed, k, 2])``, so that the other
-cases' draws do not depend on it) or a random one (``n`` in {2, 3}, 4 to 8 faces of :func:`~safeshare_env.sets.random_polytope`, half of them
-open-loop unstable, from :func:`~.campaign.random_plant`) -- and a declaration: a disturbance bound ``w`` (a force,
+cases' draws do not depend on it) or a random one (``n`` in {2, 3}, 4 to 8 faces of
+:func:`~safeshare_env.sets.random_polytope`, half of them open-loop unstable, from
+:func:`~.campaign.random_plant`) -- and a declaration: a disturbance bound ``w`` (a force,
 log-uniform in ``disturbance_range`` times the plant's stick), a noise bound ``ν`` (on ``p``
 and ``p'``, log-uniform in ``noise_range``; none in a third of the cases) and, in a third of the
 cases, an actuator bound ``u_max`` (40 sticks plus four times ``w``) with a model error ``ε``
@@ -61,7 +62,7 @@ __all__ = ["ARMS", "MEASUREMENTS", "ArmTotals", "RobustCampaign", "RobustCase", 
 ARMS = ("declared", "undeclared", "unfiltered", "beyond")
 #: the feedback modes a case may draw (module docstring)
 MEASUREMENTS = ("state", "output")
-#: the non-convex env a share of the state-feedback cases runs on
+#: the non-convex env a share ``obstacle_fraction`` of the cases runs on (either feedback)
 OBSTACLE_ID = "safeshare/Obstacle-v0"
 #: the output cases' observer poles, spread over ``2n`` (fast: the tube needs a small error bound;
 #: docs/math.md#output-feedback-under-model-error)
@@ -252,10 +253,13 @@ class RobustCampaign:
     def __iter__(self):
         return iter((self.totals, self.cases, len(self.refused)))
 
-    def by_feedback(self) -> dict[str, dict[str, ArmTotals]]:
-        """The totals per feedback mode and arm (the modes that have a case run or refused)."""
+    def by_feedback(self, env_id: str | None = None) -> dict[str, dict[str, ArmTotals]]:
+        """The totals per feedback mode and arm (the modes that have a case run or refused), of the
+        cases on ``env_id`` only if given. A case past ``comparison_cases`` adds to its arms only."""
         out: dict[str, dict[str, ArmTotals]] = {}
         for case in self.cases + self.refused:
+            if env_id is not None and case.env_id != env_id:
+                continue
             per = out.setdefault(case.measurement, {arm: ArmTotals() for arm in self.totals})
             for arm, t in case.totals.items():
                 per[arm].merge(t)
@@ -329,13 +333,6 @@ def run_robust_campaign(
     return RobustCampaign(totals, done, refused)
 
 
-def _arm_brief(arm: str, totals: list[ArmTotals]) -> str:
-    t = ArmTotals()
-    for x in totals:
-        t.merge(x)
-    return f"{arm} {t.episodes} episodes, {t.violating_inner_steps} violating inner steps, worst margin {t.worst_margin:+.4g}"
-
-
 def _declared_range(cases: list[RobustCase]) -> str:
     w = [c.disturbance_bound for c in cases]
     nu = [c.noise_bound for c in cases]
@@ -354,13 +351,11 @@ def summary_lines(camp: RobustCampaign) -> list[str]:
         ref = sum(c.measurement == m for c in camp.refused)
         if run or ref:
             lines.append(f"- {m} feedback: {len(run)} cases run, {ref} refused; {_declared_range(run)}")
-    obstacle = [c for c in camp.cases if c.env_id == OBSTACLE_ID]
-    if obstacle:
-        for m in MEASUREMENTS:
-            on = [c for c in obstacle if c.measurement == m]
-            if on:
-                arms = (_arm_brief(arm, [c.totals[arm] for c in on if arm in c.totals]) for arm in camp.totals)
-                lines.append(f"- of them on Obstacle-v0 (non-convex), {m} feedback: {len(on)} cases; " + "; ".join(arms))
+    for m, per in camp.by_feedback(OBSTACLE_ID).items():
+        on = sum(c.env_id == OBSTACLE_ID and c.measurement == m for c in camp.cases)
+        arms = "; ".join(f"{arm} {t.episodes} episodes, {t.violating_inner_steps} violating inner steps, worst margin "
+                         f"{t.worst_margin:+.4g}" for arm, t in per.items())
+        lines.append(f"- of them on Obstacle-v0 (non-convex), {m} feedback: {on} cases; {arms}")
     lines += [
         "",
         "| feedback | arm | episodes | inner steps | violating inner steps | episodes violating | worst margin "
