@@ -124,3 +124,67 @@ def test_backstepping_is_finite_at_and_beyond_the_boundary():
         a, L = backstepping(*args)
         assert np.all(np.isfinite(a)) and np.isfinite(L)
         assert a[0] < 0
+
+
+def _recovery_case():
+    """The group that threw on Obstacle-v0 (robust campaign seed 2, case 5, told nothing): the top
+    row ``y <= 3`` 0.5 past its wall, the diamond's face 50 inside with its reference at the wall
+    (``rho = 1000``) and moving (``x_r'' = -5``)."""
+    S = np.array([[0.0, 1.0], [np.sqrt(0.5), -np.sqrt(0.5)]])
+    return dict(S=S, Si=np.linalg.inv(S), x=np.array([0.5, -50.0]), xd=np.array([11.3, -26.0]),
+                v=np.array([-25.5, 11.3]), x_r=np.array([-0.05, -0.05]), xr_d=np.array([0.0, -0.02]),
+                xr_dd=np.array([0.0, -5.0]), eta=5.0)
+
+
+def test_off_the_model_the_group_recovers_by_the_documented_rule():
+    """docs/math.md#off-the-model-recovery-without-a-throw: with a row past the clamp (``delta``)
+    the certificate's law drops the reference's rates and drives the clamped row's rate to its
+    ``z`` at ``1 / delta`` along its own normal; the compiled (9) and the numpy oracle agree, and
+    the number is the rule's, computed here from its definition."""
+    c, delta = _recovery_case(), 0.0125
+    S, Si, x, xd, v, eta = c["S"], c["Si"], c["x"], c["xd"], c["v"], c["eta"]
+    a = kernels.acceleration(S, Si, x, xd, v, c["x_r"], c["xr_d"], c["xr_dd"], eta, x_floor=delta, recover=True)
+    oracle, _ = backstepping(S, Si, x, xd, v, c["x_r"], c["xr_d"], c["xr_dd"], eta, x_floor=delta, recover=True)
+    np.testing.assert_allclose(a, oracle, rtol=1e-12)
+    xs = np.minimum(x, -delta)
+    z = np.log(xs / c["x_r"])
+    v_star = Si @ z
+    a_star = Si @ np.array([0.0, xd[1] / xs[1]])
+    expected = a_star - eta * (v - v_star) - Si @ (z / xs) - S[0] * (xd[0] - z[0]) / (delta * S[0] @ S[0])
+    np.testing.assert_allclose(a, expected, rtol=1e-12)
+    # the reference's rates do not reach it (multiplied by rho = 1000, they make |a| = 7.2e3 without recover)
+    still = kernels.acceleration(S, Si, x, xd, v, c["x_r"], 0 * c["xr_d"], 0 * c["xr_dd"], eta, x_floor=delta,
+                                 recover=True)
+    np.testing.assert_array_equal(a, still)
+    assert np.abs(a).max() < 2e3
+
+
+def test_a_clamped_rows_z_does_not_move_with_its_row():
+    """A row past the clamp counts as ``-x_floor``: its ``z`` is constant in ``x``, so ``a* = d v* /
+    dt`` has no ``x' / x_floor`` term (it had ``-x'/delta``, 80 x' at the defaults, which ``v*`` did
+    not have: through the group's ``S^-1`` it drove the free direction). Without ``recover`` the
+    clamped row's rate does not enter (9) at all."""
+    c, delta = _recovery_case(), 0.0125
+    args = (c["S"], c["Si"], c["x"])
+    rest = (c["v"], c["x_r"], c["xr_d"], c["xr_dd"], c["eta"])
+    a = kernels.acceleration(*args, c["xd"], *rest, x_floor=delta)
+    other = kernels.acceleration(*args, c["xd"] + np.array([100.0, 0.0]), *rest, x_floor=delta)
+    np.testing.assert_array_equal(a, other)
+    oracle, _ = backstepping(*args, c["xd"], *rest, x_floor=delta)
+    np.testing.assert_allclose(a, oracle, rtol=1e-12)
+
+
+def test_recovery_changes_nothing_inside_the_clamp():
+    """On the model every row of the group is at least ``delta`` inside: ``recover`` is the same
+    bits as the law without it."""
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        S = rng.normal(size=(2, 2))
+        Si = np.linalg.inv(S)
+        x = -rng.uniform(0.02, 2.0, 2)
+        args = (S, Si, x, rng.normal(size=2), rng.normal(size=2), -rng.uniform(0.05, 1.0, 2), rng.normal(size=2),
+                rng.normal(size=2), 5.0)
+        a = kernels.acceleration(*args, x_floor=0.0125, recover=True)
+        np.testing.assert_array_equal(a, kernels.acceleration(*args, x_floor=0.0125))
+        b, _ = backstepping(*args, x_floor=0.0125, recover=True)
+        np.testing.assert_array_equal(b, backstepping(*args, x_floor=0.0125)[0])

@@ -92,19 +92,25 @@ def test_a_bound_that_cannot_hold_any_state_is_refused_with_the_smallest_admissi
 @pytest.mark.parametrize("floor_row", [1e-4, 0.0, -1e-3])
 def test_a_state_off_the_certified_set_recovers_without_a_throw(floor_row, u_max):
     """At rest past Box-v0's floor ``p2 >= -0.5`` (or inside it, closer than ``delta``), stick
-    idle: one period later the state moves inward at under 1 m/s and its stopping point is near
-    the floor, not at the ceiling (before: ``u_s = 3.2e4``, 162 m/s, stopping 13 mm short of
-    the ceiling)."""
+    idle: one period later the state moves inward, no faster than the recovery's rate, and its
+    stopping point is near the floor, not at the ceiling (before: ``u_s = 3.2e4``, 162 m/s,
+    stopping 13 mm short of the ceiling). Unbounded, the input is the recovery's at rest
+    (docs/math.md#off-the-model-recovery-without-a-throw): the clamped barrier ``|z| / delta``, the
+    rate driven to ``z`` at ``1 / delta`` and ``eta |z|``, ``|z| = ln(eps / delta)``, on unit mass,
+    plus the springs' hold ``G p``."""
     env = gym.make("safeshare/Box-v0", safety_filter="state", u_max=u_max, dt=0.005)
     base = env.unwrapped
+    law = base.input_law
     env.reset(seed=0, options={"p0": [1.0, 0.0], "v0": [0.0, 0.0]})
     base.state = np.array([1.0, -0.5 - floor_row, 0.0, 0.0])
+    hold = np.abs(base.system.G @ base.state[:2]).max()
+    recovery = (2.0 / law.delta + law.eta) * math.log(law.eps / law.delta) + hold
     _, _, _, _, info = env.step(np.zeros(2, np.float32))
     u_s = np.abs(info["u_s"]).max()
     p, v = base.state[:2], base.state[2:]
-    stop = p + base.input_law.cert.D @ v
-    assert u_s <= (u_max or 200.0), u_s
-    assert np.linalg.norm(v) < 1.0
+    stop = p + law.cert.D @ v
+    assert u_s <= (u_max or recovery * (1.0 + 1e-6)), (u_s, recovery)
+    assert np.linalg.norm(v) <= math.log(law.eps / law.delta)  # at most the recovery's rate, 1.39 m/s
     assert v[1] >= 0.0 and stop[1] < -0.4  # toward the interior, and no farther than needed
 
 
@@ -145,6 +151,23 @@ def test_off_the_model_the_filter_stays_bounded(env_id, filt, axis, fk):
                     break
     assert speed < 100.0 and peak < 2e3, (speed, peak)  # measured: up to 63 m/s and 880
     assert worst > -0.05, (viol, worst)  # shallow where it leaves at all (Obstacle-v0, 10% mismatch)
+
+
+@pytest.mark.parametrize("seed", [1, 0])
+def test_an_undeclared_force_beyond_the_law_is_not_a_throw_on_obstacles(seed):
+    """Robust campaign seed 2, case 5, told nothing: Obstacle-v0 under a push of 60 sticks toward
+    the nearest face, no actuator bound. The force drives the state out of ``P_a`` (nothing is
+    guaranteed there); the recovery keeps the speed at what the force itself makes and the input
+    at what holds it. Before: the group {top row, diamond face} coupled the top row's recovery,
+    and the reference's rates times ``rho = 1000`` on the far face, into a run along ``x``:
+    speed 2.27e4, ``|u_s|`` 1.5e4 sticks (seed 1)."""
+    env = gym.make("safeshare/Obstacle-v0", safety_filter="state", disturbance=1192.4, disturbance_mode="wall")
+    stick = float(env.unwrapped.input_scale)
+    ep = run_episode(env, agents.make_operator("wall_pusher", env, seed=seed), seed)
+    assert ep.violating_inner_steps > 0 and not ep.diverged  # the force wins, and nothing diverges
+    # the plant's own speed under 60 sticks before the filter acts is 281 (seed 0); measured 72 / 281
+    assert ep.peak_speed < 300.0, ep.peak_speed
+    assert ep.peak_input / stick < 200.0, ep.peak_input / stick  # measured 90 / 140 (the force: 60)
 
 
 def test_an_input_beyond_the_bound_is_never_passed_even_when_the_brake_exceeds_it():

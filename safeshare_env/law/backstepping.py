@@ -17,7 +17,8 @@ X_FLOOR = 1e-9
 
 # -- the controller (9) and the Lyapunov function (13) ----------------------------------------
 @njit(**JIT)
-def backstepping_acceleration(Sg, Si, x, xd, v, x_r, xr_d, xr_dd, eta, off, off_d, has_off, rowc, x_floor, a, wk):
+def backstepping_acceleration(Sg, Si, x, xd, v, x_r, xr_d, xr_dd, eta, off, off_d, has_off, rowc, x_floor, recover,
+                              a, wk):
     r"""Commanded acceleration of (9), corrected, for one group (``n`` rows), into ``a``.
 
     ``rho = x / x_r``, ``z = log rho``, ``v* = S^-1 (z + rho x_r' - o)``, ``w = p' - v*``,
@@ -25,9 +26,17 @@ def backstepping_acceleration(Sg, Si, x, xd, v, x_r, xr_d, xr_dd, eta, off, off_
     ``p''_cmd = a* - eta w - S^-1 (z / x)`` (row coordinates) or ``- S^T (z / x)`` ((9) as
     corrected); ``o, o'`` the output-feedback shifts of (11). A row closer to its boundary than
     ``x_floor`` counts as ``-x_floor``: the barrier ``z / x`` and the virtual velocity ``v*`` keep
-    their values at that distance (with the certificate, ``x_floor = delta``: every certified
-    state is at least ``delta`` inside, so the clamp acts only off the model, where it bounds the
-    barrier term by ``ln(max |x_r| / delta) / delta``).
+    their values at that distance, and ``z`` being constant there, its rate is ``-x_r'/x_r``
+    (with the certificate, ``x_floor = delta``: every certified state is at least ``delta``
+    inside, so the clamp acts only off the model, where it bounds the barrier term by
+    ``ln(max |x_r| / delta) / delta``).
+
+    ``recover`` (the certificate's law): a group with a row past the clamp is off the model and
+    recovers (docs/math.md#off-the-model-recovery-without-a-throw): the reference's rates leave
+    ``v*`` and ``a*`` (``rho x_r'``, ``rho x_r''`` scale them by ``rho``, which is unbounded once
+    the state and its reference separate), and each row past the clamp has its rate driven to
+    its target ``z_j`` at ``1 / x_floor`` along its own normal, ``- s_j (x_j' - z_j) /
+    (x_floor |s_j|^2)``, which moves no other row of the group.
     """
     n = x.shape[0]
     xs = wk[0:n]
@@ -36,16 +45,25 @@ def backstepping_acceleration(Sg, Si, x, xd, v, x_r, xr_d, xr_dd, eta, off, off_
     tgt = wk[3 * n : 4 * n]
     acc = wk[4 * n : 5 * n]
     zx = wk[5 * n : 6 * n]
+    off_model = False
+    if recover:
+        for j in range(n):
+            off_model = off_model or not x[j] < -x_floor
     for j in range(n):
+        clamped = not x[j] < -x_floor
         xs[j] = min(x[j], -x_floor)
         rho[j] = xs[j] / x_r[j]
         z[j] = math.log(rho[j])
-        tgt[j] = z[j] + rho[j] * xr_d[j]
+        xrate = 0.0 if clamped else xd[j] / xs[j]  # a clamped row's z does not move with x
+        if off_model:  # the group recovers: no reference rates
+            tgt[j] = z[j]
+            acc[j] = xrate
+        else:
+            tgt[j] = z[j] + rho[j] * xr_d[j]
+            zd = xrate - xr_d[j] / x_r[j]  # z' = (log x - log x_r)'
+            acc[j] = zd + rho[j] * zd * xr_d[j] + rho[j] * xr_dd[j]
         if has_off:
             tgt[j] = tgt[j] - off[j]
-        zd = xd[j] / xs[j] - xr_d[j] / x_r[j]
-        acc[j] = zd + rho[j] * zd * xr_d[j] + rho[j] * xr_dd[j]
-        if has_off:
             acc[j] = acc[j] - off_d[j]
         zx[j] = z[j] / xs[j]
     for i in range(n):
@@ -53,6 +71,12 @@ def backstepping_acceleration(Sg, Si, x, xd, v, x_r, xr_d, xr_dd, eta, off, off_
         ast = dot(Si, i, acc, 0, n)
         bar = dot(Si, i, zx, 0, n) if rowc else dot(Sg.T, i, zx, 0, n)  # S^-1 (z/x), or S^T (z/x)
         a[i] = (ast - eta * (v[i] - vs)) - bar
+    if off_model:
+        for j in range(n):
+            if not x[j] < -x_floor:
+                gain = (xd[j] - tgt[j]) / (x_floor * dot(Sg, j, Sg[j], 0, n))
+                for c in range(n):
+                    a[c] -= gain * Sg[j, c]
 
 
 @njit(**JIT)

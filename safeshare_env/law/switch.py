@@ -250,7 +250,7 @@ def switch_period(CM, CV, CIM, CIV, DIM, i, t, p, v, x, xd, u_h, pd_ref, vd_ref,
             og[c] = off[j]
             odg[c] = off_d[j]
     backstepping_acceleration(gS[auth * n : (auth + 1) * n], gSi[auth * n : (auth + 1) * n], xg, xdg, v, xrg, xrdg, xrddg,
-                  eta, og, odg, output, rowc, par[P_XFLOOR], a, rest)
+                  eta, og, odg, output, rowc, par[P_XFLOOR], guard, a, rest)
     # the input that realises it: u = M a + K p' + G p (output: M (a - L2 e_p) + K v̂ + G p̂)
     Mm = CM[F_M, :DIM[D_n], :DIM[D_n]]
     Km = CM[F_Km, :DIM[D_n], :DIM[D_n]]

@@ -109,6 +109,7 @@ def backstepping(
     offset_rate: NDArray | None = None,
     row_coordinates: bool = True,
     x_floor: float = X_FLOOR,
+    recover: bool = False,
 ) -> tuple[NDArray, NDArray]:
     r"""Commanded acceleration of the barrier-Lyapunov backstepping controller (9), corrected.
 
@@ -141,7 +142,10 @@ def backstepping(
     then ``v* = S^{-1}(z + rho ∘ xdot_r - o)`` and ``a*`` gains ``- S^{-1} o'`` (the shifts of (11)).
 
     Row values ``x >= -x_floor`` are clamped to ``-x_floor`` (``delta`` with the certificate:
-    off the model only; never a NaN).
+    off the model only; never a NaN); a clamped row's ``z`` is constant in ``x``, so its rate is
+    ``-x_r'/x_r``. ``recover`` (the certificate's law): a group with a clamped row drops the
+    reference's rates from ``v*`` and ``a*`` and drives each clamped row's rate to its ``z_j`` at
+    ``1 / x_floor`` along its own normal (docs/math.md#off-the-model-recovery-without-a-throw).
 
     Args:
         S_g: ``(..., n, n)`` the group's rows ``S^i``.
@@ -154,17 +158,23 @@ def backstepping(
     Returns:
         ``(a, L)``: commanded acceleration ``(..., n)`` and Lyapunov value ``(...)``.
     """
+    clamped = ~(x < -x_floor)
+    off_model = (np.any(clamped, axis=-1) if recover else np.zeros(np.shape(x)[:-1], bool))[..., None]
     xs = np.minimum(x, -x_floor)
     rho = xs / x_r
     z = np.log(rho)
-    target = z + rho * xr_d if offset is None else z + rho * xr_d - offset
+    xrate = np.where(clamped, 0.0, xd / xs)
+    zd = xrate - xr_d / x_r
+    target = np.where(off_model, z, z + rho * xr_d)
+    acc = np.where(off_model, xrate, zd + rho * zd * xr_d + rho * xr_dd)
+    if offset is not None:
+        target = target - offset
     v_star = np.einsum("...ij,...j->...i", S_inv, target)
     w = v - v_star
-    zd = xd / xs - xr_d / x_r
-    acc = zd + rho * zd * xr_d + rho * xr_dd
     if offset_rate is not None:
         acc = acc - offset_rate
     a_star = np.einsum("...ij,...j->...i", S_inv, acc)
+    recovery = np.where(clamped & off_model, (xd - target) / (x_floor * np.sum(S_g * S_g, axis=-1)), 0.0)
     if row_coordinates:
         a = a_star - eta * w - np.einsum("...ij,...j->...i", S_inv, z / xs)
         W = np.einsum("...ij,...j->...i", S_g, w)
@@ -172,6 +182,7 @@ def backstepping(
     else:
         a = a_star - eta * w - np.einsum("...ji,...j->...i", S_g, z / xs)
         L = 0.5 * (np.sum(z * z, axis=-1) + np.sum(w * w, axis=-1))
+    a = a - np.einsum("...ji,...j->...i", S_g, recovery)
     return a, L
 
 
@@ -543,6 +554,7 @@ class NumpySharedControlLaw(SharedControlLaw):
             None if off is None else take(off[1]),
             self.row_coordinates,
             self.barrier_floor,
+            self._guard,
         )
         return self._to_input(idx, p, v, a)
 
