@@ -34,9 +34,9 @@ def backstepping_acceleration(Sg, Si, x, xd, v, x_r, xr_d, xr_dd, eta, off, off_
     ``recover`` (the certificate's law): a group with a row past the clamp is off the model and
     recovers (docs/math.md#off-the-model-recovery-without-a-throw): the reference's rates leave
     ``v*`` and ``a*`` (``rho x_r'``, ``rho x_r''`` scale them by ``rho``, which is unbounded once
-    the state and its reference separate), and each row past the clamp has its rate driven to
-    its target ``z_j`` at ``1 / x_floor`` along its own normal, ``- s_j (x_j' - z_j) /
-    (x_floor |s_j|^2)``, which moves no other row of the group.
+    the state and its reference separate; the offsets ``o, o'`` stay), and each row past the clamp
+    has its rate ``x_j'`` (``x̂_j' = s_j v + o_j`` under output feedback) driven to ``z_j`` at
+    ``1 / x_floor`` along its own normal, ``- s_j (x_j' - z_j) / (x_floor |s_j|^2)``.
     """
     n = x.shape[0]
     xs = wk[0:n]
@@ -74,7 +74,7 @@ def backstepping_acceleration(Sg, Si, x, xd, v, x_r, xr_d, xr_dd, eta, off, off_
     if off_model:
         for j in range(n):
             if not x[j] < -x_floor:
-                gain = (xd[j] - tgt[j]) / (x_floor * dot(Sg, j, Sg[j], 0, n))
+                gain = (xd[j] - z[j]) / (x_floor * dot(Sg, j, Sg[j], 0, n))
                 for c in range(n):
                     a[c] -= gain * Sg[j, c]
 

@@ -36,14 +36,17 @@ def reference(m, md, mdd, eps: float, gamma: float) -> tuple[NDArray, NDArray, N
 
 
 def acceleration(S, Si, x, xd, v, x_r, xr_d, xr_dd, eta: float, row_coordinates: bool = True,
-                 x_floor: float = _bs.X_FLOOR, recover: bool = False) -> NDArray:
-    """The commanded acceleration (9) of one group (``n`` rows; state feedback: no offsets;
-    ``recover``: the certificate's recovery off the model)."""
+                 x_floor: float = _bs.X_FLOOR, recover: bool = False, offset=None, offset_rate=None) -> NDArray:
+    """The commanded acceleration (9) of one group (``n`` rows); ``offset``, ``offset_rate``: the
+    output feedback's ``o, o'`` (none: state feedback); ``recover``: the certificate's recovery
+    off the model."""
     n = len(x)
     a = np.empty(n)
-    z = np.zeros(n)
+    has_off = offset is not None
+    o = _f(offset) if has_off else np.zeros(n)
+    od = _f(offset_rate) if has_off else np.zeros(n)
     _bs.backstepping_acceleration(_f(S), _f(Si), _f(x), _f(xd), _f(v), _f(x_r), _f(xr_d), _f(xr_dd), float(eta),
-                                  z, z, False, bool(row_coordinates), float(x_floor), bool(recover), a,
+                                  o, od, has_off, bool(row_coordinates), float(x_floor), bool(recover), a,
                                   np.empty(6 * n))
     return a
 

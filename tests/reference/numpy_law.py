@@ -128,14 +128,10 @@ def backstepping(
     ``- S^T z`` (without the ``1/x``: the cross term of ``L'`` would not cancel) and
     ``(rho_j - 1) v_rj`` in ``v*`` (equal to ``S^-1((rho - 1) xdot_r)`` only for diagonal ``S``).
 
-    ``row_coordinates=True`` (the default here) measures the velocity error in row coordinates,
-    ``W = S w``, in (13): ``L = (|z|^2 + |W|^2)/2`` and
-    ``p''_cmd = a* - eta w - S^{-1} (z / x)`` give ``L' = sum_j z_j^2 / x_j - eta |W|^2 <= 0``,
-    the same guarantee, and the closed loop decouples row by row (``x_j'' = (S a*)_j - eta W_j -
-    z_j / x_j``): the barrier force of one wall no longer pushes the group's other rows through
-    ``S S^T``. Sampled at ``control_dt`` that coupling, at acute corners and high speed, threw
-    the state across the set (measured on the adversarial campaign); ``False`` is (9) as corrected
-    in ``docs/math.md#controller-9``.
+    ``row_coordinates=True`` (the default here): the velocity error in row coordinates, ``W = S w``,
+    ``L = (|z|^2 + |W|^2)/2`` and ``p''_cmd = a* - eta w - S^{-1} (z / x)``, the same guarantee with
+    decoupled rows (docs/math.md#row-coordinates); ``False`` is (9) as corrected
+    (docs/math.md#controller-9).
 
     Output feedback (12): the rows are the tightened ``x̂ = S p̂ + T + E c`` whose rate is
     ``x̂' = S v + o`` with a known ``offset`` ``o = -beta E c`` (and ``offset_rate`` ``o'``);
@@ -174,7 +170,7 @@ def backstepping(
     if offset_rate is not None:
         acc = acc - offset_rate
     a_star = np.einsum("...ij,...j->...i", S_inv, acc)
-    recovery = np.where(clamped & off_model, (xd - target) / (x_floor * np.sum(S_g * S_g, axis=-1)), 0.0)
+    recovery = np.where(clamped & off_model, (xd - z) / (x_floor * np.sum(S_g * S_g, axis=-1)), 0.0)
     if row_coordinates:
         a = a_star - eta * w - np.einsum("...ij,...j->...i", S_inv, z / xs)
         W = np.einsum("...ij,...j->...i", S_g, w)
