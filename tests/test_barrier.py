@@ -163,12 +163,12 @@ def test_under_output_feedback_the_recovery_aims_at_the_rows_own_target():
     """Output feedback: the rows are the tightened ``x̂`` with rate ``x̂' = S v + o``; at the law's
     own velocity target ``v = v* = S^-1 (z - o)`` a clamped row's rate is ``z`` and the recovery
     term vanishes (the offset is not counted twice); compiled == oracle with offsets."""
-    delta, eta = 0.0125, 5.0
-    S = np.array([[0.0, 1.0], [np.sqrt(0.5), -np.sqrt(0.5)]])
-    Si = np.linalg.inv(S)
+    c, delta = _recovery_case(), 0.0125  # the group of the Obstacle-v0 throw, with offsets
+    S, Si, eta = c["S"], c["Si"], c["eta"]
     x, x_r = np.array([0.3, -2.0]), np.array([-0.05, -0.5])
     o, od = np.array([-0.2, -0.1]), np.array([0.4, 0.3])
-    z = np.log(np.minimum(x, -delta) / x_r)
+    xs = np.minimum(x, -delta)
+    z = np.log(xs / x_r)
     v = Si @ (z - o)
     xd = S @ v + o
     ref = (x_r, np.array([0.0, 0.3]), np.array([0.0, -2.0]))
@@ -176,7 +176,7 @@ def test_under_output_feedback_the_recovery_aims_at_the_rows_own_target():
     oracle, _ = backstepping(S, Si, x, xd, v, *ref, eta, o, od, x_floor=delta, recover=True)
     np.testing.assert_allclose(a, oracle, rtol=1e-12)
     acc = np.array([0.0, xd[1] / x[1]]) - od  # no reference rates; the clamped row's z does not move
-    np.testing.assert_allclose(a, Si @ acc - Si @ (z / np.minimum(x, -delta)), rtol=1e-12)
+    np.testing.assert_allclose(a, Si @ acc - Si @ (z / xs), rtol=1e-12)
 
 
 def test_a_clamped_rows_z_does_not_move_with_its_row():
