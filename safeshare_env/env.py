@@ -21,7 +21,7 @@ from .tasks import GoalReaching, Task
 __all__ = ["SafeShareEnv", "step_info"]
 
 #: the compiled step's outputs read from ``IO`` (the ``IO`` store of :mod:`.law.layout`)
-_IO_OUT = ("t", "viol", "min_inner", "all_uh", "u_sum", "law_state", "region", "margin")
+_IO_OUT = ("t", "viol", "min_inner", "all_uh", "u_sum", "law_state", "margin")
 
 
 def step_info(
@@ -552,7 +552,7 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         if X.shape != (1, 2 * n):  # the kernel's entry point does not check its arguments
             raise ValueError(f"env.state has shape {np.shape(self.state)}, expected ({2 * n},)")
         out = ks.run_single(X, has_noise, has_ref, d is not None)
-        c_t, c_viol, c_min, c_all, c_us, c_ls, c_region, c_margin = self._io_cols
+        c_t, c_viol, c_min, c_all, c_us, c_ls, c_margin = self._io_cols
         self.t = out[c_t]
         inner_violations = int(out[c_viol])
         xs = X.tolist()[0]
@@ -577,7 +577,7 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             d,
         )
         if law is not None:
-            law.env_info(0, int(out[c_region]), info)
+            law.env_info(0, out, info)
             if law.measurement == "output":  # for evaluation only, never fed back
                 est = law.estimate_values(0)
                 info["estimate"] = np.array(est)

@@ -226,6 +226,37 @@ def test_single_env_stage_gives_the_same_bits(env_id, filt):
             np.testing.assert_array_equal(x[2][key], y[2][key], err_msg=f"{key} at {k}")
 
 
+@pytest.mark.parametrize("use_stage", [True, False])
+@pytest.mark.parametrize("filt", ["output", "state"])
+def test_single_env_info_is_the_law_state_the_kernels_copied(filt, use_stage):
+    """The single env reads the law's info of a step from the step's ``IO`` row, where the kernel
+    that finished the step (the pass-through stage or the full kernel) copied it: the values the
+    law's packed state holds after the step (authority, the step's flag, the totals), on the
+    stage's steps and on the full kernel's, through engagements and a reset."""
+    env = gym.make("safeshare/Box-v0", safety_filter=filt)
+    u = env.unwrapped
+    law = u.input_law
+    if not use_stage:
+        u._kernel.single_stage = None
+    env.reset(seed=3)
+    rng = np.random.default_rng(3)
+    engaged = 0
+    for _ in range(420):
+        *_, term, trunc, info = env.step(np.clip(rng.normal(-0.6, 0.7, 2), -1, 1))
+        packed = {
+            "authority": int(law.authority[0]), "intervened": bool(law._step_intervened[0]),
+            "total_interventions": int(law.total_interventions[0]),
+            "total_intervened_steps": int(law.total_intervened_steps[0]),
+            "total_guard_fires": int(law.total_guard_fires[0]),
+        }
+        assert {k: info[k] for k in packed} == packed
+        assert all(type(info[k]) is type(v) for k, v in packed.items())
+        engaged += info["authority"] >= 0
+        if term or trunc:
+            env.reset()
+    assert engaged > 0 and info["total_interventions"] >= 0
+
+
 @pytest.mark.parametrize("filt", ["output", "state", None])
 def test_single_env_entry_points_and_copies_give_the_same_bits(filt):
     """The single env enters its kernels (and its pass-through stage) through their compiled

@@ -328,15 +328,9 @@ class OutputFeedbackLaw(SharedControlLaw):
         self._step_fallback[:] = False
         return info
 
-    def env_info(self, i: int, region: int, info: dict[str, Any] | None = None) -> dict[str, Any]:
-        info = SharedControlLaw.env_info(self, i, region, info)  # (not super(): a hot path, this is cheaper)
-        cols = self._output_info_cols
-        if cols is None:
-            L = self._layout
-            cols = self._output_info_cols = (
-                L["_ZF"]["E"].start, L["_ZB"]["step_fallback"].start, L["_ZI"]["total_bound_fallbacks"].start,
-                self.observer._layout["_ZO"]["x_hat"],
-            )
+    def env_info(self, i: int, io: list[float], info: dict[str, Any] | None = None) -> dict[str, Any]:
+        info = SharedControlLaw.env_info(self, i, io, info)  # (not super(): a hot path, this is cheaper)
+        cols = self._output_columns()
         info["error_bound"] = self._ZF.item(i, cols[0])
         info["error_bound_fallback"] = self._ZB.item(i, cols[1])
         info["total_bound_fallbacks"] = self._ZI.item(i, cols[2])
@@ -344,9 +338,18 @@ class OutputFeedbackLaw(SharedControlLaw):
 
     def estimate_values(self, i: int) -> list[float]:
         """Env ``i``'s row of :meth:`estimate` as plain floats (the single env's info)."""
-        if self._output_info_cols is None:
-            self.env_info(i, 0)  # fills the columns (reads only)
-        return self.observer._ZO[i, self._output_info_cols[3]].tolist()
+        return self.observer._ZO[i, self._output_columns()[3]].tolist()
+
+    def _output_columns(self) -> tuple[int, int, int, slice]:
+        """The columns :meth:`env_info` and :meth:`estimate_values` read (found on first use)."""
+        cols = self._output_info_cols
+        if cols is None:
+            L = self._layout
+            cols = self._output_info_cols = (
+                L["_ZF"]["E"].start, L["_ZB"]["step_fallback"].start, L["_ZI"]["total_bound_fallbacks"].start,
+                self.observer._layout["_ZO"]["x_hat"],
+            )
+        return cols
 
     #: the columns :meth:`env_info` and :meth:`estimate_values` read, on first use
     _output_info_cols: tuple[int, int, int, slice] | None = None

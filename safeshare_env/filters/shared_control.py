@@ -618,28 +618,31 @@ class SharedControlLaw:
         self._end_region = None
         return {**common_step_info(self, region), "total_guard_fires": self.total_guard_fires.copy()}
 
-    def env_info(self, i: int, region: int, info: dict[str, Any] | None = None) -> dict[str, Any]:
-        """The single env's info of env ``i`` after a compiled step (plain Python values; the
-        step's region from the kernel): what :meth:`step_info` gives, without the arrays.
-        ``info``: a dict to write the keys into (returned), else a new one."""
+    def env_info(self, i: int, io: list[float], info: dict[str, Any] | None = None) -> dict[str, Any]:
+        """The single env's info of env ``i`` after a compiled step, as plain Python values: what
+        :meth:`step_info` gives, without the arrays, read from ``io``, the step's ``IO`` row as plain
+        floats (whichever kernel finished the step copied the law's info there:
+        :func:`~safeshare_env.law.layout.report_info`). ``info``: a dict to write the keys into
+        (returned), else a new one."""
         cols = self._env_info_cols
         if cols is None:
-            L, B = self._layout["_ZI"], self._layout["_ZB"]
-            totals = ("total_interventions", "total_intervened_steps", "total_guard_fires")
-            cols = self._env_info_cols = (*(L[k].start for k in totals), B["step_intervened"].start)
-        zi = self._ZI[i].tolist()
+            L = layout("IO", n=self.n)
+            cols = self._env_info_cols = tuple(L[k].start for k in self._ENV_INFO_KEYS)
+        c_iv, c_auth, c_rg, c_ti, c_tis, c_tg = cols
         if info is None:
             info = {}
-        info["intervened"] = self._ZB.item(i, cols[3])
-        info["authority"] = zi[0]
-        info["region"] = region
-        info["total_interventions"] = zi[cols[0]]
-        info["total_intervened_steps"] = zi[cols[1]]
-        info["total_guard_fires"] = zi[cols[2]]
+        info["intervened"] = io[c_iv] > 0.0
+        info["authority"] = int(io[c_auth])
+        info["region"] = int(io[c_rg])
+        info["total_interventions"] = int(io[c_ti])
+        info["total_intervened_steps"] = int(io[c_tis])
+        info["total_guard_fires"] = int(io[c_tg])
         return info
 
-    #: :meth:`env_info`'s columns (``_ZI``'s three totals, ``_ZB``'s ``step_intervened``), on first use
-    _env_info_cols: tuple[int, int, int, int] | None = None
+    #: the ``IO`` columns :meth:`env_info` reads, in its order (their starts on first use)
+    _ENV_INFO_KEYS = ("intervened", "authority", "region", "total_interventions", "total_intervened_steps",
+                      "total_guard_fires")
+    _env_info_cols: tuple[int, ...] | None = None
 
     #: the int columns :meth:`vector_info` reports, in one gather (their ``_ZI`` columns on first use)
     _VECTOR_INT_KEYS = ("authority", "total_interventions", "total_intervened_steps", "total_guard_fires")

@@ -50,6 +50,10 @@ STORES: dict[str, tuple[tuple[str, ...], ...]] = {
     "IO": (
         ("u_h", "n"), ("d", "n"), ("t", "1"), ("u_sum", "n"), ("viol", "1"), ("min_inner", "1"), ("all_uh", "1"),
         ("law_state", "2*n"), ("region", "1"), ("n_events", "1"), ("margin", "1"),
+        # the law's info of the step, copied from ZI/ZB by whichever kernel finished it
+        # (:func:`report_info`), so that the single env's info is read from one row
+        ("authority", "1"), ("intervened", "1"), ("total_interventions", "1"), ("total_intervened_steps", "1"),
+        ("total_guard_fires", "1"),
     ),
 }
 _DIM_NAMES = ("n", "R", "n_obs")
@@ -177,6 +181,20 @@ def col(off, n, R, n_obs):
     return off[0] * n + off[1] * R + off[2] * n_obs + off[3]
 
 
+@njit(**JIT_INLINE)
+def report_info(IO, i, io_cols, ZI, zi_cols, ZB, z_intervened):
+    """Env ``i``'s law info of the step into ``IO``: ``IO[i, io_cols[0]] = ZB[i, z_intervened]``,
+    then ``IO[i, io_cols[k]] = ZI[i, zi_cols[k - 1]]`` (authority and the totals: :data:`INFO_INTS`)."""
+    IO[i, io_cols[0]] = 1.0 if ZB[i, z_intervened] else 0.0
+    for k in range(len(zi_cols)):
+        IO[i, io_cols[k + 1]] = ZI[i, zi_cols[k]]
+
+
+#: the ``ZI`` columns the step's info reports, each copied to the ``IO`` column of its name
+#: (:func:`report_info`; ``IO``'s ``intervened`` comes from ``ZB``'s ``step_intervened``)
+INFO_INTS = ("authority", "total_interventions", "total_intervened_steps", "total_guard_fires")
+
+
 def _generated() -> dict[str, object]:
     """The module-level constants the kernels read (numba freezes module ints and tuples)."""
     g: dict[str, object] = {}
@@ -198,6 +216,9 @@ def _generated() -> dict[str, object]:
 
 GENERATED = _generated()
 globals().update(GENERATED)
+#: :func:`report_info`'s columns, in its order: ``IO``'s (``intervened``, then :data:`INFO_INTS`) and ``ZI``'s
+IO_INFO = tuple(OFFSETS["IO"][k] for k in ("intervened", *INFO_INTS))
+ZI_INFO = tuple(OFFSETS["ZI"][k] for k in INFO_INTS)
 
 
 def workspace_sizes(n: int, R: int, G: int) -> tuple[int, int, int]:

@@ -31,7 +31,7 @@ from numba import njit
 from numpy.typing import NDArray
 
 from .entry import SingleEntry
-from .layout import JIT, starts
+from .layout import INFO_INTS, JIT, report_info, starts
 from .regions import region_code, row_in_danger, row_safe
 from .rows import dot_flat, outer_margin_flat, row_and_stop_flat, zoh_step_flat
 
@@ -46,7 +46,8 @@ def stage_kernel(n: int, R: int, m: int) -> Callable:
 
     The kernel ``stage(C, FB, X, IO, ZI, ZB, envs, K, Z, rest, near) -> n_rest``:
 
-    - ``C``: the constants as one tuple (:class:`PassStage`): ``A_d, B_d`` (row major), then
+    - ``C``: the constants as one tuple, or one array (the single env's call; :class:`PassStage`):
+      ``A_d, B_d`` (row major), then
       ``S, T, S D`` (filtered), the set's outer rows ``S_o, T_o``, and ``b1, lim, h, b2, delta``;
     - ``FB`` ``(2, R, 3n)``: the far test's bounds (:meth:`PassStage.far_bounds`);
     - ``X`` ``(N, 2n)``: the states, updated in place for the envs finished here;
@@ -70,6 +71,7 @@ def stage_kernel(n: int, R: int, m: int) -> Callable:
     c_uh, c_t, c_us, c_vi, c_mi, c_au, c_rg, c_ne, c_mg = (
         io[k] for k in ("u_h", "t", "u_sum", "viol", "min_inner", "all_uh", "region", "n_events", "margin"))
     zi, zb = starts("ZI", n_obs=0), starts("ZB", R=R)
+    io_info, zi_info = tuple(io[k] for k in ("intervened", *INFO_INTS)), tuple(zi[k] for k in INFO_INTS)
     z_auth, z_act, z_iv, z_en, z_fb = zi["authority"], zb["active"], zb["step_intervened"], zb["step_engaged"], zb[
         "step_fallback"]
     zw = starts("stage_Z", n=n)  # workspace rows
@@ -178,6 +180,7 @@ def stage_kernel(n: int, R: int, m: int) -> Callable:
             IO[i, c_mg] = outer_margin_flat(C, o_So, o_To, m, fin, ii, 0, n)
             if filtered:
                 ZB[i, z_iv] = ZB[i, z_en] = ZB[i, z_fb] = False  # no intervention, engagement, fallback
+                report_info(IO, i, io_info, ZI, zi_info, ZB, z_iv)
                 # the end region, as :func:`.switch.end_region_state` on a convex set with the guard
                 danger = False
                 safe = True
@@ -214,7 +217,12 @@ class PassStage(SingleEntry):
         parts += [So.ravel(), To.ravel(), [b1, -delta * (1.0 + 1e-6), h, b2, delta]]
         # the far test's bounds (read once per env and step: an array, not registers)
         self.FB = np.zeros((2, max(R, 1), 3 * n)) if S is None else np.stack(self.far_bounds(Ad, Bd, step.K, S, SD))
-        self.constants = tuple(float(v) for v in np.concatenate([np.asarray(p, dtype=np.float64) for p in parts]))
+        flat = np.concatenate([np.asarray(p, dtype=np.float64).ravel() for p in parts])
+        # the constants as registers for the batch (a tuple, unboxed once per call of N envs); the
+        # single env's call passes them as an array, the same kernel's other overload: unboxing a
+        # tuple of 53 floats (n = 2, 3 rows) costs about 0.85 us per call, an array 0.05 us
+        self.constants = tuple(flat.tolist())
+        self.constants_array = flat
         self.step = step
         # rows padded by 16 floats: at N = 1024 rows 8 kB apart share their L1 cache sets, and the
         # 5n + 4 rows evict each other (measured at N = 1024: 0.084 -> 0.037 ms unfiltered,
@@ -280,4 +288,4 @@ class PassStage(SingleEntry):
     def _arguments(self) -> tuple[tuple, tuple]:
         """The kernel's arguments before and after ``X``, for all the envs (:class:`SingleEntry`)."""
         s = self.step
-        return (self.constants, self.FB), (s.IO, s.ZI, s.ZB, s.all_envs, s.K, self.Z, self.rest, self.near)
+        return (self.constants_array, self.FB), (s.IO, s.ZI, s.ZB, s.all_envs, s.K, self.Z, self.rest, self.near)
