@@ -16,7 +16,7 @@ from numba import njit
 from ._jit import JIT
 
 
-__all__ = ["first_inside", "margins"]
+__all__ = ["first_inside", "margins", "moved_inside"]
 
 
 @njit(**{**JIT, "inline": "always"})
@@ -76,3 +76,28 @@ def margins(P, S, T, ends, out):
     """``out[i] = margin(P[i])`` for points ``P`` ``(N, n)`` (:func:`_margin`)."""
     for i in range(P.shape[0]):
         out[i] = _margin(S, T, ends, P[i])
+
+
+@njit(**JIT)
+def moved_inside(base, w, sb, s, t, low, band, lo, hi, margin, tol, S, T, ends, cand, verdict):
+    r"""Each env ``k``'s point ``base_k`` moved onto the face ``s_k p + t_k = 0`` and in by
+    ``depth = low + (band - low) w_k`` (``rng.uniform(low, band)`` from its double ``w_k``):
+    ``cand_k = base_k - (sb_k + t_k) s_k - depth s_k``, ``sb_k = s_k base_k`` (given: numpy's dot),
+    each term rounded as numpy rounds it; and ``verdict[k]``: 0 if it lies outside the box
+    ``[lo, hi]`` or surely has ``margin(cand_k) < margin``, 1 if it surely has ``margin(cand_k) >=
+    margin``, 2 if it lies in the box within ``tol`` of the threshold (left to
+    :meth:`~safeshare_env.sets.AdmissibleSet.margin`, as :func:`first_inside` leaves one).
+    """
+    n = base.shape[1]
+    for k in range(base.shape[0]):
+        depth = low + (band - low) * w[k]
+        inbox = True
+        for c in range(n):
+            x = (base[k, c] - (sb[k] + t[k]) * s[k, c]) - depth * s[k, c]
+            cand[k, c] = x
+            inbox = inbox and x >= lo[c] and x <= hi[c]
+        if not inbox:
+            verdict[k] = 0
+            continue
+        mg = _margin(S, T, ends, cand[k])
+        verdict[k] = 2 if abs(mg - margin) <= tol else (1 if mg >= margin else 0)

@@ -346,12 +346,9 @@ class AdmissibleSet:
         h = 0 if head is None else head.shape[1]
         if head is not None and (head.shape[0] != N or h > need):
             raise ValueError(f"head must be an (N={N}, h <= {need}) array of drawn doubles, got shape {head.shape}")
-        points = np.empty((N, n))
-        ahead = np.empty((N, extra))
         if N == 0:
-            return points, ahead
+            return np.empty((0, n)), np.empty((0, extra))
         tries = int(max_tries) // _BLOCK
-        active = np.arange(N)
         if h == need:
             U = head
         else:
@@ -361,11 +358,14 @@ class AdmissibleSet:
             if tries:
                 for i, r in enumerate(rngs):
                     U[i, h:] = r.random(need - h)
+        points = ahead = active = None
         for it in range(tries):
             first, chosen = self._first_inside(U, lo, span, margin, tol)
+            if it == 0:
+                if first.min() >= 0:  # every env's first block (the common case): no scatter
+                    return chosen, U[:, B:]
+                points, ahead, active = np.empty((N, n)), np.empty((N, extra)), np.arange(N)
             ok = first >= 0
-            if it == 0 and ok.all():  # every env's first block (the common case): no scatter
-                return chosen, U[:, B:]
             points[active[ok]] = chosen[ok]
             ahead[active[ok]] = U[ok, B:]
             if ok.all():
@@ -459,6 +459,12 @@ class AdmissibleSet:
         u = np.finfo(np.float64).eps / 2
         k = self.n + 1
         return 4.0 * (k * u / (1.0 - k * u)) * scale + 4.0 * np.finfo(np.float64).tiny
+
+    def scan_rows(self, lo: NDArray, hi: NDArray) -> tuple[NDArray, NDArray, NDArray, float]:
+        """``(S, T, ends, tol)``: the rows of the outer polytope and of each obstacle, stacked, where
+        each polytope's rows end, and :meth:`margin_bounds`' rounding bound in the box ``[lo, hi]``:
+        what a compiled margin scan of points in that box takes (:mod:`._set_kernels`)."""
+        return (*self._stacked_rows(), self._box(lo, hi)[2])
 
     def margin_bounds(self, p: NDArray, lo: NDArray, hi: NDArray) -> tuple[NDArray, float]:
         """``(m, tol)``: :meth:`margin` of points ``p`` ``(..., n)`` inside the box ``[lo, hi]``,

@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from ._set_kernels import moved_inside
 from ._validation import check_positive
 from .sets import AdmissibleSet
 
@@ -183,9 +184,10 @@ class GoalReaching(Task):
         point and a depth ``rng.uniform(goal_margin, near_wall_band)`` until the point moved
         onto the face and in by the depth is inside the box and ``goal_margin`` inside ``P_a``
         (else the uniform goal). Draws are per env; the arithmetic is batched and rounds as the
-        single env's: ``s @ base`` as a stack of per-env dot products, the margin test of each
-        point decided with a rounding bound (:meth:`~safeshare_env.sets.AdmissibleSet.margin_bounds`)
-        or, at the margin, by the single env's own call.
+        single env's: ``s @ base`` as a stack of per-env dot products, the moved point and its
+        margin test in one compiled pass (:func:`._set_kernels.moved_inside`), decided with a
+        rounding bound (:meth:`~safeshare_env.sets.AdmissibleSet.margin_bounds`') or, at the
+        margin, by the single env's own call.
         ``head``: doubles already drawn from each generator (at most ``100 n + 1``).
         """
         lo, hi = self.goal_region
@@ -198,16 +200,16 @@ class GoalReaching(Task):
         m = rows.m
         faces = np.array([int(rngs[i].integers(m)) for i in todo.tolist()], dtype=np.intp)
         s, t = rows.S[faces], rows.T[faces]
+        scan = self.set.scan_rows(lo, hi)
         for _ in range(100):  # a near-wall point also inside the box and clear of the other faces
             base, w = self.set.sample_interior_batch([rngs[i] for i in todo], gm, lo, hi, extra=1)
-            depth = gm + (band - gm) * w[:, 0]  # rng.uniform(gm, band): low + (high - low) * U
             sb = (base[:, None, :] @ s[:, :, None])[:, 0, 0]  # per-env dot products, as s @ base
-            cand = base - (sb + t)[:, None] * s - depth[:, None] * s
-            ok = np.all(cand >= lo, axis=1) & np.all(cand <= hi, axis=1)
-            mg, tol = self.set.margin_bounds(cand, lo, hi)  # decided as margin(cand) decides
-            unsure = np.flatnonzero(ok & (np.abs(mg - gm) <= tol))
-            ok &= mg >= gm
-            for i in unsure.tolist():  # a point at the margin: the single env's own call
+            cand, verdict = np.empty_like(base), np.empty(len(base), dtype=np.int64)
+            # moved onto the face and in by rng.uniform(gm, band) = gm + (band - gm) U; in the box, and
+            # decided as margin(cand) decides: surely, under the rounding bound, or by the call itself
+            moved_inside(base, w[:, 0], sb, s, t, gm, band, lo, hi, gm, scan[3], *scan[:3], cand, verdict)
+            ok = verdict == 1
+            for i in np.flatnonzero(verdict == 2).tolist():  # a point at the margin: the single env's own call
                 ok[i] = self.set.margin(cand[i]) >= gm
             goals[todo[ok]] = cand[ok]
             keep = ~ok

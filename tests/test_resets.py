@@ -175,13 +175,7 @@ def test_batched_draws_equal_the_reference(name, opt):
 def test_undecided_candidates_take_the_single_env_call(monkeypatch):
     """With an infinite rounding bound every screened candidate is undecided: the exact
     per-env calls (the whole block, the near-wall point's margin) decide, with the same draws."""
-    real = AdmissibleSet.margin_bounds
-
-    def unsure(self, p, lo, hi):
-        m, _ = real(self, p, lo, hi)
-        return m, np.inf
-
-    monkeypatch.setattr(AdmissibleSet, "margin_bounds", unsure)
+    monkeypatch.setattr(AdmissibleSet, "_tolerance_of", lambda self, lo, hi: np.inf)
     for name in ("box", "set18", "poly3"):
         env = _envs()[name]
         rngs = [np.random.default_rng(i) for i in range(30)]

@@ -449,25 +449,17 @@ class SharedControlLaw:
         idx = np.arange(self.num_envs) if index is None else np.asarray(index)
         sel = slice(None) if index is None else idx  # every env: a slice writes the columns in place, cheaper
         y = np.asarray(y, dtype=np.float64).reshape(len(idx), -1)
-        p, v = self._split(y)
-        self.authority[sel] = -1
-        self.p_d[sel] = p
-        self.v_d[sel] = v
+        F, I = self._layout["_ZF"], self._layout["_ZI"]
+        self._ZI[sel, I["authority"]] = -1
+        self._ZF[sel, F["p_d"].start : F["v_d"].stop] = y  # the intent starts at (p, p'): p_d, v_d side by side
         self.active[sel] = True
         if self._obstacle_rows:
             self._select_faces(self._scores(y), idx, hysteresis=0.0, y=y, reset=True)
         self._epoch[sel] += 1  # events still pending for these envs belong to the old episode
         for i in idx.tolist():
             self._log[int(i)] = []
-        for arr in (
-            self.total_interventions,
-            self.total_intervened_steps,
-            self.total_controller_inner_steps,
-            self.total_emergencies,
-            self.total_guard_fires,
-            self._held,
-        ):
-            arr[sel] = 0
+        # the episode's totals and the dwell count: the table's columns from total_interventions to held
+        self._ZI[sel, I["total_interventions"].start : I["held"].stop] = 0
         if self._guard:
             self._check_start(idx, y)
 
