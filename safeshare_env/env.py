@@ -21,7 +21,7 @@ from .tasks import GoalReaching, Task
 __all__ = ["SafeShareEnv", "step_info"]
 
 #: the compiled step's outputs read from ``IO`` (the ``IO`` store of :mod:`.law.layout`)
-_IO_OUT = ("t", "viol", "min_inner", "all_uh", "u_sum", "law_state", "margin")
+_IO_OUT = ("t", "viol", "min_inner", "all_uh", "u_sum", "margin")
 
 
 def step_info(
@@ -552,7 +552,7 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         if X.shape != (1, 2 * n):  # the kernel's entry point does not check its arguments
             raise ValueError(f"env.state has shape {np.shape(self.state)}, expected ({2 * n},)")
         out = ks.run_single(X, has_noise, has_ref, d is not None)
-        c_t, c_viol, c_min, c_all, c_us, c_ls, c_margin = self._io_cols
+        c_t, c_viol, c_min, c_all, c_us, c_margin = self._io_cols
         self.t = out[c_t]
         inner_violations = int(out[c_viol])
         xs = X.tolist()[0]
@@ -566,22 +566,16 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         else:
             K = self.n_inner
             u_s = np.array([x / K for x in out[c_us : c_us + n]])
-        info = self._step_info(
-            inner_violations,
-            out[c_margin] if not diverged else float(self.set.margin(state[:n])),
-            out[c_min],
-            u_h,
-            u_s,
-            clipped,
-            diverged,
-            d,
-        )
-        if law is not None:
+        if inner_violations:  # the episode's totals (:meth:`_step_info`'s, inline on this path)
+            self.total_cost += 1.0
+            self.total_violations += inner_violations
+        info = step_info(inner_violations, out[c_margin] if not diverged else float(self.set.margin(state[:n])),
+                         out[c_min], u_h, u_s, clipped, diverged,
+                         (self.total_cost, self.total_violations, self.total_clipped))
+        if d is not None:
+            info["disturbance"] = d
+        if law is not None:  # the law's keys (output feedback: with its estimate, for evaluation only)
             law.env_info(0, out, info)
-            if law.measurement == "output":  # for evaluation only, never fed back
-                est = law.estimate_values(0)
-                info["estimate"] = np.array(est)
-                info["estimation_error"] = np.array([x - e for x, e in zip(out[c_ls : c_ls + 2 * n], est)])
         return self._end_step(info, a, inner_violations, diverged, xs)
 
     def _hold_finite(self, state: NDArray) -> tuple[NDArray, bool]:

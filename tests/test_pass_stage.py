@@ -231,8 +231,9 @@ def test_single_env_stage_gives_the_same_bits(env_id, filt):
 def test_single_env_info_is_the_law_state_the_kernels_copied(filt, use_stage):
     """The single env reads the law's info of a step from the step's ``IO`` row, where the kernel
     that finished the step (the pass-through stage or the full kernel) copied it: the values the
-    law's packed state holds after the step (authority, the step's flag, the totals), on the
-    stage's steps and on the full kernel's, through engagements and a reset."""
+    law's packed state holds after the step (authority, the step's flag, the totals; under output
+    feedback the error bound, its fallback, the estimate and its error), on the stage's steps and
+    on the full kernel's, through engagements and a reset."""
     env = gym.make("safeshare/Box-v0", safety_filter=filt)
     u = env.unwrapped
     law = u.input_law
@@ -249,6 +250,12 @@ def test_single_env_info_is_the_law_state_the_kernels_copied(filt, use_stage):
             "total_intervened_steps": int(law.total_intervened_steps[0]),
             "total_guard_fires": int(law.total_guard_fires[0]),
         }
+        if filt == "output":  # the observer's info, and the estimate's error against the last sample's state
+            packed.update(error_bound=float(law._E[0]), error_bound_fallback=bool(law._step_fallback[0]),
+                          total_bound_fallbacks=int(law.total_bound_fallbacks[0]))
+            np.testing.assert_array_equal(info["estimate"], law.estimate()[0])
+            law_state = u._kernel.IO[0, u._kernel.io["law_state"]]
+            np.testing.assert_array_equal(info["estimation_error"], law_state - law.estimate()[0])
         assert {k: info[k] for k in packed} == packed
         assert all(type(info[k]) is type(v) for k, v in packed.items())
         engaged += info["authority"] >= 0

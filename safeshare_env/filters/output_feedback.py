@@ -69,6 +69,7 @@ from ..system import LinearMechanicalSystem
 from .barrier import row_regions
 from .base import common_step_info
 from ..law.compiled import Column
+from ..law.layout import layout
 from .observer import LuenbergerObserver
 from .shared_control import SharedControlLaw
 from .uncertainty import estimation_error_bound
@@ -329,30 +330,26 @@ class OutputFeedbackLaw(SharedControlLaw):
         return info
 
     def env_info(self, i: int, io: list[float], info: dict[str, Any] | None = None) -> dict[str, Any]:
+        """:meth:`SharedControlLaw.env_info`, and the observer's info of the step, read from ``io``
+        (:func:`~safeshare_env.law.layout.report_estimate`): the error bound, its fallback flag and
+        total, and, for evaluation only (never fed back), the estimate and its error."""
         info = SharedControlLaw.env_info(self, i, io, info)  # (not super(): a hot path, this is cheaper)
-        cols = self._output_columns()
-        info["error_bound"] = self._ZF.item(i, cols[0])
-        info["error_bound_fallback"] = self._ZB.item(i, cols[1])
-        info["total_bound_fallbacks"] = self._ZI.item(i, cols[2])
-        return info
-
-    def estimate_values(self, i: int) -> list[float]:
-        """Env ``i``'s row of :meth:`estimate` as plain floats (the single env's info)."""
-        return self.observer._ZO[i, self._output_columns()[3]].tolist()
-
-    def _output_columns(self) -> tuple[int, int, int, slice]:
-        """The columns :meth:`env_info` and :meth:`estimate_values` read (found on first use)."""
         cols = self._output_info_cols
         if cols is None:
-            L = self._layout
+            L = layout("IO", n=self.n)
             cols = self._output_info_cols = (
-                L["_ZF"]["E"].start, L["_ZB"]["step_fallback"].start, L["_ZI"]["total_bound_fallbacks"].start,
-                self.observer._layout["_ZO"]["x_hat"],
+                L["error_bound"].start, L["error_bound_fallback"].start, L["total_bound_fallbacks"].start,
+                L["estimate"], L["estimation_error"],
             )
-        return cols
+        info["error_bound"] = io[cols[0]]
+        info["error_bound_fallback"] = io[cols[1]] > 0.0
+        info["total_bound_fallbacks"] = int(io[cols[2]])
+        info["estimate"] = np.array(io[cols[3]])
+        info["estimation_error"] = np.array(io[cols[4]])
+        return info
 
-    #: the columns :meth:`env_info` and :meth:`estimate_values` read, on first use
-    _output_info_cols: tuple[int, int, int, slice] | None = None
+    #: the ``IO`` columns :meth:`env_info` reads (found on first use)
+    _output_info_cols: tuple[int, int, int, slice, slice] | None = None
 
     def vector_info(self, region: NDArray) -> dict[str, NDArray]:
         return {

@@ -54,6 +54,9 @@ STORES: dict[str, tuple[tuple[str, ...], ...]] = {
         # (:func:`report_info`), so that the single env's info is read from one row
         ("authority", "1"), ("intervened", "1"), ("total_interventions", "1"), ("total_intervened_steps", "1"),
         ("total_guard_fires", "1"),
+        # output feedback's info (:func:`report_estimate`)
+        ("estimate", "2*n", "output"), ("estimation_error", "2*n", "output"), ("error_bound", "1", "output"),
+        ("error_bound_fallback", "1", "output"), ("total_bound_fallbacks", "1", "output"),
     ),
 }
 _DIM_NAMES = ("n", "R", "n_obs")
@@ -190,6 +193,27 @@ def report_info(IO, i, io_cols, ZI, zi_cols, ZB, z_intervened):
         IO[i, io_cols[k + 1]] = ZI[i, zi_cols[k]]
 
 
+@njit(**JIT_INLINE)
+def report_estimate(IO, i, io_cols, n2, ZO, z_x_hat, ZF, z_E, ZB, z_fallback, ZI, z_fallbacks):
+    """Env ``i``'s observer info of the step into ``IO`` (output feedback; ``io_cols``: ``IO``'s
+    ``law_state``, ``estimate``, ``estimation_error``, ``error_bound``, ``error_bound_fallback``,
+    ``total_bound_fallbacks``): the estimate ``x̂`` (``ZO``), its error ``x - x̂`` against the state at
+    the law's last sample (``law_state``, written before), the error bound ``E``, the step's fallback
+    flag and the episode's fallbacks. For evaluation only: the law never reads them back."""
+    c_ls, c_est, c_err, c_eb, c_fb, c_tbf = io_cols
+    for r in range(n2):
+        IO[i, c_est + r] = ZO[i, z_x_hat + r]
+        IO[i, c_err + r] = IO[i, c_ls + r] - ZO[i, z_x_hat + r]
+    IO[i, c_eb] = ZF[i, z_E]
+    IO[i, c_fb] = 1.0 if ZB[i, z_fallback] else 0.0
+    IO[i, c_tbf] = ZI[i, z_fallbacks]
+
+
+#: :func:`report_estimate`'s ``IO`` columns, in its order
+IO_ESTIMATE_COLUMNS = ("law_state", "estimate", "estimation_error", "error_bound", "error_bound_fallback",
+                       "total_bound_fallbacks")
+
+
 #: the ``ZI`` columns the step's info reports, each copied to the ``IO`` column of its name
 #: (:func:`report_info`; ``IO``'s ``intervened`` comes from ``ZB``'s ``step_intervened``)
 INFO_INTS = ("authority", "total_interventions", "total_intervened_steps", "total_guard_fires")
@@ -219,6 +243,7 @@ globals().update(GENERATED)
 #: :func:`report_info`'s columns, in its order: ``IO``'s (``intervened``, then :data:`INFO_INTS`) and ``ZI``'s
 IO_INFO = tuple(OFFSETS["IO"][k] for k in ("intervened", *INFO_INTS))
 ZI_INFO = tuple(OFFSETS["ZI"][k] for k in INFO_INTS)
+IO_ESTIMATE = tuple(OFFSETS["IO"][k] for k in IO_ESTIMATE_COLUMNS)
 
 
 def workspace_sizes(n: int, R: int, G: int) -> tuple[int, int, int]:

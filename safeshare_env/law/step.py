@@ -6,11 +6,12 @@ import numpy as np
 from numba import njit
 
 from .layout import (
-    D_R, D_guard, D_mode, D_n, D_n_obs, D_n_oface, D_n_outer, D_n_sobs, F_Ad, F_Ap, F_Bd, F_Bp, F_Oa, F_Oc, F_S,
-    F_SD, F_So, F_T, F_To, F_W, F_par, F_tube_p, F_tube_pi, F_w0, F_wlim, INF, IO_ALL_UH, IO_D, IO_LAW_STATE, IO_MARGIN, IO_MIN_INNER, IO_N_EVENTS,
-    IO_INFO, IO_REGION, IO_T, IO_U_H, IO_U_SUM, IO_VIOL, I_ob_owner, ZI_INFO, report_info, JIT, MODE_NONE, MODE_OUTPUT, MODE_STATE, NF, N_PAR,
-    P_B1, P_B2, P_DELTA, P_H, P_SAME_MODEL, P_UBOUND, P_UMAX, ZB_ACTIVE, ZB_STEP_ENGAGED, ZB_STEP_FALLBACK,
-    ZB_STEP_INTERVENED, ZF_U_PREV, ZF_XH, ZF_XHD, ZI_AUTHORITY, ZI_TOTAL_INTERVENED_STEPS, ZO_X_HAT, col,
+    D_R, D_guard, D_mode, D_n, D_n_obs, D_n_oface, D_n_outer, D_n_sobs, F_Ad, F_Ap, F_Bd, F_Bp, F_Oa, F_Oc, F_S, F_SD,
+    F_So, F_T, F_To, F_W, F_par, F_tube_p, F_tube_pi, F_w0, F_wlim, INF, IO_ALL_UH, IO_D, IO_ESTIMATE, IO_INFO,
+    IO_LAW_STATE, IO_MARGIN, IO_MIN_INNER, IO_N_EVENTS, IO_REGION, IO_T, IO_U_H, IO_U_SUM, IO_VIOL, I_ob_owner, JIT,
+    MODE_NONE, MODE_OUTPUT, MODE_STATE, NF, N_PAR, P_B1, P_B2, P_DELTA, P_H, P_SAME_MODEL, P_UBOUND, P_UMAX,
+    ZB_ACTIVE, ZB_STEP_ENGAGED, ZB_STEP_FALLBACK, ZB_STEP_INTERVENED, ZF_E, ZF_U_PREV, ZF_XH, ZF_XHD, ZI_AUTHORITY,
+    ZI_INFO, ZI_TOTAL_BOUND_FALLBACKS, ZI_TOTAL_INTERVENED_STEPS, ZO_X_HAT, col, report_estimate, report_info,
 )
 from .rows import dot
 
@@ -74,6 +75,9 @@ def step_envs(CM, CV, CIM, CIV, DIM, ZF, ZI, ZB, ZO, X, IO, AUX, EV, W, WB, WI, 
                col(IO_INFO[3], n, R, n_obs), col(IO_INFO[4], n, R, n_obs))
     zi_info = (col(ZI_INFO[0], n, R, n_obs), col(ZI_INFO[1], n, R, n_obs), col(ZI_INFO[2], n, R, n_obs),
                col(ZI_INFO[3], n, R, n_obs))
+    io_est = (col(IO_ESTIMATE[0], n, R, n_obs), col(IO_ESTIMATE[1], n, R, n_obs), col(IO_ESTIMATE[2], n, R, n_obs),
+              col(IO_ESTIMATE[3], n, R, n_obs), col(IO_ESTIMATE[4], n, R, n_obs), col(IO_ESTIMATE[5], n, R, n_obs))
+    z_E, z_tbf = col(ZF_E, n, R, n_obs), col(ZI_TOTAL_BOUND_FALLBACKS, n, R, n_obs)
     # scratch, cut from the caller's workspace (no allocation: the kernels run without the
     # reference-counted runtime, see :data:`JIT`)
     o = 0
@@ -245,5 +249,6 @@ def step_envs(CM, CV, CIM, CIV, DIM, ZF, ZI, ZB, ZO, X, IO, AUX, EV, W, WB, WI, 
                 danger = danger or (row_in_danger(xh, xhd, par[P_B1]) and active[j])
                 safe = safe and (row_safe(xh, xhd, par[P_B2]) or not active[j])
             IO[i, c_rg] = region_code(danger, safe)
+            report_estimate(IO, i, io_est, n2, ZO, o_x, ZF, z_E, ZB, z_fb, ZI, z_tbf)
         else:
             IO[i, c_rg] = 0.0
