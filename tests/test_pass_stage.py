@@ -312,3 +312,27 @@ def test_single_env_entry_points_and_copies_give_the_same_bits(filt):
             assert x[3].keys() == y[3].keys()
             for key in x[3]:
                 np.testing.assert_array_equal(x[3][key], y[3][key], err_msg=f"env {j}, {key} at {k}")
+
+
+def test_entry_points_are_found_per_kind_of_arguments():
+    """A compiled entry point is kept per dispatcher and kind of arguments (dtype, dimensions,
+    layout, flags): arguments of another kind get their own overload's, never a neighbour's."""
+    from numba import njit
+
+    from safeshare_env.law.entry import entry_point
+
+    @njit
+    def first_twice(a):
+        return a[0] * 2
+
+    args = {"float C": np.ones(3), "int C": np.arange(1, 4), "float strided": np.ones((3, 2))[:, 0]}
+    for a in args.values():
+        first_twice(a)
+    entries = {k: entry_point(first_twice, (a,)) for k, a in args.items()}
+    assert len({id(e) for e in entries.values()}) == 3
+    assert entry_point(first_twice, (np.zeros(5),)) is entries["float C"]  # the same kind: found once
+    ro = np.ones(3)
+    ro.flags.writeable = False
+    first_twice(ro)
+    assert entry_point(first_twice, (ro,)) is not entries["float C"]  # a read-only array is another type
+    assert [entries[k](a) for k, a in args.items()] == [2.0, 2, 2.0]

@@ -10,6 +10,7 @@ from __future__ import annotations
 import copy
 from typing import Any, Callable
 
+import numpy as np
 from numpy.typing import NDArray
 
 __all__ = ["SingleEntry", "entry_point"]
@@ -18,14 +19,44 @@ __all__ = ["SingleEntry", "entry_point"]
 def entry_point(dispatcher: Any, args: tuple) -> Any:
     """The compiled entry point of ``dispatcher`` for the types of ``args`` (which it has just
     been called with), called without the dispatcher's per-call typing; the dispatcher itself if
-    there is none (``NUMBA_DISABLE_JIT``, or a type the lookup does not find)."""
+    there is none (``NUMBA_DISABLE_JIT``, or a type the lookup does not find).
+
+    Found once per process for each dispatcher and kind of arguments (:func:`_kind`): numba's
+    ``typeof`` of a call's 20 arguments costs 0.3-0.8 ms, which every new env would otherwise pay
+    at its first step and at the first step the pass-through stage leaves."""
     overloads = getattr(dispatcher, "overloads", None)
     if not overloads:
         return dispatcher
-    from numba import typeof
+    kinds = tuple(_kind(a) for a in args)
+    key = (id(dispatcher), len(overloads), kinds)
+    entry = None if None in kinds else _ENTRIES.get(key)
+    if entry is None:
+        from numba import typeof
 
-    cres = overloads.get(tuple(typeof(a) for a in args))
-    return dispatcher if cres is None else cres.entry_point
+        cres = overloads.get(tuple(typeof(a) for a in args))
+        if cres is None:
+            return dispatcher
+        entry = cres.entry_point
+        if None not in kinds:
+            _ENTRIES[key] = entry
+    return entry
+
+
+#: :func:`entry_point`'s finds, by dispatcher, its number of overloads and the arguments' kinds
+_ENTRIES: dict[tuple, Any] = {}
+
+
+def _kind(a: Any) -> tuple | None:
+    """What numba's type of an argument depends on, cheaply: for an array its dtype, dimensions,
+    layout and flags; for a bool, int or float its Python type (the kernels' scalars are small);
+    None for anything else (then :func:`entry_point` types it)."""
+    t = type(a)
+    if t is np.ndarray:
+        f = a.flags
+        return (a.dtype.str, a.ndim, f.c_contiguous, f.f_contiguous, f.writeable, f.aligned)
+    if t is bool or t is float or (t is int and -(2**62) < a < 2**62):
+        return (t,)
+    return None
 
 
 class SingleEntry:

@@ -141,15 +141,23 @@ def layout(store: str, output: bool = True, **dims: int) -> dict[str, slice]:
         raise ValueError(f"unknown store {store!r}; expected one of {sorted(STORES) + sorted(STAGE_TABLES)}")
     env = {k: 0 for k in (*_DIM_NAMES, "m")}
     env.update({k: int(v) for k, v in dims.items()})
-    out, k = {}, 0
-    for name, width, *flags in table:
-        if "output" in flags and not output:
-            continue
-        w = _width(width, env)
-        out[name] = slice(k, k + w)
-        k += w
-    out["_width"] = slice(k, k)
-    return out
+    key = (store, bool(output), tuple(env.values()))
+    out = _LAYOUTS.get(key)
+    if out is None:  # (each law and env reads its layouts when built: evaluated once per size)
+        out, k = {}, 0
+        for name, width, *flags in table:
+            if "output" in flags and not output:
+                continue
+            w = _width(width, env)
+            out[name] = slice(k, k + w)
+            k += w
+        out["_width"] = slice(k, k)
+        _LAYOUTS[key] = out
+    return dict(out)
+
+
+#: :func:`layout`'s tables, by store, output flag and dimensions
+_LAYOUTS: dict[tuple, dict[str, slice]] = {}
 
 
 def _affine_offsets(store: str) -> dict[str, tuple[int, int, int, int]]:
