@@ -81,7 +81,9 @@ def observe_period(CM, CV, CIM, CIV, DIM, i, y, ZF, ZI, ZB, ZO, p_hat, v_c, e_p,
     T = CV[F_T, :DIM[D_R]]
     cc = CV[F_c, :DIM[D_R]]
     L1 = CM[F_L1, :DIM[D_n], :DIM[D_n]]
-    E = alpha * math.exp(-beta * ZO[i, o_t]) * ZO[i, o_e0] + floor
+    t_ob = ZO[i, o_t]
+    qk = math.exp(-beta * t_ob)  # the bound's decay now: E below, its declared part and the budget's E_k
+    E = alpha * qk * ZO[i, o_e0] + floor
     for c in range(n):
         p_hat[c] = ZO[i, o_x + c]
         e_p[c] = y[c] - ZO[i, o_x + c]
@@ -94,7 +96,7 @@ def observe_period(CM, CV, CIM, CIV, DIM, i, y, ZF, ZI, ZB, ZO, p_hat, v_c, e_p,
     raised = ZO[i, o_e0] - par[P_E0DECL]
     Er = Or = Odr = 0.0
     if raised != 0.0:
-        E = alpha * math.exp(-beta * ZO[i, o_t]) * par[P_E0DECL] + floor
+        E = alpha * qk * par[P_E0DECL] + floor
         n_nu = DIM[D_n_nu]
         ep = CV[F_e_pos, :n_nu]
         k0 = min(int(np.rint(ZO[i, o_t] / h)), n_nu - 1)
@@ -117,9 +119,7 @@ def observe_period(CM, CV, CIM, CIV, DIM, i, y, ZF, ZI, ZB, ZO, p_hat, v_c, e_p,
         ZF[i, zf_xh + j] = x[j]
         ZF[i, zf_xhd + j] = xd[j]
     # the certificate's budget on the declared bound
-    t_ob = ZO[i, o_t]
     e0d = par[P_E0DECL]
-    qk = math.exp(-beta * t_ob)
     qn = math.exp(-beta * (t_ob + h))
     Ek = alpha * qk * e0d + floor
     En = alpha * qn * e0d + floor
