@@ -28,7 +28,7 @@ def entry_point(dispatcher: Any, args: tuple) -> Any:
     if not overloads:
         return dispatcher
     kinds = tuple(_kind(a) for a in args)
-    key = (id(dispatcher), len(overloads), kinds)
+    key = (dispatcher, len(overloads), kinds)  # (the dispatcher itself: an id could be reused after it is freed)
     entry = None if None in kinds else _ENTRIES.get(key)
     if entry is None:
         from numba import typeof
