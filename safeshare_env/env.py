@@ -566,14 +566,8 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         else:
             K = self.n_inner
             u_s = np.array([x / K for x in out[c_us : c_us + n]])
-        if inner_violations:  # the episode's totals (:meth:`_step_info`'s, inline on this path)
-            self.total_cost += 1.0
-            self.total_violations += inner_violations
-        info = step_info(inner_violations, out[c_margin] if not diverged else float(self.set.margin(state[:n])),
-                         out[c_min], u_h, u_s, clipped, diverged,
-                         (self.total_cost, self.total_violations, self.total_clipped))
-        if d is not None:
-            info["disturbance"] = d
+        margin = out[c_margin] if not diverged else float(self.set.margin(state[:n]))
+        info = self._step_info(inner_violations, margin, out[c_min], u_h, u_s, clipped, diverged, d)
         if law is not None:  # the law's keys (output feedback: with its estimate, for evaluation only)
             law.env_info(0, out, info)
         return self._end_step(info, a, inner_violations, diverged, xs)

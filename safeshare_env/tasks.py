@@ -207,9 +207,10 @@ class GoalReaching(Task):
             cand, verdict = np.empty_like(base), np.empty(len(base), dtype=np.int64)
             # moved onto the face and in by rng.uniform(gm, band) = gm + (band - gm) U; in the box, and
             # decided as margin(cand) decides: surely, under the rounding bound, or by the call itself
-            # (contiguous copies: one compiled signature, whether the sampler scattered or not)
-            moved_inside(base, np.ascontiguousarray(w[:, 0]), np.ascontiguousarray(sb), s, t, gm, band, lo, hi, gm,
-                         scan[3], *scan[:3], cand, verdict)
+            # (w's column copied: the sampler's doubles ahead are a strided view or a fresh array, one
+            # compiled signature for both)
+            moved_inside(base, np.ascontiguousarray(w[:, 0]), sb, s, t, gm, band, lo, hi, gm, scan[3], *scan[:3], cand,
+                         verdict)
             ok = verdict == 1
             for i in np.flatnonzero(verdict == 2).tolist():  # a point at the margin: the single env's own call
                 ok[i] = self.set.margin(cand[i]) >= gm

@@ -192,39 +192,46 @@ def col(off, n, R, n_obs):
     return off[0] * n + off[1] * R + off[2] * n_obs + off[3]
 
 
-@njit(**JIT_INLINE)
-def report_info(IO, i, io_cols, ZI, zi_cols, ZB, z_intervened):
-    """Env ``i``'s law info of the step into ``IO``: ``IO[i, io_cols[0]] = ZB[i, z_intervened]``,
-    then ``IO[i, io_cols[k]] = ZI[i, zi_cols[k - 1]]`` (authority and the totals: :data:`INFO_INTS`)."""
-    IO[i, io_cols[0]] = 1.0 if ZB[i, z_intervened] else 0.0
-    for k in range(len(zi_cols)):
-        IO[i, io_cols[k + 1]] = ZI[i, zi_cols[k]]
-
-
-@njit(**JIT_INLINE)
-def report_estimate(IO, i, io_cols, n2, ZO, z_x_hat, ZF, z_E, ZB, z_fallback, ZI, z_fallbacks):
-    """Env ``i``'s observer info of the step into ``IO`` (output feedback; ``io_cols``: ``IO``'s
-    ``law_state``, ``estimate``, ``estimation_error``, ``error_bound``, ``error_bound_fallback``,
-    ``total_bound_fallbacks``): the estimate ``x̂`` (``ZO``), its error ``x - x̂`` against the state at
-    the law's last sample (``law_state``, written before), the error bound ``E``, the step's fallback
-    flag and the episode's fallbacks. For evaluation only: the law never reads them back."""
-    c_ls, c_est, c_err, c_eb, c_fb, c_tbf = io_cols
-    for r in range(n2):
-        IO[i, c_est + r] = ZO[i, z_x_hat + r]
-        IO[i, c_err + r] = IO[i, c_ls + r] - ZO[i, z_x_hat + r]
-    IO[i, c_eb] = ZF[i, z_E]
-    IO[i, c_fb] = 1.0 if ZB[i, z_fallback] else 0.0
-    IO[i, c_tbf] = ZI[i, z_fallbacks]
-
-
-#: :func:`report_estimate`'s ``IO`` columns, in its order
-IO_ESTIMATE_COLUMNS = ("law_state", "estimate", "estimation_error", "error_bound", "error_bound_fallback",
-                       "total_bound_fallbacks")
-
-
 #: the ``ZI`` columns the step's info reports, each copied to the ``IO`` column of its name
 #: (:func:`report_info`; ``IO``'s ``intervened`` comes from ``ZB``'s ``step_intervened``)
 INFO_INTS = ("authority", "total_interventions", "total_intervened_steps", "total_guard_fires")
+#: :func:`report_info`'s columns as affine offsets (:data:`OFFSETS`): ``IO``'s, ``ZI``'s, ``ZB``'s flag
+#: (not named ``IO_*``: :func:`_generated` writes one name per column there)
+INFO_IO = tuple(OFFSETS["IO"][k] for k in ("intervened", *INFO_INTS))
+INFO_ZI = tuple(OFFSETS["ZI"][k] for k in INFO_INTS)
+INFO_ZB = OFFSETS["ZB"]["step_intervened"]
+#: :func:`report_estimate`'s ``IO`` columns and their sources (``ZO``'s ``x_hat``, ``ZF``'s ``E``,
+#: ``ZB``'s ``step_fallback``, ``ZI``'s ``total_bound_fallbacks``), as affine offsets
+ESTIMATE_IO = tuple(OFFSETS["IO"][k] for k in ("law_state", "estimate", "estimation_error", "error_bound",
+                                               "error_bound_fallback", "total_bound_fallbacks"))
+ESTIMATE_SOURCES = (OFFSETS["ZO"]["x_hat"], OFFSETS["ZF"]["E"], OFFSETS["ZB"]["step_fallback"],
+                    OFFSETS["ZI"]["total_bound_fallbacks"])
+
+
+@njit(**JIT_INLINE)
+def report_info(IO, i, ZI, ZB, n, R, n_obs):
+    """Env ``i``'s law info of the step into its ``IO`` columns: ``intervened`` from ``ZB``'s
+    ``step_intervened``, then authority and the totals from ``ZI`` (:data:`INFO_INTS`)."""
+    IO[i, col(INFO_IO[0], n, R, n_obs)] = 1.0 if ZB[i, col(INFO_ZB, n, R, n_obs)] else 0.0
+    for k in range(len(INFO_ZI)):
+        IO[i, col(INFO_IO[k + 1], n, R, n_obs)] = ZI[i, col(INFO_ZI[k], n, R, n_obs)]
+
+
+@njit(**JIT_INLINE)
+def report_estimate(IO, i, ZO, ZF, ZB, ZI, n, R, n_obs):
+    """Env ``i``'s observer info of the step into ``IO`` (output feedback): the estimate ``x̂``
+    (``ZO``), its error ``x - x̂`` against the state at the law's last sample (``IO``'s
+    ``law_state``, written before), the error bound ``E``, the step's fallback flag and the
+    episode's fallbacks (:data:`ESTIMATE_IO`). For evaluation only: the law never reads them back."""
+    c_ls, c_est = col(ESTIMATE_IO[0], n, R, n_obs), col(ESTIMATE_IO[1], n, R, n_obs)
+    c_err = col(ESTIMATE_IO[2], n, R, n_obs)
+    z_x = col(ESTIMATE_SOURCES[0], n, R, n_obs)
+    for r in range(2 * n):
+        IO[i, c_est + r] = ZO[i, z_x + r]
+        IO[i, c_err + r] = IO[i, c_ls + r] - ZO[i, z_x + r]
+    IO[i, col(ESTIMATE_IO[3], n, R, n_obs)] = ZF[i, col(ESTIMATE_SOURCES[1], n, R, n_obs)]
+    IO[i, col(ESTIMATE_IO[4], n, R, n_obs)] = 1.0 if ZB[i, col(ESTIMATE_SOURCES[2], n, R, n_obs)] else 0.0
+    IO[i, col(ESTIMATE_IO[5], n, R, n_obs)] = ZI[i, col(ESTIMATE_SOURCES[3], n, R, n_obs)]
 
 
 def _generated() -> dict[str, object]:
@@ -248,10 +255,6 @@ def _generated() -> dict[str, object]:
 
 GENERATED = _generated()
 globals().update(GENERATED)
-#: :func:`report_info`'s columns, in its order: ``IO``'s (``intervened``, then :data:`INFO_INTS`) and ``ZI``'s
-IO_INFO = tuple(OFFSETS["IO"][k] for k in ("intervened", *INFO_INTS))
-ZI_INFO = tuple(OFFSETS["ZI"][k] for k in INFO_INTS)
-IO_ESTIMATE = tuple(OFFSETS["IO"][k] for k in IO_ESTIMATE_COLUMNS)
 
 
 def workspace_sizes(n: int, R: int, G: int) -> tuple[int, int, int]:

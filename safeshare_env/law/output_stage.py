@@ -31,7 +31,7 @@ from numba import njit
 from numpy.typing import NDArray
 
 from .entry import SingleEntry
-from .layout import INFO_INTS, IO_ESTIMATE_COLUMNS, JIT, report_estimate, report_info, starts
+from .layout import JIT, report_estimate, report_info, starts
 from .regions import region_code, row_in_danger, row_safe
 from .rows import dot_flat, outer_margin_flat, row_and_stop_flat, zoh_step_flat
 
@@ -75,8 +75,6 @@ def output_stage_kernel(n: int, R: int, m: int) -> Callable:
     f_u, f_E, f_ep, f_xh, f_xhd = zf["u_prev"], zf["E"], zf["e_p"], zf["xh"], zf["xhd"]
     z_x, z_y, z_t, z_e0 = zo["x_hat"], zo["y_prev"], zo["t"], zo["e0_bound"]
     zi, zb = starts("ZI", n_obs=0), starts("ZB", R=R)
-    io_info, zi_info = tuple(io[k] for k in ("intervened", *INFO_INTS)), tuple(zi[k] for k in INFO_INTS)
-    io_est, z_tbf = tuple(io[k] for k in IO_ESTIMATE_COLUMNS), zi["total_bound_fallbacks"]
     z_auth, z_act, z_fresh = zi["authority"], zb["active"], zb["fresh"]
     z_iv, z_en, z_fb = zb["step_intervened"], zb["step_engaged"], zb["step_fallback"]
     zl = starts("ostage_Z", n=n, R=R)  # the workspace's columns
@@ -227,7 +225,7 @@ def output_stage_kernel(n: int, R: int, m: int) -> Callable:
                 danger = danger or (row_in_danger(x, xd, b1) and ZB[i, z_act + j])
                 safe = safe and (row_safe(x, xd, b2) or not ZB[i, z_act + j])
             ZB[i, z_iv] = ZB[i, z_en] = ZB[i, z_fb] = False  # no intervention, engagement, fallback
-            report_info(IO, i, io_info, ZI, zi_info, ZB, z_iv)
+            report_info(IO, i, ZI, ZB, n, R, 0)  # (a convex set: no obstacle faces)
             for c in range(n):
                 su = 0.0
                 u = Z[q, w_up + c]
@@ -243,7 +241,7 @@ def output_stage_kernel(n: int, R: int, m: int) -> Callable:
             for r in range(n2):
                 IO[i, c_ls + r] = Z[q, w_xl + r]
             IO[i, c_rg] = region_code(danger, safe)
-            report_estimate(IO, i, io_est, n2, ZO, z_x, ZF, f_E, ZB, z_fb, ZI, z_tbf)
+            report_estimate(IO, i, ZO, ZF, ZB, ZI, n, R, 0)
         return n_rest
 
     _KERNELS[key] = stage

@@ -31,7 +31,7 @@ from numba import njit
 from numpy.typing import NDArray
 
 from .entry import SingleEntry
-from .layout import INFO_INTS, JIT, report_info, starts
+from .layout import JIT, report_info, starts
 from .regions import region_code, row_in_danger, row_safe
 from .rows import dot_flat, outer_margin_flat, row_and_stop_flat, zoh_step_flat
 
@@ -71,7 +71,6 @@ def stage_kernel(n: int, R: int, m: int) -> Callable:
     c_uh, c_t, c_us, c_vi, c_mi, c_au, c_rg, c_ne, c_mg = (
         io[k] for k in ("u_h", "t", "u_sum", "viol", "min_inner", "all_uh", "region", "n_events", "margin"))
     zi, zb = starts("ZI", n_obs=0), starts("ZB", R=R)
-    io_info, zi_info = tuple(io[k] for k in ("intervened", *INFO_INTS)), tuple(zi[k] for k in INFO_INTS)
     z_auth, z_act, z_iv, z_en, z_fb = zi["authority"], zb["active"], zb["step_intervened"], zb["step_engaged"], zb[
         "step_fallback"]
     zw = starts("stage_Z", n=n)  # workspace rows
@@ -180,7 +179,7 @@ def stage_kernel(n: int, R: int, m: int) -> Callable:
             IO[i, c_mg] = outer_margin_flat(C, o_So, o_To, m, fin, ii, 0, n)
             if filtered:
                 ZB[i, z_iv] = ZB[i, z_en] = ZB[i, z_fb] = False  # no intervention, engagement, fallback
-                report_info(IO, i, io_info, ZI, zi_info, ZB, z_iv)
+                report_info(IO, i, ZI, ZB, n, R, 0)  # (a convex set: no obstacle faces)
                 # the end region, as :func:`.switch.end_region_state` on a convex set with the guard
                 danger = False
                 safe = True

@@ -7,11 +7,11 @@ from numba import njit
 
 from .layout import (
     D_R, D_guard, D_mode, D_n, D_n_obs, D_n_oface, D_n_outer, D_n_sobs, F_Ad, F_Ap, F_Bd, F_Bp, F_Oa, F_Oc, F_S, F_SD,
-    F_So, F_T, F_To, F_W, F_par, F_tube_p, F_tube_pi, F_w0, F_wlim, INF, IO_ALL_UH, IO_D, IO_ESTIMATE, IO_INFO,
-    IO_LAW_STATE, IO_MARGIN, IO_MIN_INNER, IO_N_EVENTS, IO_REGION, IO_T, IO_U_H, IO_U_SUM, IO_VIOL, I_ob_owner, JIT,
-    MODE_NONE, MODE_OUTPUT, MODE_STATE, NF, N_PAR, P_B1, P_B2, P_DELTA, P_H, P_SAME_MODEL, P_UBOUND, P_UMAX,
-    ZB_ACTIVE, ZB_STEP_ENGAGED, ZB_STEP_FALLBACK, ZB_STEP_INTERVENED, ZF_E, ZF_U_PREV, ZF_XH, ZF_XHD, ZI_AUTHORITY,
-    ZI_INFO, ZI_TOTAL_BOUND_FALLBACKS, ZI_TOTAL_INTERVENED_STEPS, ZO_X_HAT, col, report_estimate, report_info,
+    F_So, F_T, F_To, F_W, F_par, F_tube_p, F_tube_pi, F_w0, F_wlim, INF, IO_ALL_UH, IO_D, IO_LAW_STATE, IO_MARGIN,
+    IO_MIN_INNER, IO_N_EVENTS, IO_REGION, IO_T, IO_U_H, IO_U_SUM, IO_VIOL, I_ob_owner, JIT, MODE_NONE, MODE_OUTPUT,
+    MODE_STATE, NF, N_PAR, P_B1, P_B2, P_DELTA, P_H, P_SAME_MODEL, P_UBOUND, P_UMAX, ZB_ACTIVE, ZB_STEP_ENGAGED,
+    ZB_STEP_FALLBACK, ZB_STEP_INTERVENED, ZF_U_PREV, ZF_XH, ZF_XHD, ZI_AUTHORITY, ZI_TOTAL_INTERVENED_STEPS, ZO_X_HAT,
+    col, report_estimate, report_info,
 )
 from .rows import dot
 
@@ -71,13 +71,6 @@ def step_envs(CM, CV, CIM, CIV, DIM, ZF, ZI, ZB, ZO, X, IO, AUX, EV, W, WB, WI, 
     z_iv, z_en, z_fb = col(ZB_STEP_INTERVENED, n, R, n_obs), col(ZB_STEP_ENGAGED, n, R, n_obs), col(ZB_STEP_FALLBACK, n, R, n_obs)
     z_ivs, z_u = col(ZI_TOTAL_INTERVENED_STEPS, n, R, n_obs), col(ZF_U_PREV, n, R, n_obs)
     z_xh, z_xhd, o_x = col(ZF_XH, n, R, n_obs), col(ZF_XHD, n, R, n_obs), col(ZO_X_HAT, n, R, n_obs)
-    io_info = (col(IO_INFO[0], n, R, n_obs), col(IO_INFO[1], n, R, n_obs), col(IO_INFO[2], n, R, n_obs),
-               col(IO_INFO[3], n, R, n_obs), col(IO_INFO[4], n, R, n_obs))
-    zi_info = (col(ZI_INFO[0], n, R, n_obs), col(ZI_INFO[1], n, R, n_obs), col(ZI_INFO[2], n, R, n_obs),
-               col(ZI_INFO[3], n, R, n_obs))
-    io_est = (col(IO_ESTIMATE[0], n, R, n_obs), col(IO_ESTIMATE[1], n, R, n_obs), col(IO_ESTIMATE[2], n, R, n_obs),
-              col(IO_ESTIMATE[3], n, R, n_obs), col(IO_ESTIMATE[4], n, R, n_obs), col(IO_ESTIMATE[5], n, R, n_obs))
-    z_E, z_tbf = col(ZF_E, n, R, n_obs), col(ZI_TOTAL_BOUND_FALLBACKS, n, R, n_obs)
     # scratch, cut from the caller's workspace (no allocation: the kernels run without the
     # reference-counted runtime, see :data:`JIT`)
     o = 0
@@ -232,7 +225,7 @@ def step_envs(CM, CV, CIM, CIV, DIM, ZF, ZI, ZB, ZO, X, IO, AUX, EV, W, WB, WI, 
         if mode != MODE_NONE:
             if ZB[i, z_iv]:
                 ZI[i, z_ivs] += 1
-            report_info(IO, i, io_info, ZI, zi_info, ZB, z_iv)
+            report_info(IO, i, ZI, ZB, n, R, n_obs)
         IO[i, c_mg] = set_margin(So, To, Oa, Oc, ob_owner, n_sobs, X[i])
         # the region at the step's end (0 safe, 1 hysteresis, 2 danger)
         if mode == MODE_STATE:
@@ -249,6 +242,6 @@ def step_envs(CM, CV, CIM, CIV, DIM, ZF, ZI, ZB, ZO, X, IO, AUX, EV, W, WB, WI, 
                 danger = danger or (row_in_danger(xh, xhd, par[P_B1]) and active[j])
                 safe = safe and (row_safe(xh, xhd, par[P_B2]) or not active[j])
             IO[i, c_rg] = region_code(danger, safe)
-            report_estimate(IO, i, io_est, n2, ZO, o_x, ZF, z_E, ZB, z_fb, ZI, z_tbf)
+            report_estimate(IO, i, ZO, ZF, ZB, ZI, n, R, n_obs)
         else:
             IO[i, c_rg] = 0.0
