@@ -613,18 +613,17 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         ``step``; ``values``: the state as plain floats, if the caller has them."""
         state, n, t, task = self.state, self.n, self.t, self.task
         p, v = state[:n], state[n:]
-        reward, task_info = task.step_result(t, p, v, a, self.goal)
+        reward, task_info, fields = task.step_result(t, p, v, a, self.goal)
         info.update(task_info)
         if self.render_mode is not None:
             self._trail.append(p.copy())
             self._last_info = info
         self._last_authority = info["authority"]
         terminated = diverged or (self.terminate_on_violation and bool(inner_violations))
-        fields = task.observation(t, p, v, self.goal)
-        if values is not None and type(fields) is np.ndarray and fields.shape == self._fields_shape:
-            obs = np.array(values + fields.tolist(), dtype=np.float32)  # _obs's, one numpy call
+        if values is not None and type(fields) is list and len(fields) == self.task.obs_dim:
+            obs = np.array(values + fields, dtype=np.float32)  # _obs's, one numpy call
         else:
-            obs = self._obs(fields, values)
+            obs = self._obs(np.asarray(fields) if type(fields) is list else fields, values)
         return obs, reward, terminated, False, info
 
     def step(

@@ -14,6 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ._set_kernels import moved_inside
+from ._vector_kernels import goal_fields
 from ._validation import check_positive
 from .sets import AdmissibleSet
 
@@ -76,9 +77,11 @@ class Task:
 
     def step_result(
         self, t: float, p: NDArray, v: NDArray, action: NDArray, goal: NDArray | None
-    ) -> tuple[float, dict[str, Any]]:
-        """``(reward, info)`` of a step that ended at ``(t, p, v)`` (the env's per-step call)."""
-        return self.reward(t, p, v, action, goal), self.info(t, p, v, goal)
+    ) -> tuple[float, dict[str, Any], NDArray | list[float]]:
+        """``(reward, info, fields)`` of a step that ended at ``(t, p, v)``: the single env's one
+        per-step call (a task may share work between them); ``fields``: its :meth:`observation`,
+        an array or its values as a list of floats."""
+        return self.reward(t, p, v, action, goal), self.info(t, p, v, goal), self.observation(t, p, v, goal)
 
     # -- batched (the vector env): per-env times ``(N,)``, states and goals ``(N, n)`` ---------
     def observation_batch(self, t: NDArray, p: NDArray, v: NDArray, goals: NDArray) -> NDArray:
@@ -233,9 +236,10 @@ class GoalReaching(Task):
 
     def step_result(
         self, t: float, p: NDArray, v: NDArray, action: NDArray, goal: NDArray | None
-    ) -> tuple[float, dict[str, Any]]:
-        d = math.dist(p.tolist(), goal.tolist())  # one distance for both (plain floats)
-        return -d, {"goal": goal.copy(), "distance_to_goal": d, "is_success": d < self.success_radius}
+    ) -> tuple[float, dict[str, Any], list[float]]:
+        g = goal.tolist()  # the observation's fields, and one distance for reward and info (plain floats)
+        d = math.dist(p.tolist(), g)
+        return -d, {"goal": goal.copy(), "distance_to_goal": d, "is_success": d < self.success_radius}, g
 
     # -- batched (the vector env): per-env goals ``(N, n)`` are the vector env's --------------
     def observation_batch(self, t: NDArray, p: NDArray, v: NDArray, goals: NDArray) -> NDArray:
@@ -251,9 +255,7 @@ class GoalReaching(Task):
     def step_batch(
         self, t: NDArray, p: NDArray, v: NDArray, goals: NDArray, obs: NDArray, col: int
     ) -> tuple[NDArray, dict[str, NDArray]]:
-        from ._vector_kernels import goal_fields  # one compiled pass: obs, distance, reward
-
-        N = len(p)
+        N = len(p)  # one compiled pass: obs, distance, reward
         reward, d, success = np.empty(N), np.empty(N), np.empty(N, dtype=bool)
         goal_fields(p, goals, self.success_radius, obs, col, reward, d, success)
         return reward, {"goal": goals.copy(), "distance_to_goal": d, "is_success": success}

@@ -34,6 +34,7 @@ from numpy.typing import NDArray
 from . import _vector_kernels as _vk
 from .env import SafeShareEnv, step_info
 from .python_step import python_law_periods
+from .filters.barrier import row_regions
 from .filters.base import make_filter
 
 __all__ = ["SafeShareVectorEnv", "autoreset_mode_of", "make_sb3_vec_env"]
@@ -188,6 +189,10 @@ class SafeShareVectorEnv(VectorEnv):
         self._autoreset = np.zeros(N, dtype=bool)
         self._no_envs = np.zeros(N, dtype=bool)
         self._tracking = bool(e.task.tracking)
+        if self._kernel is not None and self.law is not None and self.law.measurement == "state":
+            # the region of the envs a next-step autoreset starts (law.classify) reads the law's
+            # tests as numpy ufuncs, built on first use (about 0.16 s): here, not at the first autoreset
+            row_regions(np.zeros(1), np.zeros(1), 1.0, 2.0)
 
     # -- resets -----------------------------------------------------------------------------
     def _reset_envs(self, idx: NDArray, options: dict[str, Any] | None = None) -> None:
@@ -402,20 +407,21 @@ class SafeShareVectorEnv(VectorEnv):
         """The episodes' totals after this step (copies: the info outlives the step)."""
         return self.total_cost.copy(), self.total_violations.copy(), self.total_clipped.copy()
 
-    #: :meth:`_masks`'s cache: (keys, masks, the shared mask)
+    #: :meth:`_masks`'s cache: (info's keys, masks, the shared mask)
     _mask_cache: tuple[tuple[str, ...], dict[str, NDArray], NDArray] | None = None
 
     def _masks(self, info: dict[str, Any]) -> dict[str, NDArray]:
         """Gymnasium's ``_key`` masks of ``info``'s keys but those with a mask of their own
         (``_final_obs``: the envs that ended): every env has every other key, so one read-only
-        array of N True, in a dict kept while the keys stay the same."""
-        keys = tuple(k for k in info if not k.startswith("_") and f"_{k}" not in info)
+        array of N True, in a dict kept while info's keys (in their order) stay the same."""
+        raw = tuple(info)
         cached = self._mask_cache
         # rebuilt when the keys change, and after a copy or a pickle (which make the array writable)
-        if cached is None or cached[0] != keys or cached[2].flags.writeable:
+        if cached is None or cached[0] != raw or cached[2].flags.writeable:
+            keys = [k for k in raw if not k.startswith("_") and f"_{k}" not in info]
             mask = np.ones(self.num_envs, dtype=bool)
             mask.flags.writeable = False
-            cached = self._mask_cache = (keys, {f"_{k}": mask for k in keys}, mask)
+            cached = self._mask_cache = (raw, {f"_{k}": mask for k in keys}, mask)
         return cached[1]
 
     def _step_numpy(self, actions: NDArray) -> tuple[NDArray, NDArray, NDArray, NDArray, dict[str, Any]]:

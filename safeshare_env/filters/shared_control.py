@@ -136,6 +136,16 @@ def tube_set(law: Any, admissible_set: AdmissibleSet, guard: bool) -> Admissible
     raise AssertionError("unreachable")  # pragma: no cover
 
 
+def _flat_events(block: tuple) -> tuple[NDArray, NDArray, NDArray]:
+    """A block of pending kernel events ``(envs, rows, counts, epochs)`` (env ``envs[j]``'s events
+    are ``rows[j, :counts[j]]``, of its episode ``epochs[j]``) as one row per event: ``(env ids,
+    rows, epochs)``, in the block's order."""
+    envs, rows, counts, epochs = block
+    counts = np.asarray(counts).astype(np.int64)
+    used = np.arange(rows.shape[1]) < counts[:, None]
+    return np.repeat(np.asarray(envs), counts), rows[used], np.repeat(np.asarray(epochs), counts)
+
+
 class SharedControlLaw:
     r"""Hysteresis shared-control law (14) with the backstepping controller (9), batched.
 
@@ -370,7 +380,7 @@ class SharedControlLaw:
         self._ZB = np.zeros((N, self._layout["_ZB"]["_width"].start), dtype=bool)
         self.authority = -1
         self.active = True
-        self._pending_events: list[tuple[NDArray, NDArray, NDArray]] = []
+        self._pending_events: list[tuple] = []  # blocks of (envs, rows, counts, epochs), see _flat_events
         self._epoch = np.zeros(N, dtype=np.int64)  # episodes started per env (stale pending events)
         self.log = [[] for _ in range(N)]
         self.begin_step()
@@ -395,30 +405,33 @@ class SharedControlLaw:
         self._log = value
 
     def defer_events(self, envs: NDArray, rows: NDArray, counts: NDArray) -> None:
-        """Keep a step's kernel events: ``rows[j, :counts[j]]`` are env ``envs[j]``'s
-        ``(t, kind, group, row flags...)`` (:func:`safeshare_env.law.step.step_envs`), in time order."""
-        counts = np.asarray(counts).astype(np.int64)
-        used = np.arange(rows.shape[1]) < counts[:, None]
-        env_ids = np.repeat(envs, counts)
-        self._keep_pending(env_ids, rows[used], self._epoch[env_ids])
+        """Keep a step's kernel events: ``rows[j, :counts[j]]`` (the caller's copy) are env
+        ``envs[j]``'s ``(t, kind, group, row flags...)`` (:func:`safeshare_env.law.step.step_envs`),
+        in time order. Kept as the step's block, with each env's episode: flattened when the log
+        is read (or the pending blocks are compacted), not on the step."""
+        self._keep_pending((envs, rows, counts, self._epoch[envs]))
 
     def defer_env_events(self, i: int, rows: NDArray) -> None:
         """:meth:`defer_events` for one env ``i`` (the single env's step): ``rows``, its events in
         time order, are kept as given (the caller's copy)."""
-        k = len(rows)
-        self._keep_pending(np.full(k, i), rows, np.full(k, self._epoch[i]))
+        self._keep_pending(((i,), rows[None], (len(rows),), (self._epoch[i],)))
 
-    def _keep_pending(self, env_ids: NDArray, flat: NDArray, epochs: NDArray) -> None:
-        self._pending_events.append((env_ids, flat, epochs))
-        if len(self._pending_events) > self._MAX_PENDING:  # drop the events of ended episodes
-            ids, flat, ep = (np.concatenate(x) for x in zip(*self._pending_events))
-            keep = ep == self._epoch[ids]
-            self._pending_events = [(ids[keep], flat[keep], ep[keep])]
+    def _keep_pending(self, block: tuple) -> None:
+        pending = self._pending_events
+        pending.append(block)
+        if len(pending) > self._MAX_PENDING:  # drop the blocks of ended episodes
+            epoch = self._epoch
+            pending = [b for b in pending if (np.asarray(b[3]) == epoch[np.asarray(b[0])]).any()]
+            if len(pending) > self._MAX_PENDING // 2:  # long episodes: their events as one block
+                ids, flat, ep = (np.concatenate(x) for x in zip(*map(_flat_events, pending)))
+                keep = ep == epoch[ids]
+                pending = [(ids[keep], flat[keep][:, None], np.ones(int(keep.sum()), dtype=np.int64), ep[keep])]
+            self._pending_events = pending
 
     def _flush_events(self) -> None:
         kinds = ("engage", "switch", "release")
         pending, self._pending_events = self._pending_events, []
-        for env_ids, flat, ep in pending:
+        for env_ids, flat, ep in map(_flat_events, pending):
             current = (ep == self._epoch[env_ids]).tolist()
             for i, row, live in zip(env_ids.tolist(), flat.tolist(), current):
                 if not live:
