@@ -42,7 +42,6 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 import safeshare_env  # noqa: E402,F401
 from safeshare_env.filters import FILTERS  # noqa: E402
-from safeshare_env.law import compiled  # noqa: E402
 
 ENV_ID = "safeshare/Box-v0"
 
@@ -129,7 +128,7 @@ def vector_profile(filt: str | None, N: int, steps: int = 400) -> dict[str, floa
             return out
         return call
 
-    step_envs = compiled.step_envs
+    law_kernel = ks._step  # the full kernel (sized for the problem, or the generic one)
     if ks.stage is not None:
         ks.stage.run = timed("stage", ks.stage.run)
     u._reset_envs = timed("resets", u._reset_envs)
@@ -139,14 +138,14 @@ def vector_profile(filt: str | None, N: int, steps: int = 400) -> dict[str, floa
         venv.step(actions[k])
     for key in acc:
         acc[key] = 0
-    compiled.step_envs = timed("law_kernel", step_envs)
+    ks._step = timed("law_kernel", law_kernel)
     try:
         t0 = clock()
         for k in range(steps):
             venv.step(actions[k % 16])
         total = clock() - t0
     finally:
-        compiled.step_envs = step_envs
+        ks._step = law_kernel
     out = {k: acc[k] / steps * 1e3 for k in ("stage", "law_kernel", "resets")}
     out["other"] = total / steps * 1e3 - sum(out.values())
     out["total"] = total / steps * 1e3

@@ -176,3 +176,44 @@ def test_vector_reset_takes_a_list_of_seeds():
         venv.reset(seed=[1, 2])
     with pytest.raises(TypeError, match="seed must be"):
         venv.reset(seed="7")
+
+
+@pytest.mark.parametrize("filt,kw", [("state", None), ("state", {"release": "predictive"}), ("output", None)])
+def test_sized_kernel_gives_the_generic_kernels_bits(filt, kw):
+    """The full kernel compiled for Box-v0's sizes (``n``, ``R``, ``n_obs`` as constants,
+    :func:`~safeshare_env.law.step.sized_step_envs`) and the generic one (the sizes read at run
+    time) give the same bits: 64 envs pushed into the walls and driven at random through an
+    autoreset, every observation, reward and info array, the law's stores and the logs."""
+    from safeshare_env.law.compiled import SIZED_KERNELS
+    from safeshare_env.law.step import sized_step_envs, step_envs
+
+    N = 64
+    venvs = [gym.make_vec("safeshare/Box-v0", num_envs=N, vectorization_mode="vector_entry_point",
+                          safety_filter=filt, filter_kwargs=kw) for _ in range(2)]
+    ks = [v.unwrapped._kernel for v in venvs]
+    assert ks[0]._sizes in SIZED_KERNELS and ks[0]._step is sized_step_envs(*ks[0]._sizes)
+    left = [0]
+    sized = ks[0]._step
+
+    def counted(*args):  # the envs the pass-through stage leaves to the full kernel
+        left[0] += len(args[16])
+        return sized(*args)
+
+    ks[0]._step, ks[1]._step = counted, step_envs
+    rng = np.random.default_rng(5)
+    for v in venvs:
+        v.reset(seed=11)
+    for k in range(240):
+        push = np.array([-1.0, 0.6]) if (k // 40) % 2 == 0 else np.zeros(2)
+        a = np.clip(push + rng.normal(0.0, 0.7, (N, 2)), -1.0, 1.0).astype(np.float32)
+        (oa, ra, ta, ua, ia), (ob, rb, tb, ub, ib) = (v.step(a) for v in venvs)
+        for x, y in ((oa, ob), (ra, rb), (ta, tb), (ua, ub)):
+            np.testing.assert_array_equal(x, y, err_msg=f"step {k}")
+        assert ia.keys() == ib.keys()
+        for key in ia:
+            np.testing.assert_array_equal(ia[key], ib[key], err_msg=f"{key} at step {k}")
+    for store in ("ZF", "ZI", "ZB", "ZO", "IO"):
+        np.testing.assert_array_equal(getattr(ks[0], store), getattr(ks[1], store), err_msg=store)
+    logs = [[[(e.t, e.kind, e.group, e.rows) for e in lg] for lg in v.unwrapped.law.log] for v in venvs]
+    assert logs[0] == logs[1] and any(logs[0])
+    assert left[0] > 10 * N, "the full kernel must have stepped many envs"

@@ -16,7 +16,6 @@ import pytest
 import safeshare_env  # noqa: F401
 from safeshare_env.law import stage as pass_stage
 from safeshare_env.law.stage import PassStage
-from safeshare_env.law.step import step_envs
 
 
 def _run(filt, stage: bool, steps: int, filter_kwargs=None, autoreset_mode="next_step", seed=3, N=48):
@@ -300,7 +299,7 @@ def test_single_env_entry_points_and_copies_give_the_same_bits(filt):
             if term or trunc:
                 env.reset()
     if filt is not None:  # the full kernel ran for the steps the stage left (unfiltered: none)
-        assert ks[0]._entry is not None and ks[0]._entry is not step_envs  # its compiled entry point
+        assert ks[0]._entry is not None and ks[0]._entry is not ks[0]._step  # its compiled entry point
     assert stages[0]._entry is not None and stages[0]._entry is not stages[0].kernel
     assert passed[0] > 100, "the stage must finish most steps"
     ref = recs[0]

@@ -18,8 +18,8 @@ X_FLOOR = 1e-9
 # -- the controller (9) and the Lyapunov function (13) ----------------------------------------
 @njit(**JIT)
 def backstepping_acceleration(Sg, Si, x, xd, v, x_r, xr_d, xr_dd, eta, off, off_d, has_off, rowc, x_floor, recover,
-                              a, wk):
-    r"""Commanded acceleration of (9), corrected, for one group (``n`` rows), into ``a``.
+                              a, wk, n):
+    r"""Commanded acceleration of (9), corrected, for one group (its ``n`` rows), into ``a``.
 
     ``rho = x / x_r``, ``z = log rho``, ``v* = S^-1 (z + rho x_r' - o)``, ``w = p' - v*``,
     ``z' = x'/x - x_r'/x_r``, ``a* = S^-1 (z' + rho z' x_r' + rho x_r'' - o')``, and
@@ -38,7 +38,6 @@ def backstepping_acceleration(Sg, Si, x, xd, v, x_r, xr_d, xr_dd, eta, off, off_
     has its rate ``x_j'`` (``x̂_j' = s_j v + o_j`` under output feedback) driven to ``z_j`` at
     ``1 / x_floor`` along its own normal, ``- s_j (x_j' - z_j) / (x_floor |s_j|^2)``.
     """
-    n = x.shape[0]
     xs = wk[0:n]
     rho = wk[n : 2 * n]
     z = wk[2 * n : 3 * n]
@@ -80,10 +79,9 @@ def backstepping_acceleration(Sg, Si, x, xd, v, x_r, xr_d, xr_dd, eta, off, off_
 
 
 @njit(**JIT)
-def group_lyapunov(Sg, Si, x, v, x_r, xr_d, rowc, wk):
-    """(13) ``L = (|z|^2 + |W|^2) / 2`` of one group, ``W = S (v - v*)`` (row coordinates) or
-    ``v - v*``; ``inf`` when a row is at or beyond its boundary."""
-    n = x.shape[0]
+def group_lyapunov(Sg, Si, x, v, x_r, xr_d, rowc, wk, n):
+    """(13) ``L = (|z|^2 + |W|^2) / 2`` of one group (its ``n`` rows), ``W = S (v - v*)`` (row
+    coordinates) or ``v - v*``; ``inf`` when a row is at or beyond its boundary."""
     z = wk[0:n]
     tgt = wk[n : 2 * n]
     w = wk[2 * n : 3 * n]
@@ -151,7 +149,7 @@ def select_group(x, v, x_r, xr_d, danger, safe, active, gS, gSi, groups, member,
             xg[c] = x[j]
             xrg[c] = x_r[j]
             xrdg[c] = xr_d[j]
-        L = group_lyapunov(gS[gi * n : (gi + 1) * n], gSi[gi * n : (gi + 1) * n], xg, v, xrg, xrdg, rowc, wk[3 * n :])
+        L = group_lyapunov(gS[gi * n : (gi + 1) * n], gSi[gi * n : (gi + 1) * n], xg, v, xrg, xrdg, rowc, wk[3 * n :], n)
         if L < best_L:
             best_L = L
             best_g = gi

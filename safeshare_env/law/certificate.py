@@ -13,38 +13,36 @@ from .regions import row_in_danger
 
 # -- the certificate ----------------------------------------------------------------------------
 @njit(**JIT_INLINE)
-def brake_within(W, w0, wlim, y, ub, scale):
+def brake_within(W, w0, wlim, y, ub, scale, n):
     """The bounded-input rows of the certificate at ``y``: ``|W_r y + w0_r| <= wlim_r scale`` for
     every row (the backup's input now and the bounds of its inputs to the stop,
     :mod:`safeshare_env.filters.certificate`); always true for ``ub = inf``, the unbounded law."""
     if not ub < INF:
         return True
-    n2 = W.shape[1]
-    for r in range(W.shape[0]):
-        if not abs(dot(W, r, y, 0, n2) + w0[r]) <= wlim[r] * scale:
+    for r in range(3 * n):  # W: 3n rows of the 2n-state
+        if not abs(dot(W, r, y, 0, 2 * n) + w0[r]) <= wlim[r] * scale:
             return False
     return True
 
 
 @njit(**JIT_INLINE)
-def input_within(u, ub, lim_u):
-    """``|u|_inf <= lim_u`` (always true for ``ub = inf``)."""
+def input_within(u, ub, lim_u, n):
+    """``|u|_inf <= lim_u`` over the ``n`` inputs (always true for ``ub = inf``)."""
     if not ub < INF:
         return True
-    for c in range(u.shape[0]):
+    for c in range(n):
         if not abs(u[c]) <= lim_u:
             return False
     return True
 
 
 @njit(**JIT)
-def next_certified(y, u, active, S, T, SD, Ad, Bd, tp, tpi, delta, xn):
+def next_certified(y, u, active, S, T, SD, Ad, Bd, tp, tpi, delta, xn, n, R):
     """The certificate's common case: the next state ``A_d y + B_d u`` (into ``xn``) has every
     active row of ``p`` and of ``π`` within ``-delta (1 + 1e-6)`` (plus the tightening ``tp``,
     ``tpi``): 1e-6 beyond the full test of :func:`certified_limit`, far more than rounding, so this
     shortcut never decides differently from it. With an input bound, :func:`inputs_pass` too."""
-    R, n = S.shape
-    zoh_step(Ad, Bd, y, u, xn)
+    zoh_step(Ad, Bd, y, u, xn, n)
     for j in range(R):
         if not active[j]:
             continue
@@ -55,11 +53,11 @@ def next_certified(y, u, active, S, T, SD, Ad, Bd, tp, tpi, delta, xn):
 
 
 @njit(**JIT_INLINE)
-def inputs_pass(W, w0, wlim, xn, u, ub):
+def inputs_pass(W, w0, wlim, xn, u, ub, n):
     """The bounded-input half of :func:`next_certified`'s test, on the next state ``xn`` it
     computed: ``u`` and the next state's input rows within ``1 - 1e-6`` of their limits (kept
     apart so that the unbounded law's hot path does not pass the rows at all)."""
-    return input_within(u, ub, ub * (1.0 - 1e-6)) and brake_within(W, w0, wlim, xn, ub, 1.0 - 1e-6)
+    return input_within(u, ub, ub * (1.0 - 1e-6), n) and brake_within(W, w0, wlim, xn, ub, 1.0 - 1e-6, n)
 
 
 @njit(**JIT_INLINE)
@@ -78,7 +76,7 @@ def row_theta(r_b, sl, ok, hair):
 
 @njit(**JIT)
 def certified_limit(y, u_nom, active, S, T, SD, Ad, Bd, F, f0, SpA, SpiA, SpB, SpiB, W, w0, wlim, ub, delta, tp,
-                    tpi, rp, rpi, has_relax, u_out, blocked, wk):
+                    tpi, rp, rpi, has_relax, u_out, blocked, wk, n, R):
     r"""Largest ``θ ∈ [0, 1]`` with ``u_b + θ (u_nom - u_b)`` certified at the next sample
     (:mod:`safeshare_env.filters.certificate`, *The certificate and its invariance*); writes the input to ``u_out`` and the rows
     that limit ``θ`` below 1 to ``blocked``; returns ``θ``.
@@ -90,7 +88,6 @@ def certified_limit(y, u_nom, active, S, T, SD, Ad, Bd, F, f0, SpA, SpiA, SpB, S
     ``|.| <= ub``, and the input is saturated at ``ub`` last (a state whose brake exceeds the
     bound: the saturated brake).
     """
-    R, n = S.shape
     n2 = 2 * n
     finite = True
     for i in range(n):
@@ -98,8 +95,8 @@ def certified_limit(y, u_nom, active, S, T, SD, Ad, Bd, F, f0, SpA, SpiA, SpB, S
             finite = False
     for j in range(R):
         blocked[j] = False
-    if (finite and next_certified(y, u_nom, active, S, T, SD, Ad, Bd, tp, tpi, delta, wk[0:n2])
-            and inputs_pass(W, w0, wlim, wk[0:n2], u_nom, ub)):
+    if (finite and next_certified(y, u_nom, active, S, T, SD, Ad, Bd, tp, tpi, delta, wk[0:n2], n, R)
+            and inputs_pass(W, w0, wlim, wk[0:n2], u_nom, ub, n)):
         # the common case first: u_nom certified with room to spare
         for i in range(n):
             u_out[i] = u_nom[i]
@@ -141,10 +138,10 @@ def certified_limit(y, u_nom, active, S, T, SD, Ad, Bd, F, f0, SpA, SpiA, SpB, S
     if ub < INF:  # the bounded-input rows: the next state's (W, each to its own limit), and the input itself
         yb = wk[n2 + 2 * n : 2 * n2 + 2 * n]
         dy = wk[2 * n2 + 2 * n : 3 * n2 + 2 * n]
-        zoh_step(Ad, Bd, y, ubr, yb)
+        zoh_step(Ad, Bd, y, ubr, yb, n)
         for r in range(n2):
             dy[r] = dot(Bd, r, du, 0, n)
-        nw = W.shape[0]
+        nw = 3 * n
         for r in range(nw + n):
             if r < nw:
                 a = dot(W, r, yb, 0, n2) + w0[r]
@@ -171,7 +168,7 @@ def certified_limit(y, u_nom, active, S, T, SD, Ad, Bd, F, f0, SpA, SpiA, SpB, S
 
 
 @njit(**JIT)
-def passes_through(auth, n_obs, x, xd, zb, ycert, u_h, S, T, SD, Ad, Bd, tp, tpi, b1, delta, xn):
+def passes_through(auth, n_obs, x, xd, zb, ycert, u_h, S, T, SD, Ad, Bd, tp, tpi, b1, delta, xn, n, R):
     """The law's pass-through decision, its common case only: the operator in authority on a
     convex set, no row in danger (5), and ``u_h``'s next state certified with room to spare (the
     first test of :func:`certified_limit`; with an input bound the caller adds :func:`inputs_pass`).
@@ -179,24 +176,22 @@ def passes_through(auth, n_obs, x, xd, zb, ycert, u_h, S, T, SD, Ad, Bd, tp, tpi
     the period to :func:`switch_period`, which decides in full."""
     if auth >= 0 or n_obs > 0:
         return False
-    R, n = S.shape
     for j in range(R):
         if zb[j] and row_in_danger(x[j], xd[j], b1):
             return False
     for c in range(n):
         if not math.isfinite(u_h[c]):
             return False
-    return next_certified(ycert, u_h, zb, S, T, SD, Ad, Bd, tp, tpi, delta, xn)
+    return next_certified(ycert, u_h, zb, S, T, SD, Ad, Bd, tp, tpi, delta, xn, n, R)
 
 
 @njit(**JIT)
-def release_holds(y0, u_h, active, x, xd, S, T, SD, Ad, Bd, W, w0, wlim, ub, tp, tpi, b1, delta, H, wk):
+def release_holds(y0, u_h, active, x, xd, S, T, SD, Ad, Bd, W, w0, wlim, ub, tp, tpi, b1, delta, H, wk, n, R):
     r"""The predictive release: holding ``u_h`` from ``y0`` (the state, or the estimate), the
     model's exact ZOH over the prediction stride, ``y_{k+1} = A_r y_k + B_r u_h`` (``Ad, Bd`` here),
     gives samples ``y_1 .. y_H`` with no active row in danger (5) -- the rows shifted as the
     current ones ``x, xd`` are -- and each certified (``s p + t + tp`` and ``s π + t + tpi`` within
     ``-delta``, and with an input bound, ``u_h`` and each sample's brake within it)."""
-    R, n = S.shape
     n2 = 2 * n
     ya = wk[0:n2]
     yb = wk[n2 : 2 * n2]
@@ -224,6 +219,6 @@ def release_holds(y0, u_h, active, x, xd, S, T, SD, Ad, Bd, W, w0, wlim, ub, tp,
                 return False
             if not max(xp + tp[j], (xp + xpi) + tpi[j]) <= -delta:
                 return False
-        if not brake_within(W, w0, wlim, ya, ub, 1.0):
+        if not brake_within(W, w0, wlim, ya, ub, 1.0, n):
             return False
-    return input_within(u_h, ub, ub)
+    return input_within(u_h, ub, ub, n)

@@ -18,7 +18,7 @@ from . import layout as lay
 from .entry import entry_point
 from .output_stage import OutputPassStage
 from .stage import PassStage
-from .step import step_envs
+from .step import sized_step_envs, step_envs
 
 __all__ = ["Column", "CompiledStep"]
 
@@ -53,6 +53,19 @@ class Column:
 #: and compiles once per size and machine (2-10 s); the full kernel, which a larger set keeps
 #: alone, compiles once for every size (docs/kernels.md)
 SINGLE_STAGE_MAX_ROWS = 3
+
+#: the problem sizes ``(n, R, n_obs)`` (the plant's degrees of freedom, the law's rows, the set's
+#: obstacles) whose full kernel is compiled for its size (:func:`.step.sized_step_envs`): the
+#: registered envs' (Box and Reach ``(2, 3, 0)``, Obstacle ``(2, 7, 1)``). Each size compiles once
+#: per machine on its own; every other size runs the generic kernel (docs/kernels.md)
+SIZED_KERNELS = frozenset({(2, 3, 0), (2, 7, 1)})
+
+
+def law_kernel(sizes: tuple[int, int, int], filtered: bool) -> Any:
+    """The full kernel of a problem of ``sizes`` (see :data:`SIZED_KERNELS`): a law's kernel sized
+    for it, or the generic :func:`.step.step_envs` (also unfiltered: the stage steps those)."""
+    return sized_step_envs(*sizes) if filtered and sizes in SIZED_KERNELS else step_envs
+
 
 #: the fewest envs for which the vector env runs its pass-through stage: a stage compiles once per
 #: problem size and machine (2-10 s), which a handful of envs stepping a few hundred steps (a
@@ -184,6 +197,8 @@ class CompiledStep:
         self.DIM = np.array([dims[k] for k in lay.DIMS], dtype=np.int64)
         self.mode = mode
         self.R = R
+        self._sizes = (n, R, n_obs)
+        self._step = law_kernel(self._sizes, law is not None)  # the full kernel (not pickled: see __setstate__)
         io = lay.layout("IO", n=n)
         self.io = io
         self.IO = np.zeros((N, io["_width"].start))
@@ -213,10 +228,13 @@ class CompiledStep:
             self.single_stage = build_stage(self, env, law)
         # numba loads a kernel from its disk cache (or compiles it) at the first call: make that
         # call here, on no env (it only writes its scratch), so that the first step the stage
-        # leaves -- an intervention -- does not pay it mid-episode (about 75 ms from the cache)
-        step_envs(self.CM, self.CV, self.CIM, self.CIV, self.DIM, self.ZF, self.ZI, self.ZB, self.ZO,
-                  np.zeros((1, 2 * n)), self.IO, self.AUX, self.EV, self.W, self.WB, self.WI,
-                  self.all_envs[:0], self.K, False, False)
+        # leaves -- an intervention -- does not pay it mid-episode (about 75 ms from the cache).
+        # Unfiltered with a stage (the env a filter then wraps), nothing intervenes: the stage
+        # takes every step but those with noise or a disturbance, which load it at their first
+        if law is not None or (self.stage is None and self.single_stage is None):
+            self._step(self.CM, self.CV, self.CIM, self.CIV, self.DIM, self.ZF, self.ZI, self.ZB, self.ZO,
+                       np.zeros((1, 2 * n)), self.IO, self.AUX, self.EV, self.W, self.WB, self.WI,
+                       self.all_envs[:0], self.K, False, False)
 
     def run(
         self,
@@ -235,7 +253,7 @@ class CompiledStep:
             e = self.stage.run(X, e)  # the envs it does not finish
             if not len(e):
                 return
-        step_envs(
+        self._step(
             self.CM, self.CV, self.CIM, self.CIV, self.DIM, self.ZF, self.ZI, self.ZB, self.ZO, X, self.IO,
             self.AUX, self.EV, self.W, self.WB, self.WI, e, self.K, has_noise, has_ref,
         )
@@ -270,8 +288,8 @@ class CompiledStep:
         entry = self._entry
         if entry is None:  # the first call (or after unpickling): type through the dispatcher
             args = self._single_args(X, has_noise, has_ref)
-            step_envs(*args)
-            self._entry = entry_point(step_envs, args)
+            self._step(*args)
+            self._entry = entry_point(self._step, args)
         else:
             entry(*self._head, X, *self._tail, has_noise, has_ref)
         out = self.IO.tolist()[0]
@@ -289,13 +307,14 @@ class CompiledStep:
 
     def __getstate__(self) -> dict[str, Any]:
         state = self.__dict__.copy()
-        for k in ("_entry", "_head", "_tail", "io_row"):
+        for k in ("_entry", "_head", "_tail", "io_row", "_step"):
             state.pop(k, None)
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state)
         self.io_row = self.IO[0]
+        self._step = law_kernel(self._sizes, self.law is not None)
 
     def _log_events(self, i: int, ne: int) -> None:
         """Env ``i``'s ``ne`` events of this step, to the law's log (turned into events on read)."""

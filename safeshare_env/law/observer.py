@@ -8,7 +8,7 @@ import numpy as np
 from numba import njit
 
 from .layout import (
-    D_R, D_n, D_n_nu, D_n_obs, F_Ad, F_Bd, F_CAdp, F_Gu, F_Gy0, F_Gy1, F_L1, F_Phi, F_S, F_T, F_a_p, F_a_pi,
+    D_n_nu, F_Ad, F_Bd, F_CAdp, F_Gu, F_Gy0, F_Gy1, F_L1, F_Phi, F_S, F_T, F_a_p, F_a_pi,
     F_c, F_e_pos, F_g_p, F_g_pi, F_kappa, F_nu_gain, F_par, F_tube_p, F_tube_pi, F_w_budget, F_w_jump, F_wlim, INF, JIT, N_PAR,
     P_ALPHA, P_BETA, P_E0CAP, P_E0DECL, P_FLOOR, P_H, P_TUBE, P_UBOUND,
     ZB_FRESH, ZB_STEP_FALLBACK, ZF_E, ZF_E_P, ZF_U_PREV, ZF_XH, ZF_XHD, ZI_TOTAL_BOUND_FALLBACKS, ZO_E0_BOUND,
@@ -19,17 +19,18 @@ from .rows import dot
 
 # -- output feedback: the observer (10), its bound and the innovation check -------------------------
 @njit(**JIT)
-def observe_period(CM, CV, CIM, CIV, DIM, i, y, ZF, ZI, ZB, ZO, p_hat, v_c, e_p, x, xd, off, off_d, tp, tpi, rp, rpi, wl,
+def observe_period(CM, CV, CIM, CIV, DIM, SZ, i, y, ZF, ZI, ZB, ZO, p_hat, v_c, e_p, x, xd, off, off_d, tp, tpi, rp, rpi, wl,
                    wk):
     r"""Close the previous period with the sample ``y`` (the innovation check, then
     ``x̂+ = Φ x̂ + W B_d u + W J_0 y_k + W J_1 y_{k+1}``), then the law's inputs: the estimate,
     ``p̂' = v̂ + L_1 e_p``, the rows tightened by ``E c`` (11), their offsets, and the
     certificate's budget (:mod:`.output_feedback`), and with an input bound the limits ``wl`` of
     the bounded-input rows on the estimate's prediction
-    (:meth:`~safeshare_env.filters.output_feedback.OutputFeedbackLaw._setup_input_budget`)."""
-    n = DIM[D_n]
-    R = DIM[D_R]
-    n_obs = DIM[D_n_obs]
+    (:meth:`~safeshare_env.filters.output_feedback.OutputFeedbackLaw._setup_input_budget`).
+    ``SZ = (n, R, n_obs)`` (:func:`.step.step_sized`)."""
+    n = SZ[0]
+    R = SZ[1]
+    n_obs = SZ[2]
     n2 = 2 * n
     par = CV[F_par, :N_PAR]
     h = par[P_H]
@@ -47,8 +48,8 @@ def observe_period(CM, CV, CIM, CIV, DIM, i, y, ZF, ZI, ZB, ZO, p_hat, v_c, e_p,
     o_t = col(ZO_T, n, R, n_obs)
     o_e0 = col(ZO_E0_BOUND, n, R, n_obs)
     if not ZB[i, zb_fresh]:  # not fresh: the sample y closes the previous period
-        Ad = CM[F_Ad, : 2 * DIM[D_n], : 2 * DIM[D_n]]
-        Bd = CM[F_Bd, : 2 * DIM[D_n], :DIM[D_n]]
+        Ad = CM[F_Ad, : 2 * n, : 2 * n]
+        Bd = CM[F_Bd, : 2 * n, :n]
         nu = 0.0
         for r in range(n):
             nu = max(nu, abs(y[r] - (dot(Ad, r, ZO[i], o_x, n2) + dot(Bd, r, ZF[i], zf_u, n))))
@@ -63,10 +64,10 @@ def observe_period(CM, CV, CIM, CIV, DIM, i, y, ZF, ZI, ZB, ZO, p_hat, v_c, e_p,
             ZO[i, o_e0] = min(raised, par[P_E0CAP])
             ZI[i, zi_fb] += 1
             ZB[i, zb_fb] = True
-        Phi = CM[F_Phi, : 2 * DIM[D_n], : 2 * DIM[D_n]]
-        Gu = CM[F_Gu, : 2 * DIM[D_n], :DIM[D_n]]
-        Gy0 = CM[F_Gy0, : 2 * DIM[D_n], :DIM[D_n]]
-        Gy1 = CM[F_Gy1, : 2 * DIM[D_n], :DIM[D_n]]
+        Phi = CM[F_Phi, : 2 * n, : 2 * n]
+        Gu = CM[F_Gu, : 2 * n, :n]
+        Gy0 = CM[F_Gy0, : 2 * n, :n]
+        Gy1 = CM[F_Gy1, : 2 * n, :n]
         xn = wk[0:n2]
         for r in range(n2):
             xn[r] = ((dot(Phi, r, ZO[i], o_x, n2) + dot(Gu, r, ZF[i], zf_u, n)) + dot(Gy0, r, ZO[i], o_y, n)) + dot(
@@ -77,10 +78,10 @@ def observe_period(CM, CV, CIM, CIV, DIM, i, y, ZF, ZI, ZB, ZO, p_hat, v_c, e_p,
             ZO[i, o_y + c] = y[c]
         ZO[i, o_t] += h
     ZB[i, zb_fresh] = False
-    S = CM[F_S, :DIM[D_R], :DIM[D_n]]
-    T = CV[F_T, :DIM[D_R]]
-    cc = CV[F_c, :DIM[D_R]]
-    L1 = CM[F_L1, :DIM[D_n], :DIM[D_n]]
+    S = CM[F_S, :R, :n]
+    T = CV[F_T, :R]
+    cc = CV[F_c, :R]
+    L1 = CM[F_L1, :n, :n]
     t_ob = ZO[i, o_t]
     qk = math.exp(-beta * t_ob)  # the bound's decay now: E below, its declared part and the budget's E_k
     E = alpha * qk * ZO[i, o_e0] + floor
@@ -132,11 +133,11 @@ def observe_period(CM, CV, CIM, CIV, DIM, i, y, ZF, ZI, ZB, ZO, p_hat, v_c, e_p,
     else:
         for r in range(3 * n):
             wl[r] = wlim[r]
-    a_p = CV[F_a_p, :DIM[D_R]]
-    a_pi = CV[F_a_pi, :DIM[D_R]]
-    g_p = CV[F_g_p, :DIM[D_R]]
-    g_pi = CV[F_g_pi, :DIM[D_R]]
-    kap = CV[F_kappa, :DIM[D_R]]
+    a_p = CV[F_a_p, :R]
+    a_pi = CV[F_a_pi, :R]
+    g_p = CV[F_g_p, :R]
+    g_pi = CV[F_g_pi, :R]
+    kap = CV[F_kappa, :R]
     if par[P_TUBE] != 0.0:  # a declared robust tube: its constant tightening, no relative test
         for j in range(R):
             tp[j] = CV[F_tube_p, j]

@@ -6,16 +6,16 @@ import math
 
 from numba import njit
 
-from .layout import D_R, D_n, F_Gm, F_Km, F_Minv, F_S, F_T, F_par, JIT, N_PAR, P_EPS, P_GAMMA, ZF_P_D, ZF_V_D, col
+from .layout import F_Gm, F_Km, F_Minv, F_S, F_T, F_par, JIT, N_PAR, P_EPS, P_GAMMA, ZF_P_D, ZF_V_D, col
 from .rows import dot
 
 
 # -- the reference (6) -------------------------------------------------------------------------
 @njit(**JIT)
-def saturated_reference(m, md, mdd, eps, gamma, x_r, xr_d, xr_dd):
+def saturated_reference(m, md, mdd, eps, gamma, x_r, xr_d, xr_dd, R):
     """(6) corrected (docs/math.md#reference-6) per row: ``d = m + eps``; ``x_r = m - d e^{gamma d}`` for ``d < 0``,
-    else ``-eps``; its first two time derivatives ``x_r' m'`` and ``x_r'' m'^2 + x_r' m''``."""
-    for j in range(m.shape[0]):
+    else ``-eps``; its first two time derivatives ``x_r' m'`` and ``x_r'' m'^2 + x_r' m''`` (``R`` rows)."""
+    for j in range(R):
         d = m[j] + eps
         if d < 0.0:
             e = math.exp(gamma * d)
@@ -31,15 +31,15 @@ def saturated_reference(m, md, mdd, eps, gamma, x_r, xr_d, xr_dd):
 
 
 @njit(**JIT)
-def reference_on_rows(CM, CV, CIM, CIV, DIM, i, u_h, pd_ref, vd_ref, ad_ref, has_ref, ZF, x_r, xr_d, xr_dd, wk):
+def reference_on_rows(CM, CV, CIM, CIV, SZ, i, u_h, pd_ref, vd_ref, ad_ref, has_ref, ZF, x_r, xr_d, xr_dd, wk):
     """(6) on every row, from the task's reference or the free-running intent
-    ``M p_d'' + K p_d' + G p_d = u_h``."""
-    n = DIM[D_n]
-    R = DIM[D_R]
+    ``M p_d'' + K p_d' + G p_d = u_h``; ``SZ = (n, R, n_obs)`` (:func:`.step.step_sized`)."""
+    n = SZ[0]
+    R = SZ[1]
     c_pd = col(ZF_P_D, n, R, 0)
     c_vd = col(ZF_V_D, n, R, 0)
-    S = CM[F_S, :DIM[D_R], :DIM[D_n]]
-    T = CV[F_T, :DIM[D_R]]
+    S = CM[F_S, :R, :n]
+    T = CV[F_T, :R]
     par = CV[F_par, :N_PAR]
     pd = wk[0:n]
     vd = wk[n : 2 * n]
@@ -54,9 +54,9 @@ def reference_on_rows(CM, CV, CIM, CIV, DIM, i, u_h, pd_ref, vd_ref, ad_ref, has
             vd[c] = vd_ref[c]
             ad[c] = ad_ref[c]
     else:
-        Km = CM[F_Km, :DIM[D_n], :DIM[D_n]]
-        Gm = CM[F_Gm, :DIM[D_n], :DIM[D_n]]
-        Minv = CM[F_Minv, :DIM[D_n], :DIM[D_n]]
+        Km = CM[F_Km, :n, :n]
+        Gm = CM[F_Gm, :n, :n]
+        Minv = CM[F_Minv, :n, :n]
         for c in range(n):
             pd[c] = ZF[i, c_pd + c]
             vd[c] = ZF[i, c_vd + c]
@@ -68,4 +68,4 @@ def reference_on_rows(CM, CV, CIM, CIV, DIM, i, u_h, pd_ref, vd_ref, ad_ref, has
         m[j] = dot(S, j, pd, 0, n) + T[j]
         md[j] = dot(S, j, vd, 0, n)
         mdd[j] = dot(S, j, ad, 0, n)
-    saturated_reference(m, md, mdd, par[P_EPS], par[P_GAMMA], x_r, xr_d, xr_dd)
+    saturated_reference(m, md, mdd, par[P_EPS], par[P_GAMMA], x_r, xr_d, xr_dd, R)

@@ -41,9 +41,9 @@ def row_and_rate(S, T, j, y, n):
 
 
 @njit(**JIT_INLINE)
-def zoh_step(A, B, y, u, out):
-    """``out = A y + B u`` (the exact ZOH map of one period)."""
-    n2, n = B.shape
+def zoh_step(A, B, y, u, out, n):
+    """``out = A y + B u`` (the exact ZOH map of one period), ``n`` inputs, ``2n`` states."""
+    n2 = 2 * n
     for r in range(n2):
         out[r] = dot(A, r, y, 0, n2) + dot(B, r, u, 0, n)
 

@@ -22,9 +22,9 @@ from .switch import end_region_state, switch_period
 
 # -- the set's margin ----------------------------------------------------------------------------
 @njit(**JIT)
-def set_margin(So, To, Oa, Oc, ob_owner, n_sobs, p):
+def set_margin(So, To, Oa, Oc, ob_owner, n_sobs, p, n):
     """``min_j -(s_j p + t_j)`` over the outer rows and, per obstacle, ``max_k (a_k p + c_k)``."""
-    m_o, n = So.shape
+    m_o = So.shape[0]
     m_f = Oa.shape[0]
     worst = -INF
     for j in range(m_o):
@@ -44,20 +44,56 @@ def set_margin(So, To, Oa, Oc, ob_owner, n_sobs, p):
 # -- K inner periods of a batch of envs --------------------------------------------------------------
 @njit(**JIT)
 def step_envs(CM, CV, CIM, CIV, DIM, ZF, ZI, ZB, ZO, X, IO, AUX, EV, W, WB, WI, envs, K, has_noise, has_ref):
+    """:func:`step_sized` with the problem's sizes read from ``DIM`` at run time: one compiled
+    kernel for every size (the kernel of the sizes :func:`sized_step_envs` does not cover)."""
+    step_sized(CM, CV, CIM, CIV, DIM, ZF, ZI, ZB, ZO, X, IO, AUX, EV, W, WB, WI, envs, K, has_noise, has_ref,
+               (DIM[D_n], DIM[D_R], DIM[D_n_obs]))
+
+
+#: :func:`sized_step_envs`'s kernels, by sizes ``(n, R, n_obs)``
+_SIZED: dict[tuple[int, int, int], object] = {}
+
+
+def sized_step_envs(n: int, R: int, n_obs: int):
+    """:func:`step_envs` for one problem size: the same arguments, with ``n``, ``R`` and ``n_obs``
+    compile-time constants of :func:`step_sized` and of every law function it calls (numba types
+    them as literals, so each loop over the state, the inputs or the rows has a fixed trip count:
+    unrolled, with no run-time strides or vector remainders). Compiled once per machine and size
+    (numba's cache keys a closure by its constants); the same source as the generic kernel, so
+    the same operations in the same order, and the same bits (tests/test_kernels.py)."""
+    key = (int(n), int(R), int(n_obs))
+    kernel = _SIZED.get(key)
+    if kernel is None:
+        n_c, R_c, obs_c = key
+
+        @njit(**JIT)
+        def step_envs_sized(CM, CV, CIM, CIV, DIM, ZF, ZI, ZB, ZO, X, IO, AUX, EV, W, WB, WI, envs, K, has_noise,
+                            has_ref):
+            step_sized(CM, CV, CIM, CIV, DIM, ZF, ZI, ZB, ZO, X, IO, AUX, EV, W, WB, WI, envs, K, has_noise, has_ref,
+                       (n_c, R_c, obs_c))
+
+        kernel = _SIZED[key] = step_envs_sized
+    return kernel
+
+
+@njit(**JIT)
+def step_sized(CM, CV, CIM, CIV, DIM, ZF, ZI, ZB, ZO, X, IO, AUX, EV, W, WB, WI, envs, K, has_noise, has_ref, SZ):
     r"""``K`` inner periods of the envs ``envs``: at each, the measurement (plus the sensor noise
     ``AUX[:, k, :dy]``), the law (none, state or output feedback), the actuator
     (``|u|_inf <= u_max``), the exact ZOH plant ``x+ = A_p x + B_p (u + d)``, the set's margin and
     the violation count; then the end-of-step region. ``IO`` holds the inputs (``u_h, d, t``)
     and receives the outputs (:func:`io_layout`), ``EV`` the events (``t, kind, group, rows``).
+    ``SZ = (n, R, n_obs)``: the problem's sizes, passed to every law function (run-time values
+    from :func:`step_envs`, literals from :func:`sized_step_envs`).
     """
-    n = DIM[D_n]
-    R = DIM[D_R]
-    n_obs = DIM[D_n_obs]
+    n = SZ[0]
+    R = SZ[1]
+    n_obs = SZ[2]
     mode = DIM[D_mode]
     n2 = 2 * n
     par = CV[F_par, :N_PAR]
-    Ap = CM[F_Ap, : 2 * DIM[D_n], : 2 * DIM[D_n]]
-    Bp = CM[F_Bp, : 2 * DIM[D_n], :DIM[D_n]]
+    Ap = CM[F_Ap, :n2, :n2]
+    Bp = CM[F_Bp, :n2, :n]
     h = par[P_H]
     u_max = par[P_UMAX]
     output = mode == MODE_OUTPUT
@@ -104,8 +140,8 @@ def step_envs(CM, CV, CIM, CIV, DIM, ZF, ZI, ZB, ZO, X, IO, AUX, EV, W, WB, WI, 
             tpi[j] = CV[F_tube_pi, j]
     wb = WB
     wi = WI
-    S = CM[F_S, :DIM[D_R], :DIM[D_n]]
-    T = CV[F_T, :DIM[D_R]]
+    S = CM[F_S, :R, :n]
+    T = CV[F_T, :R]
     SD = CM[F_SD, :R, :n]
     Ad = CM[F_Ad, :n2, :n2]
     Bd = CM[F_Bd, :n2, :n]
@@ -160,7 +196,7 @@ def step_envs(CM, CV, CIM, CIV, DIM, ZF, ZI, ZB, ZO, X, IO, AUX, EV, W, WB, WI, 
                     x[j] = s0 + T[j]
                     xd[j] = s1
                 if passes_through(ZI[i, z_auth], fast_obs, x, xd, ZB[i, z_act : z_act + R], y, IO[i, c_uh : c_uh + n], S, T, SD, Ad, Bd, tp, tpi,
-                           b1, delta, xn) and (not ub < INF or inputs_pass(W, w0, wl, xn, IO[i, c_uh : c_uh + n], ub)):
+                           b1, delta, xn, n, R) and (not ub < INF or inputs_pass(W, w0, wl, xn, IO[i, c_uh : c_uh + n], ub, n)):
                     for c in range(n):
                         u[c] = IO[i, c_uh + c]
                     if same_model:
@@ -168,22 +204,22 @@ def step_envs(CM, CV, CIM, CIV, DIM, ZF, ZI, ZB, ZO, X, IO, AUX, EV, W, WB, WI, 
                         for c in range(n):
                             predicted = predicted and IO[i, c_d + c] == 0.0
                 else:
-                    ne = switch_period(CM, CV, CIM, CIV, DIM, i, t, y[:n], y[n:], x, xd, IO[i, c_uh : c_uh + n], pd_ref,
+                    ne = switch_period(CM, CV, CIM, CIV, DIM, SZ, i, t, y[:n], y[n:], x, xd, IO[i, c_uh : c_uh + n], pd_ref,
                               vd_ref, ad_ref, has_ref, y, tp, tpi, rp, rpi, wl, output, off, off_d, v_hat, e_p, ZF, ZI, ZB,
                               EV, ne, u, wk, wb, wi)
             else:
-                observe_period(CM, CV, CIM, CIV, DIM, i, y[:n], ZF, ZI, ZB, ZO, p_hat, v_c, e_p, x, xd, off, off_d, tp, tpi, rp,
+                observe_period(CM, CV, CIM, CIV, DIM, SZ, i, y[:n], ZF, ZI, ZB, ZO, p_hat, v_c, e_p, x, xd, off, off_d, tp, tpi, rp,
                                rpi, wl, wk)
                 for c in range(n2):
                     ycert[c] = ZO[i, o_x + c]
                 for c in range(n):
                     v_hat[c] = ZO[i, o_x + n + c]
                 if passes_through(ZI[i, z_auth], fast_obs, x, xd, ZB[i, z_act : z_act + R], ycert, IO[i, c_uh : c_uh + n], S, T, SD, Ad, Bd, tp, tpi,
-                           b1, delta, xn) and (not ub < INF or inputs_pass(W, w0, wl, xn, IO[i, c_uh : c_uh + n], ub)):
+                           b1, delta, xn, n, R) and (not ub < INF or inputs_pass(W, w0, wl, xn, IO[i, c_uh : c_uh + n], ub, n)):
                     for c in range(n):
                         u[c] = IO[i, c_uh + c]
                 else:
-                    ne = switch_period(CM, CV, CIM, CIV, DIM, i, t, p_hat, v_c, x, xd, IO[i, c_uh : c_uh + n], pd_ref,
+                    ne = switch_period(CM, CV, CIM, CIV, DIM, SZ, i, t, p_hat, v_c, x, xd, IO[i, c_uh : c_uh + n], pd_ref,
                               vd_ref, ad_ref, has_ref, ycert, tp, tpi, rp, rpi, wl, output, off, off_d, v_hat, e_p, ZF, ZI,
                               ZB, EV, ne, u, wk, wb, wi)
                 for c in range(n):
@@ -213,7 +249,7 @@ def step_envs(CM, CV, CIM, CIV, DIM, ZF, ZI, ZB, ZO, X, IO, AUX, EV, W, WB, WI, 
             t += h
             for c in range(n):
                 IO[i, c_us + c] += ua[c]
-            mg = set_margin(So, To, Oa, Oc, ob_owner, n_sobs, xn)
+            mg = set_margin(So, To, Oa, Oc, ob_owner, n_sobs, xn, n)
             if mg < 0.0:
                 viol += 1
             min_inner = min(min_inner, mg)
@@ -226,12 +262,12 @@ def step_envs(CM, CV, CIM, CIV, DIM, ZF, ZI, ZB, ZO, X, IO, AUX, EV, W, WB, WI, 
             if ZB[i, z_iv]:
                 ZI[i, z_ivs] += 1
             report_info(IO, i, ZI, ZB, n, R, n_obs)
-        IO[i, c_mg] = set_margin(So, To, Oa, Oc, ob_owner, n_sobs, X[i])
+        IO[i, c_mg] = set_margin(So, To, Oa, Oc, ob_owner, n_sobs, X[i], n)
         # the region at the step's end (0 safe, 1 hysteresis, 2 danger)
         if mode == MODE_STATE:
             for c in range(n2):
                 y[c] = X[i, c] + (AUX[i, K, c] if has_noise else 0.0)
-            IO[i, c_rg] = end_region_state(CM, CV, CIM, CIV, DIM, i, y, ZI, ZB, wk)
+            IO[i, c_rg] = end_region_state(CM, CV, CIM, CIV, DIM, SZ, i, y, ZI, ZB, wk)
         elif mode == MODE_OUTPUT:
             active = ZB[i, z_act : z_act + R]
             danger = False

@@ -5,7 +5,7 @@ from __future__ import annotations
 from numba import njit
 
 from .layout import (
-    D_G, D_R, D_guard, D_n, D_n_combo, D_n_obs, D_rowc, F_Ad, F_Ar, F_Bd, F_Br, F_F, F_Gm, F_Km, F_L2, F_M, F_S, F_SD,
+    D_G, D_guard, D_n_combo, D_rowc, F_Ad, F_Ar, F_Bd, F_Br, F_F, F_Gm, F_Km, F_L2, F_M, F_S, F_SD,
     F_SpA, F_SpB, F_SpiA, F_SpiB, F_T, F_W, F_f0, F_f0s, F_gS, F_gSi, F_ihi, F_ilo, F_par, F_tube_sp, F_tube_spi,
     F_w0, F_w0s, F_wlim, INF, I_combo_w, I_group_ok, I_groups, I_member, I_owner, JIT, NF, N_PAR, P_B1, P_B2, P_DELTA,
     P_DWELL, P_ETA, P_HYST, P_ISPD, P_RELEASE, P_RSAMPLES, P_UBOUND, P_XFLOOR, REL_DWELL, REL_PREDICTIVE, ZB_ACTIVE,
@@ -20,11 +20,11 @@ from .reference import reference_on_rows
 from .regions import region_code, row_in_danger, row_safe
 
 @njit(**JIT_INLINE)
-def face_constants(CM, CV, DIM):
+def face_constants(CM, CV, DIM, SZ):
     """What a face choice and a region read of the constants: ``(n, R, n_obs, guard, S, T, SD, par)``
-    (views; inlined, so the tuple costs nothing)."""
-    R, n = DIM[D_R], DIM[D_n]
-    return (n, R, DIM[D_n_obs], DIM[D_guard] != 0, CM[F_S, :R, :n], CV[F_T, :R], CM[F_SD, :R, :n],
+    (views; inlined, so the tuple costs nothing); ``SZ = (n, R, n_obs)`` (:func:`.step.step_sized`)."""
+    n, R = SZ[0], SZ[1]
+    return (n, R, SZ[2], DIM[D_guard] != 0, CM[F_S, :R, :n], CV[F_T, :R], CM[F_SD, :R, :n],
             CV[F_par, :N_PAR])
 
 
@@ -51,18 +51,18 @@ def select_faces(score, owner, face, active, n_obs, hyst, entry, lim):
 
 
 @njit(**JIT)
-def choose_faces(CM, CV, CIM, CIV, DIM, i, y, x, ZI, ZB, score, entry):
+def choose_faces(CM, CV, CIM, CIV, DIM, SZ, i, y, x, ZI, ZB, score, entry):
     """The faces of env ``i`` at the state (or estimate) ``y`` (rows ``x``: the score without the
     certificate), by :func:`select_faces`; returns the local set's number (the robust tube's
     combination of faces, ``-1`` without a non-convex tube). The one face choice of the kernels:
     :func:`switch_period` and :func:`end_region_state` call it."""
-    n, R, n_obs, guard, S, T, SD, par = face_constants(CM, CV, DIM)
-    owner = CIV[I_owner - NF, :DIM[D_R]]
+    n, R, n_obs, guard, S, T, SD, par = face_constants(CM, CV, DIM, SZ)
+    owner = CIV[I_owner - NF, :R]
     c_face = col(ZI_FACE, n, R, n_obs)
     c_act = col(ZB_ACTIVE, n, R, n_obs)
     tube = DIM[D_n_combo] > 0
-    stp = CV[F_tube_sp, :DIM[D_R]]
-    stpi = CV[F_tube_spi, :DIM[D_R]]
+    stp = CV[F_tube_sp, :R]
+    stpi = CV[F_tube_spi, :R]
     for j in range(R):
         if guard:
             xp, xpi = row_and_stop(S, SD, T, j, y, n)
@@ -76,7 +76,7 @@ def choose_faces(CM, CV, CIM, CIV, DIM, i, y, x, ZI, ZB, score, entry):
                  -par[P_DELTA] if tube else INF)
     if not tube:
         return -1
-    combo_w = CIV[I_combo_w - NF, :DIM[D_R]]
+    combo_w = CIV[I_combo_w - NF, :R]
     combo = 0
     for k in range(n_obs):
         combo += combo_w[face[k]]
@@ -85,44 +85,45 @@ def choose_faces(CM, CV, CIM, CIV, DIM, i, y, x, ZI, ZB, score, entry):
 
 # -- the switching law (14) ---------------------------------------------------------------------
 @njit(**JIT)
-def switch_period(CM, CV, CIM, CIV, DIM, i, t, p, v, x, xd, u_h, pd_ref, vd_ref, ad_ref, has_ref, ycert, tp, tpi, rp, rpi, wlim, output,
+def switch_period(CM, CV, CIM, CIV, DIM, SZ, i, t, p, v, x, xd, u_h, pd_ref, vd_ref, ad_ref, has_ref, ycert, tp, tpi, rp, rpi, wlim, output,
          off, off_d, u_hat_v, e_p, ZF, ZI, ZB, EV, ne, u_s, wk, wb, wi):
     r"""One inner period of the hysteresis law (14) for env ``i``: writes ``u_s``, returns the
-    number of events logged so far in this step (``ne``, updated).
+    number of events logged so far in this step (``ne``, updated). ``SZ = (n, R, n_obs)``, the
+    problem's sizes (compile-time constants in a sized kernel, :func:`.step.sized_step_envs`).
 
     ``p, v`` are the state (or the estimate and ``p̂'``), ``x, xd`` the rows ``S p + T``, ``S v``
     (or the tightened ``x̂, x̂'``), ``ycert`` the state the certificate predicts from, ``wlim`` the
     limits of its bounded-input rows (:func:`.observer.observe_period`'s, under output feedback).
     """
-    n = DIM[D_n]
-    R = DIM[D_R]
+    n = SZ[0]
+    R = SZ[1]
     G = DIM[D_G]
-    n_obs = DIM[D_n_obs]
+    n_obs = SZ[2]
     guard = DIM[D_guard] != 0
     rowc = DIM[D_rowc] != 0
-    S = CM[F_S, :DIM[D_R], :DIM[D_n]]
-    T = CV[F_T, :DIM[D_R]]
-    gS = CM[F_gS, : DIM[D_G] * DIM[D_n], :DIM[D_n]]
-    gSi = CM[F_gSi, : DIM[D_G] * DIM[D_n], :DIM[D_n]]
+    S = CM[F_S, :R, :n]
+    T = CV[F_T, :R]
+    gS = CM[F_gS, : G * n, :n]
+    gSi = CM[F_gSi, : G * n, :n]
     par = CV[F_par, :N_PAR]
-    groups = CIM[I_groups - NF, :DIM[D_G], :DIM[D_n]]
-    member = CIM[I_member - NF, :DIM[D_G], :DIM[D_R]]
-    group_ok = CIV[I_group_ok - NF, :DIM[D_G]]
-    owner = CIV[I_owner - NF, :DIM[D_R]]
+    groups = CIM[I_groups - NF, :G, :n]
+    member = CIM[I_member - NF, :G, :R]
+    group_ok = CIV[I_group_ok - NF, :G]
+    owner = CIV[I_owner - NF, :R]
     b1, b2, eta = par[P_B1], par[P_B2], par[P_ETA]
     delta = par[P_DELTA]
-    Ad = CM[F_Ad, : 2 * DIM[D_n], : 2 * DIM[D_n]]
-    Bd = CM[F_Bd, : 2 * DIM[D_n], :DIM[D_n]]
-    SD = CM[F_SD, :DIM[D_R], :DIM[D_n]]
-    F = CM[F_F, :DIM[D_n], : 2 * DIM[D_n]]
-    W = CM[F_W, : 3 * DIM[D_n], : 2 * DIM[D_n]]
-    w0 = CV[F_w0, : 3 * DIM[D_n]]
-    f0 = CV[F_f0, :DIM[D_n]]
+    Ad = CM[F_Ad, : 2 * n, : 2 * n]
+    Bd = CM[F_Bd, : 2 * n, :n]
+    SD = CM[F_SD, :R, :n]
+    F = CM[F_F, :n, : 2 * n]
+    W = CM[F_W, : 3 * n, : 2 * n]
+    w0 = CV[F_w0, : 3 * n]
+    f0 = CV[F_f0, :n]
     ub = par[P_UBOUND]
-    SpA = CM[F_SpA, :DIM[D_R], : 2 * DIM[D_n]]
-    SpiA = CM[F_SpiA, :DIM[D_R], : 2 * DIM[D_n]]
-    SpB = CM[F_SpB, :DIM[D_R], :DIM[D_n]]
-    SpiB = CM[F_SpiB, :DIM[D_R], :DIM[D_n]]
+    SpA = CM[F_SpA, :R, : 2 * n]
+    SpiA = CM[F_SpiA, :R, : 2 * n]
+    SpB = CM[F_SpB, :R, :n]
+    SpiB = CM[F_SpiB, :R, :n]
     c_auth = col(ZI_AUTHORITY, n, R, n_obs)
     c_face = col(ZI_FACE, n, R, n_obs)
     c_act = col(ZB_ACTIVE, n, R, n_obs)
@@ -155,18 +156,18 @@ def switch_period(CM, CV, CIM, CIV, DIM, i, t, p, v, x, xd, u_h, pd_ref, vd_ref,
     blocked = wb[R : 2 * R]
     safe = wb[2 * R : 3 * R]
     if n_obs > 0:
-        combo = choose_faces(CM, CV, CIM, CIV, DIM, i, ycert, x, ZI, ZB, score, entry)
+        combo = choose_faces(CM, CV, CIM, CIV, DIM, SZ, i, ycert, x, ZI, ZB, score, entry)
         if combo >= 0:  # a non-convex tube: the local set's pull toward its centre, and its input rows
-            f0 = CM[F_f0s, combo, :DIM[D_n]]
+            f0 = CM[F_f0s, combo, :n]
             if ub < INF:
-                w0 = CM[F_w0s, combo, : 3 * DIM[D_n]]
+                w0 = CM[F_w0s, combo, : 3 * n]
     # danger (5), and the rows that u_h, held one period, would take out of the certified set
     any_danger = False
     for j in range(R):
         danger[j] = row_in_danger(x[j], xd[j], b1) and active[j]
     if guard:
         th_h = certified_limit(ycert, u_h, active, S, T, SD, Ad, Bd, F, f0, SpA, SpiA, SpB, SpiB, W, w0, wlim, ub, delta, tp, tpi,
-                               rp, rpi, output, ucert, blocked, rest)
+                               rp, rpi, output, ucert, blocked, rest, n, R)
         for j in range(R):
             danger[j] = danger[j] or (blocked[j] and active[j])
         any_danger = th_h < 1.0  # a row, or the input bound, limits u_h
@@ -199,16 +200,16 @@ def switch_period(CM, CV, CIM, CIV, DIM, i, t, p, v, x, xd, u_h, pd_ref, vd_ref,
     if release and par[P_RELEASE] == REL_DWELL:
         release = ZI[i, c_held] >= par[P_DWELL]
     elif release and par[P_RELEASE] == REL_PREDICTIVE:
-        Ar = CM[F_Ar, : 2 * DIM[D_n], : 2 * DIM[D_n]]
-        Br = CM[F_Br, : 2 * DIM[D_n], :DIM[D_n]]
+        Ar = CM[F_Ar, : 2 * n, : 2 * n]
+        Br = CM[F_Br, : 2 * n, :n]
         release = release_holds(ycert, u_h, active, x, xd, S, T, SD, Ar, Br, W, w0, wlim, ub, tp, tpi, b1, delta,
-                                 int(par[P_RSAMPLES]), rest)
+                                 int(par[P_RSAMPLES]), rest, n, R)
     if need:
         if not has_ref and not ctrl:  # free driving: the intent starts from the state at engagement
             for c in range(n):
                 ZF[i, c_pd + c] = p[c]
                 ZF[i, c_vd + c] = v[c]
-        reference_on_rows(CM, CV, CIM, CIV, DIM, i, u_h, pd_ref, vd_ref, ad_ref, has_ref, ZF, x_r, xr_d, xr_dd, rest)
+        reference_on_rows(CM, CV, CIM, CIV, SZ, i, u_h, pd_ref, vd_ref, ad_ref, has_ref, ZF, x_r, xr_d, xr_dd, rest)
         new_g = select_group(x, v, x_r, xr_d, danger, safe, active, gS, gSi, groups, member, group_ok, b2,
                               rowc, n, R, G, rest, wi)
         EV[i, ne, 0] = t
@@ -237,7 +238,7 @@ def switch_period(CM, CV, CIM, CIV, DIM, i, t, p, v, x, xd, u_h, pd_ref, vd_ref,
         return ne
     # the backstepping controller (9) of the group in authority
     if not need:
-        reference_on_rows(CM, CV, CIM, CIV, DIM, i, u_h, pd_ref, vd_ref, ad_ref, has_ref, ZF, x_r, xr_d, xr_dd, rest)
+        reference_on_rows(CM, CV, CIM, CIV, SZ, i, u_h, pd_ref, vd_ref, ad_ref, has_ref, ZF, x_r, xr_d, xr_dd, rest)
     rows = groups[auth]
     for c in range(n):
         j = rows[c]
@@ -250,13 +251,13 @@ def switch_period(CM, CV, CIM, CIV, DIM, i, t, p, v, x, xd, u_h, pd_ref, vd_ref,
             og[c] = off[j]
             odg[c] = off_d[j]
     backstepping_acceleration(gS[auth * n : (auth + 1) * n], gSi[auth * n : (auth + 1) * n], xg, xdg, v, xrg, xrdg, xrddg,
-                  eta, og, odg, output, rowc, par[P_XFLOOR], guard, a, rest)
+                  eta, og, odg, output, rowc, par[P_XFLOOR], guard, a, rest, n)
     # the input that realises it: u = M a + K p' + G p (output: M (a - L2 e_p) + K v̂ + G p̂)
-    Mm = CM[F_M, :DIM[D_n], :DIM[D_n]]
-    Km = CM[F_Km, :DIM[D_n], :DIM[D_n]]
-    Gm = CM[F_Gm, :DIM[D_n], :DIM[D_n]]
+    Mm = CM[F_M, :n, :n]
+    Km = CM[F_Km, :n, :n]
+    Gm = CM[F_Gm, :n, :n]
     if output:
-        L2 = CM[F_L2, :DIM[D_n], :DIM[D_n]]
+        L2 = CM[F_L2, :n, :n]
         for r in range(n):
             ac[r] = a[r] - dot(L2, r, e_p, 0, n)
     else:
@@ -267,7 +268,7 @@ def switch_period(CM, CV, CIM, CIV, DIM, i, t, p, v, x, xd, u_h, pd_ref, vd_ref,
         unom[r] = (dot(Mm, r, ac, 0, n) + dot(Km, r, vv, 0, n)) + dot(Gm, r, p, 0, n)
     if guard:  # the largest step from the brake toward (9) that stays certified
         theta = certified_limit(ycert, unom, active, S, T, SD, Ad, Bd, F, f0, SpA, SpiA, SpB, SpiB, W, w0, wlim, ub, delta, tp, tpi,
-                                rp, rpi, output, u_s, blocked, rest)
+                                rp, rpi, output, u_s, blocked, rest, n, R)
         if theta < 1.0:
             ZI[i, c_gf] += 1
     else:
@@ -282,8 +283,8 @@ def switch_period(CM, CV, CIM, CIV, DIM, i, t, p, v, x, xd, u_h, pd_ref, vd_ref,
     if emerg:
         ZI[i, c_em] += 1
     if not has_ref:  # the free-running intent under u_h, exact ZOH of the nominal model, in a box
-        ilo = CV[F_ilo, :DIM[D_n]]
-        ihi = CV[F_ihi, :DIM[D_n]]
+        ilo = CV[F_ilo, :n]
+        ihi = CV[F_ihi, :n]
         spd = par[P_ISPD]
         for r in range(2 * n):
             xs[r] = dot(Ad, r, ZF[i], c_pd, 2 * n) + dot(Bd, r, u_h, 0, n)
@@ -294,10 +295,10 @@ def switch_period(CM, CV, CIM, CIV, DIM, i, t, p, v, x, xd, u_h, pd_ref, vd_ref,
 
 
 @njit(**JIT)
-def end_region_state(CM, CV, CIM, CIV, DIM, i, y, ZI, ZB, wk):
+def end_region_state(CM, CV, CIM, CIV, DIM, SZ, i, y, ZI, ZB, wk):
     """Region of the state ``y`` on the faces ``y`` selects: danger if a row is in danger (5) or
     the state is not certified, safe if every row is safe and it is."""
-    n, R, n_obs, guard, S, T, SD, par = face_constants(CM, CV, DIM)
+    n, R, n_obs, guard, S, T, SD, par = face_constants(CM, CV, DIM, SZ)
     c_auth = col(ZI_AUTHORITY, n, R, n_obs)
     c_face = col(ZI_FACE, n, R, n_obs)
     c_act = col(ZB_ACTIVE, n, R, n_obs)
@@ -310,7 +311,7 @@ def end_region_state(CM, CV, CIM, CIV, DIM, i, y, ZI, ZB, wk):
         x[j], xd[j] = row_and_rate(S, T, j, y, n)
     w0 = CV[F_w0, : 3 * n]
     if n_obs > 0:
-        combo = choose_faces(CM, CV, CIM, CIV, DIM, i, y, x, ZI, ZB, score, entry)
+        combo = choose_faces(CM, CV, CIM, CIV, DIM, SZ, i, y, x, ZI, ZB, score, entry)
         if combo >= 0 and par[P_UBOUND] < INF:
             w0 = CM[F_w0s, combo, : 3 * n]
     for j in range(R):
@@ -325,7 +326,7 @@ def end_region_state(CM, CV, CIM, CIV, DIM, i, y, ZI, ZB, wk):
         safe = safe and row_safe(x[j], xd[j], par[P_B2])
         worst = max(worst, score[j])
     if guard:
-        cert = -worst >= par[P_DELTA] and brake_within(CM[F_W, : 3 * n, : 2 * n], w0, CV[F_wlim, : 3 * n], y, par[P_UBOUND], 1.0)
+        cert = -worst >= par[P_DELTA] and brake_within(CM[F_W, : 3 * n, : 2 * n], w0, CV[F_wlim, : 3 * n], y, par[P_UBOUND], 1.0, n)
         danger = danger or not cert
         safe = safe and cert
     return region_code(danger, safe)

@@ -31,7 +31,7 @@ def reference(m, md, mdd, eps: float, gamma: float) -> tuple[NDArray, NDArray, N
     """(6) on the rows ``m, m', m''`` (1-D): ``(x_r, x_r', x_r'')``."""
     m, md, mdd = _f(m), _f(md), _f(mdd)
     out = tuple(np.empty_like(m) for _ in range(3))
-    _ref.saturated_reference(m, md, mdd, float(eps), float(gamma), *out)
+    _ref.saturated_reference(m, md, mdd, float(eps), float(gamma), *out, len(m))
     return out
 
 
@@ -47,7 +47,7 @@ def acceleration(S, Si, x, xd, v, x_r, xr_d, xr_dd, eta: float, row_coordinates:
     od = _f(offset_rate) if has_off else np.zeros(n)
     _bs.backstepping_acceleration(_f(S), _f(Si), _f(x), _f(xd), _f(v), _f(x_r), _f(xr_d), _f(xr_dd), float(eta),
                                   o, od, has_off, bool(row_coordinates), float(x_floor), bool(recover), a,
-                                  np.empty(6 * n))
+                                  np.empty(6 * n), n)
     return a
 
 
@@ -55,7 +55,7 @@ def lyapunov(S, Si, x, v, x_r, xr_d, row_coordinates: bool = True) -> float:
     """(13) of one group (``inf`` with a row at or beyond its boundary)."""
     n = len(x)
     return float(_bs.group_lyapunov(_f(S), _f(Si), _f(x), _f(v), _f(x_r), _f(xr_d), bool(row_coordinates),
-                                    np.empty(3 * n)))
+                                    np.empty(3 * n), n))
 
 
 def regions(x, xd, b1: float, b2: float) -> tuple[NDArray, NDArray]:
@@ -82,5 +82,5 @@ def limit(cert: BrakingCertificate, y, u_nom, active) -> tuple[NDArray, NDArray,
     wk = np.empty(8 * n)
     for i in range(N):
         theta[i] = _cert.certified_limit(y[i], u_nom[i], active[i], *mats, float(cert.u_max), float(cert.delta), zero,
-                                         zero, zero, zero, False, u[i], blocked[i], wk)
+                                         zero, zero, zero, False, u[i], blocked[i], wk, n, R)
     return theta, u, blocked
