@@ -136,9 +136,14 @@ def _local(fn: Callable[[U], R], units: Sequence[U], workers: int, initializer: 
         for u in units:
             yield fn(u)
         return
+    # the first unit here, before the pool: it compiles (or loads) the kernels the units share
+    # into numba's disk cache, which the workers then load; started at once, every worker would
+    # compile them itself (on a fresh machine, the compile's CPU time once per worker)
+    yield fn(units[0])
+    rest = list(units[1:])
     ctx = mp.get_context("spawn")
-    with _one_thread_per_worker(), ctx.Pool(workers, initializer=initializer) as pool:
-        yield from pool.imap_unordered(fn, units, chunksize=chunksize)
+    with _one_thread_per_worker(), ctx.Pool(min(workers, len(rest)), initializer=initializer) as pool:
+        yield from pool.imap_unordered(fn, rest, chunksize=chunksize)
 
 
 # -- the Ray backend ----------------------------------------------------------------------------

@@ -55,10 +55,11 @@ class Column:
 SINGLE_STAGE_MAX_ROWS = 3
 
 #: the problem sizes ``(n, R, n_obs)`` (the plant's degrees of freedom, the law's rows, the set's
-#: obstacles) whose full kernel is compiled for its size (:func:`.step.sized_step_envs`): the
-#: registered envs' (Box and Reach ``(2, 3, 0)``, Obstacle ``(2, 7, 1)``). Each size compiles once
-#: per machine on its own; every other size runs the generic kernel (docs/kernels.md)
-SIZED_KERNELS = frozenset({(2, 3, 0), (2, 7, 1)})
+#: obstacles) whose full kernel is compiled for its size (:func:`.step.sized_step_envs`): Box's and
+#: Reach's ``(2, 3, 0)``. Each size costs a compile of its own once per machine (about 40 s of CPU,
+#: as much as the generic kernel), so Obstacle's ``(2, 7, 1)`` and every other size run the
+#: generic kernel (docs/kernels.md)
+SIZED_KERNELS = frozenset({(2, 3, 0)})
 
 
 def law_kernel(sizes: tuple[int, int, int], filtered: bool) -> Any:
