@@ -186,12 +186,30 @@ def test_help_is_plain_text_and_lists_the_registered_filters() -> None:
 
 def test_pool_workers_start_with_one_blas_thread(monkeypatch: pytest.MonkeyPatch) -> None:
     """The variables reach the spawned workers (numpy reads them at import, before any initializer),
-    and the parent's environment is left as it was."""
+    and the parent's environment is left as it was. (The first unit runs in the parent, which
+    reads its own environment: ``SAFESHARE_TEST_UNSET``, unset.)"""
     import os
 
-    for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "SAFESHARE_TEST_UNSET"):
         monkeypatch.delenv(k, raising=False)
     monkeypatch.setenv("MKL_NUM_THREADS", "3")  # the user's choice is kept
-    seen = list(dispatch(os.getenv, ["OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"], workers=2))
-    assert sorted(seen) == ["1", "1", "3"]
+    names = ["SAFESHARE_TEST_UNSET", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"]
+    seen = list(dispatch(os.getenv, names, workers=2))
+    assert seen[0] is None and sorted(seen[1:]) == ["1", "1", "3"]
     assert "OMP_NUM_THREADS" not in os.environ and os.environ["MKL_NUM_THREADS"] == "3"
+
+
+def test_the_first_unit_runs_in_the_parent_the_others_in_the_pool() -> None:
+    """Run first, in this process, the first unit compiles the kernels the units share into
+    numba's cache once; the pool's workers then load them (each would compile them otherwise)."""
+    import os
+
+    pids = list(dispatch(_pid_of, range(5), workers=2))
+    assert pids[0] == os.getpid()
+    assert all(p != os.getpid() for p in pids[1:]) and len(pids) == 5
+
+
+def _pid_of(_: int) -> int:
+    import os
+
+    return os.getpid()

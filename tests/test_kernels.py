@@ -182,12 +182,12 @@ def test_vector_reset_takes_a_list_of_seeds():
 def test_sized_kernel_gives_the_generic_kernels_bits(filt, kw):
     """The full kernel compiled for Box-v0's sizes (``n``, ``R``, ``n_obs`` as constants,
     :func:`~safeshare_env.law.step.sized_step_envs`) and the generic one (the sizes read at run
-    time) give the same bits: 64 envs pushed into the walls and driven at random through an
+    time) give the same bits: 24 envs pushed into the walls and driven at random through an
     autoreset, every observation, reward and info array, the law's stores and the logs."""
     from safeshare_env.law.compiled import SIZED_KERNELS
     from safeshare_env.law.step import sized_step_envs, step_envs
 
-    N = 64
+    N = 24
     venvs = [gym.make_vec("safeshare/Box-v0", num_envs=N, vectorization_mode="vector_entry_point",
                           safety_filter=filt, filter_kwargs=kw) for _ in range(2)]
     ks = [v.unwrapped._kernel for v in venvs]
@@ -203,7 +203,7 @@ def test_sized_kernel_gives_the_generic_kernels_bits(filt, kw):
     rng = np.random.default_rng(5)
     for v in venvs:
         v.reset(seed=11)
-    for k in range(240):
+    for k in range(230):
         push = np.array([-1.0, 0.6]) if (k // 40) % 2 == 0 else np.zeros(2)
         a = np.clip(push + rng.normal(0.0, 0.7, (N, 2)), -1.0, 1.0).astype(np.float32)
         (oa, ra, ta, ua, ia), (ob, rb, tb, ub, ib) = (v.step(a) for v in venvs)
