@@ -1,4 +1,4 @@
-"""Throughput benchmark (issue 11): every filter against Gymnasium's own envs, in one run.
+"""Throughput benchmark (issues 11 and 26): every filter against Gymnasium's own envs, in one run.
 
 Every figure is a ratio to a reference measured in the same process, so that a loaded or slow
 machine shifts both sides alike:
@@ -17,10 +17,12 @@ machine shifts both sides alike:
 
     python benchmarks/throughput.py [--seconds 1.0] [--ppo-steps 2048] [--quick] [--out FILE]
 
-Targets (issue 11): single env ``state`` >= 1.0x Pendulum-v1, ``output`` >= 0.5x; vector env at
-N = 1024 ``state`` >= 0.5x CartPoleVectorEnv, ``output`` >= 0.4x; batched cost per env per inner
-step, all engaged, ``state`` <= 1 us and >= 10x cheaper than the CBF-QP; PPO under ``state`` and
-``output`` >= 0.9x its speed on the unfiltered env.
+Targets (issue 26, printed at the end with what this run measured): single env ``state`` >= 1.2x
+Pendulum-v1, in steady state and over a fresh process's first 3,000 steps (cache warm), ``output``
+>= 0.8x; vector env at N = 1024 ``state`` >= 0.5x CartPoleVectorEnv, ``output`` >= 0.4x; all
+engaged, <= 0.3 us per env per controller period under ``state`` and ``output`` (and the CBF-QP's
+>= 10x the ``state`` filter's, issue 11); PPO under ``state`` and ``output`` >= 0.95x its speed on
+the unfiltered env; cold JIT (an empty cache) <= 20 s.
 """
 
 from __future__ import annotations
@@ -410,24 +412,26 @@ def main(argv: list[str] | None = None) -> int:
 
     # targets
     s, v = result["single"], result["vector"][1024]
+    pc = {f: result["cost_us"][f]["per_controller_period_us"] for f in ("state", "output")}
     checks = [
-        ("single env, state >= 1.0x Pendulum-v1", s["state"] / pend, 1.0),
-        ("single env, output >= 0.5x Pendulum-v1", s["output"] / pend, 0.5),
-        ("vector env N=1024, state >= 0.5x CartPoleVectorEnv", v["state"] / v["CartPoleVectorEnv"], 0.5),
-        ("vector env N=1024, output >= 0.4x CartPoleVectorEnv", v["output"] / v["CartPoleVectorEnv"], 0.4),
+        ("single env, state >= 1.2x Pendulum-v1", s["state"] / pend, 1.2, ">="),
+        ("single env, state >= 1.2x Pendulum-v1 over a fresh process's first 3,000 steps (warm cache)",
+         result["first_steps_state_x_pendulum"]["warm"], 1.2, ">="),
+        ("single env, output >= 0.8x Pendulum-v1", s["output"] / pend, 0.8, ">="),
+        ("vector env N=1024, state >= 0.5x CartPoleVectorEnv", v["state"] / v["CartPoleVectorEnv"], 0.5, ">="),
+        ("vector env N=1024, output >= 0.4x CartPoleVectorEnv", v["output"] / v["CartPoleVectorEnv"], 0.4, ">="),
+        ("state, engaged: <= 0.3 us per env per controller period", pc["state"], 0.3, "<="),
+        ("output, engaged: <= 0.3 us per env per controller period", pc["output"], 0.3, "<="),
     ]
-    checks.append(("single env, state >= 1.0x Pendulum-v1 over a fresh process's first 3,000 steps (warm cache)",
-                   result["first_steps_state_x_pendulum"]["warm"], 1.0))
-    c = result["cost_us"]["state"]["per_controller_period_us"]
-    checks = [(t, m, g, ">=") for t, m, g in checks]
-    checks.append(("state, engaged: <= 1 us per env per controller period", c, 1.0, "<="))
     if "cbf_over_state_engaged" in result:
         checks.append(("CBF-QP >= 10x the state filter's cost (engaged)", result["cbf_over_state_engaged"], 10.0, ">="))
     if "ppo" in result:
         for f in ("state", "output"):
-            checks.append((f"PPO under {f} >= 0.9x unfiltered", result["ppo"][f] / result["ppo"]["none"], 0.9, ">="))
+            checks.append((f"PPO under {f} >= 0.95x unfiltered", result["ppo"][f] / result["ppo"]["none"], 0.95, ">="))
+    if "cold" in result["jit_s"]:
+        checks.append(("cold JIT (empty cache) <= 20 s", result["jit_s"]["cold"], 20.0, "<="))
     met = lambda m, g, op: m >= g if op == ">=" else m <= g  # noqa: E731
-    print("\nTargets (issue 11)\n")
+    print("\nTargets (issue 26)\n")
     print(_table(["target", "measured", "met"], [[t, f"{m:.2f}", "yes" if met(m, g, op) else "no"] for t, m, g, op in checks]))
     result["targets"] = [{"target": t, "measured": m, "goal": g, "met": met(m, g, op)} for t, m, g, op in checks]
     out = Path(args.out)
