@@ -623,7 +623,7 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         if values is not None and type(fields) is list and len(fields) == self.task.obs_dim:
             obs = np.array(values + fields, dtype=np.float32)  # _obs's, one numpy call
         else:
-            obs = self._obs(np.asarray(fields) if type(fields) is list else fields, values)
+            obs = self._obs(fields, values)
         return obs, reward, terminated, False, info
 
     def step(

@@ -189,9 +189,11 @@ class SafeShareVectorEnv(VectorEnv):
         self._autoreset = np.zeros(N, dtype=bool)
         self._no_envs = np.zeros(N, dtype=bool)
         self._tracking = bool(e.task.tracking)
-        if self._kernel is not None and self.law is not None and self.law.measurement == "state":
-            # the region of the envs a next-step autoreset starts (law.classify) reads the law's
-            # tests as numpy ufuncs, built on first use (about 0.16 s): here, not at the first autoreset
+        if (mode is AutoresetMode.NEXT_STEP and self._kernel is not None and self.law is not None
+                and self.law.measurement == "state"):
+            # the region of the envs a next-step autoreset starts (law.classify, the one caller in
+            # the compiled step) reads the law's tests as numpy ufuncs, built on first use (about
+            # 0.16 s): here, not at the first autoreset
             row_regions(np.zeros(1), np.zeros(1), 1.0, 2.0)
 
     # -- resets -----------------------------------------------------------------------------
