@@ -1,7 +1,14 @@
 import os
 
-import numpy as np
-import pytest
+# One BLAS (and OpenMP) thread in the suite and in the scripts it starts, as in the evaluation's
+# workers (evaluation/backend.py): the tests' arrays are small, and OpenBLAS's threads then spin
+# more CPU than they save time (the campaigns' tests: a quarter of their CPU). Set before numpy is
+# imported; a variable the user set is kept.
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
 
 # A run that does not name its workers runs in one process here (inherited by the scripts the
 # tests start): a spawned worker imports the package, numba's cache and often torch again, which
