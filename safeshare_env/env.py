@@ -297,6 +297,11 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             io = self._kernel.io
             # IO's output columns, in the order _step_compiled unpacks them
             self._io_cols = tuple(io[k].start for k in _IO_OUT)
+            # what a step draws and hands the kernel, fixed by the configuration and the law
+            filtered = law is not None
+            self._kernel_flags = (filtered and self.measurement_noise > 0.0, filtered and self.task.tracking,
+                                  self.disturbance > 0.0)
+            self._state_row_shape = (1, 2 * self.n)
         else:
             self._kernel = None
 
@@ -530,18 +535,17 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             io[0], io[1] = uh_vals
         else:
             io[:n] = u_h
-        d = self._draw_disturbance() if self.disturbance > 0.0 else None
+        has_noise, has_ref, has_dist = self._kernel_flags
+        d = self._draw_disturbance() if has_dist else None
         if d is not None:
             io[n : 2 * n] = d
         io[2 * n] = self.t
-        has_noise = law is not None and self.measurement_noise > 0.0
         if has_noise:  # the inner periods' and the end's measurement noise, in the order drawn
             shape = (ks.K + 1, ks.dy)
             if self.noise == "gaussian":
                 ks.AUX[0, :, : ks.dy] = self.np_random.normal(0.0, self.measurement_noise, shape)
             else:
                 ks.AUX[0, :, : ks.dy] = self.np_random.uniform(-self.measurement_noise, self.measurement_noise, shape)
-        has_ref = law is not None and self.task.tracking
         if has_ref:  # the task's reference at each inner period's time
             t, h, aux = self.t, self.control_dt, ks.AUX[0]
             for k in range(ks.K):
@@ -549,14 +553,15 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
                 t += h
         # a fresh (1, 2n) C-order copy: the kernel steps it in place and it becomes the new state
         X = np.array(self.state, dtype=np.float64, ndmin=2)
-        if X.shape != (1, 2 * n):  # the kernel's entry point does not check its arguments
+        if X.shape != self._state_row_shape:  # the kernel's entry point does not check its arguments
             raise ValueError(f"env.state has shape {np.shape(self.state)}, expected ({2 * n},)")
-        out = ks.run_single(X, has_noise, has_ref, d is not None)
+        out = ks.run_single(X, has_noise, has_ref, has_dist)
         c_t, c_viol, c_min, c_all, c_us, c_margin = self._io_cols
         self.t = out[c_t]
         inner_violations = int(out[c_viol])
         xs = X.tolist()[0]
-        state, diverged = X[0], not max(map(abs, xs)) < self.divergence_limit
+        lim = self.divergence_limit  # diverged: not every |x_i| < lim
+        state, diverged = X[0], not (-lim < min(xs) and max(xs) < lim)
         if diverged:
             state, diverged = self._hold_finite(state)
             xs = state.tolist()
