@@ -647,7 +647,7 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         # a finite sum is all finite entries (a sum overflowing to inf only sends us to the full check)
         if not math.isfinite(sum(vals)) and not all(map(math.isfinite, vals)):
             raise ValueError(f"action has non-finite entries (nan or inf): {vals}")
-        clipped = max(map(abs, vals)) > 1.0
+        clipped = max(vals) > 1.0 or min(vals) < -1.0
         if clipped:
             vals = [min(max(x, -1.0), 1.0) for x in vals]  # np.clip's values (all finite here)
             self.total_clipped += 1
