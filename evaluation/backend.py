@@ -109,7 +109,7 @@ def check_backend(backend: str, workers: int, address: str | None) -> None:
 
 # -- the local backend --------------------------------------------------------------------------
 #: thread pools of numpy's BLAS and OpenMP, one thread each in a worker (the workers are the parallelism)
-_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 
 @contextlib.contextmanager
@@ -119,7 +119,7 @@ def _one_thread_per_worker() -> Iterator[None]:
     A ``spawn`` worker imports numpy while it unpickles its initializer, before running it, so
     the variables must already be in the environment it inherits from this process.
     """
-    added = [k for k in _THREAD_VARS if k not in os.environ]
+    added = [k for k in THREAD_VARS if k not in os.environ]
     for k in added:
         os.environ[k] = "1"
     try:

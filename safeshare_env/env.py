@@ -580,7 +580,8 @@ class SafeShareEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     def _hold_finite(self, state: NDArray) -> tuple[NDArray, bool]:
         """``(state, diverged)``: past ``divergence_limit`` the state is held inside it, so that
         observations stay finite (an unstable plant driven unfiltered)."""
-        diverged = not max(map(abs, state.tolist())) < self.divergence_limit
+        xs, lim = state.tolist(), self.divergence_limit
+        diverged = not (-lim < min(xs) and max(xs) < lim)  # _step_compiled's test: not every |x_i| < lim
         if diverged:
             state = np.clip(state, -self.divergence_limit, self.divergence_limit)
         return state, diverged

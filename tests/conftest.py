@@ -1,10 +1,12 @@
 import os
 
+from evaluation.backend import THREAD_VARS  # (imports no numpy)
+
 # One BLAS (and OpenMP) thread in the suite and in the scripts it starts, as in the evaluation's
-# workers (evaluation/backend.py): the tests' arrays are small, and OpenBLAS's threads then spin
-# more CPU than they save time (the campaigns' tests: a quarter of their CPU). Set before numpy is
-# imported; a variable the user set is kept.
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+# workers: the tests' arrays are small, and OpenBLAS's threads then spin more CPU than they save
+# time (the campaigns' tests: a quarter of their CPU). Set before numpy is imported; a variable
+# the user set is kept.
+for _var in THREAD_VARS:
     os.environ.setdefault(_var, "1")
 
 import numpy as np  # noqa: E402
