@@ -3,10 +3,13 @@
 Cached machine code (``cache=True``: compiled once per machine, loaded from ``__pycache__``
 after), and no reference-counted runtime (``_nrt=False``): the kernels allocate nothing (their
 scratch is the caller's workspace), so the array views they cut are free, where each would
-otherwise cost atomic reference counts (docs/kernels.md).
+otherwise cost atomic reference counts. Every function of the package that a kernel calls is
+inlined into it by LLVM (:func:`_inline_package_callees`; docs/kernels.md).
 """
 
 from __future__ import annotations
+
+from typing import Any
 
 from numba.core.registry import cpu_target
 
@@ -14,7 +17,11 @@ JIT = {"cache": True, "_nrt": False}
 #: the same, for a helper inlined into its callers at numba's IR level
 JIT_INLINE = {**JIT, "inline": "always"}
 
-__all__ = ["JIT", "JIT_INLINE"]
+__all__ = ["JIT", "JIT_INLINE", "PACKAGE_SYMBOL"]
+
+#: how the package's compiled functions' symbols begin (numba's Itanium mangling of the module
+#: path ``safeshare_env.``)
+PACKAGE_SYMBOL = "_ZN13safeshare_env"
 
 
 def _type_builtins_first() -> None:
@@ -34,4 +41,44 @@ def _type_builtins_first() -> None:
         pass
 
 
+def _inline_package_callees() -> None:
+    """Have LLVM inline every function of the package into the kernel that calls it.
+
+    numba compiles each ``@njit`` function into a library of its own and links its callees'
+    code into its caller's module, where LLVM's inliner weighs them by size: the law's
+    per-equation functions (``switch_period``, ``certified_limit``, ...) are too large, so each
+    stayed a call, and numba passes every array argument as its fields (pointer, shape, strides:
+    7 to 11 words), about 130 words pushed per call, with the callee's views of the constants
+    cut again at each call. Marked ``alwaysinline`` as they are linked in (their ``linkonce_odr``
+    copies, never the library's own entry points), they become the caller's code: the arguments
+    are registers and the views loop invariants. The same operations in the same order (numba
+    sets no fast-math flags, so LLVM reorders no floating-point arithmetic); the same bits
+    (tests/test_kernels.py). Measured (docs/performance.md): an env the pass-through stage
+    leaves 5.1 -> 2.9 us per step, for about 2 s more of a cold compile. numba's internals
+    (``CPUCodeLibrary._optimize_final_module``): if they change, the kernels stay as they were,
+    only slower, so a failure here is not raised."""
+    try:
+        from llvmlite import binding as llvm
+        from numba.core.codegen import CPUCodeLibrary
+    except ImportError:  # pragma: no cover - a numba without this codegen: calls stay calls
+        return
+    original = CPUCodeLibrary._optimize_final_module
+    if getattr(original, "inlines_package_callees", False):
+        return
+    linked = llvm.Linkage.linkonce_odr
+
+    def optimize_final_module(self: Any) -> Any:
+        try:
+            for fn in self._final_module.functions:
+                if not fn.is_declaration and fn.linkage == linked and fn.name.startswith(PACKAGE_SYMBOL):
+                    fn.add_function_attribute("alwaysinline")
+        except Exception:  # pragma: no cover - see the docstring: only the speed is at stake
+            pass
+        return original(self)
+
+    optimize_final_module.inlines_package_callees = True  # type: ignore[attr-defined]
+    CPUCodeLibrary._optimize_final_module = optimize_final_module
+
+
 _type_builtins_first()
+_inline_package_callees()
