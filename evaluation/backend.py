@@ -129,6 +129,19 @@ def _one_thread_per_worker() -> Iterator[None]:
             os.environ.pop(k, None)
 
 
+def init_worker() -> None:
+    """Every evaluation worker's initializer (the runner's and the campaign's): one thread for
+    OpenMP and torch in this process. A ``spawn`` worker has the thread variables from its parent
+    (:func:`_one_thread_per_worker`); a Ray worker does not, so they are set here for what starts
+    after (OpenMP, torch: its thread pool reads ``OMP_NUM_THREADS`` when it is imported); a torch
+    already imported is set to one thread."""
+    for k in THREAD_VARS:
+        os.environ.setdefault(k, "1")
+    torch = sys.modules.get("torch")
+    if torch is not None:
+        torch.set_num_threads(1)
+
+
 def _local(fn: Callable[[U], R], units: Sequence[U], workers: int, initializer: Callable[[], None] | None,
            chunksize: int) -> Iterator[R]:
     workers = min(workers, max(len(units), 1))  # no idle processes to start for a short list

@@ -68,7 +68,6 @@ from __future__ import annotations
 
 import importlib
 import math
-import os
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -84,7 +83,7 @@ import safeshare_env  # noqa: F401  (registers the ids)
 from safeshare_env.filters import FILTERS
 from safeshare_env.sets import random_polytope
 
-from .backend import Progress, check_backend, dispatch
+from .backend import Progress, check_backend, dispatch, init_worker
 from .episodes import Episode, Refusal, run_episode, run_episodes
 
 __all__ = [
@@ -520,10 +519,6 @@ def _run_indexed(job: tuple[CampaignConfig, int, bool]) -> tuple[int, CaseResult
     return k, run_case(case, config.safety_filter, config.filter_kwargs, config.max_steps)
 
 
-def _init_worker() -> None:
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
-
-
 def run_cases(config: CampaignConfig, with_lookahead: bool) -> list[CaseResult]:
     """Draw and run every case of ``config`` on ``config.backend`` (:func:`~.backend.dispatch`:
     ``config.workers`` local processes, ``spawn`` as the evaluation runner, or Ray tasks); results
@@ -535,7 +530,7 @@ def run_cases(config: CampaignConfig, with_lookahead: bool) -> list[CaseResult]:
     jobs = [(config, k, with_lookahead) for k in ks]
     out: dict[int, CaseResult] = {}
     results = dispatch(_run_indexed, jobs, backend=config.backend, workers=config.workers,
-                       address=config.address, initializer=_init_worker)
+                       address=config.address, initializer=init_worker)
     with Progress(config.episodes, "campaign", enabled=config.progress, counts_unit="episodes violating") as bar:
         for k, res in results:
             out[k] = res

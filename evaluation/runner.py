@@ -13,7 +13,6 @@ from timing).
 
 from __future__ import annotations
 
-import os
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -25,7 +24,7 @@ import agents
 import safeshare_env  # noqa: F401  (registers the ids)
 
 from safeshare_env.filters.spec import canonical_spec, creator_error, parse_filter_spec, spec_value, split_top
-from .backend import Progress, check_backend, dispatch
+from .backend import Progress, check_backend, dispatch, init_worker
 from .episodes import run_episode
 from .metrics import EpisodeResult, aggregate, filter_label
 
@@ -379,16 +378,6 @@ def _run_indexed(job: Job) -> tuple[int, EpisodeResult]:
     return job.index, run_job(job)
 
 
-def _init_worker() -> None:
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
-    try:  # a learned operator's torch must not spawn threads of its own in every worker
-        import torch
-
-        torch.set_num_threads(1)
-    except Exception:  # pragma: no cover - torch is a dependency
-        pass
-
-
 def run_jobs(
     jobs: Sequence[Job],
     workers: int = 1,
@@ -406,7 +395,7 @@ def run_jobs(
     """
     out: dict[int, EpisodeResult] = {}
     results = dispatch(_run_indexed, jobs, backend=backend, workers=workers, address=address,
-                       initializer=_init_worker, chunksize=2)
+                       initializer=init_worker, chunksize=2)
     with Progress(len(jobs), desc, enabled=progress, counts_unit="episodes violating") as bar:
         for i, res in results:
             out[i] = res
