@@ -1,10 +1,11 @@
 """The vector env's per-step bookkeeping as two compiled loops (no numpy call per quantity).
 
-:func:`prepare` checks and clips the batch of actions and writes ``u_h`` where the kernels read
-it; :func:`finish` turns the kernels' outputs into the step's values: the divergence hold, the
-cost and the episode totals, ``u_s``, termination and truncation, and the observation's ``p, p'``
-(the task's fields come on top, :meth:`~safeshare_env.tasks.Task.step_batch`). Both keep the
-single env's definitions (:meth:`~safeshare_env.SafeShareEnv.step`), env by env.
+:func:`prepare` checks and clips the batch of actions and writes ``u_h`` and the times where the
+kernels read them; :func:`finish` turns the kernels' outputs into the step's values: the
+divergence hold, the cost and the episode totals, ``u_s``, termination and truncation, the
+observation's ``p, p'`` (the task's fields come on top, :meth:`~safeshare_env.tasks.Task.step_batch`)
+and the info's arrays, as the rows of three blocks (one allocation each, :data:`INFO_ROWS`). Both
+keep the single env's definitions (:meth:`~safeshare_env.SafeShareEnv.step`), env by env.
 """
 
 from __future__ import annotations
@@ -13,19 +14,28 @@ import math
 
 from numba import njit
 
-from .law.layout import IO_ALL_UH, IO_MARGIN, IO_MIN_INNER, IO_U_H, IO_U_SUM, IO_VIOL, JIT, col
+from .law.layout import IO_ALL_UH, IO_MARGIN, IO_MIN_INNER, IO_REGION, IO_T, IO_U_H, IO_U_SUM, IO_VIOL, JIT, col
 
-__all__ = ["prepare", "finish"]
+__all__ = ["INFO_ROWS", "prepare", "finish"]
+
+#: the info keys :func:`finish` writes, by block (float64, int64, bool), each a row of its block
+#: in this order; the law's rows (``authority`` on) are filled from its store under a filter
+INFO_ROWS = {
+    "float": ("cost", "constraint_margin", "min_inner_margin", "total_cost"),
+    "int": ("inner_violations", "total_violations", "total_clipped", "authority", "region", "total_interventions",
+            "total_intervened_steps", "total_guard_fires"),
+    "bool": ("violation", "diverged", "intervened", "terminated", "truncated"),
+}
 
 
 @njit(**JIT)
-def prepare(a, scale, live, IO, u_h, clipped, total_clipped):
+def prepare(a, scale, live, t, IO, u_h, clipped, total_clipped):
     """Actions ``a`` ``(N, n)``: ``u_h = scale * clip(a, -1, 1)`` into ``u_h`` and the kernels'
-    ``IO`` (its ``u_h`` columns); ``clipped[i]``: a live env's action had an entry beyond 1 (counted into
-    ``total_clipped``). Returns the number of envs with a non-finite action (then nothing is
-    written: the caller raises)."""
+    ``IO`` (its ``u_h`` columns, and the times ``t`` in its ``t`` column); ``clipped[i]``: a live
+    env's action had an entry beyond 1 (counted into ``total_clipped``). Returns the number of envs
+    with a non-finite action (then nothing is written: the caller raises)."""
     N, n = a.shape
-    c_uh = col(IO_U_H, n, 0, 0)
+    c_uh, c_t = col(IO_U_H, n, 0, 0), col(IO_T, n, 0, 0)
     bad = 0
     for i in range(N):
         for c in range(n):
@@ -50,61 +60,77 @@ def prepare(a, scale, live, IO, u_h, clipped, total_clipped):
         clipped[i] = cl and live[i]
         if clipped[i]:
             total_clipped[i] += 1
+        IO[i, c_t] = t[i]
     return 0
 
 
 @njit(**JIT)
 def finish(X, IO, live, limit, K, u_max_none, terminate_on_violation, max_steps, u_h, total_cost,
-           total_violations, elapsed, cost, viol, min_inner, margin, u_s, diverged, terminated,
-           truncated, obs):
+           total_violations, total_clipped, elapsed, ZI, zi_cols, ZB, zb_iv, t, FB, IB, BB, u_s, obs):
     """The step's values of the live envs from the kernels' ``IO`` (the ``IO`` store of :mod:`.law.layout`).
 
     Per live env: the state held inside ``limit`` if it left it (``diverged``); ``cost = 1`` if an
     inner sample violated; the totals and the step count; ``u_s = u_h`` if the law passed every
     period and no actuator limit acts, else the mean applied input; ``terminated`` (diverged, or
     a violation with ``terminate_on_violation``), ``truncated`` (``elapsed >= max_steps``, if
-    ``max_steps > 0``); ``obs[:, :2n] = (p, p')`` (float32). Envs that are not live (reset in this
-    call) get zeros and no count. Returns the number of diverged envs (whose ``margin`` the caller
-    recomputes at the held state).
+    ``max_steps > 0``); ``obs[:, :2n] = (p, p')`` (float32); the times ``t``. The info's arrays
+    go to the rows of ``FB``, ``IB``, ``BB`` (:data:`INFO_ROWS`): the law's, under a filter
+    (``zi_cols``: the ``ZI`` columns of ``authority`` and its totals, ``zb_iv`` the ``ZB`` column
+    of ``intervened``), its region from ``IO``; unfiltered (no ``zi_cols``), the operator's
+    authority. Envs that are not live (reset in this call) get zeros and no count (their margins,
+    ``u_s`` and region are the caller's). Returns the number of diverged envs (whose margin the
+    caller recomputes at the held state).
     """
     N, n2 = X.shape
     n = n2 // 2
     c_us, c_vi, c_mi = col(IO_U_SUM, n, 0, 0), col(IO_VIOL, n, 0, 0), col(IO_MIN_INNER, n, 0, 0)
     c_au, c_mg = col(IO_ALL_UH, n, 0, 0), col(IO_MARGIN, n, 0, 0)
+    c_t, c_rg = col(IO_T, n, 0, 0), col(IO_REGION, n, 0, 0)
+    filtered = zi_cols.shape[0] > 0
     n_div = 0
     for i in range(N):
+        t[i] = IO[i, c_t]
+        if filtered:
+            IB[3, i] = ZI[i, zi_cols[0]]
+            IB[4, i] = int(IO[i, c_rg])
+            for r in range(1, zi_cols.shape[0]):
+                IB[4 + r, i] = ZI[i, zi_cols[r]]
+            BB[2, i] = ZB[i, zb_iv]
+        else:
+            IB[3, i] = -1
+            BB[2, i] = False
         if not live[i]:
-            cost[i] = 0.0
-            viol[i] = 0
-            diverged[i] = False
-            terminated[i] = False
-            truncated[i] = False
+            FB[0, i] = 0.0
+            IB[0, i] = 0
+            BB[0, i] = BB[1, i] = BB[3, i] = BB[4, i] = False
+        else:
+            div = False
             for c in range(n2):
-                obs[i, c] = X[i, c]
-            continue
-        div = False
-        for c in range(n2):
-            if not abs(X[i, c]) < limit:
-                div = True
-        if div:
-            n_div += 1
-            for c in range(n2):
-                X[i, c] = min(max(X[i, c], -limit), limit)
-        vi = int(IO[i, c_vi])
-        viol[i] = vi
-        cost[i] = 1.0 if vi > 0 else 0.0
-        total_cost[i] += cost[i]
-        total_violations[i] += vi
-        elapsed[i] += 1
-        min_inner[i] = IO[i, c_mi]
-        margin[i] = IO[i, c_mg]
-        same = IO[i, c_au] > 0.0 and u_max_none
-        for c in range(n):
-            u_s[i, c] = u_h[i, c] if same else IO[i, c_us + c] / K
-        diverged[i] = div
-        term = div or (terminate_on_violation and vi > 0)
-        terminated[i] = term
-        truncated[i] = max_steps > 0 and elapsed[i] >= max_steps  # as TimeLimit: also when it terminates
+                if not abs(X[i, c]) < limit:
+                    div = True
+            if div:
+                n_div += 1
+                for c in range(n2):
+                    X[i, c] = min(max(X[i, c], -limit), limit)
+            vi = int(IO[i, c_vi])
+            cost = 1.0 if vi > 0 else 0.0
+            IB[0, i] = vi
+            FB[0, i] = cost
+            BB[0, i] = vi > 0
+            total_cost[i] += cost
+            total_violations[i] += vi
+            elapsed[i] += 1
+            FB[2, i] = IO[i, c_mi]
+            FB[1, i] = IO[i, c_mg]
+            same = IO[i, c_au] > 0.0 and u_max_none
+            for c in range(n):
+                u_s[i, c] = u_h[i, c] if same else IO[i, c_us + c] / K
+            BB[1, i] = div
+            BB[3, i] = div or (terminate_on_violation and vi > 0)
+            BB[4, i] = max_steps > 0 and elapsed[i] >= max_steps  # as TimeLimit: also when it terminates
+        FB[3, i] = total_cost[i]
+        IB[1, i] = total_violations[i]
+        IB[2, i] = total_clipped[i]
         for c in range(n2):
             obs[i, c] = X[i, c]
     return n_div

@@ -177,7 +177,6 @@ class SafeShareVectorEnv(VectorEnv):
         self._kernel = None  # the compiled step (unfiltered, or a law with compiled = True)
         if self.law is None or getattr(self.law, "compiled", False):
             self._kernel = CompiledStep(e, self.law, num_envs=N, pass_stage=True)
-            self._io = {k: v.start for k, v in self._kernel.io.items()}
         self.state = np.zeros((N, 2 * n))
         self.t = np.zeros(N)
         self.elapsed = np.zeros(N, dtype=np.int64)
@@ -189,6 +188,10 @@ class SafeShareVectorEnv(VectorEnv):
         self._autoreset = np.zeros(N, dtype=bool)
         self._no_envs = np.zeros(N, dtype=bool)
         self._tracking = bool(e.task.tracking)
+        # the law's store columns finish copies into the info (none unfiltered: the operator's authority)
+        self._law_columns = (np.zeros(0, dtype=np.int64), 0)
+        if self._kernel is not None and self.law is not None:
+            self._law_columns = self.law.vector_info_columns()
         if (mode is AutoresetMode.NEXT_STEP and self._kernel is not None and self.law is not None
                 and self.law.measurement == "state"):
             # the region of the envs a next-step autoreset starts (law.classify, the one caller in
@@ -314,7 +317,7 @@ class SafeShareVectorEnv(VectorEnv):
     def _step_compiled(self, actions: NDArray) -> tuple[NDArray, NDArray, NDArray, NDArray, dict[str, Any]]:
         """:meth:`step` on the compiled kernels: the actions checked and clipped, every inner period
         of every env (:class:`~.law.compiled.CompiledStep`, the pass-through stage first), the
-        step's bookkeeping (:mod:`._vector_kernels`), the task's fields, the info arrays."""
+        step's bookkeeping and the info's arrays (:mod:`._vector_kernels`), the task's fields."""
         e, N, n = self.env, self.num_envs, self.n
         a = self._actions(actions)
         next_step = self.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP
@@ -324,14 +327,13 @@ class SafeShareVectorEnv(VectorEnv):
             idx = np.flatnonzero(fresh)
             self._reset_envs(idx)
         live = ~fresh
-        ks, c = self._kernel, self._io
+        ks = self._kernel
         IO = ks.IO
         u_h = np.empty((N, n))
         clipped = np.empty(N, dtype=bool)
-        if _vk.prepare(a, float(e.input_scale), live, IO, u_h, clipped, self.total_clipped):
+        if _vk.prepare(a, float(e.input_scale), live, self.t, IO, u_h, clipped, self.total_clipped):
             bad = np.flatnonzero(~np.isfinite(a).all(-1)).tolist()
             raise ValueError(f"actions of env(s) {bad} have non-finite entries (nan or inf)")
-        IO[:, c["t"]] = self.t
         envs = np.flatnonzero(live) if any_fresh else None
         has_ref = self.law is not None and self._tracking
         if has_ref:  # the task's reference at each inner period's time (times as the env sums them)
@@ -344,37 +346,48 @@ class SafeShareVectorEnv(VectorEnv):
                 t += e.control_dt
         if envs is None or envs.size:
             ks.run(self.state, envs, False, has_ref)
-        self.t = IO[:, c["t"]].copy()
-        cost, viol = np.empty(N), np.empty(N, dtype=np.int64)
-        min_inner, margin = np.empty(N), np.empty(N)
-        u_s = np.empty((N, n))
-        diverged, terminated, truncated = (np.empty(N, dtype=bool) for _ in range(3))
+        # the step's values: fresh arrays (the info outlives the step), the info's as rows of three blocks
+        rows = _vk.INFO_ROWS
+        FB, IB = np.empty((len(rows["float"]), N)), np.empty((len(rows["int"]), N), dtype=np.int64)
+        BB = np.empty((len(rows["bool"]), N), dtype=bool)
+        u_s, self.t = np.empty((N, n)), np.empty(N)
         obs = np.empty((N, self.single_observation_space.shape[0]), dtype=np.float32)
+        zi_cols, zb_iv = self._law_columns
         n_div = _vk.finish(
             self.state, IO, live, float(e.divergence_limit), e.n_inner, e.u_max is None, e.terminate_on_violation,
-            self.max_episode_steps or 0, u_h, self.total_cost, self.total_violations, self.elapsed, cost, viol,
-            min_inner, margin, u_s, diverged, terminated, truncated, obs,
+            self.max_episode_steps or 0, u_h, self.total_cost, self.total_violations, self.total_clipped, self.elapsed,
+            ks.ZI, zi_cols, ks.ZB, zb_iv, self.t, FB, IB, BB, u_s, obs,
         )
+        cost, margin, min_inner, total_cost = FB
+        viol, total_violations, total_clipped, authority, region, *law_totals = IB
+        violation, diverged, intervened, terminated, truncated = BB
         if n_div:  # the margin at the held state
             d = np.flatnonzero(diverged)
             margin[d] = e.set.margin(self.state[d, :n])
-        if self.law is not None:
-            region = IO[:, c["region"]].astype(np.int64)
         if any_fresh:  # the envs reset in this call: their start, no step
             self.t[idx] = 0.0
             u_s[idx] = u_h[idx]
             min_inner[idx] = margin[idx] = e.set.margin(self.state[idx, :n])
             if self.law is not None:
                 self.law._step_intervened[idx] = False
+                intervened[idx] = False
                 region[idx] = (
                     self.law.classify(self.state[idx, :n], self.state[idx, n:], index=idx)
                     if self.law.measurement == "state" else 0
                 )
         p, v = self.state[:, :n], self.state[:, n:]
         reward, task_info = e.task.step_batch(self.t, p, v, self.goals, obs, 2 * n)
-        info = step_info(viol, margin, min_inner, u_h, u_s, clipped, diverged, self._totals(), N)
+        # the single env's keys in its order (env.step_info's, the law's, the task's)
+        info = {
+            "cost": cost, "violation": violation, "inner_violations": viol, "constraint_margin": margin,
+            "min_inner_margin": min_inner, "u_h": u_h, "u_s": u_s, "action_clipped": clipped,
+            "total_cost": total_cost, "total_violations": total_violations, "total_clipped": total_clipped,
+            "diverged": diverged, "intervened": intervened, "authority": authority,
+        }
         if self.law is not None:
-            info.update(self.law.vector_info(region))
+            info["region"] = region
+            info.update(zip(self.law._VECTOR_INT_KEYS[1:], law_totals))
+            info.update(self.law.vector_extra_info())
         info.update(task_info)
         return self._end_step(obs, reward, terminated, truncated, info, live, next_step)
 

@@ -47,7 +47,8 @@ class InputLaw(Protocol):
 
     A law with ``compiled = True`` (the shared-control laws) is stepped by the compiled kernels
     instead (:mod:`safeshare_env.law`): the env needs only its ``name``, ``measurement``,
-    ``num_envs`` and ``reset`` (and the info builders ``env_info``, ``vector_info``)."""
+    ``num_envs`` and ``reset`` (and the info builders ``env_info``, ``vector_info_columns`` and
+    ``vector_extra_info``)."""
 
     name: str
     measurement: Literal["state", "output"]

@@ -351,9 +351,9 @@ class OutputFeedbackLaw(SharedControlLaw):
     #: the ``IO`` columns :meth:`env_info` reads (found on first use)
     _output_info_cols: tuple[int, int, int, slice, slice] | None = None
 
-    def vector_info(self, region: NDArray) -> dict[str, NDArray]:
+    def vector_extra_info(self) -> dict[str, NDArray]:
+        """The observer's keys of the vector env's info: the error bound, its fallback flag and total."""
         return {
-            **super().vector_info(region),
             "error_bound": self._E.copy(),
             "error_bound_fallback": self._step_fallback.copy(),
             "total_bound_fallbacks": self.total_bound_fallbacks.copy(),

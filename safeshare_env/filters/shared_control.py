@@ -612,7 +612,7 @@ class SharedControlLaw:
         """The info arrays of the step just taken on the envs' Python path (a subclass stepped per
         inner period, ``compiled = False``: the tests' numpy oracle): the region of ``y_end``, or
         the one a fast path kept (``_end_region``). The compiled step reports through
-        :meth:`env_info` and :meth:`vector_info`."""
+        :meth:`env_info` (the single env) and :meth:`vector_info_columns` (the vector env)."""
         region = getattr(self, "_end_region", None)
         if region is None:
             y_end = np.asarray(y_end, dtype=np.float64)
@@ -649,18 +649,17 @@ class SharedControlLaw:
                       "total_guard_fires")
     _env_info_cols: tuple[int, ...] | None = None
 
-    #: the int columns :meth:`vector_info` reports, in one gather (their ``_ZI`` columns on first use)
+    #: the int keys of the vector env's info from the law's store, in the order of its columns
+    #: (:meth:`vector_info_columns`; ``authority`` first)
     _VECTOR_INT_KEYS = ("authority", "total_interventions", "total_intervened_steps", "total_guard_fires")
-    _vector_int_cols: NDArray | None = None
 
-    def vector_info(self, region: NDArray) -> dict[str, NDArray]:
-        """The vector env's info arrays after a compiled step (the step's region from the kernel):
-        the int columns copied out of the packed store in one gather (each key a row of it)."""
-        cols = self._vector_int_cols
-        if cols is None:
-            lay = self._layout["_ZI"]
-            cols = self._vector_int_cols = np.array([lay[k].start for k in self._VECTOR_INT_KEYS])
-        auth, *totals = self._ZI[:, cols].T.copy()
-        info = {"intervened": self._step_intervened.copy(), "authority": auth, "region": region}
-        info.update(zip(self._VECTOR_INT_KEYS[1:], totals))
-        return info
+    def vector_info_columns(self) -> tuple[NDArray, int]:
+        """The columns the vector env's compiled finish copies into its info after a step: the
+        ``_ZI`` columns of :data:`_VECTOR_INT_KEYS` and the ``_ZB`` column of ``intervened``."""
+        lay = self._layout
+        cols = np.array([lay["_ZI"][k].start for k in self._VECTOR_INT_KEYS], dtype=np.int64)
+        return cols, int(lay["_ZB"]["step_intervened"].start)
+
+    def vector_extra_info(self) -> dict[str, NDArray]:
+        """The vector env's info keys of this law beyond :meth:`vector_info_columns`' (none here)."""
+        return {}
