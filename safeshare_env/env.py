@@ -34,14 +34,21 @@ def step_info(
     diverged: Any,
     totals: tuple[Any, Any, Any],
     num_envs: int | None = None,
+    *,
+    cost: Any = None,
+    violation: Any = None,
+    intervened: Any = None,
+    authority: Any = None,
 ) -> dict[str, Any]:
     """The env's own ``info`` of a step, for one env (plain values) or a batch (``(N,)`` arrays,
     ``num_envs = N``): the single and the vector env build it here, the filter's and the task's
     keys come on top. ``totals``: the episodes' ``(total_cost, total_violations, total_clipped)``
-    after this step. Unfiltered (no law to say otherwise) the operator has authority."""
+    after this step. ``cost``, ``violation`` (from ``inner_violations``), ``intervened`` and
+    ``authority`` (unfiltered: none, the operator) are computed here unless given (the vector
+    env's compiled finish makes them)."""
     return {
-        "cost": (inner_violations > 0) * 1.0,
-        "violation": inner_violations > 0,
+        "cost": (inner_violations > 0) * 1.0 if cost is None else cost,
+        "violation": inner_violations > 0 if violation is None else violation,
         "inner_violations": inner_violations,
         "constraint_margin": margin,
         "min_inner_margin": min_inner,
@@ -52,8 +59,8 @@ def step_info(
         "total_violations": totals[1],
         "total_clipped": totals[2],
         "diverged": diverged,
-        "intervened": False if num_envs is None else np.zeros(num_envs, dtype=bool),
-        "authority": -1 if num_envs is None else np.full(num_envs, -1),
+        "intervened": (False if num_envs is None else np.zeros(num_envs, dtype=bool)) if intervened is None else intervened,
+        "authority": (-1 if num_envs is None else np.full(num_envs, -1)) if authority is None else authority,
     }
 
 

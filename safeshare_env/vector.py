@@ -377,13 +377,9 @@ class SafeShareVectorEnv(VectorEnv):
                 )
         p, v = self.state[:, :n], self.state[:, n:]
         reward, task_info = e.task.step_batch(self.t, p, v, self.goals, obs, 2 * n)
-        # the single env's keys in its order (env.step_info's, the law's, the task's)
-        info = {
-            "cost": cost, "violation": violation, "inner_violations": viol, "constraint_margin": margin,
-            "min_inner_margin": min_inner, "u_h": u_h, "u_s": u_s, "action_clipped": clipped,
-            "total_cost": total_cost, "total_violations": total_violations, "total_clipped": total_clipped,
-            "diverged": diverged, "intervened": intervened, "authority": authority,
-        }
+        info = step_info(viol, margin, min_inner, u_h, u_s, clipped, diverged,
+                         (total_cost, total_violations, total_clipped), N, cost=cost, violation=violation,
+                         intervened=intervened, authority=authority)
         if self.law is not None:
             info["region"] = region
             info.update(zip(self.law._VECTOR_INT_KEYS[1:], law_totals))

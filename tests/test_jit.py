@@ -1,0 +1,41 @@
+"""The kernels' compile options (``safeshare_env/_jit.py``): LLVM inlines the package's functions
+into the kernels that call them, and only the package's.
+
+A call between two compiled functions passes every array argument as its fields; the law's
+per-equation functions are too large for LLVM's inliner to take on its own (docs/kernels.md,
+*Compilation and the cache*). The probe here is a callee of 600 instructions, above the inliner's
+threshold, compiled in a module of the package and in one outside it.
+"""
+
+from __future__ import annotations
+
+import re
+
+import numba
+
+import safeshare_env  # noqa: F401  (installs the inlining hook)
+
+
+def _caller_ir(module: str) -> tuple[str, float]:
+    """The optimised LLVM IR of ``caller`` (two calls of ``callee``), both defined in ``module``,
+    and its value at 1.0."""
+    body = "\n".join(f"    x = x * 1.0001 + {k}.0" for k in range(300))
+    src = f"def callee(x):\n{body}\n    return x\n\n\ndef caller(x):\n    return callee(x) + callee(x + 1.0)\n"
+    ns = {"__name__": module}
+    exec(compile(src, f"<{module}>", "exec"), ns)
+    ns["callee"] = numba.njit(cache=False)(ns["callee"])
+    caller = numba.njit(cache=False)(ns["caller"])
+    value = caller(1.0)
+    return caller.inspect_llvm(caller.signatures[0]), value
+
+
+def _calls_of_callee(ir: str) -> int:
+    return len(re.findall(r"call [^\n]*@_ZN[^\n]*callee", ir))
+
+
+def test_package_callees_are_inlined_and_others_are_not():
+    inside, v_inside = _caller_ir("safeshare_env._inlining_probe")
+    outside, v_outside = _caller_ir("elsewhere._inlining_probe")
+    assert _calls_of_callee(outside) == 2  # LLVM's own choice for a callee this large: two calls
+    assert _calls_of_callee(inside) == 0  # the package's: inlined
+    assert v_inside == v_outside  # the same arithmetic in the same order: the same bits
