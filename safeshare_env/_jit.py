@@ -22,6 +22,8 @@ __all__ = ["JIT", "JIT_INLINE", "PACKAGE_SYMBOL"]
 #: how the package's compiled functions' symbols begin (numba's Itanium mangling of the module
 #: path ``safeshare_env.``)
 PACKAGE_SYMBOL = "_ZN13safeshare_env"
+#: how a literal argument type (a size fixed at compile time) shows in a mangled symbol
+LITERAL = "Literal_5bint_5d"
 
 
 def _type_builtins_first() -> None:
@@ -42,19 +44,20 @@ def _type_builtins_first() -> None:
 
 
 def _inline_package_callees() -> None:
-    """Have LLVM inline every function of the package into the kernel that calls it.
+    """Have LLVM inline every function of the package into the sized kernel that calls it.
 
     numba compiles each ``@njit`` function into a library of its own and links its callees'
     code into its caller's module, where LLVM's inliner weighs them by size: the law's
     per-equation functions (``switch_period``, ``certified_limit``, ...) are too large, so each
     stayed a call, and numba passes every array argument as its fields (pointer, shape, strides:
     7 to 11 words), about 130 words pushed per call, with the callee's views of the constants
-    cut again at each call. Marked ``alwaysinline`` as they are linked in (their ``linkonce_odr``
-    copies, never the library's own entry points), they become the caller's code: the arguments
-    are registers and the views loop invariants. The same operations in the same order (numba
+    cut again at each call. Marked ``alwaysinline`` as they are linked into a function sized for
+    its problem (literal sizes, :func:`.law.step.sized_step_envs`; their ``linkonce_odr`` copies,
+    never the library's own entry points), they become the caller's code: the arguments are
+    registers and the views loop invariants. The same operations in the same order (numba
     sets no fast-math flags, so LLVM reorders no floating-point arithmetic); the same bits
     (tests/test_kernels.py). Measured (docs/performance.md): an env the pass-through stage
-    leaves 5.1 -> 2.9 us per step, for about 2 s more of a cold compile. numba's internals
+    leaves 5.1 -> 1.8 us per step, for no cold compile beyond the spread. numba's internals
     (``CPUCodeLibrary._optimize_final_module``): if they change, the kernels stay as they were,
     only slower, so a failure here is not raised."""
     try:
@@ -65,12 +68,18 @@ def _inline_package_callees() -> None:
     original = CPUCodeLibrary._optimize_final_module
     if getattr(original, "inlines_package_callees", False):
         return
-    linked = llvm.Linkage.linkonce_odr
+    linked, external = llvm.Linkage.linkonce_odr, llvm.Linkage.external
 
     def optimize_final_module(self: Any) -> Any:
         try:
-            for fn in self._final_module.functions:
-                if not fn.is_declaration and fn.linkage == linked and fn.name.startswith(PACKAGE_SYMBOL):
+            functions = [fn for fn in self._final_module.functions if not fn.is_declaration]
+            # a function sized for its problem (its arguments hold literal sizes): the generic
+            # kernel's, of run-time sizes, would grow by each inlined loop's vector versions (its
+            # first compile 45 -> 107 s of CPU), so it keeps its calls
+            sized = any(fn.linkage == external and fn.name.startswith(PACKAGE_SYMBOL) and LITERAL in fn.name
+                        for fn in functions)
+            for fn in functions if sized else ():
+                if fn.linkage == linked and fn.name.startswith(PACKAGE_SYMBOL):
                     fn.add_function_attribute("alwaysinline")
         except Exception:  # pragma: no cover - see the docstring: only the speed is at stake
             pass

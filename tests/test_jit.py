@@ -1,10 +1,11 @@
 """The kernels' compile options (``safeshare_env/_jit.py``): LLVM inlines the package's functions
-into the kernels that call them, and only the package's.
+into a sized function that calls them (literal sizes in its arguments), and only there.
 
 A call between two compiled functions passes every array argument as its fields; the law's
 per-equation functions are too large for LLVM's inliner to take on its own (docs/kernels.md,
-*Compilation and the cache*). The probe here is a callee of 600 instructions, above the inliner's
-threshold, compiled in a module of the package and in one outside it.
+*Compilation and the cache*). The probe here is a callee of 120 instructions, above the inliner's
+threshold, called by a function that takes a literal size, compiled in a module of the package
+and in one outside it.
 """
 
 from __future__ import annotations
@@ -17,16 +18,20 @@ import safeshare_env  # noqa: F401  (installs the inlining hook)
 
 
 def _caller_ir(module: str) -> tuple[str, float]:
-    """The optimised LLVM IR of ``caller`` (two calls of ``callee``), both defined in ``module``,
-    and its value at 1.0."""
-    body = "\n".join(f"    x = x * 1.0001 + {k}.0" for k in range(300))
-    src = f"def callee(x):\n{body}\n    return x\n\n\ndef caller(x):\n    return callee(x) + callee(x + 1.0)\n"
+    """The optimised LLVM IR of ``caller`` (two calls of ``callee``) compiled for the literal size
+    ``n = 2`` (as ``entry`` calls it), all three defined in ``module``, and ``entry``'s value at 1.0."""
+    body = "\n".join(f"    x = x * 1.0001 + {k}.0" for k in range(60))
+    src = (f"def callee(x):\n{body}\n    return x\n\n\ndef caller(x, n):\n    return callee(x) + callee(x + n)\n\n\n"
+           "def entry(x):\n    return caller(x, 2)\n")
     ns = {"__name__": module}
     exec(compile(src, f"<{module}>", "exec"), ns)
     ns["callee"] = numba.njit(cache=False)(ns["callee"])
-    caller = numba.njit(cache=False)(ns["caller"])
-    value = caller(1.0)
-    return caller.inspect_llvm(caller.signatures[0]), value
+    caller = ns["caller"] = numba.njit(cache=False)(ns["caller"])
+    entry = numba.njit(cache=False)(ns["entry"])
+    value = entry(1.0)
+    sized = [sig for sig in caller.signatures if "Literal" in str(sig[1])]
+    assert sized, f"caller was not compiled for a literal size: {caller.signatures}"
+    return caller.inspect_llvm(sized[0]), value
 
 
 def _calls_of_callee(ir: str) -> int:
