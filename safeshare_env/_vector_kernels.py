@@ -26,6 +26,12 @@ INFO_ROWS = {
             "total_intervened_steps", "total_guard_fires"),
     "bool": ("violation", "diverged", "intervened", "terminated", "truncated"),
 }
+#: each key's row in its block (the kernel reads these as compile-time constants)
+ROW = {k: i for block in INFO_ROWS.values() for i, k in enumerate(block)}
+_F_COST, _F_MARGIN, _F_MIN, _F_TOTAL_COST = (ROW[k] for k in INFO_ROWS["float"])
+_I_VIOL, _I_TOTAL_VIOL, _I_TOTAL_CLIPPED, _I_AUTH, _I_REGION = (ROW[k] for k in INFO_ROWS["int"][:5])
+_I_LAW_TOTALS = ROW["total_interventions"]  # the law's totals from here on, in its columns' order
+_B_VIOLATION, _B_DIVERGED, _B_INTERVENED, _B_TERMINATED, _B_TRUNCATED = (ROW[k] for k in INFO_ROWS["bool"])
 
 
 @njit(**JIT)
@@ -91,18 +97,18 @@ def finish(X, IO, live, limit, K, u_max_none, terminate_on_violation, max_steps,
     for i in range(N):
         t[i] = IO[i, c_t]
         if filtered:
-            IB[3, i] = ZI[i, zi_cols[0]]
-            IB[4, i] = int(IO[i, c_rg])
+            IB[_I_AUTH, i] = ZI[i, zi_cols[0]]
+            IB[_I_REGION, i] = int(IO[i, c_rg])
             for r in range(1, zi_cols.shape[0]):
-                IB[4 + r, i] = ZI[i, zi_cols[r]]
-            BB[2, i] = ZB[i, zb_iv]
+                IB[_I_LAW_TOTALS + r - 1, i] = ZI[i, zi_cols[r]]
+            BB[_B_INTERVENED, i] = ZB[i, zb_iv]
         else:
-            IB[3, i] = -1
-            BB[2, i] = False
+            IB[_I_AUTH, i] = -1
+            BB[_B_INTERVENED, i] = False
         if not live[i]:
-            FB[0, i] = 0.0
-            IB[0, i] = 0
-            BB[0, i] = BB[1, i] = BB[3, i] = BB[4, i] = False
+            FB[_F_COST, i] = 0.0
+            IB[_I_VIOL, i] = 0
+            BB[_B_VIOLATION, i] = BB[_B_DIVERGED, i] = BB[_B_TERMINATED, i] = BB[_B_TRUNCATED, i] = False
         else:
             div = False
             for c in range(n2):
@@ -114,23 +120,23 @@ def finish(X, IO, live, limit, K, u_max_none, terminate_on_violation, max_steps,
                     X[i, c] = min(max(X[i, c], -limit), limit)
             vi = int(IO[i, c_vi])
             cost = 1.0 if vi > 0 else 0.0
-            IB[0, i] = vi
-            FB[0, i] = cost
-            BB[0, i] = vi > 0
+            IB[_I_VIOL, i] = vi
+            FB[_F_COST, i] = cost
+            BB[_B_VIOLATION, i] = vi > 0
             total_cost[i] += cost
             total_violations[i] += vi
             elapsed[i] += 1
-            FB[2, i] = IO[i, c_mi]
-            FB[1, i] = IO[i, c_mg]
+            FB[_F_MIN, i] = IO[i, c_mi]
+            FB[_F_MARGIN, i] = IO[i, c_mg]
             same = IO[i, c_au] > 0.0 and u_max_none
             for c in range(n):
                 u_s[i, c] = u_h[i, c] if same else IO[i, c_us + c] / K
-            BB[1, i] = div
-            BB[3, i] = div or (terminate_on_violation and vi > 0)
-            BB[4, i] = max_steps > 0 and elapsed[i] >= max_steps  # as TimeLimit: also when it terminates
-        FB[3, i] = total_cost[i]
-        IB[1, i] = total_violations[i]
-        IB[2, i] = total_clipped[i]
+            BB[_B_DIVERGED, i] = div
+            BB[_B_TERMINATED, i] = div or (terminate_on_violation and vi > 0)
+            BB[_B_TRUNCATED, i] = max_steps > 0 and elapsed[i] >= max_steps  # as TimeLimit: also when it terminates
+        FB[_F_TOTAL_COST, i] = total_cost[i]
+        IB[_I_TOTAL_VIOL, i] = total_violations[i]
+        IB[_I_TOTAL_CLIPPED, i] = total_clipped[i]
         for c in range(n2):
             obs[i, c] = X[i, c]
     return n_div

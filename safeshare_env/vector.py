@@ -358,9 +358,10 @@ class SafeShareVectorEnv(VectorEnv):
             self.max_episode_steps or 0, u_h, self.total_cost, self.total_violations, self.total_clipped, self.elapsed,
             ks.ZI, zi_cols, ks.ZB, zb_iv, self.t, FB, IB, BB, u_s, obs,
         )
-        cost, margin, min_inner, total_cost = FB
-        viol, total_violations, total_clipped, authority, region, *law_totals = IB
-        violation, diverged, intervened, terminated, truncated = BB
+        row = dict(zip(rows["float"], FB)) | dict(zip(rows["int"], IB)) | dict(zip(rows["bool"], BB))
+        margin, min_inner, region, intervened, diverged = (
+            row[k] for k in ("constraint_margin", "min_inner_margin", "region", "intervened", "diverged"))
+        terminated, truncated = row["terminated"], row["truncated"]
         if n_div:  # the margin at the held state
             d = np.flatnonzero(diverged)
             margin[d] = e.set.margin(self.state[d, :n])
@@ -377,12 +378,12 @@ class SafeShareVectorEnv(VectorEnv):
                 )
         p, v = self.state[:, :n], self.state[:, n:]
         reward, task_info = e.task.step_batch(self.t, p, v, self.goals, obs, 2 * n)
-        info = step_info(viol, margin, min_inner, u_h, u_s, clipped, diverged,
-                         (total_cost, total_violations, total_clipped), N, cost=cost, violation=violation,
-                         intervened=intervened, authority=authority)
+        info = step_info(row["inner_violations"], margin, min_inner, u_h, u_s, clipped, diverged,
+                         (row["total_cost"], row["total_violations"], row["total_clipped"]), N, cost=row["cost"],
+                         violation=row["violation"], intervened=intervened, authority=row["authority"])
         if self.law is not None:
             info["region"] = region
-            info.update(zip(self.law._VECTOR_INT_KEYS[1:], law_totals))
+            info.update((k, row[k]) for k in self.law._VECTOR_INT_KEYS[1:])
             info.update(self.law.vector_extra_info())
         info.update(task_info)
         return self._end_step(obs, reward, terminated, truncated, info, live, next_step)
