@@ -9,7 +9,8 @@ inlined into it by LLVM (:func:`_inline_package_callees`; docs/kernels.md).
 
 from __future__ import annotations
 
-from typing import Any
+from contextlib import contextmanager
+from typing import Any, Iterator
 
 from numba.core.registry import cpu_target
 
@@ -17,13 +18,17 @@ JIT = {"cache": True, "_nrt": False}
 #: the same, for a helper inlined into its callers at numba's IR level
 JIT_INLINE = {**JIT, "inline": "always"}
 
-__all__ = ["JIT", "JIT_INLINE", "PACKAGE_SYMBOL"]
+__all__ = ["JIT", "JIT_INLINE", "PACKAGE_SYMBOL", "compile_vectorized"]
 
 #: how the package's compiled functions' symbols begin (numba's Itanium mangling of the module
 #: path ``safeshare_env.``)
 PACKAGE_SYMBOL = "_ZN13safeshare_env"
 #: how a literal argument type (a size fixed at compile time) shows in a mangled symbol
 LITERAL = "Literal_5bint_5d"
+#: LLVM's loop-vectoriser option: the most run-time overlap checks it adds to a loop, and its default
+OVERLAP_CHECKS_OPTION, OVERLAP_CHECKS_DEFAULT = "-vectorize-memory-check-threshold", 128
+#: the limit while a stage compiles: no loop of the stages needs as many (a few hundred at n = 3)
+OVERLAP_CHECKS_STAGE = 100_000
 
 
 def _type_builtins_first() -> None:
@@ -87,6 +92,42 @@ def _inline_package_callees() -> None:
 
     optimize_final_module.inlines_package_callees = True  # type: ignore[attr-defined]
     CPUCodeLibrary._optimize_final_module = optimize_final_module
+
+
+@contextmanager
+def _overlap_checks(limit: int) -> Iterator[None]:
+    """LLVM's loop vectoriser allowed ``limit`` run-time overlap checks per loop, for the block
+    (the option is LLVM's, global to the process: restored to LLVM's default after)."""
+    from llvmlite import binding as llvm
+
+    llvm.set_option("", f"{OVERLAP_CHECKS_OPTION}={int(limit)}")
+    try:
+        yield
+    finally:
+        llvm.set_option("", f"{OVERLAP_CHECKS_OPTION}={OVERLAP_CHECKS_DEFAULT}")
+
+
+def compile_vectorized(dispatcher: Any, args: tuple) -> None:
+    """Compile ``dispatcher`` for the types of ``args`` (or load it from the cache) by calling it
+    on them, with LLVM's loop vectoriser allowed the overlap checks a stage's loops need.
+
+    A stage's workspace is one array, each quantity a row of it and the envs along the rows, so
+    a loop over the envs reads and writes rows a run-time stride apart. LLVM proves that they do
+    not overlap by a check at run time per pair of rows (once per loop, not per env), and
+    gives up on a loop that needs more than 128, its default: then the loop stays scalar. The
+    code is the same either way but for the vector versions of the loops: the same operations
+    on each env, so the same bits (numba sets no fast-math flags). ``args`` must be a call that
+    changes nothing (the stages: no env to step). Compiled already for these types (in this
+    process): nothing to do."""
+    overloads = getattr(dispatcher, "overloads", None)
+    if overloads is None:  # NUMBA_DISABLE_JIT: a Python function
+        return
+    from numba import typeof
+
+    if tuple(typeof(a) for a in args) in overloads:
+        return
+    with _overlap_checks(OVERLAP_CHECKS_STAGE):
+        dispatcher(*args)
 
 
 _type_builtins_first()

@@ -386,11 +386,11 @@ class SafeShareVectorEnv(VectorEnv):
             info.update((k, row[k]) for k in self.law._VECTOR_INT_KEYS[1:])
             info.update(self.law.vector_extra_info())
         info.update(task_info)
-        return self._end_step(obs, reward, terminated, truncated, info, live, next_step)
+        return self._end_step(obs, reward, terminated, truncated, info, live if any_fresh else None, next_step)
 
     def _end_step(
         self, obs: NDArray, reward: NDArray, terminated: NDArray, truncated: NDArray, info: dict[str, Any],
-        live: NDArray, next_step: bool,
+        live: NDArray | None, next_step: bool,
     ) -> tuple[NDArray, NDArray, NDArray, NDArray, dict[str, Any]]:
         """The autoreset, as Gymnasium's ``SyncVectorEnv`` does it, and the info's masks.
 
@@ -399,10 +399,11 @@ class SafeShareVectorEnv(VectorEnv):
         last observation is in ``info["final_obs"]`` (an object array, None for the others), their
         step's info in ``info["final_info"]`` (masks True for them only), and the top level has
         their new episode's reset info (the keys of a step but not of a reset masked False for
-        them). Disabled: nothing resets; :meth:`step` refuses ended envs until :meth:`reset`."""
+        them). Disabled: nothing resets; :meth:`step` refuses ended envs until :meth:`reset`.
+        ``live`` None: every env stepped (most steps reset no env: no array pass for them)."""
         done = terminated | truncated
         if next_step:
-            if not live.all():  # (most steps reset no env: no array pass for them)
+            if live is not None and not live.all():
                 reward = np.where(live, reward, 0.0)
                 terminated &= live
                 truncated &= live

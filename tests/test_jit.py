@@ -1,5 +1,6 @@
 """The kernels' compile options (``safeshare_env/_jit.py``): LLVM inlines the package's functions
-into a sized function that calls them (literal sizes in its arguments), and only there.
+into a sized function that calls them (literal sizes in its arguments), and only there; a stage
+compiled by ``compile_vectorized`` has its loops over envs vectorised.
 
 A call between two compiled functions passes every array argument as its fields; the law's
 per-equation functions are too large for LLVM's inliner to take on its own (docs/kernels.md,
@@ -13,6 +14,7 @@ from __future__ import annotations
 import re
 
 import numba
+import numpy as np
 
 import safeshare_env  # noqa: F401  (installs the inlining hook)
 
@@ -44,3 +46,40 @@ def test_package_callees_are_inlined_and_others_are_not():
     assert _calls_of_callee(outside) == 2  # LLVM's own choice for a callee this large: two calls
     assert _calls_of_callee(inside) == 0  # the package's: inlined
     assert v_inside == v_outside  # the same arithmetic in the same order: the same bits
+
+
+def _rows_probe():
+    """A loop over envs (the columns of one array) writing 12 rows from 12 others, as the stages'
+    loops do: LLVM needs about 200 run-time overlap checks (each row written against each other
+    row) to vectorise it, above its default of 128."""
+
+    def probe(Z, nc):
+        W = Z.T
+        for q in range(nc):
+            for r in range(12):
+                W[q, 12 + r] = 2.0 * W[q, r] + W[q, (r + 1) % 12]
+
+    return numba.njit(cache=False, _nrt=False)(probe)
+
+
+def _vector_ops(dispatcher) -> int:
+    return len(re.findall(r"<\d+ x double>", dispatcher.inspect_llvm(dispatcher.signatures[0])))
+
+
+def test_compile_vectorized_lets_llvm_vectorise_a_stage_loop_and_restores_the_limit():
+    from safeshare_env._jit import compile_vectorized
+
+    Z = np.arange(24 * 40, dtype=np.float64).reshape(24, 40) / 7.0
+    vectorised = _rows_probe()
+    compile_vectorized(vectorised, (Z, 0))  # compiles on no env: nothing written
+    assert vectorised.signatures and np.array_equal(Z, np.arange(24 * 40).reshape(24, 40) / 7.0)
+    plain = _rows_probe()
+    plain(Z.copy(), 0)  # compiled after: LLVM's default limit again
+    assert _vector_ops(vectorised) > 0
+    assert _vector_ops(plain) == 0  # too many checks for the default: scalar
+    a, b = Z.copy(), Z.copy()
+    vectorised(a, 40)
+    plain(b, 40)
+    assert np.array_equal(a, b)  # the same operations per env: the same bits
+    compile_vectorized(vectorised, (Z, 0))  # compiled already for these types: no-op
+    assert len(vectorised.signatures) == 1

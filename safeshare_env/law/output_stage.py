@@ -30,6 +30,7 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
+from .._jit import compile_vectorized
 from .entry import SingleEntry
 from .layout import JIT, report_estimate, report_info, starts
 from .regions import region_code, row_in_danger, row_safe
@@ -47,16 +48,22 @@ def output_stage_kernel(n: int, R: int, m: int) -> Callable:
     ``stage(C, NU, X, IO, ZF, ZI, ZB, ZO, envs, K, Z, rest, cand) -> n_rest`` with ``C`` the
     constants' array (:class:`OutputPassStage`), ``NU`` the innovation gains, ``X, IO`` as
     in :func:`.step.step_envs`, ``ZF, ZI, ZB, ZO`` the law's and the observer's packed state,
-    ``Z`` ``(N, width)`` (the ``ostage_Z`` table of :mod:`.layout`) a workspace, ``rest`` ``(N,)`` receives the envs left to
-    :func:`.step.step_envs` and ``cand`` ``(N,)`` is a workspace (the candidates).
+    ``Z`` ``(width, >= N)`` (the rows of the ``ostage_Z`` table of :mod:`.layout`; C-ordered for
+    a batch, F-ordered for the single env: :class:`OutputPassStage`) a workspace,
+    ``rest`` ``(N,)`` receives the envs left to :func:`.step.step_envs` and ``cand`` ``(N,)`` is a
+    workspace (the candidates).
 
     Period by period (the outer loop), every candidate env through all ``K`` periods (one that
-    fails a test is returned at the end, its scratch values unused), each env's scratch one row of
-    ``Z``. The exponentials go in a loop of their own, before the period's products:
+    fails a test is returned at the end, its scratch values unused). The workspace holds each
+    quantity in a row, the candidates along it, and each part of a period is a loop of its own
+    over the candidates, straight-line code per env (the small loops unroll, the tests are
+    selects): LLVM vectorises those loops, four envs per instruction, given the run-time checks
+    that the rows do not overlap (:func:`.._jit.compile_vectorized`). Measured at N = 1024
+    (docs/performance.md): 0.08 -> 0.04 us per env and period against one loop per env, each
+    env's scratch in a row of its own. The exponentials go in a scalar loop of their own:
     ``e^{-β t}`` is computed once per run of envs at the same observer time (the same argument,
-    the same bits), so envs reset together share it (measured at N = 1024, envs in step: 0.66 ->
-    0.53 ms per step against one exponential per env and period); at worst it is one per env
-    and period, as before.
+    the same bits), so envs reset together share it; at worst it is one per env and period.
+    The gain of the innovation's bound is looked up per env (a scalar loop too).
     """
     key = (int(n), int(R), int(m))
     if key in _KERNELS:
@@ -80,8 +87,8 @@ def output_stage_kernel(n: int, R: int, m: int) -> Callable:
     zl = starts("ostage_Z", n=n, R=R)  # the workspace's columns
     w_xs, w_xh, w_xl, w_xn, w_yp, w_up, w_uh, w_ep, w_vc, w_xr, w_xdr, w_act = (
         zl[k] for k in ("xs", "xh", "xl", "xn", "yp", "up", "uh", "ep", "vc", "xr", "xdr", "act"))
-    w_tob, w_e0, w_ok, w_vi, w_mi, w_mg, w_t, w_E, w_ex0, w_ex1, w_ex2 = (
-        zl[k] for k in ("tob", "e0", "ok", "vi", "mi", "mg", "t", "E", "ex0", "ex1", "ex2"))
+    w_tob, w_e0, w_ok, w_vi, w_mi, w_mg, w_t, w_E, w_ex0, w_ex1, w_ex2, w_bd = (
+        zl[k] for k in ("tob", "e0", "ok", "vi", "mi", "mg", "t", "E", "ex0", "ex1", "ex2", "bd"))
     INF = math.inf
 
     @njit(**JIT)
@@ -89,6 +96,7 @@ def output_stage_kernel(n: int, R: int, m: int) -> Callable:
         b1, b2, lim, h = C[o_par], C[o_par + 1], C[o_par + 2], C[o_par + 3]
         alpha, beta, floor, e0d, CAd = C[o_par + 4], C[o_par + 5], C[o_par + 6], C[o_par + 7], C[o_par + 8]
         n_nu = NU.shape[0]
+        W = Z.T  # the workspace read as W[q, w] (its rows the quantities, the candidates along each)
         # gather the candidates: the operator in authority, a period to close (not a fresh episode)
         n_rest = 0
         nc = 0
@@ -103,123 +111,132 @@ def output_stage_kernel(n: int, R: int, m: int) -> Callable:
             cand[q] = i
             nc += 1
             for c in range(n2):
-                Z[q, w_xs + c] = X[i, c]
-                Z[q, w_xh + c] = ZO[i, z_x + c]
+                W[q, w_xs + c] = X[i, c]
+                W[q, w_xh + c] = ZO[i, z_x + c]
             for c in range(n):
-                Z[q, w_yp + c] = ZO[i, z_y + c]
-                Z[q, w_up + c] = ZF[i, f_u + c]
-                Z[q, w_uh + c] = IO[i, c_uh + c]
+                W[q, w_yp + c] = ZO[i, z_y + c]
+                W[q, w_up + c] = ZF[i, f_u + c]
+                W[q, w_uh + c] = IO[i, c_uh + c]
             for j in range(R):
-                Z[q, w_act + j] = 1.0 if ZB[i, z_act + j] else 0.0
-            Z[q, w_tob] = ZO[i, z_t]
-            Z[q, w_e0] = ZO[i, z_e0]
-            Z[q, w_ok] = 1.0
-            Z[q, w_vi] = 0.0
-            Z[q, w_mi] = INF
-            Z[q, w_t] = IO[i, c_t]
+                W[q, w_act + j] = 1.0 if ZB[i, z_act + j] else 0.0
+            W[q, w_tob] = ZO[i, z_t]
+            W[q, w_e0] = ZO[i, z_e0]
+            W[q, w_ok] = 1.0
+            W[q, w_vi] = 0.0
+            W[q, w_mi] = INF
+            W[q, w_t] = IO[i, c_t]
         # e^{-β t} at the first period's start and end (the same argument as t_ob += h)
         last, val0, val1 = math.nan, 0.0, 0.0
         for q in range(nc):
-            if not Z[q, w_tob] == last:
-                last = Z[q, w_tob]
+            if not W[q, w_tob] == last:
+                last = W[q, w_tob]
                 val0 = math.exp(-beta * last)
                 val1 = math.exp(-beta * (last + h))
-            Z[q, w_ex0] = val0
-            Z[q, w_ex1] = val1
+            W[q, w_ex0] = val0
+            W[q, w_ex1] = val1
         for k in range(K):
             # e^{-β (t_ob + h)} after this period's t_ob += h, for the next period's budget
             last, val = math.nan, 0.0
             for q in range(nc):
-                tn = Z[q, w_tob] + h
+                tn = W[q, w_tob] + h
                 if not tn == last:
                     last = tn
                     val = math.exp(-beta * (tn + h))
-                Z[q, w_ex2] = val
+                W[q, w_ex2] = val
+            # the innovation's bound at this period (a gain looked up by the period's index)
             for q in range(nc):
-                good = Z[q, w_ok]
-                # 1. the innovation of the sample y = p, then the observer (10)
+                gain = NU[min(int(np.rint(W[q, w_tob] / h)), n_nu - 1)]
+                E = alpha * W[q, w_ex0] * W[q, w_e0] + floor
+                W[q, w_bd] = min(CAd * E, gain * W[q, w_e0] + floor)
+            # 1. the innovation of the sample y = p within its bound (else the bound would be raised)
+            for q in range(nc):
                 nu = 0.0
                 for r in range(n):
-                    xh_next = dot_flat(C, o_A + r * n2, Z, q, w_xh, n2) + dot_flat(C, o_B + r * n, Z, q, w_up, n)
-                    nu = max(nu, abs(Z[q, w_xs + r] - xh_next))
-                gain = NU[min(int(np.rint(Z[q, w_tob] / h)), n_nu - 1)]
-                E = alpha * Z[q, w_ex0] * Z[q, w_e0] + floor
-                bound = min(CAd * E, gain * Z[q, w_e0] + floor)
-                if nu > bound * (1.0 + 1e-6) + 1e-12:  # the bound would be raised
-                    good = 0.0
+                    xh_next = dot_flat(C, o_A + r * n2, W, q, w_xh, n2) + dot_flat(C, o_B + r * n, W, q, w_up, n)
+                    d = abs(W[q, w_xs + r] - xh_next)
+                    nu = d if d > nu else nu  # max(nu, d), as a select
+                W[q, w_ok] = 0.0 if nu > W[q, w_bd] * (1.0 + 1e-6) + 1e-12 else W[q, w_ok]
+            # ... then the observer (10)
+            for q in range(nc):
                 for r in range(n2):
-                    Z[q, w_xn + r] = ((dot_flat(C, o_Phi + r * n2, Z, q, w_xh, n2) + dot_flat(C, o_Gu + r * n, Z, q, w_up, n))
-                                      + dot_flat(C, o_Gy0 + r * n, Z, q, w_yp, n)) + dot_flat(C, o_Gy1 + r * n, Z, q, w_xs, n)
+                    W[q, w_xn + r] = ((dot_flat(C, o_Phi + r * n2, W, q, w_xh, n2) + dot_flat(C, o_Gu + r * n, W, q, w_up, n))
+                                      + dot_flat(C, o_Gy0 + r * n, W, q, w_yp, n)) + dot_flat(C, o_Gy1 + r * n, W, q, w_xs, n)
+            # 2. the bound, the estimate, p̂' = v̂ + L_1 e_p ...
+            for q in range(nc):
                 for r in range(n2):
-                    Z[q, w_xh + r] = Z[q, w_xn + r]
+                    W[q, w_xh + r] = W[q, w_xn + r]
                 for c in range(n):
-                    Z[q, w_yp + c] = Z[q, w_xs + c]
-                Z[q, w_tob] += h
-                # 2. the bound, the estimate, p̂' = v̂ + L_1 e_p, the rows tightened by E c (11)
-                E = alpha * Z[q, w_ex1] * Z[q, w_e0] + floor
-                Z[q, w_E] = E
+                    W[q, w_yp + c] = W[q, w_xs + c]
+                W[q, w_tob] += h
+                W[q, w_E] = alpha * W[q, w_ex1] * W[q, w_e0] + floor
                 for c in range(n):
-                    Z[q, w_ep + c] = Z[q, w_xs + c] - Z[q, w_xh + c]
+                    W[q, w_ep + c] = W[q, w_xs + c] - W[q, w_xh + c]
                 for r in range(n):
-                    Z[q, w_vc + r] = Z[q, w_xh + n + r] + dot_flat(C, o_L1 + r * n, Z, q, w_ep, n)
+                    W[q, w_vc + r] = W[q, w_xh + n + r] + dot_flat(C, o_L1 + r * n, W, q, w_ep, n)
+            # ... and the rows tightened by E c (11): none in danger (5)
+            for q in range(nc):
+                good = W[q, w_ok]
+                E = W[q, w_E]
                 for j in range(R):
                     Ec = E * C[o_c + j]
-                    x = (dot_flat(C, o_S + j * n, Z, q, w_xh, n) + C[o_T + j]) + Ec
-                    xd = dot_flat(C, o_S + j * n, Z, q, w_vc, n) - beta * Ec
-                    Z[q, w_xr + j] = x
-                    Z[q, w_xdr + j] = xd
-                    # row_in_danger(x, xd, b1) on an active row, without branches (the same value)
-                    if (Z[q, w_act + j] > 0.0) & row_in_danger(x, xd, b1):
-                        good = 0.0
-                # 3. u_h's next state from x̂, certified with the output budget (t_p, t_π)
-                Ek = alpha * Z[q, w_ex1] * e0d + floor
-                En = alpha * Z[q, w_ex2] * e0d + floor
-                zoh_step_flat(C, o_A, o_B, Z, q, w_xh, Z, w_uh, Z, w_xn, n)
+                    x = (dot_flat(C, o_S + j * n, W, q, w_xh, n) + C[o_T + j]) + Ec
+                    xd = dot_flat(C, o_S + j * n, W, q, w_vc, n) - beta * Ec
+                    W[q, w_xr + j] = x
+                    W[q, w_xdr + j] = xd
+                    good = 0.0 if (W[q, w_act + j] > 0.0) & row_in_danger(x, xd, b1) else good
+                W[q, w_ok] = good
+            # 3. u_h's next state from x̂, certified with the output budget (t_p, t_π)
+            for q in range(nc):
+                good = W[q, w_ok]
+                Ek = alpha * W[q, w_ex1] * e0d + floor
+                En = alpha * W[q, w_ex2] * e0d + floor
+                zoh_step_flat(C, o_A, o_B, W, q, w_xh, W, w_uh, W, w_xn, n)
                 for j in range(R):
-                    xp, xpi = row_and_stop_flat(C, o_S, o_T, o_SD, j, Z, q, w_xn, n)
+                    xp, xpi = row_and_stop_flat(C, o_S, o_T, o_SD, j, W, q, w_xn, n)
                     tp = C[o_ap + j] * Ek + C[o_kap + j] * En
                     tpi = C[o_api + j] * Ek + C[o_kap + j] * En
-                    if Z[q, w_act + j] > 0.0 and not ((xp + tp <= lim) & (xpi + tpi <= lim)):  # max(...) <= lim
-                        good = 0.0
-                Z[q, w_ok] = good
-                Z[q, w_ex0] = Z[q, w_ex1]
-                Z[q, w_ex1] = Z[q, w_ex2]
-                # 4. the plant under u_h (the law's model), the margin, the violation count
+                    # max(xp + tp, xpi + tpi) <= lim on an active row, as a select
+                    good = 0.0 if (W[q, w_act + j] > 0.0) & (not ((xp + tp <= lim) & (xpi + tpi <= lim))) else good
+                W[q, w_ok] = good
+                W[q, w_ex0] = W[q, w_ex1]
+                W[q, w_ex1] = W[q, w_ex2]
+            # 4. the plant under u_h (the law's model), the margin, the violation count
+            for q in range(nc):
                 for c in range(n):
-                    Z[q, w_up + c] = Z[q, w_uh + c]
+                    W[q, w_up + c] = W[q, w_uh + c]
                 if k == K - 1:
                     for r in range(n2):
-                        Z[q, w_xl + r] = Z[q, w_xs + r]
-                zoh_step_flat(C, o_A, o_B, Z, q, w_xs, Z, w_up, Z, w_xn, n)
+                        W[q, w_xl + r] = W[q, w_xs + r]
+                zoh_step_flat(C, o_A, o_B, W, q, w_xs, W, w_up, W, w_xn, n)
                 for r in range(n2):
-                    Z[q, w_xs + r] = Z[q, w_xn + r]
-                mg = outer_margin_flat(C, o_So, o_To, m, Z, q, w_xs, n)
-                Z[q, w_mg] = mg
-                Z[q, w_vi] += 1.0 if mg < 0.0 else 0.0
-                Z[q, w_mi] = mg if mg < Z[q, w_mi] else Z[q, w_mi]
-                Z[q, w_t] += h
+                    W[q, w_xs + r] = W[q, w_xn + r]
+                mg = outer_margin_flat(C, o_So, o_To, m, W, q, w_xs, n)
+                W[q, w_mg] = mg
+                W[q, w_vi] += 1.0 if mg < 0.0 else 0.0
+                W[q, w_mi] = mg if mg < W[q, w_mi] else W[q, w_mi]
+                W[q, w_t] += h
         # commit the candidates whose K periods all passed: the plant, the observer, the law's
         # step info, the kernels' outputs; the others go to the full kernel from their start
         for q in range(nc):
             i = cand[q]
-            if not Z[q, w_ok] > 0.0:
+            if not W[q, w_ok] > 0.0:
                 rest[n_rest] = i
                 n_rest += 1
                 continue
             for c in range(n2):
-                X[i, c] = Z[q, w_xs + c]
-                ZO[i, z_x + c] = Z[q, w_xh + c]
+                X[i, c] = W[q, w_xs + c]
+                ZO[i, z_x + c] = W[q, w_xh + c]
             for c in range(n):
-                ZO[i, z_y + c] = Z[q, w_yp + c]
-                ZF[i, f_u + c] = Z[q, w_up + c]
-                ZF[i, f_ep + c] = Z[q, w_ep + c]
-            ZO[i, z_t] = Z[q, w_tob]
-            ZF[i, f_E] = Z[q, w_E]
+                ZO[i, z_y + c] = W[q, w_yp + c]
+                ZF[i, f_u + c] = W[q, w_up + c]
+                ZF[i, f_ep + c] = W[q, w_ep + c]
+            ZO[i, z_t] = W[q, w_tob]
+            ZF[i, f_E] = W[q, w_E]
             danger = False
             safe = True
             for j in range(R):
-                x = Z[q, w_xr + j]
-                xd = Z[q, w_xdr + j]
+                x = W[q, w_xr + j]
+                xd = W[q, w_xdr + j]
                 ZF[i, f_xh + j] = x
                 ZF[i, f_xhd + j] = xd
                 danger = danger or (row_in_danger(x, xd, b1) and ZB[i, z_act + j])
@@ -228,18 +245,18 @@ def output_stage_kernel(n: int, R: int, m: int) -> Callable:
             report_info(IO, i, ZI, ZB, n, R, 0)  # (a convex set: no obstacle faces)
             for c in range(n):
                 su = 0.0
-                u = Z[q, w_up + c]
+                u = W[q, w_up + c]
                 for k in range(K):  # summed as step_envs sums it (the same bits)
                     su += u
                 IO[i, c_us + c] = su
-            IO[i, c_t] = Z[q, w_t]
-            IO[i, c_vi] = Z[q, w_vi]
-            IO[i, c_mi] = Z[q, w_mi]
+            IO[i, c_t] = W[q, w_t]
+            IO[i, c_vi] = W[q, w_vi]
+            IO[i, c_mi] = W[q, w_mi]
             IO[i, c_au] = 1.0
             IO[i, c_ne] = 0.0
-            IO[i, c_mg] = Z[q, w_mg]
+            IO[i, c_mg] = W[q, w_mg]
             for r in range(n2):
-                IO[i, c_ls + r] = Z[q, w_xl + r]
+                IO[i, c_ls + r] = W[q, w_xl + r]
             IO[i, c_rg] = region_code(danger, safe)
             report_estimate(IO, i, ZO, ZF, ZB, ZI, n, R, 0)
         return n_rest
@@ -271,7 +288,21 @@ class OutputPassStage(SingleEntry):
         N = step.num_envs
         self.rest = np.zeros(N, dtype=np.int64)
         self.cand = np.zeros(N, dtype=np.int64)
-        self.Z = np.zeros((N, starts("ostage_Z", n=n, R=R)["_width"]))
+        width = starts("ostage_Z", n=n, R=R)["_width"]
+        if N == 1:
+            # the single env: its scratch in one row (``Z`` F-ordered, ``Z.T`` a C-ordered row), an
+            # overload of its own compiled as numba compiles any: one env per loop, where the
+            # vector versions' set-up (their overlap checks) costs more than the loops (measured:
+            # 0.8 -> 3-4 us per step with them)
+            self.Z = np.zeros((1, width)).T
+        else:
+            # each quantity a row, the candidates along it, so that the loops over them vectorise
+            # (:func:`.._jit.compile_vectorized`); rows padded by 16 floats, as the state stage's
+            # (rows 8 kB apart share their L1 cache sets)
+            self.Z = np.zeros((width, N + 16))
+            head, tail = self._arguments()
+            none = np.zeros(0, dtype=np.int64)
+            compile_vectorized(self.kernel, (*head, np.zeros((0, 2 * n)), *tail[:5], none, *tail[6:]))
 
     @classmethod
     def build(cls, step: Any, env: Any, law: Any) -> "OutputPassStage | None":

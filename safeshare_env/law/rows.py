@@ -5,9 +5,9 @@ of the braking stopping point ``π = p + D p'``, ``s π + t = x + (s D) p'``; th
 ``A y + B u``. Each is summed in one fixed order (the products of each matrix on their own, then
 added), so that every caller -- the full kernel and both pass-through stages -- computes the same
 bits. The kernels hold their matrices 2-D (``A[r, c]``); the stages hold theirs flat in one
-constants tuple or array (``C[o + r * n + c]``) and their states in a workspace, by column
-(``X[r, env]``, :mod:`.stage`, read through its transpose) or by row (``Z[env, w + r]``,
-:mod:`.output_stage`): one helper per storage, the same order of operations in each.
+constants tuple or array (``C[o + r * n + c]``) and their states in a workspace, each quantity
+a row and the envs along it (``Z[w + r, env]``, read through its transpose as ``Z.T[env, w + r]``,
+so that the loops over envs vectorise): one helper per storage, the same order of operations in each.
 """
 
 from __future__ import annotations

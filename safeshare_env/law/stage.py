@@ -55,9 +55,9 @@ def stage_kernel(n: int, R: int, m: int) -> Callable:
       written for the finished envs (``law_state`` excepted: read under output feedback only,
       whose stage writes it);
     - ``ZI, ZB``: the law's int and bool state (authority; active rows; step flags);
-    - ``envs``: the envs to step; ``Z`` ``(5n + 4, >= N)``: workspace; ``rest`` ``(N,)`` receives
-      the envs left to :func:`.step.step_envs`; ``near`` ``(N,)``: workspace (the envs that
-      need the per-period tests).
+    - ``envs``: the envs to step; ``Z`` ``(rows, >= N)`` (the ``stage_Z`` rows of :mod:`.layout`):
+      workspace; ``rest`` ``(N,)`` receives the envs left to :func:`.step.step_envs`; ``near``
+      ``(N,)``: workspace (the envs that need the per-period tests).
     """
     key = (int(n), int(R), int(m))
     if key in _KERNELS:
@@ -74,7 +74,7 @@ def stage_kernel(n: int, R: int, m: int) -> Callable:
     z_auth, z_act, z_iv, z_en, z_fb = zi["authority"], zb["active"], zb["step_intervened"], zb["step_engaged"], zb[
         "step_fallback"]
     zw = starts("stage_Z", n=n)  # workspace rows
-    z_xa, z_xb, z_u, z_ok, z_vi, z_mi, z_t = (zw[k] for k in ("xa", "xb", "u", "ok", "viol", "mi", "t"))
+    z_xa, z_xb, z_u, z_ok, z_vi, z_mi, z_t, z_far = (zw[k] for k in ("xa", "xb", "u", "ok", "viol", "mi", "t", "far"))
     INF = math.inf
 
     @njit(**JIT)
@@ -91,6 +91,7 @@ def stage_kernel(n: int, R: int, m: int) -> Callable:
         viol = Z[z_vi]
         mi = Z[z_mi]
         tt = Z[z_t]
+        fr = Z[z_far]
         # gather the start states and inputs; an env under the controller is not a candidate
         for ii in range(ne):
             i = envs[ii]
@@ -105,9 +106,8 @@ def stage_kernel(n: int, R: int, m: int) -> Callable:
         # far from every wall for the whole step (:meth:`PassStage.far_bounds`): no test to run
         n_near = 0
         if filtered:
+            # the test for every env (straight-line code: the loop vectorises), then the list
             for ii in range(ne):
-                if not ok[ii] > 0.0:
-                    continue
                 za = 1.0
                 for c in range(n2):
                     za += abs(xa[c, ii])
@@ -125,9 +125,10 @@ def stage_kernel(n: int, R: int, m: int) -> Callable:
                     for c in range(n):
                         bx += FB[0, j, n2 + c] * abs(u[c, ii])
                         bp += FB[1, j, n2 + c] * abs(u[c, ii])
-                    if not (x0 + bx + slack < -b1 and pi0 + bp + slack <= lim):
-                        far = False
-                if not far:
+                    far = far & (x0 + bx + slack < -b1) & (pi0 + bp + slack <= lim)
+                fr[ii] = 1.0 if far else 0.0
+            for ii in range(ne):
+                if ok[ii] > 0.0 and not fr[ii] > 0.0:
                     near[n_near] = ii
                     n_near += 1
         for k in range(K):
@@ -224,9 +225,9 @@ class PassStage(SingleEntry):
         self.constants_array = flat
         self.step = step
         # rows padded by 16 floats: at N = 1024 rows 8 kB apart share their L1 cache sets, and the
-        # 5n + 4 rows evict each other (measured at N = 1024: 0.084 -> 0.037 ms unfiltered,
+        # rows evict each other (measured at N = 1024: 0.084 -> 0.037 ms unfiltered,
         # 0.20 -> 0.155 ms under state feedback)
-        self.Z = np.zeros((5 * n + 4, N + 16))
+        self.Z = np.zeros((starts("stage_Z", n=n)["_width"], N + 16))
         self.rest = np.zeros(N, dtype=np.int64)
         self.near = np.zeros(N, dtype=np.int64)
 
