@@ -10,7 +10,7 @@ inlined into it by LLVM (:func:`_inline_package_callees`; docs/kernels.md).
 from __future__ import annotations
 
 from contextlib import contextmanager
-from typing import Any, Iterator
+from typing import Any, Callable, Iterator
 
 from numba.core.registry import cpu_target
 
@@ -18,7 +18,7 @@ JIT = {"cache": True, "_nrt": False}
 #: the same, for a helper inlined into its callers at numba's IR level
 JIT_INLINE = {**JIT, "inline": "always"}
 
-__all__ = ["JIT", "JIT_INLINE", "PACKAGE_SYMBOL", "compile_vectorized"]
+__all__ = ["JIT", "JIT_INLINE", "PACKAGE_SYMBOL", "vectorize_compiles"]
 
 #: how the package's compiled functions' symbols begin (numba's Itanium mangling of the module
 #: path ``safeshare_env.``)
@@ -107,27 +107,32 @@ def _overlap_checks(limit: int) -> Iterator[None]:
         llvm.set_option("", f"{OVERLAP_CHECKS_OPTION}={OVERLAP_CHECKS_DEFAULT}")
 
 
-def compile_vectorized(dispatcher: Any, args: tuple) -> None:
-    """Compile ``dispatcher`` for the types of ``args`` (or load it from the cache) by calling it
-    on them, with LLVM's loop vectoriser allowed the overlap checks a stage's loops need.
+def vectorize_compiles(dispatcher: Any, when: Callable[[tuple], bool]) -> Any:
+    """``dispatcher``, its every compile for argument types that ``when`` accepts run with LLVM's
+    loop vectoriser allowed the overlap checks a stage's loops need; returned for chaining.
 
     A stage's workspace is one array, each quantity a row of it and the envs along the rows, so
     a loop over the envs reads and writes rows a run-time stride apart. LLVM proves that they do
-    not overlap by a check at run time per pair of rows (once per loop, not per env), and
-    gives up on a loop that needs more than 128, its default: then the loop stays scalar. The
-    code is the same either way but for the vector versions of the loops: the same operations
-    on each env, so the same bits (numba sets no fast-math flags). ``args`` must be a call that
-    changes nothing (the stages: no env to step). Compiled already for these types (in this
-    process): nothing to do."""
-    overloads = getattr(dispatcher, "overloads", None)
-    if overloads is None:  # NUMBA_DISABLE_JIT: a Python function
-        return
-    from numba import typeof
+    not overlap by a check at run time per pair of rows (once per loop, not per env), and gives
+    up on a loop that needs more than 128, its default: then the loop stays scalar. The code is
+    the same either way but for the vector versions of the loops: the same operations on each
+    env, so the same bits (numba sets no fast-math flags). The hook is on the compile itself (a
+    build from the cache is the one so compiled), so no caller can compile the scalar build
+    into the cache first; a dispatcher rebuilt from a pickle has no hook (the stages rebuild
+    theirs from their factory). ``NUMBA_DISABLE_JIT``: nothing to do."""
+    compile_ = getattr(dispatcher, "compile", None)
+    if compile_ is None or getattr(compile_, "vectorizes", False):
+        return dispatcher
 
-    if tuple(typeof(a) for a in args) in overloads:
-        return
-    with _overlap_checks(OVERLAP_CHECKS_STAGE):
-        dispatcher(*args)
+    def compile(sig: Any) -> Any:
+        if when(tuple(getattr(sig, "args", sig))):
+            with _overlap_checks(OVERLAP_CHECKS_STAGE):
+                return compile_(sig)
+        return compile_(sig)
+
+    compile.vectorizes = True  # type: ignore[attr-defined]
+    dispatcher.compile = compile
+    return dispatcher
 
 
 _type_builtins_first()

@@ -1,6 +1,6 @@
 """The kernels' compile options (``safeshare_env/_jit.py``): LLVM inlines the package's functions
 into a sized function that calls them (literal sizes in its arguments), and only there; a stage
-compiled by ``compile_vectorized`` has its loops over envs vectorised.
+compiled under ``vectorize_compiles`` has its loops over envs vectorised.
 
 A call between two compiled functions passes every array argument as its fields; the law's
 per-equation functions are too large for LLVM's inliner to take on its own (docs/kernels.md,
@@ -66,20 +66,22 @@ def _vector_ops(dispatcher) -> int:
     return len(re.findall(r"<\d+ x double>", dispatcher.inspect_llvm(dispatcher.signatures[0])))
 
 
-def test_compile_vectorized_lets_llvm_vectorise_a_stage_loop_and_restores_the_limit():
-    from safeshare_env._jit import compile_vectorized
+def test_vectorize_compiles_lets_llvm_vectorise_a_stage_loop_and_restores_the_limit():
+    from safeshare_env._jit import vectorize_compiles
 
     Z = np.arange(24 * 40, dtype=np.float64).reshape(24, 40) / 7.0
-    vectorised = _rows_probe()
-    compile_vectorized(vectorised, (Z, 0))  # compiles on no env: nothing written
-    assert vectorised.signatures and np.array_equal(Z, np.arange(24 * 40).reshape(24, 40) / 7.0)
+    seen = []
+    vectorised = vectorize_compiles(_rows_probe(), lambda types: seen.append(types) or True)
+    a = Z.copy()
+    vectorised(a, 40)  # compiled at the first call, under the hook
+    assert len(seen) == 1 and len(seen[0]) == 2  # the hook saw the argument types
     plain = _rows_probe()
-    plain(Z.copy(), 0)  # compiled after: LLVM's default limit again
+    b = Z.copy()
+    plain(b, 40)  # compiled after: LLVM's default limit again
     assert _vector_ops(vectorised) > 0
     assert _vector_ops(plain) == 0  # too many checks for the default: scalar
-    a, b = Z.copy(), Z.copy()
-    vectorised(a, 40)
-    plain(b, 40)
     assert np.array_equal(a, b)  # the same operations per env: the same bits
-    compile_vectorized(vectorised, (Z, 0))  # compiled already for these types: no-op
-    assert len(vectorised.signatures) == 1
+    skipped = vectorize_compiles(_rows_probe(), lambda types: False)
+    skipped(Z.copy(), 40)
+    assert _vector_ops(skipped) == 0  # signatures the hook declines compile as numba compiles them
+    assert vectorize_compiles(vectorised, lambda types: True) is vectorised  # hooked once

@@ -101,8 +101,9 @@ class SingleEntry:
         new = object.__new__(type(self))
         memo[id(self)] = new
         state = self.__getstate__()
-        kernel = state.pop("kernel", None)
+        state.pop("kernel", None)
         new.__dict__.update(copy.deepcopy(state, memo))
+        kernel = self.__dict__.get("kernel")
         if kernel is not None:
             new.kernel = kernel
         return new

@@ -30,7 +30,7 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-from .._jit import compile_vectorized
+from .._jit import vectorize_compiles
 from .entry import SingleEntry
 from .layout import JIT, report_estimate, report_info, starts
 from .regions import region_code, row_in_danger, row_safe
@@ -58,7 +58,7 @@ def output_stage_kernel(n: int, R: int, m: int) -> Callable:
     quantity in a row, the candidates along it, and each part of a period is a loop of its own
     over the candidates, straight-line code per env (the small loops unroll, the tests are
     selects): LLVM vectorises those loops, four envs per instruction, given the run-time checks
-    that the rows do not overlap (:func:`.._jit.compile_vectorized`). Measured at N = 1024
+    that the rows do not overlap (:func:`.._jit.vectorize_compiles`). Measured at N = 1024
     (docs/performance.md): 0.08 -> 0.04 us per env and period against one loop per env, each
     env's scratch in a row of its own. The exponentials go in a scalar loop of their own:
     ``e^{-β t}`` is computed once per run of envs at the same observer time (the same argument,
@@ -261,8 +261,9 @@ def output_stage_kernel(n: int, R: int, m: int) -> Callable:
             report_estimate(IO, i, ZO, ZF, ZB, ZI, n, R, 0)
         return n_rest
 
-    _KERNELS[key] = stage
-    return stage
+    # the batch's overload (its workspace C-ordered: argument 10) with its loops vectorised
+    _KERNELS[key] = vectorize_compiles(stage, lambda types: getattr(types[10], "layout", "") == "C")
+    return _KERNELS[key]
 
 
 class OutputPassStage(SingleEntry):
@@ -290,19 +291,26 @@ class OutputPassStage(SingleEntry):
         self.cand = np.zeros(N, dtype=np.int64)
         width = starts("ostage_Z", n=n, R=R)["_width"]
         if N == 1:
-            # the single env: its scratch in one row (``Z`` F-ordered, ``Z.T`` a C-ordered row), an
-            # overload of its own compiled as numba compiles any: one env per loop, where the
-            # vector versions' set-up (their overlap checks) costs more than the loops (measured:
-            # 0.8 -> 3-4 us per step with them)
-            self.Z = np.zeros((1, width)).T
+            # the single env: its scratch in one row (``Z`` F-ordered, ``Z.T`` C-ordered rows; two
+            # columns, as one would be C-ordered too), an overload of its own compiled as numba
+            # compiles any: one env per loop, where the vector versions' set-up (their overlap
+            # checks) costs more than the loops (measured: 0.8 -> 3-4 us per step with them)
+            self.Z = np.zeros((2, width)).T
         else:
             # each quantity a row, the candidates along it, so that the loops over them vectorise
-            # (:func:`.._jit.compile_vectorized`); rows padded by 16 floats, as the state stage's
+            # (:func:`.._jit.vectorize_compiles`); rows padded by 16 floats, as the state stage's
             # (rows 8 kB apart share their L1 cache sets)
             self.Z = np.zeros((width, N + 16))
-            head, tail = self._arguments()
-            none = np.zeros(0, dtype=np.int64)
-            compile_vectorized(self.kernel, (*head, np.zeros((0, 2 * n)), *tail[:5], none, *tail[6:]))
+        self._size = (n, R, m)
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = super().__getstate__()
+        state.pop("kernel", None)  # rebuilt from its factory (a pickled dispatcher loses its compile hook)
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self.kernel = output_stage_kernel(*self._size)
 
     @classmethod
     def build(cls, step: Any, env: Any, law: Any) -> "OutputPassStage | None":
