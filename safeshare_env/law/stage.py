@@ -9,8 +9,8 @@ next state ``x_{k+1} = A_d x_k + B_d u_h`` certified with room to spare (the fir
 ``u_h`` and the law's state does not change.
 
 :func:`stage_kernel` compiles that test for one problem size ``(n, R, m)``, frozen in a closure
-(numba keys its cache by the closure's values), so that every small loop unrolls, the constants
-are registers (a tuple) and the loop over envs vectorises: period by period, envs along
+(numba keys its cache by the closure's values), so that every small loop unrolls and the loop
+over envs vectorises: period by period, envs along
 contiguous rows (``x[c, i]``), with the same products in the same order as
 :func:`.step.step_envs` (so the same bits). An env whose ``K`` periods all pass is finished
 there -- state, margins, violation count, ``u_s = u_h``, the end region -- with the outputs
@@ -46,7 +46,7 @@ def stage_kernel(n: int, R: int, m: int) -> Callable:
 
     The kernel ``stage(C, FB, X, IO, ZI, ZB, envs, K, Z, rest, near) -> n_rest``:
 
-    - ``C``: the constants as one tuple, or one array (the single env's call; :class:`PassStage`):
+    - ``C``: the constants as one array (:class:`PassStage`):
       ``A_d, B_d`` (row major), then
       ``S, T, S D`` (filtered), the set's outer rows ``S_o, T_o``, and ``b1, lim, h, b2, delta``;
     - ``FB`` ``(2, R, 3n)``: the far test's bounds (:meth:`PassStage.far_bounds`);
@@ -64,7 +64,7 @@ def stage_kernel(n: int, R: int, m: int) -> Callable:
         return _KERNELS[key]
     n2 = 2 * n
     filtered = R > 0
-    oc = starts("stage_C", n=n, R=R, m=m)  # offsets in the constants' tuple
+    oc = starts("stage_C", n=n, R=R, m=m)  # offsets in the constants' array
     o_A, o_B, o_S, o_T, o_SD, o_So, o_To = (oc[k] for k in ("A", "B", "S", "T", "SD", "So", "To"))
     o_b1, o_lim, o_h, o_b2, o_dl = (oc[k] for k in ("b1", "lim", "h", "b2", "delta"))
     io = starts("IO", n=n)
@@ -218,11 +218,10 @@ class PassStage(SingleEntry):
         # the far test's bounds (read once per env and step: an array, not registers)
         self.FB = np.zeros((2, max(R, 1), 3 * n)) if S is None else np.stack(self.far_bounds(Ad, Bd, step.K, S, SD))
         flat = np.concatenate([np.asarray(p, dtype=np.float64).ravel() for p in parts])
-        # the constants as registers for the batch (a tuple, unboxed once per call of N envs); the
-        # single env's call passes them as an array, the same kernel's other overload: unboxing a
-        # tuple of 53 floats (n = 2, 3 rows) costs about 0.85 us per call, an array 0.05 us
-        self.constants = tuple(flat.tolist())
-        self.constants_array = flat
+        # one array for the batch and the single env, so one overload compiles: a tuple (registers
+        # in the loops over envs) ran the batch no faster (measured at N = 1024: 167-244 us per
+        # step with the array, 170-247 with the tuple, in turns) and cost a second compile per size
+        self.constants = flat
         self.step = step
         # rows padded by 16 floats: at N = 1024 rows 8 kB apart share their L1 cache sets, and the
         # rows evict each other (measured at N = 1024: 0.084 -> 0.037 ms unfiltered,
@@ -288,4 +287,4 @@ class PassStage(SingleEntry):
     def _arguments(self) -> tuple[tuple, tuple]:
         """The kernel's arguments before and after ``X``, for all the envs (:class:`SingleEntry`)."""
         s = self.step
-        return (self.constants_array, self.FB), (s.IO, s.ZI, s.ZB, s.all_envs, s.K, self.Z, self.rest, self.near)
+        return (self.constants, self.FB), (s.IO, s.ZI, s.ZB, s.all_envs, s.K, self.Z, self.rest, self.near)
