@@ -403,7 +403,7 @@ class SafeShareVectorEnv(VectorEnv):
         ``live`` None: every env stepped (most steps reset no env: no array pass for them)."""
         done = terminated | truncated
         if next_step:
-            if live is not None and not live.all():
+            if live is not None:
                 reward = np.where(live, reward, 0.0)
                 terminated &= live
                 truncated &= live
@@ -494,7 +494,8 @@ class SafeShareVectorEnv(VectorEnv):
         terminated = diverged | (e.terminate_on_violation & (inner_viol > 0))
         # as Gymnasium's TimeLimit: truncated at the limit, also on a step that terminates
         truncated = self.elapsed >= self.max_episode_steps if self.max_episode_steps else np.zeros(N, dtype=bool)
-        return self._end_step(self._obs(), reward, terminated, truncated, info, live, next_step)
+        return self._end_step(self._obs(), reward, terminated, truncated, info, live if fresh.any() else None,
+                              next_step)
 
 
 def autoreset_mode_of(mode: Any) -> AutoresetMode:

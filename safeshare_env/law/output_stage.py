@@ -261,8 +261,9 @@ def output_stage_kernel(n: int, R: int, m: int) -> Callable:
             report_estimate(IO, i, ZO, ZF, ZB, ZI, n, R, 0)
         return n_rest
 
-    # the batch's overload (its workspace C-ordered: argument 10) with its loops vectorised
-    _KERNELS[key] = vectorize_compiles(stage, lambda types: getattr(types[10], "layout", "") == "C")
+    # the batch's overload (its workspace C-ordered) with its loops vectorised
+    z_arg = getattr(stage, "py_func", stage).__code__.co_varnames.index("Z")
+    _KERNELS[key] = vectorize_compiles(stage, lambda types: getattr(types[z_arg], "layout", "") == "C")
     return _KERNELS[key]
 
 
