@@ -4,7 +4,11 @@ Cached machine code (``cache=True``: compiled once per machine, loaded from ``__
 after), and no reference-counted runtime (``_nrt=False``): the kernels allocate nothing (their
 scratch is the caller's workspace), so the array views they cut are free, where each would
 otherwise cost atomic reference counts. Every function of the package that a kernel calls is
-inlined into it by LLVM (:func:`_inline_package_callees`; docs/kernels.md).
+inlined into it by LLVM (:func:`_inline_package_callees`; docs/kernels.md). Three hooks on how
+numba compiles, each for a measured reason and each harmless if numba's internals move: the
+order of the typing templates and a memo of scalar typing (a shorter cold compile, the same
+code), and the loop vectoriser's limits per kernel (:func:`vectorize_compiles`,
+:func:`scalar_compiles`).
 """
 
 from __future__ import annotations
@@ -18,7 +22,7 @@ JIT = {"cache": True, "_nrt": False}
 #: the same, for a helper inlined into its callers at numba's IR level
 JIT_INLINE = {**JIT, "inline": "always"}
 
-__all__ = ["JIT", "JIT_INLINE", "PACKAGE_SYMBOL", "vectorize_compiles"]
+__all__ = ["JIT", "JIT_INLINE", "PACKAGE_SYMBOL", "scalar_compiles", "vectorize_compiles"]
 
 #: how the package's compiled functions' symbols begin (numba's Itanium mangling of the module
 #: path ``safeshare_env.``)
@@ -46,6 +50,55 @@ def _type_builtins_first() -> None:
         cpu_target.typing_context.refresh()
     except Exception:  # pragma: no cover - a numba without this registry: nothing to order
         pass
+
+
+#: the modules of the functions whose typing on numbers :func:`_memoize_scalar_typing` keeps
+#: (the operators, the builtins such as ``min``, ``max``, ``range``, ``bool``, and ``math``'s)
+PURE_TYPING_MODULES = frozenset({"_operator", "builtins", "math"})
+
+
+def _memoize_scalar_typing() -> None:
+    """Type an operator or a builtin on numbers once per argument types, not at every use.
+
+    numba types each ``a + b``, ``min(a, b)`` or ``range(n)`` of a kernel by trying every
+    template registered for that function in turn (arrays', complex numbers', datetimes' ... before
+    the scalar one), both when it infers the types and again when it lowers the call: about
+    10,000 such resolutions in Box-v0's kernels, each about 0.5 ms, with the same answer for the
+    same argument types. Kept here per function, typing context and argument types (numbers and
+    booleans only, literals included; no keyword arguments), the second and later resolutions are
+    a dict lookup. The first is numba's own, which also records the implementation the lowering
+    looks up (on the function type, which the memo keeps alive). The compiled code is the same;
+    the cold compile is shorter (measured: Box-v0's ``state`` and ``output`` kernels 44-53 ->
+    37-42 s of CPU, docs/performance.md). numba's internals (``BaseFunction.get_call_type``): if
+    they change, typing is as slow as before, so a failure here is not raised."""
+    try:
+        from numba.core import types
+        from numba.core.types.functions import BaseFunction
+    except ImportError:  # pragma: no cover - a numba without this type: nothing to keep
+        return
+    original = BaseFunction.get_call_type
+    if getattr(original, "memoized", False):
+        return
+    memo: dict[tuple, Any] = {}
+    numbers = (types.Number, types.Boolean)
+
+    def get_call_type(self: Any, context: Any, args: tuple, kws: dict) -> Any:
+        key = None
+        if (not kws and all(isinstance(a, numbers) for a in args)
+                and getattr(self.typing_key, "__module__", None) in PURE_TYPING_MODULES):
+            key = (self, context, tuple(args))
+            sig = memo.get(key)
+            if sig is not None:
+                return sig
+        sig = original(self, context, args, kws)
+        if key is not None and sig is not None:
+            memo[key] = sig
+        return sig
+
+    get_call_type.memoized = True  # type: ignore[attr-defined]
+    get_call_type.original = original  # type: ignore[attr-defined]  (for the tests' comparison)
+    get_call_type.memo = memo  # type: ignore[attr-defined]
+    BaseFunction.get_call_type = get_call_type
 
 
 def _inline_package_callees() -> None:
@@ -135,5 +188,49 @@ def vectorize_compiles(dispatcher: Any, when: Callable[[tuple], bool]) -> Any:
     return dispatcher
 
 
+@contextmanager
+def _no_loop_vectorizer() -> Iterator[None]:
+    """numba's loop vectoriser off for the compiles in the block (its two switches: the one its
+    module passes read, the one its cheap module pass reads from the codegen), restored after."""
+    from numba.core import config
+
+    codegen = cpu_target.target_context.codegen()
+    saved = config.LOOP_VECTORIZE, getattr(codegen, "_loopvect", None)
+    config.LOOP_VECTORIZE = False
+    if saved[1] is not None:
+        codegen._loopvect = False
+    try:
+        yield
+    finally:
+        config.LOOP_VECTORIZE = saved[0]
+        if saved[1] is not None:
+            codegen._loopvect = saved[1]
+
+
+def scalar_compiles(dispatcher: Any) -> Any:
+    """``dispatcher``, its every compile (and those of the overloads of its callees that it
+    compiles) run without LLVM's loop vectoriser; returned for chaining.
+
+    For the generic kernel (:func:`.law.step.step_envs`): its loops run over the problem's sizes
+    (2 to 3 states, a handful of rows), read at run time, so each vectorised loop's vector body
+    and run-time checks are code that a trip count below the vector width never enters. Without
+    them the kernel runs as fast (measured on Obstacle-v0: 9.1-10.2 against 9.4-15.7 us per step
+    under ``state``, 12.4-13.1 against 12.3-14.3 under ``output``, noise-limited) and compiles in
+    less (Obstacle-v0's ``state`` and ``output``, cold: 48-52 -> 42-45 s of CPU; docs/performance.md).
+    The same operations either way (numba sets no fast-math flags): the same bits."""
+    compile_ = getattr(dispatcher, "compile", None)
+    if compile_ is None or getattr(compile_, "scalar", False):
+        return dispatcher
+
+    def compile(sig: Any) -> Any:
+        with _no_loop_vectorizer():
+            return compile_(sig)
+
+    compile.scalar = True  # type: ignore[attr-defined]
+    dispatcher.compile = compile
+    return dispatcher
+
+
 _type_builtins_first()
+_memoize_scalar_typing()
 _inline_package_callees()

@@ -1,6 +1,7 @@
 """The kernels' compile options (``safeshare_env/_jit.py``): LLVM inlines the package's functions
 into a sized function that calls them (literal sizes in its arguments), and only there; a stage
-compiled under ``vectorize_compiles`` has its loops over envs vectorised.
+compiled under ``vectorize_compiles`` has its loops over envs vectorised, one under ``scalar_compiles``
+none; the memo of scalar typing gives numba's own signatures.
 
 A call between two compiled functions passes every array argument as its fields; the law's
 per-equation functions are too large for LLVM's inliner to take on its own (docs/kernels.md,
@@ -85,3 +86,70 @@ def test_vectorize_compiles_lets_llvm_vectorise_a_stage_loop_and_restores_the_li
     skipped(Z.copy(), 40)
     assert _vector_ops(skipped) == 0  # signatures the hook declines compile as numba compiles them
     assert vectorize_compiles(vectorised, lambda types: True) is vectorised  # hooked once
+
+
+def _sum_probe():
+    """A loop over a run-time length (as the generic kernel's over the state and the rows): LLVM
+    vectorises it by default."""
+
+    def probe(a, b, n):
+        for c in range(n):
+            b[c] = 2.0 * a[c] + b[c]
+
+    return numba.njit(cache=False, _nrt=False)(probe)
+
+
+def test_scalar_compiles_turns_the_loop_vectoriser_off_for_its_compiles_only():
+    from numba.core import config
+
+    from safeshare_env._jit import scalar_compiles
+    from safeshare_env.law.step import step_envs
+
+    before = config.LOOP_VECTORIZE
+    a, b = np.arange(37.0) / 3.0, np.arange(37.0) / 7.0
+    scalar = scalar_compiles(_sum_probe())
+    x = b.copy()
+    scalar(a, x, 37)
+    plain = _sum_probe()
+    y = b.copy()
+    plain(a, y, 37)  # compiled after: numba's default again
+    assert config.LOOP_VECTORIZE == before  # restored
+    assert _vector_ops(scalar) == 0
+    assert _vector_ops(plain) > 0
+    assert np.array_equal(x, y)  # the same operations: the same bits
+    assert scalar_compiles(scalar) is scalar  # hooked once
+    assert getattr(step_envs.compile, "scalar", False)  # the generic kernel is hooked
+
+
+def test_scalar_typing_memo_gives_numbas_own_signatures():
+    import math
+    import operator
+
+    from numba.core import types
+    from numba.core.registry import cpu_target
+    from numba.core.types.functions import BaseFunction
+
+    get_call_type = BaseFunction.get_call_type
+    assert getattr(get_call_type, "memoized", False)
+    ctx = cpu_target.typing_context
+    cases = [
+        (operator.add, (types.float64, types.int64)),
+        (operator.mul, (types.IntegerLiteral(2), types.int64)),
+        (operator.lt, (types.float64, types.float64)),
+        (operator.truediv, (types.int64, types.int64)),
+        (min, (types.float64, types.float64)),
+        (max, (types.int64, types.float64)),
+        (range, (types.int64,)),
+        (bool, (types.float64,)),
+        (math.exp, (types.float64,)),
+    ]
+    for fn, args in cases:
+        fnty = ctx.resolve_value_type(fn)
+        sig = fnty.get_call_type(ctx, args, {})
+        assert (fnty, ctx, args) in get_call_type.memo
+        assert fnty.get_call_type(ctx, args, {}) is sig  # the second resolution: the memo's
+        assert get_call_type.original(fnty, ctx, args, {}) == sig  # numba's own answer
+    arr = types.Array(types.float64, 1, "C")
+    fnty = ctx.resolve_value_type(operator.getitem)
+    fnty.get_call_type(ctx, (arr, types.int64), {})
+    assert (fnty, ctx, (arr, types.int64)) not in get_call_type.memo  # arrays: not kept

@@ -13,6 +13,7 @@ from .layout import (
     ZB_STEP_FALLBACK, ZB_STEP_INTERVENED, ZF_U_PREV, ZF_XH, ZF_XHD, ZI_AUTHORITY, ZI_TOTAL_INTERVENED_STEPS, ZO_X_HAT,
     col, report_estimate, report_info,
 )
+from .._jit import scalar_compiles
 from .rows import dot
 
 from .certificate import inputs_pass, passes_through
@@ -48,6 +49,9 @@ def step_envs(CM, CV, CIM, CIV, DIM, ZF, ZI, ZB, ZO, X, IO, AUX, EV, W, WB, WI, 
     kernel for every size (the kernel of the sizes :func:`sized_step_envs` does not cover)."""
     step_sized(CM, CV, CIM, CIV, DIM, ZF, ZI, ZB, ZO, X, IO, AUX, EV, W, WB, WI, envs, K, has_noise, has_ref,
                (DIM[D_n], DIM[D_R], DIM[D_n_obs]))
+
+
+scalar_compiles(step_envs)
 
 
 #: :func:`sized_step_envs`'s kernels, by sizes ``(n, R, n_obs)``
