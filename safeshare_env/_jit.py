@@ -52,6 +52,17 @@ def _type_builtins_first() -> None:
         pass
 
 
+def _replace_once(owner: type, name: str, flag: str, make: Callable[[Any], Any]) -> None:
+    """``owner.name`` replaced by ``make(original)``, marked ``flag``; nothing if it already is
+    (the package imported twice, e.g. after a reload)."""
+    original = getattr(owner, name)
+    if getattr(original, flag, False):
+        return
+    replacement = make(original)
+    setattr(replacement, flag, True)
+    setattr(owner, name, replacement)
+
+
 #: the modules of the functions whose typing on numbers :func:`_memoize_scalar_typing` keeps
 #: (the operators, the builtins such as ``min``, ``max``, ``range``, ``bool``, and ``math``'s)
 PURE_TYPING_MODULES = frozenset({"_operator", "builtins", "math"})
@@ -76,29 +87,29 @@ def _memoize_scalar_typing() -> None:
         from numba.core.types.functions import BaseFunction
     except ImportError:  # pragma: no cover - a numba without this type: nothing to keep
         return
-    original = BaseFunction.get_call_type
-    if getattr(original, "memoized", False):
-        return
-    memo: dict[tuple, Any] = {}
     numbers = (types.Number, types.Boolean)
 
-    def get_call_type(self: Any, context: Any, args: tuple, kws: dict) -> Any:
-        key = None
-        if (not kws and all(isinstance(a, numbers) for a in args)
-                and getattr(self.typing_key, "__module__", None) in PURE_TYPING_MODULES):
-            key = (self, context, tuple(args))
-            sig = memo.get(key)
-            if sig is not None:
-                return sig
-        sig = original(self, context, args, kws)
-        if key is not None and sig is not None:
-            memo[key] = sig
-        return sig
+    def make(original: Callable) -> Callable:
+        memo: dict[tuple, Any] = {}
 
-    get_call_type.memoized = True  # type: ignore[attr-defined]
-    get_call_type.original = original  # type: ignore[attr-defined]  (for the tests' comparison)
-    get_call_type.memo = memo  # type: ignore[attr-defined]
-    BaseFunction.get_call_type = get_call_type
+        def get_call_type(self: Any, context: Any, args: tuple, kws: dict) -> Any:
+            key = None
+            if (not kws and all(isinstance(a, numbers) for a in args)
+                    and getattr(self.typing_key, "__module__", None) in PURE_TYPING_MODULES):
+                key = (self, context, tuple(args))
+                sig = memo.get(key)
+                if sig is not None:
+                    return sig
+            sig = original(self, context, args, kws)
+            if key is not None and sig is not None:
+                memo[key] = sig
+            return sig
+
+        get_call_type.original = original  # type: ignore[attr-defined]  (for the tests' comparison)
+        get_call_type.memo = memo  # type: ignore[attr-defined]
+        return get_call_type
+
+    _replace_once(BaseFunction, "get_call_type", "memoized", make)
 
 
 def _inline_package_callees() -> None:
@@ -123,28 +134,27 @@ def _inline_package_callees() -> None:
         from numba.core.codegen import CPUCodeLibrary
     except ImportError:  # pragma: no cover - a numba without this codegen: calls stay calls
         return
-    original = CPUCodeLibrary._optimize_final_module
-    if getattr(original, "inlines_package_callees", False):
-        return
     linked, external = llvm.Linkage.linkonce_odr, llvm.Linkage.external
 
-    def optimize_final_module(self: Any) -> Any:
-        try:
-            functions = [fn for fn in self._final_module.functions if not fn.is_declaration]
-            # a function sized for its problem (its arguments hold literal sizes): the generic
-            # kernel's, of run-time sizes, would grow by each inlined loop's vector versions (its
-            # first compile 45 -> 107 s of CPU), so it keeps its calls
-            sized = any(fn.linkage == external and fn.name.startswith(PACKAGE_SYMBOL) and LITERAL in fn.name
-                        for fn in functions)
-            for fn in functions if sized else ():
-                if fn.linkage == linked and fn.name.startswith(PACKAGE_SYMBOL):
-                    fn.add_function_attribute("alwaysinline")
-        except Exception:  # pragma: no cover - see the docstring: only the speed is at stake
-            pass
-        return original(self)
+    def make(original: Callable) -> Callable:
+        def optimize_final_module(self: Any) -> Any:
+            try:
+                functions = [fn for fn in self._final_module.functions if not fn.is_declaration]
+                # a function sized for its problem (its arguments hold literal sizes): the generic
+                # kernel's, of run-time sizes, would grow by each inlined loop's copies (its first
+                # compile 45 -> 107 s of CPU), so it keeps its calls
+                sized = any(fn.linkage == external and fn.name.startswith(PACKAGE_SYMBOL) and LITERAL in fn.name
+                            for fn in functions)
+                for fn in functions if sized else ():
+                    if fn.linkage == linked and fn.name.startswith(PACKAGE_SYMBOL):
+                        fn.add_function_attribute("alwaysinline")
+            except Exception:  # pragma: no cover - see the docstring: only the speed is at stake
+                pass
+            return original(self)
 
-    optimize_final_module.inlines_package_callees = True  # type: ignore[attr-defined]
-    CPUCodeLibrary._optimize_final_module = optimize_final_module
+        return optimize_final_module
+
+    _replace_once(CPUCodeLibrary, "_optimize_final_module", "inlines_package_callees", make)
 
 
 @contextmanager
@@ -173,17 +183,25 @@ def vectorize_compiles(dispatcher: Any, when: Callable[[tuple], bool]) -> Any:
     build from the cache is the one so compiled), so no caller can compile the scalar build
     into the cache first; a dispatcher rebuilt from a pickle has no hook (the stages rebuild
     theirs from their factory). ``NUMBA_DISABLE_JIT``: nothing to do."""
+    return _hook_compiles(dispatcher, "vectorizes", lambda: _overlap_checks(OVERLAP_CHECKS_STAGE), when)
+
+
+def _hook_compiles(dispatcher: Any, flag: str, context: Callable[[], Any],
+                   when: Callable[[tuple], bool] = lambda types: True) -> Any:
+    """``dispatcher``, its every compile for argument types that ``when`` accepts (a cache load
+    goes through it too) run inside ``context()``; its ``compile`` marked ``flag``, hooked once.
+    ``NUMBA_DISABLE_JIT`` (no ``compile``): returned as it is."""
     compile_ = getattr(dispatcher, "compile", None)
-    if compile_ is None or getattr(compile_, "vectorizes", False):
+    if compile_ is None or getattr(compile_, flag, False):
         return dispatcher
 
     def compile(sig: Any) -> Any:
         if when(tuple(getattr(sig, "args", sig))):
-            with _overlap_checks(OVERLAP_CHECKS_STAGE):
+            with context():
                 return compile_(sig)
         return compile_(sig)
 
-    compile.vectorizes = True  # type: ignore[attr-defined]
+    setattr(compile, flag, True)
     dispatcher.compile = compile
     return dispatcher
 
@@ -218,17 +236,7 @@ def scalar_compiles(dispatcher: Any) -> Any:
     under ``state``, 12.4-13.1 against 12.3-14.3 under ``output``, noise-limited) and compiles in
     less (Obstacle-v0's ``state`` and ``output``, cold: 48-52 -> 42-45 s of CPU; docs/performance.md).
     The same operations either way (numba sets no fast-math flags): the same bits."""
-    compile_ = getattr(dispatcher, "compile", None)
-    if compile_ is None or getattr(compile_, "scalar", False):
-        return dispatcher
-
-    def compile(sig: Any) -> Any:
-        with _no_loop_vectorizer():
-            return compile_(sig)
-
-    compile.scalar = True  # type: ignore[attr-defined]
-    dispatcher.compile = compile
-    return dispatcher
+    return _hook_compiles(dispatcher, "scalar", _no_loop_vectorizer)
 
 
 _type_builtins_first()
