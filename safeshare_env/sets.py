@@ -356,8 +356,8 @@ class AdmissibleSet:
             if h:
                 U[:, :h] = head
             if tries:
-                for i, r in enumerate(rngs):
-                    U[i, h:] = r.random(need - h)
+                for r, row in zip(rngs, U[:, h:]):
+                    r.random(out=row)
         points = ahead = active = None
         for it in range(tries):
             first, chosen = self._first_inside(U, lo, span, margin, tol)
@@ -374,8 +374,8 @@ class AdmissibleSet:
             active = active[~ok]
             U = np.empty((active.size, need))
             U[:, :extra] = carry
-            for j, i in enumerate(active):
-                U[j, extra:] = rngs[i].random(B)
+            for i, row in zip(active.tolist(), U[:, extra:]):
+                rngs[i].random(out=row)
         hi = lo + span
         raise ValueError(
             f"found no start point with margin >= {margin:.3g} inside P_a within the box "
