@@ -94,17 +94,21 @@ def finish(X, IO, live, limit, K, u_max_none, terminate_on_violation, max_steps,
     c_t, c_rg = col(IO_T, n, 0, 0), col(IO_REGION, n, 0, 0)
     filtered = zi_cols.shape[0] > 0
     n_div = 0
-    for i in range(N):
-        t[i] = IO[i, c_t]
-        if filtered:
-            IB[_I_AUTH, i] = ZI[i, zi_cols[0]]
+    # each block of rows in a loop of its own over the envs, each loop reading one source
+    if filtered:  # the law's info from its store
+        for r in range(zi_cols.shape[0]):
+            z, dst = zi_cols[r], IB[_I_AUTH if r == 0 else _I_LAW_TOTALS + r - 1]
+            for i in range(N):
+                dst[i] = ZI[i, z]
+        for i in range(N):
             IB[_I_REGION, i] = int(IO[i, c_rg])
-            for r in range(1, zi_cols.shape[0]):
-                IB[_I_LAW_TOTALS + r - 1, i] = ZI[i, zi_cols[r]]
             BB[_B_INTERVENED, i] = ZB[i, zb_iv]
-        else:
+    else:
+        for i in range(N):
             IB[_I_AUTH, i] = -1
             BB[_B_INTERVENED, i] = False
+    for i in range(N):
+        t[i] = IO[i, c_t]
         if not live[i]:
             FB[_F_COST, i] = 0.0
             IB[_I_VIOL, i] = 0
@@ -134,9 +138,11 @@ def finish(X, IO, live, limit, K, u_max_none, terminate_on_violation, max_steps,
             BB[_B_DIVERGED, i] = div
             BB[_B_TERMINATED, i] = div or (terminate_on_violation and vi > 0)
             BB[_B_TRUNCATED, i] = max_steps > 0 and elapsed[i] >= max_steps  # as TimeLimit: also when it terminates
+    for i in range(N):
         FB[_F_TOTAL_COST, i] = total_cost[i]
         IB[_I_TOTAL_VIOL, i] = total_violations[i]
         IB[_I_TOTAL_CLIPPED, i] = total_clipped[i]
+    for i in range(N):
         for c in range(n2):
             obs[i, c] = X[i, c]
     return n_div

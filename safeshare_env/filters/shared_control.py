@@ -421,7 +421,12 @@ class SharedControlLaw:
         pending.append(block)
         if len(pending) > self._MAX_PENDING:  # drop the blocks of ended episodes
             epoch = self._epoch
-            pending = [b for b in pending if (np.asarray(b[3]) == epoch[np.asarray(b[0])]).any()]
+            # a block is kept if one of its envs is still in that episode (one pass over all blocks)
+            envs = [np.asarray(b[0]) for b in pending]
+            live = np.concatenate([np.asarray(b[3]) for b in pending]) == epoch[np.concatenate(envs)]
+            block = np.repeat(np.arange(len(pending)), [len(e) for e in envs])
+            kept = np.bincount(block[live], minlength=len(pending)) > 0
+            pending = [b for b, k in zip(pending, kept.tolist()) if k]
             if len(pending) > self._MAX_PENDING // 2:  # long episodes: their events as one block
                 ids, flat, ep = (np.concatenate(x) for x in zip(*map(_flat_events, pending)))
                 keep = ep == epoch[ids]
