@@ -90,6 +90,29 @@ def test_same_step_autoreset_gives_the_same_bits():
         same(x[4], y[4])
 
 
+def test_far_bounds_hold():
+    """Every row of ``p`` and of the stopping point stays within the bound over a step."""
+    env = gym.make("safeshare/Box-v0", safety_filter="state").unwrapped
+    law = env.input_law
+    Ad, Bd, K, S, SD = law._Ad, law._Bd, env.n_inner, law.S, law.cert.SD
+    beta, gamma = PassStage.far_bounds(Ad, Bd, K, S, SD)
+    rng = np.random.default_rng(0)
+    n = env.n
+    for _ in range(200):
+        x0 = rng.normal(0, 3, 2 * n)
+        u = rng.uniform(-1, 1, n) * env.input_scale
+        z = np.abs(np.concatenate([x0, u]))
+        x = x0.copy()
+        rows0, pis0 = S @ x0[:n], S @ x0[:n] + SD @ x0[n:]
+        for k in range(K + 1):
+            if k:
+                x = Ad @ x + Bd @ u
+            rows, pis = S @ x[:n], S @ x[:n] + SD @ x[n:]
+            assert np.all(rows - rows0 <= beta @ z + 1e-12)
+            if k:
+                assert np.all(pis - pis0 <= gamma @ z + 1e-12)
+
+
 def test_stage_is_not_used_where_it_does_not_apply():
     from safeshare_env.law.compiled import VECTOR_STAGE_MIN_ENVS
 

@@ -44,11 +44,12 @@ def stage_kernel(n: int, R: int, m: int) -> Callable:
     r"""The pass-through stage for ``n`` degrees of freedom, ``R`` law rows (0: unfiltered) and
     ``m`` outer rows of the set (the margin), compiled (or loaded from the cache) once per size.
 
-    The kernel ``stage(C, X, IO, ZI, ZB, envs, K, Z, rest) -> n_rest``:
+    The kernel ``stage(C, FB, X, IO, ZI, ZB, envs, K, Z, rest) -> n_rest``:
 
     - ``C``: the constants as one array (:class:`PassStage`):
       ``A_d, B_d`` (row major), then
       ``S, T, S D`` (filtered), the set's outer rows ``S_o, T_o``, and ``b1, lim, h, b2, delta``;
+    - ``FB`` ``(2, R, 3n)``: the far test's bounds (:meth:`PassStage.far_bounds`);
     - ``X`` ``(N, 2n)``: the states, updated in place for the envs finished here;
     - ``IO``: the kernels' step inputs (``u_h``, ``t``) and outputs (the ``IO`` store of :mod:`.layout`),
       written for the finished envs (``law_state`` excepted: read under output feedback only,
@@ -76,7 +77,7 @@ def stage_kernel(n: int, R: int, m: int) -> Callable:
     INF = math.inf
 
     @njit(**JIT)
-    def stage(C, X, IO, ZI, ZB, envs, K, Z, rest):
+    def stage(C, FB, X, IO, ZI, ZB, envs, K, Z, rest):
         ne = envs.shape[0]
         b1, lim, h, b2, delta = C[o_b1], C[o_lim], C[o_h], C[o_b2], C[o_dl]
         # the workspace holds each quantity by row, the envs along it (contiguous: the loops over
@@ -100,16 +101,45 @@ def stage_kernel(n: int, R: int, m: int) -> Callable:
             viol[ii] = 0.0
             mi[ii] = INF
             tt[ii] = IO[i, c_t]
+        # the per-period tests are skipped if every candidate is far from every wall for the whole
+        # step (:meth:`PassStage.far_bounds`: the single env's common case); the search stops at
+        # the first candidate that is not (a batch's common case)
+        any_near = False
+        if filtered:
+            for ii in range(ne):
+                if not ok[ii] > 0.0:
+                    continue
+                za = 1.0
+                for c in range(n2):
+                    za += abs(xa[c, ii])
+                for c in range(n):
+                    za += abs(u[c, ii])
+                slack = 1e-9 * za
+                far = True
+                for j in range(R):
+                    x0, pi0 = row_and_stop_flat(C, o_S, o_T, o_SD, j, xaT, ii, 0, n)
+                    bx = 0.0
+                    bp = 0.0
+                    for c in range(n2):
+                        bx += FB[0, j, c] * abs(xa[c, ii])
+                        bp += FB[1, j, c] * abs(xa[c, ii])
+                    for c in range(n):
+                        bx += FB[0, j, n2 + c] * abs(u[c, ii])
+                        bp += FB[1, j, n2 + c] * abs(u[c, ii])
+                    far = far & (x0 + bx + slack < -b1) & (pi0 + bp + slack <= lim)
+                if not far:
+                    any_near = True
+                    break
         for k in range(K):
             src = xaT if k % 2 == 0 else xbT
             dst = xbT if k % 2 == 0 else xaT
             # the next state A_d x_k + B_d u_h (the plant: the law's own model)
             for ii in range(ne):
                 zoh_step_flat(C, o_A, o_B, src, ii, 0, uT, 0, dst, 0, n)
-            if filtered:
+            if any_near:
                 # the law's tests, for every env as straight-line code (each row's verdict a 0/1
-                # float, the step's the max: the loop over envs vectorises); an env not a candidate
-                # (ok = 0) stays so
+                # float, the period's the max: the loop over envs vectorises); an env not a
+                # candidate (ok = 0) stays so, and a far one passes them
                 for ii in range(ne):
                     bad = 0.0
                     for j in range(R):
@@ -185,6 +215,8 @@ class PassStage(SingleEntry):
         if S is not None:
             parts += [S.ravel(), T.ravel(), SD.ravel()]
         parts += [So.ravel(), To.ravel(), [b1, -delta * (1.0 + 1e-6), h, b2, delta]]
+        # the far test's bounds (read once per env and step: an array, not registers)
+        self.FB = np.zeros((2, max(R, 1), 3 * n)) if S is None else np.stack(self.far_bounds(Ad, Bd, step.K, S, SD))
         flat = np.concatenate([np.asarray(p, dtype=np.float64).ravel() for p in parts])
         # one array for the batch and the single env, so one overload compiles: a tuple (registers
         # in the loops over envs) ran the batch no faster (measured at N = 1024: 167-244 us per
@@ -196,6 +228,35 @@ class PassStage(SingleEntry):
         # 0.20 -> 0.155 ms under state feedback)
         self.Z = np.zeros((starts("stage_Z", n=n)["_width"], N + 16))
         self.rest = np.zeros(N, dtype=np.int64)
+
+    @staticmethod
+    def far_bounds(Ad: NDArray, Bd: NDArray, K: int, S: NDArray, SD: NDArray) -> tuple[NDArray, NDArray]:
+        r"""``(beta, gamma)`` ``(R, 3n)``: how far a row can move in one operator step.
+
+        With ``x_k = Φ_k x_0 + Γ_k u_h`` (``Φ_k = A_d^k``, ``Γ_k = Σ_{i<k} A_d^i B_d``) and
+        ``z = (x_0, u_h)``, a row of ``p`` is ``a_{jk} z + t_j`` and a row of the stopping point
+        ``π = p + D p'`` is ``c_{jk} z + t_j``. Then for every ``k``
+
+        ``a_{jk} z - a_{j0} z <= beta_j |z|``, ``beta_j = max_{k=0..K} |a_{jk} - a_{j0}|``;
+        ``c_{jk} z - c_{j0} z <= gamma_j |z|``, ``gamma_j = max_{k=1..K} |c_{jk} - c_{j0}|``
+
+        (entrywise). An env with ``x_j(0) + beta_j |z| < -b1`` and ``π_j(0) + gamma_j |z| <= lim``
+        on every row (plus a rounding slack of ``1e-9 (1 + |z|_1)``) has no row in danger (5) and
+        every next state certified at every period of the step: the law passes it through.
+        """
+        n2, n = Bd.shape
+        Phi, Gam = np.eye(n2), np.zeros((n2, n))
+        a0 = np.hstack([S, np.zeros((len(S), n)), np.zeros((len(S), n))])
+        c0 = np.hstack([S, SD, np.zeros((len(S), n))])
+        beta, gamma = np.zeros_like(a0), np.zeros_like(c0)
+        for _ in range(K):
+            Phi, Gam = Ad @ Phi, Ad @ Gam + Bd
+            M = np.hstack([Phi, Gam])  # x_k = M z
+            a = S @ M[:n]
+            c = a + SD @ M[n:]
+            beta = np.maximum(beta, np.abs(a - a0))
+            gamma = np.maximum(gamma, np.abs(c - c0))
+        return beta, gamma
 
     @classmethod
     def build(cls, step: Any, env: Any, law: Any | None) -> "PassStage | None":
@@ -218,10 +279,10 @@ class PassStage(SingleEntry):
     def run(self, X: NDArray, envs: NDArray) -> NDArray:
         """Finish the envs ``envs`` whose whole step passes; the others' indices (a view)."""
         s = self.step
-        k = self.kernel(self.constants, X, s.IO, s.ZI, s.ZB, envs, s.K, self.Z, self.rest)
+        k = self.kernel(self.constants, self.FB, X, s.IO, s.ZI, s.ZB, envs, s.K, self.Z, self.rest)
         return self.rest[:k]
 
     def _arguments(self) -> tuple[tuple, tuple]:
         """The kernel's arguments before and after ``X``, for all the envs (:class:`SingleEntry`)."""
         s = self.step
-        return (self.constants,), (s.IO, s.ZI, s.ZB, s.all_envs, s.K, self.Z, self.rest)
+        return (self.constants, self.FB), (s.IO, s.ZI, s.ZB, s.all_envs, s.K, self.Z, self.rest)
