@@ -43,9 +43,8 @@ def _type_builtins_first() -> None:
     lists and dicts, literal tuples) then reach the typing context ahead of numba's array
     templates: every array index the kernels type is then tried against seven overloads that
     refuse it (42,000 tries in one compile of the law). Installed here, the array templates come
-    first. The compiled code is the same; the cold compile is shorter (measured: 33-35 s against
-    38-43 s for Box-v0's ``state`` and ``output``, docs/performance.md). numba's internals: an
-    error here costs only that time, so it is not raised."""
+    first. The compiled code is the same; the cold compile is shorter (docs/performance.md, JIT
+    warm-up). numba's internals: an error here costs only that time, so it is not raised."""
     try:
         cpu_target.typing_context.refresh()
     except Exception:  # pragma: no cover - a numba without this registry: nothing to order
@@ -74,14 +73,14 @@ def _memoize_scalar_typing() -> None:
     numba types each ``a + b``, ``min(a, b)`` or ``range(n)`` of a kernel by trying every
     template registered for that function in turn (arrays', complex numbers', datetimes' ... before
     the scalar one), both when it infers the types and again when it lowers the call: about
-    10,000 such resolutions in Box-v0's kernels, each about 0.5 ms, with the same answer for the
-    same argument types. Kept here per function, typing context and argument types (numbers and
+    10,000 such resolutions in Box-v0's kernels, with the same answer for the same argument
+    types. Kept here per function, typing context and argument types (numbers and
     booleans only, literals included; no keyword arguments), the second and later resolutions are
     a dict lookup. The first is numba's own, which also records the implementation the lowering
     looks up (on the function type, which the memo keeps alive). The compiled code is the same;
-    the cold compile is shorter (measured: Box-v0's ``state`` and ``output`` kernels 44-53 ->
-    37-42 s of CPU, docs/performance.md). numba's internals (``BaseFunction.get_call_type``): if
-    they change, typing is as slow as before, so a failure here is not raised."""
+    the cold compile is shorter (docs/performance.md, JIT warm-up). numba's internals
+    (``BaseFunction.get_call_type``): if they change, typing is as slow as before, so a failure
+    here is not raised."""
     try:
         from numba.core import types
         from numba.core.types.functions import BaseFunction
@@ -125,8 +124,8 @@ def _inline_package_callees() -> None:
     never the library's own entry points), they become the caller's code: the arguments are
     registers and the views loop invariants. The same operations in the same order (numba
     sets no fast-math flags, so LLVM reorders no floating-point arithmetic); the same bits
-    (tests/test_kernels.py). Measured (docs/performance.md): an env the pass-through stage
-    leaves 5.1 -> 1.8 us per step, for no cold compile beyond the spread. numba's internals
+    (tests/test_kernels.py); the envs the pass-through stage leaves step about three times as
+    fast (docs/performance.md). numba's internals
     (``CPUCodeLibrary._optimize_final_module``): if they change, the kernels stay as they were,
     only slower, so a failure here is not raised."""
     try:
@@ -142,7 +141,7 @@ def _inline_package_callees() -> None:
                 functions = [fn for fn in self._final_module.functions if not fn.is_declaration]
                 # a function sized for its problem (its arguments hold literal sizes): the generic
                 # kernel's, of run-time sizes, would grow by each inlined loop's copies (its first
-                # compile 45 -> 107 s of CPU), so it keeps its calls
+                # compile more than twice as long), so it keeps its calls
                 sized = any(fn.linkage == external and fn.name.startswith(PACKAGE_SYMBOL) and LITERAL in fn.name
                             for fn in functions)
                 for fn in functions if sized else ():
@@ -232,10 +231,8 @@ def scalar_compiles(dispatcher: Any) -> Any:
     For the generic kernel (:func:`.law.step.step_envs`): its loops run over the problem's sizes
     (2 to 3 states, a handful of rows), read at run time, so each vectorised loop's vector body
     and run-time checks are code that a trip count below the vector width never enters. Without
-    them the kernel runs as fast (measured on Obstacle-v0: 9.1-10.2 against 9.4-15.7 us per step
-    under ``state``, 12.4-13.1 against 12.3-14.3 under ``output``, noise-limited) and compiles in
-    less (Obstacle-v0's ``state`` and ``output``, cold: 48-52 -> 42-45 s of CPU; docs/performance.md).
-    The same operations either way (numba sets no fast-math flags): the same bits."""
+    them the kernel runs as fast and compiles in less (docs/performance.md, JIT warm-up). The
+    same operations either way (numba sets no fast-math flags): the same bits."""
     return _hook_compiles(dispatcher, "scalar", _no_loop_vectorizer)
 
 

@@ -52,6 +52,13 @@ VIRTUAL_DISTANCE = 1e4
 _BLOCK = 100
 
 
+def _draw_rows(rngs: Sequence[np.random.Generator], rows: NDArray) -> None:
+    """``rows[i]`` filled with ``rngs[i].random`` doubles, in place (the stream of
+    ``rngs[i].random(len(rows[i]))``, without its array)."""
+    for r, row in zip(rngs, rows):
+        r.random(out=row)
+
+
 def _normalise(S: NDArray, T: NDArray, name: str) -> tuple[NDArray, NDArray]:
     norms = np.linalg.norm(S, axis=1)
     bad = np.flatnonzero(norms < 1e-12)
@@ -356,8 +363,7 @@ class AdmissibleSet:
             if h:
                 U[:, :h] = head
             if tries:
-                for r, row in zip(rngs, U[:, h:]):
-                    r.random(out=row)
+                _draw_rows(rngs, U[:, h:])
         points = ahead = active = None
         for it in range(tries):
             first, chosen = self._first_inside(U, lo, span, margin, tol)
@@ -374,8 +380,7 @@ class AdmissibleSet:
             active = active[~ok]
             U = np.empty((active.size, need))
             U[:, :extra] = carry
-            for i, row in zip(active.tolist(), U[:, extra:]):
-                rngs[i].random(out=row)
+            _draw_rows([rngs[i] for i in active.tolist()], U[:, extra:])
         hi = lo + span
         raise ValueError(
             f"found no start point with margin >= {margin:.3g} inside P_a within the box "
