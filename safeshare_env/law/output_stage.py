@@ -58,12 +58,15 @@ def output_stage_kernel(n: int, R: int, m: int) -> Callable:
     quantity in a row, the candidates along it, and each part of a period is a loop of its own
     over the candidates, straight-line code per env (the small loops unroll, the tests are
     selects): LLVM vectorises those loops, four envs per instruction, given the run-time checks
-    that the rows do not overlap (:func:`.._jit.vectorize_compiles`). Measured at N = 1024
-    (docs/performance.md): 0.08 -> 0.04 us per env and period against one loop per env, each
-    env's scratch in a row of its own. The exponentials go in a scalar loop of their own:
-    ``e^{-β t}`` is computed once per run of envs at the same observer time (the same argument,
-    the same bits), so envs reset together share it; at worst it is one per env and period.
-    The gain of the innovation's bound is looked up per env (a scalar loop too).
+    that the rows do not overlap (:func:`.._jit.vectorize_compiles`). Two things keep such a loop
+    scalar, so neither is in one: a branch (the last period's copy of the plant's start is a loop
+    of its own) and a row read on one side of a select only (``W[q, w_ok]`` is read first: read in
+    the select alone it became a second access to the row it writes, whose run-time check of that
+    row against itself always fails). The exponentials and the innovation's gain go in a scalar
+    loop of their own: ``e^{-β t}`` and the gain are computed once per run of envs at the same
+    observer time (the same argument, the same bits), so envs reset together share them; at worst
+    one of each per env and period. Each period's ``u`` is summed in the plant's loop, as
+    :func:`.step.step_envs` sums it. docs/performance.md has the measurements.
     """
     key = (int(n), int(R), int(m))
     if key in _KERNELS:
@@ -87,8 +90,8 @@ def output_stage_kernel(n: int, R: int, m: int) -> Callable:
     zl = starts("ostage_Z", n=n, R=R)  # the workspace's columns
     w_xs, w_xh, w_xl, w_xn, w_yp, w_up, w_uh, w_ep, w_vc, w_xr, w_xdr, w_act = (
         zl[k] for k in ("xs", "xh", "xl", "xn", "yp", "up", "uh", "ep", "vc", "xr", "xdr", "act"))
-    w_tob, w_e0, w_ok, w_vi, w_mi, w_mg, w_t, w_E, w_ex0, w_ex1, w_ex2, w_bd = (
-        zl[k] for k in ("tob", "e0", "ok", "vi", "mi", "mg", "t", "E", "ex0", "ex1", "ex2", "bd"))
+    w_tob, w_e0, w_ok, w_vi, w_mi, w_mg, w_t, w_E, w_ex0, w_ex1, w_ex2, w_bd, w_gain, w_us = (
+        zl[k] for k in ("tob", "e0", "ok", "vi", "mi", "mg", "t", "E", "ex0", "ex1", "ex2", "bd", "gain", "us"))
     INF = math.inf
 
     @njit(**JIT)
@@ -117,6 +120,7 @@ def output_stage_kernel(n: int, R: int, m: int) -> Callable:
                 W[q, w_yp + c] = ZO[i, z_y + c]
                 W[q, w_up + c] = ZF[i, f_u + c]
                 W[q, w_uh + c] = IO[i, c_uh + c]
+                W[q, w_us + c] = 0.0
             for j in range(R):
                 W[q, w_act + j] = 1.0 if ZB[i, z_act + j] else 0.0
             W[q, w_tob] = ZO[i, z_t]
@@ -135,27 +139,35 @@ def output_stage_kernel(n: int, R: int, m: int) -> Callable:
             W[q, w_ex0] = val0
             W[q, w_ex1] = val1
         for k in range(K):
-            # e^{-β (t_ob + h)} after this period's t_ob += h, for the next period's budget
+            # e^{-β (t_ob + h)} after this period's t_ob += h, for the next period's budget, and the
+            # innovation's gain at this period (looked up by the period's index), once per run of
+            # envs at the same observer time
             last, val = math.nan, 0.0
+            last_t, gain = math.nan, 0.0
             for q in range(nc):
-                tn = W[q, w_tob] + h
+                t_ob = W[q, w_tob]
+                tn = t_ob + h
                 if not tn == last:
                     last = tn
                     val = math.exp(-beta * (tn + h))
                 W[q, w_ex2] = val
-            # the innovation's bound at this period (a gain looked up by the period's index)
+                if not t_ob == last_t:
+                    last_t = t_ob
+                    gain = NU[min(int(np.rint(t_ob / h)), n_nu - 1)]
+                W[q, w_gain] = gain
+            # the innovation's bound at this period
             for q in range(nc):
-                gain = NU[min(int(np.rint(W[q, w_tob] / h)), n_nu - 1)]
                 E = alpha * W[q, w_ex0] * W[q, w_e0] + floor
-                W[q, w_bd] = min(CAd * E, gain * W[q, w_e0] + floor)
+                W[q, w_bd] = min(CAd * E, W[q, w_gain] * W[q, w_e0] + floor)
             # 1. the innovation of the sample y = p within its bound (else the bound would be raised)
             for q in range(nc):
+                good = W[q, w_ok]  # read first: a read only on one side of the select keeps the loop scalar
                 nu = 0.0
                 for r in range(n):
                     xh_next = dot_flat(C, o_A + r * n2, W, q, w_xh, n2) + dot_flat(C, o_B + r * n, W, q, w_up, n)
                     d = abs(W[q, w_xs + r] - xh_next)
                     nu = d if d > nu else nu  # max(nu, d), as a select
-                W[q, w_ok] = 0.0 if nu > W[q, w_bd] * (1.0 + 1e-6) + 1e-12 else W[q, w_ok]
+                W[q, w_ok] = 0.0 if nu > W[q, w_bd] * (1.0 + 1e-6) + 1e-12 else good
             # ... then the observer (10)
             for q in range(nc):
                 for r in range(n2):
@@ -200,13 +212,16 @@ def output_stage_kernel(n: int, R: int, m: int) -> Callable:
                 W[q, w_ok] = good
                 W[q, w_ex0] = W[q, w_ex1]
                 W[q, w_ex1] = W[q, w_ex2]
-            # 4. the plant under u_h (the law's model), the margin, the violation count
+            # 4. the plant under u_h (the law's model), the margin, the violation count (the last
+            # period's start kept first, in a loop of its own: a branch inside keeps the loop scalar)
+            if k == K - 1:
+                for q in range(nc):
+                    for r in range(n2):
+                        W[q, w_xl + r] = W[q, w_xs + r]
             for q in range(nc):
                 for c in range(n):
                     W[q, w_up + c] = W[q, w_uh + c]
-                if k == K - 1:
-                    for r in range(n2):
-                        W[q, w_xl + r] = W[q, w_xs + r]
+                    W[q, w_us + c] += W[q, w_uh + c]  # summed period by period, as step_envs sums it
                 zoh_step_flat(C, o_A, o_B, W, q, w_xs, W, w_up, W, w_xn, n)
                 for r in range(n2):
                     W[q, w_xs + r] = W[q, w_xn + r]
@@ -244,11 +259,7 @@ def output_stage_kernel(n: int, R: int, m: int) -> Callable:
             ZB[i, z_iv] = ZB[i, z_en] = ZB[i, z_fb] = False  # no intervention, engagement, fallback
             report_info(IO, i, ZI, ZB, n, R, 0)  # (a convex set: no obstacle faces)
             for c in range(n):
-                su = 0.0
-                u = W[q, w_up + c]
-                for k in range(K):  # summed as step_envs sums it (the same bits)
-                    su += u
-                IO[i, c_us + c] = su
+                IO[i, c_us + c] = W[q, w_us + c]
             IO[i, c_t] = W[q, w_t]
             IO[i, c_vi] = W[q, w_vi]
             IO[i, c_mi] = W[q, w_mi]
