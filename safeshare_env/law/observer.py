@@ -9,12 +9,20 @@ from numba import njit
 
 from .layout import (
     D_n_nu, F_Ad, F_Bd, F_CAdp, F_Gu, F_Gy0, F_Gy1, F_L1, F_Phi, F_S, F_T, F_a_p, F_a_pi,
-    F_c, F_e_pos, F_g_p, F_g_pi, F_kappa, F_nu_gain, F_par, F_tube_p, F_tube_pi, F_w_budget, F_w_jump, F_wlim, INF, JIT, N_PAR,
+    F_c, F_e_pos, F_g_p, F_g_pi, F_kappa, F_nu_gain, F_par, F_tube_p, F_tube_pi, F_w_budget, F_w_jump, F_wlim, INF, JIT, JIT_INLINE, N_PAR,
     P_ALPHA, P_BETA, P_E0CAP, P_E0DECL, P_FLOOR, P_H, P_TUBE, P_UBOUND,
     ZB_FRESH, ZB_STEP_FALLBACK, ZF_E, ZF_E_P, ZF_U_PREV, ZF_XH, ZF_XHD, ZI_TOTAL_BOUND_FALLBACKS, ZO_E0_BOUND,
     ZO_T, ZO_X_HAT, ZO_Y_PREV, col,
 )
 from .rows import dot
+
+
+@njit(**JIT_INLINE)
+def period_index(t_ob, h, n_nu):
+    """The observer's period at its time ``t_ob`` (``t_ob / h`` rounded), capped at the last of the
+    per-period tables' ``n_nu`` entries (the innovation's gain, the raised bound's position error):
+    the one index the full kernel and the output stage read them at."""
+    return min(int(np.rint(t_ob / h)), n_nu - 1)
 
 
 # -- output feedback: the observer (10), its bound and the innovation check -------------------------
@@ -54,7 +62,7 @@ def observe_period(CM, CV, CIM, CIV, DIM, SZ, i, y, ZF, ZI, ZB, ZO, p_hat, v_c, 
         for r in range(n):
             nu = max(nu, abs(y[r] - (dot(Ad, r, ZO[i], o_x, n2) + dot(Bd, r, ZF[i], zf_u, n))))
         nu_gain = CV[F_nu_gain, :DIM[D_n_nu]]
-        k = min(int(np.rint(ZO[i, o_t] / h)), DIM[D_n_nu] - 1)
+        k = period_index(ZO[i, o_t], h, DIM[D_n_nu])
         gain = nu_gain[k]
         e0 = ZO[i, o_e0]
         E = alpha * math.exp(-beta * ZO[i, o_t]) * e0 + floor
@@ -100,7 +108,7 @@ def observe_period(CM, CV, CIM, CIV, DIM, SZ, i, y, ZF, ZI, ZB, ZO, p_hat, v_c, 
         E = alpha * qk * par[P_E0DECL] + floor
         n_nu = DIM[D_n_nu]
         ep = CV[F_e_pos, :n_nu]
-        k0 = min(int(np.rint(ZO[i, o_t] / h)), n_nu - 1)
+        k0 = period_index(ZO[i, o_t], h, n_nu)
         k1 = min(k0 + 1, n_nu - 1)
         k2 = min(k0 + 2, n_nu - 1)
         Er = raised * ep[k0]

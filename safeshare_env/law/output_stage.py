@@ -33,6 +33,7 @@ from numpy.typing import NDArray
 from .._jit import vectorize_compiles
 from .entry import SingleEntry
 from .layout import JIT, report_estimate, report_info, starts
+from .observer import period_index
 from .regions import region_code, row_in_danger, row_safe
 from .rows import dot_flat, outer_margin_flat, row_and_stop_flat, zoh_step_flat
 
@@ -153,7 +154,7 @@ def output_stage_kernel(n: int, R: int, m: int) -> Callable:
                 W[q, w_ex2] = val
                 if not t_ob == last_t:
                     last_t = t_ob
-                    gain = NU[min(int(np.rint(t_ob / h)), n_nu - 1)]
+                    gain = NU[period_index(t_ob, h, n_nu)]
                 W[q, w_gain] = gain
             # the innovation's bound at this period
             for q in range(nc):
@@ -293,7 +294,7 @@ class OutputPassStage(SingleEntry):
              law.initial_error_bound, law._CAd_norm],
         ]
         # an array, not a tuple: the loops are too long for LLVM to unroll, and a tuple indexed at
-        # run time is copied per access (measured: 7x slower)
+        # run time is copied per access (docs/performance.md, the stages' layout)
         self.constants = np.concatenate([np.asarray(p, dtype=np.float64).ravel() for p in parts])
         self.NU = np.ascontiguousarray(law._nu_gain, dtype=np.float64)
         self.step = step
@@ -306,7 +307,7 @@ class OutputPassStage(SingleEntry):
             # the single env: its scratch in one row (``Z`` F-ordered, ``Z.T`` C-ordered rows; two
             # columns, as one would be C-ordered too), an overload of its own compiled as numba
             # compiles any: one env per loop, where the vector versions' set-up (their overlap
-            # checks) costs more than the loops (measured: 0.8 -> 3-4 us per step with them)
+            # checks) costs more than the loops (docs/performance.md, the stages' layout)
             self.Z = np.zeros((2, width)).T
         else:
             # each quantity a row, the candidates along it, so that the loops over them vectorise

@@ -219,13 +219,12 @@ class PassStage(SingleEntry):
         self.FB = np.zeros((2, max(R, 1), 3 * n)) if S is None else np.stack(self.far_bounds(Ad, Bd, step.K, S, SD))
         flat = np.concatenate([np.asarray(p, dtype=np.float64).ravel() for p in parts])
         # one array for the batch and the single env, so one overload compiles: a tuple (registers
-        # in the loops over envs) ran the batch no faster (measured at N = 1024: 167-244 us per
-        # step with the array, 170-247 with the tuple, in turns) and cost a second compile per size
+        # in the loops over envs) ran the batch no faster and cost a second compile per size
+        # (docs/performance.md, the stages' layout)
         self.constants = flat
         self.step = step
         # rows padded by 16 floats: at N = 1024 rows 8 kB apart share their L1 cache sets, and the
-        # rows evict each other (measured at N = 1024: 0.084 -> 0.037 ms unfiltered,
-        # 0.20 -> 0.155 ms under state feedback)
+        # rows evict each other (docs/performance.md, the stages' layout)
         self.Z = np.zeros((starts("stage_Z", n=n)["_width"], N + 16))
         self.rest = np.zeros(N, dtype=np.int64)
 
